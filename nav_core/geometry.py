@@ -1,0 +1,138 @@
+"""2D geometry in the map frame: poses, angle wrapping, SE(2) algebra, quaternions.
+
+Units: metres and radians. A :class:`Pose2D` is the pose of a frame (usually the
+robot's) expressed in a parent frame (usually the map): x forward, y to the
+left, theta counter-clockwise from the parent's x axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "Pose2D",
+    "Quaternion",
+    "Twist2D",
+    "wrap_angle",
+    "angle_diff",
+    "robot_to_map",
+    "points_robot_to_map",
+    "quaternion_to_yaw",
+    "yaw_to_quaternion",
+]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped to [-pi, pi) [rad]."""
+    return (angle + math.pi) % _TWO_PI - math.pi
+
+
+def angle_diff(a: float, b: float) -> float:
+    """The signed smallest rotation from ``b`` to ``a``, in [-pi, pi) [rad]."""
+    return wrap_angle(a - b)
+
+
+class Quaternion(NamedTuple):
+    """A unit quaternion (geometry_msgs/Quaternion field order: x, y, z, w)."""
+
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+def quaternion_to_yaw(q: Quaternion) -> float:
+    """Yaw of ``q`` [rad], with the seed's formula (atan2 of the z-axis terms)."""
+    siny_cosp = 2.0 * (q.w * q.z + q.x * q.y)
+    cosy_cosp = 1.0 - 2.0 * (q.y * q.y + q.z * q.z)
+    return math.atan2(siny_cosp, cosy_cosp)
+
+
+def yaw_to_quaternion(yaw: float) -> Quaternion:
+    """The quaternion of a rotation by ``yaw`` [rad] about z."""
+    half = 0.5 * yaw
+    return Quaternion(0.0, 0.0, math.sin(half), math.cos(half))
+
+
+class Twist2D(NamedTuple):
+    """A planar velocity command (geometry_msgs/Twist's linear.x and angular.z).
+
+    v: forward speed [m/s]; omega: yaw rate [rad/s], counter-clockwise positive.
+    """
+
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A pose in SE(2): position [m] and heading [rad] of a child frame in a parent frame."""
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+    def compose(self, other: "Pose2D") -> "Pose2D":
+        """``self ⊕ other``: ``other`` (given in this pose's frame) expressed in the parent frame."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose2D(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            wrap_angle(self.theta + other.theta),
+        )
+
+    def inverse(self) -> "Pose2D":
+        """The parent frame's pose in this frame, so ``p.compose(p.inverse())`` is identity."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.theta))
+
+    def relative_to(self, base: "Pose2D") -> "Pose2D":
+        """This pose expressed in ``base``'s frame: ``base.inverse() ⊕ self``."""
+        return base.inverse().compose(self)
+
+    def transform_point(self, x: float, y: float) -> tuple[float, float]:
+        """A point given in this pose's frame, in the parent frame [m]."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        return self.x + c * x - s * y, self.y + s * x + c * y
+
+    def distance_to(self, other: "Pose2D") -> float:
+        """Euclidean distance between the two positions [m]."""
+        return math.hypot(self.x - other.x, self.y - other.y)
+
+    def as_array(self) -> np.ndarray:
+        """``[x, y, theta]`` as a float64 array."""
+        return np.array([self.x, self.y, self.theta], dtype=np.float64)
+
+    @property
+    def orientation(self) -> Quaternion:
+        """Heading as a quaternion (the PoseStamped form)."""
+        return yaw_to_quaternion(self.theta)
+
+    @classmethod
+    def from_array(cls, values: np.ndarray | tuple[float, float, float]) -> "Pose2D":
+        """A pose from ``[x, y, theta]``."""
+        return cls(float(values[0]), float(values[1]), float(values[2]))
+
+
+def robot_to_map(robot_pose: Pose2D, rel_x: float, rel_y: float) -> tuple[float, float]:
+    """The seed's ``robot_to_map``: a robot-frame point (x forward, y left) in the map frame [m].
+
+    ``map = (rx + rel_x cos θ - rel_y sin θ, ry + rel_x sin θ + rel_y cos θ)``.
+    """
+    return robot_pose.transform_point(rel_x, rel_y)
+
+
+def points_robot_to_map(robot_pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`robot_to_map` for an (N, 2) array of robot-frame points [m]."""
+    pts = np.asarray(points_robot, dtype=np.float64).reshape(-1, 2)
+    c, s = math.cos(robot_pose.theta), math.sin(robot_pose.theta)
+    out = np.empty_like(pts)
+    out[:, 0] = robot_pose.x + c * pts[:, 0] - s * pts[:, 1]
+    out[:, 1] = robot_pose.y + s * pts[:, 0] + c * pts[:, 1]
+    return out

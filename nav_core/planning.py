@@ -1,0 +1,580 @@
+"""Global path planning on a costmap: A* over cells, and a planner that speaks metres.
+
+The cost model (exact, and what the tests check against an independent
+Dijkstra): the grid is 8-connected; a diagonal step is allowed only when both
+orthogonally adjacent cells are passable (no corner cutting); cells with a
+cost >= 253 (inscribed, lethal, unknown) are impassable; a step into a cell of
+cost ``c`` costs its length in cells (1 or sqrt(2)) times
+``1 + cost_weight * c / 252``. The heuristic is the octile distance, which is
+admissible and consistent for this model, so A* returns a least-cost path.
+
+Ties are broken deterministically: lower f, then lower h (deeper first), then
+lower flat cell index.
+
+The kernels are compiled with numba (cached on disk after the first run).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .config import require_non_negative, require_positive
+from .costmap import INSCRIBED_INFLATED_OBSTACLE, Costmap
+from .geometry import Pose2D
+
+__all__ = [
+    "PlanFailureReason",
+    "PlanFailure",
+    "CellPath",
+    "Path",
+    "PlannerConfig",
+    "GridPlanner",
+    "astar",
+]
+
+_SQRT2 = math.sqrt(2.0)
+
+
+class PlanFailureReason(enum.Enum):
+    """Why no path was produced."""
+
+    START_OFF_MAP = "start_off_map"
+    GOAL_OFF_MAP = "goal_off_map"
+    START_BLOCKED = "start_blocked"
+    GOAL_BLOCKED = "goal_blocked"
+    NO_PATH = "no_path"
+    INVALID_INPUT = "invalid_input"
+
+
+@dataclass(frozen=True)
+class PlanFailure:
+    """A typed planning failure: ``reason`` for code, ``message`` for people."""
+
+    reason: PlanFailureReason
+    message: str
+
+    ok = False
+
+    def __str__(self) -> str:
+        return f"{self.reason.value}: {self.message}"
+
+
+@dataclass(frozen=True)
+class CellPath:
+    """A cell path from :func:`astar`: ``cells`` (N, 2) int as (ix, iy), start first.
+
+    cost: total path cost under the module's cost model [cell-length units];
+    expansions: number of cells A* closed (a measure of the search effort).
+    """
+
+    cells: np.ndarray
+    cost: float
+    expansions: int = 0
+
+    ok = True
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+
+@dataclass(frozen=True)
+class Path:
+    """A path in the map frame (nav_msgs/Path): ``poses`` (N, 3) of [x, y, yaw] [m, rad].
+
+    Each yaw points along the path to the next pose; the last pose carries the
+    goal's yaw. ``cost`` is the A* cost of the cell path it came from.
+    """
+
+    poses: np.ndarray
+    cost: float = 0.0
+    frame_id: str = "map"
+    _length: float = field(default=-1.0, repr=False, compare=False)
+
+    ok = True
+
+    def __post_init__(self) -> None:
+        poses = np.asarray(self.poses, dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) == 0:
+            raise ValueError(f"poses must be a non-empty (N, 3) array (got shape {poses.shape})")
+        poses.flags.writeable = False
+        object.__setattr__(self, "poses", poses)
+        seg = np.diff(poses[:, :2], axis=0)
+        object.__setattr__(self, "_length", float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
+
+    @property
+    def xy(self) -> np.ndarray:
+        """(N, 2) positions [m]."""
+        return self.poses[:, :2]
+
+    @property
+    def length(self) -> float:
+        """Arc length of the polyline [m]."""
+        return self._length
+
+    @property
+    def goal(self) -> Pose2D:
+        """The last pose."""
+        return Pose2D.from_array(self.poses[-1])
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @classmethod
+    def from_xy(cls, xy: np.ndarray, goal_yaw: float | None = None, cost: float = 0.0) -> "Path":
+        """A path through the (N, 2) points [m], with yaws along the segments."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return cls(_poses_from_xy(xy, goal_yaw), cost)
+
+
+def _poses_from_xy(xy: np.ndarray, goal_yaw: float | None) -> np.ndarray:
+    poses = np.empty((len(xy), 3))
+    poses[:, :2] = xy
+    if len(xy) > 1:
+        d = np.diff(xy, axis=0)
+        poses[:-1, 2] = np.arctan2(d[:, 1], d[:, 0])
+        poses[-1, 2] = poses[-2, 2] if goal_yaw is None else goal_yaw
+    else:
+        poses[0, 2] = 0.0 if goal_yaw is None else goal_yaw
+    return poses
+
+
+# --- numba kernels -------------------------------------------------------------
+
+_DX = np.array([1, -1, 0, 0, 1, 1, -1, -1], dtype=np.int64)
+_DY = np.array([0, 0, 1, -1, 1, -1, 1, -1], dtype=np.int64)
+
+
+@numba.njit(cache=True, inline="always")
+def _heap_less(a: int, b: int, f: np.ndarray, h: np.ndarray) -> bool:
+    fa, fb = f[a], f[b]
+    if fa != fb:
+        return fa < fb
+    ha, hb = h[a], h[b]
+    if ha != hb:
+        return ha < hb
+    return a < b
+
+
+@numba.njit(cache=True)
+def _sift_up(heap, pos, i, f, h):
+    node = heap[i]
+    while i > 0:
+        parent = (i - 1) >> 1
+        other = heap[parent]
+        if _heap_less(node, other, f, h):
+            heap[i] = other
+            pos[other] = i
+            i = parent
+        else:
+            break
+    heap[i] = node
+    pos[node] = i
+
+
+@numba.njit(cache=True)
+def _sift_down(heap, pos, i, size, f, h):
+    node = heap[i]
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        right = child + 1
+        if right < size and _heap_less(heap[right], heap[child], f, h):
+            child = right
+        other = heap[child]
+        if _heap_less(other, node, f, h):
+            heap[i] = other
+            pos[other] = i
+            i = child
+        else:
+            break
+    heap[i] = node
+    pos[node] = i
+
+
+@numba.njit(cache=True)
+def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
+    """A* from (sx, sy) to (gx, gy); fills g, parent, closed; returns (found, expansions).
+
+    ``g`` must hold +inf, ``parent`` -1 and ``closed`` 0 on entry. When the goal
+    is unreachable every reachable cell ends closed with its least cost in g.
+    """
+    height, width = costs.shape
+    n = height * width
+    f = np.empty(n, dtype=np.float64)
+    h = np.empty(n, dtype=np.float64)
+    heap = np.empty(n, dtype=np.int64)
+    pos = np.full(n, -1, dtype=np.int64)
+    scale = cost_weight / 252.0
+    diag = 1.4142135623730951
+    start = sy * width + sx
+    goal = gy * width + gx
+    g[start] = 0.0
+    ddx = abs(sx - gx)
+    ddy = abs(sy - gy)
+    h[start] = (ddx + ddy) + (diag - 2.0) * min(ddx, ddy)
+    f[start] = h[start]
+    heap[0] = start
+    pos[start] = 0
+    size = 1
+    expansions = 0
+    while size > 0:
+        cur = heap[0]
+        size -= 1
+        pos[cur] = -1
+        if size > 0:
+            heap[0] = heap[size]
+            pos[heap[0]] = 0
+            _sift_down(heap, pos, 0, size, f, h)
+        closed[cur] = 1
+        expansions += 1
+        if cur == goal:
+            return True, expansions
+        cy = cur // width
+        cx = cur - cy * width
+        gcur = g[cur]
+        for k in range(8):
+            dx = _DX[k]
+            dy = _DY[k]
+            nx = cx + dx
+            ny = cy + dy
+            if nx < 0 or ny < 0 or nx >= width or ny >= height:
+                continue
+            c = costs[ny, nx]
+            if c >= 253:
+                continue
+            if k >= 4:
+                if costs[cy, nx] >= 253 or costs[ny, cx] >= 253:
+                    continue
+                step = diag
+            else:
+                step = 1.0
+            nb = ny * width + nx
+            if closed[nb]:
+                continue
+            cand = gcur + step * (1.0 + scale * c)
+            if cand < g[nb]:
+                first = g[nb] == np.inf
+                g[nb] = cand
+                parent[nb] = cur
+                if first:
+                    ex = abs(nx - gx)
+                    ey = abs(ny - gy)
+                    h[nb] = (ex + ey) + (diag - 2.0) * min(ex, ey)
+                f[nb] = cand + h[nb]
+                if pos[nb] < 0:
+                    heap[size] = nb
+                    pos[nb] = size
+                    size += 1
+                    _sift_up(heap, pos, size - 1, f, h)
+                else:
+                    _sift_up(heap, pos, pos[nb], f, h)
+    return False, expansions
+
+
+@numba.njit(cache=True)
+def _trace(parent, goal, width):
+    n = 0
+    cur = goal
+    while cur >= 0:
+        n += 1
+        cur = parent[cur]
+    out = np.empty((n, 2), dtype=np.int64)
+    cur = goal
+    for i in range(n - 1, -1, -1):
+        out[i, 0] = cur % width
+        out[i, 1] = cur // width
+        cur = parent[cur]
+    return out
+
+
+@numba.njit(cache=True)
+def _line_max_cost(costs, x0, y0, x1, y1):
+    """Highest cost over the cells a segment between two cell centres touches.
+
+    A supercover walk: when the segment passes exactly through a cell corner,
+    both cells beside the corner count, so a line never slips between two
+    diagonal obstacles.
+    """
+    dx = x1 - x0
+    dy = y1 - y0
+    nx = abs(dx)
+    ny = abs(dy)
+    sx = 1 if dx > 0 else -1
+    sy = 1 if dy > 0 else -1
+    x = x0
+    y = y0
+    worst = costs[y, x]
+    ix = 0
+    iy = 0
+    while ix < nx or iy < ny:
+        # compare (ix + 0.5) / nx with (iy + 0.5) / ny without division
+        decision = (1 + 2 * ix) * ny - (1 + 2 * iy) * nx
+        if decision == 0:
+            a = costs[y, x + sx]
+            b = costs[y + sy, x]
+            if a > worst:
+                worst = a
+            if b > worst:
+                worst = b
+            x += sx
+            y += sy
+            ix += 1
+            iy += 1
+        elif decision < 0:
+            x += sx
+            ix += 1
+        else:
+            y += sy
+            iy += 1
+        c = costs[y, x]
+        if c > worst:
+            worst = c
+    return worst
+
+
+@numba.njit(cache=True)
+def _shortcut(costs, cells):
+    """Indices of the cells kept by greedy line-of-sight shortcutting.
+
+    A segment may replace the sub-path between two kept cells only if it
+    touches no cell costlier than the costliest cell of that sub-path, so a
+    shortcut never brings the robot closer to an obstacle than A*'s path did.
+    """
+    n = cells.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    m = 0
+    i = 0
+    keep[m] = 0
+    m += 1
+    while i < n - 1:
+        best = i + 1
+        worst = max(costs[cells[i, 1], cells[i, 0]], costs[cells[i + 1, 1], cells[i + 1, 0]])
+        j = i + 2
+        while j < n:
+            c = costs[cells[j, 1], cells[j, 0]]
+            if c > worst:
+                worst = c
+            if _line_max_cost(costs, cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1]) > worst:
+                break
+            best = j
+            j += 1
+        keep[m] = best
+        m += 1
+        i = best
+    return keep[:m]
+
+
+# --- cell-level API -------------------------------------------------------------
+
+
+def _validate_cell(cell: tuple[int, int], shape: tuple[int, int], what: str) -> PlanFailure | None:
+    ix, iy = int(cell[0]), int(cell[1])
+    if not (0 <= ix < shape[1] and 0 <= iy < shape[0]):
+        reason = PlanFailureReason.START_OFF_MAP if what == "start" else PlanFailureReason.GOAL_OFF_MAP
+        return PlanFailure(reason, f"{what} cell {(ix, iy)} lies off the {shape[1]}x{shape[0]} grid")
+    return None
+
+
+def _search(costs: np.ndarray, start: tuple[int, int], goal: tuple[int, int], cost_weight: float):
+    n = costs.size
+    g = np.full(n, np.inf)
+    parent = np.full(n, -1, dtype=np.int64)
+    closed = np.zeros(n, dtype=np.uint8)
+    found, expansions = _astar_kernel(
+        costs, int(start[0]), int(start[1]), int(goal[0]), int(goal[1]),
+        float(cost_weight), g, parent, closed,
+    )
+    return found, expansions, g, parent, closed
+
+
+def astar(
+    costs: np.ndarray,
+    start_cell: tuple[int, int],
+    goal_cell: tuple[int, int],
+    cost_weight: float = 3.0,
+) -> CellPath | PlanFailure:
+    """Least-cost 8-connected path over a uint8 cost grid ``costs[iy, ix]``.
+
+    start_cell, goal_cell: ``(ix, iy)``; cost_weight: how much a cell's cost
+    lengthens a step into it (see the module docstring). Returns the
+    :class:`CellPath` or a :class:`PlanFailure` naming the reason.
+    """
+    costs = np.ascontiguousarray(costs, dtype=np.uint8)
+    if costs.ndim != 2 or costs.size == 0:
+        return PlanFailure(PlanFailureReason.INVALID_INPUT, f"costs must be a 2D grid (got {costs.shape})")
+    if not (math.isfinite(cost_weight) and cost_weight >= 0):
+        return PlanFailure(PlanFailureReason.INVALID_INPUT, f"cost_weight must be >= 0 (got {cost_weight!r})")
+    for cell, what in ((start_cell, "start"), (goal_cell, "goal")):
+        failure = _validate_cell(cell, costs.shape, what)
+        if failure is not None:
+            return failure
+    sx, sy = int(start_cell[0]), int(start_cell[1])
+    gx, gy = int(goal_cell[0]), int(goal_cell[1])
+    if costs[sy, sx] >= INSCRIBED_INFLATED_OBSTACLE:
+        return PlanFailure(PlanFailureReason.START_BLOCKED, f"start cell {(sx, sy)} has cost {costs[sy, sx]}")
+    if costs[gy, gx] >= INSCRIBED_INFLATED_OBSTACLE:
+        return PlanFailure(PlanFailureReason.GOAL_BLOCKED, f"goal cell {(gx, gy)} has cost {costs[gy, gx]}")
+    found, expansions, g, parent, _ = _search(costs, (sx, sy), (gx, gy), cost_weight)
+    if not found:
+        return PlanFailure(
+            PlanFailureReason.NO_PATH,
+            f"no path from {(sx, sy)} to {(gx, gy)} ({expansions} cells reachable)",
+        )
+    goal = gy * costs.shape[1] + gx
+    return CellPath(_trace(parent, goal, costs.shape[1]), float(g[goal]), int(expansions))
+
+
+# --- planner in metres ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Parameters of the global planner (Nav2's planner_server section).
+
+    cost_weight: how strongly inflated cost lengthens a step (0 = shortest
+        path, ignoring inflation) [-].
+    start_escape_radius: a start inside the inflation (impassable) escapes to
+        the nearest passable cell within this distance [m]; 0 disables.
+    goal_tolerance: if the goal cell is impassable or unreachable, plan to the
+        nearest reachable passable cell within this distance [m] (Nav2's
+        ``tolerance``); 0 disables.
+    use_shortcutting: replace stair-steps by straight segments where the line
+        of sight is no costlier than A*'s own path.
+    path_spacing: distance between consecutive poses of the output path [m].
+    """
+
+    cost_weight: float = 3.0
+    start_escape_radius: float = 0.30
+    goal_tolerance: float = 0.10
+    use_shortcutting: bool = True
+    path_spacing: float = 0.05
+
+    def __post_init__(self) -> None:
+        require_non_negative("cost_weight", self.cost_weight)
+        require_non_negative("start_escape_radius", self.start_escape_radius)
+        require_non_negative("goal_tolerance", self.goal_tolerance)
+        require_positive("path_spacing", self.path_spacing)
+
+
+class GridPlanner:
+    """A* on a :class:`Costmap`, in metres: the seed's nav2_global_planner role.
+
+    ``plan(start, goal)`` returns a :class:`Path` in the map frame that starts
+    at the start position and ends at the goal (or at the substitute goal cell
+    chosen within ``goal_tolerance``), or a :class:`PlanFailure`.
+    """
+
+    def __init__(self, costmap: Costmap, config: PlannerConfig | None = None) -> None:
+        self.costmap = costmap
+        self.config = config or PlannerConfig()
+        self.last_expansions = 0
+
+    def plan(self, start: Pose2D, goal: Pose2D) -> Path | PlanFailure:
+        """Plan from ``start`` to ``goal`` (map frame) on the costmap's current costs."""
+        for pose, what in ((start, "start"), (goal, "goal")):
+            if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.theta)):
+                return PlanFailure(PlanFailureReason.INVALID_INPUT, f"{what} pose {pose} is not finite")
+        cfg = self.config
+        costs = self.costmap.costs
+        info = self.costmap.info
+        s_cell = info.world_to_grid(start.x, start.y)
+        g_cell = info.world_to_grid(goal.x, goal.y)
+        for pose, cell, what in ((start, s_cell, "start"), (goal, g_cell, "goal")):
+            failure = _validate_cell(cell, costs.shape, what)
+            if failure is not None:
+                return PlanFailure(failure.reason, f"{what} ({pose.x:.3f}, {pose.y:.3f}) m lies off the map")
+        if costs[s_cell[1], s_cell[0]] >= INSCRIBED_INFLATED_OBSTACLE:
+            escaped = self._nearest_passable(costs, (start.x, start.y), cfg.start_escape_radius)
+            if escaped is None:
+                return PlanFailure(
+                    PlanFailureReason.START_BLOCKED,
+                    f"start ({start.x:.3f}, {start.y:.3f}) m is in collision and no passable cell "
+                    f"lies within start_escape_radius={cfg.start_escape_radius} m",
+                )
+            s_cell = escaped
+        goal_exact = True
+        target = g_cell
+        if costs[g_cell[1], g_cell[0]] >= INSCRIBED_INFLATED_OBSTACLE:
+            target = self._nearest_passable(costs, (goal.x, goal.y), cfg.goal_tolerance)
+            goal_exact = False
+            if target is None:
+                return PlanFailure(
+                    PlanFailureReason.GOAL_BLOCKED,
+                    f"goal ({goal.x:.3f}, {goal.y:.3f}) m is in collision and no passable cell "
+                    f"lies within goal_tolerance={cfg.goal_tolerance} m",
+                )
+        found, expansions, g, parent, closed = _search(costs, s_cell, target, cfg.cost_weight)
+        self.last_expansions = int(expansions)
+        width = costs.shape[1]
+        if not found:
+            # every reachable cell is now closed: take the nearest one to the goal in tolerance
+            target = self._nearest_reachable(closed.reshape(costs.shape), (goal.x, goal.y), cfg.goal_tolerance)
+            goal_exact = False
+            if target is None:
+                return PlanFailure(
+                    PlanFailureReason.NO_PATH,
+                    f"no path from ({start.x:.3f}, {start.y:.3f}) to ({goal.x:.3f}, {goal.y:.3f}) m "
+                    f"({expansions} cells reachable, none within goal_tolerance={cfg.goal_tolerance} m)",
+                )
+        goal_index = target[1] * width + target[0]
+        cells = _trace(parent, goal_index, width)
+        return self._to_path(costs, cells, float(g[goal_index]), start, goal, goal_exact)
+
+    def _to_path(self, costs, cells, cost, start: Pose2D, goal: Pose2D, goal_exact: bool) -> Path:
+        cfg = self.config
+        if cfg.use_shortcutting and len(cells) > 2:
+            cells = cells[_shortcut(costs, cells)]
+        xy = self.costmap.info.grid_to_world_array(cells)
+        xy[0] = (start.x, start.y)
+        if goal_exact:
+            xy[-1] = (goal.x, goal.y)
+        xy = _resample(xy, cfg.path_spacing)
+        return Path(_poses_from_xy(xy, goal.theta), cost)
+
+    def _nearest_passable(self, costs, xy, radius: float) -> tuple[int, int] | None:
+        return self._nearest_in(costs < INSCRIBED_INFLATED_OBSTACLE, xy, radius)
+
+    def _nearest_reachable(self, closed, xy, radius: float) -> tuple[int, int] | None:
+        return self._nearest_in(closed.astype(bool), xy, radius)
+
+    def _nearest_in(self, mask: np.ndarray, xy, radius: float) -> tuple[int, int] | None:
+        """The cell of ``mask`` nearest to map point ``xy`` within ``radius`` [m] (ties: lowest index)."""
+        if radius <= 0:
+            return None
+        info = self.costmap.info
+        res = info.resolution
+        lo = info.world_to_grid(xy[0] - radius, xy[1] - radius)
+        hi = info.world_to_grid(xy[0] + radius, xy[1] + radius)
+        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
+        ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
+        if ix0 > ix1 or iy0 > iy1:
+            return None
+        sub = mask[iy0 : iy1 + 1, ix0 : ix1 + 1]
+        cx = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * res - xy[0]
+        cy = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * res - xy[1]
+        d2 = cy[:, None] ** 2 + cx[None, :] ** 2
+        d2 = np.where(sub & (d2 <= radius * radius), d2, np.inf)
+        k = int(np.argmin(d2))
+        if not np.isfinite(d2.flat[k]):
+            return None
+        iy, ix = divmod(k, d2.shape[1])
+        return ix0 + ix, iy0 + iy
+
+
+def _resample(xy: np.ndarray, spacing: float) -> np.ndarray:
+    """Points along the polyline ``xy`` every ``spacing`` metres, keeping both ends."""
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    keep = np.concatenate(([True], seg > 1e-12))
+    xy, seg = xy[keep], seg[seg > 1e-12]
+    if len(xy) < 2:
+        return xy[:1].copy()
+    s = np.concatenate(([0.0], np.cumsum(seg)))
+    n = max(1, int(math.ceil(s[-1] / spacing)))
+    t = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack((np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])))
