@@ -11,7 +11,7 @@ from nav_core.grid import OCCUPIED, OccupancyGrid
 
 from . import rules
 
-__all__ = ["table_occupancy_grid"]
+__all__ = ["table_occupancy_grid", "table_lidar_segments"]
 
 
 def table_occupancy_grid(resolution: float = 0.02, margin: float = 0.0) -> OccupancyGrid:
@@ -39,3 +39,23 @@ def table_occupancy_grid(resolution: float = 0.02, margin: float = 0.0) -> Occup
     g = rules.GRANARY
     grid.fill_rectangle(g.x_min, g.y_min, g.x_max, g.y_max, OCCUPIED)
     return grid
+
+
+def table_lidar_segments() -> "np.ndarray":
+    """The LiDAR-visible static faces of the table as (M, 4) segments [m].
+
+    The borders' inner faces (the playing area's edges) and the granary's
+    outline: what a LiDAR mounted above the crates (0.03 m) and below the
+    borders (0.07 m) sees when no robot is on the table.
+    """
+    import numpy as np
+
+    from nav_core.raycast import rectangle_segments
+
+    g = rules.GRANARY
+    return np.vstack(
+        (
+            rectangle_segments(0.0, 0.0, rules.TABLE_LENGTH, rules.TABLE_WIDTH),
+            rectangle_segments(g.x_min, g.y_min, g.x_max, g.y_max),
+        )
+    )
