@@ -1,0 +1,1 @@
+"""Shared pieces of the benchmarks and tests: small simulators independent of the physics world."""

@@ -1,0 +1,1 @@
+"""Root conftest: makes the project root importable (``benchmarks.support`` for test simulators)."""
