@@ -24,7 +24,7 @@ import numpy as np
 from scipy import ndimage
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
-from .geometry import Pose2D
+from .geometry import Pose2D, points_in_polygon
 from .grid import OccupancyGrid
 
 __all__ = [
@@ -166,7 +166,7 @@ class Costmap:
             )
         )
         fp = np.asarray(self.config.footprint, dtype=np.float64)
-        self._footprint_outline = _sample_outline(fp, 0.5 * self.info.resolution)
+        self._footprint_samples = _sample_footprint(fp, 0.5 * self.info.resolution, self.inscribed_radius)
 
     # --- layers ---
     @property
@@ -288,9 +288,14 @@ class Costmap:
         return float(self.clearance[iy, ix])
 
     def footprint_cost(self, pose: Pose2D) -> int:
-        """The highest cost under the footprint's outline placed at ``pose`` (Nav2's check)."""
+        """The highest cost under the footprint placed at ``pose``.
+
+        Samples the outline and the interior outside the inscribed circle (the
+        part that the centre cell's inflated cost does not already cover) at
+        half a cell, so an obstacle inside a square robot's corner counts too.
+        """
         c, s = math.cos(pose.theta), math.sin(pose.theta)
-        ol = self._footprint_outline
+        ol = self._footprint_samples
         xs = pose.x + c * ol[:, 0] - s * ol[:, 1]
         ys = pose.y + s * ol[:, 0] + c * ol[:, 1]
         info = self.info
@@ -315,11 +320,21 @@ class Costmap:
         return self.footprint_cost(pose) >= LETHAL_OBSTACLE
 
 
-def _sample_outline(polygon: np.ndarray, spacing: float) -> np.ndarray:
-    """Points along a closed polygon's edges, no further apart than ``spacing`` [m]."""
+def _sample_footprint(polygon: np.ndarray, spacing: float, inscribed_radius: float) -> np.ndarray:
+    """Robot-frame points covering a footprint polygon outside its inscribed circle [m].
+
+    The outline at ``spacing``, plus a lattice at ``spacing`` of the interior
+    points farther than ``inscribed_radius - 2 spacing`` from the origin.
+    """
     pts = []
     for a, b in zip(polygon, np.roll(polygon, -1, axis=0)):
         n = max(1, int(math.ceil(np.hypot(*(b - a)) / spacing)))
         t = np.arange(n)[:, None] / n
         pts.append(a + t * (b - a))
+    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], spacing), np.arange(lo[1], hi[1], spacing))
+    lattice = np.column_stack((gx.ravel(), gy.ravel()))
+    inside = points_in_polygon(lattice, polygon)
+    ring = np.hypot(lattice[:, 0], lattice[:, 1]) > inscribed_radius - 2 * spacing
+    pts.append(lattice[inside & ring])
     return np.vstack(pts)

@@ -23,6 +23,8 @@ __all__ = [
     "points_robot_to_map",
     "quaternion_to_yaw",
     "yaw_to_quaternion",
+    "integrate_unicycle",
+    "points_in_polygon",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -136,3 +138,32 @@ def points_robot_to_map(robot_pose: Pose2D, points_robot: np.ndarray) -> np.ndar
     out[:, 0] = robot_pose.x + c * pts[:, 0] - s * pts[:, 1]
     out[:, 1] = robot_pose.y + s * pts[:, 0] + c * pts[:, 1]
     return out
+
+
+def integrate_unicycle(pose: Pose2D, v: float, omega: float, dt: float) -> Pose2D:
+    """Pose after driving (v [m/s], omega [rad/s]) for ``dt`` [s] from ``pose``: exact arc."""
+    dth = omega * dt
+    if abs(dth) < 1e-9:
+        c, s = math.cos(pose.theta + 0.5 * dth), math.sin(pose.theta + 0.5 * dth)
+        return Pose2D(pose.x + v * dt * c, pose.y + v * dt * s, wrap_angle(pose.theta + dth))
+    r = v / omega
+    th1 = pose.theta + dth
+    return Pose2D(
+        pose.x + r * (math.sin(th1) - math.sin(pose.theta)),
+        pose.y - r * (math.cos(th1) - math.cos(pose.theta)),
+        wrap_angle(th1),
+    )
+
+
+def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Boolean per (N, 2) point: inside the closed ``polygon`` ((M, 2) vertices), even-odd rule."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
+    px, py = pts[:, 0], pts[:, 1]
+    inside = np.zeros(len(pts), dtype=bool)
+    for (ax, ay), (bx, by) in zip(poly, np.roll(poly, -1, axis=0)):
+        crosses = (ay > py) != (by > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
+        inside ^= crosses & (px < x_cross)
+    return inside

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import Pose2D
+from .geometry import Pose2D, points_in_polygon
 
 __all__ = ["MapMetaData", "OccupancyGrid", "FREE", "OCCUPIED", "UNKNOWN"]
 
@@ -189,14 +189,7 @@ class OccupancyGrid:
         xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
         ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
         px, py = np.meshgrid(xs, ys)
-        inside = np.zeros(px.shape, dtype=bool)
-        x1, y1 = poly[:, 0], poly[:, 1]
-        x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
-        for ax, ay, bx, by in zip(x1, y1, x2, y2):
-            crosses = (ay > py) != (by > py)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
-            inside ^= crosses & (px < x_cross)
+        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
         view = self.data[iy0 : iy1 + 1, ix0 : ix1 + 1]
         view[inside] = value
 

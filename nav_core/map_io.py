@@ -55,9 +55,9 @@ def read_pgm(path: str | Path) -> np.ndarray:
             raise MapFormatError(f"map image {str(path)!r} has a truncated PGM header")
         tokens.append(m.group(1))
         pos = m.end()
+        if len(tokens) == 1 and tokens[0] not in (b"P5", b"P2"):
+            raise MapFormatError(f"map image {str(path)!r} is not a PGM file (magic {tokens[0][:8]!r})")
     magic = tokens[0]
-    if magic not in (b"P5", b"P2"):
-        raise MapFormatError(f"map image {str(path)!r} is not a PGM file (magic {magic!r})")
     try:
         cols, rows, maxval = (int(t) for t in tokens[1:4])
     except ValueError:
@@ -87,12 +87,14 @@ def save_map(
     grid: OccupancyGrid,
     yaml_path: str | Path,
     occupied_thresh: float = 0.65,
-    free_thresh: float = 0.25,
+    free_thresh: float = 0.196,
 ) -> Path:
     """Save ``grid`` as ``<name>.yaml`` + ``<name>.pgm`` (trinary mode); returns the YAML path.
 
     Cells with occupancy >= ``occupied_thresh`` * 100 are written occupied,
     those below ``free_thresh`` * 100 free, the rest and unknown cells unknown.
+    The default free_thresh of 0.196 makes the unknown grey (205, p = 0.196)
+    load back as unknown, in map_server as here.
     """
     yaml_path = Path(yaml_path)
     if yaml_path.suffix not in (".yaml", ".yml"):
@@ -140,7 +142,7 @@ def load_map(yaml_path: str | Path) -> OccupancyGrid:
         origin = [float(v) for v in meta["origin"]]
         negate = int(meta.get("negate", 0))
         occ_t = float(meta.get("occupied_thresh", 0.65))
-        free_t = float(meta.get("free_thresh", 0.25))
+        free_t = float(meta.get("free_thresh", 0.196))
     except (TypeError, ValueError) as err:
         raise MapFormatError(f"map file {str(yaml_path)!r} has a malformed value: {err}") from None
     mode = str(meta.get("mode", "trinary"))

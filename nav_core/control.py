@@ -1,0 +1,416 @@
+"""Path following for a differential-drive robot: regulated pure pursuit and a goal checker.
+
+The seed's nav2_local_planner role. :class:`RegulatedPurePursuit` follows a
+:class:`~nav_core.planning.Path` and returns a velocity command (v, omega)
+with a :class:`ControlStatus` each control period:
+
+1. project the robot onto the path (searching forward from the last
+   projection, within ``max_robot_pose_search_dist``), so the path is pruned
+   as it is driven;
+2. check the goal (xy tolerance = the seed's goal_threshold, optional yaw);
+3. pick the carrot at the lookahead distance along the path (fixed, or
+   velocity-scaled and clamped), interpolated between poses and extended
+   past the path's end so it never collapses onto the robot;
+4. rotate in place towards the carrot when it is more than
+   ``rotate_to_heading_min_angle`` off the heading, otherwise drive on the
+   arc through the carrot (curvature 2 y / L^2);
+5. regulate the speed: down on tight curves (radius below
+   ``regulated_linear_scaling_min_radius``), near obstacles (clearance from
+   the costmap below ``cost_scaling_dist``) and on approach to the goal;
+6. apply speed and acceleration limits;
+7. forward-simulate the command over ``max_allowed_time_to_collision_up_to_carrot``
+   (at most up to the carrot) on the costmap and refuse to drive into a
+   collision (status BLOCKED, zero command).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ConfigError, require_non_negative, require_positive, require_range
+from .costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
+from .geometry import Pose2D, Twist2D, wrap_angle
+from .planning import Path
+
+__all__ = [
+    "ControlStatus",
+    "ControlResult",
+    "ControllerConfig",
+    "GoalCheckerConfig",
+    "GoalChecker",
+    "RegulatedPurePursuit",
+]
+
+
+class ControlStatus(enum.Enum):
+    """What the controller is doing with the command it returns."""
+
+    TRACKING = "tracking"  # driving along the path
+    ROTATING = "rotating"  # turning in place towards the carrot or the goal yaw
+    GOAL_REACHED = "goal_reached"  # within tolerance: command is zero
+    BLOCKED = "blocked"  # the command would collide: command is zero
+    NO_PLAN = "no_plan"  # no path set: command is zero
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """One control step's output.
+
+    cmd: the velocity command [m/s, rad/s]; status: see ControlStatus;
+    carrot: map-frame lookahead point [m]; distance_to_goal: Euclidean [m];
+    cross_track_error: distance from the robot to the path [m].
+    """
+
+    cmd: Twist2D
+    status: ControlStatus
+    carrot: tuple[float, float] = (math.nan, math.nan)
+    distance_to_goal: float = math.nan
+    cross_track_error: float = math.nan
+
+
+@dataclass(frozen=True)
+class GoalCheckerConfig:
+    """When a goal counts as reached (Nav2's SimpleGoalChecker).
+
+    xy_goal_tolerance: distance to the goal that counts as arrived [m] (the
+        seed's goal_threshold, 0.25 m).
+    check_yaw: also require the goal's heading.
+    yaw_goal_tolerance: heading tolerance when check_yaw is set [rad].
+    """
+
+    xy_goal_tolerance: float = 0.25
+    check_yaw: bool = False
+    yaw_goal_tolerance: float = 0.15
+
+    def __post_init__(self) -> None:
+        require_positive("xy_goal_tolerance", self.xy_goal_tolerance)
+        require_range("yaw_goal_tolerance", self.yaw_goal_tolerance, 0.0, math.pi)
+
+
+class GoalChecker:
+    """Stateful goal check: once the position is within tolerance it stays reached
+    until :meth:`reset`, so a robot rotating to the goal yaw, or drifting a
+    millimetre back over the threshold, does not restart its approach."""
+
+    def __init__(self, config: GoalCheckerConfig | None = None) -> None:
+        self.config = config or GoalCheckerConfig()
+        self._xy_reached = False
+
+    def reset(self) -> None:
+        """Forget a reached position (call on a new goal)."""
+        self._xy_reached = False
+
+    def xy_reached(self, pose: Pose2D, goal: Pose2D) -> bool:
+        """Whether the position is (or was, since the last reset) within tolerance."""
+        if not self._xy_reached:
+            self._xy_reached = pose.distance_to(goal) <= self.config.xy_goal_tolerance
+        return self._xy_reached
+
+    def is_reached(self, pose: Pose2D, goal: Pose2D) -> bool:
+        """Whether the goal is reached: position, and heading if check_yaw."""
+        if not self.xy_reached(pose, goal):
+            return False
+        if not self.config.check_yaw:
+            return True
+        return abs(wrap_angle(goal.theta - pose.theta)) <= self.config.yaw_goal_tolerance
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Regulated pure pursuit parameters (Nav2 names; defaults sized for a 3 x 2 m table).
+
+    control_frequency: rate of compute() calls [Hz] (the seed's ~20 Hz);
+        sets the acceleration-limit step when no dt is given.
+    desired_linear_vel: cruise speed [m/s].
+    max_linear_accel, max_linear_decel: limits on |dv/dt| [m/s^2].
+    max_angular_vel [rad/s], max_angular_accel [rad/s^2]: yaw rate limits.
+    lookahead_dist: fixed lookahead [m]; with use_velocity_scaled_lookahead_dist
+        the lookahead is |v| * lookahead_time [s] clamped to
+        [min_lookahead_dist, max_lookahead_dist] [m].
+    use_rotate_to_heading: turn in place when the carrot is more than
+        rotate_to_heading_min_angle [rad] off the heading, at
+        rotate_to_heading_angular_vel [rad/s].
+    use_regulated_linear_velocity_scaling: slow down on arcs tighter than
+        regulated_linear_scaling_min_radius [m], not below
+        regulated_linear_scaling_min_speed [m/s].
+    use_cost_regulated_linear_velocity_scaling: scale speed by
+        cost_scaling_gain * clearance / cost_scaling_dist when the robot
+        centre's clearance to the nearest obstacle is below cost_scaling_dist [m].
+    approach_velocity_scaling_dist: remaining path length below which speed
+        is scaled down linearly [m], not below min_approach_linear_velocity [m/s].
+    max_allowed_time_to_collision_up_to_carrot: horizon of the forward
+        collision check [s] (never beyond the carrot).
+    max_robot_pose_search_dist: how far along the path the projection of the
+        robot is searched from the last one [m].
+    """
+
+    control_frequency: float = 20.0
+    desired_linear_vel: float = 0.5
+    max_linear_accel: float = 1.5
+    max_linear_decel: float = 2.5
+    max_angular_vel: float = 3.0
+    max_angular_accel: float = 8.0
+    lookahead_dist: float = 0.25
+    min_lookahead_dist: float = 0.15
+    max_lookahead_dist: float = 0.45
+    lookahead_time: float = 0.6
+    use_velocity_scaled_lookahead_dist: bool = False
+    use_rotate_to_heading: bool = True
+    rotate_to_heading_min_angle: float = 0.785
+    rotate_to_heading_angular_vel: float = 2.0
+    use_regulated_linear_velocity_scaling: bool = True
+    regulated_linear_scaling_min_radius: float = 0.35
+    regulated_linear_scaling_min_speed: float = 0.15
+    use_cost_regulated_linear_velocity_scaling: bool = True
+    cost_scaling_dist: float = 0.22
+    cost_scaling_gain: float = 1.0
+    approach_velocity_scaling_dist: float = 0.4
+    min_approach_linear_velocity: float = 0.05
+    max_allowed_time_to_collision_up_to_carrot: float = 1.0
+    max_robot_pose_search_dist: float = 1.0
+    goal_checker: GoalCheckerConfig = GoalCheckerConfig()
+
+    def __post_init__(self) -> None:
+        for name in (
+            "control_frequency",
+            "desired_linear_vel",
+            "max_linear_accel",
+            "max_linear_decel",
+            "max_angular_vel",
+            "max_angular_accel",
+            "lookahead_dist",
+            "min_lookahead_dist",
+            "max_lookahead_dist",
+            "lookahead_time",
+            "rotate_to_heading_angular_vel",
+            "regulated_linear_scaling_min_radius",
+            "cost_scaling_dist",
+            "cost_scaling_gain",
+            "max_robot_pose_search_dist",
+        ):
+            require_positive(name, getattr(self, name))
+        for name in (
+            "regulated_linear_scaling_min_speed",
+            "approach_velocity_scaling_dist",
+            "min_approach_linear_velocity",
+            "max_allowed_time_to_collision_up_to_carrot",
+        ):
+            require_non_negative(name, getattr(self, name))
+        require_range("rotate_to_heading_min_angle", self.rotate_to_heading_min_angle, 0.0, math.pi)
+        if self.min_lookahead_dist > self.max_lookahead_dist:
+            raise ConfigError(
+                "min_lookahead_dist",
+                f"must not exceed max_lookahead_dist ({self.min_lookahead_dist} > {self.max_lookahead_dist})",
+            )
+
+    @property
+    def control_period(self) -> float:
+        """1 / control_frequency [s]."""
+        return 1.0 / self.control_frequency
+
+
+class RegulatedPurePursuit:
+    """Regulated pure pursuit on a costmap (see the module docstring for the steps).
+
+    Usage: ``set_plan(path)``, then each control period
+    ``compute(pose, velocity)`` with the robot's map-frame pose and its
+    current velocity (odometry twist); returns a :class:`ControlResult`.
+    """
+
+    def __init__(self, costmap: Costmap | None, config: ControllerConfig | None = None) -> None:
+        self.costmap = costmap
+        self.config = config or ControllerConfig()
+        self.goal_checker = GoalChecker(self.config.goal_checker)
+        self._path: Path | None = None
+        self._xy = np.empty((0, 2))
+        self._s = np.empty(0)
+        self._index = 0
+
+    @property
+    def path(self) -> Path | None:
+        """The path being followed."""
+        return self._path
+
+    def set_plan(self, path: Path) -> None:
+        """Follow ``path`` from now on (a replan keeps nothing of the previous one)."""
+        self._path = path
+        self._xy = np.ascontiguousarray(path.xy, dtype=np.float64)
+        seg = np.diff(self._xy, axis=0)
+        self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
+        self._index = 0
+        self.goal_checker.reset()
+
+    def reset(self) -> None:
+        """Drop the plan."""
+        self._path = None
+        self._xy = np.empty((0, 2))
+        self._s = np.empty(0)
+        self._index = 0
+        self.goal_checker.reset()
+
+    # --- the control step ---
+    def compute(self, pose: Pose2D, velocity: Twist2D = Twist2D(0.0, 0.0), dt: float | None = None) -> ControlResult:
+        """The velocity command for the robot at ``pose`` moving at ``velocity``.
+
+        dt: time until the next call [s] for the acceleration limits
+        (default: the control period).
+        """
+        cfg = self.config
+        if self._path is None:
+            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.NO_PLAN)
+        dt = cfg.control_period if dt is None else dt
+        goal = self._path.goal
+        dist_goal = math.hypot(goal.x - pose.x, goal.y - pose.y)
+        s_proj, cross = self._project(pose)
+        remaining = max(0.0, self._s[-1] - s_proj)
+
+        if self.goal_checker.xy_reached(pose, goal):
+            if self.goal_checker.is_reached(pose, goal):
+                return ControlResult(Twist2D(0.0, 0.0), ControlStatus.GOAL_REACHED, (goal.x, goal.y), dist_goal, cross)
+            omega = self._rotate_towards(wrap_angle(goal.theta - pose.theta), velocity.omega, dt)
+            return ControlResult(Twist2D(0.0, omega), ControlStatus.ROTATING, (goal.x, goal.y), dist_goal, cross)
+
+        lookahead = cfg.lookahead_dist
+        if cfg.use_velocity_scaled_lookahead_dist:
+            lookahead = min(max(abs(velocity.v) * cfg.lookahead_time, cfg.min_lookahead_dist), cfg.max_lookahead_dist)
+        if remaining <= 1e-6:
+            carrot = (goal.x, goal.y)  # past the end: aim at the goal itself
+        else:
+            carrot = self._point_at(s_proj + lookahead)
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        dx, dy = carrot[0] - pose.x, carrot[1] - pose.y
+        cx, cy = c * dx + s * dy, -s * dx + c * dy  # carrot in the robot frame
+        l2 = cx * cx + cy * cy
+        angle_to_carrot = math.atan2(cy, cx)
+
+        if cfg.use_rotate_to_heading and abs(angle_to_carrot) > cfg.rotate_to_heading_min_angle:
+            omega = self._rotate_towards(angle_to_carrot, velocity.omega, dt)
+            v = self._limit_v(0.0, velocity.v, dt)
+            return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.ROTATING, l2)
+
+        curvature = 2.0 * cy / l2 if l2 > 1e-12 else 0.0
+        v = cfg.desired_linear_vel
+        v_curve = v
+        if cfg.use_regulated_linear_velocity_scaling and abs(curvature) > 1e-9:
+            radius = 1.0 / abs(curvature)
+            if radius < cfg.regulated_linear_scaling_min_radius:
+                v_curve = v * radius / cfg.regulated_linear_scaling_min_radius
+        v_cost = v
+        if cfg.use_cost_regulated_linear_velocity_scaling and self.costmap is not None:
+            clearance = self.costmap.clearance_at(pose.x, pose.y)
+            if clearance < cfg.cost_scaling_dist:
+                v_cost = v * cfg.cost_scaling_gain * clearance / cfg.cost_scaling_dist
+        regulated = min(v_curve, v_cost)
+        if regulated < v:
+            v = max(regulated, min(cfg.regulated_linear_scaling_min_speed, v))
+        if remaining < cfg.approach_velocity_scaling_dist:
+            v = max(v * remaining / cfg.approach_velocity_scaling_dist, min(cfg.min_approach_linear_velocity, v))
+        v = self._limit_v(v, velocity.v, dt)
+        omega = v * curvature
+        if abs(omega) > cfg.max_angular_vel:
+            omega = math.copysign(cfg.max_angular_vel, omega)
+            v = abs(omega / curvature)  # keep the arc: slow down rather than leave it
+        return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.TRACKING, l2)
+
+    # --- helpers ---
+    def _limit_v(self, v: float, v_now: float, dt: float) -> float:
+        cfg = self.config
+        return min(max(v, v_now - cfg.max_linear_decel * dt), v_now + cfg.max_linear_accel * dt)
+
+    def _rotate_towards(self, angle: float, omega_now: float, dt: float) -> float:
+        """Turn-in-place rate towards ``angle`` [rad], limited in speed and acceleration.
+
+        The rate also never exceeds what stops the turn on the target:
+        sqrt(2 a |angle|), so the robot does not swing past and oscillate.
+        """
+        cfg = self.config
+        stop_rate = math.sqrt(2.0 * cfg.max_angular_accel * abs(angle))
+        target = math.copysign(min(cfg.rotate_to_heading_angular_vel, stop_rate), angle)
+        step = cfg.max_angular_accel * dt
+        return min(max(target, omega_now - step), omega_now + step)
+
+    def _checked(self, pose, v, omega, carrot, dist_goal, cross, status, l2) -> ControlResult:
+        if self.costmap is not None and self._collides(pose, v, omega, math.sqrt(l2)):
+            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, carrot, dist_goal, cross)
+        return ControlResult(Twist2D(v, omega), status, carrot, dist_goal, cross)
+
+    def _collides(self, pose: Pose2D, v: float, omega: float, carrot_dist: float) -> bool:
+        """Forward-simulate (v, omega) on the costmap up to the horizon or the carrot."""
+        cfg = self.config
+        costmap = self.costmap
+        res = costmap.resolution
+        horizon = cfg.max_allowed_time_to_collision_up_to_carrot
+        if abs(v) > 1e-6:
+            horizon = min(horizon, carrot_dist / abs(v))
+            step = res / abs(v)
+        elif abs(omega) > 1e-6:
+            step = min(res / (costmap.circumscribed_radius * abs(omega)), horizon)
+        else:
+            return False
+        n = int(horizon / step)
+        if n < 1:
+            n, step = 1, horizon
+        t = step * np.arange(1, n + 1)
+        th = pose.theta + omega * t
+        if abs(omega) > 1e-9:
+            xs = pose.x + (v / omega) * (np.sin(th) - math.sin(pose.theta))
+            ys = pose.y - (v / omega) * (np.cos(th) - math.cos(pose.theta))
+        else:
+            xs = pose.x + v * t * math.cos(pose.theta)
+            ys = pose.y + v * t * math.sin(pose.theta)
+        info = costmap.info
+        ix = np.floor((xs - info.origin.x) / res).astype(np.int64)
+        iy = np.floor((ys - info.origin.y) / res).astype(np.int64)
+        if ix.min() < 0 or iy.min() < 0 or ix.max() >= info.width or iy.max() >= info.height:
+            return True
+        centre = costmap.costs[iy, ix]
+        if centre.max() < costmap.circumscribed_cost:
+            return False
+        for k in np.flatnonzero(centre >= costmap.circumscribed_cost):
+            if centre[k] >= INSCRIBED_INFLATED_OBSTACLE or costmap.footprint_cost(Pose2D(xs[k], ys[k], th[k])) >= LETHAL_OBSTACLE:
+                return True
+        return False
+
+    def _project(self, pose: Pose2D) -> tuple[float, float]:
+        """Arc length of the robot's projection on the path, and its distance to it [m]."""
+        xy, s = self._xy, self._s
+        if len(xy) == 1:
+            return 0.0, math.hypot(xy[0, 0] - pose.x, xy[0, 1] - pose.y)
+        i0 = self._index
+        i1 = int(np.searchsorted(s, s[i0] + self.config.max_robot_pose_search_dist, side="right"))
+        i1 = min(max(i1, i0 + 2), len(xy))
+        a = xy[i0 : i1 - 1]
+        d = xy[i0 + 1 : i1] - a
+        len2 = np.einsum("ij,ij->i", d, d)
+        px, py = pose.x - a[:, 0], pose.y - a[:, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = np.clip((px * d[:, 0] + py * d[:, 1]) / len2, 0.0, 1.0)
+        u = np.where(len2 > 0, u, 0.0)
+        ex, ey = px - u * d[:, 0], py - u * d[:, 1]
+        dist2 = ex * ex + ey * ey
+        k = int(np.argmin(dist2))
+        self._index = i0 + k
+        seg_len = s[self._index + 1] - s[self._index]
+        return float(s[self._index] + u[k] * seg_len), math.sqrt(float(dist2[k]))
+
+    def _point_at(self, arc: float) -> tuple[float, float]:
+        """The path point at arc length ``arc`` [m]; beyond the end, on the last segment's extension."""
+        xy, s = self._xy, self._s
+        if len(xy) == 1:
+            return float(xy[0, 0]), float(xy[0, 1])
+        if arc >= s[-1]:
+            d = xy[-1] - xy[-2]
+            n = math.hypot(d[0], d[1])
+            extra = arc - s[-1]
+            if n < 1e-12:
+                return float(xy[-1, 0]), float(xy[-1, 1])
+            return float(xy[-1, 0] + d[0] / n * extra), float(xy[-1, 1] + d[1] / n * extra)
+        j = int(np.searchsorted(s, arc, side="right")) - 1
+        j = min(max(j, 0), len(xy) - 2)
+        seg = s[j + 1] - s[j]
+        u = (arc - s[j]) / seg if seg > 0 else 0.0
+        return float(xy[j, 0] + u * (xy[j + 1, 0] - xy[j, 0])), float(xy[j, 1] + u * (xy[j + 1, 1] - xy[j, 1]))

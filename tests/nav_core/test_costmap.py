@@ -1,0 +1,93 @@
+import math
+
+import numpy as np
+import pytest
+
+from nav_core.config import ConfigError
+from nav_core.costmap import (
+    INSCRIBED_INFLATED_OBSTACLE,
+    LETHAL_OBSTACLE,
+    NO_INFORMATION,
+    Costmap,
+    CostmapConfig,
+    inflate,
+    square_footprint,
+)
+from nav_core.geometry import Pose2D
+from nav_core.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+
+
+def test_footprint_radii():
+    cfg = CostmapConfig(footprint=square_footprint(0.30, 0.20))
+    assert cfg.inscribed_radius == pytest.approx(0.10)
+    assert cfg.circumscribed_radius == pytest.approx(math.hypot(0.15, 0.10))
+    with pytest.raises(ConfigError, match="footprint"):
+        CostmapConfig(footprint=((1.0, 1.0), (2.0, 1.0), (2.0, 2.0)))  # does not enclose the origin
+
+
+def test_inflation_follows_nav2_formula_cell_by_cell():
+    lethal = np.zeros((1, 12), dtype=bool)
+    lethal[0, 0] = True
+    res, r_in, r_inf, k = 0.1, 0.25, 0.75, 3.0
+    costs, clearance = inflate(lethal, res, r_in, r_inf, k)
+    for i in range(12):
+        d = i * res
+        if i == 0:
+            expected = LETHAL_OBSTACLE
+        elif d <= r_in:
+            expected = INSCRIBED_INFLATED_OBSTACLE
+        elif d <= r_inf:
+            expected = int(math.floor(252 * math.exp(-k * (d - r_in))))
+        else:
+            expected = 0
+        assert costs[0, i] == expected, i
+        assert clearance[0, i] == pytest.approx(d)
+
+
+def test_inflation_is_euclidean_in_2d():
+    lethal = np.zeros((5, 5), dtype=bool)
+    lethal[0, 0] = True
+    _, clearance = inflate(lethal, 1.0, 0.5, 10.0, 1.0)
+    assert clearance[3, 4] == pytest.approx(5.0)
+    assert clearance[1, 1] == pytest.approx(math.sqrt(2))
+
+
+def test_costmap_layers_mark_and_clear():
+    grid = OccupancyGrid.from_extent(0, 0, 1.0, 1.0, 0.05)
+    grid.data[:, 0] = OCCUPIED
+    cm = Costmap(grid, CostmapConfig(footprint=square_footprint(0.1, 0.1), inflation_radius=0.2))
+    assert cm.cost_at(0.01, 0.5) == LETHAL_OBSTACLE
+    assert cm.cost_at(0.5, 0.5) == 0
+    assert cm.mark_points(np.array([[0.52, 0.52], [5.0, 5.0], [np.nan, 0.1]])) == 1
+    assert cm.cost_at(0.52, 0.52) == LETHAL_OBSTACLE
+    assert cm.cost_at(0.57, 0.52) == INSCRIBED_INFLATED_OBSTACLE
+    assert cm.clearance_at(0.62, 0.52) == pytest.approx(0.10)
+    cm.clear_points(np.array([[0.52, 0.52]]))
+    assert cm.cost_at(0.52, 0.52) == 0
+    cm.mark_polygon(np.array([[0.6, 0.6], [0.8, 0.6], [0.8, 0.8], [0.6, 0.8]]))
+    assert cm.cost_at(0.7, 0.7) == LETHAL_OBSTACLE
+    cm.clear_obstacles()
+    assert cm.cost_at(0.7, 0.7) == 0
+    assert cm.cost_at(-0.1, 0.5) == LETHAL_OBSTACLE  # off the grid
+
+
+def test_unknown_space_tracking():
+    grid = OccupancyGrid.from_extent(0, 0, 1.0, 1.0, 0.1)
+    grid.data[5, 5] = UNKNOWN
+    assert Costmap(grid).cost_at(0.55, 0.55) == 0
+    tracked = Costmap(grid, CostmapConfig(track_unknown_space=True))
+    assert tracked.cost_at(0.55, 0.55) == NO_INFORMATION
+
+
+def test_footprint_collision_check_square_robot():
+    grid = OccupancyGrid.from_extent(0, 0, 2.0, 2.0, 0.01)
+    grid.data[100, 120] = OCCUPIED  # obstacle at (1.205, 1.005)
+    cm = Costmap(grid)  # 0.30 x 0.30 robot: inscribed 0.15, circumscribed 0.212
+    assert cm.in_collision(Pose2D(1.1, 1.0, 0.0))  # inside the inscribed circle
+    assert not cm.in_collision(Pose2D(0.9, 1.0, 0.0))  # 0.3 m away
+    # 0.18 m away along a diagonal: outside the inscribed circle; square's corner reaches it
+    d = 0.18 / math.sqrt(2)
+    pose_corner = Pose2D(1.205 - d, 1.005 - d, 0.0)
+    pose_edge = Pose2D(1.205 - d, 1.005 - d, math.pi / 4)
+    assert cm.in_collision(pose_corner)
+    assert not cm.in_collision(pose_edge)
