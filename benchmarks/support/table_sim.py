@@ -66,16 +66,64 @@ class LidarModel:
 
 @dataclass(frozen=True)
 class OdometryNoise:
-    """Per-step wheel-odometry errors: relative sigmas on translation and rotation increments.
+    """Wheel-odometry errors of a differential-drive robot, systematic and random.
 
-    trans_sigma: std of the translation error per metre travelled [-];
-    rot_sigma: std of the rotation error per radian turned [-];
-    rot_per_trans: std of heading error per metre travelled [rad/m] (slip).
+    Random-walk terms grow with the square root of the distance or angle
+    travelled, so the accumulated drift does not depend on the integration
+    step; systematic terms (a wheel-diameter or wheel-base calibration error)
+    grow linearly and dominate over a match, as on real robots.
+
+    trans_sigma: per-step white error on translation, relative [-];
+    rot_sigma: per-step white error on rotation, relative [-];
+    rot_per_trans: per-step white heading error per metre travelled [rad/m];
+    trans_scale_error: systematic translation scale error (wheel diameter) [-];
+    rot_scale_error: systematic rotation scale error (wheel base) [-];
+    heading_bias: systematic heading drift per metre travelled (left/right
+        wheel mismatch) [rad/m];
+    trans_walk: random-walk translation error [m/sqrt(m)];
+    rot_walk: random-walk rotation error per turned angle [rad/sqrt(rad)];
+    heading_walk: random-walk heading error per travelled distance [rad/sqrt(m)].
+
+    The defaults drift by up to 10-30 cm and 5-10 degrees over the 100 s
+    tour (about 36 m driven and 53 rad turned), a calibrated but imperfect
+    Eurobot base (the earlier per-step white noise alone drifted 2-5 cm);
+    :meth:`ideal` has no error at all.
     """
 
     trans_sigma: float = 0.02
     rot_sigma: float = 0.02
     rot_per_trans: float = 0.01
+    trans_scale_error: float = 0.005
+    rot_scale_error: float = 0.005
+    heading_bias: float = 0.002
+    trans_walk: float = 0.005
+    rot_walk: float = 0.01
+    heading_walk: float = 0.005
+
+    @classmethod
+    def ideal(cls) -> "OdometryNoise":
+        """Odometry that integrates the true motion exactly."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def measured(self, dtrans: float, drot: float, rng: np.random.Generator) -> tuple[float, float]:
+        """What the encoders report for a true step of ``dtrans`` [m] and ``drot`` [rad]."""
+        a_trans, a_rot = abs(dtrans), abs(drot)
+        n_trans = dtrans * (1.0 + self.trans_scale_error) + rng.normal(
+            0.0, self.trans_sigma * a_trans + self.trans_walk * math.sqrt(a_trans) + 1e-12
+        )
+        n_rot = (
+            drot * (1.0 + self.rot_scale_error)
+            + self.heading_bias * dtrans
+            + rng.normal(
+                0.0,
+                self.rot_sigma * a_rot
+                + self.rot_per_trans * a_trans
+                + self.rot_walk * math.sqrt(a_rot)
+                + self.heading_walk * math.sqrt(a_trans)
+                + 1e-12,
+            )
+        )
+        return n_trans, n_rot
 
 
 @dataclass
@@ -98,12 +146,17 @@ def scripted_tour(
     odometry: OdometryNoise | None = None,
     start: Pose2D | None = None,
     waypoints: np.ndarray | None = None,
+    kidnap: tuple[float, Pose2D] | None = None,
 ) -> list[TourSample]:
     """Drive the waypoint loop for ``duration`` s; one sample per LiDAR scan.
 
     The odometry pose starts equal to the true pose and drifts; the true path
     is a unicycle steered at the next waypoint, turning in place when the
     waypoint is more than 60 degrees off the heading.
+
+    kidnap: ``(time [s], pose)``: at that time the robot is carried to
+        ``pose`` (map frame) without its odometry noticing, the kidnapped-robot
+        test; it then drives on towards its current waypoint.
     """
     lidar = lidar or LidarModel()
     odometry = odometry or OdometryNoise()
@@ -116,7 +169,10 @@ def scripted_tour(
     steps_per_scan = max(1, int(round(1.0 / (scan_rate * dt))))
     samples: list[TourSample] = []
     n_steps = int(round(duration / dt))
+    kidnap_step = None if kidnap is None else int(math.ceil(kidnap[0] / dt - 1e-9))
     for k in range(n_steps + 1):
+        if k == kidnap_step:
+            x, y, th = kidnap[1].x, kidnap[1].y, kidnap[1].theta
         if k % steps_per_scan == 0:
             t = k * dt
             pose = Pose2D(x, y, th)
@@ -136,10 +192,7 @@ def scripted_tour(
         y += dtrans * math.sin(th + 0.5 * drot)
         th = wrap_angle(th + drot)
         # odometry's belief of the same motion, with noise
-        n_trans = dtrans * (1.0 + rng.normal(0.0, odometry.trans_sigma))
-        n_rot = drot * (1.0 + rng.normal(0.0, odometry.rot_sigma)) + rng.normal(
-            0.0, odometry.rot_per_trans * abs(dtrans) + 1e-12
-        )
+        n_trans, n_rot = odometry.measured(dtrans, drot, rng)
         ox += n_trans * math.cos(oth + 0.5 * n_rot)
         oy += n_trans * math.sin(oth + 0.5 * n_rot)
         oth = wrap_angle(oth + n_rot)
