@@ -290,7 +290,7 @@ class RegulatedPurePursuit:
         if cfg.use_rotate_to_heading and abs(angle_to_carrot) > cfg.rotate_to_heading_min_angle:
             omega = self._rotate_towards(angle_to_carrot, velocity.omega, dt)
             v = self._limit_v(0.0, velocity.v, dt)
-            return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.ROTATING, l2)
+            return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.ROTATING, l2, remaining)
 
         curvature = 2.0 * cy / l2 if l2 > 1e-12 else 0.0
         v = cfg.desired_linear_vel
@@ -314,7 +314,7 @@ class RegulatedPurePursuit:
         if abs(omega) > cfg.max_angular_vel:
             omega = math.copysign(cfg.max_angular_vel, omega)
             v = abs(omega / curvature)  # keep the arc: slow down rather than leave it
-        return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.TRACKING, l2)
+        return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.TRACKING, l2, remaining)
 
     # --- helpers ---
     def _limit_v(self, v: float, v_now: float, dt: float) -> float:
@@ -333,19 +333,21 @@ class RegulatedPurePursuit:
         step = cfg.max_angular_accel * dt
         return min(max(target, omega_now - step), omega_now + step)
 
-    def _checked(self, pose, v, omega, carrot, dist_goal, cross, status, l2) -> ControlResult:
-        if self.costmap is not None and self._collides(pose, v, omega, math.sqrt(l2)):
+    def _checked(self, pose, v, omega, carrot, dist_goal, cross, status, l2, remaining) -> ControlResult:
+        # look no farther than the carrot, nor past the goal (the carrot may lie beyond it)
+        reach = min(math.sqrt(l2), max(remaining, self.costmap.resolution if self.costmap else 0.0))
+        if self.costmap is not None and self._collides(pose, v, omega, reach):
             return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, carrot, dist_goal, cross)
         return ControlResult(Twist2D(v, omega), status, carrot, dist_goal, cross)
 
-    def _collides(self, pose: Pose2D, v: float, omega: float, carrot_dist: float) -> bool:
-        """Forward-simulate (v, omega) on the costmap up to the horizon or the carrot."""
+    def _collides(self, pose: Pose2D, v: float, omega: float, reach: float) -> bool:
+        """Forward-simulate (v, omega) on the costmap up to the time horizon or ``reach`` [m]."""
         cfg = self.config
         costmap = self.costmap
         res = costmap.resolution
         horizon = cfg.max_allowed_time_to_collision_up_to_carrot
         if abs(v) > 1e-6:
-            horizon = min(horizon, carrot_dist / abs(v))
+            horizon = min(horizon, reach / abs(v))
             step = res / abs(v)
         elif abs(omega) > 1e-6:
             step = min(res / (costmap.circumscribed_radius * abs(omega)), horizon)

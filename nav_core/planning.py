@@ -443,7 +443,9 @@ class PlannerConfig:
         the nearest passable cell within this distance [m]; 0 disables.
     goal_tolerance: if the goal cell is impassable or unreachable, plan to the
         nearest reachable passable cell within this distance [m] (Nav2's
-        ``tolerance``); 0 disables.
+        ``tolerance``), preferring cells where the footprint cannot collide
+        whatever its heading; 0 disables. The same preference applies to a
+        start that escapes the inflation.
     use_shortcutting: replace stair-steps by straight segments where the line
         of sight is no costlier than A*'s own path.
     path_spacing: distance between consecutive poses of the output path [m].
@@ -538,10 +540,20 @@ class GridPlanner:
         return Path(_poses_from_xy(xy, goal.theta), cost)
 
     def _nearest_passable(self, costs, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_in(costs < INSCRIBED_INFLATED_OBSTACLE, xy, radius)
+        return self._nearest_safe(costs < INSCRIBED_INFLATED_OBSTACLE, costs, xy, radius)
 
     def _nearest_reachable(self, closed, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_in(closed.astype(bool), xy, radius)
+        return self._nearest_safe(closed.astype(bool), self.costmap.costs, xy, radius)
+
+    def _nearest_safe(self, mask, costs, xy, radius: float) -> tuple[int, int] | None:
+        """Nearest cell of ``mask``, preferring cells where no heading of the footprint collides.
+
+        A substitute goal below the circumscribed cost is collision-free
+        whatever the robot's heading on arrival; only when none lies within
+        ``radius`` is a cell inside the circumscribed radius accepted.
+        """
+        safe = self._nearest_in(mask & (costs < self.costmap.circumscribed_cost), xy, radius)
+        return safe if safe is not None else self._nearest_in(mask, xy, radius)
 
     def _nearest_in(self, mask: np.ndarray, xy, radius: float) -> tuple[int, int] | None:
         """The cell of ``mask`` nearest to map point ``xy`` within ``radius`` [m] (ties: lowest index)."""
