@@ -23,8 +23,8 @@ evaluate: $(STAMP)
 	$(PY) -m evaluate.nav_demo --out reports/nav_demo
 
 benchmark: $(STAMP)
-	$(PY) benchmarks/bench_planning.py
-	$(PY) benchmarks/bench_control.py
+	$(PY) -m benchmarks.bench_planning
+	$(PY) -m benchmarks.bench_control
 
 clean:
 	rm -rf $(VENV) build *.egg-info reports
