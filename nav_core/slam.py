@@ -1,0 +1,779 @@
+"""Occupancy-grid SLAM (the slam_toolbox role): log-odds mapping and correlative scan matching.
+
+Each accepted scan is first matched against the map built so far, then
+integrated into it at the matched pose:
+
+* **Matching** is correlative and coarse to fine, as in slam_toolbox / Karto.
+  The scan's end points are scored against a blurred hit map: the occupied
+  cells convolved with a Gaussian, scaled so that a straight wall peaks at 1
+  along its centre line, clipped to 1. A sum rather than a max of kernels
+  keeps the peak of a wall two cells thick between its rows instead of
+  flattening it into a plateau. An exhaustive search over a window about
+  the odometry prediction (default +-0.25 m, +-20 degrees) uses a wide blur
+  and nearest-cell lookups; a hill-climbing refinement with halving steps and
+  bilinear lookups in a narrow blur then takes the pose down to a few
+  millimetres and a tenth of a degree. A quadratic odometry prior is
+  subtracted from the score, so that in a symmetric place the match stays
+  near the odometry instead of jumping to a look-alike pose.
+* **Mapping** is log-odds occupancy. Every beam is traced through the grid
+  (exact cell traversal, Amanatides-Woo): the cells it crosses collect a
+  *miss*, the cell of its end point a *hit*. Per scan a cell takes one update,
+  a hit if at least as many beams ended in it as crossed it, else a miss, so
+  that the cells around the robot (crossed by hundreds of beams) are not
+  over-weighted and a wall grazed by one beam and hit by another stays a wall.
+
+The pose estimate is kept as slam_toolbox's map -> odom correction: between
+two accepted scans the pose follows the odometry; each match updates the
+correction. No-return beams (inf, NaN, out of range) are not obstacles and are
+not traced (sensor_msgs semantics): a scan without enough valid beams updates
+nothing but the odometry.
+
+The hot loops (ray traversal, lookup building, the search) are numba kernels
+(``cache=True``); all randomness-free and deterministic.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+from scipy import ndimage
+
+from . import map_io
+from .config import ConfigError, require_finite, require_non_negative, require_positive, require_range
+from .geometry import Pose2D, wrap_angle
+from .grid import UNKNOWN, MapMetaData, OccupancyGrid
+from .laser import LaserScan
+
+__all__ = [
+    "SlamConfig",
+    "OccupancyGridSlam",
+    "ScanMatch",
+    "occupancy_iou",
+    "visible_obstacle_mask",
+    "grid_ray_cells",
+]
+
+_log = logging.getLogger(__name__)
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Parameters of :class:`OccupancyGridSlam` (the slam_toolbox parameter file's role).
+
+    Map geometry (the default covers the 3 x 2 m table with a 0.5 m margin,
+    cell-aligned with ``table_occupancy_grid(0.02, 0.5)``):
+
+    resolution: cell edge [m/cell].
+    origin_x, origin_y: map-frame position of the lower-left corner of the map [m].
+    size_x, size_y: extent of the map along x and y [m].
+
+    Log-odds occupancy:
+
+    hit_log_odds: added to a cell a beam ended in [-] (0.85: p = 0.70).
+    miss_log_odds: added to a cell beams crossed [-] (-0.4: p = 0.40).
+    min_log_odds, max_log_odds: clamping bounds, so a cell can change its mind [-].
+    occupied_threshold: occupancy (0..100) from which a cell counts as occupied,
+        for matching and in the output map.
+    free_threshold: occupancy (0..100) below which the output calls a cell free
+        (the map_server free_thresh x 100).
+    hit_depth: a hit is recorded this far behind the measured end point, along
+        the beam [m]. The end point lies on an obstacle's face; a face often
+        runs along a cell boundary, and half a cell of depth puts the hit in
+        the obstacle's cell instead of the free cell in front of it.
+
+    Scan matching (slam_toolbox's correlation_search_space_* and
+    coarse/fine_search_angle_* roles):
+
+    use_scan_matching: match scans; False maps at the odometry poses (a baseline).
+    coarse_linear_window: half-width of the exhaustive search in x and y [m].
+    coarse_linear_step: its translation step [m].
+    coarse_angular_window: half-width of the exhaustive search in yaw [rad].
+    coarse_angular_step: its yaw step [rad].
+    fine_linear_resolution: refinement stops halving its translation step here [m].
+    fine_angular_resolution: refinement stops halving its yaw step here [rad].
+    coarse_sigma: blur of the coarse lookup (about the coarse step) [m].
+    fine_sigma: blur of the fine lookup [m].
+    prior_linear_sigma: odometry prior's standard deviation in x and y [m].
+    prior_angular_sigma: odometry prior's standard deviation in yaw [rad].
+    odometry_prior_weight: score lost per unit of squared Mahalanobis distance
+        (halved) from the odometry prediction; the match score itself is the
+        mean lookup value over the beams, in [0, 1] [-].
+    minimum_match_response: a match scoring below this is rejected and the
+        odometry prediction kept [-].
+    max_match_beams: beams used for matching, evenly sub-sampled (all valid
+        beams are used for mapping).
+    min_scan_points: fewer valid beams than this and the scan is ignored
+        (neither matched nor mapped).
+    min_map_cells: fewer occupied cells than this and the scan is mapped at the
+        odometry pose without matching (the first scans).
+
+    Gating (slam_toolbox's minimum_travel_distance / heading):
+
+    minimum_travel_distance: travel since the last accepted scan before the
+        next one is processed [m].
+    minimum_travel_heading: rotation since the last accepted scan before the
+        next one is processed [rad].
+    """
+
+    resolution: float = 0.02
+    origin_x: float = -0.5
+    origin_y: float = -0.5
+    size_x: float = 4.0
+    size_y: float = 3.0
+    hit_log_odds: float = 0.85
+    miss_log_odds: float = -0.4
+    min_log_odds: float = -2.0
+    max_log_odds: float = 3.5
+    occupied_threshold: int = 65
+    free_threshold: int = 25
+    hit_depth: float = 0.01
+    use_scan_matching: bool = True
+    coarse_linear_window: float = 0.25
+    coarse_linear_step: float = 0.05
+    coarse_angular_window: float = math.radians(20.0)
+    coarse_angular_step: float = math.radians(2.0)
+    fine_linear_resolution: float = 0.0025
+    fine_angular_resolution: float = math.radians(0.1)
+    coarse_sigma: float = 0.05
+    fine_sigma: float = 0.02
+    prior_linear_sigma: float = 0.10
+    prior_angular_sigma: float = math.radians(10.0)
+    odometry_prior_weight: float = 0.05
+    minimum_match_response: float = 0.25
+    max_match_beams: int = 120
+    min_scan_points: int = 20
+    min_map_cells: int = 20
+    minimum_travel_distance: float = 0.02
+    minimum_travel_heading: float = math.radians(2.0)
+
+    def __post_init__(self) -> None:
+        require_positive("resolution", self.resolution)
+        require_finite("origin_x", self.origin_x)
+        require_finite("origin_y", self.origin_y)
+        require_positive("size_x", self.size_x)
+        require_positive("size_y", self.size_y)
+        for key in ("size_x", "size_y"):
+            if getattr(self, key) < 2 * self.resolution:
+                raise ConfigError(key, f"must span at least two cells of {self.resolution} m")
+        require_positive("hit_log_odds", self.hit_log_odds)
+        require_finite("miss_log_odds", self.miss_log_odds)
+        if not self.miss_log_odds < 0:
+            raise ConfigError("miss_log_odds", f"must be < 0 (got {self.miss_log_odds!r})")
+        require_finite("min_log_odds", self.min_log_odds)
+        if not self.min_log_odds < 0:
+            raise ConfigError("min_log_odds", f"must be < 0 (got {self.min_log_odds!r})")
+        require_positive("max_log_odds", self.max_log_odds)
+        require_range("occupied_threshold", self.occupied_threshold, 51, 100)
+        require_range("free_threshold", self.free_threshold, 0, 49)
+        if _logit(self.occupied_threshold / 100.0 - 1e-9) > self.max_log_odds:
+            raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
+        require_non_negative("hit_depth", self.hit_depth)
+        if self.hit_depth >= self.resolution:
+            raise ConfigError("hit_depth", f"must be below one cell ({self.resolution} m)")
+        require_non_negative("coarse_linear_window", self.coarse_linear_window)
+        require_positive("coarse_linear_step", self.coarse_linear_step)
+        require_non_negative("coarse_angular_window", self.coarse_angular_window)
+        require_range("coarse_angular_window", self.coarse_angular_window, 0.0, math.pi)
+        require_positive("coarse_angular_step", self.coarse_angular_step)
+        require_positive("fine_linear_resolution", self.fine_linear_resolution)
+        require_positive("fine_angular_resolution", self.fine_angular_resolution)
+        if self.fine_linear_resolution > self.coarse_linear_step:
+            raise ConfigError("fine_linear_resolution", "must not exceed coarse_linear_step")
+        if self.fine_angular_resolution > self.coarse_angular_step:
+            raise ConfigError("fine_angular_resolution", "must not exceed coarse_angular_step")
+        require_positive("coarse_sigma", self.coarse_sigma)
+        require_positive("fine_sigma", self.fine_sigma)
+        require_positive("prior_linear_sigma", self.prior_linear_sigma)
+        require_positive("prior_angular_sigma", self.prior_angular_sigma)
+        require_non_negative("odometry_prior_weight", self.odometry_prior_weight)
+        require_range("minimum_match_response", self.minimum_match_response, 0.0, 1.0)
+        require_range("max_match_beams", self.max_match_beams, 3, 100_000)
+        require_range("min_scan_points", self.min_scan_points, 1, 100_000)
+        require_range("min_map_cells", self.min_map_cells, 1, 10_000_000)
+        require_non_negative("minimum_travel_distance", self.minimum_travel_distance)
+        require_non_negative("minimum_travel_heading", self.minimum_travel_heading)
+
+    def map_info(self) -> MapMetaData:
+        """The map's geometry, derived from resolution, origin and size."""
+        return MapMetaData(
+            self.resolution,
+            int(round(self.size_x / self.resolution)),
+            int(round(self.size_y / self.resolution)),
+            Pose2D(self.origin_x, self.origin_y, 0.0),
+        )
+
+
+@dataclass(frozen=True)
+class ScanMatch:
+    """Outcome of processing one scan.
+
+    pose: the robot's pose estimate in the map frame [m, rad];
+    response: mean lookup value of the matched scan, in [0, 1] (NaN when not matched);
+    matched: whether scan matching ran and its result was accepted;
+    integrated: whether the scan was added to the map;
+    n_points: valid beams in the scan.
+    """
+
+    pose: Pose2D
+    response: float
+    matched: bool
+    integrated: bool
+    n_points: int
+
+
+# --- numba kernels -------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _walk_ray(gx0, gy0, gx1, gy1, out_ix, out_iy):
+    """Cells crossed from (gx0, gy0) to (gx1, gy1) [cell units], end cell excluded.
+
+    Exact traversal: every cell the segment passes through, in order. Writes
+    into ``out_ix`` / ``out_iy`` (sized for |dx| + |dy| + 1 cells) and returns
+    how many it wrote. Cells are not bounds-checked.
+    """
+    ix = int(math.floor(gx0))
+    iy = int(math.floor(gy0))
+    ex = int(math.floor(gx1))
+    ey = int(math.floor(gy1))
+    dx = gx1 - gx0
+    dy = gy1 - gy0
+    if dx > 0.0:
+        step_x = 1
+        t_max_x = (ix + 1.0 - gx0) / dx
+        t_dx = 1.0 / dx
+    elif dx < 0.0:
+        step_x = -1
+        t_max_x = (gx0 - ix) / -dx
+        t_dx = -1.0 / dx
+    else:
+        step_x = 0
+        t_max_x = np.inf
+        t_dx = np.inf
+    if dy > 0.0:
+        step_y = 1
+        t_max_y = (iy + 1.0 - gy0) / dy
+        t_dy = 1.0 / dy
+    elif dy < 0.0:
+        step_y = -1
+        t_max_y = (gy0 - iy) / -dy
+        t_dy = -1.0 / dy
+    else:
+        step_y = 0
+        t_max_y = np.inf
+        t_dy = np.inf
+    n = abs(ex - ix) + abs(ey - iy)
+    for k in range(n):
+        out_ix[k] = ix
+        out_iy[k] = iy
+        # step the axis whose boundary comes first, but never past the end cell,
+        # so rounding at a corner cannot make the walk miss the end cell
+        if iy == ey or (ix != ex and t_max_x < t_max_y):
+            ix += step_x
+            t_max_x += t_dx
+        else:
+            iy += step_y
+            t_max_y += t_dy
+    return n
+
+
+@numba.njit(cache=True)
+def _integrate_scan(
+    log_odds, observed, hits, misses, touched, sx, sy, ex, ey,
+    ox, oy, res, l_hit, l_miss, l_min, l_max,
+):
+    """Add one scan to the log-odds grid: rays from sensor (sx, sy) to end points (ex, ey) [m].
+
+    Per cell one update per scan: a hit if at least as many beams ended in it
+    as crossed it, else a miss. Returns the number of cells updated.
+    """
+    height, width = log_odds.shape
+    gx0 = (sx - ox) / res
+    gy0 = (sy - oy) / res
+    cap = 2 * (width + height) + 4
+    buf_x = np.empty(cap, dtype=np.int64)
+    buf_y = np.empty(cap, dtype=np.int64)
+    n_touched = 0
+    for b in range(ex.shape[0]):
+        gx1 = (ex[b] - ox) / res
+        gy1 = (ey[b] - oy) / res
+        # clip the far end into a band around the grid so the walk stays bounded
+        gx1 = min(max(gx1, -2.0), width + 2.0)
+        gy1 = min(max(gy1, -2.0), height + 2.0)
+        n = _walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        for k in range(n):
+            cx = buf_x[k]
+            cy = buf_y[k]
+            if 0 <= cx < width and 0 <= cy < height:
+                idx = cy * width + cx
+                if hits[idx] == 0 and misses[idx] == 0:
+                    touched[n_touched] = idx
+                    n_touched += 1
+                misses[idx] += 1
+        cx = int(math.floor(gx1))
+        cy = int(math.floor(gy1))
+        if 0 <= cx < width and 0 <= cy < height:
+            idx = cy * width + cx
+            if hits[idx] == 0 and misses[idx] == 0:
+                touched[n_touched] = idx
+                n_touched += 1
+            hits[idx] += 1
+    flat = log_odds.reshape(-1)
+    seen = observed.reshape(-1)
+    for k in range(n_touched):
+        idx = touched[k]
+        if hits[idx] >= misses[idx]:
+            v = flat[idx] + l_hit
+        else:
+            v = flat[idx] + l_miss
+        flat[idx] = min(max(v, l_min), l_max)
+        seen[idx] = 1
+        hits[idx] = 0
+        misses[idx] = 0
+    return n_touched
+
+
+@numba.njit(cache=True)
+def _build_lookup(log_odds, l_occupied, kernel, out):
+    """``out`` = the sum of the kernel over occupied cells, clipped to 1 (a blurred hit map).
+
+    Returns the number of occupied cells.
+    """
+    height, width = log_odds.shape
+    r = kernel.shape[0] // 2
+    out[:, :] = 0.0
+    count = 0
+    for iy in range(height):
+        for ix in range(width):
+            if log_odds[iy, ix] < l_occupied:
+                continue
+            count += 1
+            for ky in range(-r, r + 1):
+                y = iy + ky
+                if y < 0 or y >= height:
+                    continue
+                for kx in range(-r, r + 1):
+                    x = ix + kx
+                    if x < 0 or x >= width:
+                        continue
+                    out[y, x] += kernel[ky + r, kx + r]
+    for iy in range(height):
+        for ix in range(width):
+            if out[iy, ix] > 1.0:
+                out[iy, ix] = 1.0
+    return count
+
+
+@numba.njit(cache=True)
+def _prior_penalty(dx, dy, dth, inv_var_lin, inv_var_ang, weight):
+    return 0.5 * weight * ((dx * dx + dy * dy) * inv_var_lin + dth * dth * inv_var_ang)
+
+
+@numba.njit(cache=True)
+def _coarse_search(
+    lookup, ox, oy, res, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step,
+    inv_var_lin, inv_var_ang, weight,
+):
+    """Exhaustive search of the window about (x0, y0, th0), nearest-cell lookups.
+
+    Returns (x, y, theta, score, response) of the best candidate.
+    """
+    height, width = lookup.shape
+    n = px.shape[0]
+    inv_res = 1.0 / res
+    gx = np.empty(n)
+    gy = np.empty(n)
+    best = -np.inf
+    bx, by, bth, bresp = x0, y0, th0, 0.0
+    for a in range(-n_ang, n_ang + 1):
+        th = th0 + a * ang_step
+        c = math.cos(th)
+        s = math.sin(th)
+        for k in range(n):
+            gx[k] = (c * px[k] - s * py[k] - ox) * inv_res
+            gy[k] = (s * px[k] + c * py[k] - oy) * inv_res
+        for i in range(-n_lin, n_lin + 1):
+            x = x0 + i * lin_step
+            sx = x * inv_res
+            for j in range(-n_lin, n_lin + 1):
+                y = y0 + j * lin_step
+                sy = y * inv_res
+                total = 0.0
+                for k in range(n):
+                    cx = int(math.floor(gx[k] + sx))
+                    cy = int(math.floor(gy[k] + sy))
+                    if 0 <= cx < width and 0 <= cy < height:
+                        total += lookup[cy, cx]
+                resp = total / n
+                score = resp - _prior_penalty(
+                    i * lin_step, j * lin_step, a * ang_step, inv_var_lin, inv_var_ang, weight
+                )
+                if score > best:
+                    best = score
+                    bx, by, bth, bresp = x, y, th, resp
+    return bx, by, bth, best, bresp
+
+
+@numba.njit(cache=True)
+def _bilinear_response(lookup, ox, oy, res, px, py, x, y, th):
+    """Mean bilinear lookup value of the robot-frame points placed at pose (x, y, th)."""
+    height, width = lookup.shape
+    c = math.cos(th)
+    s = math.sin(th)
+    inv_res = 1.0 / res
+    total = 0.0
+    n = px.shape[0]
+    for k in range(n):
+        u = (x + c * px[k] - s * py[k] - ox) * inv_res - 0.5
+        v = (y + s * px[k] + c * py[k] - oy) * inv_res - 0.5
+        i0 = int(math.floor(u))
+        j0 = int(math.floor(v))
+        fu = u - i0
+        fv = v - j0
+        acc = 0.0
+        if 0 <= j0 < height:
+            if 0 <= i0 < width:
+                acc += (1.0 - fu) * (1.0 - fv) * lookup[j0, i0]
+            if 0 <= i0 + 1 < width:
+                acc += fu * (1.0 - fv) * lookup[j0, i0 + 1]
+        if 0 <= j0 + 1 < height:
+            if 0 <= i0 < width:
+                acc += (1.0 - fu) * fv * lookup[j0 + 1, i0]
+            if 0 <= i0 + 1 < width:
+                acc += fu * fv * lookup[j0 + 1, i0 + 1]
+        total += acc
+    return total / n
+
+
+@numba.njit(cache=True)
+def _refine(
+    lookup, ox, oy, res, px, py, x, y, th, xp, yp, thp, lin_step, ang_step,
+    lin_min, ang_min, inv_var_lin, inv_var_ang, weight, max_iter,
+):
+    """Hill-climb over the 27 neighbours of the pose, halving the steps down to the minimum.
+
+    (xp, yp, thp) is the odometry prediction the prior is centred on.
+    Returns (x, y, theta, score, response).
+    """
+    resp = _bilinear_response(lookup, ox, oy, res, px, py, x, y, th)
+    best = resp - _prior_penalty(x - xp, y - yp, th - thp, inv_var_lin, inv_var_ang, weight)
+    while True:
+        lin_step = max(0.5 * lin_step, lin_min)
+        ang_step = max(0.5 * ang_step, ang_min)
+        for _ in range(max_iter):
+            cx, cy, cth = x, y, th
+            moved = False
+            for a in range(-1, 2):
+                t = cth + a * ang_step
+                for i in range(-1, 2):
+                    for j in range(-1, 2):
+                        if a == 0 and i == 0 and j == 0:
+                            continue
+                        u = cx + i * lin_step
+                        v = cy + j * lin_step
+                        r = _bilinear_response(lookup, ox, oy, res, px, py, u, v, t)
+                        sc = r - _prior_penalty(u - xp, v - yp, t - thp, inv_var_lin, inv_var_ang, weight)
+                        if sc > best:
+                            best = sc
+                            resp = r
+                            x, y, th = u, v, t
+                            moved = True
+            if not moved:
+                break
+        if lin_step <= lin_min and ang_step <= ang_min:
+            break
+    return x, y, th, best, resp
+
+
+# --- the SLAM node -------------------------------------------------------------
+
+
+class OccupancyGridSlam:
+    """Online 2D SLAM: a log-odds occupancy grid and scan-matched poses in the map frame.
+
+    ``update(odom_pose, scan)`` takes the odometry pose (odom frame) and the
+    scan taken there and returns the pose estimate in the map frame. The map
+    frame is fixed by ``initial_pose``: the first odometry pose is taken to be
+    at ``initial_pose`` in the map (by default the map and odom frames
+    coincide at the start). An ``initial_map`` continues mapping on a saved
+    map; its geometry replaces the config's resolution, origin and size.
+    """
+
+    def __init__(
+        self,
+        config: SlamConfig | None = None,
+        initial_pose: Pose2D | None = None,
+        initial_map: OccupancyGrid | None = None,
+    ) -> None:
+        self.config = config or SlamConfig()
+        cfg = self.config
+        self.info = initial_map.info if initial_map is not None else cfg.map_info()
+        h, w = self.info.height, self.info.width
+        self._log_odds = np.zeros((h, w), dtype=np.float64)
+        self._observed = np.zeros((h, w), dtype=np.uint8)
+        self._hits = np.zeros(h * w, dtype=np.int32)
+        self._misses = np.zeros(h * w, dtype=np.int32)
+        self._touched = np.empty(h * w, dtype=np.int64)
+        self._lookup_coarse = np.zeros((h, w), dtype=np.float64)
+        self._lookup_fine = np.zeros((h, w), dtype=np.float64)
+        self._kernel_coarse = _gaussian_kernel(cfg.coarse_sigma, self.info.resolution)
+        self._kernel_fine = _gaussian_kernel(cfg.fine_sigma, self.info.resolution)
+        self._l_occupied = _logit(cfg.occupied_threshold / 100.0)
+        self._occupied_cells = 0
+        if initial_map is not None:
+            self._load_grid(initial_map)
+        self._initial_pose = initial_pose
+        self._map_from_odom: Pose2D | None = None
+        self._pose = Pose2D() if initial_pose is None else initial_pose
+        self._last_accepted_odom: Pose2D | None = None
+        self.last_match: ScanMatch | None = None
+        self.n_integrated = 0
+
+    # --- outputs ---
+    @property
+    def pose(self) -> Pose2D:
+        """The latest pose estimate of the robot in the map frame [m, rad]."""
+        return self._pose
+
+    @property
+    def map_to_odom(self) -> Pose2D:
+        """The odom frame's pose in the map frame (the map -> odom transform) [m, rad]."""
+        return self._map_from_odom or Pose2D()
+
+    def occupancy_grid(self) -> OccupancyGrid:
+        """The current map: -1 never observed, else round(100 p) of the cell's occupancy."""
+        with np.errstate(over="ignore"):
+            p = 1.0 / (1.0 + np.exp(-self._log_odds))
+        data = np.round(100.0 * p).astype(np.int8)
+        data[self._observed == 0] = UNKNOWN
+        return OccupancyGrid(self.info, data)
+
+    def log_odds(self) -> np.ndarray:
+        """A copy of the log-odds grid [-], indexed ``[iy, ix]``."""
+        return self._log_odds.copy()
+
+    def save_map(self, yaml_path: str | Path) -> Path:
+        """Write the map in the map_server format (the /slam_toolbox/save_map role); returns the YAML path."""
+        cfg = self.config
+        return map_io.save_map(
+            self.occupancy_grid(),
+            yaml_path,
+            occupied_thresh=cfg.occupied_threshold / 100.0,
+            free_thresh=cfg.free_threshold / 100.0,
+        )
+
+    @classmethod
+    def from_map_file(
+        cls, yaml_path: str | Path, config: SlamConfig | None = None, initial_pose: Pose2D | None = None
+    ) -> "OccupancyGridSlam":
+        """A SLAM instance that continues mapping on a map_server map (YAML + PGM)."""
+        return cls(config, initial_pose, initial_map=map_io.load_map(yaml_path))
+
+    # --- processing ---
+    def update(self, odom_pose: Pose2D, scan: LaserScan) -> Pose2D:
+        """Process one scan taken at ``odom_pose`` (odom frame); returns the map-frame pose estimate."""
+        return self.process(odom_pose, scan).pose
+
+    def process(self, odom_pose: Pose2D, scan: LaserScan) -> ScanMatch:
+        """As :meth:`update`, but reports whether the scan was matched and mapped."""
+        if not all(math.isfinite(v) for v in (odom_pose.x, odom_pose.y, odom_pose.theta)):
+            raise ValueError(f"odometry pose must be finite (got {odom_pose!r})")
+        cfg = self.config
+        if self._map_from_odom is None:
+            start = odom_pose if self._initial_pose is None else self._initial_pose
+            self._map_from_odom = start.compose(odom_pose.inverse())
+        predicted = self._map_from_odom.compose(odom_pose)
+        self._pose = predicted
+        points = scan.points_robot()
+        n_points = len(points)
+        skipped = ScanMatch(predicted, math.nan, False, False, n_points)
+        if self._last_accepted_odom is not None:
+            moved = odom_pose.relative_to(self._last_accepted_odom)
+            if (
+                math.hypot(moved.x, moved.y) < cfg.minimum_travel_distance
+                and abs(moved.theta) < cfg.minimum_travel_heading
+            ):
+                self.last_match = skipped
+                return skipped
+        if n_points < cfg.min_scan_points:
+            _log.debug("scan with %d valid beams ignored (min_scan_points=%d)", n_points, cfg.min_scan_points)
+            self.last_match = skipped
+            return skipped
+        # the hit depth moves the end points to where the map puts obstacles,
+        # for matching as for mapping, so that the two agree without a bias
+        points = _push_away(points, scan.sensor_pose, cfg.hit_depth)
+        pose, response, matched = predicted, math.nan, False
+        if cfg.use_scan_matching and self._occupied_cells >= cfg.min_map_cells:
+            pose, response = self._match(points, predicted)
+            if response >= cfg.minimum_match_response:
+                matched = True
+            else:
+                _log.debug("match rejected: response %.3f below %.3f", response, cfg.minimum_match_response)
+                pose = predicted
+        self._integrate(points, pose, scan.sensor_pose)
+        self._map_from_odom = pose.compose(odom_pose.inverse())
+        self._pose = pose
+        self._last_accepted_odom = odom_pose
+        self.n_integrated += 1
+        result = ScanMatch(pose, response, matched, True, n_points)
+        self.last_match = result
+        return result
+
+    # --- steps (overridable, e.g. by a reference implementation) ---
+    def _match(self, points_robot: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
+        """Coarse-to-fine correlative match about ``predicted``; returns (pose, response)."""
+        cfg = self.config
+        pts = _subsample(points_robot, cfg.max_match_beams)
+        px = np.ascontiguousarray(pts[:, 0])
+        py = np.ascontiguousarray(pts[:, 1])
+        o = self.info.origin
+        res = self.info.resolution
+        inv_var_lin = 1.0 / cfg.prior_linear_sigma**2
+        inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
+        n_lin = int(round(cfg.coarse_linear_window / cfg.coarse_linear_step))
+        n_ang = int(round(cfg.coarse_angular_window / cfg.coarse_angular_step))
+        x, y, th, _, _ = _coarse_search(
+            self._lookup_coarse, o.x, o.y, res, px, py, predicted.x, predicted.y, predicted.theta,
+            n_lin, cfg.coarse_linear_step, n_ang, cfg.coarse_angular_step,
+            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
+        )
+        x, y, th, _, response = _refine(
+            self._lookup_fine, o.x, o.y, res, px, py, x, y, th,
+            predicted.x, predicted.y, predicted.theta,
+            cfg.coarse_linear_step, cfg.coarse_angular_step,
+            cfg.fine_linear_resolution, cfg.fine_angular_resolution,
+            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8,
+        )
+        return Pose2D(x, y, wrap_angle(th)), float(response)
+
+    def _integrate(self, points_robot: np.ndarray, pose: Pose2D, sensor_pose: Pose2D) -> None:
+        """Trace beams from the sensor at ``pose`` to the (hit-depth pushed) end points; rebuild lookups."""
+        cfg = self.config
+        sensor = pose.compose(sensor_pose)
+        ends = _points_to_map(points_robot, pose)
+        o = self.info.origin
+        _integrate_scan(
+            self._log_odds, self._observed, self._hits, self._misses, self._touched,
+            sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
+            o.x, o.y, self.info.resolution,
+            cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
+        )
+        self._rebuild_lookups()
+
+    def _rebuild_lookups(self) -> None:
+        self._occupied_cells = _build_lookup(
+            self._log_odds, self._l_occupied, self._kernel_coarse, self._lookup_coarse
+        )
+        _build_lookup(self._log_odds, self._l_occupied, self._kernel_fine, self._lookup_fine)
+
+    def _load_grid(self, grid: OccupancyGrid) -> None:
+        cfg = self.config
+        data = grid.data.astype(np.float64)
+        known = grid.data >= 0
+        p = np.clip(data / 100.0, 1e-6, 1.0 - 1e-6)
+        lo = np.log(p / (1.0 - p))
+        self._log_odds[:] = np.where(known, np.clip(lo, cfg.min_log_odds, cfg.max_log_odds), 0.0)
+        self._observed[:] = known
+        self._rebuild_lookups()
+
+
+# --- helpers and metrics ---------------------------------------------------------
+
+
+def _gaussian_kernel(sigma: float, resolution: float) -> np.ndarray:
+    """exp(-d^2 / 2 sigma^2) on a (2r+1)^2 cell stencil, r = ceil(3 sigma / resolution)."""
+    r = max(1, int(math.ceil(3.0 * sigma / resolution)))
+    k = np.arange(-r, r + 1) * resolution
+    g = np.exp(-0.5 * k**2 / sigma**2)
+    # scaled so that a straight wall one cell thick peaks at 1 along its centre line
+    return np.outer(g, g) / g.sum()
+
+
+def _subsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    """At most ``max_points`` rows of ``points``, evenly spaced in scan order."""
+    n = len(points)
+    if n <= max_points:
+        return points
+    idx = np.floor(np.arange(max_points) * (n / max_points)).astype(np.int64)
+    return points[idx]
+
+
+def _push_away(points_robot: np.ndarray, sensor_pose: Pose2D, depth: float) -> np.ndarray:
+    """The points moved ``depth`` [m] further from the sensor along their beams."""
+    if depth <= 0 or len(points_robot) == 0:
+        return points_robot
+    d = points_robot - (sensor_pose.x, sensor_pose.y)
+    norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+    return points_robot + d * (depth / norm)[:, None]
+
+
+def _points_to_map(points_robot: np.ndarray, pose: Pose2D) -> np.ndarray:
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    out = np.empty_like(points_robot)
+    out[:, 0] = pose.x + c * points_robot[:, 0] - s * points_robot[:, 1]
+    out[:, 1] = pose.y + s * points_robot[:, 0] + c * points_robot[:, 1]
+    return out
+
+
+def grid_ray_cells(info: MapMetaData, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    """The grid cells (N, 2) ``(ix, iy)`` the segment from (x0, y0) to (x1, y1) [m] crosses.
+
+    In order from the start cell; the end point's cell is excluded (the cells
+    a beam ending there clears). Cells off the grid are left out.
+    """
+    res = info.resolution
+    gx0, gy0 = (x0 - info.origin.x) / res, (y0 - info.origin.y) / res
+    gx1, gy1 = (x1 - info.origin.x) / res, (y1 - info.origin.y) / res
+    cap = abs(math.floor(gx1) - math.floor(gx0)) + abs(math.floor(gy1) - math.floor(gy0)) + 1
+    bx = np.empty(cap, dtype=np.int64)
+    by = np.empty(cap, dtype=np.int64)
+    n = _walk_ray(gx0, gy0, gx1, gy1, bx, by)
+    cells = np.column_stack((bx[:n], by[:n]))
+    ok = (cells[:, 0] >= 0) & (cells[:, 0] < info.width) & (cells[:, 1] >= 0) & (cells[:, 1] < info.height)
+    return cells[ok]
+
+
+def visible_obstacle_mask(reference: OccupancyGrid, occupied_threshold: int = 65) -> np.ndarray:
+    """Occupied cells of ``reference`` that touch (4-neighbourhood) a free cell: the faces a LiDAR can see."""
+    occupied = reference.occupied_mask(occupied_threshold)
+    free = ~occupied & (reference.data >= 0)
+    touches = ndimage.binary_dilation(free, structure=ndimage.generate_binary_structure(2, 1))
+    return occupied & touches
+
+
+def occupancy_iou(
+    estimate: OccupancyGrid,
+    reference: OccupancyGrid,
+    occupied_threshold: int = 65,
+    observable_only: bool = True,
+) -> float:
+    """Intersection over union of the occupied cells of two maps on the same grid [-].
+
+    With ``observable_only`` the reference's occupied cells count only where a
+    sensor could reveal them: its visible faces (:func:`visible_obstacle_mask`)
+    and any other truly occupied cell the estimate has observed (the inside of
+    a wall a beam reached). Interiors no beam reached are left out, so a
+    perfect map of what the LiDAR can see scores 1. Two maps without any
+    occupied cell agree (1.0).
+    """
+    if estimate.info != reference.info:
+        raise ValueError(
+            f"maps must share resolution, size and origin (got {estimate.info} and {reference.info})"
+        )
+    est = estimate.occupied_mask(occupied_threshold)
+    ref = reference.occupied_mask(occupied_threshold)
+    if observable_only:
+        ref = visible_obstacle_mask(reference, occupied_threshold) | (ref & (estimate.data >= 0))
+    union = int(np.count_nonzero(est | ref))
+    if union == 0:
+        return 1.0
+    return int(np.count_nonzero(est & ref)) / union
