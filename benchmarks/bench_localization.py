@@ -1,0 +1,300 @@
+"""Benchmark of the particle-filter localizer on the scripted 100 s table tour.
+
+Run from the repository root::
+
+    .venv/bin/python -m benchmarks.bench_localization
+
+Prints, with the seeds fixed: tracking RMSE over the tour, kidnapped-robot
+recovery times over 10 seeded trials, and the time of one filter update at
+500 particles and 60 beams next to a plain-numpy implementation of the same
+update. Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchmarks.support.table_sim import LidarModel, OdometryNoise, TourSample, scripted_tour
+from eurobot_gym.table_map import table_occupancy_grid
+from nav_core.geometry import Pose2D, angle_diff
+from nav_core.grid import OccupancyGrid
+from nav_core.laser import LaserScan
+from nav_core.localization import (
+    AmclConfig,
+    ParticleFilter,
+    kld_sample_limit,
+    low_variance_resample,
+    odometry_increment,
+    select_beams,
+)
+
+TOUR_SEED = 2026
+FILTER_SEED = 7
+KIDNAP_SEEDS = tuple(range(100, 110))
+MAP_RESOLUTION = 0.01  # [m]: cell edges fall on the table's walls and the granary
+MAP_MARGIN = 0.05  # [m]: the borders are rasterised where they stand
+RECOVERY_ERROR = 0.05  # [m]
+RECOVERY_HOLD = 1.0  # [s] the error must stay below RECOVERY_ERROR this long
+RECOVERY_WINDOW = 10.0  # [s] simulated after each kidnapping
+
+
+def table_grid() -> OccupancyGrid:
+    """The static table map the filter localizes against."""
+    return table_occupancy_grid(MAP_RESOLUTION, margin=MAP_MARGIN)
+
+
+# --- tracking -------------------------------------------------------------------
+
+
+@dataclass
+class TrackingResult:
+    rmse_xy: float  # [m]
+    rmse_yaw: float  # [rad]
+    max_xy: float  # [m]
+    odom_drift_xy: float  # [m] largest odometry error over the tour
+    odom_drift_yaw: float  # [rad]
+    updates: int
+    samples: int
+
+
+def run_tracking(grid: OccupancyGrid, samples: list[TourSample], seed: int) -> TrackingResult:
+    """Track the tour from /initialpose drawn around the true start (2 cm, 2 degrees)."""
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(grid, AmclConfig(), rng)
+    cov = np.diag([0.02**2, 0.02**2, math.radians(2.0) ** 2])
+    start = samples[0].true_pose
+    guess = rng.multivariate_normal(start.as_array(), cov)
+    pf.initialize(Pose2D.from_array(guess), cov)
+    err_xy, err_yaw = [], []
+    updates = 0
+    for s in samples:
+        updates += pf.update(s.odom_pose, s.scan)
+        p = pf.pose_in_map(s.odom_pose)
+        err_xy.append(p.distance_to(s.true_pose))
+        err_yaw.append(angle_diff(p.theta, s.true_pose.theta))
+    exy, eyaw = np.array(err_xy), np.array(err_yaw)
+    drift_xy = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
+    drift_yaw = max(abs(angle_diff(s.odom_pose.theta, s.true_pose.theta)) for s in samples)
+    return TrackingResult(
+        float(np.sqrt(np.mean(exy**2))), float(np.sqrt(np.mean(eyaw**2))), float(exy.max()),
+        drift_xy, drift_yaw, updates, len(samples),
+    )
+
+
+# --- kidnapping -----------------------------------------------------------------
+
+
+@dataclass
+class KidnapResult:
+    seed: int
+    t_kidnap: float  # [s]
+    jump: float  # [m]
+    turn: float  # [rad]
+    recovery: float  # [s] after the kidnapping; inf if not within the window
+
+
+def kidnap_destination(pose: Pose2D, rng: np.random.Generator) -> Pose2D:
+    """A pose 0.5-1.0 m from ``pose``, at least 0.2 m from the borders and below the granary, any yaw."""
+    while True:
+        dist = rng.uniform(0.5, 1.0)
+        bearing = rng.uniform(-math.pi, math.pi)
+        x, y = pose.x + dist * math.cos(bearing), pose.y + dist * math.sin(bearing)
+        if 0.2 <= x <= 2.8 and 0.2 <= y <= 1.35:
+            return Pose2D(x, y, rng.uniform(-math.pi, math.pi))
+
+
+def run_kidnap(grid: OccupancyGrid, seed: int) -> KidnapResult:
+    """Track from the start, get carried away unseen, and time the recovery."""
+    rng = np.random.default_rng(seed)
+    t_kidnap = float(np.round(rng.uniform(15.0, 60.0), 1))
+    before = scripted_tour(np.random.default_rng(0), duration=t_kidnap)[-1].true_pose
+    target = kidnap_destination(before, rng)
+    samples = scripted_tour(rng, duration=t_kidnap + RECOVERY_WINDOW, kidnap=(t_kidnap, target))
+    pf = ParticleFilter(grid, AmclConfig(), rng)
+    pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
+    below_since = None
+    recovery = math.inf
+    for s in samples:
+        pf.update(s.odom_pose, s.scan)
+        if s.t < t_kidnap:
+            continue
+        err = pf.pose_in_map(s.odom_pose).distance_to(s.true_pose)
+        if err < RECOVERY_ERROR:
+            below_since = s.t if below_since is None else below_since
+            if s.t - below_since >= RECOVERY_HOLD - 1e-9:
+                recovery = below_since - t_kidnap
+                break
+        else:
+            below_since = None
+    return KidnapResult(seed, t_kidnap, before.distance_to(target),
+                        abs(angle_diff(target.theta, before.theta)), recovery)
+
+
+# --- update time ----------------------------------------------------------------
+
+
+class NumpyReferenceFilter:
+    """The same update (motion, likelihood field, KLD low-variance resampling) in plain numpy.
+
+    Independent of the numba kernels; shares only the map's signed distance
+    values and the odometry decomposition, so the ratio measures the kernels.
+    """
+
+    def __init__(self, pf: ParticleFilter, rng: np.random.Generator) -> None:
+        self.cfg = pf.config
+        self.field = pf.field
+        self.rng = rng
+        self.poses = pf.particles.poses.copy()
+        self.weights = np.full(len(self.poses), 1.0 / len(self.poses))
+
+    def _distance(self, pts: np.ndarray) -> np.ndarray:
+        info, vals, cap = self.field.info, self.field.values, self.field.max_distance
+        gx = (pts[..., 0] - info.origin.x) / info.resolution - 0.5
+        gy = (pts[..., 1] - info.origin.y) / info.resolution - 0.5
+        h, w = vals.shape
+        ok = (gx >= 0) & (gy >= 0) & (gx < w - 1) & (gy < h - 1)
+        ix = np.where(ok, gx, 0).astype(np.int64)
+        iy = np.where(ok, gy, 0).astype(np.int64)
+        fx, fy = gx - ix, gy - iy
+        bottom = vals[iy, ix] + fx * (vals[iy, ix + 1] - vals[iy, ix])
+        top = vals[iy + 1, ix] + fx * (vals[iy + 1, ix + 1] - vals[iy + 1, ix])
+        d = np.abs(bottom + fy * (top - bottom))
+        return np.where(ok, np.minimum(d, cap), cap)
+
+    def update(self, odom_from: Pose2D, odom_to: Pose2D, scan: LaserScan) -> None:
+        cfg, rng = self.cfg, self.rng
+        inc = odometry_increment(odom_from, odom_to)
+        n = len(self.poses)
+        sd1 = math.sqrt(cfg.alpha1 * inc.rot1_noise**2 + cfg.alpha2 * inc.trans**2)
+        sdt = math.sqrt(cfg.alpha3 * inc.trans**2 + cfg.alpha4 * (inc.rot1_noise**2 + inc.rot2_noise**2))
+        sd2 = math.sqrt(cfg.alpha1 * inc.rot2_noise**2 + cfg.alpha2 * inc.trans**2)
+        rot1 = inc.rot1 + sd1 * rng.standard_normal(n)
+        trans = inc.trans + sdt * rng.standard_normal(n)
+        rot2 = inc.rot2 + sd2 * rng.standard_normal(n)
+        p = self.poses
+        heading = p[:, 2] + rot1
+        p = np.column_stack((p[:, 0] + trans * np.cos(heading), p[:, 1] + trans * np.sin(heading),
+                             np.mod(heading + rot2 + math.pi, 2 * math.pi) - math.pi))
+        beams = select_beams(scan, cfg.max_beams)
+        c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
+        pts = np.stack((p[:, 0:1] + c * beams[:, 0] - s * beams[:, 1],
+                        p[:, 1:2] + s * beams[:, 0] + c * beams[:, 1]), axis=-1)
+        d = self._distance(pts)
+        log_p = np.log(cfg.z_hit * np.exp(-0.5 * (d / cfg.sigma_hit) ** 2) + cfg.z_rand / scan.range_max)
+        log_w = np.log(self.weights) + log_p.sum(axis=1)
+        w = np.exp(log_w - log_w.max())
+        w /= w.sum()
+        # KLD: multinomial probe draws, distinct bins of every prefix, first prefix meeting the bound
+        probe = np.searchsorted(np.cumsum(w), rng.random(cfg.max_particles) * w.sum(), side="right")
+        probe = np.minimum(probe, n - 1)
+        q = p[probe]
+        keys = np.column_stack((np.floor(q[:, 0] / cfg.kld_bin_x), np.floor(q[:, 1] / cfg.kld_bin_y),
+                                np.floor(q[:, 2] / cfg.kld_bin_theta)))
+        _, first = np.unique(keys, axis=0, return_index=True)
+        new_bin = np.zeros(cfg.max_particles, dtype=np.int64)
+        new_bin[first] = 1
+        k = np.cumsum(new_bin)
+        limits = np.array([kld_sample_limit(int(kk), cfg.pf_err, cfg.pf_z, cfg.min_particles,
+                                            cfg.max_particles) for kk in np.unique(k)])
+        limit_of_k = dict(zip(np.unique(k).tolist(), limits.tolist()))
+        needed = np.array([limit_of_k[kk] for kk in k.tolist()])
+        meets = np.nonzero(np.arange(1, cfg.max_particles + 1) >= needed)[0]
+        count = int(meets[0]) + 1 if len(meets) else cfg.max_particles
+        idx = low_variance_resample(w, count, float(rng.random()))
+        self.poses = p[idx]
+        self.weights = np.full(count, 1.0 / count)
+
+
+def time_updates(grid: OccupancyGrid, repeats: int) -> dict[str, float]:
+    """Median time of one update at 500 particles / 60 beams, numba filter and numpy reference [s]."""
+    cfg = AmclConfig(min_particles=500, max_particles=5000, max_beams=60)
+    samples = scripted_tour(np.random.default_rng(TOUR_SEED), duration=repeats / 10.0 + 1.0,
+                            lidar=LidarModel(n_beams=360, sigma=0.01, range_max=3.5))
+    rng = np.random.default_rng(FILTER_SEED)
+    pf = ParticleFilter(grid, cfg, rng)
+    pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-4]))
+    t0 = time.perf_counter()
+    pf.update(samples[0].odom_pose, samples[0].scan)  # first call: numba compile or cache load
+    first_call = time.perf_counter() - t0
+    pf.update(samples[1].odom_pose, samples[1].scan)  # to 500 particles
+    times, counts = [], []
+    for s in samples[2:]:
+        t0 = time.perf_counter()
+        ran = pf.update(s.odom_pose, s.scan)
+        dt = time.perf_counter() - t0
+        if ran and pf.last_measurement_used:
+            times.append(dt)
+            counts.append(pf.particle_count)
+    ref = NumpyReferenceFilter(pf, np.random.default_rng(FILTER_SEED))
+    ref_times = []
+    for a, b in zip(samples[1:], samples[2:]):
+        t0 = time.perf_counter()
+        ref.update(a.odom_pose, b.odom_pose, b.scan)
+        ref_times.append(time.perf_counter() - t0)
+    return {
+        "first_call": first_call,
+        "median": float(np.median(times)),
+        "p90": float(np.percentile(times, 90)),
+        "reference": float(np.median(ref_times)),
+        "particles": float(np.median(counts)),
+        "n": float(len(times)),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=300, help="timed updates (default 300)")
+    args = parser.parse_args()
+    t_start = time.perf_counter()
+    grid = table_grid()
+
+    timing = time_updates(grid, args.repeats)
+    samples = scripted_tour(np.random.default_rng(TOUR_SEED), duration=100.0,
+                            lidar=LidarModel(n_beams=360, sigma=0.01, range_max=3.5),
+                            odometry=OdometryNoise())
+    track = run_tracking(grid, samples, FILTER_SEED)
+    kidnaps = [run_kidnap(grid, seed) for seed in KIDNAP_SEEDS]
+    ok = [k for k in kidnaps if k.recovery <= 5.0]
+
+    print("Particle filter (nav_core.localization) on the Eurobot table")
+    print(f"map {MAP_RESOLUTION * 100:.0f} cm cells; LiDAR 360 beams, 10 Hz, sigma 1 cm, range 3.5 m; "
+          f"tour seed {TOUR_SEED}, filter seed {FILTER_SEED}")
+    print(f"odometry alone over the tour: up to {track.odom_drift_xy * 100:.1f} cm and "
+          f"{math.degrees(track.odom_drift_yaw):.1f} deg off")
+    print()
+    print(f"{'metric':<44} {'value':>12} {'target':>10}")
+    print("-" * 68)
+    print(f"{'tracking RMSE position [cm]':<44} {track.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
+    print(f"{'tracking RMSE yaw [deg]':<44} {math.degrees(track.rmse_yaw):>12.2f} {'<= 1.0':>10}")
+    print(f"{'tracking max position error [cm]':<44} {track.max_xy * 100:>12.2f} {'':>10}")
+    print(f"{'filter updates / scans':<44} {f'{track.updates} / {track.samples}':>12} {'':>10}")
+    print(f"{'kidnap recovered within 5 s [trials]':<44} {f'{len(ok)} / {len(kidnaps)}':>12} {'>= 9 / 10':>10}")
+    rec = [k.recovery for k in kidnaps if math.isfinite(k.recovery)]
+    if rec:
+        print(f"{'kidnap recovery median / max [s]':<44} "
+              f"{f'{np.median(rec):.1f} / {max(rec):.1f}':>12} {'<= 5':>10}")
+    print(f"{'update time, 500 particles, 60 beams [ms]':<44} {timing['median'] * 1e3:>12.3f} {'<= 1.0':>10}")
+    print(f"{'  90th percentile [ms]':<44} {timing['p90'] * 1e3:>12.3f} {'':>10}")
+    print(f"{'  numpy reference, same update [ms]':<44} {timing['reference'] * 1e3:>12.3f} {'':>10}")
+    print(f"{'  speed-up over the reference [x]':<44} {timing['reference'] / timing['median']:>12.1f} {'':>10}")
+    print(f"{'  first update (numba compile/cache) [ms]':<44} {timing['first_call'] * 1e3:>12.1f} {'':>10}")
+    counts = f"{timing['n']:.0f} / {timing['particles']:.0f}"
+    print(f"{'  timed updates / median particles':<44} {counts:>12} {'':>10}")
+    print()
+    print("kidnapped-robot trials (teleport unseen by odometry, new random yaw; "
+          f"recovered = error < {RECOVERY_ERROR * 100:.0f} cm held {RECOVERY_HOLD:.0f} s)")
+    print(f"{'seed':>6} {'t [s]':>7} {'jump [m]':>9} {'turn [deg]':>11} {'recovery [s]':>13}")
+    for k in kidnaps:
+        r = f"{k.recovery:.1f}" if math.isfinite(k.recovery) else f"> {RECOVERY_WINDOW:.0f}"
+        print(f"{k.seed:>6} {k.t_kidnap:>7.1f} {k.jump:>9.2f} {math.degrees(k.turn):>11.0f} {r:>13}")
+    print()
+    print(f"benchmark wall time {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

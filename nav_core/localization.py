@@ -1,0 +1,873 @@
+"""Particle-filter localization against a known map (the AMCL role).
+
+An adaptive Monte Carlo localizer with Nav2 AMCL's parameter names and
+semantics, tuned for a 3 x 2 m Eurobot table:
+
+* odometry motion model (rot1, trans, rot2; ``alpha1..alpha4`` multiply
+  variances, as Nav2's ``DifferentialMotionModel`` and Probabilistic Robotics
+  table 5.6), with in-place rotations and reversing handled;
+* likelihood-field measurement model (``z_hit`` Gaussian on the distance from
+  a beam's end point to the nearest obstacle, plus ``z_rand / range_max``),
+  on at most ``max_beams`` valid beams; scans without valid beams skip the
+  measurement update;
+* update gating (``update_min_d``, ``update_min_a``), low-variance resampling
+  every ``resample_interval`` measurement updates, KLD-adaptive particle count,
+  recovery from a kidnapping by random particles over free space, driven by
+  the slow and fast averages of the measurement likelihood;
+* initialisation from a pose and 3 x 3 covariance (``/initialpose``) or over
+  all free space (global localization);
+* outputs: the pose with its 3 x 3 covariance (``/amcl_pose``), the particle
+  cloud and a convergence flag.
+
+Deliberate differences from Nav2, each for a reason given where it is coded:
+the likelihood field is a *signed* surface distance interpolated bilinearly
+(sub-cell accuracy on coarse maps), the recovery averages use the per-beam
+geometric mean likelihood (independent of the beam and particle counts), and
+a posterior in a single KLD bin keeps ``min_particles`` instead of jumping to
+``max_particles``.
+
+Every random draw comes from the ``np.random.Generator`` given to
+:class:`ParticleFilter`; the numba kernels only consume pre-drawn numbers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy import ndimage
+
+from .config import ConfigError, require_non_negative, require_positive, require_range
+from .geometry import Pose2D, wrap_angle
+from .grid import OccupancyGrid
+from .laser import LaserScan
+
+__all__ = [
+    "AmclConfig",
+    "OdometryIncrement",
+    "ParticleCloud",
+    "ParticleFilter",
+    "PoseWithCovariance",
+    "SignedDistanceField",
+    "beam_log_likelihood",
+    "low_variance_resample",
+    "select_beams",
+    "kld_sample_limit",
+    "odometry_increment",
+    "sample_odometry_motion",
+]
+
+_LOG = logging.getLogger(__name__)
+
+# Below this translation [m] a step counts as an in-place rotation: the
+# direction of a few millimetres of encoder noise is not a heading.
+IN_PLACE_TRANSLATION = 0.005
+
+
+@dataclass(frozen=True)
+class AmclConfig:
+    """Parameters of the particle filter, with Nav2 AMCL's names (its ``amcl`` section).
+
+    Particle count
+        min_particles: lower bound of the adaptive particle count [-] (what
+            a converged filter runs with; 500 keeps one update well under 1 ms).
+        max_particles: upper bound [-]; used for global localization and while
+            recovering from a kidnapping (5000 covers the 5 m^2 of free table
+            densely enough to find the robot within a few updates).
+        pf_err: KLD bound on the error between the sample-based and the true
+            posterior [-] (Nav2 default).
+        pf_z: upper standard-normal quantile z_(1-delta) in the KLD bound [-];
+            as in Nav2 the value is used as the quantile itself (Nav2 default).
+        kld_bin_x, kld_bin_y: KLD histogram bin size along x and y [m]
+            (Nav2 hard-codes 0.5 m, a tenth of the table; 5 cm here).
+        kld_bin_theta: KLD histogram bin size in yaw [rad] (5 degrees; Nav2: 10).
+            The same bins define the clusters from which the estimate is taken.
+
+    Motion model (variance multipliers of the odometry increments)
+        alpha1: rotation variance per squared rotation [rad^2/rad^2].
+        alpha2: rotation variance per squared translation [rad^2/m^2].
+        alpha3: translation variance per squared translation [m^2/m^2].
+        alpha4: translation variance per squared rotation [m^2/rad^2].
+        Nav2's 0.2 suits a warehouse robot updated every 25 cm; a calibrated
+        Eurobot base updated every few centimetres drifts far less per step,
+        and these defaults still cover 3-4 times the simulated drift.
+
+    Measurement model (likelihood field)
+        z_hit: weight of the Gaussian hit term [-].
+        z_rand: weight of the uniform random-reading term [-] (divided by the
+            scan's range_max); covers the opponent robot and other unmapped hits.
+        sigma_hit: std of the hit term [m]. Nav2's 0.2 m is wider than the
+            table's features; 3 cm is three times the LiDAR's noise, which
+            leaves room for map and timing errors.
+        laser_likelihood_max_dist: cap on the obstacle distance [m] (Nav2: 2 m).
+        max_beams: valid beams used per update, evenly spread [-] (Nav2 default).
+        occupied_threshold: map occupancy (0..100) from which a cell is an
+            obstacle for the likelihood field [-].
+
+    Update gating and resampling
+        update_min_d: translation since the last update that triggers one [m]
+            (Nav2: 0.25 m, here about one scan of driving at 0.4 m/s at 10 Hz).
+        update_min_a: rotation that triggers an update [rad] (about 3 degrees).
+        resample_interval: measurement updates between resamplings [-].
+
+    Recovery (random particles; 0 for both alphas disables it, as in Nav2)
+        recovery_alpha_slow: rate of the slow likelihood average [-] (Nav2's
+            suggested 0.001: about 100 s of memory at 10 Hz).
+        recovery_alpha_fast: rate of the fast average [-] (0.1: about 1 s).
+        random_pose_clearance: random and global particles are drawn only on
+            free cells at least this far from an obstacle [m]; a robot's centre
+            cannot come closer than its radius (0 reproduces AMCL).
+
+    Convergence flag (on the heaviest cluster)
+        convergence_xy: largest std of the position along x or y [m].
+        convergence_theta: largest std of the yaw [rad].
+        convergence_weight: least share of the total weight in the cluster [-].
+    """
+
+    min_particles: int = 500
+    max_particles: int = 5000
+    pf_err: float = 0.05
+    pf_z: float = 0.99
+    kld_bin_x: float = 0.05
+    kld_bin_y: float = 0.05
+    kld_bin_theta: float = math.radians(5.0)
+    alpha1: float = 0.02
+    alpha2: float = 0.02
+    alpha3: float = 0.02
+    alpha4: float = 0.005
+    z_hit: float = 0.9
+    z_rand: float = 0.1
+    sigma_hit: float = 0.03
+    laser_likelihood_max_dist: float = 0.2
+    max_beams: int = 60
+    occupied_threshold: int = 65
+    update_min_d: float = 0.02
+    update_min_a: float = 0.05
+    resample_interval: int = 1
+    recovery_alpha_slow: float = 0.001
+    recovery_alpha_fast: float = 0.1
+    random_pose_clearance: float = 0.1
+    convergence_xy: float = 0.05
+    convergence_theta: float = 0.1
+    convergence_weight: float = 0.9
+
+    def __post_init__(self) -> None:
+        require_positive("min_particles", self.min_particles)
+        require_positive("max_particles", self.max_particles)
+        if self.max_particles < self.min_particles:
+            raise ConfigError(
+                "max_particles",
+                f"must be >= min_particles ({self.min_particles}) (got {self.max_particles!r})",
+            )
+        if self.max_particles > 1_000_000:
+            raise ConfigError("max_particles", f"must be <= 1000000 (got {self.max_particles!r})")
+        require_range("pf_err", self.pf_err, 1e-6, 1.0)
+        require_positive("pf_z", self.pf_z)
+        for name in ("kld_bin_x", "kld_bin_y", "kld_bin_theta"):
+            require_positive(name, getattr(self, name))
+        for name in ("alpha1", "alpha2", "alpha3", "alpha4"):
+            require_non_negative(name, getattr(self, name))
+        require_range("z_hit", self.z_hit, 0.0, 1.0)
+        require_range("z_rand", self.z_rand, 0.0, 1.0)
+        if self.z_hit + self.z_rand <= 0:
+            raise ConfigError("z_rand", "z_hit + z_rand must be > 0 (got 0 for both)")
+        require_positive("sigma_hit", self.sigma_hit)
+        require_positive("laser_likelihood_max_dist", self.laser_likelihood_max_dist)
+        require_positive("max_beams", self.max_beams)
+        require_range("occupied_threshold", self.occupied_threshold, 1, 100)
+        require_non_negative("update_min_d", self.update_min_d)
+        require_non_negative("update_min_a", self.update_min_a)
+        require_positive("resample_interval", self.resample_interval)
+        require_range("recovery_alpha_slow", self.recovery_alpha_slow, 0.0, 1.0)
+        require_range("recovery_alpha_fast", self.recovery_alpha_fast, 0.0, 1.0)
+        if self.recovery_alpha_fast < self.recovery_alpha_slow:
+            raise ConfigError(
+                "recovery_alpha_fast",
+                f"must be >= recovery_alpha_slow ({self.recovery_alpha_slow}) "
+                f"(got {self.recovery_alpha_fast!r})",
+            )
+        require_non_negative("random_pose_clearance", self.random_pose_clearance)
+        require_positive("convergence_xy", self.convergence_xy)
+        require_positive("convergence_theta", self.convergence_theta)
+        require_range("convergence_weight", self.convergence_weight, 0.0, 1.0)
+
+    @property
+    def recovery_enabled(self) -> bool:
+        """Whether random particles are injected (both averaging rates > 0)."""
+        return self.recovery_alpha_slow > 0.0 and self.recovery_alpha_fast > 0.0
+
+
+# --- records -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PoseWithCovariance:
+    """The filter's estimate (geometry_msgs/PoseWithCovarianceStamped, planar part).
+
+    pose: mean of the heaviest particle cluster, circular mean for the yaw
+    [m, rad]; covariance: 3 x 3 over (x, y, yaw) [m^2, m rad, rad^2];
+    converged: the cluster holds most of the weight and is tight (see
+    :class:`AmclConfig`); cluster_weight: its share of the total weight [-];
+    stamp: time of the scan of the last filter update [s].
+    """
+
+    pose: Pose2D
+    covariance: np.ndarray
+    converged: bool
+    cluster_weight: float = 1.0
+    stamp: float = 0.0
+
+
+@dataclass(frozen=True)
+class ParticleCloud:
+    """The particle set (nav2_msgs/ParticleCloud): (N, 3) poses [m, rad] and N weights summing to 1."""
+
+    poses: np.ndarray
+    weights: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.weights)
+
+
+# --- motion model --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OdometryIncrement:
+    """An odometry step decomposed as rotate ``rot1``, drive ``trans``, rotate ``rot2`` [rad, m, rad].
+
+    rot1_noise and rot2_noise are the rotation magnitudes that drive the
+    noise: the smaller of the turn and its reverse, so reversing is not a
+    half-turn [rad].
+    """
+
+    rot1: float
+    trans: float
+    rot2: float
+    rot1_noise: float
+    rot2_noise: float
+
+
+def odometry_increment(odom_from: Pose2D, odom_to: Pose2D) -> OdometryIncrement:
+    """The (rot1, trans, rot2) decomposition of the odometry step ``odom_from`` -> ``odom_to``.
+
+    Below :data:`IN_PLACE_TRANSLATION` [m] of travel the step is an in-place
+    rotation: rot1 = 0 and the whole turn goes into rot2.
+    """
+    dx = odom_to.x - odom_from.x
+    dy = odom_to.y - odom_from.y
+    trans = math.hypot(dx, dy)
+    dtheta = wrap_angle(odom_to.theta - odom_from.theta)
+    rot1 = 0.0 if trans < IN_PLACE_TRANSLATION else wrap_angle(math.atan2(dy, dx) - odom_from.theta)
+    rot2 = wrap_angle(dtheta - rot1)
+    # driving backwards is rot1 = pi; its noise should be that of no turn
+    rot1_noise = min(abs(rot1), abs(wrap_angle(rot1 - math.pi)))
+    rot2_noise = min(abs(rot2), abs(wrap_angle(rot2 - math.pi)))
+    return OdometryIncrement(rot1, trans, rot2, rot1_noise, rot2_noise)
+
+
+def sample_odometry_motion(
+    poses: np.ndarray,
+    increment: OdometryIncrement,
+    alphas: tuple[float, float, float, float],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Propagate (N, 3) poses [m, rad] through one noisy odometry step; returns a new array.
+
+    Each pose gets its own perturbed increment, with
+    ``var(rot1) = a1 rot1^2 + a2 trans^2``,
+    ``var(trans) = a3 trans^2 + a4 (rot1^2 + rot2^2)``,
+    ``var(rot2) = a1 rot2^2 + a2 trans^2``.
+    """
+    a1, a2, a3, a4 = alphas
+    inc = increment
+    n = poses.shape[0]
+    trans2 = inc.trans * inc.trans
+    sd_rot1 = math.sqrt(a1 * inc.rot1_noise**2 + a2 * trans2)
+    sd_trans = math.sqrt(a3 * trans2 + a4 * (inc.rot1_noise**2 + inc.rot2_noise**2))
+    sd_rot2 = math.sqrt(a1 * inc.rot2_noise**2 + a2 * trans2)
+    noise = rng.standard_normal((3, n))
+    rot1 = inc.rot1 + sd_rot1 * noise[0]
+    trans = inc.trans + sd_trans * noise[1]
+    rot2 = inc.rot2 + sd_rot2 * noise[2]
+    out = np.empty_like(poses)
+    heading = poses[:, 2] + rot1
+    out[:, 0] = poses[:, 0] + trans * np.cos(heading)
+    out[:, 1] = poses[:, 1] + trans * np.sin(heading)
+    out[:, 2] = np.mod(heading + rot2 + math.pi, 2.0 * math.pi) - math.pi
+    return out
+
+
+# --- measurement model ---------------------------------------------------------
+
+
+class SignedDistanceField:
+    """Signed distance to the nearest obstacle surface, sampled at cell centres [m].
+
+    Positive in free (and unknown) space, negative inside obstacles, zero on
+    the boundary between an occupied and a free cell, and capped at
+    ``+-max_distance``. Interpolated bilinearly, it places a wall's face with
+    sub-cell accuracy, where the nearest-cell distance of
+    :class:`nav_core.laser.LikelihoodField` is off by up to half a cell.
+    """
+
+    def __init__(self, grid: OccupancyGrid, max_distance: float, occupied_threshold: int = 65) -> None:
+        if not (math.isfinite(max_distance) and max_distance > 0):
+            raise ValueError(f"max_distance must be > 0 m (got {max_distance!r})")
+        self.info = grid.info
+        self.max_distance = float(max_distance)
+        res = grid.info.resolution
+        occupied = grid.occupied_mask(occupied_threshold)
+        if occupied.any() and not occupied.all():
+            # centre-to-centre distances, shifted by half a cell to the shared face
+            outside = ndimage.distance_transform_edt(~occupied) * res - 0.5 * res
+            inside = ndimage.distance_transform_edt(occupied) * res - 0.5 * res
+            signed = np.where(occupied, -inside, outside)
+        elif occupied.all():
+            signed = np.full(occupied.shape, -self.max_distance)
+        else:
+            signed = np.full(occupied.shape, self.max_distance)
+        self.values = np.ascontiguousarray(np.clip(signed, -self.max_distance, self.max_distance))
+
+    def distance_at(self, points_map: np.ndarray) -> np.ndarray:
+        """Unsigned, interpolated distance [m] to the nearest surface for (N, 2) map points.
+
+        Points within half a cell of the grid's edge or beyond get max_distance.
+        """
+        pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 2)
+        out = np.empty(len(pts))
+        _surface_distance(pts, self.values, self.info.origin.x, self.info.origin.y,
+                          1.0 / self.info.resolution, self.max_distance, out)
+        return out
+
+
+@numba.njit(cache=True)
+def _bilinear_abs(values, gx, gy, max_dist):
+    """|bilinear interpolation| of ``values`` at fractional cell-centre coordinates (gx, gy)."""
+    h, w = values.shape
+    if not (gx >= 0.0 and gy >= 0.0):  # also rejects NaN
+        return max_dist
+    ix = int(gx)
+    iy = int(gy)
+    if ix >= w - 1 or iy >= h - 1:
+        return max_dist
+    fx = gx - ix
+    fy = gy - iy
+    top = values[iy + 1, ix] + fx * (values[iy + 1, ix + 1] - values[iy + 1, ix])
+    bottom = values[iy, ix] + fx * (values[iy, ix + 1] - values[iy, ix])
+    d = abs(bottom + fy * (top - bottom))
+    return d if d < max_dist else max_dist
+
+
+@numba.njit(cache=True)
+def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out):
+    for i in range(points.shape[0]):
+        gx = (points[i, 0] - origin_x) * inv_res - 0.5
+        gy = (points[i, 1] - origin_y) * inv_res - 0.5
+        out[i] = _bilinear_abs(values, gx, gy, max_dist)
+
+
+@numba.njit(cache=True)
+def _log_likelihoods(poses, beam_x, beam_y, values, origin_x, origin_y, inv_res, max_dist,
+                     log_p_table, inv_table_step, out):
+    """Sum over beams of log p(d), per pose.
+
+    beam_x, beam_y: beam end points in the robot frame [m]; d: the end point's
+    distance to the nearest surface once the beam is placed at the pose [m];
+    log p(d) is read from ``log_p_table`` sampled every 1 / inv_table_step
+    metres from 0 to max_dist, interpolated linearly (a table lookup instead
+    of an exp and a log per beam triples the speed).
+    """
+    n = poses.shape[0]
+    m = beam_x.shape[0]
+    last = log_p_table.shape[0] - 1
+    for i in range(n):
+        c = math.cos(poses[i, 2])
+        s = math.sin(poses[i, 2])
+        gx0 = (poses[i, 0] - origin_x) * inv_res - 0.5
+        gy0 = (poses[i, 1] - origin_y) * inv_res - 0.5
+        acc = 0.0
+        for j in range(m):
+            gx = gx0 + (c * beam_x[j] - s * beam_y[j]) * inv_res
+            gy = gy0 + (s * beam_x[j] + c * beam_y[j]) * inv_res
+            u = _bilinear_abs(values, gx, gy, max_dist) * inv_table_step
+            k = int(u)
+            if k >= last:
+                acc += log_p_table[last]
+            else:
+                acc += log_p_table[k] + (u - k) * (log_p_table[k + 1] - log_p_table[k])
+        out[i] = acc
+
+
+def beam_log_likelihood(distance: np.ndarray, z_hit: float, z_rand: float, sigma_hit: float,
+                        range_max: float) -> np.ndarray:
+    """log(z_hit exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max) for distances d [m].
+
+    The Gaussian is unnormalised, as in AMCL, so the hit term is at most z_hit.
+    Computed in the log domain when there is no random floor, so it never
+    returns -inf for a finite distance.
+    """
+    d = np.asarray(distance, dtype=np.float64)
+    quad = -0.5 * (d / sigma_hit) ** 2
+    floor = z_rand / range_max if math.isfinite(range_max) and range_max > 0 else 0.0
+    if floor <= 0.0:
+        return math.log(z_hit) + quad
+    return np.log(z_hit * np.exp(quad) + floor)
+
+
+# samples of log p(d) between 0 and laser_likelihood_max_dist
+_TABLE_SIZE = 2049
+
+
+def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
+    """(M, 2) robot-frame end points [m] of at most ``max_beams`` valid beams, evenly spread.
+
+    Invalid readings (NaN, inf, outside [range_min, range_max)) are dropped
+    first, so the budget is spent on beams that saw something; M may be 0.
+    """
+    mask = scan.valid_mask()
+    idx = np.flatnonzero(mask)
+    if len(idx) > max_beams:
+        idx = idx[np.round(np.linspace(0, len(idx) - 1, max_beams)).astype(np.int64)]
+    r = scan.ranges[idx]
+    a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
+    sp = scan.sensor_pose
+    return np.column_stack((sp.x + r * np.cos(a), sp.y + r * np.sin(a)))
+
+
+# --- resampling ----------------------------------------------------------------
+
+
+def kld_sample_limit(k: int, pf_err: float, pf_z: float, min_particles: int, max_particles: int) -> int:
+    """Particles needed for ``k`` occupied histogram bins (Fox's KLD bound), clamped [-].
+
+    ``n = (k - 1) / (2 pf_err) * (1 - 2 / (9 (k - 1)) + sqrt(2 / (9 (k - 1))) pf_z)^3``.
+    One bin needs no more than the minimum (Nav2 returns the maximum there).
+    """
+    return int(_kld_limit(k, pf_err, pf_z, min_particles, max_particles))
+
+
+@numba.njit(cache=True)
+def _kld_limit(k, pf_err, pf_z, min_n, max_n):
+    if k <= 1:
+        return min_n
+    b = 2.0 / (9.0 * (k - 1))
+    x = 1.0 - b + math.sqrt(b) * pf_z
+    n = math.ceil((k - 1) / (2.0 * pf_err) * x * x * x)
+    if n < min_n:
+        return min_n
+    if n > max_n:
+        return max_n
+    return int(n)
+
+
+@numba.njit(cache=True)
+def _bin_key(x, y, theta, inv_bx, inv_by, inv_bt):
+    ix = int(math.floor(x * inv_bx)) + 1048576
+    iy = int(math.floor(y * inv_by)) + 1048576
+    it = int(math.floor(theta * inv_bt)) + 1048576
+    return (ix << 42) | (iy << 21) | it
+
+
+@numba.njit(cache=True)
+def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by, inv_bt,
+              min_n, max_n, pf_err, pf_z, keys, used):
+    """Nav2's adaptive sampling loop, to size the next particle set.
+
+    Draws one sample at a time (random pose with probability ``w_diff``, else a
+    particle picked by ``u_pick`` through ``cdf``), counts the distinct KLD
+    bins with an open-addressing hash set (``keys``, ``used``: power-of-two
+    scratch arrays) and stops once the count reaches the KLD limit.
+    Returns (particles needed, random poses among them).
+    """
+    mask = keys.shape[0] - 1
+    used[:] = 0
+    k = 0
+    limit = min_n
+    n_random = 0
+    n = 0
+    while n < max_n:
+        if u_random[n] < w_diff:
+            x = random_poses[n_random, 0]
+            y = random_poses[n_random, 1]
+            t = random_poses[n_random, 2]
+            n_random += 1
+        else:
+            j = np.searchsorted(cdf, u_pick[n], side="right")
+            if j >= poses.shape[0]:
+                j = poses.shape[0] - 1
+            x = poses[j, 0]
+            y = poses[j, 1]
+            t = poses[j, 2]
+        n += 1
+        key = _bin_key(x, y, t, inv_bx, inv_by, inv_bt)
+        h = ((key ^ (key >> 29)) * 0x9E3779B1) & mask
+        while used[h] and keys[h] != key:
+            h = (h + 1) & mask
+        if not used[h]:
+            used[h] = 1
+            keys[h] = key
+            k += 1
+            limit = _kld_limit(k, pf_err, pf_z, min_n, max_n)
+        if n >= limit:
+            break
+    return n, n_random
+
+
+def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndarray:
+    """Indices of ``count`` particles drawn by systematic (low-variance) resampling.
+
+    ``u0`` in [0, 1) is the one random offset; weights need not be normalised.
+    """
+    cdf = np.cumsum(weights)
+    cdf /= cdf[-1]
+    positions = (u0 + np.arange(count)) / count
+    idx = np.searchsorted(cdf, positions, side="right")
+    return np.minimum(idx, len(weights) - 1)
+
+
+# --- clustering for the estimate -----------------------------------------------
+
+
+def _heaviest_cluster(poses: np.ndarray, weights: np.ndarray, bins: tuple[float, float, float]) -> np.ndarray:
+    """Boolean mask of the particles in the heaviest 26-connected group of occupied bins.
+
+    The yaw axis wraps around. Falls back to all particles when the cloud is
+    too spread for a dense bin array.
+    """
+    bx, by, bt = bins
+    n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
+    ix = np.floor(poses[:, 0] / bx).astype(np.int64)
+    iy = np.floor(poses[:, 1] / by).astype(np.int64)
+    it = np.floor((poses[:, 2] + math.pi) / bt).astype(np.int64) % n_theta
+    ix -= ix.min()
+    iy -= iy.min()
+    shape = (int(ix.max()) + 1, int(iy.max()) + 1, n_theta)
+    if shape[0] * shape[1] * shape[2] > 4_000_000:
+        return np.ones(len(poses), dtype=bool)
+    occupied = np.zeros(shape, dtype=bool)
+    occupied[ix, iy, it] = True
+    labels, n_labels = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
+    if n_labels > 1 and n_theta > 2:
+        parent = np.arange(n_labels + 1)
+
+        def find(a: int) -> int:
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = int(parent[a])
+            return a
+
+        first = labels[:, :, 0]
+        last = labels[:, :, -1]
+        for sx in (-1, 0, 1):
+            for sy in (-1, 0, 1):
+                a = first[max(0, sx): shape[0] + min(0, sx), max(0, sy): shape[1] + min(0, sy)]
+                b = last[max(0, -sx): shape[0] + min(0, -sx), max(0, -sy): shape[1] + min(0, -sy)]
+                both = (a > 0) & (b > 0)
+                for la, lb in set(zip(a[both].tolist(), b[both].tolist())):
+                    ra, rb = find(la), find(lb)
+                    if ra != rb:
+                        parent[max(ra, rb)] = min(ra, rb)
+        roots = np.array([find(i) for i in range(n_labels + 1)])
+        labels = roots[labels]
+    particle_label = labels[ix, iy, it]
+    cluster_weight = np.bincount(particle_label, weights=weights)
+    return particle_label == int(np.argmax(cluster_weight))
+
+
+def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
+    """Weighted mean (circular for yaw) and 3 x 3 covariance of (N, 3) poses."""
+    w = weights / weights.sum()
+    mx = float(w @ poses[:, 0])
+    my = float(w @ poses[:, 1])
+    mt = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
+    dev = np.column_stack((poses[:, 0] - mx, poses[:, 1] - my,
+                           np.mod(poses[:, 2] - mt + math.pi, 2.0 * math.pi) - math.pi))
+    cov = (dev * w[:, None]).T @ dev
+    return Pose2D(mx, my, mt), 0.5 * (cov + cov.T)
+
+
+# --- the filter ----------------------------------------------------------------
+
+
+class ParticleFilter:
+    """Adaptive Monte Carlo localization on a static occupancy grid (the AMCL node's core).
+
+    Usage: :meth:`initialize` (or :meth:`initialize_global`), then
+    :meth:`update` with every odometry pose and scan; read :attr:`estimate`,
+    :attr:`particles` and :meth:`pose_in_map`.
+
+    grid: the static map (map frame); config: :class:`AmclConfig`;
+    rng: the only source of randomness.
+    """
+
+    def __init__(self, grid: OccupancyGrid, config: AmclConfig | None = None,
+                 rng: np.random.Generator | None = None) -> None:
+        if rng is None:
+            raise ValueError("ParticleFilter needs an injected np.random.Generator (rng=...)")
+        self.config = config or AmclConfig()
+        self.rng = rng
+        self.grid = grid
+        cfg = self.config
+        self.field = SignedDistanceField(grid, cfg.laser_likelihood_max_dist, cfg.occupied_threshold)
+        self._free_cells = self._free_space_cells(grid, cfg)
+        size = 1 << max(4, int(math.ceil(math.log2(2 * cfg.max_particles))))
+        self._hash_keys = np.zeros(size, dtype=np.int64)
+        self._hash_used = np.zeros(size, dtype=np.uint8)
+        self._inv_bins = (1.0 / cfg.kld_bin_x, 1.0 / cfg.kld_bin_y, 1.0 / cfg.kld_bin_theta)
+        self._table = np.zeros(0)
+        self._table_range_max = math.nan
+        self._poses = np.zeros((0, 3))
+        self._weights = np.zeros(0)
+        self._reset_state()
+
+    # --- set-up ---
+    @staticmethod
+    def _free_space_cells(grid: OccupancyGrid, cfg: AmclConfig) -> np.ndarray:
+        free = grid.free_mask()
+        if cfg.random_pose_clearance > 0:
+            clearance = ndimage.distance_transform_edt(~grid.occupied_mask(cfg.occupied_threshold))
+            roomy = free & (clearance * grid.info.resolution >= cfg.random_pose_clearance)
+            if roomy.any():
+                free = roomy
+            else:
+                _LOG.warning("no free cell has %.3f m of clearance; using all free cells",
+                             cfg.random_pose_clearance)
+        iy, ix = np.nonzero(free)
+        return np.column_stack((ix, iy)).astype(np.int64)
+
+    def _reset_state(self) -> None:
+        self._odom_ref: Pose2D | None = None
+        self._updates_since_resample = 0
+        self.update_count = 0
+        self.w_slow = 0.0
+        self.w_fast = 0.0
+        self.last_measurement_used = False
+        self._stamp = 0.0
+        self._est_poses = self._poses
+        self._est_weights = self._weights
+        self._estimate: PoseWithCovariance | None = None
+
+    def random_free_poses(self, count: int) -> np.ndarray:
+        """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
+        if len(self._free_cells) == 0:
+            raise ValueError("the map has no free cell to draw poses from")
+        res = self.grid.info.resolution
+        cells = self._free_cells[self.rng.integers(0, len(self._free_cells), count)]
+        u = self.rng.random((count, 3))
+        out = np.empty((count, 3))
+        out[:, 0] = self.grid.info.origin.x + (cells[:, 0] + u[:, 0]) * res
+        out[:, 1] = self.grid.info.origin.y + (cells[:, 1] + u[:, 1]) * res
+        out[:, 2] = (2.0 * u[:, 2] - 1.0) * math.pi
+        return out
+
+    def initialize(self, pose: Pose2D, covariance: np.ndarray | None = None) -> None:
+        """Spread max_particles over N(pose, covariance), the ``/initialpose`` semantics.
+
+        covariance: 3 x 3 over (x, y, yaw) [m^2, m rad, rad^2], symmetric
+        positive semi-definite; None is Nav2's default initial_cov
+        (0.25 m^2, 0.25 m^2, 0.0685 rad^2). A zero covariance puts every
+        particle on the pose.
+        """
+        if covariance is None:
+            covariance = np.diag([0.25, 0.25, (math.pi / 12.0) ** 2])
+        cov = np.asarray(covariance, dtype=np.float64)
+        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+            raise ValueError(f"covariance must be a finite 3 x 3 matrix (got shape {cov.shape})")
+        if not np.allclose(cov, cov.T, atol=1e-12):
+            raise ValueError("covariance must be symmetric")
+        eigval, eigvec = np.linalg.eigh(cov)
+        if eigval.min() < -1e-12 * max(1.0, eigval.max()):
+            raise ValueError(f"covariance must be positive semi-definite (eigenvalues {eigval})")
+        n = self.config.max_particles
+        noise = self.rng.standard_normal((n, 3)) * np.sqrt(np.clip(eigval, 0.0, None))
+        poses = noise @ eigvec.T + pose.as_array()
+        poses[:, 2] = np.mod(poses[:, 2] + math.pi, 2.0 * math.pi) - math.pi
+        self._poses = poses
+        self._weights = np.full(n, 1.0 / n)
+        self._reset_state()
+
+    def initialize_global(self) -> None:
+        """Spread max_particles uniformly over free space, any yaw (global localization)."""
+        n = self.config.max_particles
+        self._poses = self.random_free_poses(n)
+        self._weights = np.full(n, 1.0 / n)
+        self._reset_state()
+
+    @property
+    def initialized(self) -> bool:
+        """Whether a particle set exists."""
+        return len(self._weights) > 0
+
+    # --- the update ---
+    def update(self, odom_pose: Pose2D, scan: LaserScan | None = None, force: bool = False) -> bool:
+        """One filter step for the odometry pose (odom frame) and scan taken there.
+
+        Runs only once the robot has moved update_min_d or turned update_min_a
+        since the last update (or with ``force``, or on the first call):
+        motion update with the odometry increment since then, measurement
+        update when the scan has valid beams, resampling every
+        resample_interval measurement updates. Returns whether it ran.
+        """
+        if not self.initialized:
+            raise RuntimeError("initialize() or initialize_global() the filter before update()")
+        cfg = self.config
+        if self._odom_ref is not None:
+            moved = math.hypot(odom_pose.x - self._odom_ref.x, odom_pose.y - self._odom_ref.y)
+            turned = abs(wrap_angle(odom_pose.theta - self._odom_ref.theta))
+            if not force and moved < cfg.update_min_d and turned < cfg.update_min_a:
+                return False
+            increment = odometry_increment(self._odom_ref, odom_pose)
+            self._poses = sample_odometry_motion(
+                self._poses, increment, (cfg.alpha1, cfg.alpha2, cfg.alpha3, cfg.alpha4), self.rng
+            )
+        self._odom_ref = odom_pose
+        self.update_count += 1
+        self.last_measurement_used = False
+        if scan is not None:
+            self._stamp = scan.stamp
+            self.last_measurement_used = self._measurement_update(scan)
+        self._est_poses = self._poses
+        self._est_weights = self._weights
+        self._estimate = None
+        if self.last_measurement_used:
+            self._updates_since_resample += 1
+            if self._updates_since_resample >= cfg.resample_interval:
+                self._resample()
+                self._updates_since_resample = 0
+        return True
+
+    def measurement_log_likelihood(self, poses: np.ndarray, scan: LaserScan) -> np.ndarray:
+        """Log-likelihood of ``scan`` at each of the (N, 3) map poses, summed over the used beams [-]."""
+        beams = select_beams(scan, self.config.max_beams)
+        return self._log_likelihoods(np.ascontiguousarray(poses, dtype=np.float64), beams, scan.range_max)
+
+    def _log_p_table(self, range_max: float) -> np.ndarray:
+        if self._table_range_max != range_max:
+            cfg = self.config
+            d = np.linspace(0.0, self.field.max_distance, _TABLE_SIZE)
+            self._table = beam_log_likelihood(d, cfg.z_hit, cfg.z_rand, cfg.sigma_hit, range_max)
+            self._table_range_max = range_max
+        return self._table
+
+    def _log_likelihoods(self, poses: np.ndarray, beams: np.ndarray, range_max: float) -> np.ndarray:
+        out = np.empty(len(poses))
+        info = self.field.info
+        _log_likelihoods(
+            poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
+            self.field.values, info.origin.x, info.origin.y, 1.0 / info.resolution,
+            self.field.max_distance, self._log_p_table(range_max),
+            (_TABLE_SIZE - 1) / self.field.max_distance, out,
+        )
+        return out
+
+    def _measurement_update(self, scan: LaserScan) -> bool:
+        beams = select_beams(scan, self.config.max_beams)
+        if len(beams) == 0:
+            return False
+        log_lik = self._log_likelihoods(self._poses, beams, scan.range_max)
+        with np.errstate(divide="ignore"):
+            log_w = np.log(self._weights) + log_lik
+        top = log_w.max()
+        if not math.isfinite(top):
+            _LOG.warning("measurement update gave no finite weight; keeping the previous weights")
+            return False
+        weights = np.exp(log_w - top)
+        weights /= weights.sum()
+        # Recovery statistic: the per-beam geometric-mean likelihood, averaged
+        # over the prior weights. Unlike Nav2's raw product it neither
+        # underflows nor depends on how many beams or particles were used.
+        w_avg = float(self._weights @ np.exp(log_lik / len(beams)))
+        cfg = self.config
+        if cfg.recovery_enabled:
+            self.w_slow = w_avg if self.w_slow == 0.0 else self.w_slow + cfg.recovery_alpha_slow * (w_avg - self.w_slow)
+            self.w_fast = w_avg if self.w_fast == 0.0 else self.w_fast + cfg.recovery_alpha_fast * (w_avg - self.w_fast)
+        self._weights = weights
+        return True
+
+    @property
+    def random_particle_probability(self) -> float:
+        """Share of the next resampled set drawn at random, ``max(0, 1 - w_fast / w_slow)`` [-]."""
+        if not self.config.recovery_enabled or self.w_slow <= 0.0:
+            return 0.0
+        return max(0.0, 1.0 - self.w_fast / self.w_slow)
+
+    def _resample(self) -> None:
+        cfg = self.config
+        w_diff = self.random_particle_probability
+        u_random = self.rng.random(cfg.max_particles)
+        n_random_max = int(np.count_nonzero(u_random < w_diff)) if w_diff > 0 else 0
+        random_poses = self.random_free_poses(n_random_max) if n_random_max else np.zeros((1, 3))
+        u_pick = self.rng.random(cfg.max_particles)
+        cdf = np.cumsum(self._weights)
+        cdf /= cdf[-1]
+        n, n_random = _kld_draw(
+            cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
+            cfg.min_particles, cfg.max_particles, cfg.pf_err, cfg.pf_z,
+            self._hash_keys, self._hash_used,
+        )
+        n_kept = n - n_random
+        idx = low_variance_resample(self._weights, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
+        poses = self._poses[idx]
+        if n_random:
+            poses = np.vstack((poses, random_poses[:n_random]))
+        self._poses = poses
+        self._weights = np.full(n, 1.0 / n)
+
+    # --- outputs ---
+    @property
+    def particle_count(self) -> int:
+        """Current number of particles [-]."""
+        return len(self._weights)
+
+    @property
+    def particles(self) -> ParticleCloud:
+        """A copy of the current particle set (after any resampling)."""
+        return ParticleCloud(self._poses.copy(), self._weights.copy())
+
+    @property
+    def estimate(self) -> PoseWithCovariance:
+        """Pose and covariance of the heaviest cluster of the last weighted set (``/amcl_pose``).
+
+        Taken from the particles as weighted by the last measurement, before
+        resampling and random-particle injection.
+        """
+        if not self.initialized:
+            raise RuntimeError("the filter is not initialized")
+        if self._estimate is None:
+            cfg = self.config
+            poses, weights = self._est_poses, self._est_weights
+            members = _heaviest_cluster(poses, weights, (cfg.kld_bin_x, cfg.kld_bin_y, cfg.kld_bin_theta))
+            share = float(weights[members].sum() / weights.sum())
+            pose, cov = _weighted_pose_stats(poses[members], weights[members])
+            converged = bool(
+                share >= cfg.convergence_weight
+                and math.sqrt(max(cov[0, 0], cov[1, 1])) <= cfg.convergence_xy
+                and math.sqrt(cov[2, 2]) <= cfg.convergence_theta
+            )
+            self._estimate = PoseWithCovariance(pose, cov, converged, share, self._stamp)
+        return self._estimate
+
+    @property
+    def converged(self) -> bool:
+        """The estimate's convergence flag."""
+        return self.estimate.converged
+
+    @property
+    def map_to_odom(self) -> Pose2D:
+        """The map -> odom correction (the transform AMCL broadcasts) [m, rad]."""
+        if self._odom_ref is None:
+            return Pose2D()
+        return self.estimate.pose.compose(self._odom_ref.inverse())
+
+    def pose_in_map(self, odom_pose: Pose2D) -> Pose2D:
+        """The robot's map pose for an odometry pose, through :attr:`map_to_odom` [m, rad].
+
+        Between filter updates this carries the estimate forward with odometry.
+        """
+        if self._odom_ref is None:
+            return self.estimate.pose
+        return self.map_to_odom.compose(odom_pose)
