@@ -83,8 +83,6 @@ class SlamConfig:
     min_log_odds, max_log_odds: clamping bounds, so a cell can change its mind [-].
     occupied_threshold: occupancy (0..100) from which a cell counts as occupied,
         for matching and in the output map.
-    free_threshold: occupancy (0..100) below which the output calls a cell free
-        (the map_server free_thresh x 100).
     hit_depth: a hit is recorded this far behind the measured end point, along
         the beam [m]. The end point lies on an obstacle's face; a face often
         runs along a cell boundary, and half a cell of depth puts the hit in
@@ -134,7 +132,6 @@ class SlamConfig:
     min_log_odds: float = -2.0
     max_log_odds: float = 3.5
     occupied_threshold: int = 65
-    free_threshold: int = 25
     hit_depth: float = 0.01
     use_scan_matching: bool = True
     coarse_linear_window: float = 0.25
@@ -173,7 +170,6 @@ class SlamConfig:
             raise ConfigError("min_log_odds", f"must be < 0 (got {self.min_log_odds!r})")
         require_positive("max_log_odds", self.max_log_odds)
         require_range("occupied_threshold", self.occupied_threshold, 51, 100)
-        require_range("free_threshold", self.free_threshold, 0, 49)
         if _logit(self.occupied_threshold / 100.0 - 1e-9) > self.max_log_odds:
             raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
         require_non_negative("hit_depth", self.hit_depth)
@@ -288,13 +284,15 @@ def _walk_ray(gx0, gy0, gx1, gy1, out_ix, out_iy):
 
 @numba.njit(cache=True)
 def _integrate_scan(
-    log_odds, observed, hits, misses, touched, sx, sy, ex, ey,
+    log_odds, observed, hits, misses, touched, hit_sum_x, hit_sum_y, hit_count, sx, sy, ex, ey,
     ox, oy, res, l_hit, l_miss, l_min, l_max,
 ):
     """Add one scan to the log-odds grid: rays from sensor (sx, sy) to end points (ex, ey) [m].
 
     Per cell one update per scan: a hit if at least as many beams ended in it
-    as crossed it, else a miss. Returns the number of cells updated.
+    as crossed it, else a miss. Every end point is also added to its cell's
+    running sum of hit positions [cell units], whose mean is where in the cell
+    the obstacle's face lies. Returns the number of cells updated.
     """
     height, width = log_odds.shape
     gx0 = (sx - ox) / res
@@ -327,6 +325,9 @@ def _integrate_scan(
                 touched[n_touched] = idx
                 n_touched += 1
             hits[idx] += 1
+            hit_sum_x[idx] += gx1
+            hit_sum_y[idx] += gy1
+            hit_count[idx] += 1
     flat = log_odds.reshape(-1)
     seen = observed.reshape(-1)
     for k in range(n_touched):
@@ -371,6 +372,37 @@ def _build_lookup(log_odds, l_occupied, kernel, out):
             if out[iy, ix] > 1.0:
                 out[iy, ix] = 1.0
     return count
+
+
+@numba.njit(cache=True)
+def _build_centroid_field(log_odds, l_occupied, hit_sum_x, hit_sum_y, hit_count, inv_two_var, r, out):
+    """``out`` = max over occupied cells of exp(-d^2 / 2 sigma^2), d from the cell's mean hit.
+
+    A likelihood field whose peaks sit where the beams actually ended, to
+    within a fraction of a cell, rather than at cell centres; a cell without
+    recorded hits (a loaded map) peaks at its centre. ``inv_two_var`` is
+    1 / (2 sigma^2) in cell units, ``r`` the stencil radius [cells].
+    """
+    height, width = log_odds.shape
+    out[:, :] = 0.0
+    for iy in range(height):
+        for ix in range(width):
+            if log_odds[iy, ix] < l_occupied:
+                continue
+            idx = iy * width + ix
+            if hit_count[idx] > 0:
+                mx = hit_sum_x[idx] / hit_count[idx]
+                my = hit_sum_y[idx] / hit_count[idx]
+            else:
+                mx = ix + 0.5
+                my = iy + 0.5
+            for y in range(max(iy - r, 0), min(iy + r + 1, height)):
+                dy = y + 0.5 - my
+                for x in range(max(ix - r, 0), min(ix + r + 1, width)):
+                    dx = x + 0.5 - mx
+                    v = math.exp(-(dx * dx + dy * dy) * inv_two_var)
+                    if v > out[y, x]:
+                        out[y, x] = v
 
 
 @numba.njit(cache=True)
@@ -523,10 +555,12 @@ class OccupancyGridSlam:
         self._hits = np.zeros(h * w, dtype=np.int32)
         self._misses = np.zeros(h * w, dtype=np.int32)
         self._touched = np.empty(h * w, dtype=np.int64)
+        self._hit_sum_x = np.zeros(h * w, dtype=np.float64)
+        self._hit_sum_y = np.zeros(h * w, dtype=np.float64)
+        self._hit_count = np.zeros(h * w, dtype=np.float64)
         self._lookup_coarse = np.zeros((h, w), dtype=np.float64)
         self._lookup_fine = np.zeros((h, w), dtype=np.float64)
         self._kernel_coarse = _gaussian_kernel(cfg.coarse_sigma, self.info.resolution)
-        self._kernel_fine = _gaussian_kernel(cfg.fine_sigma, self.info.resolution)
         self._l_occupied = _logit(cfg.occupied_threshold / 100.0)
         self._occupied_cells = 0
         if initial_map is not None:
@@ -562,13 +596,13 @@ class OccupancyGridSlam:
         return self._log_odds.copy()
 
     def save_map(self, yaml_path: str | Path) -> Path:
-        """Write the map in the map_server format (the /slam_toolbox/save_map role); returns the YAML path."""
-        cfg = self.config
+        """Write the map in the map_server format (the /slam_toolbox/save_map role); returns the YAML path.
+
+        Cells at or above occupied_threshold are written occupied, cells below
+        map_io's free threshold free, the rest unknown.
+        """
         return map_io.save_map(
-            self.occupancy_grid(),
-            yaml_path,
-            occupied_thresh=cfg.occupied_threshold / 100.0,
-            free_thresh=cfg.free_threshold / 100.0,
+            self.occupancy_grid(), yaml_path, occupied_thresh=self.config.occupied_threshold / 100.0
         )
 
     @classmethod
@@ -663,7 +697,7 @@ class OccupancyGridSlam:
         o = self.info.origin
         _integrate_scan(
             self._log_odds, self._observed, self._hits, self._misses, self._touched,
-            sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
+            self._hit_sum_x, self._hit_sum_y, self._hit_count, sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
             o.x, o.y, self.info.resolution,
             cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
         )
@@ -673,7 +707,12 @@ class OccupancyGridSlam:
         self._occupied_cells = _build_lookup(
             self._log_odds, self._l_occupied, self._kernel_coarse, self._lookup_coarse
         )
-        _build_lookup(self._log_odds, self._l_occupied, self._kernel_fine, self._lookup_fine)
+        res = self.info.resolution
+        _build_centroid_field(
+            self._log_odds, self._l_occupied, self._hit_sum_x, self._hit_sum_y, self._hit_count,
+            0.5 * (res / self.config.fine_sigma) ** 2, max(1, int(math.ceil(3.0 * self.config.fine_sigma / res))),
+            self._lookup_fine,
+        )
 
     def _load_grid(self, grid: OccupancyGrid) -> None:
         cfg = self.config

@@ -1,0 +1,408 @@
+"""Occupancy-grid SLAM: ray traversal, log-odds updates, mapping a corridor and the table, tracking,
+degenerate scans, map_server round trip, the map-quality metric and config validation."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
+
+from benchmarks.support.table_sim import LidarModel, scripted_tour
+from eurobot_gym.table_map import table_occupancy_grid
+from nav_core.config import ConfigError
+from nav_core.geometry import Pose2D
+from nav_core.grid import FREE, OCCUPIED, UNKNOWN, MapMetaData, OccupancyGrid
+from nav_core.laser import LaserScan
+from nav_core.map_io import load_map
+from nav_core.raycast import raycast_segments, rectangle_segments
+from nav_core.slam import (
+    OccupancyGridSlam,
+    SlamConfig,
+    grid_ray_cells,
+    occupancy_iou,
+    visible_obstacle_mask,
+)
+
+N_BEAMS = 360
+INC = 2.0 * math.pi / N_BEAMS
+
+
+def noisy_scan(pose: Pose2D, segments: np.ndarray, rng: np.random.Generator, sigma: float = 0.01) -> LaserScan:
+    angles = -math.pi + INC * np.arange(N_BEAMS)
+    ranges = raycast_segments(pose.x, pose.y, angles + pose.theta, segments, 3.5)
+    ranges = ranges + rng.normal(0.0, sigma, N_BEAMS)
+    ranges[ranges >= 3.5] = np.inf
+    return LaserScan(-math.pi, INC, ranges, 0.12, 3.5)
+
+
+def within_one_cell(estimate: OccupancyGrid, truth: OccupancyGrid) -> tuple[float, float]:
+    """(share of estimated walls within one cell of a true obstacle cell,
+    share of the true visible faces with an estimated wall within one cell)."""
+    square = np.ones((3, 3), dtype=bool)
+    est = estimate.occupied_mask()
+    near_truth = ndimage.binary_dilation(truth.occupied_mask(), square)
+    near_est = ndimage.binary_dilation(est, square)
+    faces = visible_obstacle_mask(truth)
+    precision = np.count_nonzero(est & near_truth) / max(1, np.count_nonzero(est))
+    recall = np.count_nonzero(faces & near_est) / max(1, np.count_nonzero(faces))
+    return precision, recall
+
+
+# --- ray traversal ---------------------------------------------------------------
+
+INFO = MapMetaData(1.0, 10, 10, Pose2D(0.0, 0.0, 0.0))
+
+
+def test_ray_cells_axis_aligned_and_diagonal_by_hand():
+    assert grid_ray_cells(INFO, 0.5, 0.5, 4.5, 0.5).tolist() == [[0, 0], [1, 0], [2, 0], [3, 0]]
+    assert grid_ray_cells(INFO, 4.5, 2.5, 1.5, 2.5).tolist() == [[4, 2], [3, 2], [2, 2]]
+    assert grid_ray_cells(INFO, 0.5, 0.5, 0.7, 0.9).tolist() == []  # same cell: nothing crossed
+    # a shallow line crosses x = 1, 2 before it crosses y = 1 at x = 2.64
+    assert grid_ray_cells(INFO, 0.5, 0.5, 3.5, 1.2).tolist() == [[0, 0], [1, 0], [2, 0], [2, 1]]
+    # through a corner exactly (x = 2, y = 1 at once) the walk steps y first: still 4-connected
+    assert grid_ray_cells(INFO, 0.5, 0.5, 3.5, 1.5).tolist() == [[0, 0], [1, 0], [1, 1], [2, 1]]
+    # off-grid cells are left out; the walk continues onto the grid
+    assert grid_ray_cells(INFO, -1.5, 0.5, 1.5, 0.5).tolist() == [[0, 0]]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.floats(0.01, 9.99), st.floats(0.01, 9.99), st.floats(0.01, 9.99), st.floats(0.01, 9.99)
+)
+def test_ray_cells_match_dense_sampling(x0, y0, x1, y1):
+    cells = {tuple(c) for c in grid_ray_cells(INFO, x0, y0, x1, y1).tolist()}
+    end = (math.floor(x1), math.floor(y1))
+    t = np.linspace(0.0, 1.0, 20001)
+    sampled = {(math.floor(x0 + s * (x1 - x0)), math.floor(y0 + s * (y1 - y0))) for s in t}
+    sampled.discard(end)
+    # dense sampling can miss a cell the line only clips at a corner, never invent one
+    assert sampled <= cells | {end}
+    assert end not in cells
+    px, py = x0 + t * (x1 - x0), y0 + t * (y1 - y0)
+    for cx, cy in cells - sampled:
+        gap = np.hypot(np.clip(px, cx, cx + 1) - px, np.clip(py, cy, cy + 1) - py).min()
+        assert gap < 1e-3
+    n_expected = abs(end[0] - math.floor(x0)) + abs(end[1] - math.floor(y0))
+    assert len(cells) == n_expected  # a 4-connected walk: one cell per boundary crossed
+
+
+# --- log-odds updates --------------------------------------------------------------
+
+ONE_CELL = dict(
+    resolution=0.1, origin_x=0.0, origin_y=0.0, size_x=1.0, size_y=1.0, hit_depth=0.0,
+    min_scan_points=1, use_scan_matching=False,
+)
+
+
+def test_one_beam_misses_the_cells_it_crosses_and_hits_its_end_cell():
+    cfg = SlamConfig(**ONE_CELL)
+    slam = OccupancyGridSlam(cfg, initial_pose=Pose2D(0.05, 0.55, 0.0))
+    slam.update(Pose2D(0.05, 0.55, 0.0), LaserScan(0.0, 0.01, np.array([0.42]), 0.05, 3.5))
+    lo = slam.log_odds()
+    row = lo[5]
+    assert row[:4].tolist() == pytest.approx([cfg.miss_log_odds] * 4)  # cells 0..3 crossed
+    assert row[4] == pytest.approx(cfg.hit_log_odds)  # the end point x = 0.47 is in cell 4
+    assert np.count_nonzero(lo) == 5
+    grid = slam.occupancy_grid()
+    assert grid.data[5, :5].tolist() == [40, 40, 40, 40, 70]
+    assert np.count_nonzero(grid.data != UNKNOWN) == 5
+
+
+def test_each_cell_takes_one_update_per_scan_majority_wins_ties_go_to_hits():
+    cfg = SlamConfig(**ONE_CELL)
+    pose = Pose2D(0.05, 0.55, 0.0)
+    slam = OccupancyGridSlam(cfg, initial_pose=pose)
+    # three nearly parallel beams: one ends in cell 4, two cross it
+    slam.update(pose, LaserScan(0.0, 1e-4, np.array([0.42, 0.82, 0.82]), 0.05, 3.5))
+    row = slam.log_odds()[5]
+    assert row[0] == pytest.approx(cfg.miss_log_odds)  # crossed by three beams, one update
+    assert row[4] == pytest.approx(cfg.miss_log_odds)  # 1 hit, 2 misses
+    assert row[8] == pytest.approx(cfg.hit_log_odds)
+    slam = OccupancyGridSlam(cfg, initial_pose=pose)
+    slam.update(pose, LaserScan(0.0, 1e-4, np.array([0.42, 0.82]), 0.05, 3.5))
+    assert slam.log_odds()[5, 4] == pytest.approx(cfg.hit_log_odds)  # 1 hit, 1 miss
+
+
+def test_log_odds_are_clamped_so_cells_can_change_their_mind():
+    cfg = SlamConfig(**ONE_CELL, minimum_travel_distance=0.0, minimum_travel_heading=0.0)
+    pose = Pose2D(0.05, 0.55, 0.0)
+    slam = OccupancyGridSlam(cfg, initial_pose=pose)
+    wall = LaserScan(0.0, 0.01, np.array([0.42]), 0.05, 3.5)
+    for _ in range(20):
+        slam.update(pose, wall)
+    assert slam.log_odds()[5, 4] == pytest.approx(cfg.max_log_odds)
+    assert slam.log_odds()[5, 0] == pytest.approx(cfg.min_log_odds)
+    gone = LaserScan(0.0, 0.01, np.array([0.82]), 0.05, 3.5)
+    n = 0
+    while slam.occupancy_grid().data[5, 4] >= cfg.occupied_threshold:
+        slam.update(pose, gone)
+        n += 1
+    # from 3.5 down below logit(0.65) = 0.62 takes ceil((3.5 - 0.62) / 0.4) = 8 misses
+    assert n == 8
+
+
+def test_hit_depth_puts_a_face_on_a_cell_boundary_into_the_cell_behind_it():
+    pose = Pose2D(0.05, 0.55, 0.0)
+    face = LaserScan(0.0, 0.01, np.array([0.45 - 1e-9]), 0.05, 3.5)  # the face x = 0.5, a cell boundary
+    flat = OccupancyGridSlam(SlamConfig(**ONE_CELL), initial_pose=pose)
+    flat.update(pose, face)
+    assert flat.log_odds()[5, 4] > 0  # lands in front of the face
+    deep = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "hit_depth": 0.05}), initial_pose=pose)
+    deep.update(pose, face)
+    assert deep.log_odds()[5, 4] < 0 < deep.log_odds()[5, 5]
+
+
+# --- mapping and tracking ------------------------------------------------------------
+
+CORRIDOR = np.vstack(rectangle_segments(0.0, 0.0, 3.0, 0.5))
+
+
+def corridor_truth(info: MapMetaData) -> OccupancyGrid:
+    truth = OccupancyGrid(info, np.full((info.height, info.width), OCCUPIED, dtype=np.int8))
+    truth.fill_rectangle(0.0, 0.0, 3.0, 0.5, FREE)
+    return truth
+
+
+def drive_corridor(rng: np.random.Generator, scale_error: float, heading_drift: float):
+    """True and odometry poses along the corridor's centre line at 0.4 m/s, 10 Hz, and the scans."""
+    xs = np.arange(0.3, 2.71, 0.04)
+    true = [Pose2D(float(x), 0.25 + 0.03 * math.sin(2.0 * x), 0.06 * math.cos(2.0 * x)) for x in xs]
+    odom = [true[0]]
+    for a, b in zip(true, true[1:]):
+        step = b.relative_to(a)
+        travelled = math.hypot(step.x, step.y)
+        odom.append(odom[-1].compose(
+            Pose2D(step.x * (1 + scale_error), step.y * (1 + scale_error), step.theta + heading_drift * travelled)
+        ))
+    scans = [noisy_scan(p, CORRIDOR, rng) for p in true]
+    return true, odom, scans
+
+
+def test_corridor_walls_land_within_one_cell_and_drift_is_corrected():
+    true, odom, scans = drive_corridor(np.random.default_rng(3), scale_error=0.05, heading_drift=0.05)
+    assert odom[-1].distance_to(true[-1]) > 0.15  # the odometry alone is far off
+    slam = OccupancyGridSlam(initial_pose=true[0])
+    errors = np.array([slam.update(o, s).distance_to(t) for o, s, t in zip(odom, scans, true)])
+    # along the corridor only its short end walls fix x, hence a centimetre-level jitter there
+    assert np.sqrt(np.mean(errors**2)) < 0.015
+    assert errors.max() < 0.03
+    assert abs(slam.pose.theta - true[-1].theta) < math.radians(0.5)
+    grid = slam.occupancy_grid()
+    precision, recall = within_one_cell(grid, corridor_truth(grid.info))
+    assert precision == 1.0
+    assert recall > 0.97
+    assert occupancy_iou(grid, corridor_truth(grid.info)) > 0.85
+
+
+def test_corridor_without_matching_is_worse_so_the_matcher_does_the_work():
+    true, odom, scans = drive_corridor(np.random.default_rng(3), scale_error=0.05, heading_drift=0.05)
+    slam = OccupancyGridSlam(SlamConfig(use_scan_matching=False), initial_pose=true[0])
+    for o, s in zip(odom, scans):
+        slam.update(o, s)
+    assert slam.pose.distance_to(true[-1]) > 0.15
+    grid = slam.occupancy_grid()
+    assert occupancy_iou(grid, corridor_truth(grid.info)) < 0.6
+
+
+@pytest.fixture(scope="module")
+def table_run():
+    samples = scripted_tour(np.random.default_rng(5), duration=40.0)
+    slam = OccupancyGridSlam(initial_pose=samples[0].true_pose)
+    errors = np.array([slam.update(s.odom_pose, s.scan).distance_to(s.true_pose) for s in samples])
+    odom_errors = np.array([s.odom_pose.distance_to(s.true_pose) for s in samples])
+    return slam, errors, odom_errors, samples
+
+
+def test_table_walls_land_within_one_cell_of_the_truth(table_run):
+    slam = table_run[0]
+    grid = slam.occupancy_grid()
+    truth = table_occupancy_grid(0.02, 0.5)
+    precision, recall = within_one_cell(grid, truth)
+    assert precision == 1.0
+    assert recall > 0.97
+    assert occupancy_iou(grid, truth) > 0.90
+
+
+def test_table_pose_tracking_beats_odometry(table_run):
+    _, errors, odom_errors, samples = table_run
+    assert np.sqrt(np.mean(errors**2)) < 0.02
+    assert errors.max() < 0.05
+    assert odom_errors.max() > 0.05  # there was drift to correct
+
+
+def test_matching_pulls_a_wrong_prediction_back_onto_a_known_map():
+    truth = table_occupancy_grid(0.02, 0.5)
+    rng = np.random.default_rng(8)
+    lidar = LidarModel()
+    true = Pose2D(1.2, 0.7, 0.4)
+    for offset in (Pose2D(0.15, -0.1, math.radians(8)), Pose2D(-0.2, 0.2, math.radians(-15))):
+        slam = OccupancyGridSlam(initial_pose=true.compose(offset), initial_map=truth)
+        pose = slam.update(Pose2D(), lidar.scan(true, rng))
+        assert pose.distance_to(true) < 0.01
+        assert abs(pose.theta - true.theta) < math.radians(0.5)
+
+
+def test_minimum_travel_gates_updates():
+    rng = np.random.default_rng(0)
+    lidar = LidarModel()
+    slam = OccupancyGridSlam(SlamConfig(minimum_travel_distance=0.1, minimum_travel_heading=0.5))
+    pose = Pose2D(1.0, 0.5, 0.0)
+    assert slam.process(pose, lidar.scan(pose, rng)).integrated
+    step = Pose2D(1.05, 0.5, 0.2)
+    result = slam.process(step, lidar.scan(step, rng))
+    assert not result.integrated
+    assert result.pose.distance_to(step) < 1e-12  # the prediction: map and odom coincide
+    further = Pose2D(1.12, 0.5, 0.2)
+    assert slam.process(further, lidar.scan(further, rng)).integrated
+    assert slam.n_integrated == 2
+
+
+def test_runs_are_deterministic():
+    samples = scripted_tour(np.random.default_rng(2), duration=5.0)
+    poses = []
+    for _ in range(2):
+        slam = OccupancyGridSlam(initial_pose=samples[0].true_pose)
+        poses.append([slam.update(s.odom_pose, s.scan) for s in samples])
+        last = slam.occupancy_grid().data
+    assert poses[0] == poses[1]
+    assert np.array_equal(last, slam.occupancy_grid().data)
+
+
+# --- degenerate scans ---------------------------------------------------------------------
+
+
+def degenerate_scans() -> dict[str, LaserScan]:
+    return {
+        "empty": LaserScan(-math.pi, INC, np.array([]), 0.12, 3.5),
+        "all NaN": LaserScan(-math.pi, INC, np.full(N_BEAMS, np.nan), 0.12, 3.5),
+        "all inf": LaserScan(-math.pi, INC, np.full(N_BEAMS, np.inf), 0.12, 3.5),
+        "all max range": LaserScan(-math.pi, INC, np.full(N_BEAMS, 3.5), 0.12, 3.5),
+        "all too close": LaserScan(-math.pi, INC, np.full(N_BEAMS, 0.05), 0.12, 3.5),
+        "-inf": LaserScan(-math.pi, INC, np.full(N_BEAMS, -np.inf), 0.12, 3.5),
+        "five beams": LaserScan(-math.pi, INC, np.r_[np.full(5, 1.0), np.full(N_BEAMS - 5, np.nan)], 0.12, 3.5),
+    }
+
+
+@pytest.mark.parametrize("name", list(degenerate_scans()))
+def test_degenerate_scans_update_only_the_odometry(name):
+    scan = degenerate_scans()[name]
+    samples = scripted_tour(np.random.default_rng(4), duration=3.0)
+    slam = OccupancyGridSlam(initial_pose=samples[0].true_pose)
+    for s in samples:
+        slam.update(s.odom_pose, s.scan)
+    before = slam.log_odds()
+    correction = slam.map_to_odom
+    odom = samples[-1].odom_pose.compose(Pose2D(0.3, 0.1, 0.5))
+    result = slam.process(odom, scan)
+    assert not result.integrated and not result.matched
+    assert all(math.isfinite(v) for v in (result.pose.x, result.pose.y, result.pose.theta))
+    expected = correction.compose(odom)
+    assert result.pose.distance_to(expected) < 1e-12
+    assert np.array_equal(slam.log_odds(), before)
+    # and as the very first scan of a fresh instance
+    fresh = OccupancyGridSlam()
+    pose = fresh.update(Pose2D(1.0, 1.0, 0.3), scan)
+    assert pose.distance_to(Pose2D(1.0, 1.0, 0.3)) < 1e-12 and abs(pose.theta - 0.3) < 1e-12
+    assert np.all(fresh.occupancy_grid().data == UNKNOWN)
+
+
+def test_non_finite_odometry_is_an_error():
+    with pytest.raises(ValueError, match="odometry"):
+        OccupancyGridSlam().update(Pose2D(math.nan, 0.0, 0.0), degenerate_scans()["empty"])
+
+
+# --- saving and loading ---------------------------------------------------------------------
+
+
+def test_save_load_round_trip(table_run, tmp_path):
+    slam = table_run[0]
+    grid = slam.occupancy_grid()
+    path = slam.save_map(tmp_path / "table_map")
+    assert path.suffix == ".yaml" and path.with_suffix(".pgm").exists()
+    loaded = load_map(path)
+    assert loaded.info == grid.info
+    assert np.array_equal(loaded.occupied_mask(), grid.occupied_mask(65))
+    assert np.array_equal(loaded.data == FREE, (grid.data >= 0) & (grid.data < 19.6))
+    assert np.array_equal(loaded.unknown_mask(), ~(loaded.occupied_mask() | (loaded.data == FREE)))
+    # a SLAM instance continued on the saved map localises on it straight away
+    samples = table_run[3]
+    s = samples[200]
+    offset = s.true_pose.compose(Pose2D(0.08, -0.05, math.radians(4)))
+    resumed = OccupancyGridSlam.from_map_file(path, initial_pose=offset)
+    assert np.array_equal(resumed.occupancy_grid().occupied_mask(), loaded.occupied_mask())
+    pose = resumed.update(Pose2D(), s.scan)
+    assert pose.distance_to(s.true_pose) < 0.015
+
+
+# --- the map-quality metric -------------------------------------------------------------------
+
+
+def small_grid(rows: list[str]) -> OccupancyGrid:
+    """'#' occupied, '.' free, '?' unknown; the first string is the top row."""
+    values = {"#": OCCUPIED, ".": FREE, "?": UNKNOWN}
+    data = np.array([[values[c] for c in row] for row in reversed(rows)], dtype=np.int8)
+    return OccupancyGrid(MapMetaData(0.1, data.shape[1], data.shape[0]), data)
+
+
+def test_occupancy_iou_by_hand():
+    truth = small_grid(["####", "#..#", "####"])
+    assert occupancy_iou(truth, truth) == 1.0
+    estimate = small_grid(["?##?", "#.##", "?##?"])
+    # the corners are not visible faces and the estimate has not seen them: not counted;
+    # reference faces: the 6 cells around the 2 free ones; estimated occupied: 7
+    # intersection 6 (the extra (2,1) is free in the truth) -> 6 / 7
+    assert occupancy_iou(estimate, truth) == pytest.approx(6 / 7)
+    # strict: every true obstacle cell counts, so the 4 unseen corners are misses -> 6 / 11
+    assert occupancy_iou(estimate, truth, observable_only=False) == pytest.approx(6 / 11)
+    empty = small_grid(["....", "....", "...."])
+    assert occupancy_iou(empty, empty) == 1.0
+    assert occupancy_iou(empty, truth) == 0.0
+    with pytest.raises(ValueError, match="share"):
+        occupancy_iou(small_grid(["..."]), truth)
+
+
+def test_visible_obstacle_mask_by_hand():
+    truth = small_grid(["#####", "#...#", "#####"])
+    faces = visible_obstacle_mask(truth)
+    assert faces.sum() == 8  # 3 above, 3 below, 1 each end; no corners
+    assert not faces[0, 0] and faces[0, 1] and faces[1, 0]
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("resolution", 0.0),
+        ("size_x", -1.0),
+        ("size_y", 0.01),
+        ("hit_log_odds", -0.5),
+        ("miss_log_odds", 0.4),
+        ("min_log_odds", 1.0),
+        ("max_log_odds", 0.2),
+        ("occupied_threshold", 40),
+        ("hit_depth", 0.05),
+        ("coarse_linear_step", 0.0),
+        ("coarse_angular_window", 4.0),
+        ("fine_linear_resolution", 0.2),
+        ("fine_angular_resolution", 0.5),
+        ("fine_sigma", math.nan),
+        ("prior_linear_sigma", 0.0),
+        ("odometry_prior_weight", -1.0),
+        ("minimum_match_response", 1.5),
+        ("max_match_beams", 0),
+        ("minimum_travel_distance", -0.1),
+        ("origin_x", math.inf),
+    ],
+)
+def test_config_errors_name_the_key(key, value):
+    with pytest.raises(ConfigError) as err:
+        SlamConfig(**{key: value})
+    assert err.value.key == key
+
+
+def test_default_map_is_aligned_with_the_table_grid():
+    assert SlamConfig().map_info() == table_occupancy_grid(0.02, 0.5).info
