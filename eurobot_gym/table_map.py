@@ -41,21 +41,21 @@ def table_occupancy_grid(resolution: float = 0.02, margin: float = 0.0) -> Occup
     return grid
 
 
-def table_lidar_segments() -> "np.ndarray":
-    """The LiDAR-visible static faces of the table as (M, 4) segments [m].
+def table_lidar_segments(mount_height: float = 0.05) -> "np.ndarray":
+    """The table's static faces that a scan plane at ``mount_height`` [m] sees, as (M, 4) segments [m].
 
-    The borders' inner faces (the playing area's edges) and the granary's
-    outline: what a LiDAR mounted above the crates (0.03 m) and below the
-    borders (0.07 m) sees when no robot is on the table.
+    With the default 0.05 m mount: the borders' inner faces (0.07 m high,
+    the playing area's edges) and the granary's outline (0.055 m); never the
+    0.03 m crates, which move and are not part of the static table.
     """
     import numpy as np
 
     from nav_core.raycast import rectangle_segments
 
-    g = rules.GRANARY
-    return np.vstack(
-        (
-            rectangle_segments(0.0, 0.0, rules.TABLE_LENGTH, rules.TABLE_WIDTH),
-            rectangle_segments(g.x_min, g.y_min, g.x_max, g.y_max),
-        )
-    )
+    segments = []
+    if rules.BORDER_HEIGHT > mount_height:
+        segments.append(rectangle_segments(0.0, 0.0, rules.TABLE_LENGTH, rules.TABLE_WIDTH))
+    if rules.GRANARY_HEIGHT > mount_height:
+        g = rules.GRANARY
+        segments.append(rectangle_segments(g.x_min, g.y_min, g.x_max, g.y_max))
+    return np.vstack(segments) if segments else np.empty((0, 4))

@@ -1,0 +1,214 @@
+"""Parameters of the physics world and its sensors, as typed frozen dataclasses with defaults."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from nav_core.config import ConfigError, require_non_negative, require_positive, require_range
+
+from ..rules import Team
+
+__all__ = [
+    "RobotConfig",
+    "GripperConfig",
+    "RandomisationConfig",
+    "LidarConfig",
+    "OdometryConfig",
+    "CameraConfig",
+    "SensorsConfig",
+    "WorldConfig",
+]
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A differential-drive main robot.
+
+    length, width: footprint [m] (a typical team's 0.30 x 0.30 m); height [m];
+    mass [kg]; max_linear_vel [m/s], max_angular_vel [rad/s];
+    max_linear_accel [m/s^2], max_angular_accel [rad/s^2]: limits the base
+    applies to any command; wheel_base: distance between the wheels [m]
+    (for odometry); motor_force [N] and motor_torque [N m]: how hard the
+    motors push against whatever blocks the robot.
+    """
+
+    length: float = 0.30
+    width: float = 0.30
+    height: float = 0.35
+    mass: float = 6.0
+    max_linear_vel: float = 1.0
+    max_angular_vel: float = 4.0
+    max_linear_accel: float = 2.0
+    max_angular_accel: float = 10.0
+    wheel_base: float = 0.25
+    motor_force: float = 60.0
+    motor_torque: float = 6.0
+
+    def __post_init__(self) -> None:
+        for name in ("length", "width", "height", "mass", "max_linear_vel", "max_angular_vel",
+                     "max_linear_accel", "max_angular_accel", "wheel_base", "motor_force", "motor_torque"):
+            require_positive(name, getattr(self, name))
+        if 2 * (self.length + self.width) > 1.2 + 1e-9:
+            raise ConfigError("length", f"perimeter 2 (length + width) must be <= 1.2 m by the rules "
+                                        f"(got {2 * (self.length + self.width):.3f} m)")
+        if self.height > 0.35 + 1e-9:
+            raise ConfigError("height", f"must be <= 0.35 m by the rules (got {self.height})")
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """The crate gripper, in the seed's terms.
+
+    reach: a PICK succeeds when the crate's centre is within this distance of
+        the robot's centre [m] (the seed's goal_threshold); carry_capacity:
+        crates held at once; can_flip: a PLACE puts the team's colour up (else
+        the crate keeps its face); pick_duration, place_duration: sim time of
+        a manipulation [s], during which the base stands still;
+        place_offset: distance in front of the robot's centre where a placed
+        crate's centre lands [m] (clear of a 0.30 m robot's front, the crate
+        lying along the heading).
+    """
+
+    reach: float = 0.25
+    carry_capacity: int = 4
+    can_flip: bool = True
+    pick_duration: float = 0.5
+    place_duration: float = 0.5
+    place_offset: float = 0.25
+
+    def __post_init__(self) -> None:
+        require_positive("reach", self.reach)
+        require_range("carry_capacity", self.carry_capacity, 1, 32)
+        require_non_negative("pick_duration", self.pick_duration)
+        require_non_negative("place_duration", self.place_duration)
+        require_non_negative("place_offset", self.place_offset)
+
+
+@dataclass(frozen=True)
+class RandomisationConfig:
+    """Optional variation at reset (off by default): uniform jitter of crates and start poses.
+
+    crate_position_jitter [m], crate_yaw_jitter [rad], start_position_jitter [m],
+    start_yaw_jitter [rad]: half-widths of the uniform draws.
+    """
+
+    crate_position_jitter: float = 0.0
+    crate_yaw_jitter: float = 0.0
+    start_position_jitter: float = 0.0
+    start_yaw_jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_range("crate_position_jitter", self.crate_position_jitter, 0.0, 0.05)
+        require_range("crate_yaw_jitter", self.crate_yaw_jitter, 0.0, math.pi)
+        require_range("start_position_jitter", self.start_position_jitter, 0.0, 0.1)
+        require_range("start_yaw_jitter", self.start_yaw_jitter, 0.0, math.pi)
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A 2D LiDAR at the robot's centre.
+
+    n_beams; rate [Hz]; range_min, range_max [m]; noise_sigma: Gaussian
+    range noise [m]; dropout: probability that a beam returns nothing;
+    mount_height: the scan plane's height [m]: only what is taller is seen
+    (borders 0.07 m, granary 0.055 m, robots; not the 0.03 m crates).
+    """
+
+    n_beams: int = 360
+    rate: float = 10.0
+    range_min: float = 0.12
+    range_max: float = 3.5
+    noise_sigma: float = 0.01
+    dropout: float = 0.0
+    mount_height: float = 0.05
+
+    def __post_init__(self) -> None:
+        require_range("n_beams", self.n_beams, 1, 4096)
+        require_positive("rate", self.rate)
+        require_positive("range_min", self.range_min)
+        require_positive("range_max", self.range_max)
+        if self.range_min >= self.range_max:
+            raise ConfigError("range_min", f"must be below range_max ({self.range_min} >= {self.range_max})")
+        require_non_negative("noise_sigma", self.noise_sigma)
+        require_range("dropout", self.dropout, 0.0, 1.0)
+        require_positive("mount_height", self.mount_height)
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Wheel odometry from the wheels' travel, with slip noise.
+
+    slip_sigma: relative std of each wheel's travel per update [-];
+    scale_error: systematic relative error of both wheels' travel [-]
+    (a wrong wheel radius); rate: publishing rate [Hz].
+    """
+
+    slip_sigma: float = 0.02
+    scale_error: float = 0.0
+    rate: float = 20.0
+
+    def __post_init__(self) -> None:
+        require_non_negative("slip_sigma", self.slip_sigma)
+        require_range("scale_error", self.scale_error, -0.5, 0.5)
+        require_positive("rate", self.rate)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The perception camera at the robot's front, looking forward.
+
+    fov: horizontal field of view [rad] (60 degrees); max_range [m];
+    rate [Hz]; position_sigma: Gaussian noise of detected positions [m];
+    miss_probability: chance a visible object is not reported; offset: the
+    camera's distance ahead of the robot's centre [m].
+    """
+
+    fov: float = math.radians(60.0)
+    max_range: float = 1.5
+    rate: float = 10.0
+    position_sigma: float = 0.01
+    miss_probability: float = 0.05
+    offset: float = 0.15
+
+    def __post_init__(self) -> None:
+        require_range("fov", self.fov, 1e-3, 2 * math.pi)
+        require_positive("max_range", self.max_range)
+        require_positive("rate", self.rate)
+        require_non_negative("position_sigma", self.position_sigma)
+        require_range("miss_probability", self.miss_probability, 0.0, 1.0)
+        require_non_negative("offset", self.offset)
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """The robot's sensors."""
+
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The physics world: team, physics rate, robots, gripper, crates, randomisation.
+
+    team: our colour (the opponent plays the other); physics_rate [Hz];
+    crate_friction: floor friction coefficient of a pushed crate [-].
+    """
+
+    team: Team = Team.BLUE
+    physics_rate: float = 100.0
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    randomisation: RandomisationConfig = field(default_factory=RandomisationConfig)
+    crate_friction: float = 0.4
+
+    def __post_init__(self) -> None:
+        require_range("physics_rate", self.physics_rate, 10.0, 1000.0)
+        require_non_negative("crate_friction", self.crate_friction)
+
+    @property
+    def physics_dt(self) -> float:
+        """1 / physics_rate [s]."""
+        return 1.0 / self.physics_rate

@@ -1,0 +1,384 @@
+"""The Eurobot table in pymunk: borders, granary, pushable crates, two differential-drive robots.
+
+The ground truth that the navigation stack senses and acts on. A world is
+built fresh for every match and is deterministic: the same seed, config and
+command sequence give the same state, bit for bit.
+
+Modelling choices:
+
+* Top-down 2D, no gravity. Floor friction of crates and the robots' wheels
+  are velocity constraints to a reference body (pymunk's top-down friction
+  idiom): crates are held by the static body with a force limit
+  mu m g, so a robot pushes them and they stop when released; each robot
+  follows a kinematic "wheel" body carrying the commanded velocity, with the
+  motors' force and torque as limits, so it stops at a wall and pushes
+  what it can. The wheel constraint has no lateral freedom: no side slip.
+* Commands (v, omega) are clamped by the base's speed and acceleration
+  limits at every physics step.
+* A PICK removes the crate from the table at once (it rides with the robot);
+  a PLACE puts it down in front of the robot. Both keep the robot's base
+  still for the manipulation's duration.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from nav_core.geometry import Pose2D, Twist2D, wrap_angle
+
+from .. import rules
+from ..messages import CrateManipulation, ManipulationCommand
+from ..rules import Team
+from ..scoring import CrateOnTable, ScoreBreakdown, score_table
+from .config import WorldConfig
+
+__all__ = ["ContactKind", "CrateState", "RobotState", "ManipulationResult", "TableWorld", "start_pose"]
+
+_WALL, _CRATE, _ROBOT = 1, 2, 3
+
+
+class ContactKind(enum.Enum):
+    """Kinds of recorded contacts."""
+
+    ROBOT_ROBOT = "robot_robot"
+    ROBOT_WALL = "robot_wall"
+    ROBOT_CRATE = "robot_crate"
+
+
+@dataclass(frozen=True)
+class CrateState:
+    """A crate's ground truth: world id, pose [m, rad], colour of the face up, holder (None on the table)."""
+
+    id: int
+    x: float
+    y: float
+    yaw: float
+    colour: Team
+    holder: Team | None = None
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """A robot's ground truth: pose [m, rad], body twist [m/s, rad/s], crates carried, gripper busy."""
+
+    team: Team
+    pose: Pose2D
+    twist: Twist2D
+    carried: tuple[int, ...]
+    busy: bool
+
+
+@dataclass(frozen=True)
+class ManipulationResult:
+    """Outcome of a manipulation request: accepted or not, why, and when it completes [s]."""
+
+    accepted: bool
+    reason: str
+    crate_id: int
+    completes_at: float
+
+
+def start_pose(team: Team) -> Pose2D:
+    """Default start: the centre of the team's nest, facing the audience (-y), towards the table."""
+    cx, cy = rules.NESTS[team].centre
+    return Pose2D(cx, cy, -math.pi / 2)
+
+
+class _Robot:
+    """A robot's pymunk parts and state."""
+
+    def __init__(self, team: Team, body: pymunk.Body, shape: pymunk.Poly, wheels: pymunk.Body) -> None:
+        self.team = team
+        self.body = body
+        self.shape = shape
+        self.wheels = wheels
+        self.command = Twist2D(0.0, 0.0)
+        self.v = 0.0  # applied (limited) speed [m/s]
+        self.omega = 0.0  # applied (limited) yaw rate [rad/s]
+        self.carried: list[int] = []
+        self.busy_until = -1.0
+
+
+class TableWorld:
+    """The table's physics: ``step(duration)`` advances the match clock at the physics rate.
+
+    rng: the world's random Generator (used for the optional jitter at build).
+    """
+
+    def __init__(self, config: WorldConfig | None = None, rng: np.random.Generator | None = None) -> None:
+        self.config = config or WorldConfig()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.time = 0.0
+        self._steps = 0
+        self.contacts = {kind: 0 for kind in ContactKind}
+        self.contact_log: list[tuple[float, ContactKind]] = []
+        self._space = pymunk.Space()
+        self._space.iterations = 10
+        self._space.sleep_time_threshold = 0.3
+        self._build_static()
+        self._crate_bodies: dict[int, pymunk.Body] = {}
+        self._crate_parts: dict[int, tuple] = {}
+        self._crate_colour: dict[int, Team] = {}
+        self._crate_holder: dict[int, Team | None] = {}
+        self._build_crates()
+        self._robots: dict[Team, _Robot] = {}
+        jitter = self.config.randomisation
+        for team in (Team.BLUE, Team.YELLOW):
+            p = start_pose(team)
+            if jitter.start_position_jitter > 0 or jitter.start_yaw_jitter > 0:
+                dx, dy = self.rng.uniform(-jitter.start_position_jitter, jitter.start_position_jitter, 2)
+                dth = self.rng.uniform(-jitter.start_yaw_jitter, jitter.start_yaw_jitter)
+                p = Pose2D(p.x + dx, p.y + dy, wrap_angle(p.theta + dth))
+            self._robots[team] = self._build_robot(team, p)
+        self._space.on_collision(_ROBOT, _ROBOT, begin=self._on_contact, data=ContactKind.ROBOT_ROBOT)
+        self._space.on_collision(_ROBOT, _WALL, begin=self._on_contact, data=ContactKind.ROBOT_WALL)
+        self._space.on_collision(_ROBOT, _CRATE, begin=self._on_contact, data=ContactKind.ROBOT_CRATE)
+
+    # --- building ---
+    def _build_static(self) -> None:
+        sb = self._space.static_body
+        t = rules.BORDER_THICKNESS
+        L, W = rules.TABLE_LENGTH, rules.TABLE_WIDTH
+        boxes = [
+            (-t, -t, L + t, 0.0),
+            (-t, W, L + t, W + t),
+            (-t, 0.0, 0.0, W),
+            (L, 0.0, L + t, W),
+        ]
+        g = rules.GRANARY
+        boxes.append((g.x_min, g.y_min, g.x_max, g.y_max))
+        for x0, y0, x1, y1 in boxes:
+            shape = pymunk.Poly(sb, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+            shape.friction = 0.3
+            shape.collision_type = _WALL
+            self._space.add(shape)
+
+    def _build_crates(self) -> None:
+        jitter = self.config.randomisation
+        crate_id = 0
+        for area in rules.COLLECTION_AREAS:
+            for (x, y, yaw), colour in zip(area.crate_poses(), area.crate_colours()):
+                if jitter.crate_position_jitter > 0:
+                    x += self.rng.uniform(-jitter.crate_position_jitter, jitter.crate_position_jitter)
+                    y += self.rng.uniform(-jitter.crate_position_jitter, jitter.crate_position_jitter)
+                if jitter.crate_yaw_jitter > 0:
+                    yaw += self.rng.uniform(-jitter.crate_yaw_jitter, jitter.crate_yaw_jitter)
+                self._crate_colour[crate_id] = colour
+                self._crate_holder[crate_id] = None
+                self._add_crate_body(crate_id, x, y, yaw)
+                crate_id += 1
+
+    def _add_crate_body(self, crate_id: int, x: float, y: float, yaw: float) -> None:
+        mass = rules.CRATE_MASS
+        size = (rules.CRATE_LENGTH, rules.CRATE_WIDTH)
+        body = pymunk.Body(mass, pymunk.moment_for_box(mass, size))
+        body.position = (x, y)
+        body.angle = yaw
+        shape = pymunk.Poly.create_box(body, size)
+        shape.friction = 0.4
+        shape.collision_type = _CRATE
+        normal = mass * 9.81 * self.config.crate_friction
+        slide = pymunk.PivotJoint(self._space.static_body, body, (0.0, 0.0), (0.0, 0.0))
+        slide.max_bias = 0.0
+        slide.max_force = normal
+        spin = pymunk.GearJoint(self._space.static_body, body, 0.0, 1.0)
+        spin.max_bias = 0.0
+        spin.max_force = normal * 0.25 * rules.CRATE_LENGTH
+        self._space.add(body, shape, slide, spin)
+        self._crate_bodies[crate_id] = body
+        self._crate_parts[crate_id] = (body, shape, slide, spin)
+
+    def _remove_crate_body(self, crate_id: int) -> None:
+        parts = self._crate_parts.pop(crate_id)
+        del self._crate_bodies[crate_id]
+        self._space.remove(*parts)
+
+    def _build_robot(self, team: Team, pose: Pose2D) -> _Robot:
+        rc = self.config.robot
+        size = (rc.length, rc.width)
+        body = pymunk.Body(rc.mass, pymunk.moment_for_box(rc.mass, size))
+        body.position = (pose.x, pose.y)
+        body.angle = pose.theta
+        shape = pymunk.Poly.create_box(body, size)
+        shape.friction = 0.3
+        shape.collision_type = _ROBOT
+        wheels = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        wheels.position = (pose.x, pose.y)
+        drive = pymunk.PivotJoint(wheels, body, (0.0, 0.0), (0.0, 0.0))
+        drive.max_bias = 0.0
+        drive.max_force = rc.motor_force
+        turn = pymunk.GearJoint(wheels, body, 0.0, 1.0)
+        turn.max_bias = 0.0
+        turn.max_force = rc.motor_torque
+        self._space.add(body, shape, wheels, drive, turn)
+        return _Robot(team, body, shape, wheels)
+
+    def _free_place_spot(self, pose: Pose2D) -> tuple[float, float] | None:
+        """The first of the gripper's side-by-side slots ahead of the robot not taken by a crate.
+
+        Crates go down with their long side along the robot's heading, in
+        four lateral slots at CRATE_PITCH, so four placements fill a pantry
+        the way the rules' 4-crate rows do.
+        """
+        g = self.config.gripper
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        fx, fy = pose.x + g.place_offset * c, pose.y + g.place_offset * s
+        taken = [tuple(b.position) for b in self._crate_bodies.values()]
+        for k in (1, 2, 0, 3):
+            lateral = (k - 1.5) * rules.CRATE_PITCH
+            x, y = fx - s * lateral, fy + c * lateral
+            if all(math.hypot(x - tx, y - ty) > 0.8 * rules.CRATE_PITCH for tx, ty in taken):
+                return x, y
+        return None
+
+    def score(self) -> "dict[Team, ScoreBreakdown]":
+        """Both teams' scores if the match ended now (see eurobot_gym.scoring)."""
+        crates = [CrateOnTable(c.x, c.y, c.colour, c.holder) for c in self.crates()]
+        return score_table(crates, {t: self.robot_footprint(t) for t in (Team.BLUE, Team.YELLOW)})
+
+    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, kind: ContactKind) -> None:
+        self.contacts[kind] += 1
+        self.contact_log.append((self.time, kind))
+
+    # --- commands and time ---
+    @property
+    def physics_dt(self) -> float:
+        """The physics step [s]."""
+        return self.config.physics_dt
+
+    def set_command(self, team: Team, cmd: Twist2D) -> None:
+        """The velocity command (v [m/s], omega [rad/s]) the robot's base follows from now on."""
+        if not (math.isfinite(cmd[0]) and math.isfinite(cmd[1])):
+            raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
+        self._robots[team].command = Twist2D(float(cmd[0]), float(cmd[1]))
+
+    def step(self, duration: float) -> None:
+        """Advance the match by ``duration`` [s], rounded to whole physics steps."""
+        n = int(round(duration / self.physics_dt))
+        dt = self.physics_dt
+        rc = self.config.robot
+        dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
+        robots = tuple(self._robots.values())
+        for _ in range(n):
+            for r in robots:
+                stopped = self.time < r.busy_until - 1e-9
+                cv, cw = (0.0, 0.0) if stopped else r.command
+                cv = min(max(cv, -rc.max_linear_vel), rc.max_linear_vel)
+                cw = min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)
+                r.v = min(max(cv, r.v - dv), r.v + dv)
+                r.omega = min(max(cw, r.omega - dw), r.omega + dw)
+                angle = r.body.angle
+                r.wheels.velocity = (r.v * math.cos(angle), r.v * math.sin(angle))
+                r.wheels.angular_velocity = r.omega
+            self._space.step(dt)
+            self._steps += 1
+            self.time = self._steps * dt
+
+    # --- ground truth ---
+    def robot_pose(self, team: Team) -> Pose2D:
+        """The robot's true pose in the map frame [m, rad]."""
+        b = self._robots[team].body
+        return Pose2D(b.position.x, b.position.y, wrap_angle(b.angle))
+
+    def robot_twist(self, team: Team) -> Twist2D:
+        """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
+        b = self._robots[team].body
+        c, s = math.cos(b.angle), math.sin(b.angle)
+        return Twist2D(b.velocity.x * c + b.velocity.y * s, b.angular_velocity)
+
+    def robot_footprint(self, team: Team) -> np.ndarray:
+        """The robot's footprint corners in the map frame, (4, 2) [m]."""
+        r = self._robots[team]
+        return np.array([tuple(r.body.local_to_world(v)) for v in r.shape.get_vertices()])
+
+    def robot_state(self, team: Team) -> RobotState:
+        """Snapshot of one robot."""
+        r = self._robots[team]
+        return RobotState(team, self.robot_pose(team), self.robot_twist(team), tuple(r.carried),
+                          self.time < r.busy_until - 1e-9)
+
+    def is_busy(self, team: Team) -> bool:
+        """Whether the robot's gripper is in the middle of a manipulation."""
+        return self.time < self._robots[team].busy_until - 1e-9
+
+    def carried(self, team: Team) -> tuple[int, ...]:
+        """World ids of the crates the robot holds, in pick order."""
+        return tuple(self._robots[team].carried)
+
+    def crates(self) -> list[CrateState]:
+        """Every crate's ground truth, on the table or held, by id."""
+        out = []
+        for cid in sorted(self._crate_colour):
+            holder = self._crate_holder[cid]
+            if holder is None:
+                b = self._crate_bodies[cid]
+                out.append(CrateState(cid, b.position.x, b.position.y, wrap_angle(b.angle), self._crate_colour[cid]))
+            else:
+                p = self.robot_pose(holder)
+                out.append(CrateState(cid, p.x, p.y, p.theta, self._crate_colour[cid], holder))
+        return out
+
+    def crate_positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Crates on the table: ids (K,), positions (K, 2) [m], colours (K,) as Team values."""
+        ids = np.array(sorted(self._crate_bodies), dtype=np.int64)
+        xy = np.array([tuple(self._crate_bodies[i].position) for i in ids]).reshape(-1, 2)
+        colours = np.array([self._crate_colour[i].value for i in ids], dtype=object)
+        return ids, xy, colours
+
+    # --- the gripper ---
+    def manipulate(self, team: Team, request: CrateManipulation) -> ManipulationResult:
+        """Start a PICK or PLACE (the seed's trigger_manipulation); refused requests change nothing.
+
+        PICK: the crate must lie on the table within ``reach`` of the robot's
+        centre and the robot must have room. PLACE: ``crate_id`` must be
+        carried (or -1 for the first carried crate); it is put down
+        ``place_offset`` ahead of the robot, team colour up if the gripper
+        can flip, and must land on the playing area outside the granary.
+        """
+        r = self._robots[team]
+        g = self.config.gripper
+        cid = int(request.crate_id)
+        if self.is_busy(team):
+            return ManipulationResult(False, "gripper busy", cid, r.busy_until)
+        if request.command is ManipulationCommand.PICK:
+            if cid not in self._crate_colour:
+                return ManipulationResult(False, f"no crate with id {cid}", cid, self.time)
+            if self._crate_holder[cid] is not None:
+                return ManipulationResult(False, f"crate {cid} is held by {self._crate_holder[cid].value}", cid, self.time)
+            if len(r.carried) >= g.carry_capacity:
+                return ManipulationResult(False, f"carrying {len(r.carried)} crates: capacity {g.carry_capacity}", cid, self.time)
+            b = self._crate_bodies[cid]
+            d = math.hypot(b.position.x - r.body.position.x, b.position.y - r.body.position.y)
+            if d > g.reach:
+                return ManipulationResult(False, f"crate {cid} is {d:.3f} m away: reach {g.reach} m", cid, self.time)
+            self._remove_crate_body(cid)
+            self._crate_holder[cid] = team
+            r.carried.append(cid)
+            r.busy_until = self.time + g.pick_duration
+            return ManipulationResult(True, "picked", cid, r.busy_until)
+        # PLACE
+        if not r.carried:
+            return ManipulationResult(False, "carrying no crate", cid, self.time)
+        if cid == -1:
+            cid = r.carried[0]
+        if cid not in r.carried:
+            return ManipulationResult(False, f"crate {cid} is not carried", cid, self.time)
+        pose = self.robot_pose(team)
+        spot = self._free_place_spot(pose)
+        if spot is None:
+            return ManipulationResult(False, "no free spot in front of the robot", cid, self.time)
+        x, y = spot
+        if not (0.0 < x < rules.TABLE_LENGTH and 0.0 < y < rules.TABLE_WIDTH) or rules.GRANARY.contains(x, y):
+            return ManipulationResult(False, f"place point ({x:.3f}, {y:.3f}) is off the playing area", cid, self.time)
+        r.carried.remove(cid)
+        self._crate_holder[cid] = None
+        if g.can_flip:
+            self._crate_colour[cid] = team
+        self._add_crate_body(cid, x, y, pose.theta)
+        r.busy_until = self.time + g.place_duration
+        return ManipulationResult(True, "placed", cid, r.busy_until)

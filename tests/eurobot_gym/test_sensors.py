@@ -1,0 +1,124 @@
+import math
+
+import numpy as np
+import pytest
+
+from eurobot_gym.rules import Team
+from eurobot_gym.world import Camera, CameraConfig, Lidar, LidarConfig, OdometryConfig, TableWorld, WheelOdometry
+from nav_core.geometry import Pose2D, Twist2D
+
+
+def place(world, team, x, y, theta):
+    body = world._robots[team].body
+    body.position = (x, y)
+    body.angle = theta
+    world.step(0.01)  # let pymunk index the new position
+
+
+def test_lidar_ranges_exact_without_noise():
+    w = TableWorld()
+    place(w, Team.BLUE, 1.5, 1.0, 0.0)
+    place(w, Team.YELLOW, 0.4, 0.4, 0.0)  # out of the way of the four axis beams
+    lidar = Lidar(LidarConfig(), np.random.default_rng(0))
+    scan = lidar.scan(w, Team.BLUE, noisy=False)
+    angles = scan.angles
+    def beam(a):
+        return scan.ranges[int(np.argmin(np.abs(np.angle(np.exp(1j * (angles - a))))))]
+    assert beam(0.0) == pytest.approx(1.5, abs=1e-3)  # right border
+    assert beam(math.pi) == pytest.approx(1.5, abs=1e-3)  # left border
+    assert beam(-math.pi / 2) == pytest.approx(1.0, abs=1e-3)  # front border
+    assert beam(math.pi / 2) == pytest.approx(0.55, abs=1e-3)  # granary face at y = 1.55
+    # 45 degrees down-right: hits the front border at x = 2.5
+    assert beam(-math.pi / 4) == pytest.approx(math.sqrt(2), abs=1e-3)
+
+
+def test_lidar_sees_robots_not_crates_and_handles_heading():
+    w = TableWorld()
+    place(w, Team.BLUE, 1.5, 1.2, math.pi / 2)  # facing +y
+    place(w, Team.YELLOW, 1.5, 0.5, 0.0)  # opponent 0.7 m behind: its near face at y = 0.65
+    scan = Lidar(LidarConfig(), np.random.default_rng(0)).scan(w, Team.BLUE, noisy=False)
+    behind = scan.ranges[np.argmin(np.abs(scan.angles - math.pi + 1e-9))]  # beam at -pi: robot's back
+    assert behind == pytest.approx(0.55, abs=1e-3)
+    ahead = scan.ranges[np.argmin(np.abs(scan.angles))]
+    assert ahead == pytest.approx(0.35, abs=1e-3)
+    # the crates of area (1.15, 0.8) are below the scan plane: the beam towards them sees the wall
+    pts = scan.points_map(w.robot_pose(Team.BLUE))
+    assert not np.any(np.hypot(pts[:, 0] - 1.15, pts[:, 1] - 0.8) < 0.1)
+
+
+def test_lidar_noise_and_dropout_are_seeded():
+    w = TableWorld()
+    cfg = LidarConfig(noise_sigma=0.01, dropout=0.2)
+    a = Lidar(cfg, np.random.default_rng(7)).scan(w, Team.BLUE)
+    b = Lidar(cfg, np.random.default_rng(7)).scan(w, Team.BLUE)
+    assert np.array_equal(a.ranges, b.ranges)
+    assert 0.1 < np.mean(~np.isfinite(a.ranges)) < 0.3
+    exact = Lidar(cfg, np.random.default_rng(7)).scan(w, Team.BLUE, noisy=False)
+    ok = np.isfinite(a.ranges)
+    assert np.std(a.ranges[ok] - exact.ranges[ok]) == pytest.approx(0.01, rel=0.25)
+
+
+def test_camera_field_of_view_and_occlusion():
+    w = TableWorld()
+    cam = Camera(CameraConfig(miss_probability=0.0, position_sigma=0.0), np.random.default_rng(0))
+    place(w, Team.YELLOW, 0.4, 1.2, 0.0)
+    # blue at (1.1, 1.05) facing -y: the crates of the area centred (1.1, 0.175) lie 0.875 m ahead
+    place(w, Team.BLUE, 1.1, 1.05, -math.pi / 2)
+
+    def far_row(detections):  # back to the map frame: facing -y, the robot's left is +x
+        return sorted((round(1.1 + d.y, 6), round(1.05 - d.x, 6)) for d in detections if 1.05 - d.x < 0.3)
+
+    crates, _ = cam.detect(w, Team.BLUE)
+    row = np.array(far_row(crates))
+    assert np.allclose(row, [(1.025, 0.175), (1.075, 0.175), (1.125, 0.175), (1.175, 0.175)], atol=1e-6)
+    assert {d.color for d in crates} == {Team.BLUE, Team.YELLOW}
+    for d in crates:  # nothing outside the 60 degree cone or beyond 1.5 m
+        cx = d.x - cam.config.offset
+        assert cx > 0 and abs(math.atan2(d.y, cx)) <= math.radians(30) + 1e-9 and math.hypot(cx, d.y) <= 1.5
+    # turned around, the same crates are behind the camera
+    place(w, Team.BLUE, 1.1, 1.05, math.pi / 2)
+    crates, _ = cam.detect(w, Team.BLUE)
+    assert not any(abs(1.05 + d.x - 0.175) < 0.1 for d in crates)
+    # the opponent standing between the camera and the crates hides them
+    place(w, Team.BLUE, 1.1, 1.05, -math.pi / 2)
+    place(w, Team.YELLOW, 1.1, 0.45, 0.0)
+    crates, _ = cam.detect(w, Team.BLUE)
+    assert far_row(crates) == []
+    assert len(crates) >= 1  # the near crates, in front of the opponent, are still seen
+
+
+def test_camera_misses_and_noise_are_seeded():
+    w = TableWorld()
+    place(w, Team.BLUE, 1.5, 0.45, math.pi)
+    cfg = CameraConfig(miss_probability=0.5, position_sigma=0.02)
+    a = Camera(cfg, np.random.default_rng(3)).detect(w, Team.BLUE)
+    b = Camera(cfg, np.random.default_rng(3)).detect(w, Team.BLUE)
+    assert a == b
+
+
+def test_pantry_detection_in_robot_frame():
+    w = TableWorld()
+    cam = Camera(CameraConfig(miss_probability=0.0, position_sigma=0.0), np.random.default_rng(0))
+    place(w, Team.BLUE, 1.5, 0.5, math.pi / 2)  # facing +y: pantry 5 at (1.5, 0.8) is 0.3 m ahead
+    _, pantries = cam.detect(w, Team.BLUE)
+    by_id = {p.id: p for p in pantries}
+    assert by_id[5].x == pytest.approx(0.3) and by_id[5].y == pytest.approx(0.0, abs=1e-9)
+
+
+def test_odometry_exact_without_noise_and_drifts_with_slip():
+    start = Pose2D(1.0, 1.0, 0.0)
+    exact = WheelOdometry(OdometryConfig(slip_sigma=0.0), 0.25, np.random.default_rng(0), start)
+    noisy = WheelOdometry(OdometryConfig(slip_sigma=0.05), 0.25, np.random.default_rng(0), start)
+    scaled = WheelOdometry(OdometryConfig(slip_sigma=0.0, scale_error=0.1), 0.25, np.random.default_rng(0), start)
+    pose = start
+    from nav_core.geometry import integrate_unicycle
+    for k in range(200):
+        pose = integrate_unicycle(pose, 0.3, 0.5, 0.05)
+        exact.update(pose, 0.05 * (k + 1))
+        noisy.update(pose, 0.05 * (k + 1))
+        scaled.update(pose, 0.05 * (k + 1))
+    assert exact.pose.distance_to(pose) < 1e-3
+    assert noisy.pose.distance_to(pose) > 1e-3
+    assert scaled.pose.distance_to(pose) > 0.05
+    reading = exact.update(integrate_unicycle(pose, 0.3, 0.0, 0.05), 10.05)
+    assert reading.twist.v == pytest.approx(0.3, rel=1e-3) and reading.stamp == 10.05

@@ -1,0 +1,145 @@
+import math
+
+import numpy as np
+import pytest
+
+from eurobot_gym import rules
+from eurobot_gym.messages import CrateManipulation, ManipulationCommand
+from eurobot_gym.rules import Team
+from eurobot_gym.world import ContactKind, GripperConfig, RandomisationConfig, TableWorld, WorldConfig
+from nav_core.config import ConfigError, from_mapping
+from nav_core.geometry import Twist2D
+
+PICK, PLACE = ManipulationCommand.PICK, ManipulationCommand.PLACE
+
+
+def drive_for(world, team, cmd, seconds):
+    world.set_command(team, Twist2D(*cmd))
+    world.step(seconds)
+
+
+def test_initial_table_matches_rules():
+    w = TableWorld()
+    crates = w.crates()
+    assert len(crates) == 32
+    assert sum(c.colour is Team.BLUE for c in crates) == 16
+    first = rules.COLLECTION_AREAS[0].crate_poses()[0]
+    assert (crates[0].x, crates[0].y) == pytest.approx(first[:2])
+    for team in Team:
+        pose = w.robot_pose(team)
+        assert rules.NESTS[team].contains(pose.x, pose.y)
+    assert w.score()[Team.BLUE].robot_in_nest == 10
+
+
+def scripted_commands(k):
+    return (0.4 + 0.3 * math.sin(0.05 * k), 1.5 * math.sin(0.013 * k)), (0.5, -1.2 * math.cos(0.021 * k))
+
+
+def run_scripted(seed):
+    cfg = WorldConfig(randomisation=RandomisationConfig(0.01, 0.05, 0.02, 0.05))
+    w = TableWorld(cfg, np.random.default_rng(seed))
+    for k in range(2000):  # 100 s at 20 Hz
+        blue, yellow = scripted_commands(k)
+        w.set_command(Team.BLUE, Twist2D(*blue))
+        w.set_command(Team.YELLOW, Twist2D(*yellow))
+        w.step(0.05)
+    return w
+
+
+def test_deterministic_for_a_seed():
+    a, b = run_scripted(3), run_scripted(3)
+    assert a.time == pytest.approx(100.0)
+    for team in Team:
+        assert a.robot_pose(team) == b.robot_pose(team)
+    assert a.crates() == b.crates()
+    assert a.contacts == b.contacts
+    c = run_scripted(4)
+    assert c.crates() != a.crates()  # the jitter really depends on the seed
+
+
+def test_robot_stops_at_wall():
+    w = TableWorld()
+    # blue starts at (2.7, 1.775) facing -y; turn to face +x and drive into the right border
+    w.set_command(Team.BLUE, Twist2D(0.0, math.pi / 2 / 0.5))
+    w.step(0.5)
+    w.set_command(Team.BLUE, Twist2D(0.0, 0.0))
+    w.step(0.5)
+    drive_for(w, Team.BLUE, (0.6, 0.0), 3.0)
+    pose = w.robot_pose(Team.BLUE)
+    assert pose.x == pytest.approx(rules.TABLE_LENGTH - 0.15, abs=0.01)
+    assert w.contacts[ContactKind.ROBOT_WALL] >= 1
+    assert abs(w.robot_twist(Team.BLUE).v) < 0.05
+
+
+def test_pushing_a_crate_moves_it():
+    w = TableWorld()
+    # blue robot drives straight down x = 2.825 from the nest into the crates at y ~ 1.2
+    before = [c for c in w.crates() if c.x > 2.7 and 1.1 < c.y < 1.3]
+    drive_for(w, Team.BLUE, (0.0, 0.0), 0.01)
+    w._robots[Team.BLUE].body.position = (2.80, 1.60)
+    drive_for(w, Team.BLUE, (0.3, 0.0), 1.5)
+    after = {c.id: c for c in w.crates()}
+    moved = [abs(after[c.id].y - c.y) for c in before]
+    assert max(moved) > 0.05
+    assert w.contacts[ContactKind.ROBOT_CRATE] >= 1
+    # released crates stop (floor friction)
+    drive_for(w, Team.BLUE, (-0.3, 0.0), 0.5)
+    drive_for(w, Team.BLUE, (0.0, 0.0), 1.0)
+    snap = np.array([(c.x, c.y) for c in w.crates()])
+    w.step(1.0)
+    assert np.allclose([(c.x, c.y) for c in w.crates()], snap, atol=1e-9)
+
+
+def test_pick_reach_capacity_and_place():
+    cfg = WorldConfig(gripper=GripperConfig(carry_capacity=2, pick_duration=0.5))
+    w = TableWorld(cfg)
+    far = w.manipulate(Team.BLUE, CrateManipulation(0, PICK))
+    assert not far.accepted and "reach" in far.reason
+    w._robots[Team.BLUE].body.position = (2.60, 1.20)  # next to the area centred (2.825, 1.2)
+    w.step(0.01)
+    crates = {c.id: c for c in w.crates()}
+    near = sorted(crates.values(), key=lambda c: math.hypot(c.x - 2.6, c.y - 1.2))
+    ok = w.manipulate(Team.BLUE, CrateManipulation(near[0].id, PICK))
+    assert ok.accepted and w.carried(Team.BLUE) == (near[0].id,)
+    busy = w.manipulate(Team.BLUE, CrateManipulation(near[1].id, PICK))
+    assert not busy.accepted and "busy" in busy.reason
+    # the base does not move while the gripper works
+    w.set_command(Team.BLUE, Twist2D(0.5, 0.0))
+    p0 = w.robot_pose(Team.BLUE)
+    w.step(0.4)
+    assert w.robot_pose(Team.BLUE).distance_to(p0) < 1e-6
+    w.set_command(Team.BLUE, Twist2D(0.0, 0.0))
+    w.step(0.2)
+    assert w.manipulate(Team.BLUE, CrateManipulation(near[1].id, PICK)).accepted
+    w.step(0.6)
+    full = w.manipulate(Team.BLUE, CrateManipulation(near[2].id, PICK))
+    assert not full.accepted and "capacity" in full.reason
+    held = [c for c in w.crates() if c.holder is Team.BLUE]
+    assert len(held) == 2
+    # PLACE puts a carried crate down ahead, blue side up
+    placed_id = w.carried(Team.BLUE)[0]
+    res = w.manipulate(Team.BLUE, CrateManipulation(-1, PLACE))
+    assert res.accepted and res.crate_id == placed_id
+    crate = {c.id: c for c in w.crates()}[placed_id]
+    pose = w.robot_pose(Team.BLUE)
+    assert crate.holder is None and crate.colour is Team.BLUE
+    assert math.hypot(crate.x - pose.x, crate.y - pose.y) == pytest.approx(
+        math.hypot(cfg.gripper.place_offset, 0.5 * rules.CRATE_PITCH), abs=1e-6
+    )
+    w.step(0.6)
+    missing = w.manipulate(Team.BLUE, CrateManipulation(99, PLACE))
+    assert not missing.accepted
+
+
+def test_config_errors_name_keys():
+    with pytest.raises(ConfigError) as err:
+        from_mapping(WorldConfig, {"robot": {"length": 0.5}})
+    assert err.value.key == "robot.length" and "1.2" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        from_mapping(WorldConfig, {"gripper": {"reach": -1}})
+    assert err.value.key == "gripper.reach"
+    with pytest.raises(ConfigError) as err:
+        from_mapping(WorldConfig, {"team": "green"})
+    assert err.value.key == "team"
+    with pytest.raises(ValueError, match="finite"):
+        TableWorld().set_command(Team.BLUE, Twist2D(float("nan"), 0.0))
