@@ -125,6 +125,7 @@ class TableWorld:
         self._crate_parts: dict[int, tuple] = {}
         self._crate_colour: dict[int, Team] = {}
         self._crate_holder: dict[int, Team | None] = {}
+        self._crate_cache: tuple[np.ndarray, np.ndarray, list[Team]] | None = None
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
         jitter = self.config.randomisation
@@ -192,11 +193,13 @@ class TableWorld:
         self._space.add(body, shape, slide, spin)
         self._crate_bodies[crate_id] = body
         self._crate_parts[crate_id] = (body, shape, slide, spin)
+        self._crate_cache = None
 
     def _remove_crate_body(self, crate_id: int) -> None:
         parts = self._crate_parts.pop(crate_id)
         del self._crate_bodies[crate_id]
         self._space.remove(*parts)
+        self._crate_cache = None
 
     def _build_robot(self, team: Team, pose: Pose2D) -> _Robot:
         rc = self.config.robot
@@ -276,6 +279,7 @@ class TableWorld:
                 r.wheels.velocity = (r.v * math.cos(angle), r.v * math.sin(angle))
                 r.wheels.angular_velocity = r.omega
             self._space.step(dt)
+            self._crate_cache = None
             self._steps += 1
             self.time = self._steps * dt
 
@@ -323,12 +327,19 @@ class TableWorld:
                 out.append(CrateState(cid, p.x, p.y, p.theta, self._crate_colour[cid], holder))
         return out
 
-    def crate_positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Crates on the table: ids (K,), positions (K, 2) [m], colours (K,) as Team values."""
-        ids = np.array(sorted(self._crate_bodies), dtype=np.int64)
-        xy = np.array([tuple(self._crate_bodies[i].position) for i in ids]).reshape(-1, 2)
-        colours = np.array([self._crate_colour[i].value for i in ids], dtype=object)
-        return ids, xy, colours
+    def crate_positions(self) -> tuple[np.ndarray, np.ndarray, list[Team]]:
+        """Crates on the table: ids (K,), positions (K, 2) [m], colours face up (K,).
+
+        Cached until the next physics step or manipulation, since the camera,
+        the LiDAR and the renderer all ask at the same instant.
+        """
+        if self._crate_cache is None:
+            ids = sorted(self._crate_bodies)
+            xy = np.empty((len(ids), 2))
+            for k, i in enumerate(ids):
+                xy[k] = self._crate_bodies[i].position
+            self._crate_cache = (np.array(ids, dtype=np.int64), xy, [self._crate_colour[i] for i in ids])
+        return self._crate_cache
 
     # --- the gripper ---
     def manipulate(self, team: Team, request: CrateManipulation) -> ManipulationResult:

@@ -157,6 +157,18 @@ class Camera:
         hit = raycast_segments(cam_xy[0], cam_xy[1], angles, polygon_segments(blocker), np.inf)
         return hit >= dist
 
+    def _report(self, visible: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices kept after the miss draws, and their noisy robot-frame positions [m]."""
+        cfg = self.config
+        idx = visible
+        if cfg.miss_probability > 0 and len(idx):
+            idx = idx[self.rng.random(len(idx)) >= cfg.miss_probability]
+        x, y = rx[idx], ry[idx]
+        if cfg.position_sigma > 0 and len(idx):
+            noise = self.rng.normal(0.0, cfg.position_sigma, (len(idx), 2))
+            x, y = x + noise[:, 0], y + noise[:, 1]
+        return idx, x, y
+
     def detect(self, world: TableWorld, team: Team) -> tuple[list[CrateDetection], list[PantryDetection]]:
         """What ``team``'s camera reports now."""
         cfg = self.config
@@ -169,18 +181,11 @@ class Camera:
             mask, rx, ry = self._visible(pose, xy)
             idx = np.flatnonzero(mask)
             idx = idx[self._unoccluded(cam, xy[idx], blocker)]
-            for k in idx:
-                if self.rng.random() < cfg.miss_probability:
-                    continue
-                nx, ny = self.rng.normal(0.0, cfg.position_sigma, 2) if cfg.position_sigma > 0 else (0.0, 0.0)
-                crates.append(CrateDetection(float(rx[k] + nx), float(ry[k] + ny), Team(colours[k])))
-        pantries: list[PantryDetection] = []
+            idx, x, y = self._report(idx, rx, ry)
+            crates = [CrateDetection(float(a), float(b), colours[k]) for k, a, b in zip(idx, x, y)]
         mask, rx, ry = self._visible(pose, self._pantry_xy)
         idx = np.flatnonzero(mask)
         idx = idx[self._unoccluded(cam, self._pantry_xy[idx], blocker)]
-        for k in idx:
-            if self.rng.random() < cfg.miss_probability:
-                continue
-            nx, ny = self.rng.normal(0.0, cfg.position_sigma, 2) if cfg.position_sigma > 0 else (0.0, 0.0)
-            pantries.append(PantryDetection(int(self._pantry_ids[k]), float(rx[k] + nx), float(ry[k] + ny)))
+        idx, x, y = self._report(idx, rx, ry)
+        pantries = [PantryDetection(int(self._pantry_ids[k]), float(a), float(b)) for k, a, b in zip(idx, x, y)]
         return crates, pantries
