@@ -14,8 +14,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -246,6 +251,30 @@ def time_updates(grid: OccupancyGrid, repeats: int) -> dict[str, float]:
     }
 
 
+_COLD_START = """
+import time, numpy as np
+from benchmarks.bench_localization import table_grid
+from benchmarks.support.table_sim import scripted_tour
+from nav_core.localization import AmclConfig, ParticleFilter
+samples = scripted_tour(np.random.default_rng(0), duration=0.2)
+pf = ParticleFilter(table_grid(), AmclConfig(), np.random.default_rng(0))
+pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-4]))
+t0 = time.perf_counter()
+pf.update(samples[0].odom_pose, samples[0].scan)
+pf.update(samples[1].odom_pose, samples[1].scan)
+print(time.perf_counter() - t0)
+"""
+
+
+def cold_compile_time() -> float:
+    """First two updates in a fresh process with an empty numba cache: the JIT compile time [s]."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        out = subprocess.run([sys.executable, "-c", _COLD_START], env=env, check=True,
+                             capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=300, help="timed updates (default 300)")
@@ -253,6 +282,7 @@ def main() -> None:
     t_start = time.perf_counter()
     grid = table_grid()
 
+    compile_s = cold_compile_time()
     timing = time_updates(grid, args.repeats)
     samples = scripted_tour(np.random.default_rng(TOUR_SEED), duration=100.0,
                             lidar=LidarModel(n_beams=360, sigma=0.01, range_max=3.5),
@@ -282,7 +312,8 @@ def main() -> None:
     print(f"{'  90th percentile [ms]':<44} {timing['p90'] * 1e3:>12.3f} {'':>10}")
     print(f"{'  numpy reference, same update [ms]':<44} {timing['reference'] * 1e3:>12.3f} {'':>10}")
     print(f"{'  speed-up over the reference [x]':<44} {timing['reference'] / timing['median']:>12.1f} {'':>10}")
-    print(f"{'  first update (numba compile/cache) [ms]':<44} {timing['first_call'] * 1e3:>12.1f} {'':>10}")
+    print(f"{'  numba compile, empty cache (2 updates) [ms]':<44} {compile_s * 1e3:>12.0f} {'':>10}")
+    print(f"{'  first update, numba cache loaded [ms]':<44} {timing['first_call'] * 1e3:>12.1f} {'':>10}")
     counts = f"{timing['n']:.0f} / {timing['particles']:.0f}"
     print(f"{'  timed updates / median particles':<44} {counts:>12} {'':>10}")
     print()

@@ -53,6 +53,7 @@ __all__ = [
     "PoseWithCovariance",
     "SignedDistanceField",
     "beam_log_likelihood",
+    "effective_sample_size",
     "low_variance_resample",
     "select_beams",
     "kld_sample_limit",
@@ -83,6 +84,12 @@ class AmclConfig:
             as in Nav2 the value is used as the quantile itself (Nav2 default).
         kld_bin_x, kld_bin_y: KLD histogram bin size along x and y [m]
             (Nav2 hard-codes 0.5 m, a tenth of the table; 5 cm here).
+        global_particles: particles spread by global localization [-]. Far
+            more than max_particles: one likelihood evaluation of a dense cloud
+            (about 25 ms, once) picks the right hypothesis reliably, where
+            5000 particles lock onto the table's near-symmetric pose in about
+            one start in five; the first resampling brings the count back
+            within [min_particles, max_particles].
         kld_bin_theta: KLD histogram bin size in yaw [rad] (5 degrees; Nav2: 10).
             The same bins define the clusters from which the estimate is taken.
 
@@ -112,6 +119,13 @@ class AmclConfig:
             (Nav2: 0.25 m, here about one scan of driving at 0.4 m/s at 10 Hz).
         update_min_a: rotation that triggers an update [rad] (about 3 degrees).
         resample_interval: measurement updates between resamplings [-].
+        min_effective_fraction: least effective sample size, as a share of
+            the particle count, that one measurement may leave [-]. When the
+            full likelihood would leave fewer, it is tempered (raised to a
+            power below 1) just enough; this keeps several hypotheses alive
+            during global localization, where a sharp sigma_hit would
+            otherwise bet everything on the luckiest particle of the first
+            scan. Tracking almost never triggers it; 0 disables it (AMCL).
 
     Recovery (random particles; 0 for both alphas disables it, as in Nav2)
         recovery_alpha_slow: rate of the slow likelihood average [-] (Nav2's
@@ -129,6 +143,7 @@ class AmclConfig:
 
     min_particles: int = 500
     max_particles: int = 5000
+    global_particles: int = 50_000
     pf_err: float = 0.05
     pf_z: float = 0.99
     kld_bin_x: float = 0.05
@@ -147,6 +162,7 @@ class AmclConfig:
     update_min_d: float = 0.02
     update_min_a: float = 0.05
     resample_interval: int = 1
+    min_effective_fraction: float = 0.1
     recovery_alpha_slow: float = 0.001
     recovery_alpha_fast: float = 0.1
     random_pose_clearance: float = 0.1
@@ -164,6 +180,7 @@ class AmclConfig:
             )
         if self.max_particles > 1_000_000:
             raise ConfigError("max_particles", f"must be <= 1000000 (got {self.max_particles!r})")
+        require_positive("global_particles", self.global_particles)
         require_range("pf_err", self.pf_err, 1e-6, 1.0)
         require_positive("pf_z", self.pf_z)
         for name in ("kld_bin_x", "kld_bin_y", "kld_bin_theta"):
@@ -181,6 +198,7 @@ class AmclConfig:
         require_non_negative("update_min_d", self.update_min_d)
         require_non_negative("update_min_a", self.update_min_a)
         require_positive("resample_interval", self.resample_interval)
+        require_range("min_effective_fraction", self.min_effective_fraction, 0.0, 1.0)
         require_range("recovery_alpha_slow", self.recovery_alpha_slow, 0.0, 1.0)
         require_range("recovery_alpha_fast", self.recovery_alpha_fast, 0.0, 1.0)
         if self.recovery_alpha_fast < self.recovery_alpha_slow:
@@ -517,6 +535,47 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
     return n, n_random
 
 
+def effective_sample_size(weights: np.ndarray) -> float:
+    """Kish's effective sample size ``(sum w)^2 / sum w^2`` of a weight vector [-]."""
+    total = float(weights.sum())
+    return total * total / float(weights @ weights)
+
+
+def _normalised(log_w: np.ndarray) -> np.ndarray | None:
+    top = log_w.max()
+    if not math.isfinite(top):
+        return None
+    w = np.exp(log_w - top)
+    return w / w.sum()
+
+
+def _tempered_weights(log_prior: np.ndarray, log_lik: np.ndarray, min_fraction: float) -> np.ndarray | None:
+    """Posterior weights ``prior * likelihood^beta`` with the largest beta in (0, 1] keeping the ESS.
+
+    beta = 1 (plain Bayes) whenever the effective sample size stays at least
+    ``min_fraction`` of the particle count; otherwise beta is found by
+    bisection so that it is about that fraction. None if no weight is finite.
+    """
+    full = _normalised(log_prior + log_lik)
+    if full is None or min_fraction <= 0.0:
+        return full
+    target = min_fraction * len(full)
+    if effective_sample_size(full) >= target:
+        return full
+    lo, hi = 0.0, 1.0
+    best = _normalised(log_prior)
+    if best is None:
+        return full
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        w = _normalised(log_prior + mid * log_lik)
+        if w is not None and effective_sample_size(w) >= target:
+            lo, best = mid, w
+        else:
+            hi = mid
+    return best
+
+
 def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndarray:
     """Indices of ``count`` particles drawn by systematic (low-variance) resampling.
 
@@ -691,10 +750,27 @@ class ParticleFilter:
         self._reset_state()
 
     def initialize_global(self) -> None:
-        """Spread max_particles uniformly over free space, any yaw (global localization)."""
-        n = self.config.max_particles
+        """Spread global_particles uniformly over free space, any yaw (global localization)."""
+        n = self.config.global_particles
         self._poses = self.random_free_poses(n)
         self._weights = np.full(n, 1.0 / n)
+        self._reset_state()
+
+    def initialize_from_cloud(self, poses: np.ndarray, weights: np.ndarray | None = None) -> None:
+        """Start from a given particle set: (N, 3) map poses [m, rad] and N weights (uniform if None).
+
+        For a hand-over from another localizer (e.g. SLAM's last pose
+        hypotheses) and for tests that need a particular cloud.
+        """
+        p = np.array(poses, dtype=np.float64).reshape(-1, 3)
+        if len(p) == 0 or not np.all(np.isfinite(p)):
+            raise ValueError("poses must be a non-empty, finite (N, 3) array")
+        w = np.full(len(p), 1.0) if weights is None else np.array(weights, dtype=np.float64).reshape(-1)
+        if w.shape != (len(p),) or not np.all(np.isfinite(w)) or w.min() < 0 or w.sum() <= 0:
+            raise ValueError("weights must be N finite, non-negative numbers with a positive sum")
+        p[:, 2] = np.mod(p[:, 2] + math.pi, 2.0 * math.pi) - math.pi
+        self._poses = p
+        self._weights = w / w.sum()
         self._reset_state()
 
     @property
@@ -770,13 +846,11 @@ class ParticleFilter:
             return False
         log_lik = self._log_likelihoods(self._poses, beams, scan.range_max)
         with np.errstate(divide="ignore"):
-            log_w = np.log(self._weights) + log_lik
-        top = log_w.max()
-        if not math.isfinite(top):
+            log_prior = np.log(self._weights)
+        weights = _tempered_weights(log_prior, log_lik, self.config.min_effective_fraction)
+        if weights is None:
             _LOG.warning("measurement update gave no finite weight; keeping the previous weights")
             return False
-        weights = np.exp(log_w - top)
-        weights /= weights.sum()
         # Recovery statistic: the per-beam geometric-mean likelihood, averaged
         # over the prior weights. Unlike Nav2's raw product it neither
         # underflows nor depends on how many beams or particles were used.

@@ -1,0 +1,472 @@
+"""The particle-filter localizer: motion and measurement models, resampling, the filter on the table."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
+
+from benchmarks.support.table_sim import LidarModel, scripted_tour
+from eurobot_gym.table_map import table_occupancy_grid
+from nav_core.config import ConfigError, from_mapping
+from nav_core.geometry import Pose2D, angle_diff
+from nav_core.grid import OCCUPIED, MapMetaData, OccupancyGrid
+from nav_core.laser import LaserScan
+from nav_core.localization import (
+    IN_PLACE_TRANSLATION,
+    AmclConfig,
+    ParticleFilter,
+    SignedDistanceField,
+    beam_log_likelihood,
+    kld_sample_limit,
+    low_variance_resample,
+    odometry_increment,
+    sample_odometry_motion,
+    select_beams,
+)
+
+
+@pytest.fixture(scope="module")
+def grid():
+    # 1 cm cells with a margin: every wall face lies on a cell edge
+    return table_occupancy_grid(0.01, margin=0.05)
+
+
+@pytest.fixture(scope="module")
+def tour():
+    return scripted_tour(np.random.default_rng(11), duration=12.0)
+
+
+def _rng(seed=0):
+    return np.random.default_rng(seed)
+
+
+# --- motion model ------------------------------------------------------------
+
+
+def _analytic_moments(pose, inc, alphas):
+    """Mean and variance of x, y, theta after one sampled step (Gaussian moment identities)."""
+    a1, a2, a3, a4 = alphas
+    v1 = a1 * inc.rot1_noise**2 + a2 * inc.trans**2
+    vt = a3 * inc.trans**2 + a4 * (inc.rot1_noise**2 + inc.rot2_noise**2)
+    v2 = a1 * inc.rot2_noise**2 + a2 * inc.trans**2
+    phi = pose.theta + inc.rot1
+    t2 = inc.trans**2 + vt  # E[(trans + e)^2]
+    ec, e2 = math.exp(-v1 / 2), math.exp(-2 * v1)  # E[cos(e)] and E[cos(2e)] for e ~ N(0, v1)
+    mean = np.array([pose.x + inc.trans * math.cos(phi) * ec, pose.y + inc.trans * math.sin(phi) * ec,
+                     pose.theta + inc.rot1 + inc.rot2])
+    var = np.array([
+        t2 * (1 + math.cos(2 * phi) * e2) / 2 - (inc.trans * math.cos(phi) * ec) ** 2,
+        t2 * (1 - math.cos(2 * phi) * e2) / 2 - (inc.trans * math.sin(phi) * ec) ** 2,
+        v1 + v2,
+    ])
+    return mean, var
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.floats(0.01, 0.3), st.floats(-math.pi, math.pi), st.floats(-1.0, 1.0), st.floats(-0.8, 0.8),
+    st.tuples(*[st.floats(0.0, 0.3)] * 4),
+)
+def test_motion_model_mean_and_spread_match_the_analytic_values(trans, direction, turn, theta0, alphas):
+    start = Pose2D(0.3, -0.2, theta0)
+    odom_to = Pose2D(start.x + trans * math.cos(theta0 + direction), start.y + trans * math.sin(theta0 + direction),
+                     theta0 + turn)
+    inc = odometry_increment(start, odom_to)
+    n = 100_000
+    poses = np.tile(start.as_array(), (n, 1))
+    out = sample_odometry_motion(poses, inc, alphas, _rng(1))
+    mean, var = _analytic_moments(start, inc, alphas)
+    # yaw is wrapped; compare the unwrapped deviation from the expected mean
+    dtheta = np.mod(out[:, 2] - mean[2] + math.pi, 2 * math.pi) - math.pi
+    for k, sample in enumerate((out[:, 0], out[:, 1])):
+        se = math.sqrt(var[k] / n) + 1e-12
+        assert abs(sample.mean() - mean[k]) < 6 * se + 1e-9
+        assert sample.var() == pytest.approx(var[k], rel=0.05, abs=1e-12)
+    assert abs(dtheta.mean()) < 6 * math.sqrt(var[2] / n) + 1e-9
+    assert dtheta.var() == pytest.approx(var[2], rel=0.05, abs=1e-12)
+
+
+def test_noise_free_motion_is_the_odometry_transform():
+    odom_from, odom_to = Pose2D(1.0, 0.5, 0.4), Pose2D(1.2, 0.6, 1.1)
+    particles = np.array([[0.0, 0.0, 0.0], [2.0, 1.0, -2.5], [1.5, 1.5, 3.1]])
+    out = sample_odometry_motion(particles, odometry_increment(odom_from, odom_to), (0, 0, 0, 0), _rng())
+    delta = odom_to.relative_to(odom_from)
+    for p, q in zip(particles, out):
+        expected = Pose2D.from_array(p).compose(delta)
+        assert q[0] == pytest.approx(expected.x, abs=1e-12)
+        assert q[1] == pytest.approx(expected.y, abs=1e-12)
+        assert angle_diff(q[2], expected.theta) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_in_place_rotation_puts_the_whole_turn_in_rot2():
+    # 1 mm of encoder noise in a random direction is not a heading to turn to
+    inc = odometry_increment(Pose2D(0.0, 0.0, 0.0), Pose2D(-0.0007, 0.0007, 0.8))
+    assert inc.trans < IN_PLACE_TRANSLATION
+    assert inc.rot1 == 0.0
+    assert inc.rot2 == pytest.approx(0.8)
+
+
+def test_in_place_rotation_spreads_yaw_by_alpha1_and_position_by_alpha4():
+    inc = odometry_increment(Pose2D(0.0, 0.0, 0.0), Pose2D(0.0, 0.0, 1.0))
+    out = sample_odometry_motion(np.zeros((200_000, 3)), inc, (0.04, 0.0, 0.0, 0.01), _rng(2))
+    assert out[:, 2].mean() == pytest.approx(1.0, abs=1e-3)
+    assert out[:, 2].std() == pytest.approx(math.sqrt(0.04) * 1.0, rel=0.02)
+    # the translation noise moves the particle along its heading (rot1 = 0 plus rot1 noise = 0)
+    assert out[:, 0].std() == pytest.approx(math.sqrt(0.01) * 1.0, rel=0.02)
+    assert np.abs(out[:, 1]).max() == 0.0
+
+
+def test_reversing_is_not_treated_as_a_half_turn():
+    inc = odometry_increment(Pose2D(1.0, 1.0, 0.0), Pose2D(0.9, 1.0, 0.0))
+    assert abs(inc.rot1) == pytest.approx(math.pi)
+    assert inc.rot1_noise == pytest.approx(0.0, abs=1e-12)
+    out = sample_odometry_motion(np.array([[1.0, 1.0, 0.0]] * 50_000), inc, (0.1, 0.0, 0.0, 0.0), _rng(3))
+    assert out[:, 2].std() < 1e-9  # no rotation noise from a straight reverse
+    assert out[:, 0].mean() == pytest.approx(0.9)
+
+
+# --- measurement model ---------------------------------------------------------
+
+
+def test_signed_distance_is_zero_on_a_wall_face_and_negative_inside():
+    grid = OccupancyGrid(MapMetaData(0.1, 10, 3))
+    grid.data[:, :5] = OCCUPIED  # the wall's face is the line x = 0.5
+    field = SignedDistanceField(grid, max_distance=0.3)
+    np.testing.assert_allclose(field.values[1], [-0.3, -0.3, -0.25, -0.15, -0.05, 0.05, 0.15, 0.25, 0.3, 0.3])
+    pts = np.array([[0.5, 0.15], [0.53, 0.15], [0.47, 0.15], [0.72, 0.12], [2.0, 0.15], [0.5, 0.29]])
+    # x = 0.72 interpolates 0.15 and 0.25; (0.5, 0.29) is in the last half cell: off the sampled field
+    np.testing.assert_allclose(field.distance_at(pts), [0.0, 0.03, 0.03, 0.22, 0.3, 0.3], atol=1e-12)
+
+
+def _table_scan(pose, n_beams=360, seed=5):
+    return LidarModel(n_beams=n_beams, sigma=0.0).scan(pose, _rng(seed))
+
+
+def _reference_log_likelihood(pf, poses, scan):
+    """Independent: scipy's bilinear map_coordinates on the signed field, then the beam formula."""
+    beams = select_beams(scan, pf.config.max_beams)
+    info, field = pf.field.info, pf.field
+    out = []
+    for x, y, t in poses:
+        c, s = math.cos(t), math.sin(t)
+        px = x + c * beams[:, 0] - s * beams[:, 1]
+        py = y + s * beams[:, 0] + c * beams[:, 1]
+        gx = (px - info.origin.x) / info.resolution - 0.5
+        gy = (py - info.origin.y) / info.resolution - 0.5
+        h, w = field.values.shape
+        inside = (gx >= 0) & (gy >= 0) & (gx < w - 1) & (gy < h - 1)
+        d = np.abs(ndimage.map_coordinates(field.values, [gy, gx], order=1, mode="nearest"))
+        d = np.where(inside, np.minimum(d, field.max_distance), field.max_distance)
+        cfg = pf.config
+        out.append(beam_log_likelihood(d, cfg.z_hit, cfg.z_rand, cfg.sigma_hit, scan.range_max).sum())
+    return np.array(out)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.2, 2.8), st.floats(0.2, 1.3), st.floats(-math.pi, math.pi),
+       st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.2, 0.2))
+def test_log_likelihood_kernel_matches_an_independent_numpy_reference(grid, x, y, t, dx, dy, dt):
+    pf = ParticleFilter(grid, AmclConfig(), _rng())
+    scan = _table_scan(Pose2D(x, y, t))
+    poses = np.array([[x, y, t], [x + dx, y + dy, t + dt], [x - 5.0, y, t]])
+    got = pf.measurement_log_likelihood(poses, scan)
+    np.testing.assert_allclose(got, _reference_log_likelihood(pf, poses, scan), atol=2e-3)
+
+
+def test_the_true_pose_is_more_likely_than_displaced_ones(grid):
+    pf = ParticleFilter(grid, AmclConfig(), _rng())
+    true = Pose2D(1.2, 0.7, 0.4)
+    scan = LidarModel().scan(true, _rng(9))
+    offsets = [(0, 0, 0), (0.02, 0, 0), (0, -0.02, 0), (0, 0, 0.02), (0.1, 0.1, 0.1)]
+    ll = pf.measurement_log_likelihood(np.array([[true.x + a, true.y + b, true.theta + c] for a, b, c in offsets]),
+                                       scan)
+    assert np.argmax(ll) == 0
+    assert ll[-1] < ll[1]
+
+
+def test_select_beams_keeps_valid_beams_evenly_spread():
+    ranges = np.full(100, 1.0)
+    ranges[::2] = np.nan
+    beams = select_beams(LaserScan(0.0, 2 * math.pi / 100, ranges), 10)
+    assert beams.shape == (10, 2)
+    np.testing.assert_allclose(np.hypot(beams[:, 0], beams[:, 1]), 1.0)
+    assert len(select_beams(LaserScan(0.0, 0.1, ranges[:7]), 60)) == 3
+
+
+INVALID_SCANS = {
+    "empty": [],
+    "all_nan": [np.nan] * 360,
+    "all_max_range": [3.5] * 360,
+    "all_inf": [np.inf] * 360,
+    "below_min_or_negative": [0.01] * 180 + [-1.0] * 180,
+}
+
+
+@pytest.mark.parametrize("name", sorted(INVALID_SCANS))
+def test_invalid_scans_skip_the_measurement_and_never_give_nan(grid, name):
+    pf = ParticleFilter(grid, AmclConfig(min_particles=100, max_particles=400), _rng())
+    pf.initialize(Pose2D(1.0, 1.0, 0.0), np.diag([0.01, 0.01, 0.01]))
+    before = pf.particles.weights.copy()
+    scan = LaserScan(-math.pi, 2 * math.pi / 360, INVALID_SCANS[name], range_max=3.5)
+    for k in range(5):
+        assert pf.update(Pose2D(0.05 * k, 0.0, 0.0), scan)
+        assert not pf.last_measurement_used
+        cloud = pf.particles
+        assert np.all(np.isfinite(cloud.poses)) and np.all(np.isfinite(cloud.weights))
+        assert cloud.weights.sum() == pytest.approx(1.0)
+    np.testing.assert_array_equal(pf.particles.weights, before)  # never reweighted nor resampled
+    est = pf.estimate
+    assert np.all(np.isfinite(est.pose.as_array())) and np.all(np.isfinite(est.covariance))
+    assert np.all(pf.measurement_log_likelihood(pf.particles.poses, scan) == 0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.just(3.5), st.just(0.0)),
+                min_size=0, max_size=80))
+def test_arbitrary_readings_never_give_nan_weights(grid, ranges):
+    pf = ParticleFilter(grid, AmclConfig(min_particles=20, max_particles=100), _rng())
+    pf.initialize(Pose2D(1.5, 0.8, 0.0), np.diag([0.01, 0.01, 0.01]))
+    for k in range(2):
+        pf.update(Pose2D(0.05 * k, 0.0, 0.0), LaserScan(-math.pi, 0.08, ranges, range_max=3.5))
+    cloud = pf.particles
+    assert np.all(np.isfinite(cloud.weights)) and cloud.weights.sum() == pytest.approx(1.0)
+    assert np.all(np.isfinite(pf.estimate.covariance))
+
+
+# --- resampling ----------------------------------------------------------------
+
+
+def test_kld_limit_hand_computed_values():
+    # k = 2: (1 / 0.1) * (1 - 2/9 + sqrt(2/9) * 0.99)^3 = 19.27... -> 20
+    assert kld_sample_limit(2, 0.05, 0.99, 1, 10_000) == 20
+    assert kld_sample_limit(1, 0.05, 0.99, 7, 10_000) == 7  # one bin needs only the minimum
+    assert kld_sample_limit(2, 0.05, 0.99, 50, 10_000) == 50
+    assert kld_sample_limit(10_000, 0.05, 0.99, 1, 3000) == 3000
+    limits = [kld_sample_limit(k, 0.05, 0.99, 1, 10**9) for k in range(2, 300)]
+    assert all(a <= b for a, b in zip(limits, limits[1:]))
+
+
+def test_low_variance_resampling_reproduces_the_weights():
+    w = np.array([0.1, 0.0, 0.6, 0.3])
+    idx = low_variance_resample(w, 10, 0.5)
+    np.testing.assert_array_equal(np.bincount(idx, minlength=4), [1, 0, 6, 3])
+
+
+def test_kld_particle_count_stays_within_bounds_and_adapts(grid, tour):
+    cfg = AmclConfig(min_particles=150, max_particles=1500)
+    pf = ParticleFilter(grid, cfg, _rng(4))
+    pf.initialize_global()
+    counts = []
+    for s in tour[:60]:
+        pf.update(s.odom_pose, s.scan)
+        counts.append(pf.particle_count)
+    assert all(cfg.min_particles <= c <= cfg.max_particles for c in counts)
+    assert counts[0] == cfg.max_particles  # a cloud over the whole table fills every bin
+    assert counts[-1] == cfg.min_particles  # a converged cloud needs only the minimum
+
+
+# --- the filter on the table -----------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_converges_from_a_30_cm_20_degree_initial_error(grid, tour, seed):
+    rng = _rng(seed)
+    true = tour[0].true_pose
+    bearing = rng.uniform(-math.pi, math.pi)
+    guess = Pose2D(true.x + 0.3 * math.cos(bearing), true.y + 0.3 * math.sin(bearing),
+                   true.theta + math.radians(20) * rng.choice([-1, 1]))
+    pf = ParticleFilter(grid, AmclConfig(), rng)
+    pf.initialize(guess, np.diag([0.3**2, 0.3**2, math.radians(20) ** 2]))
+    assert not pf.converged
+    for s in tour[:50]:
+        pf.update(s.odom_pose, s.scan)
+    s = tour[49]
+    est = pf.pose_in_map(s.odom_pose)
+    assert est.distance_to(s.true_pose) < 0.02
+    assert abs(angle_diff(est.theta, s.true_pose.theta)) < math.radians(1.0)
+    assert pf.converged
+    assert np.all(np.linalg.eigvalsh(pf.estimate.covariance) >= -1e-15)
+
+
+def test_tracks_the_tour_to_a_centimetre(grid, tour):
+    pf = ParticleFilter(grid, AmclConfig(), _rng(3))
+    pf.initialize(tour[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
+    errors = []
+    for s in tour:
+        pf.update(s.odom_pose, s.scan)
+        errors.append(pf.pose_in_map(s.odom_pose).distance_to(s.true_pose))
+        assert pf.particle_count == pf.config.min_particles or s.t < 0.5
+    assert math.sqrt(np.mean(np.square(errors))) < 0.01
+    # odometry alone drifts by more than the filter's error
+    assert tour[-1].odom_pose.distance_to(tour[-1].true_pose) > 3 * errors[-1]
+
+
+@pytest.mark.parametrize("start", [None, Pose2D(0.4, 0.4, 1.0), Pose2D(2.5, 1.2, -2.0)])
+def test_global_initialization_finds_the_robot(grid, start):
+    tour = scripted_tour(_rng(12), duration=8.0, start=start)
+    pf = ParticleFilter(grid, AmclConfig(), _rng(5))
+    pf.initialize_global()
+    cloud = pf.particles
+    assert len(cloud) == pf.config.global_particles
+    # every particle is on a free cell, at least random_pose_clearance from obstacles
+    cells = grid.info.world_to_grid_array(cloud.poses[:, :2])
+    assert np.all(grid.data[cells[:, 1], cells[:, 0]] == 0)
+    clearance = ndimage.distance_transform_edt(grid.data == 0) * grid.info.resolution
+    assert clearance[cells[:, 1], cells[:, 0]].min() >= pf.config.random_pose_clearance
+    assert cloud.poses[:, 2].min() < -3.1 and cloud.poses[:, 2].max() > 3.1
+    assert not pf.converged
+    for s in tour:
+        pf.update(s.odom_pose, s.scan)
+        assert pf.particle_count <= pf.config.max_particles
+    s = tour[-1]
+    assert pf.pose_in_map(s.odom_pose).distance_to(s.true_pose) < 0.02
+    assert pf.converged
+
+
+def test_recovers_from_a_kidnapping(grid):
+    target = Pose2D(2.2, 0.6, 2.0)
+    samples = scripted_tour(_rng(8), duration=9.0, kidnap=(3.0, target))
+    pf = ParticleFilter(grid, AmclConfig(), _rng(8))
+    pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
+    worst_w_diff = 0.0
+    for s in samples:
+        pf.update(s.odom_pose, s.scan)
+        worst_w_diff = max(worst_w_diff, pf.random_particle_probability)
+        if s.t == pytest.approx(3.5):
+            assert pf.pose_in_map(s.odom_pose).distance_to(s.true_pose) > 0.3  # still lost
+    assert worst_w_diff > 0.3  # the fast average fell well below the slow one
+    assert pf.pose_in_map(samples[-1].odom_pose).distance_to(samples[-1].true_pose) < 0.03
+
+
+def test_without_recovery_no_random_particles_are_drawn(grid, tour):
+    cfg = AmclConfig(recovery_alpha_slow=0.0, recovery_alpha_fast=0.0)
+    pf = ParticleFilter(grid, cfg, _rng())
+    pf.initialize(Pose2D(2.0, 1.0, 0.0), np.diag([1e-4, 1e-4, 1e-4]))  # the wrong place
+    for s in tour[:20]:
+        pf.update(s.odom_pose, s.scan)
+        assert pf.random_particle_probability == 0.0
+    assert pf.particles.poses[:, 0].min() > 1.5  # the cloud never jumped
+
+
+def test_same_seed_same_estimate_bit_for_bit(grid, tour):
+    def run(seed):
+        pf = ParticleFilter(grid, AmclConfig(min_particles=200, max_particles=2000), _rng(seed))
+        pf.initialize_global()
+        for s in tour[:30]:
+            pf.update(s.odom_pose, s.scan)
+        return pf
+
+    a, b, c = run(21), run(21), run(22)
+    assert a.estimate.pose == b.estimate.pose
+    np.testing.assert_array_equal(a.estimate.covariance, b.estimate.covariance)
+    np.testing.assert_array_equal(a.particles.poses, b.particles.poses)
+    assert not np.array_equal(a.particles.poses[:10], c.particles.poses[:10])
+
+
+def test_update_is_gated_by_update_min_d_and_update_min_a(grid, tour):
+    cfg = AmclConfig(update_min_d=0.05, update_min_a=0.1)
+    pf = ParticleFilter(grid, cfg, _rng())
+    pf.initialize(Pose2D(1.0, 1.0, 0.0), np.diag([1e-4, 1e-4, 1e-4]))
+    scan = tour[0].scan
+    assert pf.update(Pose2D(0.0, 0.0, 0.0), scan)  # the first call always runs
+    before = pf.particles.poses
+    est = pf.estimate.pose
+    assert not pf.update(Pose2D(0.03, 0.02, 0.05), scan)
+    np.testing.assert_array_equal(pf.particles.poses, before)
+    # between updates the map pose follows odometry through map -> odom
+    carried = pf.pose_in_map(Pose2D(0.03, 0.02, 0.05))
+    expected = est.compose(Pose2D(0.03, 0.02, 0.05))
+    assert carried.x == pytest.approx(expected.x) and carried.y == pytest.approx(expected.y)
+    assert pf.update(Pose2D(0.06, 0.0, 0.0), scan)  # 6 cm
+    assert pf.update(Pose2D(0.06, 0.0, 0.11), scan)  # 0.11 rad
+    assert pf.update(Pose2D(0.06, 0.0, 0.11), scan, force=True)
+    assert pf.update_count == 4
+
+
+def test_resample_interval_keeps_weights_between_resamplings(grid, tour):
+    pf = ParticleFilter(grid, AmclConfig(resample_interval=2, min_particles=100, max_particles=300), _rng())
+    pf.initialize(tour[0].true_pose, np.diag([1e-3, 1e-3, 1e-3]))
+    pf.update(tour[0].odom_pose, tour[0].scan)
+    assert np.ptp(pf.particles.weights) > 0  # weighted, not yet resampled
+    pf.update(tour[1].odom_pose, tour[1].scan)
+    assert np.ptp(pf.particles.weights) == 0  # resampled: uniform
+
+
+def test_estimate_is_the_heaviest_cluster_with_a_circular_yaw_mean(grid):
+    pf = ParticleFilter(grid, AmclConfig(), _rng())
+    left = [[0.5, 0.5, math.pi - 0.01], [0.51, 0.5, -math.pi + 0.01], [0.5, 0.51, math.pi - 0.01],
+            [0.51, 0.51, -math.pi + 0.01]]
+    right = [[2.5, 1.0, 0.0], [2.5, 1.01, 0.0]]
+    pf.initialize_from_cloud(np.array(left + right), np.array([0.2, 0.2, 0.15, 0.15, 0.15, 0.15]))
+    est = pf.estimate
+    assert est.cluster_weight == pytest.approx(0.7)
+    assert est.pose.x == pytest.approx(0.505)
+    assert est.pose.y == pytest.approx((0.4 * 0.5 + 0.3 * 0.51) / 0.7)
+    assert abs(est.pose.theta) == pytest.approx(math.pi, abs=1e-9)  # not 0: the yaw mean is circular
+    assert est.covariance[2, 2] == pytest.approx(0.01**2)
+    assert not est.converged  # 70 % of the weight is below convergence_weight
+    pf.initialize_from_cloud(np.array(left))
+    assert pf.converged
+
+
+def test_initialize_draws_from_the_given_covariance(grid):
+    pf = ParticleFilter(grid, AmclConfig(max_particles=20_000), _rng())
+    cov = np.array([[0.04, 0.01, 0.0], [0.01, 0.09, 0.0], [0.0, 0.0, 0.01]])
+    pf.initialize(Pose2D(1.0, 1.0, 0.5), cov)
+    poses = pf.particles.poses
+    np.testing.assert_allclose(poses.mean(axis=0), [1.0, 1.0, 0.5], atol=0.01)
+    np.testing.assert_allclose(np.cov(poses.T), cov, atol=0.004)
+    pf.initialize(Pose2D(1.0, 1.0, 0.5), np.zeros((3, 3)))
+    assert np.all(pf.particles.poses == [1.0, 1.0, 0.5])
+    with pytest.raises(ValueError, match="semi-definite"):
+        pf.initialize(Pose2D(), np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(ValueError, match="3 x 3"):
+        pf.initialize(Pose2D(), np.eye(2))
+
+
+def test_filter_refuses_to_run_uninitialized_or_without_an_rng(grid):
+    with pytest.raises(ValueError, match="Generator"):
+        ParticleFilter(grid, AmclConfig())
+    pf = ParticleFilter(grid, AmclConfig(), _rng())
+    with pytest.raises(RuntimeError, match="initialize"):
+        pf.update(Pose2D(), None)
+
+
+# --- configuration ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("changes", "key"),
+    [
+        ({"sigma_hit": 0.0}, "sigma_hit"),
+        ({"sigma_hti": 0.1}, "sigma_hti"),
+        ({"min_particles": 600, "max_particles": 500}, "max_particles"),
+        ({"min_particles": 0}, "min_particles"),
+        ({"alpha3": -0.1}, "alpha3"),
+        ({"z_hit": 1.5}, "z_hit"),
+        ({"z_hit": 0.0, "z_rand": 0.0}, "z_rand"),
+        ({"pf_err": 0.0}, "pf_err"),
+        ({"kld_bin_theta": -1.0}, "kld_bin_theta"),
+        ({"max_beams": 2.5}, "max_beams"),
+        ({"resample_interval": 0}, "resample_interval"),
+        ({"recovery_alpha_slow": 0.2, "recovery_alpha_fast": 0.1}, "recovery_alpha_fast"),
+        ({"laser_likelihood_max_dist": float("inf")}, "laser_likelihood_max_dist"),
+        ({"update_min_d": float("nan")}, "update_min_d"),
+    ],
+)
+def test_config_errors_name_the_key(changes, key):
+    with pytest.raises(ConfigError) as err:
+        from_mapping(AmclConfig, changes, prefix="amcl")
+    assert err.value.key == f"amcl.{key}"
+
+
+def test_config_checks_direct_construction_too():
+    with pytest.raises(ConfigError) as err:
+        AmclConfig(alpha1=-1.0)
+    assert err.value.key == "alpha1"
+    cfg = dataclasses.replace(AmclConfig(), sigma_hit=0.05)
+    assert cfg.sigma_hit == 0.05 and cfg.recovery_enabled
