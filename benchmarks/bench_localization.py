@@ -41,6 +41,7 @@ from nav_core.localization import (
 TOUR_SEED = 2026
 FILTER_SEED = 7
 KIDNAP_SEEDS = tuple(range(100, 110))
+EXTRA_TOUR_SEEDS = tuple(range(1, 6))  # tracking on other odometry/LiDAR noise draws
 MAP_RESOLUTION = 0.01  # [m]: cell edges fall on the table's walls and the granary
 MAP_MARGIN = 0.05  # [m]: the borders are rasterised where they stand
 RECOVERY_ERROR = 0.05  # [m]
@@ -288,6 +289,8 @@ def main() -> None:
                             lidar=LidarModel(n_beams=360, sigma=0.01, range_max=3.5),
                             odometry=OdometryNoise())
     track = run_tracking(grid, samples, FILTER_SEED)
+    others = [run_tracking(grid, scripted_tour(np.random.default_rng(seed)), FILTER_SEED + seed)
+              for seed in EXTRA_TOUR_SEEDS]
     kidnaps = [run_kidnap(grid, seed) for seed in KIDNAP_SEEDS]
     ok = [k for k in kidnaps if k.recovery <= 5.0]
 
@@ -302,6 +305,11 @@ def main() -> None:
     print(f"{'tracking RMSE position [cm]':<44} {track.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
     print(f"{'tracking RMSE yaw [deg]':<44} {math.degrees(track.rmse_yaw):>12.2f} {'<= 1.0':>10}")
     print(f"{'tracking max position error [cm]':<44} {track.max_xy * 100:>12.2f} {'':>10}")
+    worst = max(others, key=lambda r: r.rmse_xy)
+    seeds = f"{EXTRA_TOUR_SEEDS[0]}-{EXTRA_TOUR_SEEDS[-1]}"
+    print(f"{f'  worst of tour seeds {seeds}: position [cm]':<44} {worst.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
+    print(f"{f'  worst of tour seeds {seeds}: yaw [deg]':<44} "
+          f"{math.degrees(max(r.rmse_yaw for r in others)):>12.2f} {'<= 1.0':>10}")
     print(f"{'filter updates / scans':<44} {f'{track.updates} / {track.samples}':>12} {'':>10}")
     print(f"{'kidnap recovered within 5 s [trials]':<44} {f'{len(ok)} / {len(kidnaps)}':>12} {'>= 9 / 10':>10}")
     rec = [k.recovery for k in kidnaps if math.isfinite(k.recovery)]

@@ -20,11 +20,22 @@ semantics, tuned for a 3 x 2 m Eurobot table:
   cloud and a convergence flag.
 
 Deliberate differences from Nav2, each for a reason given where it is coded:
-the likelihood field is a *signed* surface distance interpolated bilinearly
-(sub-cell accuracy on coarse maps), the recovery averages use the per-beam
-geometric mean likelihood (independent of the beam and particle counts), and
-a posterior in a single KLD bin keeps ``min_particles`` instead of jumping to
-``max_particles``.
+
+* the likelihood field is a *signed* surface distance interpolated
+  bilinearly (sub-cell accuracy, where a nearest-cell lookup is off by up to
+  half a cell), and log p(d) is read from a table;
+* the recovery averages use the per-beam geometric-mean likelihood
+  (no underflow, independent of the beam and particle counts), and Nav2's
+  reset of both averages after an injection is left out, so injection goes
+  on until the fit is good again;
+* a measurement that would leave fewer than ``min_effective_fraction`` of
+  the particles effective is tempered, and global localization starts from
+  ``global_particles`` (far more than max_particles), both so that the right
+  hypothesis survives the first scans;
+* a posterior in a single KLD bin keeps ``min_particles`` instead of jumping
+  to ``max_particles``;
+* the estimate is the heaviest cluster of the particles as weighted by the
+  last measurement, i.e. before resampling and random injection.
 
 Every random draw comes from the ``np.random.Generator`` given to
 :class:`ParticleFilter`; the numba kernels only consume pre-drawn numbers.
@@ -46,11 +57,12 @@ from .grid import OccupancyGrid
 from .laser import LaserScan
 
 __all__ = [
+    "IN_PLACE_TRANSLATION",
     "AmclConfig",
     "OdometryIncrement",
     "ParticleCloud",
     "ParticleFilter",
-    "PoseWithCovariance",
+    "PoseEstimate",
     "SignedDistanceField",
     "beam_log_likelihood",
     "effective_sample_size",
@@ -222,8 +234,8 @@ class AmclConfig:
 
 
 @dataclass(frozen=True)
-class PoseWithCovariance:
-    """The filter's estimate (geometry_msgs/PoseWithCovarianceStamped, planar part).
+class PoseEstimate:
+    """The filter's estimate: the planar part of /amcl_pose (PoseWithCovarianceStamped), plus AMCL state.
 
     pose: mean of the heaviest particle cluster, circular mean for the yaw
     [m, rad]; covariance: 3 x 3 over (x, y, yaw) [m^2, m rad, rad^2];
@@ -708,7 +720,7 @@ class ParticleFilter:
         self._stamp = 0.0
         self._est_poses = self._poses
         self._est_weights = self._weights
-        self._estimate: PoseWithCovariance | None = None
+        self._estimate: PoseEstimate | None = None
 
     def random_free_poses(self, count: int) -> np.ndarray:
         """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
@@ -903,7 +915,7 @@ class ParticleFilter:
         return ParticleCloud(self._poses.copy(), self._weights.copy())
 
     @property
-    def estimate(self) -> PoseWithCovariance:
+    def estimate(self) -> PoseEstimate:
         """Pose and covariance of the heaviest cluster of the last weighted set (``/amcl_pose``).
 
         Taken from the particles as weighted by the last measurement, before
@@ -922,7 +934,7 @@ class ParticleFilter:
                 and math.sqrt(max(cov[0, 0], cov[1, 1])) <= cfg.convergence_xy
                 and math.sqrt(cov[2, 2]) <= cfg.convergence_theta
             )
-            self._estimate = PoseWithCovariance(pose, cov, converged, share, self._stamp)
+            self._estimate = PoseEstimate(pose, cov, converged, share, self._stamp)
         return self._estimate
 
     @property
