@@ -83,10 +83,10 @@ def test_motion_model_mean_and_spread_match_the_analytic_values(trans, direction
     # yaw is wrapped; compare the unwrapped deviation from the expected mean
     dtheta = np.mod(out[:, 2] - mean[2] + math.pi, 2 * math.pi) - math.pi
     for k, sample in enumerate((out[:, 0], out[:, 1])):
-        se = math.sqrt(var[k] / n) + 1e-12
+        se = math.sqrt(max(var[k], 0.0) / n) + 1e-12
         assert abs(sample.mean() - mean[k]) < 6 * se + 1e-9
         assert sample.var() == pytest.approx(var[k], rel=0.05, abs=1e-12)
-    assert abs(dtheta.mean()) < 6 * math.sqrt(var[2] / n) + 1e-9
+    assert abs(dtheta.mean()) < 6 * math.sqrt(max(var[2], 0.0) / n) + 1e-9
     assert dtheta.var() == pytest.approx(var[2], rel=0.05, abs=1e-12)
 
 
