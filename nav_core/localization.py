@@ -62,7 +62,7 @@ __all__ = [
     "OdometryIncrement",
     "ParticleCloud",
     "ParticleFilter",
-    "PoseEstimate",
+    "PoseWithCovariance",
     "SignedDistanceField",
     "beam_log_likelihood",
     "effective_sample_size",
@@ -234,7 +234,7 @@ class AmclConfig:
 
 
 @dataclass(frozen=True)
-class PoseEstimate:
+class PoseWithCovariance:
     """The filter's estimate: the planar part of /amcl_pose (PoseWithCovarianceStamped), plus AMCL state.
 
     pose: mean of the heaviest particle cluster, circular mean for the yaw
@@ -720,7 +720,7 @@ class ParticleFilter:
         self._stamp = 0.0
         self._est_poses = self._poses
         self._est_weights = self._weights
-        self._estimate: PoseEstimate | None = None
+        self._estimate: PoseWithCovariance | None = None
 
     def random_free_poses(self, count: int) -> np.ndarray:
         """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
@@ -915,7 +915,7 @@ class ParticleFilter:
         return ParticleCloud(self._poses.copy(), self._weights.copy())
 
     @property
-    def estimate(self) -> PoseEstimate:
+    def estimate(self) -> PoseWithCovariance:
         """Pose and covariance of the heaviest cluster of the last weighted set (``/amcl_pose``).
 
         Taken from the particles as weighted by the last measurement, before
@@ -934,7 +934,7 @@ class ParticleFilter:
                 and math.sqrt(max(cov[0, 0], cov[1, 1])) <= cfg.convergence_xy
                 and math.sqrt(cov[2, 2]) <= cfg.convergence_theta
             )
-            self._estimate = PoseEstimate(pose, cov, converged, share, self._stamp)
+            self._estimate = PoseWithCovariance(pose, cov, converged, share, self._stamp)
         return self._estimate
 
     @property
