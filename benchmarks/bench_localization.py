@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.support.report import Figure
 from benchmarks.support.table_sim import LidarModel, OdometryNoise, TourSample, scripted_tour
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, angle_diff
@@ -276,15 +277,22 @@ def cold_compile_time() -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=300, help="timed updates (default 300)")
-    args = parser.parse_args()
-    t_start = time.perf_counter()
-    grid = table_grid()
+@dataclass
+class Measurements:
+    """Everything the benchmark measures, printed by main() and turned into Figures by run()."""
 
+    compile_s: float  # [s] numba compile of the first two updates, empty cache
+    timing: dict[str, float]  # see time_updates
+    track: TrackingResult  # the main tour
+    others: list[TrackingResult]  # the tours of EXTRA_TOUR_SEEDS
+    kidnaps: list[KidnapResult]
+
+
+def measure(repeats: int = 300) -> Measurements:
+    """Run every measurement of the benchmark, seeds fixed."""
+    grid = table_grid()
     compile_s = cold_compile_time()
-    timing = time_updates(grid, args.repeats)
+    timing = time_updates(grid, repeats)
     samples = scripted_tour(np.random.default_rng(TOUR_SEED), duration=100.0,
                             lidar=LidarModel(n_beams=360, sigma=0.01, range_max=3.5),
                             odometry=OdometryNoise())
@@ -292,6 +300,46 @@ def main() -> None:
     others = [run_tracking(grid, scripted_tour(np.random.default_rng(seed)), FILTER_SEED + seed)
               for seed in EXTRA_TOUR_SEEDS]
     kidnaps = [run_kidnap(grid, seed) for seed in KIDNAP_SEEDS]
+    return Measurements(compile_s, timing, track, others, kidnaps)
+
+
+def run() -> list[Figure]:
+    """The benchmark's figures and targets (the same measurements main() prints)."""
+    m = measure()
+    track, timing = m.track, m.timing
+    ok = sum(k.recovery <= 5.0 for k in m.kidnaps)
+    rec = [k.recovery for k in m.kidnaps if math.isfinite(k.recovery)]
+    seeds = f"{EXTRA_TOUR_SEEDS[0]}-{EXTRA_TOUR_SEEDS[-1]}"
+    figures = [
+        Figure("PF tracking RMSE position", track.rmse_xy * 100, "cm", 1.5,
+               note=f"tour seed {TOUR_SEED}; max {track.max_xy * 100:.2f} cm"),
+        Figure("PF tracking RMSE yaw", math.degrees(track.rmse_yaw), "deg", 1.0),
+        Figure(f"PF tracking RMSE position, worst of tour seeds {seeds}",
+               max(r.rmse_xy for r in m.others) * 100, "cm", 1.5),
+        Figure(f"PF tracking RMSE yaw, worst of tour seeds {seeds}",
+               math.degrees(max(r.rmse_yaw for r in m.others)), "deg", 1.0),
+        Figure("PF kidnap recovered within 5 s", float(ok), "trials", 9.0, higher_is_better=True,
+               note=f"of {len(m.kidnaps)}"),
+    ]
+    if rec:
+        figures.append(Figure("PF kidnap recovery, max", max(rec), "s", 5.0, note=f"median {np.median(rec):.1f} s"))
+    figures += [
+        Figure("PF update, 500 particles, 60 beams", timing["median"] * 1e3, "ms", 1.0,
+               note=f"p90 {timing['p90'] * 1e3:.3f} ms; {timing['reference'] / timing['median']:.1f}x "
+                    "the numpy reference"),
+        Figure("PF update, numpy reference", timing["reference"] * 1e3, "ms"),
+        Figure("PF numba compile, empty cache (2 updates)", m.compile_s * 1e3, "ms", note="one-off"),
+    ]
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=300, help="timed updates (default 300)")
+    args = parser.parse_args()
+    t_start = time.perf_counter()
+    m = measure(args.repeats)
+    compile_s, timing, track, others, kidnaps = m.compile_s, m.timing, m.track, m.others, m.kidnaps
     ok = [k for k in kidnaps if k.recovery <= 5.0]
 
     print("Particle filter (nav_core.localization) on the Eurobot table")

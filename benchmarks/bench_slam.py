@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from benchmarks.support.report import Figure
 from benchmarks.support.table_sim import LidarModel, OdometryNoise, scripted_tour
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, wrap_angle
@@ -209,7 +210,8 @@ def walls_within_one_cell(estimate, truth) -> tuple[float, float]:
     return precision / max(1, np.count_nonzero(est)), recall / max(1, np.count_nonzero(faces))
 
 
-def run(name: str, slam: OccupancyGridSlam, samples, truth) -> RunResult:
+def run_slam(name: str, slam: OccupancyGridSlam, samples, truth) -> RunResult:
+    """Feed the tour to ``slam`` and score its trajectory, map and update time."""
     times, errs, yaws = [], [], []
     first_ms = math.nan
     for i, s in enumerate(samples):
@@ -240,8 +242,20 @@ def run(name: str, slam: OccupancyGridSlam, samples, truth) -> RunResult:
     )
 
 
-def main() -> None:
-    t_start = time.perf_counter()
+@dataclass
+class Measurements:
+    """Everything the benchmark measures, printed by main() and turned into Figures by run()."""
+
+    lidar: LidarModel
+    samples: list
+    odo_drift: float  # [m] largest odometry error over the tour
+    results: list[RunResult]  # SLAM, odometry-only mapping
+    numba_short: RunResult  # SLAM on the first NUMPY_SCANS scans
+    numpy_short: RunResult  # the plain-numpy reference on the same scans
+
+
+def measure() -> Measurements:
+    """Run the tour through SLAM, odometry-only mapping and the numpy reference, seed fixed."""
     lidar, odometry = LidarModel(), OdometryNoise()
     samples = scripted_tour(np.random.default_rng(SEED), lidar=lidar, odometry=odometry)
     truth = table_occupancy_grid(0.02, 0.5)
@@ -251,12 +265,40 @@ def main() -> None:
     odo_drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
 
     results = [
-        run("SLAM (numba)", OccupancyGridSlam(config, start), samples, truth),
-        run("odometry-only mapping", OccupancyGridSlam(SlamConfig(use_scan_matching=False), start), samples, truth),
+        run_slam("SLAM (numba)", OccupancyGridSlam(config, start), samples, truth),
+        run_slam("odometry-only mapping", OccupancyGridSlam(SlamConfig(use_scan_matching=False), start),
+                 samples, truth),
     ]
     short = samples[:NUMPY_SCANS]
-    numba_short = run(f"SLAM (numba), first {NUMPY_SCANS} scans", OccupancyGridSlam(config, start), short, truth)
-    numpy_short = run(f"SLAM (plain numpy), first {NUMPY_SCANS} scans", NumpyOccupancyGridSlam(config, start), short, truth)
+    numba_short = run_slam(f"SLAM (numba), first {NUMPY_SCANS} scans", OccupancyGridSlam(config, start),
+                           short, truth)
+    numpy_short = run_slam(f"SLAM (plain numpy), first {NUMPY_SCANS} scans", NumpyOccupancyGridSlam(config, start),
+                           short, truth)
+    return Measurements(lidar, samples, odo_drift, results, numba_short, numpy_short)
+
+
+def run() -> list[Figure]:
+    """The benchmark's figures and targets (the same measurements main() prints)."""
+    m = measure()
+    slam, odo = m.results
+    return [
+        Figure("SLAM map IoU (observable cells)", slam.iou, "", 0.90, higher_is_better=True,
+               note=f"odometry-only mapping {odo.iou:.3f}"),
+        Figure("SLAM trajectory RMSE", slam.rmse_xy * 100, "cm", 2.0,
+               note=f"odometry-only {odo.rmse_xy * 100:.2f} cm; max {slam.max_xy * 100:.2f} cm"),
+        Figure("SLAM trajectory RMSE yaw", math.degrees(slam.rmse_yaw), "deg"),
+        Figure("SLAM update, median", slam.median_ms, "ms", 5.0, note=f"p95 {slam.p95_ms:.2f} ms"),
+        Figure(f"SLAM update, plain numpy reference, first {NUMPY_SCANS} scans", m.numpy_short.median_ms, "ms",
+               note=f"{m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x the numba update on the same scans"),
+        Figure("SLAM first update (numba compile or cache load)", slam.first_ms, "ms", note="one-off"),
+    ]
+
+
+def main() -> None:
+    t_start = time.perf_counter()
+    m = measure()
+    lidar, samples, odo_drift = m.lidar, m.samples, m.odo_drift
+    results, numba_short, numpy_short = m.results, m.numba_short, m.numpy_short
 
     print(f"SLAM benchmark: seed {SEED}, {samples[-1].t:.0f} s tour, {len(samples)} scans at 10 Hz, "
           f"{lidar.n_beams} beams, sigma {lidar.sigma * 100:.0f} cm, range {lidar.range_max} m; "

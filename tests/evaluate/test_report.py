@@ -1,6 +1,5 @@
 """evaluate.report: the Markdown report and the terminal table carry the numbers they were given."""
 
-import numpy as np
 import pytest
 
 from evaluate.report import POLICY_COLUMNS, format_terminal_report, markdown_table, text_table, write_report
