@@ -9,11 +9,10 @@ odometry's. A ROS 2 bridge would translate these one to one.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-
-import numpy as np
+from dataclasses import dataclass
 
 from nav_core.geometry import Pose2D, Twist2D
+from nav_core.localization import PoseWithCovariance  # the /amcl_pose record, shared with nav_core
 
 from .rules import Team
 
@@ -68,15 +67,6 @@ class PoseStamped:
     pose: Pose2D
     stamp: float = 0.0
     frame_id: str = "map"
-
-
-@dataclass(frozen=True)
-class PoseWithCovariance:
-    """A pose estimate with its 3x3 covariance over (x [m], y [m], yaw [rad]) (the /amcl_pose role)."""
-
-    pose: Pose2D
-    covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    stamp: float = 0.0
 
 
 @dataclass(frozen=True)

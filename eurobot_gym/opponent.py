@@ -12,21 +12,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
-from nav_core.control import ControlStatus, RegulatedPurePursuit
-from nav_core.costmap import Costmap
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.params import NavConfig
-from nav_core.planning import GridPlanner, PlanFailure
 
 from . import rules
-from .messages import CrateManipulation, ManipulationCommand
+from .config import ExecutorConfig
+from .messages import CrateManipulation, ManipulationCommand, PoseStamped
+from .navigator import NavGoal, Navigator, NavStatus, approach_pose
 from .rules import Team
-from .table_map import table_occupancy_grid
 from .world.physics import CrateState, TableWorld
 
-__all__ = ["OpponentView", "DriveTask", "Strategy", "OpponentDriver", "nearest_crate_strategy"]
+__all__ = ["OpponentView", "DriveTask", "Strategy", "OpponentDriver", "greedy_strategy", "nearest_crate_strategy"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +52,29 @@ class DriveTask:
 Strategy = Callable[[OpponentView], "DriveTask | None"]
 
 
+def greedy_strategy(view: OpponentView, max_crates_per_pantry: int = 3) -> DriveTask | None:
+    """The seed's greedy task manager on ground truth: the nearest free crate while the
+    gripper has room, else the nearest pantry holding fewer than ``max_crates_per_pantry``
+    crates; nothing to do means no task. Crates already in a pantry are not fetched."""
+    here = (view.pose.x, view.pose.y)
+    free = [c for c in view.crates if c.holder is None and not _in_any_pantry(c)]
+    if free and len(view.carried) < view.capacity:
+        crate = min(free, key=lambda c: math.hypot(c.x - here[0], c.y - here[1]))
+        return DriveTask(Pose2D(crate.x, crate.y), CrateManipulation(crate.id, ManipulationCommand.PICK), 0.18)
+    if view.carried:
+        counts = {p.id: 0 for p in rules.PANTRIES}
+        for c in view.crates:
+            if c.holder is None:
+                for p in rules.PANTRIES:
+                    if p.rect.contains(c.x, c.y):
+                        counts[p.id] += 1
+        room = [p for p in rules.PANTRIES if counts[p.id] < max_crates_per_pantry]
+        if room:
+            pantry = min(room, key=lambda p: math.dist(p.centre, here))
+            return DriveTask(Pose2D(*pantry.centre), CrateManipulation(-1, ManipulationCommand.PLACE), 0.25)
+    return None
+
+
 def nearest_crate_strategy(view: OpponentView) -> DriveTask | None:
     """A simple scripted opponent: fetch the nearest free crate until carrying two (or
     none is left), then place them in the nearest pantry; head home for the last 12 s."""
@@ -75,7 +96,13 @@ def _in_any_pantry(crate: CrateState) -> bool:
 
 
 class OpponentDriver:
-    """Runs the opponent: call :meth:`tick` once per control period before stepping the world."""
+    """Runs the opponent: call :meth:`tick` once per control period before stepping the world.
+
+    It uses the same :class:`~eurobot_gym.navigator.Navigator` as our robot,
+    on its true pose, with our robot's true footprint as its obstacle; a
+    PLACE task is driven to an approach pose facing the target, so the crate
+    lands on it.
+    """
 
     def __init__(
         self,
@@ -83,23 +110,17 @@ class OpponentDriver:
         team: Team,
         strategy: Strategy | None,
         nav: NavConfig | None = None,
-        replan_period: float = 1.0,
+        executor: ExecutorConfig | None = None,
     ) -> None:
         self.world = world
         self.team = team
         self.strategy = strategy
         self.nav = nav or NavConfig()
-        self.costmap = Costmap(table_occupancy_grid(0.02), self.nav.costmap)
-        self.planner = GridPlanner(self.costmap, self.nav.planner)
-        # drive to the path's end; arrival is the task's own tolerance around its goal
-        ctl = self.nav.controller
-        self.controller = RegulatedPurePursuit(
-            self.costmap, replace(ctl, goal_checker=replace(ctl.goal_checker, xy_goal_tolerance=0.03))
-        )
-        self.replan_period = replan_period
+        self.executor = executor or ExecutorConfig()
+        self.navigator = Navigator(self.nav, self.executor, lidar_obstacles=False)
         self.task: DriveTask | None = None
-        self._last_plan = -math.inf
-        self._blocked_since: float | None = None
+        self._deadline = math.inf
+        self._idle_until = -math.inf
         self.tasks_done = 0
         self.tasks_failed = 0
 
@@ -108,67 +129,61 @@ class OpponentDriver:
         return OpponentView(w.time, self.team, w.robot_pose(self.team), w.carried(self.team),
                             tuple(w.crates()), w.robot_pose(self.team.opponent), w.config.gripper.carry_capacity)
 
-    def _replan(self, pose: Pose2D) -> bool:
-        self.costmap.clear_obstacles()
-        self.costmap.mark_polygon(self.world.robot_footprint(self.team.opponent))
-        # a goal next to a border lies in the inflation: accept a cell within the task's tolerance
-        self.planner.config = replace(
-            self.nav.planner, goal_tolerance=max(self.nav.planner.goal_tolerance, self.task.tolerance)
-        )
-        path = self.planner.plan(pose, self.task.goal)
-        self._last_plan = self.world.time
-        if isinstance(path, PlanFailure):
-            return False
-        self.controller.set_plan(path)
-        return True
+    def _begin(self, task: DriveTask, pose: Pose2D) -> None:
+        w = self.world
+        self.navigator.set_known_obstacle(w.robot_footprint(self.team.opponent))
+        goal = NavGoal(PoseStamped(task.goal, w.time), task.tolerance)
+        m = task.manipulation
+        if m is not None and m.command is ManipulationCommand.PLACE:
+            approach = approach_pose(self.navigator.costmap, (task.goal.x, task.goal.y),
+                                     w.config.gripper.place_offset, pose)
+            if approach is not None:
+                goal = NavGoal(PoseStamped(approach, w.time), 0.04, face=True, yaw_tolerance=0.12)
+        self.task = task
+        self._deadline = w.time + self.executor.option_timeout
+        self.navigator.start(goal, pose, w.time)
 
     def tick(self, dt: float) -> None:
         """Choose and send the opponent's velocity command for the next ``dt`` [s]."""
         w = self.world
-        if self.strategy is None or w.is_busy(self.team):
+        if self.strategy is None or w.is_busy(self.team) or w.time < self._idle_until:
             w.set_command(self.team, Twist2D(0.0, 0.0))
             return
         pose = w.robot_pose(self.team)
         if self.task is None:
-            self.task = self.strategy(self._view())
-            if self.task is None or not self._replan(pose):
-                self.task = None
+            task = self.strategy(self._view())
+            if task is None:
+                self._idle_until = w.time + 0.5  # nothing to do: ask again in a moment
                 w.set_command(self.team, Twist2D(0.0, 0.0))
                 return
-        if math.hypot(pose.x - self.task.goal.x, pose.y - self.task.goal.y) <= self.task.tolerance:
-            self._arrive()
-            return
-        if w.time - self._last_plan >= self.replan_period and not self._replan(pose):
-            self._fail()
-            return
-        result = self.controller.compute(pose, w.robot_twist(self.team), dt)
-        if result.status is ControlStatus.GOAL_REACHED:
-            self._arrive()
-            return
-        if result.status is ControlStatus.BLOCKED:
-            self._blocked_since = w.time if self._blocked_since is None else self._blocked_since
-            if w.time - self._blocked_since > 2.0:
-                self._fail()
-                return
+            self._begin(task, pose)
+        nav = self.navigator
+        if nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
+            if w.time - nav._last_plan >= self.executor.replan_period:
+                nav.set_known_obstacle(w.robot_footprint(self.team.opponent))
+            cmd = nav.tick(pose, w.robot_twist(self.team), w.time)
         else:
-            self._blocked_since = None
-        w.set_command(self.team, result.cmd)
+            cmd = Twist2D(0.0, 0.0)
+        if nav.status is NavStatus.ARRIVED:
+            self._arrive()
+            cmd = Twist2D(0.0, 0.0)
+        elif nav.status is NavStatus.FAILED or w.time > self._deadline:
+            self._finish(failed=True)
+            cmd = Twist2D(0.0, 0.0)
+        w.set_command(self.team, cmd)
 
     def _arrive(self) -> None:
-        self.world.set_command(self.team, Twist2D(0.0, 0.0))
-        if self.task.manipulation is not None:
-            outcome = self.world.manipulate(self.team, self.task.manipulation)
-            if outcome.accepted:
-                self.tasks_done += 1
-            else:
-                self.tasks_failed += 1
+        m = self.task.manipulation
+        ok = True
+        if m is not None:
+            ok = self.world.manipulate(self.team, m).accepted
+        self._finish(failed=not ok)
+
+    def _finish(self, failed: bool) -> None:
+        if failed:
+            self.tasks_failed += 1
+            self._idle_until = self.world.time + 0.5
         else:
             self.tasks_done += 1
         self.task = None
-        self._blocked_since = None
-
-    def _fail(self) -> None:
-        self.world.set_command(self.team, Twist2D(0.0, 0.0))
-        self.tasks_failed += 1
-        self.task = None
-        self._blocked_since = None
+        self.navigator.cancel()

@@ -33,6 +33,7 @@ __all__ = [
     "ConfigError",
     "from_mapping",
     "from_yaml",
+    "read_yaml_mapping",
     "to_mapping",
     "override",
     "require_positive",
@@ -233,6 +234,11 @@ def _deep_merge(base: dict[str, Any], changes: Mapping[str, Any], prefix: str) -
 
 def from_yaml(cls: type[T], path: str | Path) -> T:
     """Load ``cls`` from a YAML file; file problems are ConfigErrors naming the file."""
+    return from_mapping(cls, read_yaml_mapping(path))
+
+
+def read_yaml_mapping(path: str | Path) -> dict[str, Any]:
+    """The top-level mapping of a YAML file; a missing, empty or malformed file is a ConfigError."""
     import yaml  # local import: only the loaders need PyYAML
 
     path = Path(path)
@@ -248,4 +254,4 @@ def from_yaml(cls: type[T], path: str | Path) -> T:
         raise ConfigError("", f"config file {str(path)!r} is empty")
     if not isinstance(data, Mapping):
         raise ConfigError("", f"config file {str(path)!r} must hold a mapping at the top level")
-    return from_mapping(cls, data)
+    return dict(data)

@@ -123,17 +123,21 @@ def inflate(
     inscribed_radius: float,
     inflation_radius: float,
     cost_scaling_factor: float,
+    max_clearance: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Costs (uint8) and clearance [m] for a boolean (H, W) mask of lethal cells.
 
     Clearance is the exact Euclidean distance between cell centres to the
-    nearest lethal cell; with no lethal cell at all it is +inf everywhere.
+    nearest lethal cell, capped at ``max_clearance`` [m] (+inf everywhere
+    when there is no lethal cell and no cap).
     """
     lethal = np.asarray(lethal, dtype=bool)
     if not lethal.any():
-        distance = np.full(lethal.shape, np.inf)
+        distance = np.full(lethal.shape, float(max_clearance))
     else:
         distance = ndimage.distance_transform_edt(~lethal) * resolution
+        if np.isfinite(max_clearance):
+            np.minimum(distance, max_clearance, out=distance)
     return inflation_cost(distance, inscribed_radius, inflation_radius, cost_scaling_factor), distance
 
 
@@ -143,7 +147,13 @@ class Costmap:
     The static layer comes from ``grid`` (cells >= lethal_threshold are
     obstacles). The obstacle layer holds dynamic obstacles (the opponent
     robot) marked from points or polygons and cleared again; the combined
-    costs are recomputed lazily on the first read after a change.
+    costs are recomputed lazily on the first read after a change, and only
+    in the window that the change can affect (the changed cells' bounding
+    box grown by twice the clearance cap), which gives the same costs as a
+    full recomputation at a fraction of its price.
+
+    Clearance is exact up to ``inflation_radius`` and capped at
+    ``inflation_radius + resolution`` beyond (all such cells cost 0).
     """
 
     def __init__(self, grid: OccupancyGrid, config: CostmapConfig | None = None) -> None:
@@ -155,6 +165,10 @@ class Costmap:
         self._costs = np.empty(self._static_lethal.shape, dtype=np.uint8)
         self._clearance = np.empty(self._static_lethal.shape, dtype=np.float64)
         self._dirty = True
+        self._inflated_obstacles: np.ndarray | None = None  # the obstacle layer the costs reflect
+        self.max_clearance = self.config.inflation_radius + self.info.resolution
+        self.full_updates = 0
+        self.window_updates = 0
         self.inscribed_radius = self.config.inscribed_radius
         self.circumscribed_radius = self.config.circumscribed_radius
         self.circumscribed_cost = int(
@@ -216,11 +230,20 @@ class Costmap:
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
-        scratch = OccupancyGrid(self.info)
-        scratch.fill_polygon(vertices_map, 100)
-        mask = scratch.data > 0
-        if mask.any():
-            self._obstacles |= mask
+        poly = np.asarray(vertices_map, dtype=np.float64).reshape(-1, 2)
+        info = self.info
+        lo = info.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
+        hi = info.world_to_grid(poly[:, 0].max(), poly[:, 1].max())
+        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
+        ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
+        if ix0 > ix1 or iy0 > iy1:
+            return
+        xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
+        ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
+        px, py = np.meshgrid(xs, ys)
+        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
+        if inside.any():
+            self._obstacles[iy0 : iy1 + 1, ix0 : ix1 + 1] |= inside
             self._dirty = True
 
     def clear_obstacles(self) -> None:
@@ -244,20 +267,50 @@ class Costmap:
     # --- combined costs ---
     def update(self) -> None:
         """Recompute the combined, inflated costs now (reads do this lazily)."""
-        lethal = self._static_lethal | self._obstacles
+        if self._inflated_obstacles is None:
+            self._update_window(slice(None), slice(None), slice(None), slice(None))
+            self.full_updates += 1
+        else:
+            changed = self._obstacles ^ self._inflated_obstacles
+            rows = np.flatnonzero(changed.any(axis=1))
+            if len(rows):
+                cols = np.flatnonzero(changed.any(axis=0))
+                h, w = self.shape
+                r = int(math.ceil(self.max_clearance / self.info.resolution)) + 1
+                # cells whose cost can change, and the window their nearest obstacles lie in
+                a_r = slice(max(0, rows[0] - r), min(h, rows[-1] + r + 1))
+                a_c = slice(max(0, cols[0] - r), min(w, cols[-1] + r + 1))
+                w_r = slice(max(0, a_r.start - r), min(h, a_r.stop + r))
+                w_c = slice(max(0, a_c.start - r), min(w, a_c.stop + r))
+                if (w_r.stop - w_r.start) * (w_c.stop - w_c.start) > 0.6 * h * w:
+                    self._update_window(slice(None), slice(None), slice(None), slice(None))
+                    self.full_updates += 1
+                else:
+                    self._update_window(w_r, w_c, slice(a_r.start - w_r.start, a_r.stop - w_r.start),
+                                        slice(a_c.start - w_c.start, a_c.stop - w_c.start))
+                    self.window_updates += 1
+        self._inflated_obstacles = self._obstacles.copy()
+        self._dirty = False
+
+    def _update_window(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
+        """Inflate the window (w_r, w_c) and keep the result for its inner part (a_r, a_c)."""
+        lethal = self._static_lethal[w_r, w_c] | self._obstacles[w_r, w_c]
         costs, clearance = inflate(
             lethal,
             self.info.resolution,
             self.inscribed_radius,
             self.config.inflation_radius,
             self.config.cost_scaling_factor,
+            self.max_clearance,
         )
         if self._unknown is not None:
-            unknown = self._unknown & (costs < INSCRIBED_INFLATED_OBSTACLE)
+            unknown = self._unknown[w_r, w_c] & (costs < INSCRIBED_INFLATED_OBSTACLE)
             costs[unknown] = NO_INFORMATION
-        self._costs = costs
-        self._clearance = clearance
-        self._dirty = False
+        if a_r == slice(None):
+            self._costs, self._clearance = costs, clearance
+            return
+        self._costs[w_r, w_c][a_r, a_c] = costs[a_r, a_c]
+        self._clearance[w_r, w_c][a_r, a_c] = clearance[a_r, a_c]
 
     @property
     def costs(self) -> np.ndarray:

@@ -12,15 +12,21 @@ from dataclasses import dataclass, field
 
 from .control import ControllerConfig
 from .costmap import CostmapConfig
+from .localization import AmclConfig
+from .obstacle_layer import ObstacleLayerConfig
 from .planning import PlannerConfig
+from .slam import SlamConfig
 
 __all__ = ["NavConfig"]
 
 
 @dataclass(frozen=True)
 class NavConfig:
-    """All navigation parameters: costmap, global planner, controller (with its goal checker)."""
+    """All navigation parameters: costmap and its obstacle layer, planner, controller, AMCL, SLAM."""
 
     costmap: CostmapConfig = field(default_factory=CostmapConfig)
+    obstacle_layer: ObstacleLayerConfig = field(default_factory=ObstacleLayerConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    amcl: AmclConfig = field(default_factory=AmclConfig)
+    slam: SlamConfig = field(default_factory=SlamConfig)

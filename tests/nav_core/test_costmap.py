@@ -2,6 +2,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nav_core.config import ConfigError
 from nav_core.costmap import (
@@ -42,6 +44,9 @@ def test_inflation_follows_nav2_formula_cell_by_cell():
             expected = 0
         assert costs[0, i] == expected, i
         assert clearance[0, i] == pytest.approx(d)
+    capped_costs, capped = inflate(lethal, res, r_in, r_inf, k, max_clearance=r_inf + res)
+    assert np.array_equal(capped_costs, costs)
+    assert capped[0, -1] == pytest.approx(r_inf + res)
 
 
 def test_inflation_is_euclidean_in_2d():
@@ -91,3 +96,40 @@ def test_footprint_collision_check_square_robot():
     pose_edge = Pose2D(1.205 - d, 1.005 - d, math.pi / 4)
     assert cm.in_collision(pose_corner)
     assert not cm.in_collision(pose_edge)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_windowed_updates_equal_full_inflation(seed):
+    rng = np.random.default_rng(seed)
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    grid.fill_border(1)
+    grid.fill_rectangle(0.6, 1.55, 2.4, 2.0)
+    cfg = CostmapConfig(inflation_radius=0.2, cost_scaling_factor=8.0)
+    incremental = Costmap(grid, cfg)
+    incremental.costs  # first full update
+    for _ in range(6):
+        if rng.random() < 0.3:
+            incremental.clear_obstacles()
+        x, y = rng.uniform(-0.1, 3.0), rng.uniform(-0.1, 2.0)
+        incremental.mark_polygon(np.array([[x, y], [x + 0.3, y], [x + 0.3, y + 0.3], [x, y + 0.3]]))
+        if rng.random() < 0.5:
+            incremental.mark_points(rng.uniform((0, 0), (3.0, 2.0), (2, 2)))
+        if rng.random() < 0.5:
+            incremental.clear_points(rng.uniform((0, 0), (3.0, 2.0), (20, 2)))
+        full = Costmap(grid, cfg)
+        full._obstacles[:] = incremental.obstacle_mask
+        assert np.array_equal(incremental.costs, full.costs)
+        assert np.allclose(incremental.clearance, full.clearance)
+
+
+def test_a_local_change_reinflates_only_a_window():
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    cm = Costmap(grid)
+    cm.costs
+    assert (cm.full_updates, cm.window_updates) == (1, 0)
+    cm.mark_polygon(np.array([[1.4, 0.9], [1.6, 0.9], [1.6, 1.1], [1.4, 1.1]]))
+    assert cm.cost_at(1.5, 1.0) == LETHAL_OBSTACLE
+    assert (cm.full_updates, cm.window_updates) == (1, 1)
+    cm.costs  # nothing changed: no work
+    assert (cm.full_updates, cm.window_updates) == (1, 1)

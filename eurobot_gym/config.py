@@ -1,0 +1,146 @@
+"""The mission environment's configuration tree: one typed, frozen config with defaults.
+
+``EnvConfig`` gathers the world (physics, robots, gripper), the sensors, the
+navigation stack (the seed's nav2_params.yaml), the task manager's seed
+parameters, the option executor and the env's own choices. Build it with
+:func:`make_config` from a mapping (``gymnasium.make(id, config={...})``) or
+a YAML file; unknown keys and bad values raise ``ConfigError`` naming the
+key path, e.g. ``task_manager.goal_threshold: must be > 0 (got -1.0)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from nav_core.config import ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range
+from nav_core.params import NavConfig
+
+from .world.config import SensorsConfig, WorldConfig
+
+__all__ = ["TaskManagerConfig", "ExecutorConfig", "EnvConfig", "make_config"]
+
+
+@dataclass(frozen=True)
+class TaskManagerConfig:
+    """The seed task manager's parameters (its topic names need no port here).
+
+    max_crates_per_pantry: pantry capacity the seed's task manager respects [-]
+        (3 in the seed; the rules set no limit);
+    goal_threshold: distance to a crate or pantry that triggers the
+        manipulation [m] (the seed's 0.25 m);
+    crate_association: "seed" (the seed's 5 cm box dedup) or "gated_nn";
+    association_gate: gate of gated_nn association [m];
+    crate_slots: crate slots in the observation and the action space [-].
+    """
+
+    max_crates_per_pantry: int = 3
+    goal_threshold: float = 0.25
+    crate_association: Literal["seed", "gated_nn"] = "seed"
+    association_gate: float = 0.06
+    crate_slots: int = 32
+
+    def __post_init__(self) -> None:
+        require_range("max_crates_per_pantry", self.max_crates_per_pantry, 1, 100)
+        require_positive("goal_threshold", self.goal_threshold)
+        require_positive("association_gate", self.association_gate)
+        require_range("crate_slots", self.crate_slots, 1, 256)
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """The option executor (the seed's send_goal / check_goal_reached / trigger_manipulation).
+
+    control_rate: navigator ticks per second [Hz]; replan_period: periodic
+    replanning [s]; option_timeout: an option still running after this is
+    aborted as a timeout [s]; blocked_patience: how long the controller may
+    report a blocked path before recovery starts [s]; recovery_backup_time,
+    recovery_backup_speed: the back-up move of a recovery [s, m/s];
+    recovery_rotate_angle: the turn-in-place of a recovery [rad];
+    max_recoveries: recoveries before the option fails [-]; scan_angle: total
+    turn of the scan option [rad]; scan_rate: its yaw rate [rad/s];
+    invalid_action_time: the sim time a masked-out action costs [s].
+    """
+
+    control_rate: float = 20.0
+    replan_period: float = 1.0
+    option_timeout: float = 15.0
+    blocked_patience: float = 0.5
+    recovery_backup_time: float = 0.6
+    recovery_backup_speed: float = 0.2
+    recovery_rotate_angle: float = 1.2
+    max_recoveries: int = 3
+    scan_angle: float = 6.283185307179586
+    scan_rate: float = 2.5
+    invalid_action_time: float = 0.25
+
+    def __post_init__(self) -> None:
+        require_range("control_rate", self.control_rate, 1.0, 200.0)
+        for name in ("replan_period", "option_timeout", "recovery_backup_time", "recovery_backup_speed",
+                     "scan_angle", "scan_rate", "invalid_action_time"):
+            require_positive(name, getattr(self, name))
+        require_non_negative("blocked_patience", self.blocked_patience)
+        require_non_negative("recovery_rotate_angle", self.recovery_rotate_angle)
+        require_range("max_recoveries", self.max_recoveries, 0, 100)
+
+    @property
+    def control_period(self) -> float:
+        """1 / control_rate [s]."""
+        return 1.0 / self.control_rate
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything the mission env is made of.
+
+    localization: "amcl" (particle filter on the known table map), "slam"
+    (online SLAM, no map), or "ground_truth"; obstacles: "lidar" (obstacle
+    layer from the scans) or "truth" (the opponent's true footprint);
+    opponent: "greedy" (scripted: the seed's decision rules on ground truth)
+    or "none" (parked in its nest); a callable strategy can be passed to the
+    env instead; reward: "score" (change of our
+    score) or "score_difference" (ours minus theirs); max_steps: safety cap
+    on decisions per episode (truncation) [-]; render_px_per_m: frame
+    resolution [px/m]; render_fps: human-mode frame rate [Hz].
+    """
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    nav: NavConfig = field(default_factory=NavConfig)
+    task_manager: TaskManagerConfig = field(default_factory=TaskManagerConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    localization: Literal["amcl", "slam", "ground_truth"] = "amcl"
+    obstacles: Literal["lidar", "truth"] = "lidar"
+    opponent: Literal["greedy", "none"] = "greedy"
+    reward: Literal["score", "score_difference"] = "score"
+    max_steps: int = 400
+    render_px_per_m: float = 200.0
+    render_fps: float = 30.0
+
+    def __post_init__(self) -> None:
+        require_range("max_steps", self.max_steps, 1, 100_000)
+        require_range("render_px_per_m", self.render_px_per_m, 20.0, 1000.0)
+        require_positive("render_fps", self.render_fps)
+
+
+def make_config(
+    config: EnvConfig | Mapping[str, Any] | str | Path | None = None,
+    base: EnvConfig | None = None,
+) -> EnvConfig:
+    """An EnvConfig from an EnvConfig, a (partial, nested) mapping, or a YAML file path.
+
+    Mappings and files override ``base`` (default: the defaults); errors name
+    the key path (and the file).
+    """
+    base = base or EnvConfig()
+    if config is None:
+        return base
+    if isinstance(config, EnvConfig):
+        return config
+    if isinstance(config, (str, Path)):
+        return override(base, read_yaml_mapping(config))
+    if isinstance(config, Mapping):
+        return override(base, config)
+    raise ConfigError("config", f"expected a mapping, a YAML path or an EnvConfig (got {type(config).__name__})")

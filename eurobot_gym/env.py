@@ -1,0 +1,311 @@
+"""EurobotMissionEnv: the Eurobot 2026 match as a semi-MDP whose action is the task manager's choice."""
+
+from __future__ import annotations
+
+import functools
+import math
+import numbers
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import rules
+from .config import EnvConfig, make_config
+from .mission import MissionSimulation, OptionOutcome, OptionReport
+from .opponent import Strategy, greedy_strategy
+from .spaces import ActionLayout, ObservationLayout
+
+__all__ = ["EurobotMissionEnv", "PRESETS"]
+
+# the registered variants, as overrides of the defaults
+PRESETS: dict[str, dict[str, Any]] = {
+    "full": {"localization": "amcl", "obstacles": "lidar"},
+    "slam": {"localization": "slam", "obstacles": "lidar"},
+    "fast": {"localization": "ground_truth", "obstacles": "truth"},
+}
+
+INFO_KEYS = (
+    "score",
+    "opponent_score",
+    "crates_delivered",
+    "option_duration_s",
+    "sim_time_s",
+    "option_outcome",
+    "action_valid",
+    "collisions",
+    "localization_error_m",
+    "action_mask",
+    "is_success",
+)
+
+
+class EurobotMissionEnv(gym.Env):
+    """
+    ## Description
+
+    A 100 s Eurobot 2026 match ("Winter is coming") on the 3 x 2 m table, seen
+    by the robot of the seed's ``eurobot_navigation`` package. Each step is
+    one decision of its task manager: which crate to fetch, which pantry to
+    deliver a crate to, or to deliver to the nest, park, or scan. Underneath,
+    the whole navigation stack runs at 20 Hz on a pymunk physics world:
+    particle-filter localization (or SLAM, or ground truth), a costmap with a
+    LiDAR obstacle layer, A*, regulated pure pursuit and recovery, camera
+    detections feeding a world model, and the gripper. An option ends when
+    its goal is reached and the manipulation done, when it fails or times
+    out, or when the match ends, so steps last a variable amount of sim time
+    (a semi-MDP; ``info["option_duration_s"]`` says how long). An opponent
+    robot plays the other colour.
+
+    ## Action Space
+
+    ``Discrete(S + 13)`` with S crate slots (32 by default): ``0..S-1`` fetch
+    the crate of world-model id ``i + 1``; ``S..S+9`` deliver one carried
+    crate to pantry ``i - S``; ``S+10`` deliver one carried crate to our nest;
+    ``S+11`` go to our nest and park there until the end; ``S+12`` scan (turn
+    in place once, always valid). ``action_masks()`` (and
+    ``info["action_mask"]``) gives the valid ones. A masked-out action is a
+    no-op costing ``executor.invalid_action_time`` (0.25 s) of sim time,
+    reported with ``info["action_valid"] = False``. An action outside the
+    space, a non-integer or NaN is a ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(-1, 1, (8 + 5 S + 55,), float32)``, the robot's belief only (no
+    ground truth), laid out as :class:`eurobot_gym.spaces.ObservationLayout`
+    documents and decodes:
+
+    | slice | content | scale |
+    |---|---|---|
+    | 0-3 | estimated x, y, cos yaw, sin yaw | x/3 m, y/2 m |
+    | 4-5 | position and yaw standard deviation | /0.5 m, /pi rad |
+    | 6 | crates carried | /capacity (4) |
+    | 7 | time left | /100 s |
+    | per crate slot (5 each) | known, x, y, colour up (+1 ours, -1 theirs), collected | x/3, y/2 |
+    | per pantry (5 each, 10) | known, x, y, our crates, their crates | x/3, y/2, counts/4 |
+    | next | crates we put in our nest | /6 |
+    | last 4 | opponent seen, x, y, age of the sighting | x/3, y/2, /100 s |
+
+    ## Rewards
+
+    The change of our game score (RULES.md: 3 per crate of our colour in a
+    pantry, +5 per pantry where we hold the strict majority, 2 per crate in
+    our nest up to 6, 5 or 10 for ending partly or fully in the nest) since
+    the previous step, the score being evaluated as if the match ended now;
+    the episode's return is therefore its final score. With
+    ``reward="score_difference"``: our score minus the opponent's.
+
+    ## Starting State
+
+    Both robots in the centre of their nests facing the audience; the 32
+    crates in their 8 collection areas. Optional jitter of crates and start
+    poses: ``world.randomisation``. The robot has looked once from its nest.
+
+    ## Episode End
+
+    ``terminated`` when the match clock reaches 100 s (time left is
+    observed); ``truncated`` only at the safety cap of ``max_steps``
+    decisions (400).
+
+    ## Arguments
+
+    ``gymnasium.make("EurobotMission-v0", config={...}, render_mode=None,
+    opponent_strategy=None)``. ``config``: a nested mapping, a YAML file path
+    or an :class:`eurobot_gym.config.EnvConfig`; unknown keys and bad values
+    raise ``ConfigError`` naming the key path. ``opponent_strategy``: a
+    callable taking an :class:`eurobot_gym.opponent.OpponentView` and
+    returning a :class:`~eurobot_gym.opponent.DriveTask` or None; it replaces
+    ``config.opponent`` ("greedy": the seed's rules on ground truth; "none":
+    parked). ``render_mode``: "rgb_array" (frames at 10 Hz of sim time during
+    each option are kept in ``option_frames``) or "human".
+
+    ``info`` has the same keys every step: score, opponent_score,
+    crates_delivered, option_duration_s, sim_time_s, option_outcome
+    (reached, failed, timeout, invalid), action_valid, collisions,
+    localization_error_m (true vs estimated, for diagnostics), action_mask,
+    is_success (our score above the opponent's), plus option (the action's
+    name) and option_reason.
+
+    ## Version History
+
+    * v0: initial version. Variants: EurobotMission-v0 (particle filter on
+      the known map, LiDAR obstacle layer), EurobotMissionSLAM-v0 (SLAM, no
+      map), EurobotMissionFast-v0 (ground-truth pose, the opponent's true
+      footprint as obstacle; same physics, planner and controller).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        config: EnvConfig | Mapping[str, Any] | str | Path | None = None,
+        render_mode: str | None = None,
+        opponent_strategy: Strategy | None = None,
+        preset: str = "full",
+    ) -> None:
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)} (got {preset!r})")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None (got {render_mode!r})")
+        base = make_config(PRESETS[preset])
+        self.config = make_config(config, base=base)
+        self.preset = preset
+        self.render_mode = render_mode
+        cfg = self.config
+        if opponent_strategy is None and cfg.opponent == "greedy":
+            opponent_strategy = functools.partial(
+                greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry
+            )
+        self.opponent_strategy = opponent_strategy
+        self.actions = ActionLayout(cfg.task_manager.crate_slots)
+        self.layout = ObservationLayout(cfg.task_manager.crate_slots, cfg.world.gripper.carry_capacity)
+        self.action_space = spaces.Discrete(self.actions.n)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.layout.size,), dtype=np.float32)
+        self.sim: MissionSimulation | None = None
+        self._renderer = None
+        self.option_frames: list[np.ndarray] = []
+        self._frame_every = max(1, int(round(cfg.executor.control_rate / self.metadata["render_fps"])))
+        self._ticks = 0
+        self._prev_reward_score = 0
+        self._steps = 0
+
+    # --- gymnasium API ---
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.sim = MissionSimulation(self.config, self.np_random, self.opponent_strategy)
+        self.option_frames = []
+        if self.render_mode is not None:
+            self.sim.frame_hook = self._on_tick
+        self._prev_reward_score = 0
+        self._steps = 0
+        info = self._info(None, True)
+        return self._observe(), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self.sim is None:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_action(action)
+        sim = self.sim
+        if sim.over:
+            report = OptionReport(OptionOutcome.INVALID, 0.0, "match over")
+            valid = False
+        else:
+            self.option_frames = []
+            mask = self.action_masks()
+            valid = bool(mask[a])
+            if valid:
+                report = sim.run(self.actions.option(a))
+            else:
+                report = sim.waste_time(self.config.executor.invalid_action_time,
+                                        f"action {a} ({self.actions.describe(a)}) is masked out")
+        self._steps += 1
+        reward = float(self._reward_score() - self._prev_reward_score)
+        self._prev_reward_score = self._reward_score()
+        terminated = sim.over
+        truncated = (not terminated) and self._steps >= self.config.max_steps
+        info = self._info(report, valid)
+        info["option"] = self.actions.describe(a)
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), reward, terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """Valid actions now (True = valid); never all False (scan is always valid)."""
+        if self.sim is None:
+            raise RuntimeError("call reset() before action_masks()")
+        sim = self.sim
+        carried = len(sim.world_model.carried())
+        return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        frame = self._frame()
+        if self.render_mode == "human":
+            self._renderer_obj().show(frame, self.config.render_fps)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- internals ---
+    def _check_action(self, action: Any) -> int:
+        a = action
+        if isinstance(a, np.ndarray):
+            if a.size != 1:
+                raise ValueError(f"action must be a single integer in [0, {self.actions.n - 1}] (got an array of shape {a.shape})")
+            a = a.reshape(()).item()
+        if isinstance(a, (bool, np.bool_)):
+            raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got the boolean {a!r})")
+        if isinstance(a, numbers.Integral):
+            a = int(a)
+        elif isinstance(a, numbers.Real):
+            if not math.isfinite(a) or not float(a).is_integer():
+                raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got {action!r})")
+            a = int(a)
+        else:
+            raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got {type(action).__name__} {action!r})")
+        if not 0 <= a < self.actions.n:
+            raise ValueError(f"action {a} is outside the action space: valid actions are 0..{self.actions.n - 1}")
+        return a
+
+    def _reward_score(self) -> int:
+        ours, theirs = self.sim.scores()
+        return ours - theirs if self.config.reward == "score_difference" else ours
+
+    def _observe(self) -> np.ndarray:
+        sim = self.sim
+        est = sim.localizer.estimate
+        p = est.pose
+        return self.layout.encode((p.x, p.y, p.theta), est.covariance, len(sim.world_model.carried()),
+                                  sim.time_left, sim.world_model, sim.time)
+
+    def _info(self, report: OptionReport | None, valid: bool) -> dict[str, Any]:
+        sim = self.sim
+        ours, theirs = sim.scores()
+        return {
+            "score": int(ours),
+            "opponent_score": int(theirs),
+            "crates_delivered": int(sim.stats.crates_delivered),
+            "option_duration_s": float(report.duration) if report else 0.0,
+            "sim_time_s": float(sim.time),
+            "option_outcome": report.outcome.value if report else OptionOutcome.REACHED.value,
+            "action_valid": bool(valid),
+            "collisions": int(sim.collisions()),
+            "localization_error_m": float(sim.localization_error()),
+            "action_mask": self.action_masks(),
+            "is_success": bool(ours > theirs),
+            "option": "reset" if report is None else "",
+            "option_reason": report.reason if report else "",
+        }
+
+    def _renderer_obj(self):
+        if self._renderer is None:
+            from .render import TableRenderer
+
+            self._renderer = TableRenderer(self.config.render_px_per_m)
+        return self._renderer
+
+    def _frame(self) -> np.ndarray:
+        from .overlays import belief_overlays
+
+        sim = self.sim
+        scans = {sim.team: sim.last_scan} if sim.last_scan is not None else None
+        return self._renderer_obj().render(sim.world, scans=scans, overlays=belief_overlays(sim))
+
+    def _on_tick(self) -> None:
+        self._ticks += 1
+        if self.render_mode == "rgb_array" and self._ticks % self._frame_every == 0:
+            self.option_frames.append(self._frame())
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # pygame surfaces do not pickle; rebuilt on demand
+        return state

@@ -1,0 +1,391 @@
+"""The mission simulation: world, sensors, localizer, world model, navigator, opponent, and options.
+
+This is the seed's task manager's execution half (send_goal,
+check_goal_reached, trigger_manipulation) over the whole stack. It knows
+nothing of Gymnasium: the env turns actions into :class:`Option` s and
+reads the results. One control period (:meth:`MissionSimulation.tick`):
+
+1. the navigator turns the estimated pose into a velocity command;
+2. the opponent's driver chooses its command;
+3. the world advances by one control period at its physics rate;
+4. odometry is read every period, the LiDAR and the camera at their rates;
+5. the localizer takes odometry and scan; the obstacle layer takes the scan;
+6. the world model takes the camera's detections at the estimated pose.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav_core.geometry import Pose2D, Twist2D
+from nav_core.laser import LaserScan, LikelihoodField
+
+from . import rules
+from .config import EnvConfig
+from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer, SlamLocalizer
+from .messages import CrateManipulation, ManipulationCommand, PoseStamped
+from .navigator import NavGoal, Navigator, NavStatus, approach_pose
+from .opponent import OpponentDriver, Strategy, greedy_strategy
+from .rules import Team
+from .table_map import table_occupancy_grid
+from .world.physics import ContactKind, TableWorld
+from .world.sensors import Camera, Lidar, WheelOdometry
+from .world_model import WorldModel
+
+__all__ = ["OptionKind", "Option", "OptionOutcome", "OptionReport", "MissionSimulation"]
+
+
+class OptionKind(enum.Enum):
+    """The high-level choices of the task manager."""
+
+    FETCH = "fetch"  # drive to a known crate and PICK it
+    DELIVER = "deliver"  # drive to a pantry and PLACE one carried crate
+    DELIVER_NEST = "deliver_nest"  # PLACE one carried crate in our nest
+    PARK = "park"  # go to our nest and stay there until the end of the match
+    SCAN = "scan"  # turn in place to look around
+
+
+@dataclass(frozen=True)
+class Option:
+    """A chosen option; ``target`` is the world-model crate id (FETCH) or the pantry id (DELIVER)."""
+
+    kind: OptionKind
+    target: int = -1
+
+
+class OptionOutcome(enum.Enum):
+    """How an option ended."""
+
+    REACHED = "reached"
+    FAILED = "failed"
+    TIMEOUT = "timeout"
+    INVALID = "invalid"
+
+
+@dataclass
+class OptionReport:
+    """What an option did: outcome, sim time taken [s], why, and the manipulation sent."""
+
+    outcome: OptionOutcome
+    duration: float
+    reason: str = ""
+    manipulation: CrateManipulation | None = None
+
+
+@dataclass
+class MissionStats:
+    """Counters over a match, for info and evaluation."""
+
+    crates_delivered: int = 0
+    options: int = 0
+    options_failed: int = 0
+    invalid_actions: int = 0
+    localization_errors: list[float] = field(default_factory=list)
+    trajectory: list[tuple[float, float]] = field(default_factory=list)
+
+
+class MissionSimulation:
+    """One match: build with a config and a Generator, then run options until the clock ends.
+
+    rng: the env's np_random; child Generators are spawned from it for the
+    world, each sensor and the localizer, so each draws an independent stream.
+    opponent_strategy: the opponent's strategy (None: parked in its nest).
+    """
+
+    def __init__(self, config: EnvConfig, rng: np.random.Generator, opponent_strategy: Strategy | None) -> None:
+        self.config = config
+        self.team = config.world.team
+        world_rng, lidar_rng, camera_rng, odom_rng, loc_rng = rng.spawn(5)
+        self.world = TableWorld(config.world, world_rng)
+        s = config.sensors
+        self.lidar = Lidar(s.lidar, lidar_rng)
+        self.camera = Camera(s.camera, camera_rng)
+        start = self.world.robot_pose(self.team)
+        self.odometry = WheelOdometry(s.odometry, config.world.robot.wheel_base, odom_rng, start)
+        self.localizer = self._make_localizer(start, loc_rng)
+        tm = config.task_manager
+        self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate)
+        self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar")
+        self.opponent = OpponentDriver(self.world, self.team.opponent, opponent_strategy, config.nav, config.executor)
+        self.stats = MissionStats()
+        self._dt = config.executor.control_period
+        self._scan_period = 1.0 / s.lidar.rate
+        self._camera_period = 1.0 / s.camera.rate
+        self._next_scan = 0.0
+        self._next_camera = 0.0
+        self.last_scan: LaserScan | None = None
+        self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
+        self.frame_hook: Callable[[], None] | None = None
+        self.parked = False
+        self._sense()  # the robot looks around its nest before the first decision
+
+    def _make_localizer(self, start: Pose2D, rng: np.random.Generator) -> Localizer:
+        kind = self.config.localization
+        if kind == "ground_truth":
+            return GroundTruthLocalizer(self.world, self.team)
+        if kind == "slam":
+            return SlamLocalizer(self.config.nav.slam, start)
+        return ParticleFilterLocalizer(self.config.nav.amcl, start, rng)
+
+    # --- the clock ---
+    @property
+    def time(self) -> float:
+        """The match clock [s]."""
+        return self.world.time
+
+    @property
+    def time_left(self) -> float:
+        """Match time left [s]."""
+        return max(0.0, rules.MATCH_DURATION - self.world.time)
+
+    @property
+    def over(self) -> bool:
+        """Whether the match clock has run out."""
+        return self.world.time >= rules.MATCH_DURATION - 1e-9
+
+    def estimate(self) -> Pose2D:
+        """The robot's estimated pose (map frame)."""
+        return self.localizer.estimate.pose
+
+    def tick(self, cmd: Twist2D) -> None:
+        """One control period with our base commanded ``cmd``."""
+        self.world.set_command(self.team, cmd)
+        self.opponent.tick(self._dt)
+        self.world.step(self._dt)
+        self._sense()
+        if self.frame_hook is not None:
+            self.frame_hook()
+
+    def _sense(self) -> None:
+        w = self.world
+        now = w.time
+        true_pose = w.robot_pose(self.team)
+        odom = self.odometry.update(true_pose, now)
+        scan = None
+        if now >= self._next_scan - 1e-9:
+            self._next_scan += self._scan_period
+            scan = self.lidar.scan(w, self.team)
+            self.last_scan = scan
+        self.localizer.update(odom, scan)
+        est = self.localizer.estimate.pose
+        if scan is not None:
+            if self.config.obstacles == "lidar":
+                self.navigator.update_obstacles(est, scan)
+                self._spot_opponent(est, scan, now)
+            else:
+                opp = w.robot_footprint(self.team.opponent)
+                self.navigator.set_known_obstacle(opp)
+                centre = opp.mean(axis=0)
+                self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
+        if now >= self._next_camera - 1e-9:
+            self._next_camera += self._camera_period
+            crates, pantries = self.camera.detect(w, self.team)
+            self.world_model.add_pantry_detections(pantries, est, now)
+            self.world_model.add_crate_detections(crates, est, now)
+        err = math.hypot(est.x - true_pose.x, est.y - true_pose.y)
+        self.stats.localization_errors.append(err)
+        self.stats.trajectory.append((true_pose.x, true_pose.y))
+
+    def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
+        """The opponent is whatever the scan hits off the static map: centre of those points."""
+        pts = scan.points_map(est)
+        if len(pts) == 0:
+            return
+        off_map = pts[self._static_field.distance_at(pts) > 0.06]
+        if len(off_map) < 4:
+            return
+        centre = off_map.mean(axis=0)
+        away = centre - (est.x, est.y)
+        n = float(np.hypot(*away))
+        if n > 1e-6:  # the box's centre lies behind the faces the LiDAR sees
+            centre = centre + away / n * 0.1
+        self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
+
+    # --- options ---
+    def run(self, option: Option) -> OptionReport:
+        """Execute one option until it ends (done, failed, timeout or match over)."""
+        t0 = self.world.time
+        self.stats.options += 1
+        if self.parked and option.kind is not OptionKind.PARK:
+            self.parked = False
+        handler = {
+            OptionKind.FETCH: self._fetch,
+            OptionKind.DELIVER: self._deliver,
+            OptionKind.DELIVER_NEST: self._deliver_nest,
+            OptionKind.PARK: self._park,
+            OptionKind.SCAN: self._scan,
+        }[option.kind]
+        report = handler(option)
+        report.duration = self.world.time - t0
+        if report.outcome in (OptionOutcome.FAILED, OptionOutcome.TIMEOUT):
+            self.stats.options_failed += 1
+        return report
+
+    def waste_time(self, seconds: float, reason: str) -> OptionReport:
+        """An invalid action: stand still for ``seconds`` of sim time."""
+        t0 = self.world.time
+        self.stats.invalid_actions += 1
+        end = min(rules.MATCH_DURATION, t0 + seconds)
+        while self.world.time < end - 1e-9:
+            self.tick(Twist2D(0.0, 0.0))
+        return OptionReport(OptionOutcome.INVALID, self.world.time - t0, reason)
+
+    def _drive(self, goal: NavGoal) -> OptionReport | None:
+        """Navigate to ``goal``; None on arrival, else the failure/timeout report."""
+        nav = self.navigator
+        nav.start(goal, self.estimate(), self.world.time)
+        deadline = self.world.time + self.config.executor.option_timeout
+        while nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
+            if self.over:
+                nav.cancel()
+                return OptionReport(OptionOutcome.TIMEOUT, 0.0, "match over")
+            if self.world.time >= deadline:
+                nav.cancel()
+                return OptionReport(OptionOutcome.TIMEOUT, 0.0, "option timeout")
+            cmd = nav.tick(self.estimate(), self.odometry_twist(), self.world.time)
+            if nav.status is NavStatus.ARRIVED:
+                break
+            self.tick(cmd)
+        if nav.status is NavStatus.FAILED:
+            reason = nav.failure or "navigation failed"
+            nav.cancel()
+            self.tick(Twist2D(0.0, 0.0))  # a failed plan still costs a control period
+            return OptionReport(OptionOutcome.FAILED, 0.0, reason)
+        nav.cancel()
+        return None
+
+    def odometry_twist(self) -> Twist2D:
+        """The latest odometry twist (body frame)."""
+        return self.odometry._twist
+
+    def _wait_gripper(self) -> None:
+        while self.world.is_busy(self.team) and not self.over:
+            self.tick(Twist2D(0.0, 0.0))
+
+    def _fetch(self, option: Option) -> OptionReport:
+        crate = self.world_model.crate(option.target)
+        if crate is None:
+            return OptionReport(OptionOutcome.FAILED, 0.0, f"crate {option.target} unknown")
+        tm = self.config.task_manager
+        reach = self.config.world.gripper.reach
+        # stop short of the crate: the front touches it at ~0.175 m; the gripper reaches 0.25 m
+        tolerance = min(tm.goal_threshold, 0.7 * reach + 0.01)
+        goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
+        failed = self._drive(goal)
+        if failed is not None:
+            return failed
+        request = CrateManipulation(crate.id, ManipulationCommand.PICK)
+        target = self._nearest_crate_in_reach()
+        if target is None:
+            self.world_model.forget(crate.id)
+            self.tick(Twist2D(0.0, 0.0))
+            return OptionReport(OptionOutcome.FAILED, 0.0, "no crate within reach", request)
+        result = self.world.manipulate(self.team, CrateManipulation(target, ManipulationCommand.PICK))
+        if not result.accepted:
+            self.tick(Twist2D(0.0, 0.0))
+            return OptionReport(OptionOutcome.FAILED, 0.0, result.reason, request)
+        self.world_model.mark_picked(crate.id)
+        self._carried_map[crate.id] = target
+        self._wait_gripper()
+        return OptionReport(OptionOutcome.REACHED, 0.0, "picked", request)
+
+    def _nearest_crate_in_reach(self) -> int | None:
+        """World id of the crate nearest to the gripper within reach (what the gripper grabs)."""
+        ids, xy, _ = self.world.crate_positions()
+        if len(ids) == 0:
+            return None
+        p = self.world.robot_pose(self.team)
+        d = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y)
+        k = int(np.argmin(d))
+        return int(ids[k]) if d[k] <= self.config.world.gripper.reach else None
+
+    @property
+    def _carried_map(self) -> dict[int, int]:
+        """World-model crate id -> world crate id of the crates in the gripper."""
+        if not hasattr(self, "_carried"):
+            self._carried: dict[int, int] = {}
+        return self._carried
+
+    def _place(self, approach: Pose2D, pantry_id: int | None) -> OptionReport:
+        carried = self.world_model.carried()
+        if not carried:
+            return OptionReport(OptionOutcome.FAILED, 0.0, "carrying no crate")
+        goal = NavGoal(PoseStamped(approach, self.world.time), 0.04, face=True, yaw_tolerance=0.12)
+        failed = self._drive(goal)
+        if failed is not None:
+            return failed
+        belief = carried[0]
+        world_id = self._carried_map.get(belief.id, -1)
+        request = CrateManipulation(belief.id, ManipulationCommand.PLACE)
+        result = self.world.manipulate(self.team, CrateManipulation(world_id, ManipulationCommand.PLACE))
+        if not result.accepted:
+            self.tick(Twist2D(0.0, 0.0))
+            return OptionReport(OptionOutcome.FAILED, 0.0, result.reason, request)
+        self._carried_map.pop(belief.id, None)
+        est = self.estimate()
+        offset = self.config.world.gripper.place_offset
+        self.world_model.mark_placed(belief.id, pantry_id, est.x + offset * math.cos(est.theta),
+                                     est.y + offset * math.sin(est.theta))
+        self.stats.crates_delivered += 1
+        self._wait_gripper()
+        return OptionReport(OptionOutcome.REACHED, 0.0, "placed", request)
+
+    def _deliver(self, option: Option) -> OptionReport:
+        pantry = self.world_model.pantries.get(option.target)
+        if pantry is None:
+            return OptionReport(OptionOutcome.FAILED, 0.0, f"pantry {option.target} unknown")
+        approach = approach_pose(self.navigator.costmap, (pantry.x, pantry.y),
+                                 self.config.world.gripper.place_offset, self.estimate())
+        if approach is None:
+            return OptionReport(OptionOutcome.FAILED, 0.0, f"no free approach to pantry {pantry.id}")
+        return self._place(approach, pantry.id)
+
+    def _deliver_nest(self, option: Option) -> OptionReport:
+        nest = rules.NESTS[self.team]
+        cx, _ = nest.centre
+        offsets = (0.0, -0.16, 0.16)
+        x = cx + offsets[(self.world_model.nest_crates // 4) % 3]
+        y = nest.y_max - 0.05 - self.config.world.gripper.place_offset
+        return self._place(Pose2D(x, y, math.pi / 2), None)
+
+    def _park(self, option: Option) -> OptionReport:
+        nest = rules.NESTS[self.team]
+        goal = NavGoal(PoseStamped(Pose2D(*nest.centre, -math.pi / 2), self.world.time), 0.04, face=True)
+        if not self.parked:
+            failed = self._drive(goal)
+            if failed is not None:
+                return failed
+            self.parked = True
+        while not self.over:
+            self.tick(Twist2D(0.0, 0.0))
+        return OptionReport(OptionOutcome.REACHED, 0.0, "parked")
+
+    def _scan(self, option: Option) -> OptionReport:
+        cfg = self.config.executor
+        duration = cfg.scan_angle / cfg.scan_rate
+        end = min(rules.MATCH_DURATION, self.world.time + duration)
+        while self.world.time < end - 1e-9:
+            self.tick(Twist2D(0.0, cfg.scan_rate))
+        return OptionReport(OptionOutcome.REACHED, 0.0, "scanned")
+
+    # --- reporting ---
+    def collisions(self) -> int:
+        """Contacts of our robot with the other robot and the walls so far."""
+        c = self.world.contacts
+        return c[ContactKind.ROBOT_ROBOT] + c[ContactKind.ROBOT_WALL]
+
+    def localization_error(self) -> float:
+        """Distance between the true and the estimated position now [m]."""
+        t = self.world.robot_pose(self.team)
+        e = self.estimate()
+        return math.hypot(t.x - e.x, t.y - e.y)
+
+    def scores(self) -> tuple[int, int]:
+        """(ours, theirs) if the match ended now."""
+        s = self.world.score()
+        return s[self.team].total, s[self.team.opponent].total

@@ -1,0 +1,237 @@
+"""The robot's belief about the table: the seed task manager's world model.
+
+Detections arrive in the robot frame and are moved to the map frame with the
+ESTIMATED pose (the seed's ``robot_to_map``); nothing here sees ground truth.
+
+Crate association, two strategies:
+
+* ``seed`` (default, the seed's rule): a detection is a known crate when one
+  lies within 0.05 m in both x and y (collected crates included); otherwise it
+  is a new crate with id ``len(crates) + 1``. With localization noise and
+  crates 5 cm apart this both merges neighbours and duplicates crates.
+* ``gated_nn``: gated nearest neighbour: a detection is matched to the
+  nearest crate not yet matched in this frame within ``association_gate``
+  (Euclidean) and the crate's position is smoothed towards it; otherwise new.
+
+Deviations from the seed, where its pseudo-code cannot be followed literally:
+
+* crates are only marked collected when the gripper reports a successful
+  PICK (the seed marks on arrival);
+* a placed crate keeps its id and records where it was put down, so seeing
+  it in the pantry later does not create a "new" crate at the pantry;
+* a crate whose PICK failed (nothing within reach) is forgotten, so a fresh
+  detection can re-add it where it really is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav_core.geometry import Pose2D, robot_to_map
+
+from . import rules
+from .messages import CrateDetection, PantryDetection
+from .rules import Team
+
+__all__ = ["CrateBelief", "PantryBelief", "OpponentBelief", "WorldModel"]
+
+
+@dataclass
+class CrateBelief:
+    """A crate as the robot believes it: seed fields plus where it was placed, if placed."""
+
+    id: int
+    x: float
+    y: float
+    color: Team
+    collected: bool = False
+    placed_in: int | None = None  # pantry id, or -1 for our nest
+    seen_count: int = 1
+    last_seen: float = 0.0
+
+
+@dataclass
+class PantryBelief:
+    """A pantry as the robot believes it: position, crates we placed there, crates last seen there."""
+
+    id: int
+    x: float
+    y: float
+    crates: list[int] = field(default_factory=list)  # the seed's list of placed crate ids
+    seen_ours: int = 0
+    seen_theirs: int = 0
+    last_seen: float = -math.inf
+
+    def ours(self) -> int:
+        """Crates of our colour believed in it (the larger of placed and last seen)."""
+        return max(len(self.crates), self.seen_ours)
+
+
+@dataclass
+class OpponentBelief:
+    """Where the opponent was last seen (map frame) [m] and when [s]."""
+
+    x: float = math.nan
+    y: float = math.nan
+    stamp: float = -math.inf
+
+    @property
+    def seen(self) -> bool:
+        """Whether the opponent was ever seen."""
+        return math.isfinite(self.stamp)
+
+
+class WorldModel:
+    """Crates, pantries and the opponent as the robot believes them.
+
+    team: our colour; association: "seed" or "gated_nn"; association_gate:
+    the gate of gated_nn [m]; dedup_tolerance: the seed's 0.05 m box.
+    """
+
+    def __init__(
+        self,
+        team: Team,
+        association: str = "seed",
+        association_gate: float = 0.06,
+        dedup_tolerance: float = 0.05,
+    ) -> None:
+        if association not in ("seed", "gated_nn"):
+            raise ValueError(f"association must be 'seed' or 'gated_nn' (got {association!r})")
+        self.team = team
+        self.association = association
+        self.gate = association_gate
+        self.dedup = dedup_tolerance
+        self.crates: list[CrateBelief] = []
+        self.pantries: dict[int, PantryBelief] = {}
+        self.opponent = OpponentBelief()
+        self.nest_crates = 0
+        self._next_id = 1
+
+    # --- detections ---
+    def add_crate_detections(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> list[int]:
+        """Integrate one camera frame (the seed's crate_cb); returns ids of crates created."""
+        created = []
+        matched: set[int] = set()
+        for det in detections:
+            mx, my = robot_to_map(pose, det.x, det.y)
+            crate = self._associate(mx, my, matched)
+            if crate is None:
+                # the seed: id = len(crates) + 1; ids stay unique when crates are forgotten
+                crate = CrateBelief(self._next_id, mx, my, det.color, last_seen=stamp)
+                self._next_id += 1
+                self.crates.append(crate)
+                created.append(crate.id)
+            else:
+                matched.add(crate.id)
+                crate.seen_count += 1
+                crate.last_seen = stamp
+                if not crate.collected or crate.placed_in is not None:
+                    crate.color = det.color
+                if self.association == "gated_nn" and not crate.collected:
+                    a = 1.0 / min(crate.seen_count, 10)
+                    crate.x += a * (mx - crate.x)
+                    crate.y += a * (my - crate.y)
+        self._count_pantry_contents(detections, pose, stamp)
+        return created
+
+    def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
+        if self.association == "seed":
+            for c in self.crates:
+                if abs(c.x - mx) < self.dedup and abs(c.y - my) < self.dedup:
+                    return c
+            return None
+        best, best_d = None, self.gate
+        for c in self.crates:
+            if c.id in matched or (c.collected and c.placed_in is None):
+                continue
+            d = math.hypot(c.x - mx, c.y - my)
+            if d < best_d:
+                best, best_d = c, d
+        return best
+
+    def add_pantry_detections(self, detections: list[PantryDetection], pose: Pose2D, stamp: float) -> None:
+        """Integrate pantry detections (the seed's pantry_cb: first sighting fixes the position)."""
+        for det in detections:
+            if det.id not in self.pantries:
+                mx, my = robot_to_map(pose, det.x, det.y)
+                self.pantries[det.id] = PantryBelief(det.id, mx, my)
+            self.pantries[det.id].last_seen = stamp
+
+    def _count_pantry_contents(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> None:
+        """Crates seen inside a known pantry's square this frame, by colour."""
+        counts: dict[int, list[int]] = {}
+        for det in detections:
+            mx, my = robot_to_map(pose, det.x, det.y)
+            for p in self.pantries.values():
+                if abs(mx - p.x) <= 0.5 * rules.PANTRY_SIZE and abs(my - p.y) <= 0.5 * rules.PANTRY_SIZE:
+                    c = counts.setdefault(p.id, [0, 0])
+                    c[0 if det.color is self.team else 1] += 1
+        for pid, (ours, theirs) in counts.items():
+            self.pantries[pid].seen_ours = ours
+            self.pantries[pid].seen_theirs = theirs
+
+    def observe_opponent(self, x: float, y: float, stamp: float) -> None:
+        """Record a sighting of the opponent at map (x, y) [m]."""
+        self.opponent = OpponentBelief(x, y, stamp)
+
+    # --- manipulation outcomes ---
+    def crate(self, crate_id: int) -> CrateBelief | None:
+        """The crate with this id, if known."""
+        for c in self.crates:
+            if c.id == crate_id:
+                return c
+        return None
+
+    def mark_picked(self, crate_id: int) -> None:
+        """The gripper picked this crate."""
+        c = self.crate(crate_id)
+        if c is not None:
+            c.collected = True
+            c.placed_in = None
+
+    def forget(self, crate_id: int) -> None:
+        """Drop a crate that was not where we believed it."""
+        self.crates = [c for c in self.crates if c.id != crate_id]
+
+    def carried(self) -> list[CrateBelief]:
+        """Crates picked and not yet placed, in pick order."""
+        return [c for c in self.crates if c.collected and c.placed_in is None]
+
+    def mark_placed(self, crate_id: int, pantry_id: int | None, x: float, y: float) -> None:
+        """A crate was put down at map (x, y) [m], in a pantry (id), or in our nest (None)."""
+        c = self.crate(crate_id)
+        if c is None:
+            return
+        c.placed_in = -1 if pantry_id is None else pantry_id
+        c.x, c.y = x, y
+        c.color = self.team
+        if pantry_id is None:
+            self.nest_crates += 1
+        elif pantry_id in self.pantries:
+            self.pantries[pantry_id].crates.append(crate_id)
+
+    def fetchable(self) -> list[CrateBelief]:
+        """Crates known, not collected, and not sitting in a pantry or our nest."""
+        out = []
+        for c in self.crates:
+            if c.collected:
+                continue
+            if _in_pantry(c.x, c.y) is not None or rules.NESTS[self.team].contains(c.x, c.y):
+                continue
+            out.append(c)
+        return out
+
+
+def _in_pantry(x: float, y: float) -> int | None:
+    for p in rules.PANTRIES:
+        if p.rect.contains(x, y):
+            return p.id
+    return None
+
+
+def crate_positions(model: WorldModel) -> np.ndarray:
+    """(N, 2) believed positions of all crates [m] (for overlays)."""
+    return np.array([(c.x, c.y) for c in model.crates]).reshape(-1, 2)
