@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats as scipy_stats
 
 from evaluate.stats import (
@@ -151,3 +153,34 @@ def test_win_rate_counts_draws_half():
     assert math.isnan(win_rate(0, 0).rate)
     with pytest.raises(ValueError, match="wins"):
         win_rate(wins=8, n=10, draws=3)
+
+
+def _sign_test_by_hand(pos: int, neg: int) -> float:
+    n, k = pos + neg, min(pos, neg)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n) if n else 1.0
+
+
+small_scores = st.lists(st.integers(-30, 30).map(float), min_size=1, max_size=25)
+
+
+@settings(max_examples=60, deadline=None)
+@given(small_scores, small_scores)
+def test_sign_test_matches_the_binomial_sum(a, b):
+    n = min(len(a), len(b))
+    d = np.array(b[:n]) - np.array(a[:n])
+    assert sign_test_p(d) == pytest.approx(_sign_test_by_hand(int((d > 0).sum()), int((d < 0).sum())))
+
+
+@settings(max_examples=40, deadline=None)
+@given(small_scores)
+def test_identical_samples_always_compare_equal(scores):
+    c = paired_comparison(scores, list(scores), np.random.default_rng(0), n_resamples=50)
+    assert (c.mean_difference, c.ci_low, c.ci_high, c.sign_test_p, c.wilcoxon_p) == (0.0, 0.0, 0.0, 1.0, 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 200), st.integers(1, 200))
+def test_wilson_interval_contains_the_rate(k, n):
+    k = min(k, n)
+    low, high = wilson_interval(k, n)
+    assert 0.0 <= low <= k / n <= high <= 1.0
