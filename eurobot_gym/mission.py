@@ -119,6 +119,9 @@ class MissionSimulation:
         self._next_scan = 0.0
         self._next_camera = 0.0
         self.last_scan: LaserScan | None = None
+        # the LiDAR matters only to a localizer or the obstacle layer (and to pictures)
+        self._known_opponent: np.ndarray | None = None
+        self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
         self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
         self.parked = False
@@ -169,19 +172,16 @@ class MissionSimulation:
         scan = None
         if now >= self._next_scan - 1e-9:
             self._next_scan += self._scan_period
-            scan = self.lidar.scan(w, self.team)
-            self.last_scan = scan
+            if self._needs_scans or self.frame_hook is not None:
+                scan = self.lidar.scan(w, self.team)
+                self.last_scan = scan
+            if self.config.obstacles == "truth":
+                self._track_known_opponent(now)
         self.localizer.update(odom, scan)
         est = self.localizer.estimate.pose
-        if scan is not None:
-            if self.config.obstacles == "lidar":
-                self.navigator.update_obstacles(est, scan)
-                self._spot_opponent(est, scan, now)
-            else:
-                opp = w.robot_footprint(self.team.opponent)
-                self.navigator.set_known_obstacle(opp)
-                centre = opp.mean(axis=0)
-                self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
+        if scan is not None and self.config.obstacles == "lidar":
+            self.navigator.update_obstacles(est, scan)
+            self._spot_opponent(est, scan, now)
         if now >= self._next_camera - 1e-9:
             self._next_camera += self._camera_period
             crates, pantries = self.camera.detect(w, self.team)
@@ -190,6 +190,16 @@ class MissionSimulation:
         err = math.hypot(est.x - true_pose.x, est.y - true_pose.y)
         self.stats.localization_errors.append(err)
         self.stats.trajectory.append((true_pose.x, true_pose.y))
+
+    def _track_known_opponent(self, now: float) -> None:
+        """The fast variant: the opponent's true footprint is the obstacle, and it is always seen."""
+        opp = self.world.robot_footprint(self.team.opponent)
+        last = self._known_opponent
+        if last is None or np.max(np.abs(opp - last)) > 0.005:  # re-mark only when it moved
+            self.navigator.set_known_obstacle(opp)
+            self._known_opponent = opp
+        centre = opp.mean(axis=0)
+        self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
 
     def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
         """The opponent is whatever the scan hits off the static map: centre of those points."""

@@ -29,6 +29,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
@@ -356,48 +357,30 @@ class RegulatedPurePursuit:
         n = int(horizon / step)
         if n < 1:
             n, step = 1, horizon
-        t = step * np.arange(1, n + 1)
-        th = pose.theta + omega * t
-        if abs(omega) > 1e-9:
-            xs = pose.x + (v / omega) * (np.sin(th) - math.sin(pose.theta))
-            ys = pose.y - (v / omega) * (np.cos(th) - math.cos(pose.theta))
-        else:
-            xs = pose.x + v * t * math.cos(pose.theta)
-            ys = pose.y + v * t * math.sin(pose.theta)
         info = costmap.info
-        ix = np.floor((xs - info.origin.x) / res).astype(np.int64)
-        iy = np.floor((ys - info.origin.y) / res).astype(np.int64)
-        if ix.min() < 0 or iy.min() < 0 or ix.max() >= info.width or iy.max() >= info.height:
-            return True
-        centre = costmap.costs[iy, ix]
-        if centre.max() < costmap.circumscribed_cost:
-            return False
-        for k in np.flatnonzero(centre >= costmap.circumscribed_cost):
-            if centre[k] >= INSCRIBED_INFLATED_OBSTACLE or costmap.footprint_cost(Pose2D(xs[k], ys[k], th[k])) >= LETHAL_OBSTACLE:
+        costs = costmap.costs
+        k = 0
+        while True:
+            k, x, y, th, cost = _first_costly_sample(
+                costs, info.origin.x, info.origin.y, res, pose.x, pose.y, pose.theta,
+                v, omega, step, k, n, costmap.circumscribed_cost,
+            )
+            if k < 0:
+                return False
+            if cost >= INSCRIBED_INFLATED_OBSTACLE:  # inscribed, lethal, unknown or off the map
                 return True
-        return False
+            if costmap.footprint_cost(Pose2D(x, y, th)) >= LETHAL_OBSTACLE:
+                return True
+            k += 1
 
     def _project(self, pose: Pose2D) -> tuple[float, float]:
         """Arc length of the robot's projection on the path, and its distance to it [m]."""
         xy, s = self._xy, self._s
         if len(xy) == 1:
             return 0.0, math.hypot(xy[0, 0] - pose.x, xy[0, 1] - pose.y)
-        i0 = self._index
-        i1 = int(np.searchsorted(s, s[i0] + self.config.max_robot_pose_search_dist, side="right"))
-        i1 = min(max(i1, i0 + 2), len(xy))
-        a = xy[i0 : i1 - 1]
-        d = xy[i0 + 1 : i1] - a
-        len2 = np.einsum("ij,ij->i", d, d)
-        px, py = pose.x - a[:, 0], pose.y - a[:, 1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = np.clip((px * d[:, 0] + py * d[:, 1]) / len2, 0.0, 1.0)
-        u = np.where(len2 > 0, u, 0.0)
-        ex, ey = px - u * d[:, 0], py - u * d[:, 1]
-        dist2 = ex * ex + ey * ey
-        k = int(np.argmin(dist2))
-        self._index = i0 + k
-        seg_len = s[self._index + 1] - s[self._index]
-        return float(s[self._index] + u[k] * seg_len), math.sqrt(float(dist2[k]))
+        k, arc, dist = _project_on_path(xy, s, self._index, self.config.max_robot_pose_search_dist, pose.x, pose.y)
+        self._index = k
+        return arc, dist
 
     def _point_at(self, arc: float) -> tuple[float, float]:
         """The path point at arc length ``arc`` [m]; beyond the end, on the last segment's extension."""
@@ -416,3 +399,64 @@ class RegulatedPurePursuit:
         seg = s[j + 1] - s[j]
         u = (arc - s[j]) / seg if seg > 0 else 0.0
         return float(xy[j, 0] + u * (xy[j + 1, 0] - xy[j, 0])), float(xy[j, 1] + u * (xy[j + 1, 1] - xy[j, 1]))
+
+
+@numba.njit(cache=True)
+def _first_costly_sample(costs, ox, oy, res, x0, y0, th0, v, omega, step, k0, n, threshold):
+    """First of the samples k0+1..n of the arc (v, omega) from (x0, y0, th0), ``step`` [s] apart,
+    whose cell costs at least ``threshold`` (or lies off the map, reported as cost 255).
+
+    Returns (k, x, y, theta, cost), k = -1 when none does.
+    """
+    h, w = costs.shape
+    for k in range(k0 + 1, n + 1):
+        t = step * k
+        th = th0 + omega * t
+        if abs(omega) > 1e-9:
+            x = x0 + (v / omega) * (math.sin(th) - math.sin(th0))
+            y = y0 - (v / omega) * (math.cos(th) - math.cos(th0))
+        else:
+            x = x0 + v * t * math.cos(th0)
+            y = y0 + v * t * math.sin(th0)
+        ix = int(math.floor((x - ox) / res))
+        iy = int(math.floor((y - oy) / res))
+        if ix < 0 or iy < 0 or ix >= w or iy >= h:
+            return k, x, y, th, 255
+        c = costs[iy, ix]
+        if c >= threshold:
+            return k, x, y, th, int(c)
+    return -1, 0.0, 0.0, 0.0, 0
+
+
+@numba.njit(cache=True)
+def _project_on_path(xy, s, i0, search_dist, px, py):
+    """Closest point to (px, py) on the path segments from index i0 within ``search_dist`` of arc.
+
+    Returns (segment index, arc length at the projection [m], distance [m]).
+    """
+    n = xy.shape[0]
+    best_k = i0
+    best_d2 = np.inf
+    best_u = 0.0
+    limit = s[i0] + search_dist
+    k = i0
+    while k < n - 1:
+        ax = xy[k, 0]
+        ay = xy[k, 1]
+        dx = xy[k + 1, 0] - ax
+        dy = xy[k + 1, 1] - ay
+        len2 = dx * dx + dy * dy
+        u = 0.0
+        if len2 > 0.0:
+            u = ((px - ax) * dx + (py - ay) * dy) / len2
+            u = min(max(u, 0.0), 1.0)
+        ex = px - ax - u * dx
+        ey = py - ay - u * dy
+        d2 = ex * ex + ey * ey
+        if d2 < best_d2:
+            best_d2, best_k, best_u = d2, k, u
+        if s[k] > limit:
+            break
+        k += 1
+    arc = s[best_k] + best_u * (s[best_k + 1] - s[best_k])
+    return best_k, arc, math.sqrt(best_d2)

@@ -161,9 +161,13 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
     px, py = pts[:, 0], pts[:, 1]
     inside = np.zeros(len(pts), dtype=bool)
-    for (ax, ay), (bx, by) in zip(poly, np.roll(poly, -1, axis=0)):
+    n = len(poly)
+    for k in range(n):
+        ax, ay = poly[k]
+        bx, by = poly[(k + 1) % n]
+        if ay == by:
+            continue  # a horizontal edge never crosses a horizontal ray
         crosses = (ay > py) != (by > py)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
+        x_cross = ax + (py - ay) * ((bx - ax) / (by - ay))
         inside ^= crosses & (px < x_cross)
     return inside

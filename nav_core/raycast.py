@@ -63,7 +63,11 @@ def raycast_segments(
 def polygon_segments(vertices: np.ndarray) -> np.ndarray:
     """The edges of a closed polygon ((N, 2) vertices [m]) as (N, 4) segments."""
     v = np.asarray(vertices, dtype=np.float64).reshape(-1, 2)
-    return np.hstack((v, np.roll(v, -1, axis=0)))
+    out = np.empty((len(v), 4))
+    out[:, :2] = v
+    out[:-1, 2:] = v[1:]
+    out[-1, 2:] = v[0]
+    return out
 
 
 def rectangle_segments(x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:

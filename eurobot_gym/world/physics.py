@@ -102,6 +102,8 @@ class _Robot:
         self.omega = 0.0  # applied (limited) yaw rate [rad/s]
         self.carried: list[int] = []
         self.busy_until = -1.0
+        self.wheels_moving = False
+        self.wheels_omega = 0.0
 
 
 class TableWorld:
@@ -128,6 +130,10 @@ class TableWorld:
         self._crate_cache: tuple[np.ndarray, np.ndarray, list[Team]] | None = None
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
+        self._pose_cache: dict[Team, Pose2D] = {}
+        self._footprint_cache: dict[Team, np.ndarray] = {}
+        hl, hw = 0.5 * self.config.robot.length, 0.5 * self.config.robot.width
+        self._footprint_local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
         jitter = self.config.randomisation
         for team in (Team.BLUE, Team.YELLOW):
             p = start_pose(team)
@@ -267,27 +273,45 @@ class TableWorld:
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
         robots = tuple(self._robots.values())
+        targets = []
+        for r in robots:
+            cv, cw = r.command
+            targets.append((min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
+                            min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
         for _ in range(n):
-            for r in robots:
-                stopped = self.time < r.busy_until - 1e-9
-                cv, cw = (0.0, 0.0) if stopped else r.command
-                cv = min(max(cv, -rc.max_linear_vel), rc.max_linear_vel)
-                cw = min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)
-                r.v = min(max(cv, r.v - dv), r.v + dv)
-                r.omega = min(max(cw, r.omega - dw), r.omega + dw)
-                angle = r.body.angle
-                r.wheels.velocity = (r.v * math.cos(angle), r.v * math.sin(angle))
-                r.wheels.angular_velocity = r.omega
+            for r, (cv, cw) in zip(robots, targets):
+                if self.time < r.busy_until - 1e-9:  # the gripper works: the base stands still
+                    cv = cw = 0.0
+                if r.v != cv:
+                    r.v = cv if abs(cv - r.v) <= dv else r.v + math.copysign(dv, cv - r.v)
+                if r.omega != cw:
+                    r.omega = cw if abs(cw - r.omega) <= dw else r.omega + math.copysign(dw, cw - r.omega)
+                if r.v != 0.0:
+                    angle = r.body.angle
+                    r.wheels.velocity = (r.v * math.cos(angle), r.v * math.sin(angle))
+                    r.wheels_moving = True
+                elif r.wheels_moving:  # setting pymunk properties is not free: only on change
+                    r.wheels.velocity = (0.0, 0.0)
+                    r.wheels_moving = False
+                if r.omega != r.wheels_omega:
+                    r.wheels.angular_velocity = r.omega
+                    r.wheels_omega = r.omega
             self._space.step(dt)
             self._crate_cache = None
+            self._pose_cache.clear()
+            self._footprint_cache.clear()
             self._steps += 1
             self.time = self._steps * dt
 
     # --- ground truth ---
     def robot_pose(self, team: Team) -> Pose2D:
-        """The robot's true pose in the map frame [m, rad]."""
-        b = self._robots[team].body
-        return Pose2D(b.position.x, b.position.y, wrap_angle(b.angle))
+        """The robot's true pose in the map frame [m, rad] (cached until the next physics step)."""
+        pose = self._pose_cache.get(team)
+        if pose is None:
+            b = self._robots[team].body
+            x, y = b.position
+            pose = self._pose_cache[team] = Pose2D(x, y, wrap_angle(b.angle))
+        return pose
 
     def robot_twist(self, team: Team) -> Twist2D:
         """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
@@ -296,9 +320,18 @@ class TableWorld:
         return Twist2D(b.velocity.x * c + b.velocity.y * s, b.angular_velocity)
 
     def robot_footprint(self, team: Team) -> np.ndarray:
-        """The robot's footprint corners in the map frame, (4, 2) [m]."""
-        r = self._robots[team]
-        return np.array([tuple(r.body.local_to_world(v)) for v in r.shape.get_vertices()])
+        """The robot's footprint corners in the map frame, (4, 2) [m] (do not modify)."""
+        corners = self._footprint_cache.get(team)
+        if corners is None:
+            pose = self.robot_pose(team)
+            c, s = math.cos(pose.theta), math.sin(pose.theta)
+            local = self._footprint_local
+            corners = np.empty((len(local), 2))
+            corners[:, 0] = pose.x + c * local[:, 0] - s * local[:, 1]
+            corners[:, 1] = pose.y + s * local[:, 0] + c * local[:, 1]
+            corners.flags.writeable = False
+            self._footprint_cache[team] = corners
+        return corners
 
     def robot_state(self, team: Team) -> RobotState:
         """Snapshot of one robot."""

@@ -1,0 +1,190 @@
+import math
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import eurobot_gym
+from eurobot_gym.env import INFO_KEYS, EurobotMissionEnv
+from eurobot_gym.mission import OptionKind
+from nav_core.config import ConfigError
+
+IDS = list(eurobot_gym.ENV_IDS)
+
+
+def masked_random_episode(env, seed, max_steps=400, park_after=80.0):
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    history = [(obs, 0.0, info)]
+    lay = env.unwrapped.actions
+    total = 0.0
+    for _ in range(max_steps):
+        mask = env.unwrapped.action_masks()
+        assert mask.any() and mask[lay.scan]
+        choices = np.flatnonzero(mask)
+        if info["sim_time_s"] < park_after and len(choices) > 1:
+            choices = choices[choices != lay.park]  # keep the match going
+        a = int(rng.choice(choices))
+        obs, r, term, trunc, info = env.step(a)
+        assert info["action_valid"], info
+        assert set(INFO_KEYS) <= set(info)
+        assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
+        total += r
+        history.append((obs, r, info))
+        if term or trunc:
+            break
+    return history, total, term
+
+
+def test_registration_is_idempotent_and_namespaced():
+    eurobot_gym.register_envs()
+    eurobot_gym.register_envs()
+    for env_id in IDS:
+        assert env_id in gym.registry
+    env = gym.make("eurobot_gym:EurobotMissionFast-v0")
+    assert isinstance(env.unwrapped, EurobotMissionEnv)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(env_id).unwrapped
+        check_env(env, skip_render_check=True)
+        sb3_check_env(EurobotMissionEnv(preset=env.preset), warn=True)
+
+
+@pytest.mark.parametrize("env_id", ["EurobotMissionFast-v0", "EurobotMission-v0"])
+def test_episode_ends_at_100s_and_return_is_final_score(env_id):
+    env = gym.make(env_id)
+    history, total, terminated = masked_random_episode(env, seed=3)
+    last = history[-1][2]
+    assert terminated and last["sim_time_s"] == pytest.approx(100.0, abs=0.06)
+    assert total == last["score"]
+    if env_id == "EurobotMission-v0":
+        errors = [h[2]["localization_error_m"] for h in history]
+        assert max(errors) < 0.1
+
+
+def test_same_seed_same_actions_same_episode():
+    def run():
+        env = gym.make("EurobotMission-v0")
+        history, _, _ = masked_random_episode(env, seed=11, max_steps=12)
+        return history
+
+    a, b = run(), run()
+    assert len(a) == len(b)
+    for (oa, ra, ia), (ob, rb, ib) in zip(a, b):
+        assert np.array_equal(oa, ob) and ra == rb
+        assert ia.keys() == ib.keys()
+        for k in ia:
+            if isinstance(ia[k], np.ndarray):
+                assert np.array_equal(ia[k], ib[k])
+            else:
+                assert ia[k] == ib[k], k
+
+
+def test_invalid_and_out_of_space_actions():
+    env = EurobotMissionEnv(preset="fast")
+    obs, info = env.reset(seed=0)
+    n = env.action_space.n
+    for bad in (n, -1, 2.5, float("nan"), "scan", True, np.array([1, 2])):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+    # delivering while carrying nothing is masked out: a reported no-op costing a little time
+    deliver = env.actions.deliver_nest
+    assert not env.action_masks()[deliver]
+    t0 = info["sim_time_s"]
+    obs, r, term, trunc, info = env.step(deliver)
+    assert info["action_valid"] is False and info["option_outcome"] == "invalid"
+    assert info["sim_time_s"] - t0 == pytest.approx(env.config.executor.invalid_action_time, abs=0.051)
+    assert r == 10.0  # the first reward carries the start's score (fully in the nest), so return = final score
+    obs, r, term, trunc, info = env.step(deliver)
+    assert r == 0.0 and info["action_valid"] is False
+    env.step(np.int64(env.actions.scan))  # numpy integers are fine
+
+
+def test_unreachable_goal_fails_within_timeout():
+    env = EurobotMissionEnv(preset="fast", config={"executor": {"option_timeout": 5.0}})
+    env.reset(seed=0)
+    sim = env.sim
+    # a crate believed inside the granary (forbidden to main robots): no way to get there
+    sim.world_model.crates.clear()
+    from eurobot_gym.messages import CrateDetection
+
+    sim.world_model.add_crate_detections([CrateDetection(0.0, 0.0, sim.team)], type(sim.estimate())(1.5, 1.8, 0.0), 0.0)
+    crate_id = sim.world_model.crates[0].id
+    obs, r, term, trunc, info = env.step(crate_id - 1)
+    assert info["option_outcome"] in ("failed", "timeout")
+    assert info["option_duration_s"] <= 5.0 + 0.06
+
+
+def test_config_overrides_and_errors(tmp_path):
+    env = gym.make("EurobotMissionFast-v0", config={"task_manager": {"crate_slots": 16}})
+    assert env.action_space.n == 16 + 13
+    with pytest.raises(ConfigError, match="task_manager.goal_treshold"):
+        gym.make("EurobotMissionFast-v0", config={"task_manager": {"goal_treshold": 0.2}})
+    with pytest.raises(ConfigError, match="world.robot.mass"):
+        gym.make("EurobotMissionFast-v0", config={"world": {"robot": {"mass": -3}}})
+    path = tmp_path / "env.yaml"
+    path.write_text("executor:\n  option_timeout: 7.5\nopponent: none\n")
+    env = gym.make("EurobotMissionFast-v0", config=str(path))
+    assert env.unwrapped.config.executor.option_timeout == 7.5 and env.unwrapped.opponent_strategy is None
+    path.write_text("executor: [1, 2\n")
+    with pytest.raises(ConfigError, match="env.yaml"):
+        gym.make("EurobotMissionFast-v0", config=str(path))
+
+
+def test_pickling_before_and_during_an_episode():
+    env = EurobotMissionEnv(preset="fast")
+    clone = pickle.loads(pickle.dumps(env))  # what vector envs and multiprocessing do
+    a, _ = env.reset(seed=5)
+    b, _ = clone.reset(seed=5)
+    assert np.array_equal(a, b)
+    ra = env.step(env.actions.scan)
+    rb = clone.step(clone.actions.scan)
+    assert np.array_equal(ra[0], rb[0]) and ra[1] == rb[1]
+    # mid-episode the copy runs on (pymunk's contact cache is not pickled, so it is not bit-identical)
+    mid = pickle.loads(pickle.dumps(env))
+    obs, r, term, trunc, info = mid.step(mid.actions.scan)
+    assert mid.observation_space.contains(obs) and info["sim_time_s"] > ra[4]["sim_time_s"]
+
+
+def make_fast():
+    return gym.make("EurobotMissionFast-v0")
+
+
+def test_vector_envs_run_two_envs():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    vec = SubprocVecEnv([make_fast, make_fast])
+    obs = vec.reset()
+    assert obs.shape == (2, vec.observation_space.shape[0])
+    masks = np.stack(vec.env_method("action_masks"))
+    actions = np.array([np.flatnonzero(m)[-1] for m in masks])  # scan
+    obs, rewards, dones, infos = vec.step(actions)
+    assert obs.shape[0] == 2 and len(infos) == 2
+    vec.close()
+    avec = gym.vector.AsyncVectorEnv([make_fast, make_fast])
+    obs, infos = avec.reset(seed=[1, 2])
+    obs, rewards, term, trunc, infos = avec.step(np.array([avec.single_action_space.n - 1] * 2))
+    assert obs.shape[0] == 2
+    avec.close()
+
+
+def test_rgb_frames_during_an_option():
+    env = gym.make("EurobotMissionFast-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.dtype == np.uint8
+    env.step(env.unwrapped.actions.scan)  # 2.5 s of turning at 10 frames per second
+    frames = env.unwrapped.option_frames
+    assert 20 <= len(frames) <= 30
+    assert not np.array_equal(frames[0], frames[-1])
+    env.close()
