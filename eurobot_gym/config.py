@@ -56,18 +56,23 @@ class ExecutorConfig:
     control_rate: navigator ticks per second [Hz]; replan_period: periodic
     replanning [s]; option_timeout: an option still running after this is
     aborted as a timeout [s]; blocked_patience: how long the controller may
-    report a blocked path before recovery starts [s]; recovery_backup_time,
+    report a blocked path before recovery starts [s]; progress_timeout: time
+    without 3 cm or 0.15 rad of progress after which the robot counts as
+    stuck and recovers (Nav2's progress checker) [s]; recovery_backup_time,
     recovery_backup_speed: the back-up move of a recovery [s, m/s];
     recovery_rotate_angle: the turn-in-place of a recovery [rad];
     max_recoveries: recoveries before the option fails [-]; scan_angle: total
     turn of the scan option [rad]; scan_rate: its yaw rate [rad/s];
-    invalid_action_time: the sim time a masked-out action costs [s].
+    invalid_action_time: the sim time a masked-out action costs [s];
+    unreachable_memory: how long a crate that could not be reached or
+    grabbed is kept out of the world model [s].
     """
 
     control_rate: float = 20.0
     replan_period: float = 1.0
     option_timeout: float = 15.0
     blocked_patience: float = 0.5
+    progress_timeout: float = 2.0
     recovery_backup_time: float = 0.6
     recovery_backup_speed: float = 0.2
     recovery_rotate_angle: float = 1.2
@@ -75,10 +80,12 @@ class ExecutorConfig:
     scan_angle: float = 6.283185307179586
     scan_rate: float = 2.5
     invalid_action_time: float = 0.25
+    unreachable_memory: float = 10.0
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)
-        for name in ("replan_period", "option_timeout", "recovery_backup_time", "recovery_backup_speed",
+        require_non_negative("unreachable_memory", self.unreachable_memory)
+        for name in ("replan_period", "option_timeout", "progress_timeout", "recovery_backup_time", "recovery_backup_speed",
                      "scan_angle", "scan_rate", "invalid_action_time"):
             require_positive(name, getattr(self, name))
         require_non_negative("blocked_patience", self.blocked_patience)

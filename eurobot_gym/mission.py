@@ -230,6 +230,10 @@ class MissionSimulation:
             OptionKind.PARK: self._park,
             OptionKind.SCAN: self._scan,
         }[option.kind]
+        self._protect_placed_crates(
+            except_pantry=option.target if option.kind is OptionKind.DELIVER else None,
+            except_nest=option.kind in (OptionKind.DELIVER_NEST, OptionKind.PARK),
+        )
         report = handler(option)
         report.duration = self.world.time - t0
         if report.outcome in (OptionOutcome.FAILED, OptionOutcome.TIMEOUT):
@@ -288,11 +292,13 @@ class MissionSimulation:
         goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
         failed = self._drive(goal)
         if failed is not None:
+            if failed.outcome is OptionOutcome.FAILED:  # unreachable: do not offer it again for a while
+                self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
             return failed
         request = CrateManipulation(crate.id, ManipulationCommand.PICK)
-        target = self._nearest_crate_in_reach()
+        target = self._crate_to_grab(crate.x, crate.y)
         if target is None:
-            self.world_model.forget(crate.id)
+            self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
             self.tick(Twist2D(0.0, 0.0))
             return OptionReport(OptionOutcome.FAILED, 0.0, "no crate within reach", request)
         result = self.world.manipulate(self.team, CrateManipulation(target, ManipulationCommand.PICK))
@@ -304,15 +310,36 @@ class MissionSimulation:
         self._wait_gripper()
         return OptionReport(OptionOutcome.REACHED, 0.0, "picked", request)
 
-    def _nearest_crate_in_reach(self) -> int | None:
-        """World id of the crate nearest to the gripper within reach (what the gripper grabs)."""
+    def _crate_to_grab(self, x: float, y: float, tolerance: float = 0.12) -> int | None:
+        """World id of the crate the gripper grabs when aimed at the believed crate (x, y) [m].
+
+        Among the crates within reach of the robot, the one nearest to where
+        the robot believes its target is, if that is within ``tolerance`` [m]
+        of the belief: the gripper does not grab a crate it was not aimed at
+        (a crate it just placed, say).
+        """
         ids, xy, _ = self.world.crate_positions()
         if len(ids) == 0:
             return None
         p = self.world.robot_pose(self.team)
-        d = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y)
+        reach = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y) <= self.config.world.gripper.reach
+        if not reach.any():
+            return None
+        d = np.where(reach, np.hypot(xy[:, 0] - x, xy[:, 1] - y), np.inf)
         k = int(np.argmin(d))
-        return int(ids[k]) if d[k] <= self.config.world.gripper.reach else None
+        return int(ids[k]) if d[k] <= tolerance else None
+
+    def _protect_placed_crates(self, except_pantry: int | None = None, except_nest: bool = False) -> None:
+        """Keep the navigator off the crates we placed (it would push them out of their zones)."""
+        polygons = []
+        h = 0.5 * rules.CRATE_LENGTH
+        for c in self.world_model.crates:
+            if c.placed_in is None:
+                continue
+            if (except_pantry is not None and c.placed_in == except_pantry) or (except_nest and c.placed_in == -1):
+                continue
+            polygons.append(np.array([[c.x - h, c.y - h], [c.x + h, c.y - h], [c.x + h, c.y + h], [c.x - h, c.y + h]]))
+        self.navigator.costmap.set_keepout(polygons)
 
     @property
     def _carried_map(self) -> dict[int, int]:

@@ -72,6 +72,7 @@ class Navigator:
         self._blocked_since: float | None = None
         self._recoveries = 0
         self._recovery: list[tuple[float, Twist2D]] = []  # (end time, command) segments
+        self._progress_ref: tuple[Pose2D, float] | None = None
         self.replans = 0
 
     # --- obstacles ---
@@ -94,6 +95,7 @@ class Navigator:
         self._recoveries = 0
         self._recovery = []
         self._blocked_since = None
+        self._progress_ref = (pose, now)
         if not self._plan(pose, now):
             self.status = NavStatus.FAILED
 
@@ -133,21 +135,25 @@ class Navigator:
             self.status = NavStatus.ARRIVED
             return Twist2D(0.0, 0.0)
         dt = self.cfg.control_period
+        if self.status is NavStatus.DRIVING and self._stuck(pose, now):
+            return self._start_recovery(pose, now)
         if self.status is NavStatus.RECOVERING:
             while self._recovery and now >= self._recovery[0][0]:
                 self._recovery.pop(0)
             if self._recovery:
                 return self._recovery[0][1]
             self.status = NavStatus.DRIVING
+            self._progress_ref = (pose, now)
             if not self._plan(pose, now):
                 return self._fail()
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._fail()
         result = self.controller.compute(pose, velocity, dt)
         if result.status is ControlStatus.GOAL_REACHED:
-            if self.goal.face:
-                return self._turn_to(pose, self.goal.target.pose.theta)
-            # at the path's end but not within tolerance (substitute goal): that is as close as it gets
+            g = self.goal.target.pose
+            if self.goal.face and math.hypot(pose.x - g.x, pose.y - g.y) <= self.goal.tolerance:
+                return self._turn_to(pose, g.theta)
+            # at the path's end but not within tolerance (a substitute goal): as close as it gets
             self.status = NavStatus.FAILED
             self.failure = "goal not reachable within tolerance"
             return Twist2D(0.0, 0.0)
@@ -160,6 +166,18 @@ class Navigator:
         self._blocked_since = None
         return result.cmd
 
+    def _stuck(self, pose: Pose2D, now: float) -> bool:
+        """Nav2's progress checker: no 3 cm or 0.15 rad of progress in ``progress_timeout``."""
+        ref = self._progress_ref
+        if ref is None or math.hypot(pose.x - ref[0].x, pose.y - ref[0].y) > 0.03 or \
+                abs(wrap_angle(pose.theta - ref[0].theta)) > 0.15:
+            self._progress_ref = (pose, now)
+            return False
+        if now - ref[1] >= self.cfg.progress_timeout:
+            self._progress_ref = (pose, now)
+            return True
+        return False
+
     def _turn_to(self, pose: Pose2D, yaw: float) -> Twist2D:
         err = wrap_angle(yaw - pose.theta)
         rate = self.nav.controller.rotate_to_heading_angular_vel
@@ -168,7 +186,7 @@ class Navigator:
     def _start_recovery(self, pose: Pose2D, now: float) -> Twist2D:
         self._blocked_since = None
         if self._recoveries >= self.cfg.max_recoveries:
-            self.failure = f"blocked after {self._recoveries} recoveries"
+            self.failure = f"blocked or stuck after {self._recoveries} recoveries"
             return self._fail()
         self._recoveries += 1
         cfg = self.cfg

@@ -109,14 +109,19 @@ class WorldModel:
         self.opponent = OpponentBelief()
         self.nest_crates = 0
         self._next_id = 1
+        self._ignored: list[tuple[float, float, float]] = []  # (x, y, until) of crates given up
 
     # --- detections ---
     def add_crate_detections(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> list[int]:
         """Integrate one camera frame (the seed's crate_cb); returns ids of crates created."""
         created = []
         matched: set[int] = set()
+        if self._ignored:
+            self._ignored = [spot for spot in self._ignored if spot[2] > stamp]
         for det in detections:
             mx, my = robot_to_map(pose, det.x, det.y)
+            if any(abs(mx - x) < self.dedup and abs(my - y) < self.dedup for x, y, _ in self._ignored):
+                continue
             crate = self._associate(mx, my, matched)
             if crate is None:
                 # the seed: id = len(crates) + 1; ids stay unique when crates are forgotten
@@ -192,8 +197,16 @@ class WorldModel:
             c.collected = True
             c.placed_in = None
 
-    def forget(self, crate_id: int) -> None:
-        """Drop a crate that was not where we believed it."""
+    def forget(self, crate_id: int, stamp: float = -math.inf, ignore_for: float = 0.0) -> None:
+        """Drop a crate that was not where we believed it, or that cannot be reached.
+
+        With ``ignore_for`` [s], detections within ``dedup_tolerance`` of its
+        position are ignored until ``stamp + ignore_for``, so a crate that
+        cannot be fetched is not offered again at once.
+        """
+        for c in self.crates:
+            if c.id == crate_id and ignore_for > 0:
+                self._ignored.append((c.x, c.y, stamp + ignore_for))
         self.crates = [c for c in self.crates if c.id != crate_id]
 
     def carried(self) -> list[CrateBelief]:

@@ -162,6 +162,7 @@ class Costmap:
         self._static_lethal = grid.occupied_mask(self.config.lethal_threshold)
         self._unknown = grid.unknown_mask() if self.config.track_unknown_space else None
         self._obstacles = np.zeros(self._static_lethal.shape, dtype=bool)
+        self._keepout = np.zeros(self._static_lethal.shape, dtype=bool)
         self._costs = np.empty(self._static_lethal.shape, dtype=np.uint8)
         self._clearance = np.empty(self._static_lethal.shape, dtype=np.float64)
         self._dirty = True
@@ -230,6 +231,11 @@ class Costmap:
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
+        if self._fill_polygon(self._obstacles, vertices_map):
+            self._dirty = True
+
+    def _fill_polygon(self, layer: np.ndarray, vertices_map: np.ndarray) -> bool:
+        """Set the cells of ``layer`` whose centres lie inside the polygon; whether any did."""
         poly = np.asarray(vertices_map, dtype=np.float64).reshape(-1, 2)
         info = self.info
         lo = info.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
@@ -237,13 +243,35 @@ class Costmap:
         ix0, iy0 = max(0, lo[0]), max(0, lo[1])
         ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
         if ix0 > ix1 or iy0 > iy1:
-            return
+            return False
         xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
         ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
         px, py = np.meshgrid(xs, ys)
         inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
-        if inside.any():
-            self._obstacles[iy0 : iy1 + 1, ix0 : ix1 + 1] |= inside
+        if not inside.any():
+            return False
+        layer[iy0 : iy1 + 1, ix0 : ix1 + 1] |= inside
+        return True
+
+    @property
+    def keepout_mask(self) -> np.ndarray:
+        """Read-only view of the keep-out layer (boolean (H, W))."""
+        view = self._keepout.view()
+        view.flags.writeable = False
+        return view
+
+    def set_keepout(self, polygons_map: list[np.ndarray]) -> None:
+        """Replace the keep-out layer: cells inside these map-frame polygons [m] are lethal.
+
+        A third layer beside the static map and the obstacle layer, for things
+        the robot must not touch though its LiDAR sees over them (crates it
+        placed, say); the obstacle layer's clearing never removes them.
+        """
+        keep = np.zeros_like(self._keepout)
+        for poly in polygons_map:
+            self._fill_polygon(keep, poly)
+        if not np.array_equal(keep, self._keepout):
+            self._keepout = keep
             self._dirty = True
 
     def clear_obstacles(self) -> None:
@@ -271,7 +299,7 @@ class Costmap:
             self._update_window(slice(None), slice(None), slice(None), slice(None))
             self.full_updates += 1
         else:
-            changed = self._obstacles ^ self._inflated_obstacles
+            changed = (self._obstacles | self._keepout) ^ self._inflated_obstacles
             rows = np.flatnonzero(changed.any(axis=1))
             if len(rows):
                 cols = np.flatnonzero(changed.any(axis=0))
@@ -289,12 +317,12 @@ class Costmap:
                     self._update_window(w_r, w_c, slice(a_r.start - w_r.start, a_r.stop - w_r.start),
                                         slice(a_c.start - w_c.start, a_c.stop - w_c.start))
                     self.window_updates += 1
-        self._inflated_obstacles = self._obstacles.copy()
+        self._inflated_obstacles = self._obstacles | self._keepout
         self._dirty = False
 
     def _update_window(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
         """Inflate the window (w_r, w_c) and keep the result for its inner part (a_r, a_c)."""
-        lethal = self._static_lethal[w_r, w_c] | self._obstacles[w_r, w_c]
+        lethal = self._static_lethal[w_r, w_c] | self._obstacles[w_r, w_c] | self._keepout[w_r, w_c]
         costs, clearance = inflate(
             lethal,
             self.info.resolution,

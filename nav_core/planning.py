@@ -28,6 +28,7 @@ from .costmap import INSCRIBED_INFLATED_OBSTACLE, Costmap
 from .geometry import Pose2D
 
 __all__ = [
+    "distance_field",
     "PlanFailureReason",
     "PlanFailure",
     "CellPath",
@@ -428,6 +429,28 @@ def astar(
         )
     goal = gy * costs.shape[1] + gx
     return CellPath(_trace(parent, goal, costs.shape[1]), float(g[goal]), int(expansions))
+
+
+def distance_field(costs: np.ndarray, start_cell: tuple[int, int], cost_weight: float = 0.0) -> np.ndarray:
+    """Least path cost from ``start_cell`` to every cell, under the module's cost model.
+
+    (H, W) float64 in cell-length units (+inf where unreachable); with
+    cost_weight 0 it is the 8-connected shortest path length in cells, so
+    multiplying by the resolution gives metres. The search is A* towards no
+    goal: with a consistent heuristic every reachable cell closes with its
+    least cost, so the same kernel serves as Dijkstra.
+    """
+    costs = np.ascontiguousarray(costs, dtype=np.uint8)
+    failure = _validate_cell(start_cell, costs.shape, "start")
+    if failure is not None:
+        raise ValueError(failure.message)
+    g = np.full(costs.size, np.inf)
+    if costs[int(start_cell[1]), int(start_cell[0])] >= INSCRIBED_INFLATED_OBSTACLE:
+        return g.reshape(costs.shape)
+    parent = np.full(costs.size, -1, dtype=np.int64)
+    closed = np.zeros(costs.size, dtype=np.uint8)
+    _astar_kernel(costs, int(start_cell[0]), int(start_cell[1]), -1, -1, float(cost_weight), g, parent, closed)
+    return g.reshape(costs.shape)
 
 
 # --- planner in metres ------------------------------------------------------------

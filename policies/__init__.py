@@ -1,1 +1,49 @@
-"""policies package."""
+"""policies: one Policy protocol for scripted and learned strategies.
+
+``policies.make("greedy" | "heuristic" | "random" | "ppo:PATH", env=None)``
+builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import Policy, ScriptedPolicy, layouts_for, mask_from_observation
+from .greedy import GreedyTaskManager
+from .heuristic import HeuristicPolicy
+from .learned import MaskablePPOPolicy, PolicyLoadError, load
+from .random_policy import RandomPolicy
+
+__all__ = [
+    "GreedyTaskManager",
+    "HeuristicPolicy",
+    "MaskablePPOPolicy",
+    "Policy",
+    "PolicyLoadError",
+    "RandomPolicy",
+    "ScriptedPolicy",
+    "layouts_for",
+    "load",
+    "make",
+    "mask_from_observation",
+    "NAMES",
+]
+
+NAMES = ("greedy", "heuristic", "random", "ppo:PATH")
+
+
+def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
+    """A policy from its name: greedy, heuristic, random, or ppo:PATH (a trained model)."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"policy must be one of {', '.join(NAMES)} (got {spec!r})")
+    if spec.startswith("ppo:"):
+        return load(spec[4:], env)
+    if spec == "greedy":
+        base = getattr(env, "unwrapped", env)
+        cap = base.config.task_manager.max_crates_per_pantry if base is not None else 3
+        return GreedyTaskManager(env, max_crates_per_pantry=cap)
+    if spec == "heuristic":
+        return HeuristicPolicy(env)
+    if spec == "random":
+        return RandomPolicy(env, seed=seed)
+    raise ValueError(f"unknown policy {spec!r}: use one of {', '.join(NAMES)}")

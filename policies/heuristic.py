@@ -1,0 +1,150 @@
+"""HeuristicPolicy: what a strong Eurobot team would script: points per second from the rules."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from eurobot_gym import rules
+from eurobot_gym.rules import POINTS, Team
+from eurobot_gym.scoring import crate_pantry
+from eurobot_gym.spaces import DecodedObservation
+from eurobot_gym.table_map import table_occupancy_grid
+from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, Costmap
+from nav_core.planning import distance_field
+
+from .base import ScriptedPolicy
+
+__all__ = ["HeuristicPolicy"]
+
+
+class HeuristicPolicy(ScriptedPolicy):
+    """Chooses the option with the most points per second, from the rules and planned path lengths.
+
+    * Values from RULES.md: a crate delivered to a pantry is 3, plus 5 when it
+      gives us the strict majority there (so an empty pantry is worth 8 and a
+      third crate in a pantry we already lead only 3: spreading pays); a crate
+      in our nest is 2 while fewer than 6 are there; ending fully in the nest
+      is 10; a crate still held at 100 s is worth nothing.
+    * Times from the planner: path lengths over the inflated table costmap
+      (a Dijkstra distance field from the estimated pose, one per decision)
+      at ``speed`` [m/s], plus ``manipulation_time`` [s] per pick or place;
+      a fetch is costed as the trip to the crate and on to the best pantry.
+    * Every option must leave time to reach the nest (``park_margin`` [s] of
+      slack); when only that time is left, park.
+    * Targets within 0.4 m of the opponent's last position (seen in the last
+      5 s) cost ``opponent_penalty`` [s] more: it is probably in the way.
+    * Crates lying in a pantry are not fetched; with nothing worth doing the
+      robot scans.
+    """
+
+    def __init__(
+        self,
+        env: Any = None,
+        team: Team | None = None,
+        speed: float = 0.35,
+        manipulation_time: float = 1.2,
+        park_margin: float = 4.0,
+        opponent_penalty: float = 3.0,
+        **layout: Any,
+    ) -> None:
+        super().__init__(env, **layout)
+        base = getattr(env, "unwrapped", env)
+        self.team = team or (base.config.world.team if base is not None else Team.BLUE)
+        self.speed = speed
+        self.manipulation_time = manipulation_time
+        self.park_margin = park_margin
+        self.opponent_penalty = opponent_penalty
+        self.costmap = Costmap(table_occupancy_grid(0.02))
+        self._costs = self.costmap.costs
+        self._res = self.costmap.resolution
+        self._passable = self._costs < INSCRIBED_INFLATED_OBSTACLE
+        nest = rules.NESTS[self.team]
+        self.nest_xy = nest.centre
+
+    # --- travel times ---
+    def _field(self, x: float, y: float) -> np.ndarray:
+        info = self.costmap.info
+        ix, iy = info.world_to_grid(x, y)
+        ix = min(max(ix, 0), info.width - 1)
+        iy = min(max(iy, 0), info.height - 1)
+        if not self._passable[iy, ix]:  # start in the inflation: from the nearest passable cell
+            ys, xs = np.nonzero(self._passable)
+            k = int(np.argmin((xs - ix) ** 2 + (ys - iy) ** 2))
+            ix, iy = int(xs[k]), int(ys[k])
+        return distance_field(self._costs, (ix, iy)) * self._res
+
+    def _distance(self, field: np.ndarray, x: float, y: float, radius: float = 0.25) -> float:
+        """Path length [m] to within ``radius`` of (x, y) (targets by a border lie in the inflation)."""
+        info = self.costmap.info
+        lo = info.world_to_grid(x - radius, y - radius)
+        hi = info.world_to_grid(x + radius, y + radius)
+        window = field[max(0, lo[1]) : hi[1] + 1, max(0, lo[0]) : hi[0] + 1]
+        return float(window.min()) if window.size else math.inf
+
+    def _seconds(self, metres: float) -> float:
+        return metres / self.speed + 0.5  # 0.5 s for turning towards the target
+
+    # --- the decision ---
+    def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:
+        a = self.actions
+        field = self._field(obs.x, obs.y)
+        to_nest = self._seconds(self._distance(field, *self.nest_xy, radius=0.05))
+        in_nest = rules.NESTS[self.team].contains(obs.x, obs.y)
+        if obs.time_left <= to_nest + self.park_margin and mask[a.park]:
+            return a.park
+        pantry_value = self._pantry_values(obs)
+        known_pantries = [j for j in range(len(obs.pantry_known)) if obs.pantry_known[j]]
+        best_gain_new = max((pantry_value[j] for j in known_pantries), default=POINTS.crate_in_pantry)
+        opp_near = self._opponent_filter(obs)
+        candidates: list[tuple[float, int]] = []
+        if obs.carried > 0:
+            for j in known_pantries:
+                if not mask[a.deliver0 + j]:
+                    continue
+                px, py = obs.pantry_xy[j]
+                t = self._seconds(self._distance(field, px, py)) + self.manipulation_time + opp_near(px, py)
+                back = self._seconds(math.dist((px, py), self.nest_xy) * 1.2)
+                if t + back + self.park_margin <= obs.time_left:
+                    candidates.append((pantry_value[j] / t, a.deliver0 + j))
+            if mask[a.deliver_nest] and obs.nest_crates < POINTS.max_nest_crates:
+                t = to_nest + self.manipulation_time
+                if t + self.park_margin <= obs.time_left:
+                    candidates.append((POINTS.crate_in_nest / t, a.deliver_nest))
+        if obs.carried < self.capacity:
+            for i in range(a.crate_slots):
+                if not mask[i]:
+                    continue
+                cx, cy = obs.crate_xy[i]
+                if crate_pantry(cx, cy) is not None:
+                    continue
+                t1 = self._seconds(self._distance(field, cx, cy)) + self.manipulation_time + opp_near(cx, cy)
+                if known_pantries:
+                    j = min(known_pantries, key=lambda j: math.dist((cx, cy), obs.pantry_xy[j]) - pantry_value[j])
+                    t2 = self._seconds(1.2 * math.dist((cx, cy), obs.pantry_xy[j])) + self.manipulation_time
+                    back = self._seconds(1.2 * math.dist(obs.pantry_xy[j], self.nest_xy))
+                    gain = pantry_value[j]
+                else:  # no pantry seen yet: assume one a metre away
+                    t2, back, gain = self._seconds(1.0) + self.manipulation_time, to_nest, best_gain_new
+                if t1 + t2 + back + self.park_margin <= obs.time_left:
+                    candidates.append((gain / (t1 + t2), i))
+        if candidates:
+            return max(candidates)[1]
+        if obs.time_left <= to_nest + self.park_margin + 6.0 and not in_nest and mask[a.park]:
+            return a.park
+        return a.scan
+
+    def _pantry_values(self, obs: DecodedObservation) -> np.ndarray:
+        """Points one more crate of ours brings in each pantry: 3, plus 5 if it wins the majority."""
+        ours, theirs = obs.pantry_ours, obs.pantry_theirs
+        gains_majority = (ours + 1 > theirs) & ~(ours > theirs)
+        return POINTS.crate_in_pantry + POINTS.pantry_majority * gains_majority.astype(float)
+
+    def _opponent_filter(self, obs: DecodedObservation):
+        if obs.opponent_seen and obs.opponent_age < 5.0:
+            ox, oy = obs.opponent_xy
+            penalty = self.opponent_penalty
+            return lambda x, y: penalty if math.hypot(x - ox, y - oy) < 0.4 else 0.0
+        return lambda x, y: 0.0
