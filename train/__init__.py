@@ -1,1 +1,1 @@
-"""train package."""
+"""train: MaskablePPO training entry points, configs and callbacks."""

@@ -1,0 +1,88 @@
+"""Training configuration: one frozen dataclass, loaded from YAML with key-path errors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from nav_core.config import ConfigError, require_non_negative, require_positive, require_range
+
+__all__ = ["PPOConfig", "TrainConfig"]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """MaskablePPO hyperparameters (stable-baselines3 names).
+
+    learning_rate; n_steps: rollout length per env [decisions]; batch_size;
+    n_epochs; gamma: discount per decision; gae_lambda; clip_range;
+    ent_coef; vf_coef; max_grad_norm; net_arch: hidden layer sizes of the
+    policy and value networks.
+    """
+
+    learning_rate: float = 3e-4
+    n_steps: int = 256
+    batch_size: int = 128
+    n_epochs: int = 8
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self) -> None:
+        require_positive("learning_rate", self.learning_rate)
+        require_range("n_steps", self.n_steps, 8, 1_000_000)
+        require_range("batch_size", self.batch_size, 2, 1_000_000)
+        require_range("n_epochs", self.n_epochs, 1, 1000)
+        require_range("gamma", self.gamma, 0.0, 1.0)
+        require_range("gae_lambda", self.gae_lambda, 0.0, 1.0)
+        require_positive("clip_range", self.clip_range)
+        require_non_negative("ent_coef", self.ent_coef)
+        require_non_negative("vf_coef", self.vf_coef)
+        require_positive("max_grad_norm", self.max_grad_norm)
+        if not self.net_arch or any(n <= 0 for n in self.net_arch):
+            raise ConfigError("net_arch", f"must be a list of positive layer sizes (got {list(self.net_arch)})")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run.
+
+    env_id: the env trained on; eval_env_id: the env of the periodic
+    evaluation (held-out seeds from eval_seed); env_config: overrides of the
+    env's config tree (as for gymnasium.make); total_timesteps [decisions];
+    n_envs: parallel training envs (SubprocVecEnv when > 1); seed: seeds
+    everything (torch, numpy, the envs); eval_freq, checkpoint_freq
+    [decisions, summed over envs]; eval_episodes: per evaluation;
+    final_eval_env_id, final_eval_episodes: the evaluation written next to
+    the model at the end; out_dir: where the run is written.
+    """
+
+    env_id: str = "EurobotMissionFast-v0"
+    eval_env_id: str = "EurobotMissionFast-v0"
+    env_config: dict[str, Any] = field(default_factory=dict)
+    total_timesteps: int = 100_000
+    n_envs: int = 2
+    seed: int = 0
+    eval_freq: int = 10_000
+    eval_episodes: int = 10
+    eval_seed: int = 50_000
+    checkpoint_freq: int = 10_000
+    final_eval_env_id: str = "EurobotMission-v0"
+    final_eval_episodes: int = 20
+    out_dir: str = "runs/ppo"
+    device: Literal["cpu", "auto"] = "cpu"
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self) -> None:
+        require_range("total_timesteps", self.total_timesteps, 1, 10**9)
+        require_range("n_envs", self.n_envs, 1, 64)
+        require_range("eval_freq", self.eval_freq, 1, 10**9)
+        require_range("eval_episodes", self.eval_episodes, 0, 10**6)
+        require_range("checkpoint_freq", self.checkpoint_freq, 1, 10**9)
+        require_range("final_eval_episodes", self.final_eval_episodes, 0, 10**6)
+        if not self.out_dir:
+            raise ConfigError("out_dir", "must not be empty")
