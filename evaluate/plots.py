@@ -86,7 +86,7 @@ def plot_score_distributions(
                     fmt="D", color=colour, markeredgecolor="black", capsize=4, zorder=4)
     ax.set_xticks(positions, [f"{n}\n(n={v.size})" for n, v in zip(names, samples)])
     ax.set_ylabel("final score [points]")
-    ax.set_title("Final score per policy (box: quartiles; diamond: mean with 95% CI)")
+    ax.set_title("Final score per policy\n(box: quartiles; diamond: mean with 95% CI)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return _save(fig, path)
