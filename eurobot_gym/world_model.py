@@ -144,10 +144,11 @@ class WorldModel:
 
     def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
         if self.association == "seed":
-            for c in self.crates:
-                if abs(c.x - mx) < self.dedup and abs(c.y - my) < self.dedup:
-                    return c
-            return None
+            if not self.crates:
+                return None
+            xy = np.array([(c.x, c.y) for c in self.crates])
+            hit = np.flatnonzero((np.abs(xy[:, 0] - mx) < self.dedup) & (np.abs(xy[:, 1] - my) < self.dedup))
+            return self.crates[int(hit[0])] if len(hit) else None  # the first in list order, as the seed's any()
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):

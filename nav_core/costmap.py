@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -375,16 +376,9 @@ class Costmap:
         part that the centre cell's inflated cost does not already cover) at
         half a cell, so an obstacle inside a square robot's corner counts too.
         """
-        c, s = math.cos(pose.theta), math.sin(pose.theta)
-        ol = self._footprint_samples
-        xs = pose.x + c * ol[:, 0] - s * ol[:, 1]
-        ys = pose.y + s * ol[:, 0] + c * ol[:, 1]
         info = self.info
-        ix = np.floor((xs - info.origin.x) / info.resolution).astype(np.int64)
-        iy = np.floor((ys - info.origin.y) / info.resolution).astype(np.int64)
-        if ix.min() < 0 or iy.min() < 0 or ix.max() >= info.width or iy.max() >= info.height:
-            return LETHAL_OBSTACLE
-        return int(self.costs[iy, ix].max())
+        return int(_max_cost_under(self.costs, self._footprint_samples, pose.x, pose.y, pose.theta,
+                                   info.origin.x, info.origin.y, info.resolution))
 
     def in_collision(self, pose: Pose2D) -> bool:
         """Whether the robot's footprint at ``pose`` touches a lethal cell.
@@ -419,3 +413,23 @@ def _sample_footprint(polygon: np.ndarray, spacing: float, inscribed_radius: flo
     ring = np.hypot(lattice[:, 0], lattice[:, 1]) > inscribed_radius - 2 * spacing
     pts.append(lattice[inside & ring])
     return np.vstack(pts)
+
+
+@numba.njit(cache=True)
+def _max_cost_under(costs, samples, x, y, theta, ox, oy, res):
+    """Highest cost under robot-frame ``samples`` placed at (x, y, theta); off the map is lethal."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    h, w = costs.shape
+    worst = 0
+    for k in range(samples.shape[0]):
+        px = x + c * samples[k, 0] - s * samples[k, 1]
+        py = y + s * samples[k, 0] + c * samples[k, 1]
+        ix = int(math.floor((px - ox) / res))
+        iy = int(math.floor((py - oy) / res))
+        if ix < 0 or iy < 0 or ix >= w or iy >= h:
+            return 254
+        v = costs[iy, ix]
+        if v > worst:
+            worst = v
+    return worst
