@@ -18,6 +18,7 @@ from typing import Any, Literal
 from nav_core.config import ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range
 from nav_core.params import NavConfig
 
+from .faults import FaultsConfig
 from .world.config import SensorsConfig, WorldConfig
 
 __all__ = ["TaskManagerConfig", "ExecutorConfig", "EnvConfig", "make_config"]
@@ -64,6 +65,7 @@ class ExecutorConfig:
     max_recoveries: recoveries before the option fails [-]; scan_angle: total
     turn of the scan option [rad]; scan_rate: its yaw rate [rad/s];
     invalid_action_time: the sim time a masked-out action costs [s];
+    failure_time: the least sim time a failed option takes [s];
     unreachable_memory: how long a crate that could not be reached or
     grabbed is kept out of the world model [s].
     """
@@ -80,13 +82,14 @@ class ExecutorConfig:
     scan_angle: float = 6.283185307179586
     scan_rate: float = 2.5
     invalid_action_time: float = 0.25
+    failure_time: float = 0.5
     unreachable_memory: float = 10.0
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)
         require_non_negative("unreachable_memory", self.unreachable_memory)
         for name in ("replan_period", "option_timeout", "progress_timeout", "recovery_backup_time", "recovery_backup_speed",
-                     "scan_angle", "scan_rate", "invalid_action_time"):
+                     "scan_angle", "scan_rate", "invalid_action_time", "failure_time"):
             require_positive(name, getattr(self, name))
         require_non_negative("blocked_patience", self.blocked_patience)
         require_non_negative("recovery_rotate_angle", self.recovery_rotate_angle)
@@ -100,7 +103,7 @@ class ExecutorConfig:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Everything the mission env is made of.
+    """Everything the mission env is made of (``faults``: injected faults, all off by default).
 
     localization: "amcl" (particle filter on the known table map), "slam"
     (online SLAM, no map), or "ground_truth"; obstacles: "lidar" (obstacle
@@ -118,6 +121,7 @@ class EnvConfig:
     nav: NavConfig = field(default_factory=NavConfig)
     task_manager: TaskManagerConfig = field(default_factory=TaskManagerConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
     localization: Literal["amcl", "slam", "ground_truth"] = "amcl"
     obstacles: Literal["lidar", "truth"] = "lidar"
     opponent: Literal["greedy", "none"] = "greedy"

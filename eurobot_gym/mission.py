@@ -16,6 +16,7 @@ reads the results. One control period (:meth:`MissionSimulation.tick`):
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,7 +31,8 @@ from .config import EnvConfig
 from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer, SlamLocalizer
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
 from .navigator import NavGoal, Navigator, NavStatus, approach_pose
-from .opponent import OpponentDriver, Strategy, greedy_strategy
+from .faults import FaultInjector
+from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
 from .rules import Team
 from .table_map import table_occupancy_grid
 from .world.physics import ContactKind, TableWorld
@@ -100,7 +102,7 @@ class MissionSimulation:
     def __init__(self, config: EnvConfig, rng: np.random.Generator, opponent_strategy: Strategy | None) -> None:
         self.config = config
         self.team = config.world.team
-        world_rng, lidar_rng, camera_rng, odom_rng, loc_rng = rng.spawn(5)
+        world_rng, lidar_rng, camera_rng, odom_rng, loc_rng, fault_rng = rng.spawn(6)
         self.world = TableWorld(config.world, world_rng)
         s = config.sensors
         self.lidar = Lidar(s.lidar, lidar_rng)
@@ -111,7 +113,14 @@ class MissionSimulation:
         tm = config.task_manager
         self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate)
         self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar")
+        self.faults = FaultInjector(config.faults, fault_rng)
+        behaviour = config.faults.opponent.behaviour
+        if behaviour != "normal":  # a faulty opponent replaces the configured strategy
+            refresh = config.faults.opponent.refresh
+            opponent_strategy = functools.partial(
+                blocking_strategy if behaviour == "block" else ramming_strategy, refresh=refresh)
         self.opponent = OpponentDriver(self.world, self.team.opponent, opponent_strategy, config.nav, config.executor)
+        self.opponent.other_path = self.planned_path
         self.stats = MissionStats()
         self._dt = config.executor.control_period
         self._scan_period = 1.0 / s.lidar.rate
@@ -167,14 +176,17 @@ class MissionSimulation:
     def _sense(self) -> None:
         w = self.world
         now = w.time
+        if self.faults.kidnap_due(now):
+            self._kidnap()
         true_pose = w.robot_pose(self.team)
-        odom = self.odometry.update(true_pose, now)
+        odom = self.odometry.update(true_pose, now, self.faults.wheel_scale(now, self._dt))
         scan = None
         if now >= self._next_scan - 1e-9:
             self._next_scan += self._scan_period
             if self._needs_scans or self.frame_hook is not None:
-                scan = self.lidar.scan(w, self.team)
-                self.last_scan = scan
+                scan = self.faults.scan(self.lidar.scan(w, self.team))
+                if scan is not None:
+                    self.last_scan = scan
             if self.config.obstacles == "truth":
                 self._track_known_opponent(now)
         self.localizer.update(odom, scan)
@@ -185,11 +197,34 @@ class MissionSimulation:
         if now >= self._next_camera - 1e-9:
             self._next_camera += self._camera_period
             crates, pantries = self.camera.detect(w, self.team)
+            cam = self.config.sensors.camera
+            crates = self.faults.detections(crates, cam.fov, cam.max_range, cam.offset)
             self.world_model.add_pantry_detections(pantries, est, now)
             self.world_model.add_crate_detections(crates, est, now)
         err = math.hypot(est.x - true_pose.x, est.y - true_pose.y)
         self.stats.localization_errors.append(err)
         self.stats.trajectory.append((true_pose.x, true_pose.y))
+
+    def planned_path(self) -> np.ndarray | None:
+        """Our navigator's current global plan, (N, 2) [m], if any."""
+        return None if self.navigator.path is None else self.navigator.path.xy
+
+    def _kidnap(self) -> None:
+        """Carry the robot elsewhere without its odometry knowing (an injected fault)."""
+        w = self.world
+        costmap = self.navigator.costmap
+        _, crate_xy, _ = w.crate_positions()
+        opp = w.robot_pose(self.team.opponent)
+
+        def free(x: float, y: float) -> bool:
+            if costmap.cost_at(x, y) >= costmap.circumscribed_cost or math.hypot(x - opp.x, y - opp.y) < 0.5:
+                return False
+            return len(crate_xy) == 0 or float(np.min(np.hypot(crate_xy[:, 0] - x, crate_xy[:, 1] - y))) > 0.25
+
+        target = self.faults.kidnap_target(w.robot_pose(self.team), free)
+        w.teleport(self.team, target)
+        self.odometry.skip_to(target)
+        self.faults.kidnapped_at.append(w.time)
 
     def _track_known_opponent(self, now: float) -> None:
         """The fast variant: the opponent's true footprint is the obstacle, and it is always seen."""
@@ -235,6 +270,12 @@ class MissionSimulation:
             except_nest=option.kind in (OptionKind.DELIVER_NEST, OptionKind.PARK),
         )
         report = handler(option)
+        if report.outcome is OptionOutcome.FAILED:
+            # deciding that a goal cannot be reached takes a moment too (and keeps a
+            # policy that retries the impossible from spinning through its decisions)
+            end = min(rules.MATCH_DURATION, t0 + self.config.executor.failure_time)
+            while self.world.time < end - 1e-9:
+                self.tick(Twist2D(0.0, 0.0))
         report.duration = self.world.time - t0
         if report.outcome in (OptionOutcome.FAILED, OptionOutcome.TIMEOUT):
             self.stats.options_failed += 1

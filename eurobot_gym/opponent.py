@@ -14,6 +14,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.params import NavConfig
 
@@ -24,7 +26,16 @@ from .navigator import NavGoal, Navigator, NavStatus, approach_pose
 from .rules import Team
 from .world.physics import CrateState, TableWorld
 
-__all__ = ["OpponentView", "DriveTask", "Strategy", "OpponentDriver", "greedy_strategy", "nearest_crate_strategy"]
+__all__ = [
+    "OpponentView",
+    "DriveTask",
+    "Strategy",
+    "OpponentDriver",
+    "greedy_strategy",
+    "nearest_crate_strategy",
+    "blocking_strategy",
+    "ramming_strategy",
+]
 
 
 @dataclass(frozen=True)
@@ -38,15 +49,22 @@ class OpponentView:
     crates: tuple[CrateState, ...]
     other_pose: Pose2D
     capacity: int
+    other_path: np.ndarray | None = None  # the other robot's planned path (N, 2) [m], if known
 
 
 @dataclass(frozen=True)
 class DriveTask:
-    """Drive to ``goal`` (within ``tolerance`` [m]), then perform ``manipulation`` if any."""
+    """Drive to ``goal`` (within ``tolerance`` [m]), then perform ``manipulation`` if any.
+
+    ``expires_after`` [s]: the task is dropped and the strategy asked again
+    (a moving target); ``ignore_other``: our robot is not an obstacle to it.
+    """
 
     goal: Pose2D
     manipulation: CrateManipulation | None = None
     tolerance: float = 0.2
+    expires_after: float | None = None  # ask the strategy again after this long [s]
+    ignore_other: bool = False  # plan straight through the other robot (a rammer)
 
 
 Strategy = Callable[[OpponentView], "DriveTask | None"]
@@ -91,6 +109,30 @@ def nearest_crate_strategy(view: OpponentView) -> DriveTask | None:
     return None
 
 
+def blocking_strategy(view: OpponentView, refresh: float = 2.0, ahead: float = 0.6) -> DriveTask | None:
+    """A fault: park on the other robot's planned path, ``ahead`` [m] in front of it."""
+    path = view.other_path
+    if path is None or len(path) < 2:
+        target = (view.other_pose.x, view.other_pose.y)
+    else:
+        d = np.hypot(path[:, 0] - view.other_pose.x, path[:, 1] - view.other_pose.y)
+        seg = np.hypot(*np.diff(path, axis=0).T)
+        s = np.concatenate(([0.0], np.cumsum(seg)))
+        k = int(np.argmin(d))
+        j = int(np.searchsorted(s, s[k] + ahead))
+        target = tuple(path[min(j, len(path) - 1)])
+    return DriveTask(Pose2D(*target), None, 0.1, expires_after=refresh)
+
+
+def ramming_strategy(view: OpponentView, refresh: float = 1.0) -> DriveTask | None:
+    """A fault: drive at the other robot, through it."""
+    return DriveTask(Pose2D(view.other_pose.x, view.other_pose.y), None, 0.05, expires_after=refresh, ignore_other=True)
+
+
+def _no_path() -> None:
+    return None
+
+
 def _in_any_pantry(crate: CrateState) -> bool:
     return any(p.rect.contains(crate.x, crate.y) for p in rules.PANTRIES)
 
@@ -119,7 +161,9 @@ class OpponentDriver:
         self.executor = executor or ExecutorConfig()
         self.navigator = Navigator(self.nav, self.executor, lidar_obstacles=False)
         self.task: DriveTask | None = None
+        self.other_path: Callable[[], np.ndarray | None] = _no_path
         self._deadline = math.inf
+        self._expires = math.inf
         self._idle_until = -math.inf
         self.tasks_done = 0
         self.tasks_failed = 0
@@ -127,11 +171,12 @@ class OpponentDriver:
     def _view(self) -> OpponentView:
         w = self.world
         return OpponentView(w.time, self.team, w.robot_pose(self.team), w.carried(self.team),
-                            tuple(w.crates()), w.robot_pose(self.team.opponent), w.config.gripper.carry_capacity)
+                            tuple(w.crates()), w.robot_pose(self.team.opponent), w.config.gripper.carry_capacity,
+                            self.other_path())
 
     def _begin(self, task: DriveTask, pose: Pose2D) -> None:
         w = self.world
-        self.navigator.set_known_obstacle(w.robot_footprint(self.team.opponent))
+        self._mark_other(task)
         goal = NavGoal(PoseStamped(task.goal, w.time), task.tolerance)
         m = task.manipulation
         if m is not None and m.command is ManipulationCommand.PLACE:
@@ -141,6 +186,7 @@ class OpponentDriver:
                 goal = NavGoal(PoseStamped(approach, w.time), 0.04, face=True, yaw_tolerance=0.12)
         self.task = task
         self._deadline = w.time + self.executor.option_timeout
+        self._expires = w.time + task.expires_after if task.expires_after is not None else math.inf
         self.navigator.start(goal, pose, w.time)
 
     def tick(self, dt: float) -> None:
@@ -157,10 +203,14 @@ class OpponentDriver:
                 w.set_command(self.team, Twist2D(0.0, 0.0))
                 return
             self._begin(task, pose)
+        if w.time >= self._expires:
+            self._finish(failed=False)
+            w.set_command(self.team, Twist2D(0.0, 0.0))
+            return
         nav = self.navigator
         if nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
             if w.time - nav._last_plan >= self.executor.replan_period:
-                nav.set_known_obstacle(w.robot_footprint(self.team.opponent))
+                self._mark_other(self.task)
             cmd = nav.tick(pose, w.robot_twist(self.team), w.time)
         else:
             cmd = Twist2D(0.0, 0.0)
@@ -171,6 +221,12 @@ class OpponentDriver:
             self._finish(failed=True)
             cmd = Twist2D(0.0, 0.0)
         w.set_command(self.team, cmd)
+
+    def _mark_other(self, task: DriveTask) -> None:
+        if task.ignore_other:
+            self.navigator.costmap.clear_obstacles()
+        else:
+            self.navigator.set_known_obstacle(self.world.robot_footprint(self.team.opponent))
 
     def _arrive(self) -> None:
         m = self.task.manipulation

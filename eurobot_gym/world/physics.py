@@ -339,6 +339,18 @@ class TableWorld:
         return RobotState(team, self.robot_pose(team), self.robot_twist(team), tuple(r.carried),
                           self.time < r.busy_until - 1e-9)
 
+    def teleport(self, team: Team, pose: Pose2D) -> None:
+        """Move a robot instantly (a kidnapping); it keeps its command but loses its speed."""
+        r = self._robots[team]
+        r.body.position = (pose.x, pose.y)
+        r.body.angle = pose.theta
+        r.body.velocity = (0.0, 0.0)
+        r.body.angular_velocity = 0.0
+        r.v = r.omega = 0.0
+        self._space.reindex_shapes_for_body(r.body)
+        self._pose_cache.clear()
+        self._footprint_cache.clear()
+
     def is_busy(self, team: Team) -> bool:
         """Whether the robot's gripper is in the middle of a manipulation."""
         return self.time < self._robots[team].busy_until - 1e-9

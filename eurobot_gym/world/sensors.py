@@ -91,8 +91,15 @@ class WheelOdometry:
         """The current odom-frame pose [m, rad]."""
         return self._pose
 
-    def update(self, true_pose: Pose2D, stamp: float) -> Odometry:
-        """Integrate the motion from the previous true pose to ``true_pose``; returns the reading."""
+    def skip_to(self, true_pose: Pose2D) -> None:
+        """Forget the motion up to ``true_pose`` (the robot was carried: the wheels did not turn)."""
+        self._last_true = true_pose
+
+    def update(self, true_pose: Pose2D, stamp: float, travel_scale: float = 1.0) -> Odometry:
+        """Integrate the motion from the previous true pose to ``true_pose``; returns the reading.
+
+        travel_scale: an extra multiplier of both wheels' travel (injected faults).
+        """
         rel = true_pose.relative_to(self._last_true)
         self._last_true = true_pose
         dtrans = math.copysign(math.hypot(rel.x, rel.y), rel.x if abs(rel.x) > 1e-12 else 1.0)
@@ -101,7 +108,7 @@ class WheelOdometry:
         left = dtrans - half_b * drot
         right = dtrans + half_b * drot
         cfg = self.config
-        scale = 1.0 + cfg.scale_error
+        scale = (1.0 + cfg.scale_error) * travel_scale
         if cfg.slip_sigma > 0:
             left *= scale + cfg.slip_sigma * self.rng.standard_normal()
             right *= scale + cfg.slip_sigma * self.rng.standard_normal()
