@@ -79,14 +79,20 @@ def versions() -> dict[str, str]:
     }
 
 
-def latest_checkpoint(ckpt_dir: Path) -> tuple[Path, int] | None:
-    """The newest ``model_<steps>_steps.zip`` in ``ckpt_dir`` and its step count."""
-    best = None
+def checkpoints(ckpt_dir: Path) -> list[tuple[Path, int]]:
+    """Every ``model_<steps>_steps.zip`` in ``ckpt_dir`` with its step count, newest first."""
+    found = []
     for p in ckpt_dir.glob("model_*_steps.zip"):
         m = re.fullmatch(r"model_(\d+)_steps\.zip", p.name)
-        if m and (best is None or int(m.group(1)) > best[1]):
-            best = (p, int(m.group(1)))
-    return best
+        if m:
+            found.append((p, int(m.group(1))))
+    return sorted(found, key=lambda item: -item[1])
+
+
+def latest_checkpoint(ckpt_dir: Path) -> tuple[Path, int] | None:
+    """The newest ``model_<steps>_steps.zip`` in ``ckpt_dir`` and its step count."""
+    found = checkpoints(ckpt_dir)
+    return found[0] if found else None
 
 
 def rng_state() -> dict[str, Any]:
@@ -178,9 +184,20 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
     (out / "versions.json").write_text(json.dumps(versions(), indent=2))
     torch.set_num_threads(1)
 
-    start = latest_checkpoint(ckpt_dir) if resume else None
-    if resume and start is None:
-        LOG.warning("no checkpoint in %s: starting from scratch", ckpt_dir)
+    loaded = None
+    start = None
+    if resume:
+        import zipfile
+
+        for path, steps in checkpoints(ckpt_dir):  # newest first; a corrupt one falls back to the one before
+            try:
+                loaded = MaskablePPO.load(path, device=cfg.device)
+                start = (path, steps)
+                break
+            except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, RuntimeError) as err:
+                LOG.warning("checkpoint %s is unreadable (%s): trying the previous one", path, err)
+        if start is None:
+            LOG.warning("no readable checkpoint in %s: starting from scratch", ckpt_dir)
     done_steps = start[1] if start else 0
     # the envs of a resumed run start from seeds shifted by the steps done, so no episode repeats
     base_seed = cfg.seed + done_steps
@@ -190,7 +207,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
 
     p = cfg.ppo
     if start is not None:
-        model = MaskablePPO.load(start[0], env=vec, device=cfg.device)
+        model = MaskablePPO.load(start[0], env=vec, device=cfg.device)  # readable: probed above
+        del loaded
         rng_file = ckpt_dir / f"rng_{start[1]}_steps.pkl"
         if rng_file.exists():
             set_rng_state(pickle.loads(rng_file.read_bytes()))

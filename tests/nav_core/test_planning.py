@@ -239,3 +239,50 @@ def test_table_nest_to_nest(table_costmap):
     mid = path.xy[(path.xy[:, 0] > 0.6) & (path.xy[:, 0] < 2.4)]
     assert mid[:, 1].max() <= 1.55 - 0.15 + 1e-9
     assert 2.4 < path.length < 3.6
+
+
+# --- degenerate inputs (never a crash, never a path through a lethal cell) ---
+
+@pytest.mark.parametrize("fill", [0, 254])
+def test_degenerate_uniform_maps(fill):
+    costs = np.full((20, 30), fill, dtype=np.uint8)
+    r = astar(costs, (1, 1), (28, 18))
+    if fill == 0:
+        assert r.ok and r.cost == pytest.approx(17 * math.sqrt(2) + 10)
+    else:
+        assert r.reason is PlanFailureReason.START_BLOCKED
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-1.0, 3.0), st.floats(-1.0, 3.0), st.floats(-1.0, 3.0), st.floats(-1.0, 3.0))
+def test_planner_in_metres_never_crosses_lethal_and_fails_cleanly(seed, sx, sy, gx, gy):
+    rng = np.random.default_rng(seed)
+    grid = OccupancyGrid.from_extent(0.0, 0.0, 2.0, 1.5, 0.05)
+    grid.data[rng.random(grid.shape) < rng.uniform(0, 0.3)] = OCCUPIED
+    cm = Costmap(grid, CostmapConfig(footprint=square_footprint(0.1, 0.1), inflation_radius=0.15))
+    result = GridPlanner(cm).plan(Pose2D(sx, sy), Pose2D(gx, gy))
+    if isinstance(result, PlanFailure):
+        assert isinstance(result.reason, PlanFailureReason) and result.message
+        return
+    assert np.all(np.isfinite(result.poses))
+    # every resampled pose after the (possibly escaped) start lies on passable cells
+    for x, y in result.xy[1:]:
+        assert cm.cost_at(x, y) < 254
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_distance_field_matches_astar(seed):
+    from nav_core.planning import distance_field
+
+    rng = np.random.default_rng(seed)
+    costs = rng.choice([0, 0, 0, 60, 200, 254], size=(12, 15)).astype(np.uint8)
+    costs[0, 0] = 0
+    field = distance_field(costs, (0, 0), cost_weight=2.0)
+    for _ in range(5):
+        gx, gy = int(rng.integers(15)), int(rng.integers(12))
+        r = astar(costs, (0, 0), (gx, gy), cost_weight=2.0)
+        if r.ok:
+            assert field[gy, gx] == pytest.approx(r.cost)
+        else:
+            assert not np.isfinite(field[gy, gx]) or costs[gy, gx] >= 253

@@ -55,6 +55,13 @@ def test_maskable_ppo_smoke_run_saves_a_model_that_loads_and_predicts(tmp_path):
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs, action_masks=env.unwrapped.action_masks())
     assert env.unwrapped.action_masks()[int(a)]
+    # a corrupt newest checkpoint: --resume falls back to the one before and nothing else is lost
+    ckpts = sorted((run / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    newest = ckpts[-1]
+    newest.write_bytes(newest.read_bytes()[:100])
+    assert main(["--config", str(cfg), "--no-progress", "--resume", "--total-timesteps", "320"]) == 0
+    report = json.loads((run / "final_eval.json").read_text())
+    assert report["num_timesteps"] >= 320
     # a model for other spaces is refused with a clear message
     small = gym.make("EurobotMissionFast-v0", config={"task_manager": {"crate_slots": 8}})
     with pytest.raises(policies.PolicyLoadError, match="shape"):
