@@ -58,25 +58,17 @@ def make_env_fn(env_id: str, env_config: dict[str, Any], seed: int):
 
 
 def versions() -> dict[str, str]:
-    """Versions of the packages a run depends on."""
-    import gymnasium
-    import numba
-    import pymunk
-    import sb3_contrib
-    import stable_baselines3
-    import torch
+    """Versions of the packages a run depends on (from the installed metadata, nothing imported)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    return {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "gymnasium": gymnasium.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "sb3_contrib": sb3_contrib.__version__,
-        "pymunk": pymunk.version,
-        "numba": numba.__version__,
-        "machine": f"{platform.machine()} {platform.system()}",
-    }
+    out = {"python": platform.python_version(), "machine": f"{platform.machine()} {platform.system()}"}
+    for name in ("eurobot-gym", "numpy", "scipy", "numba", "torch", "gymnasium", "stable-baselines3",
+                 "sb3-contrib", "pymunk"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
 
 
 def checkpoints(ckpt_dir: Path) -> list[tuple[Path, int]]:
