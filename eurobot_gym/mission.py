@@ -134,6 +134,7 @@ class MissionSimulation:
         self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
         self.parked = False
+        self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
         self._sense()  # the robot looks around its nest before the first decision
 
     def _make_localizer(self, start: Pose2D, rng: np.random.Generator) -> Localizer:
@@ -316,7 +317,7 @@ class MissionSimulation:
 
     def odometry_twist(self) -> Twist2D:
         """The latest odometry twist (body frame)."""
-        return self.odometry._twist
+        return self.odometry.twist
 
     def _wait_gripper(self) -> None:
         while self.world.is_busy(self.team) and not self.over:
@@ -381,13 +382,6 @@ class MissionSimulation:
                 continue
             polygons.append(np.array([[c.x - h, c.y - h], [c.x + h, c.y - h], [c.x + h, c.y + h], [c.x - h, c.y + h]]))
         self.navigator.costmap.set_keepout(polygons)
-
-    @property
-    def _carried_map(self) -> dict[int, int]:
-        """World-model crate id -> world crate id of the crates in the gripper."""
-        if not hasattr(self, "_carried"):
-            self._carried: dict[int, int] = {}
-        return self._carried
 
     def _place(self, approach: Pose2D, pantry_id: int | None) -> OptionReport:
         carried = self.world_model.carried()

@@ -75,6 +75,11 @@ class Navigator:
         self._progress_ref: tuple[Pose2D, float] | None = None
         self.replans = 0
 
+    @property
+    def last_plan_time(self) -> float:
+        """When the current path was planned [s of match time]."""
+        return self._last_plan
+
     # --- obstacles ---
     def update_obstacles(self, pose_estimate: Pose2D, scan: LaserScan) -> None:
         """Mark and clear the obstacle layer from a scan taken at the estimated pose."""

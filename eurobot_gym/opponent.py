@@ -209,7 +209,7 @@ class OpponentDriver:
             return
         nav = self.navigator
         if nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
-            if w.time - nav._last_plan >= self.executor.replan_period:
+            if w.time - nav.last_plan_time >= self.executor.replan_period:
                 self._mark_other(self.task)
             cmd = nav.tick(pose, w.robot_twist(self.team), w.time)
         else:

@@ -7,7 +7,10 @@ flat, so neither is in the map.
 
 from __future__ import annotations
 
+import numpy as np
+
 from nav_core.grid import OCCUPIED, OccupancyGrid
+from nav_core.raycast import rectangle_segments
 
 from . import rules
 
@@ -41,17 +44,13 @@ def table_occupancy_grid(resolution: float = 0.02, margin: float = 0.0) -> Occup
     return grid
 
 
-def table_lidar_segments(mount_height: float = 0.05) -> "np.ndarray":
+def table_lidar_segments(mount_height: float = 0.05) -> np.ndarray:
     """The table's static faces that a scan plane at ``mount_height`` [m] sees, as (M, 4) segments [m].
 
     With the default 0.05 m mount: the borders' inner faces (0.07 m high,
     the playing area's edges) and the granary's outline (0.055 m); never the
     0.03 m crates, which move and are not part of the static table.
     """
-    import numpy as np
-
-    from nav_core.raycast import rectangle_segments
-
     segments = []
     if rules.BORDER_HEIGHT > mount_height:
         segments.append(rectangle_segments(0.0, 0.0, rules.TABLE_LENGTH, rules.TABLE_WIDTH))

@@ -91,6 +91,11 @@ class WheelOdometry:
         """The current odom-frame pose [m, rad]."""
         return self._pose
 
+    @property
+    def twist(self) -> Twist2D:
+        """The latest body twist estimate [m/s, rad/s]."""
+        return self._twist
+
     def skip_to(self, true_pose: Pose2D) -> None:
         """Forget the motion up to ``true_pose`` (the robot was carried: the wheels did not turn)."""
         self._last_true = true_pose
