@@ -237,21 +237,11 @@ class Costmap:
 
     def _fill_polygon(self, layer: np.ndarray, vertices_map: np.ndarray) -> bool:
         """Set the cells of ``layer`` whose centres lie inside the polygon; whether any did."""
-        poly = np.asarray(vertices_map, dtype=np.float64).reshape(-1, 2)
-        info = self.info
-        lo = info.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
-        hi = info.world_to_grid(poly[:, 0].max(), poly[:, 1].max())
-        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
-        ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
-        if ix0 > ix1 or iy0 > iy1:
+        window = self.info.polygon_cells(vertices_map)
+        if window is None or not window[2].any():
             return False
-        xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
-        ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
-        px, py = np.meshgrid(xs, ys)
-        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
-        if not inside.any():
-            return False
-        layer[iy0 : iy1 + 1, ix0 : ix1 + 1] |= inside
+        rows, cols, inside = window
+        layer[rows, cols] |= inside
         return True
 
     @property

@@ -82,6 +82,28 @@ class MapMetaData:
         """Whether cell ``(ix, iy)`` lies on the grid."""
         return 0 <= ix < self.width and 0 <= iy < self.height
 
+    def polygon_cells(self, vertices: np.ndarray) -> tuple[slice, slice, np.ndarray] | None:
+        """The cells whose centres lie inside a map-frame polygon ((N, 2) [m], even-odd rule).
+
+        Returns the row and column slices of the polygon's bounding window on
+        the grid and a boolean mask over that window, or None when the
+        polygon misses the grid.
+        """
+        poly = np.asarray(vertices, dtype=np.float64).reshape(-1, 2)
+        if len(poly) < 3:
+            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        lo = self.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
+        hi = self.world_to_grid(poly[:, 0].max(), poly[:, 1].max())
+        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
+        ix1, iy1 = min(self.width - 1, hi[0]), min(self.height - 1, hi[1])
+        if ix0 > ix1 or iy0 > iy1:
+            return None
+        xs = self.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * self.resolution
+        ys = self.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * self.resolution
+        px, py = np.meshgrid(xs, ys)
+        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
+        return slice(iy0, iy1 + 1), slice(ix0, ix1 + 1), inside
+
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Map x and y [m] of every cell centre, each shaped (height, width)."""
         xs = self.origin.x + (np.arange(self.width) + 0.5) * self.resolution
@@ -176,22 +198,10 @@ class OccupancyGrid:
         Inside is decided by the even-odd rule, so any simple polygon, convex or
         not, works.
         """
-        poly = np.asarray(vertices, dtype=np.float64).reshape(-1, 2)
-        if len(poly) < 3:
-            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
-        info = self.info
-        lo = info.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
-        hi = info.world_to_grid(poly[:, 0].max(), poly[:, 1].max())
-        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
-        ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
-        if ix0 > ix1 or iy0 > iy1:
-            return
-        xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
-        ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
-        px, py = np.meshgrid(xs, ys)
-        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
-        view = self.data[iy0 : iy1 + 1, ix0 : ix1 + 1]
-        view[inside] = value
+        window = self.info.polygon_cells(vertices)
+        if window is not None:
+            rows, cols, inside = window
+            self.data[rows, cols][inside] = value
 
     def fill_border(self, cells: int = 1, value: int = OCCUPIED) -> None:
         """Set the outermost ``cells`` rings of the grid to ``value`` (walls at the grid's edge)."""

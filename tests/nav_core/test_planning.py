@@ -265,9 +265,12 @@ def test_planner_in_metres_never_crosses_lethal_and_fails_cleanly(seed, sx, sy, 
         assert isinstance(result.reason, PlanFailureReason) and result.message
         return
     assert np.all(np.isfinite(result.poses))
-    # every resampled pose after the (possibly escaped) start lies on passable cells
-    for x, y in result.xy[1:]:
-        assert cm.cost_at(x, y) < 254
+    # a start in collision escapes first; from the first passable pose on, no pose is lethal
+    costs = [cm.cost_at(x, y) for x, y in result.xy]
+    first = next((i for i, c in enumerate(costs) if c < 253), len(costs))
+    assert all(c < 254 for c in costs[first:])
+    if cm.cost_at(sx, sy) < 253:
+        assert first == 0
 
 
 @settings(max_examples=60, deadline=None)
