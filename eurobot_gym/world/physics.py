@@ -380,9 +380,8 @@ class TableWorld:
         """
         if self._crate_cache is None:
             ids = sorted(self._crate_bodies)
-            xy = np.empty((len(ids), 2))
-            for k, i in enumerate(ids):
-                xy[k] = self._crate_bodies[i].position
+            bodies = self._crate_bodies
+            xy = np.array([tuple(bodies[i].position) for i in ids], dtype=np.float64).reshape(-1, 2)
             self._crate_cache = (np.array(ids, dtype=np.int64), xy, [self._crate_colour[i] for i in ids])
         return self._crate_cache
 
