@@ -132,6 +132,13 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         require_range("max_steps", self.max_steps, 1, 100_000)
+        ratio = self.world.physics_rate / self.executor.control_rate
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                "executor.control_rate",
+                f"must divide world.physics_rate into whole physics steps "
+                f"({self.world.physics_rate:g} Hz / {self.executor.control_rate:g} Hz = {ratio:g})",
+            )
         require_range("render_px_per_m", self.render_px_per_m, 20.0, 1000.0)
         require_positive("render_fps", self.render_fps)
 

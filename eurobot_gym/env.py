@@ -129,6 +129,13 @@ class EurobotMissionEnv(gym.Env):
     is_success (our score above the opponent's), plus option (the action's
     name) and option_reason.
 
+    ## Notes
+
+    Same seed and same actions give the same episode, bit for bit. A pickled
+    or deep-copied env continues validly but not bit-identically mid-episode
+    (pymunk's contact cache is not part of the copy); pickle before reset to
+    reproduce an episode exactly.
+
     ## Version History
 
     * v0: initial version. Variants: EurobotMission-v0 (particle filter on

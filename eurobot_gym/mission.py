@@ -37,7 +37,7 @@ from .rules import Team
 from .table_map import table_occupancy_grid
 from .world.physics import ContactKind, TableWorld
 from .world.sensors import Camera, Lidar, WheelOdometry
-from .world_model import WorldModel
+from .world_model import WorldModel, in_scoring_zone
 
 __all__ = ["OptionKind", "Option", "OptionOutcome", "OptionReport", "MissionSimulation"]
 
@@ -334,7 +334,7 @@ class MissionSimulation:
         goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
         failed = self._drive(goal)
         if failed is not None:
-            if failed.outcome is OptionOutcome.FAILED:  # unreachable: do not offer it again for a while
+            if failed.reason != "match over":  # unreachable or too slow: do not offer it again for a while
                 self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
             return failed
         request = CrateManipulation(crate.id, ManipulationCommand.PICK)
@@ -365,6 +365,8 @@ class MissionSimulation:
             return None
         p = self.world.robot_pose(self.team)
         reach = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y) <= self.config.world.gripper.reach
+        # nor one already scoring in a pantry or our nest
+        reach &= np.array([not in_scoring_zone(float(cx), float(cy), self.team) for cx, cy in xy], dtype=bool)
         if not reach.any():
             return None
         d = np.where(reach, np.hypot(xy[:, 0] - x, xy[:, 1] - y), np.inf)

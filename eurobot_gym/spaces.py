@@ -73,15 +73,16 @@ class ActionLayout:
     def mask(self, model: WorldModel, carried: int, capacity: int, time_left: float) -> np.ndarray:
         """Validity per action (True = valid); SCAN is always valid.
 
-        FETCH i: slot i holds a known crate not yet collected and the gripper
-        has room. DELIVER j: pantry j is known and a crate is carried.
+        FETCH i: slot i holds a known crate, not collected, not lying in a
+        pantry or our nest (where it already scores), and the gripper has
+        room. DELIVER j: pantry j is known and a crate is carried.
         DELIVER_NEST: a crate is carried. PARK: always, while time is left.
         """
         m = np.zeros(self.n, dtype=bool)
         if time_left > 0:
             if carried < capacity:
-                for c in model.crates:
-                    if not c.collected and 1 <= c.id <= self.crate_slots:
+                for c in model.fetchable():
+                    if 1 <= c.id <= self.crate_slots:
                         m[c.id - 1] = True
             if carried > 0:
                 for pid in model.pantries:

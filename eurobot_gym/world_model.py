@@ -36,7 +36,7 @@ from . import rules
 from .messages import CrateDetection, PantryDetection
 from .rules import Team
 
-__all__ = ["CrateBelief", "PantryBelief", "OpponentBelief", "WorldModel"]
+__all__ = ["CrateBelief", "PantryBelief", "OpponentBelief", "WorldModel", "in_scoring_zone"]
 
 
 @dataclass
@@ -108,7 +108,6 @@ class WorldModel:
         self.pantries: dict[int, PantryBelief] = {}
         self.opponent = OpponentBelief()
         self.nest_crates = 0
-        self._next_id = 1
         self._ignored: list[tuple[float, float, float]] = []  # (x, y, until) of crates given up
 
     # --- detections ---
@@ -122,11 +121,15 @@ class WorldModel:
             mx, my = robot_to_map(pose, det.x, det.y)
             if any(abs(mx - x) < self.dedup and abs(my - y) < self.dedup for x, y, _ in self._ignored):
                 continue
+            if not (0.0 < mx < rules.TABLE_LENGTH and 0.0 < my < rules.TABLE_WIDTH) or rules.GRANARY.contains(mx, my):
+                continue  # off the playing area: a false detection
             crate = self._associate(mx, my, matched)
             if crate is None:
-                # the seed: id = len(crates) + 1; ids stay unique when crates are forgotten
-                crate = CrateBelief(self._next_id, mx, my, det.color, last_seen=stamp)
-                self._next_id += 1
+                crate = self._placed_here(mx, my)
+            if crate is None:
+                # the seed's id = len(crates) + 1, generalised: the smallest id not in use
+                # (the same number while nothing is forgotten), so slots are reused
+                crate = CrateBelief(self._free_id(), mx, my, det.color, last_seen=stamp)
                 self.crates.append(crate)
                 created.append(crate.id)
             else:
@@ -141,6 +144,29 @@ class WorldModel:
                     crate.y += a * (my - crate.y)
         self._count_pantry_contents(detections, pose, stamp)
         return created
+
+    def _free_id(self) -> int:
+        used = {c.id for c in self.crates}
+        k = len(self.crates) + 1
+        if k not in used:
+            return k
+        return min(set(range(1, len(used) + 2)) - used)
+
+    def _placed_here(self, mx: float, my: float) -> CrateBelief | None:
+        """A crate we placed in the zone (pantry or nest) holding (mx, my), if any: the gripper puts
+        crates in side-by-side slots, so a placed crate is seen up to a slot away from its record."""
+        zone = _in_pantry(mx, my)
+        in_nest = rules.NESTS[self.team].contains(mx, my)
+        if zone is None and not in_nest:
+            return None
+        best, best_d = None, 0.15
+        for c in self.crates:
+            if c.placed_in is None or (c.placed_in != zone and not (in_nest and c.placed_in == -1)):
+                continue
+            d = math.hypot(c.x - mx, c.y - my)
+            if d < best_d:
+                best, best_d = c, d
+        return best
 
     def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
         if self.association == "seed":
@@ -228,15 +254,13 @@ class WorldModel:
             self.pantries[pantry_id].crates.append(crate_id)
 
     def fetchable(self) -> list[CrateBelief]:
-        """Crates known, not collected, and not sitting in a pantry or our nest."""
-        out = []
-        for c in self.crates:
-            if c.collected:
-                continue
-            if _in_pantry(c.x, c.y) is not None or rules.NESTS[self.team].contains(c.x, c.y):
-                continue
-            out.append(c)
-        return out
+        """Crates known, not collected, and not lying in a pantry or our nest (where they score)."""
+        return [c for c in self.crates if not c.collected and not in_scoring_zone(c.x, c.y, self.team)]
+
+
+def in_scoring_zone(x: float, y: float, team: Team) -> bool:
+    """Whether map point (x, y) [m] lies in a pantry or in ``team``'s nest."""
+    return _in_pantry(x, y) is not None or rules.NESTS[team].contains(x, y)
 
 
 def _in_pantry(x: float, y: float) -> int | None:

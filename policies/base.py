@@ -6,7 +6,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from eurobot_gym.rules import Team
 from eurobot_gym.spaces import ActionLayout, DecodedObservation, ObservationLayout
+from eurobot_gym.world_model import in_scoring_zone
 
 __all__ = ["Policy", "ScriptedPolicy", "layouts_for", "mask_from_observation"]
 
@@ -38,12 +40,14 @@ def layouts_for(env: Any = None, crate_slots: int = 32, capacity: int = 4) -> tu
     return ObservationLayout(crate_slots, capacity), ActionLayout(crate_slots)
 
 
-def mask_from_observation(obs: DecodedObservation, actions: ActionLayout, capacity: int) -> np.ndarray:
+def mask_from_observation(obs: DecodedObservation, actions: ActionLayout, capacity: int,
+                          team: Team = Team.BLUE) -> np.ndarray:
     """The env's action mask, recomputed from the observation alone (same rules as ActionLayout.mask)."""
     m = np.zeros(actions.n, dtype=bool)
     if obs.time_left > 0:
         if obs.carried < capacity:
-            m[: actions.crate_slots] = obs.crate_known & ~obs.crate_collected
+            in_zone = np.array([in_scoring_zone(x, y, team) for x, y in obs.crate_xy], dtype=bool)
+            m[: actions.crate_slots] = obs.crate_known & ~obs.crate_collected & ~in_zone
         if obs.carried > 0:
             m[actions.deliver0 : actions.deliver0 + len(obs.pantry_known)] = obs.pantry_known
             m[actions.deliver_nest] = True
@@ -64,6 +68,8 @@ class ScriptedPolicy:
     def __init__(self, env: Any = None, crate_slots: int = 32, capacity: int = 4) -> None:
         self.layout, self.actions = layouts_for(env, crate_slots, capacity)
         self.capacity = self.layout.capacity
+        base = getattr(env, "unwrapped", env)
+        self.team = base.config.world.team if base is not None else Team.BLUE
 
     def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -93,7 +99,7 @@ class ScriptedPolicy:
         out = np.empty(len(batch), dtype=np.int64)
         for i, row in enumerate(batch):
             decoded = self.layout.decode(row)
-            mask = masks[i] if masks is not None else mask_from_observation(decoded, self.actions, self.capacity)
+            mask = masks[i] if masks is not None else mask_from_observation(decoded, self.actions, self.capacity, self.team)
             a = int(self.choose(decoded, mask))
             out[i] = a if 0 <= a < len(mask) and mask[a] else self.actions.scan
         return (out[0] if single else out), state

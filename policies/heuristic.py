@@ -30,7 +30,9 @@ class HeuristicPolicy(ScriptedPolicy):
       is 10; a crate still held at 100 s is worth nothing.
     * Times from the planner: path lengths over the inflated table costmap
       (a Dijkstra distance field from the estimated pose, one per decision)
-      at ``speed`` [m/s], plus ``manipulation_time`` [s] per pick or place;
+      at ``speed`` [m/s] (an effective speed, below the 0.5 m/s cruise: it
+      covers acceleration, slowing near obstacles and replanning) plus 1 s
+      of turning and approach, and ``manipulation_time`` [s] per pick or place;
       a fetch is costed as the trip to the crate and on to the best pantry.
     * Every option must leave time to reach the nest (``park_margin`` [s] of
       slack); when only that time is left, park.
@@ -44,8 +46,8 @@ class HeuristicPolicy(ScriptedPolicy):
         self,
         env: Any = None,
         team: Team | None = None,
-        speed: float = 0.35,
-        manipulation_time: float = 1.2,
+        speed: float = 0.25,
+        manipulation_time: float = 1.5,
         park_margin: float = 4.0,
         opponent_penalty: float = 3.0,
         **layout: Any,
@@ -85,7 +87,7 @@ class HeuristicPolicy(ScriptedPolicy):
         return float(window.min()) if window.size else math.inf
 
     def _seconds(self, metres: float) -> float:
-        return metres / self.speed + 0.5  # 0.5 s for turning towards the target
+        return metres / self.speed + 1.0  # 1 s for turning towards the target and the final approach
 
     # --- the decision ---
     def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:
@@ -122,8 +124,11 @@ class HeuristicPolicy(ScriptedPolicy):
                     continue
                 t1 = self._seconds(self._distance(field, cx, cy)) + self.manipulation_time + opp_near(cx, cy)
                 if known_pantries:
-                    j = min(known_pantries, key=lambda j: math.dist((cx, cy), obs.pantry_xy[j]) - pantry_value[j])
-                    t2 = self._seconds(1.2 * math.dist((cx, cy), obs.pantry_xy[j])) + self.manipulation_time
+                    def trip(j: int) -> float:
+                        return self._seconds(1.2 * math.dist((cx, cy), obs.pantry_xy[j])) + self.manipulation_time
+
+                    j = max(known_pantries, key=lambda j: (pantry_value[j] / trip(j), -j))
+                    t2 = trip(j)
                     back = self._seconds(1.2 * math.dist(obs.pantry_xy[j], self.nest_xy))
                     gain = pantry_value[j]
                 else:  # no pantry seen yet: assume one a metre away

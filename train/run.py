@@ -193,7 +193,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
     done_steps = start[1] if start else 0
     # the envs of a resumed run start from seeds shifted by the steps done, so no episode repeats
     base_seed = cfg.seed + done_steps
-    fns = [make_env_fn(cfg.env_id, cfg.env_config, base_seed + 1000 * i) for i in range(cfg.n_envs)]
+    fns = [make_env_fn(cfg.env_id, cfg.env_config, base_seed + i) for i in range(cfg.n_envs)]
     vec = SubprocVecEnv(fns, start_method="fork") if cfg.n_envs > 1 else DummyVecEnv(fns)
     eval_env = DummyVecEnv([make_env_fn(cfg.eval_env_id, cfg.env_config, cfg.eval_seed)])
 
@@ -228,6 +228,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
             device=cfg.device,
             verbose=0,
         )
+
+    # SB3 seeds the vec env with cfg.seed + i when it sets up or loads a model; put our seeds back,
+    # shifted by the steps done, so a resumed run does not replay the opening episodes
+    vec.seed(base_seed)
 
     class Checkpoint(BaseCallback):
         """Model plus RNG states every checkpoint_freq decisions, written atomically."""

@@ -111,14 +111,15 @@ def test_invalid_and_out_of_space_actions():
 
 
 def test_unreachable_goal_fails_within_timeout():
-    env = EurobotMissionEnv(preset="fast", config={"executor": {"option_timeout": 5.0}})
+    env = EurobotMissionEnv(preset="fast", config={"executor": {"option_timeout": 5.0}, "opponent": "none"})
     env.reset(seed=0)
     sim = env.sim
-    # a crate believed inside the granary (forbidden to main robots): no way to get there
+    # a crate believed under the parked opponent (in its nest): no way to get there
     sim.world_model.crates.clear()
     from eurobot_gym.messages import CrateDetection
 
-    sim.world_model.add_crate_detections([CrateDetection(0.0, 0.0, sim.team)], type(sim.estimate())(1.5, 1.8, 0.0), 0.0)
+    opp = sim.world.robot_pose(sim.team.opponent)
+    sim.world_model.add_crate_detections([CrateDetection(0.0, 0.0, sim.team)], type(opp)(opp.x + 0.05, opp.y, 0.0), 0.0)
     crate_id = sim.world_model.crates[0].id
     obs, r, term, trunc, info = env.step(crate_id - 1)
     assert info["option_outcome"] in ("failed", "timeout")

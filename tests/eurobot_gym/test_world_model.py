@@ -25,13 +25,16 @@ def test_seed_dedup_inside_5cm_new_id_outside():
 
 def test_detections_use_the_estimated_pose():
     wm = WorldModel(B)
-    wm.add_crate_detections([CrateDetection(1.0, 0.0, B)], Pose2D(1.0, 1.0, math.pi / 2), 0.0)
+    wm.add_crate_detections([CrateDetection(0.5, 0.0, B)], Pose2D(1.0, 1.0, math.pi / 2), 0.0)
     c = wm.crates[0]
-    assert (c.x, c.y) == pytest.approx((1.0, 2.0))
+    assert (c.x, c.y) == pytest.approx((1.0, 1.5))
+    # a detection that lands off the playing area (or in the granary) is a false one
+    wm.add_crate_detections([CrateDetection(1.5, 0.0, B), CrateDetection(0.7, 0.0, B)], Pose2D(1.0, 1.0, math.pi / 2), 0.1)
+    assert len(wm.crates) == 1
 
 
 def test_seed_rule_merges_neighbours_gated_nn_does_not():
-    pose = Pose2D(0.0, 0.0, 0.0)
+    pose = Pose2D(0.0, 0.5, 0.0)
     # two crates 5 cm apart (the collection areas' pitch), seen with 1 cm of noise
     frames = [[CrateDetection(1.0, 0.0, B), CrateDetection(1.0, 0.049, Y)]]
     seed = WorldModel(B)
@@ -46,7 +49,7 @@ def test_seed_rule_merges_neighbours_gated_nn_does_not():
 
 def test_pick_place_and_pantries():
     wm = WorldModel(B)
-    pose = Pose2D(0.0, 0.0, 0.0)
+    pose = Pose2D(0.0, 0.0, 0.0)  # detections land at (x, y) of the robot frame
     wm.add_crate_detections([CrateDetection(1.0, 0.5, Y)], pose, 0.0)
     wm.add_pantry_detections([PantryDetection(5, 1.5, 0.8)], pose, 0.0)
     wm.add_pantry_detections([PantryDetection(5, 1.6, 0.9)], pose, 0.1)  # first sighting fixes it
@@ -66,3 +69,24 @@ def test_pick_place_and_pantries():
 def test_bad_association_name():
     with pytest.raises(ValueError, match="association"):
         WorldModel(B, association="magic")
+
+
+def test_ids_are_the_seeds_len_plus_one_and_reuse_forgotten_slots():
+    wm = WorldModel(B)
+    pose = Pose2D(0.0, 0.5, 0.0)
+    wm.add_crate_detections([CrateDetection(1.0 + 0.2 * k, 0.0, B) for k in range(3)], pose, 0.0)
+    assert [c.id for c in wm.crates] == [1, 2, 3]
+    wm.forget(2)
+    assert wm.add_crate_detections([CrateDetection(2.0, 0.0, Y)], pose, 0.1) == [2]
+
+
+def test_a_placed_crate_seen_a_slot_away_is_not_new():
+    wm = WorldModel(B)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    wm.add_pantry_detections([PantryDetection(5, 1.5, 0.8)], pose, 0.0)
+    wm.add_crate_detections([CrateDetection(1.0, 0.5, Y)], pose, 0.0)
+    wm.mark_picked(1)
+    wm.mark_placed(1, 5, 1.5, 0.8)
+    # the gripper put it 7.5 cm to the side of the recorded point: still crate 1
+    assert wm.add_crate_detections([CrateDetection(1.575, 0.8, B)], pose, 0.2) == []
+    assert [c.id for c in wm.fetchable()] == []
