@@ -189,3 +189,13 @@ def test_rgb_frames_during_an_option():
     assert 20 <= len(frames) <= 30
     assert not np.array_equal(frames[0], frames[-1])
     env.close()
+
+
+def test_human_render_mode_opens_a_window(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = gym.make("EurobotMissionFast-v0", render_mode="human")
+    env.reset(seed=0)
+    env.step(env.unwrapped.actions.scan)  # renders once per decision into the (dummy) window
+    assert env.unwrapped._renderer is not None and env.unwrapped._renderer._window is not None
+    env.close()
+    assert env.unwrapped._renderer is None
