@@ -199,3 +199,16 @@ def test_human_render_mode_opens_a_window(monkeypatch):
     assert env.unwrapped._renderer is not None and env.unwrapped._renderer._window is not None
     env.close()
     assert env.unwrapped._renderer is None
+
+
+def test_record_option_video_keeps_the_motion(tmp_path):
+    pytest.importorskip("moviepy")
+    from eurobot_gym.wrappers import RecordOptionVideo
+
+    env = gym.make("EurobotMissionFast-v0", render_mode="rgb_array", config={"render_px_per_m": 60})
+    env = RecordOptionVideo(env, str(tmp_path), episode_trigger=lambda k: True, disable_logger=True)
+    env.reset(seed=0)
+    env.step(env.unwrapped.actions.scan)  # 2.5 s of turning: about 25 frames, not one
+    assert len(env.recorded_frames) >= 20
+    env.close()
+    assert list(tmp_path.glob("*.mp4"))
