@@ -32,7 +32,7 @@ from .config import ConfigError, require_non_negative, require_positive
 from .costmap import LETHAL_OBSTACLE, Costmap
 from .geometry import Pose2D
 from .laser import LaserScan
-from .slam import _walk_ray
+from .traversal import walk_ray
 
 __all__ = ["ObstacleLayerConfig", "ObstacleLayer", "ObstacleLayerUpdate"]
 
@@ -104,7 +104,7 @@ def _free_cells_mask(mask, sx, sy, ax, ay, bx, by, ox, oy, res):
         gy0 = (ay[b] - oy) / res
         gx1 = min(max((bx[b] - ox) / res, -2.0), width + 2.0)
         gy1 = min(max((by[b] - oy) / res, -2.0), height + 2.0)
-        n = _walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        n = walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
