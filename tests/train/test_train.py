@@ -107,3 +107,17 @@ def test_config_errors_name_the_key(tmp_path):
         load_config(str(write_yaml(tmp_path, {"n_envs": 0})), {})
     assert main(["--config", str(write_yaml(tmp_path, {"env_config": {"nav": {"bogus": 1}}}))]) == 2
     assert TrainConfig().n_envs == 2
+
+
+def test_rng_state_round_trip():
+    import pickle
+    import random
+
+    import torch
+
+    from train.run import rng_state, set_rng_state
+
+    saved = pickle.loads(pickle.dumps(rng_state()))  # as written next to a checkpoint
+    first = (random.random(), np.random.random(), torch.rand(1).item())
+    set_rng_state(saved)
+    assert (random.random(), np.random.random(), torch.rand(1).item()) == first
