@@ -202,6 +202,16 @@ def append_detail(path: Path, detail: dict[str, Any]) -> None:
         os.fsync(fh.fileno())
 
 
+def _init_worker() -> None:
+    """One thread per worker process: the workers already use the cores."""
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
 def _worker(spec: EpisodeSpec):
     try:
         return spec, run_episode(spec), None
@@ -238,10 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     if specs:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(specs), desc="episodes", unit="ep", disable=args.no_progress, file=sys.stderr)
+        # no bar with --no-progress, nor when stderr is not a terminal (logs stay readable)
+        bar = tqdm(total=len(specs), desc="episodes", unit="ep", disable=True if args.no_progress else None,
+                   file=sys.stderr)
         workers = min(args.workers, len(specs))
-        ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-        with ctx.Pool(workers, maxtasksperchild=20) if workers > 1 else _InlinePool() as pool:
+        # not fork: the parent has loaded torch (to check the models), and a forked
+        # child can deadlock on the threads torch started
+        ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
+        with ctx.Pool(workers, initializer=_init_worker, maxtasksperchild=20) if workers > 1 else _InlinePool() as pool:
             for spec, result, error in pool.imap_unordered(_worker, specs):
                 if error is not None:
                     failures.append((spec, error))

@@ -2,7 +2,7 @@
 # evaluated on the full stack at the end.
 env_id: EurobotMissionFast-v0
 eval_env_id: EurobotMissionFast-v0
-total_timesteps: 80000
+total_timesteps: 75000
 n_envs: 2
 seed: 1
 eval_freq: 10000
