@@ -13,7 +13,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import rules
 from .config import EnvConfig, make_config
 from .mission import MissionSimulation, OptionOutcome, OptionReport
 from .opponent import Strategy, greedy_strategy

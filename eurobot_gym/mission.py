@@ -33,7 +33,6 @@ from .messages import CrateManipulation, ManipulationCommand, PoseStamped
 from .navigator import NavGoal, Navigator, NavStatus, approach_pose
 from .faults import FaultInjector
 from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
-from .rules import Team
 from .table_map import table_occupancy_grid
 from .world.physics import ContactKind, TableWorld
 from .world.sensors import Camera, Lidar, WheelOdometry
@@ -274,9 +273,7 @@ class MissionSimulation:
         if report.outcome is OptionOutcome.FAILED:
             # deciding that a goal cannot be reached takes a moment too (and keeps a
             # policy that retries the impossible from spinning through its decisions)
-            end = min(rules.MATCH_DURATION, t0 + self.config.executor.failure_time)
-            while self.world.time < end - 1e-9:
-                self.tick(Twist2D(0.0, 0.0))
+            self._hold(t0 + self.config.executor.failure_time)
         report.duration = self.world.time - t0
         if report.outcome in (OptionOutcome.FAILED, OptionOutcome.TIMEOUT):
             self.stats.options_failed += 1
@@ -286,10 +283,14 @@ class MissionSimulation:
         """An invalid action: stand still for ``seconds`` of sim time."""
         t0 = self.world.time
         self.stats.invalid_actions += 1
-        end = min(rules.MATCH_DURATION, t0 + seconds)
-        while self.world.time < end - 1e-9:
-            self.tick(Twist2D(0.0, 0.0))
+        self._hold(t0 + seconds)
         return OptionReport(OptionOutcome.INVALID, self.world.time - t0, reason)
+
+    def _hold(self, until: float, cmd: Twist2D = Twist2D(0.0, 0.0)) -> None:
+        """Keep commanding ``cmd`` until ``until`` [s] of match time (never past the match's end)."""
+        end = min(rules.MATCH_DURATION, until)
+        while self.world.time < end - 1e-9:
+            self.tick(cmd)
 
     def _drive(self, goal: NavGoal) -> OptionReport | None:
         """Navigate to ``goal``; None on arrival, else the failure/timeout report."""
@@ -435,16 +436,12 @@ class MissionSimulation:
             if failed is not None:
                 return failed
             self.parked = True
-        while not self.over:
-            self.tick(Twist2D(0.0, 0.0))
+        self._hold(rules.MATCH_DURATION)
         return OptionReport(OptionOutcome.REACHED, 0.0, "parked")
 
     def _scan(self, option: Option) -> OptionReport:
         cfg = self.config.executor
-        duration = cfg.scan_angle / cfg.scan_rate
-        end = min(rules.MATCH_DURATION, self.world.time + duration)
-        while self.world.time < end - 1e-9:
-            self.tick(Twist2D(0.0, cfg.scan_rate))
+        self._hold(self.world.time + cfg.scan_angle / cfg.scan_rate, Twist2D(0.0, cfg.scan_rate))
         return OptionReport(OptionOutcome.REACHED, 0.0, "scanned")
 
     # --- reporting ---

@@ -32,7 +32,6 @@ __all__ = [
     "Strategy",
     "OpponentDriver",
     "greedy_strategy",
-    "nearest_crate_strategy",
     "blocking_strategy",
     "ramming_strategy",
 ]
@@ -90,22 +89,6 @@ def greedy_strategy(view: OpponentView, max_crates_per_pantry: int = 3) -> Drive
         if room:
             pantry = min(room, key=lambda p: math.dist(p.centre, here))
             return DriveTask(Pose2D(*pantry.centre), CrateManipulation(-1, ManipulationCommand.PLACE), 0.25)
-    return None
-
-
-def nearest_crate_strategy(view: OpponentView) -> DriveTask | None:
-    """A simple scripted opponent: fetch the nearest free crate until carrying two (or
-    none is left), then place them in the nearest pantry; head home for the last 12 s."""
-    nest = rules.NESTS[view.team]
-    if view.time > rules.MATCH_DURATION - 12.0:
-        return DriveTask(Pose2D(*nest.centre), None, 0.1)
-    free = [c for c in view.crates if c.holder is None and not _in_any_pantry(c)]
-    if view.carried and (len(view.carried) >= min(2, view.capacity) or not free):
-        pantry = min(rules.PANTRIES, key=lambda p: math.dist(p.centre, (view.pose.x, view.pose.y)))
-        return DriveTask(Pose2D(*pantry.centre), CrateManipulation(-1, ManipulationCommand.PLACE), 0.25)
-    if free:
-        crate = min(free, key=lambda c: math.hypot(c.x - view.pose.x, c.y - view.pose.y))
-        return DriveTask(Pose2D(crate.x, crate.y), CrateManipulation(crate.id, ManipulationCommand.PICK), 0.2)
     return None
 
 

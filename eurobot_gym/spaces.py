@@ -28,7 +28,6 @@ import numpy as np
 
 from . import rules
 from .mission import Option, OptionKind
-from .rules import Team
 from .world_model import WorldModel
 
 __all__ = ["ActionLayout", "ObservationLayout", "DecodedObservation"]
@@ -215,8 +214,3 @@ class ObservationLayout:
             opponent_xy=opp[1:3] * (_X_SCALE, _Y_SCALE),
             opponent_age=opp[3] * rules.MATCH_DURATION,
         )
-
-
-def team_colour_sign(colour: Team, team: Team) -> int:
-    """+1 for our colour, -1 for theirs."""
-    return 1 if colour is team else -1

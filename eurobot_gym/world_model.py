@@ -268,8 +268,3 @@ def _in_pantry(x: float, y: float) -> int | None:
         if p.rect.contains(x, y):
             return p.id
     return None
-
-
-def crate_positions(model: WorldModel) -> np.ndarray:
-    """(N, 2) believed positions of all crates [m] (for overlays)."""
-    return np.array([(c.x, c.y) for c in model.crates]).reshape(-1, 2)

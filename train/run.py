@@ -26,7 +26,6 @@ import random
 import re
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -176,14 +175,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
     (out / "versions.json").write_text(json.dumps(versions(), indent=2))
     torch.set_num_threads(1)
 
-    loaded = None
     start = None
     if resume:
         import zipfile
 
         for path, steps in checkpoints(ckpt_dir):  # newest first; a corrupt one falls back to the one before
             try:
-                loaded = MaskablePPO.load(path, device=cfg.device)
+                MaskablePPO.load(path, device=cfg.device)  # a probe: is it readable?
                 start = (path, steps)
                 break
             except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, RuntimeError) as err:
@@ -200,7 +198,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> int:
     p = cfg.ppo
     if start is not None:
         model = MaskablePPO.load(start[0], env=vec, device=cfg.device)  # readable: probed above
-        del loaded
         rng_file = ckpt_dir / f"rng_{start[1]}_steps.pkl"
         if rng_file.exists():
             set_rng_state(pickle.loads(rng_file.read_bytes()))
