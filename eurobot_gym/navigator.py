@@ -88,8 +88,7 @@ class Navigator:
 
     def set_known_obstacle(self, footprint: np.ndarray) -> None:
         """Replace the obstacle layer with one known footprint (map frame polygon [m])."""
-        self.costmap.clear_obstacles()
-        self.costmap.mark_polygon(footprint)
+        self.costmap.set_obstacle_polygon(footprint)
 
     # --- goals ---
     def start(self, goal: NavGoal, pose: Pose2D, now: float) -> None:

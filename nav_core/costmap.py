@@ -147,11 +147,19 @@ class Costmap:
 
     The static layer comes from ``grid`` (cells >= lethal_threshold are
     obstacles). The obstacle layer holds dynamic obstacles (the opponent
-    robot) marked from points or polygons and cleared again; the combined
+    robot) marked from points or polygons and cleared again; the keep-out
+    layer holds what must not be touched though it is not seen. The combined
     costs are recomputed lazily on the first read after a change, and only
-    in the window that the change can affect (the changed cells' bounding
-    box grown by twice the clearance cap), which gives the same costs as a
-    full recomputation at a fraction of its price.
+    in the window that the change can affect.
+
+    Inflation is monotone (the cost falls with the distance to the nearest
+    lethal cell), so inflating the union of layers is the cell-wise maximum
+    of inflating its parts: the static and keep-out layers (which change
+    once per option) are inflated together with scipy's exact EDT, the
+    obstacle layer (which changes every scan) on its own by an exact
+    windowed EDT in integer squared cell distances (numba), and the two are
+    combined by max (costs) and min (clearance). This gives the same costs
+    and clearances, bit for bit, as inflating the union at once.
 
     Clearance is exact up to ``inflation_radius`` and capped at
     ``inflation_radius + resolution`` beyond (all such cells cost 0).
@@ -161,14 +169,32 @@ class Costmap:
         self.config = config or CostmapConfig()
         self.info = grid.info
         self._static_lethal = grid.occupied_mask(self.config.lethal_threshold)
+        shape = self._static_lethal.shape
         self._unknown = grid.unknown_mask() if self.config.track_unknown_space else None
-        self._obstacles = np.zeros(self._static_lethal.shape, dtype=bool)
-        self._keepout = np.zeros(self._static_lethal.shape, dtype=bool)
-        self._costs = np.empty(self._static_lethal.shape, dtype=np.uint8)
-        self._clearance = np.empty(self._static_lethal.shape, dtype=np.float64)
-        self._dirty = True
-        self._inflated_obstacles: np.ndarray | None = None  # the obstacle layer the costs reflect
+        self._unknown_arg = self._unknown if self._unknown is not None else np.zeros((1, 1), dtype=bool)
+        self._obstacles = np.zeros(shape, dtype=bool)
+        self._keepout = np.zeros(shape, dtype=bool)
+        self._costs = np.empty(shape, dtype=np.uint8)
+        self._clearance = np.empty(shape, dtype=np.float64)
+        # static + keep-out, inflated (raw costs: unknown space not applied)
+        self._base_costs = np.empty(shape, dtype=np.uint8)
+        self._base_clearance = np.empty(shape, dtype=np.float64)
+        self._inflated_keepout: np.ndarray | None = None  # the keep-out layer the base reflects
+        self._keepout_changed = False
+        # the obstacle layer, inflated: squared cell distance to its nearest cell, clipped at _d2_cap
+        self._inflated_obstacles = np.zeros(shape, dtype=bool)  # the obstacle layer _obstacle_d2 reflects
+        # bounding boxes [r0, r1, c0, c1) (half-open, empty when r1 <= r0) of the obstacle layer's
+        # cells changed since the last update, and of all its cells (conservative: grown by marks,
+        # emptied by clear_obstacles), so an update looks at these cells only
+        h, w = shape
+        self._changed_box = np.array([0, h, 0, w], dtype=np.int64)  # the first update looks everywhere
+        self._occupied_box = np.array([0, h, 0, w], dtype=np.int64)
         self.max_clearance = self.config.inflation_radius + self.info.resolution
+        # cells farther than this (Chebyshev) from a change keep their costs
+        self._reach = int(math.ceil(self.max_clearance / self.info.resolution)) + 1
+        self._d2_cap = self._reach * self._reach  # sqrt(cap) * resolution > max_clearance
+        self._obstacle_d2 = np.full(shape, self._d2_cap, dtype=np.int32)
+        self._dirty = True
         self.full_updates = 0
         self.window_updates = 0
         self.inscribed_radius = self.config.inscribed_radius
@@ -181,6 +207,11 @@ class Costmap:
                 self.config.cost_scaling_factor,
             )
         )
+        # cost and clearance by squared cell distance, as inflate() computes them from scipy's EDT
+        d = np.sqrt(np.arange(self._d2_cap + 1, dtype=np.float64)) * self.info.resolution
+        self._lut_clearance = np.minimum(d, self.max_clearance)
+        self._lut_cost = inflation_cost(self._lut_clearance, self.inscribed_radius, self.config.inflation_radius,
+                                        self.config.cost_scaling_factor)
         fp = np.asarray(self.config.footprint, dtype=np.float64)
         self._footprint_samples = _sample_footprint(fp, 0.5 * self.info.resolution, self.inscribed_radius)
 
@@ -210,6 +241,9 @@ class Costmap:
         cells = self._cells_on_grid(points_map)
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = True
+            box = _cells_box(cells)
+            _grow(self._changed_box, *box)
+            _grow(self._occupied_box, *box)
             self._dirty = True
         return len(cells)
 
@@ -218,6 +252,7 @@ class Costmap:
         cells = self._cells_on_grid(points_map)
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = False
+            _grow(self._changed_box, *_cells_box(cells))
             self._dirty = True
         return len(cells)
 
@@ -226,14 +261,30 @@ class Costmap:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != self.shape:
             raise ValueError(f"mask shape {mask.shape} does not match the costmap {self.shape}")
-        if np.any(self._obstacles & mask):
+        hits = self._obstacles & mask
+        rows = np.flatnonzero(hits.any(axis=1))
+        if len(rows):
+            cols = np.flatnonzero(hits.any(axis=0))
             self._obstacles &= ~mask
+            _grow(self._changed_box, rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
             self._dirty = True
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
-        if self._fill_polygon(self._obstacles, vertices_map):
+        window = self.info.polygon_cells(vertices_map)
+        if window is None:
+            return
+        rows, cols, inside = window
+        if inside.any():
+            self._obstacles[rows, cols] |= inside
+            _grow(self._changed_box, rows.start, rows.stop, cols.start, cols.stop)
+            _grow(self._occupied_box, rows.start, rows.stop, cols.start, cols.stop)
             self._dirty = True
+
+    def set_obstacle_polygon(self, vertices_map: np.ndarray) -> None:
+        """Replace the obstacle layer by one polygon: :meth:`clear_obstacles`, then :meth:`mark_polygon`."""
+        self.clear_obstacles()
+        self.mark_polygon(vertices_map)
 
     def _fill_polygon(self, layer: np.ndarray, vertices_map: np.ndarray) -> bool:
         """Set the cells of ``layer`` whose centres lie inside the polygon; whether any did."""
@@ -258,18 +309,26 @@ class Costmap:
         the robot must not touch though its LiDAR sees over them (crates it
         placed, say); the obstacle layer's clearing never removes them.
         """
+        if not polygons_map and not self._keepout.any():
+            return
         keep = np.zeros_like(self._keepout)
         for poly in polygons_map:
             self._fill_polygon(keep, poly)
         if not np.array_equal(keep, self._keepout):
             self._keepout = keep
+            self._keepout_changed = True
             self._dirty = True
 
     def clear_obstacles(self) -> None:
         """Empty the obstacle layer."""
-        if self._obstacles.any():
-            self._obstacles[:] = False
-            self._dirty = True
+        r0, r1, c0, c1 = self._occupied_box
+        if r1 > r0 and c1 > c0:
+            occupied = self._obstacles[r0:r1, c0:c1]
+            if occupied.any():
+                occupied[:] = False
+                _grow(self._changed_box, r0, r1, c0, c1)
+                self._dirty = True
+        self._occupied_box[:] = (0, 0, 0, 0)
 
     def _cells_on_grid(self, points_map: np.ndarray) -> np.ndarray:
         pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 2)
@@ -286,34 +345,59 @@ class Costmap:
     # --- combined costs ---
     def update(self) -> None:
         """Recompute the combined, inflated costs now (reads do this lazily)."""
-        if self._inflated_obstacles is None:
-            self._update_window(slice(None), slice(None), slice(None), slice(None))
+        h, w = self.shape
+        if self._inflated_keepout is None:
+            self._inflate_base(slice(None), slice(None), slice(None), slice(None))
+            self._inflated_keepout = self._keepout.copy()
+            self._keepout_changed = False
+            self._update_obstacles()
+            self._combine(0, h, 0, w)
             self.full_updates += 1
-        else:
-            changed = (self._obstacles | self._keepout) ^ self._inflated_obstacles
+            self._dirty = False
+            return
+        rows = ()
+        if self._keepout_changed:
+            changed = self._keepout ^ self._inflated_keepout
             rows = np.flatnonzero(changed.any(axis=1))
-            if len(rows):
-                cols = np.flatnonzero(changed.any(axis=0))
-                h, w = self.shape
-                r = int(math.ceil(self.max_clearance / self.info.resolution)) + 1
-                # cells whose cost can change, and the window their nearest obstacles lie in
-                a_r = slice(max(0, rows[0] - r), min(h, rows[-1] + r + 1))
-                a_c = slice(max(0, cols[0] - r), min(w, cols[-1] + r + 1))
-                w_r = slice(max(0, a_r.start - r), min(h, a_r.stop + r))
-                w_c = slice(max(0, a_c.start - r), min(w, a_c.stop + r))
-                if (w_r.stop - w_r.start) * (w_c.stop - w_c.start) > 0.6 * h * w:
-                    self._update_window(slice(None), slice(None), slice(None), slice(None))
-                    self.full_updates += 1
-                else:
-                    self._update_window(w_r, w_c, slice(a_r.start - w_r.start, a_r.stop - w_r.start),
-                                        slice(a_c.start - w_c.start, a_c.stop - w_c.start))
-                    self.window_updates += 1
-        self._inflated_obstacles = self._obstacles | self._keepout
+            self._keepout_changed = False
+        if len(rows):
+            cols = np.flatnonzero(changed.any(axis=0))
+            r = self._reach
+            # cells whose cost can change, and the window their nearest obstacles lie in
+            a_r = slice(max(0, rows[0] - r), min(h, rows[-1] + r + 1))
+            a_c = slice(max(0, cols[0] - r), min(w, cols[-1] + r + 1))
+            w_r = slice(max(0, a_r.start - r), min(h, a_r.stop + r))
+            w_c = slice(max(0, a_c.start - r), min(w, a_c.stop + r))
+            if (w_r.stop - w_r.start) * (w_c.stop - w_c.start) > 0.6 * h * w:
+                self._inflate_base(slice(None), slice(None), slice(None), slice(None))
+                a_r, a_c = slice(0, h), slice(0, w)
+                self.full_updates += 1
+            else:
+                self._inflate_base(w_r, w_c, slice(a_r.start - w_r.start, a_r.stop - w_r.start),
+                                   slice(a_c.start - w_c.start, a_c.stop - w_c.start))
+                self.window_updates += 1
+            self._inflated_keepout = self._keepout.copy()
+            self._combine(a_r.start, a_r.stop, a_c.start, a_c.stop)
+        if self._update_obstacles():
+            self.window_updates += 1
         self._dirty = False
 
-    def _update_window(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
-        """Inflate the window (w_r, w_c) and keep the result for its inner part (a_r, a_c)."""
-        lethal = self._static_lethal[w_r, w_c] | self._obstacles[w_r, w_c] | self._keepout[w_r, w_c]
+    def _update_obstacles(self) -> bool:
+        """Re-inflate the obstacle layer where it changed and combine there; whether it had changed."""
+        box = self._changed_box
+        if box[1] <= box[0] or box[3] <= box[2]:
+            return False
+        r0, r1, c0, c1 = _update_obstacle_distance(self._obstacles, self._inflated_obstacles, self._obstacle_d2,
+                                                   self._reach, self._d2_cap, box, self._occupied_box)
+        box[:] = (0, 0, 0, 0)
+        if r1 <= r0:
+            return False
+        self._combine(r0, r1, c0, c1)
+        return True
+
+    def _inflate_base(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
+        """Inflate static + keep-out in the window (w_r, w_c); keep the result for its inner part (a_r, a_c)."""
+        lethal = self._static_lethal[w_r, w_c] | self._keepout[w_r, w_c]
         costs, clearance = inflate(
             lethal,
             self.info.resolution,
@@ -322,14 +406,14 @@ class Costmap:
             self.config.cost_scaling_factor,
             self.max_clearance,
         )
-        if self._unknown is not None:
-            unknown = self._unknown[w_r, w_c] & (costs < INSCRIBED_INFLATED_OBSTACLE)
-            costs[unknown] = NO_INFORMATION
-        if a_r == slice(None):
-            self._costs, self._clearance = costs, clearance
-            return
-        self._costs[w_r, w_c][a_r, a_c] = costs[a_r, a_c]
-        self._clearance[w_r, w_c][a_r, a_c] = clearance[a_r, a_c]
+        self._base_costs[w_r, w_c][a_r, a_c] = costs[a_r, a_c]
+        self._base_clearance[w_r, w_c][a_r, a_c] = clearance[a_r, a_c]
+
+    def _combine(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Combined costs and clearance over rows r0:r1, columns c0:c1 from the base and the obstacle layer."""
+        _combine_layers(self._base_costs, self._base_clearance, self._obstacle_d2, self._lut_cost,
+                        self._lut_clearance, self._unknown_arg, self._unknown is not None,
+                        self._costs, self._clearance, r0, r1, c0, c1)
 
     @property
     def costs(self) -> np.ndarray:
@@ -423,3 +507,151 @@ def _max_cost_under(costs, samples, x, y, theta, ox, oy, res):
         if v > worst:
             worst = v
     return worst
+
+
+def _cells_box(cells: np.ndarray) -> tuple[int, int, int, int]:
+    """Bounding box (r0, r1, c0, c1), half-open, of (N, 2) (ix, iy) cells."""
+    lo = cells.min(axis=0)
+    hi = cells.max(axis=0)
+    return int(lo[1]), int(hi[1]) + 1, int(lo[0]), int(hi[0]) + 1
+
+
+def _grow(box: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
+    """Grow the half-open box [r0, r1, c0, c1] in place to cover another (an empty one: replace it)."""
+    if box[1] <= box[0] or box[3] <= box[2]:
+        box[:] = (r0, r1, c0, c1)
+    else:
+        box[:] = (min(box[0], r0), max(box[1], r1), min(box[2], c0), max(box[3], c1))
+
+
+@numba.njit(cache=True)
+def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, changed_box, occupied_box):
+    """Bring the squared distance field ``d2`` of the obstacle layer up to date with ``obstacles``.
+
+    ``inflated`` is the layer ``d2`` reflects; they can differ only inside
+    ``changed_box`` and ``obstacles`` is empty outside ``occupied_box``
+    (half-open [r0, r1, c0, c1] boxes). The cells within ``reach``
+    (Chebyshev) of a change get the exact squared Euclidean distance
+    [cells^2] to the nearest obstacle cell, clipped at ``cap`` (= reach^2:
+    farther cells are beyond the clearance cap anyway), which lies within
+    ``reach`` of them. ``inflated`` is then updated. Returns the rows and
+    columns (r0, r1, c0, c1) rewritten (r1 <= r0: nothing changed).
+
+    The distance is separable: a column pass finds each cell's vertical
+    distance to the nearest obstacle in its column, a row pass the lower
+    envelope of the parabolas (x - q)^2 + g(q)^2 (Felzenszwalb and
+    Huttenlocher), all in integers but the envelope's breakpoints, whose
+    float comparisons are exact at these magnitudes.
+    """
+    h, w = obstacles.shape
+    r0 = h
+    r1 = -1
+    c0 = w
+    c1 = -1
+    for i in range(max(0, changed_box[0]), min(h, changed_box[1])):
+        for j in range(max(0, changed_box[2]), min(w, changed_box[3])):
+            if obstacles[i, j] != inflated[i, j]:
+                inflated[i, j] = obstacles[i, j]
+                if i < r0:
+                    r0 = i
+                r1 = i
+                if j < c0:
+                    c0 = j
+                if j > c1:
+                    c1 = j
+    if r1 < 0:
+        return 0, 0, 0, 0
+    # the cells whose distance may change, and the sources of their distances
+    a_r0 = max(0, r0 - reach)
+    a_r1 = min(h, r1 + reach + 1)
+    a_c0 = max(0, c0 - reach)
+    a_c1 = min(w, c1 + reach + 1)
+    s_r0 = max(a_r0 - reach, occupied_box[0], 0)
+    s_r1 = min(a_r1 + reach, occupied_box[1], h)
+    s_c0 = max(a_c0 - reach, occupied_box[2], 0)
+    s_c1 = min(a_c1 + reach, occupied_box[3], w)
+    if s_r1 <= s_r0 or s_c1 <= s_c0:
+        for i in range(a_r0, a_r1):
+            for j in range(a_c0, a_c1):
+                d2[i, j] = cap
+        return a_r0, a_r1, a_c0, a_c1
+    nr = a_r1 - a_r0
+    nc = s_c1 - s_c0
+    far = 1 << 30
+    lo = min(a_r0, s_r0)
+    hi = max(a_r1, s_r1)
+    # column pass: squared vertical distance to the column's nearest obstacle, cap if none within reach
+    g2 = np.empty((nr, nc), dtype=np.int64)
+    up = np.empty(nr, dtype=np.int64)
+    for jj in range(nc):
+        j = s_c0 + jj
+        last = -far
+        for i in range(lo, a_r1):
+            if s_r0 <= i < s_r1 and obstacles[i, j]:
+                last = i
+            if i >= a_r0:
+                up[i - a_r0] = i - last
+        nxt = far
+        for i in range(hi - 1, a_r0 - 1, -1):
+            if s_r0 <= i < s_r1 and obstacles[i, j]:
+                nxt = i
+            if i < a_r1:
+                g = min(up[i - a_r0], nxt - i)
+                g2[i - a_r0, jj] = g * g if g < reach else cap
+    # row pass: lower envelope of the parabolas of the columns with an obstacle within reach
+    v = np.empty(nc, dtype=np.int64)
+    z = np.empty(nc + 1, dtype=np.float64)
+    for ii in range(nr):
+        row = g2[ii]
+        k = -1
+        for q in range(nc):
+            fq = row[q]
+            if fq >= cap:
+                continue
+            if k < 0:
+                k = 0
+                v[0] = q
+                z[0] = -np.inf
+                z[1] = np.inf
+                continue
+            s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            while s <= z[k]:
+                k -= 1
+                s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            k += 1
+            v[k] = q
+            z[k] = s
+            z[k + 1] = np.inf
+        i = a_r0 + ii
+        if k < 0:
+            for j in range(a_c0, a_c1):
+                d2[i, j] = cap
+            continue
+        k = 0
+        for j in range(a_c0, a_c1):
+            q = j - s_c0
+            while z[k + 1] < q:
+                k += 1
+            dq = q - v[k]
+            d = dq * dq + row[v[k]]
+            d2[i, j] = d if d < cap else cap
+    return a_r0, a_r1, a_c0, a_c1
+
+
+@numba.njit(cache=True)
+def _combine_layers(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
+                    costs, clearance, r0, r1, c0, c1):
+    """Costs = max(base, inflated obstacle layer), clearance = min of both, unknown space applied."""
+    for i in range(r0, r1):
+        for j in range(c0, c1):
+            k = d2[i, j]
+            c = lut_cost[k]
+            b = base_costs[i, j]
+            if b > c:
+                c = b
+            if track_unknown and c < 253 and unknown[i, j]:
+                c = 255
+            costs[i, j] = c
+            cl = lut_clearance[k]
+            bc = base_clearance[i, j]
+            clearance[i, j] = bc if bc < cl else cl

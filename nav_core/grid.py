@@ -15,9 +15,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
-from .geometry import Pose2D, points_in_polygon
+from .geometry import Pose2D
 
 __all__ = ["MapMetaData", "OccupancyGrid", "FREE", "OCCUPIED", "UNKNOWN"]
 
@@ -89,19 +90,13 @@ class MapMetaData:
         the grid and a boolean mask over that window, or None when the
         polygon misses the grid.
         """
-        poly = np.asarray(vertices, dtype=np.float64).reshape(-1, 2)
+        poly = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 2)
         if len(poly) < 3:
             raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
-        lo = self.world_to_grid(poly[:, 0].min(), poly[:, 1].min())
-        hi = self.world_to_grid(poly[:, 0].max(), poly[:, 1].max())
-        ix0, iy0 = max(0, lo[0]), max(0, lo[1])
-        ix1, iy1 = min(self.width - 1, hi[0]), min(self.height - 1, hi[1])
+        ix0, iy0, ix1, iy1, inside = _polygon_window(poly, self.origin.x, self.origin.y, self.resolution,
+                                                      self.width, self.height)
         if ix0 > ix1 or iy0 > iy1:
             return None
-        xs = self.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * self.resolution
-        ys = self.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * self.resolution
-        px, py = np.meshgrid(xs, ys)
-        inside = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
         return slice(iy0, iy1 + 1), slice(ix0, ix1 + 1), inside
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
@@ -218,3 +213,48 @@ class OccupancyGrid:
             f"OccupancyGrid({i.width}x{i.height} @ {i.resolution} m, "
             f"origin=({i.origin.x}, {i.origin.y}))"
         )
+
+
+@numba.njit(cache=True)
+def _polygon_window(poly, ox, oy, res, width, height):
+    """The polygon's bounding window on the grid (ix0, iy0, ix1, iy1, clipped; empty when ix0 > ix1
+    or iy0 > iy1) and the mask of the window's cells whose centres lie inside (even-odd rule).
+
+    The same arithmetic as :func:`nav_core.geometry.points_in_polygon` on the
+    cell centres, so the same cells, without the (N, 2) arrays of centres.
+    """
+    xmin = poly[0, 0]
+    xmax = poly[0, 0]
+    ymin = poly[0, 1]
+    ymax = poly[0, 1]
+    n = poly.shape[0]
+    for k in range(1, n):
+        xmin = min(xmin, poly[k, 0])
+        xmax = max(xmax, poly[k, 0])
+        ymin = min(ymin, poly[k, 1])
+        ymax = max(ymax, poly[k, 1])
+    ix0 = max(0, int(math.floor((xmin - ox) / res)))
+    iy0 = max(0, int(math.floor((ymin - oy) / res)))
+    ix1 = min(width - 1, int(math.floor((xmax - ox) / res)))
+    iy1 = min(height - 1, int(math.floor((ymax - oy) / res)))
+    if ix0 > ix1 or iy0 > iy1:
+        return ix0, iy0, ix1, iy1, np.zeros((0, 0), dtype=np.bool_)
+    inside = np.zeros((iy1 - iy0 + 1, ix1 - ix0 + 1), dtype=np.bool_)
+    for k in range(n):
+        ax = poly[k, 0]
+        ay = poly[k, 1]
+        bx = poly[(k + 1) % n, 0]
+        by = poly[(k + 1) % n, 1]
+        if ay == by:
+            continue  # a horizontal edge never crosses a horizontal ray
+        slope = (bx - ax) / (by - ay)
+        for r in range(iy1 - iy0 + 1):
+            py = oy + ((iy0 + r) + 0.5) * res
+            if (ay > py) == (by > py):
+                continue
+            x_cross = ax + (py - ay) * slope
+            for c in range(ix1 - ix0 + 1):
+                px = ox + ((ix0 + c) + 0.5) * res
+                if px < x_cross:
+                    inside[r, c] = not inside[r, c]
+    return ix0, iy0, ix1, iy1, inside

@@ -133,3 +133,51 @@ def test_a_local_change_reinflates_only_a_window():
     assert (cm.full_updates, cm.window_updates) == (1, 1)
     cm.costs  # nothing changed: no work
     assert (cm.full_updates, cm.window_updates) == (1, 1)
+
+
+def _union_inflation(cm: Costmap) -> tuple[np.ndarray, np.ndarray]:
+    """Costs and clearance of the union of all layers, inflated at once (the reference)."""
+    lethal = cm._static_lethal | cm.obstacle_mask | cm.keepout_mask
+    costs, clearance = inflate(lethal, cm.resolution, cm.inscribed_radius, cm.config.inflation_radius,
+                               cm.config.cost_scaling_factor, cm.max_clearance)
+    if cm.config.track_unknown_space:
+        costs[cm._unknown & (costs < INSCRIBED_INFLATED_OBSTACLE)] = NO_INFORMATION
+    return costs, clearance
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_layered_inflation_is_bit_identical_to_inflating_the_union(seed):
+    """max(inflated static + keep-out, inflated obstacle layer) == inflate(union), exactly,
+    for rotated footprints, scattered points, keep-out squares and unknown space."""
+    rng = np.random.default_rng(seed)
+    res = float(rng.choice([0.02, 0.03, 0.05]))
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, res)
+    grid.fill_border(1)
+    grid.fill_rectangle(0.6, 1.55, 2.4, 2.0)
+    grid.data[rng.random(grid.shape) < 0.005] = UNKNOWN
+    cfg = CostmapConfig(inflation_radius=float(rng.uniform(0.16, 0.5)), cost_scaling_factor=float(rng.uniform(1, 12)),
+                        track_unknown_space=bool(rng.random() < 0.5))
+    cm = Costmap(grid, cfg)
+    if rng.random() < 0.5:
+        cm.costs
+    for _ in range(6):
+        if rng.random() < 0.3:
+            cm.clear_obstacles()
+        x, y, a = rng.uniform(-0.1, 3.0), rng.uniform(-0.1, 2.0), rng.uniform(0, np.pi)
+        c, s = np.cos(a), np.sin(a)
+        square = np.array([[-0.15, -0.15], [0.15, -0.15], [0.15, 0.15], [-0.15, 0.15]]) @ [[c, s], [-s, c]] + (x, y)
+        if rng.random() < 0.5:
+            cm.set_obstacle_polygon(square)
+        else:
+            cm.mark_polygon(square)
+        if rng.random() < 0.5:
+            cm.mark_points(rng.uniform((0, 0), (3.0, 2.0), (int(rng.integers(1, 40)), 2)))
+        if rng.random() < 0.5:
+            cm.clear_points(rng.uniform((0, 0), (3.0, 2.0), (20, 2)))
+        if rng.random() < 0.3:
+            corners = [rng.uniform((0, 0), (3.0, 2.0)) for _ in range(int(rng.integers(0, 4)))]
+            cm.set_keepout([np.array([[u, v], [u + 0.05, v], [u + 0.05, v + 0.05], [u, v + 0.05]]) for u, v in corners])
+        costs, clearance = _union_inflation(cm)
+        assert np.array_equal(cm.costs, costs)
+        assert np.array_equal(cm.clearance, clearance)

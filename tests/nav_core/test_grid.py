@@ -93,3 +93,31 @@ def test_load_map_errors_name_the_file(tmp_path):
     (tmp_path / "m.pgm").write_bytes(b"GIF89a....")
     with pytest.raises(MapFormatError, match="not a PGM"):
         load_map(tmp_path / "m.yaml")
+
+
+def test_polygon_cells_match_points_in_polygon_on_the_cell_centres():
+    """The rasteriser decides exactly as points_in_polygon on the window's cell centres."""
+    from nav_core.geometry import points_in_polygon
+
+    rng = np.random.default_rng(7)
+    for t in range(500):
+        grid = OccupancyGrid.from_extent(-0.3, -0.2, 3.0, 2.0, (0.02, 0.05, 0.013)[t % 3])
+        info = grid.info
+        poly = rng.uniform(-0.5, 3.5, (int(rng.integers(3, 8)), 2))
+        if t % 2:  # vertices on cell edges and centres: the ties
+            poly = np.round(poly / 0.01) * 0.01
+        window = info.polygon_cells(poly)
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        ix0, iy0 = (max(0, v) for v in info.world_to_grid(*lo))
+        ix1, iy1 = info.world_to_grid(*hi)
+        ix1, iy1 = min(info.width - 1, ix1), min(info.height - 1, iy1)
+        if ix0 > ix1 or iy0 > iy1:
+            assert window is None
+            continue
+        xs = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * info.resolution
+        ys = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * info.resolution
+        px, py = np.meshgrid(xs, ys)
+        expected = points_in_polygon(np.column_stack((px.ravel(), py.ravel())), poly).reshape(px.shape)
+        rows, cols, inside = window
+        assert (rows, cols) == (slice(iy0, iy1 + 1), slice(ix0, ix1 + 1))
+        assert np.array_equal(inside, expected)
