@@ -5,8 +5,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_WORKERS ?= 2
+# the Ray scale-out install (the `scale` extra: ray[rllib], which pins its own gymnasium) lives apart
+SCALE_VENV := .venv-scale
+SCALE_PY := $(SCALE_VENV)/bin/python
+SCALE_STAMP := $(SCALE_VENV)/.installed-stamp
 
-.PHONY: setup test evaluate benchmark nav-demo clean
+.PHONY: setup test setup-scale test-scale evaluate benchmark nav-demo clean
 
 setup: $(STAMP)
 
@@ -18,6 +22,19 @@ $(STAMP): setup.cfg pyproject.toml constraints.txt
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS)
+
+setup-scale: $(SCALE_STAMP)
+
+$(SCALE_STAMP): setup.cfg pyproject.toml constraints.txt
+	test -x $(SCALE_PY) || $(PYTHON) -m venv $(SCALE_VENV)
+	$(SCALE_PY) -m pip install --quiet --upgrade pip
+	$(SCALE_PY) -m pip install --quiet -c constraints.txt -e ".[dev,scale]"
+	touch $(SCALE_STAMP)
+
+# The whole suite again with the scale extra (RLlib's gymnasium), the Ray tests included:
+# they share one local Ray instance, so they stay on one worker (--dist loadgroup).
+test-scale: $(SCALE_STAMP)
+	EUROBOT_REQUIRE_RAY=1 $(SCALE_PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
 
 # The main job: the seed's greedy task manager, the rules-aware heuristic and the shipped
 # PPO agent on the full stack, 20 paired seeds, against the greedy opponent.
@@ -34,4 +51,4 @@ nav-demo: $(STAMP)
 	$(PY) -m evaluate.nav_demo --out reports/nav_demo
 
 clean:
-	rm -rf $(VENV) build *.egg-info reports
+	rm -rf $(VENV) $(SCALE_VENV) build *.egg-info reports

@@ -69,7 +69,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--video", type=int, default=0, metavar="N", help="record N episodes per policy as GIF")
     p.add_argument("--bootstrap", type=int, default=10000, help="bootstrap resamples for the intervals")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local: worker processes on this machine; ray: Ray tasks (pip install -e '.[scale]')")
+    p.add_argument("--address", default=None,
+                   help="--backend ray: the cluster (auto, or ray://HOST:10001); default: a local Ray instance")
     args = p.parse_args(argv)
+    if args.address and args.backend != "ray":
+        p.error("--address needs --backend ray")
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1 (got {args.episodes})")
     if args.workers < 1:
@@ -242,8 +248,8 @@ def main(argv: list[str] | None = None) -> int:
             seed = args.seed + k
             if (policy_label(spec), seed) in done:
                 continue
-            video = str(out / "videos" / f"{policy_label(spec).replace(':', '_')}_seed{seed}.gif") if k < args.video else None
-            specs.append(EpisodeSpec(spec, seed, args.env, env_config["overrides"], video))
+            video = str((out / "videos" / f"{policy_label(spec).replace(':', '_')}_seed{seed}.gif").resolve()) if k < args.video else None
+            specs.append(EpisodeSpec(_absolute(spec), seed, args.env, env_config["overrides"], video))
     failures = []
     if specs:
         from tqdm import tqdm
@@ -251,11 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         # no bar with --no-progress, nor when stderr is not a terminal (logs stay readable)
         bar = tqdm(total=len(specs), desc="episodes", unit="ep", disable=True if args.no_progress else None,
                    file=sys.stderr)
-        workers = min(args.workers, len(specs))
-        # not fork: the parent has loaded torch (to check the models), and a forked
-        # child can deadlock on the threads torch started
-        ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
-        with ctx.Pool(workers, initializer=_init_worker, maxtasksperchild=20) if workers > 1 else _InlinePool() as pool:
+        with _pool(args, len(specs)) as pool:
             for spec, result, error in pool.imap_unordered(_worker, specs):
                 if error is not None:
                     failures.append((spec, error))
@@ -293,6 +295,34 @@ def main(argv: list[str] | None = None) -> int:
     print(format_terminal_report(table, comparisons))
     print(f"\nreport: {report}")
     return 1 if failures else 0
+
+
+def _absolute(spec: str) -> str:
+    """A model policy's path made absolute (workers, Ray's among them, may run in another folder)."""
+    for prefix in ("ppo:", "rllib:"):
+        if spec.startswith(prefix):
+            return prefix + str(Path(spec[len(prefix):]).resolve())
+    return spec
+
+
+def _pool(args: argparse.Namespace, n_specs: int):
+    """Where the episodes run: Ray tasks, worker processes, or this process (one worker)."""
+    if args.backend == "ray":
+        try:
+            from .ray_backend import RayPool
+        except ImportError as err:  # pragma: no cover - depends on the install
+            raise SystemExit(f"error: --backend ray needs Ray: pip install -e '.[scale]' ({err})") from None
+        try:
+            return RayPool(args.address)
+        except RuntimeError as err:
+            raise SystemExit(f"error: --backend ray: {err}") from None
+    workers = min(args.workers, n_specs)
+    if workers <= 1:
+        return _InlinePool()
+    # not fork: the parent has loaded torch (to check the models), and a forked
+    # child can deadlock on the threads torch started
+    ctx = mp.get_context("forkserver" if sys.platform.startswith("linux") else "spawn")
+    return ctx.Pool(workers, initializer=_init_worker, maxtasksperchild=20)
 
 
 class _InlinePool:

@@ -53,9 +53,12 @@ class EpisodeSpec:
 
 
 def policy_label(spec: str) -> str:
-    """The name a policy goes by in tables: ``ppo:models/x.zip`` -> ``ppo:x``."""
+    """The name a policy goes by in tables: ``ppo:models/x.zip`` -> ``ppo:x``, ``rllib:runs/y/model`` -> ``rllib:y``."""
     if spec.startswith("ppo:"):
         return "ppo:" + Path(spec[4:]).stem
+    if spec.startswith("rllib:"):
+        p = Path(spec[6:].rstrip("/"))
+        return "rllib:" + (p.parent.name if p.name == "model" and p.parent.name else p.name)
     return spec
 
 

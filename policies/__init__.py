@@ -1,7 +1,9 @@
 """policies: one Policy protocol for scripted and learned strategies.
 
-``policies.make("greedy" | "heuristic" | "random" | "ppo:PATH", env=None)``
-builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent.
+``policies.make("greedy" | "heuristic" | "random" | "ppo:PATH" | "rllib:PATH", env=None)``
+builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent;
+``rllib:PATH`` a policy trained with ``python -m train --backend rllib``
+(needs the ``scale`` extra).
 """
 
 from __future__ import annotations
@@ -29,15 +31,21 @@ __all__ = [
     "NAMES",
 ]
 
-NAMES = ("greedy", "heuristic", "random", "ppo:PATH")
+NAMES = ("greedy", "heuristic", "random", "ppo:PATH", "rllib:PATH")
 
 
 def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
-    """A policy from its name: greedy, heuristic, random, or ppo:PATH (a trained model)."""
+    """A policy from its name: greedy, heuristic, random, ppo:PATH or rllib:PATH (a trained model)."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy must be one of {', '.join(NAMES)} (got {spec!r})")
     if spec.startswith("ppo:"):
         return load(spec[4:], env)
+    if spec.startswith("rllib:"):
+        try:
+            from .rllib import load_rllib
+        except ImportError as err:
+            raise PolicyLoadError(f"policy {spec!r} needs Ray RLlib: pip install -e '.[scale]' ({err})") from None
+        return load_rllib(spec[6:], env, seed=seed)
     if spec == "greedy":
         base = getattr(env, "unwrapped", env)
         cap = base.config.task_manager.max_crates_per_pantry if base is not None else 3

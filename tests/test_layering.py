@@ -23,7 +23,11 @@ FORBIDDEN = {
     "evaluate": (),
 }
 # libraries that only one corner of a package may import: module prefix allowed
-CONFINED = {"pymunk": ("eurobot_gym.world",), "pygame": ("eurobot_gym.render",)}
+CONFINED = {
+    "pymunk": ("eurobot_gym.world",),
+    "pygame": ("eurobot_gym.render",),
+    "ray": ("eurobot_gym.rllib", "policies.rllib", "train.rllib_backend", "train.ray_cluster", "evaluate.ray_backend"),
+}
 
 
 def module_imports(path: Path, module: str) -> set[str]:

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from nav_core.config import ConfigError, require_non_negative, require_positive, require_range
 
-__all__ = ["PPOConfig", "TrainConfig"]
+__all__ = ["PPOConfig", "RLlibConfig", "TrainConfig"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,33 @@ class PPOConfig:
 
 
 @dataclass(frozen=True)
+class RLlibConfig:
+    """What only the RLlib backend (``--backend rllib``) reads; the PPO hyperparameters are ``ppo``'s.
+
+    num_env_runners: Ray actors that step envs (0: the driver samples itself);
+    num_envs_per_env_runner: envs each runner steps in lockstep;
+    num_cpus_per_env_runner: CPUs Ray reserves for each runner;
+    sample_timeout_s: how long the driver waits for one batch of samples [s].
+    The rollout of one update is ``ppo.n_steps`` decisions per env, as in
+    stable-baselines3: ``train_batch_size = n_steps * runners * envs``.
+    """
+
+    num_env_runners: int = 2
+    num_envs_per_env_runner: int = 1
+    num_cpus_per_env_runner: float = 1.0
+    sample_timeout_s: float = 600.0
+
+    def __post_init__(self) -> None:
+        require_range("num_env_runners", self.num_env_runners, 0, 4096)
+        require_range("num_envs_per_env_runner", self.num_envs_per_env_runner, 1, 256)
+        require_range("num_cpus_per_env_runner", self.num_cpus_per_env_runner, 0.0, 256.0)
+        require_positive("sample_timeout_s", self.sample_timeout_s)
+
+    def total_envs(self) -> int:
+        return max(1, self.num_env_runners) * self.num_envs_per_env_runner
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One training run.
 
@@ -58,7 +85,10 @@ class TrainConfig:
     everything (torch, numpy, the envs); eval_freq, checkpoint_freq
     [decisions, summed over envs]; eval_episodes: per evaluation;
     final_eval_env_id, final_eval_episodes: the evaluation written next to
-    the model at the end; out_dir: where the run is written.
+    the model at the end; out_dir: where the run is written; backend:
+    "sb3" (stable-baselines3 MaskablePPO, local processes) or "rllib" (Ray
+    RLlib PPO with action masking; the ``scale`` extra), also set by
+    ``--backend``; rllib: the RLlib backend's own settings.
     """
 
     env_id: str = "EurobotMissionFast-v0"
@@ -76,6 +106,8 @@ class TrainConfig:
     out_dir: str = "runs/ppo"
     device: Literal["cpu", "auto"] = "cpu"
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    backend: Literal["sb3", "rllib"] = "sb3"
+    rllib: RLlibConfig = field(default_factory=RLlibConfig)
 
     def __post_init__(self) -> None:
         require_range("total_timesteps", self.total_timesteps, 1, 10**9)

@@ -1,6 +1,11 @@
 """Train a MaskablePPO agent on the mission env: one readable script over a TrainConfig.
 
-``python -m train --config train/configs/<name>.yaml [--resume] [--total-timesteps N]``
+``python -m train --config train/configs/<name>.yaml [--resume] [--total-timesteps N]
+[--backend sb3|rllib] [--address auto|ray://HOST:10001]``
+
+This page describes the default backend, stable-baselines3 (sb3); for
+``--backend rllib`` (Ray RLlib, the ``scale`` extra) see
+:mod:`train.rllib_backend`.
 
 What a run writes under ``out_dir``:
 
@@ -145,16 +150,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", default=None, help="override out_dir")
     parser.add_argument("--seed", type=int, default=None, help="override seed")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--backend", choices=["sb3", "rllib"], default=None,
+                        help="sb3: stable-baselines3 MaskablePPO (default); rllib: Ray RLlib PPO (pip install -e '.[scale]')")
+    parser.add_argument("--address", default=None,
+                        help="rllib backend: the Ray cluster (auto, or ray://HOST:10001); default: a local Ray instance")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
-        cfg = load_config(args.config, {"total_timesteps": args.total_timesteps, "out_dir": args.out_dir, "seed": args.seed})
+        cfg = load_config(args.config, {"total_timesteps": args.total_timesteps, "out_dir": args.out_dir, "seed": args.seed,
+                                        "backend": args.backend})
         import eurobot_gym  # noqa: F401
         from eurobot_gym.config import make_config
 
         make_config(cfg.env_config)  # a bad env override fails here, naming the key
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    if cfg.backend == "rllib":
+        try:
+            from .rllib_backend import train_rllib
+        except ImportError as err:
+            print(f"error: --backend rllib needs Ray RLlib: pip install -e '.[scale]' ({err})", file=sys.stderr)
+            return 2
+        return train_rllib(cfg, resume=args.resume, progress=not args.no_progress, address=args.address)
+    if args.address:
+        print("error: --address is for --backend rllib (the sb3 backend runs on this machine)", file=sys.stderr)
         return 2
     return train(cfg, resume=args.resume, progress=not args.no_progress)
 
