@@ -121,3 +121,32 @@ def test_rng_state_round_trip():
     first = (random.random(), np.random.random(), torch.rand(1).item())
     set_rng_state(saved)
     assert (random.random(), np.random.random(), torch.rand(1).item()) == first
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "train" / "configs").glob("*.yaml")), ids=lambda p: p.name)
+def test_shipped_configs_load(path):
+    cfg = load_config(str(path), {})
+    assert cfg.total_timesteps > 0
+    if cfg.backend == "rllib":
+        assert cfg.rllib.total_envs() >= 1
+
+
+def test_backend_and_address_flags_are_checked(tmp_path, capsys):
+    cfg = write_yaml(tmp_path, smoke_config(tmp_path))
+    assert main(["--config", str(cfg), "--address", "auto", "--no-progress"]) == 2
+    assert "--address is for --backend rllib" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="backend"):
+        load_config(str(cfg), {"backend": "tf"})
+    with pytest.raises(ConfigError, match="rllib.num_env_runners"):
+        load_config(str(cfg), {"rllib": {"num_env_runners": -1}})
+
+
+def test_rllib_backend_without_ray_is_a_clear_error(tmp_path, capsys):
+    try:
+        import ray  # noqa: F401
+        pytest.skip("Ray is installed here: tests/scale cover the backend")
+    except ImportError:
+        pass
+    cfg = write_yaml(tmp_path, smoke_config(tmp_path))
+    assert main(["--config", str(cfg), "--backend", "rllib", "--no-progress"]) == 2
+    assert "pip install -e '.[scale]'" in capsys.readouterr().err
