@@ -167,11 +167,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if cfg.backend == "rllib":
-        try:
-            from .rllib_backend import train_rllib
-        except ImportError as err:
-            print(f"error: --backend rllib needs Ray RLlib: pip install -e '.[scale]' ({err})", file=sys.stderr)
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            print("error: --backend rllib needs Ray RLlib, which is not installed: pip install -e '.[scale]'",
+                  file=sys.stderr)
             return 2
+        from .rllib_backend import train_rllib
+
         return train_rllib(cfg, resume=args.resume, progress=not args.no_progress, address=args.address)
     if args.address:
         print("error: --address is for --backend rllib (the sb3 backend runs on this machine)", file=sys.stderr)
