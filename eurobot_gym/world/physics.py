@@ -29,6 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
+try:  # reads every body's position in one call (experimental in pymunk 7: a fallback stands by)
+    from pymunk import batch as _batch
+except ImportError:  # pragma: no cover
+    _batch = None
+
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
 
 from .. import rules
@@ -40,6 +45,7 @@ from .config import WorldConfig
 __all__ = ["ContactKind", "CrateState", "RobotState", "ManipulationResult", "TableWorld", "start_pose"]
 
 _WALL, _CRATE, _ROBOT = 1, 2, 3
+_BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
 
 
 class ContactKind(enum.Enum):
@@ -128,6 +134,8 @@ class TableWorld:
         self._crate_colour: dict[int, Team] = {}
         self._crate_holder: dict[int, Team | None] = {}
         self._crate_cache: tuple[np.ndarray, np.ndarray, list[Team]] | None = None
+        self._crate_index: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # see _crate_xy
+        self._batch_buffer = None
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
         self._pose_cache: dict[Team, Pose2D] = {}
@@ -200,12 +208,14 @@ class TableWorld:
         self._crate_bodies[crate_id] = body
         self._crate_parts[crate_id] = (body, shape, slide, spin)
         self._crate_cache = None
+        self._crate_index = None
 
     def _remove_crate_body(self, crate_id: int) -> None:
         parts = self._crate_parts.pop(crate_id)
         del self._crate_bodies[crate_id]
         self._space.remove(*parts)
         self._crate_cache = None
+        self._crate_index = None
 
     def _build_robot(self, team: Team, pose: Pose2D) -> _Robot:
         rc = self.config.robot
@@ -272,36 +282,41 @@ class TableWorld:
         dt = self.physics_dt
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
-        robots = tuple(self._robots.values())
         targets = []
-        for r in robots:
+        for r in self._robots.values():
             cv, cw = r.command
-            targets.append((min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
+            targets.append((r, min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
                             min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
+        space_step = self._space.step
+        copysign, cos, sin = math.copysign, math.cos, math.sin
         for _ in range(n):
-            for r, (cv, cw) in zip(robots, targets):
-                if self.time < r.busy_until - 1e-9:  # the gripper works: the base stands still
+            now = self.time
+            for r, cv, cw in targets:
+                if now < r.busy_until - 1e-9:  # the gripper works: the base stands still
                     cv = cw = 0.0
-                if r.v != cv:
-                    r.v = cv if abs(cv - r.v) <= dv else r.v + math.copysign(dv, cv - r.v)
-                if r.omega != cw:
-                    r.omega = cw if abs(cw - r.omega) <= dw else r.omega + math.copysign(dw, cw - r.omega)
-                if r.v != 0.0:
+                v = r.v
+                if v != cv:
+                    v = r.v = cv if abs(cv - v) <= dv else v + copysign(dv, cv - v)
+                w = r.omega
+                if w != cw:
+                    w = r.omega = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
+                if v != 0.0:
                     angle = r.body.angle
-                    r.wheels.velocity = (r.v * math.cos(angle), r.v * math.sin(angle))
+                    r.wheels.velocity = (v * cos(angle), v * sin(angle))
                     r.wheels_moving = True
                 elif r.wheels_moving:  # setting pymunk properties is not free: only on change
                     r.wheels.velocity = (0.0, 0.0)
                     r.wheels_moving = False
-                if r.omega != r.wheels_omega:
-                    r.wheels.angular_velocity = r.omega
-                    r.wheels_omega = r.omega
-            self._space.step(dt)
+                if w != r.wheels_omega:
+                    r.wheels.angular_velocity = w
+                    r.wheels_omega = w
+            space_step(dt)
+            self._steps += 1
+            self.time = self._steps * dt
+        if n > 0:  # nothing reads the caches during the steps
             self._crate_cache = None
             self._pose_cache.clear()
             self._footprint_cache.clear()
-            self._steps += 1
-            self.time = self._steps * dt
 
     # --- ground truth ---
     def robot_pose(self, team: Team) -> Pose2D:
@@ -380,10 +395,42 @@ class TableWorld:
         """
         if self._crate_cache is None:
             ids = sorted(self._crate_bodies)
-            bodies = self._crate_bodies
-            xy = np.array([tuple(bodies[i].position) for i in ids], dtype=np.float64).reshape(-1, 2)
-            self._crate_cache = (np.array(ids, dtype=np.int64), xy, [self._crate_colour[i] for i in ids])
+            self._crate_cache = (np.array(ids, dtype=np.int64), self._crate_xy(ids),
+                                 [self._crate_colour[i] for i in ids])
         return self._crate_cache
+
+    def _crate_xy(self, ids: list[int]) -> np.ndarray:
+        """Positions (K, 2) [m] of the crates ``ids`` (sorted), all in one read of the space when
+        pymunk's batch API is there, else body by body (the same numbers either way)."""
+        bodies = self._crate_bodies
+        if _batch is not None and ids:
+            for _ in range(2):
+                if self._crate_index is None:  # body ids sorted, with the row of each in ``ids``
+                    bids = np.array([bodies[i].id for i in ids], dtype=np.uintp)
+                    order = np.argsort(bids)
+                    self._crate_index = (bids[order], order)
+                if self._batch_buffer is None:
+                    self._batch_buffer = _batch.Buffer()
+                buf = self._batch_buffer
+                buf.clear()
+                _batch.get_space_bodies(self._space, _BODY_ID_POSITION, buf)
+                got = np.frombuffer(buf.int_buf(), dtype=np.uintp)
+                pos = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, 2)
+                sorted_ids, rows = self._crate_index
+                k = np.minimum(np.searchsorted(sorted_ids, got), len(sorted_ids) - 1)
+                hit = sorted_ids[k] == got
+                if int(np.count_nonzero(hit)) == len(ids):
+                    xy = np.empty((len(ids), 2), dtype=np.float64)
+                    xy[rows[k[hit]]] = pos[hit]
+                    return xy
+                self._crate_index = None  # body ids change when a world is copied: index them again
+        return np.array([tuple(bodies[i].position) for i in ids], dtype=np.float64).reshape(-1, 2)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_batch_buffer"] = None  # a cffi buffer: made again on demand
+        state["_crate_index"] = None  # pymunk body ids are new in a copy
+        return state
 
     # --- the gripper ---
     def manipulate(self, team: Team, request: CrateManipulation) -> ManipulationResult:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
@@ -147,27 +148,24 @@ class Camera:
         self.rng = rng
         self._pantry_xy = np.array([p.centre for p in rules.PANTRIES])
         self._pantry_ids = np.array([p.id for p in rules.PANTRIES])
+        self._pantry_id_list = [p.id for p in rules.PANTRIES]
 
-    def _visible(self, pose: Pose2D, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Mask of points in view, and their robot-frame coordinates."""
+    def _seen(self, pose: Pose2D, cam: tuple[float, float], xy: np.ndarray, blocker: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices of the points in view and not occluded by ``blocker``, and every point's
+        robot-frame coordinates.
+
+        In view: within ``max_range`` of the camera and half the field of view
+        of its axis, in front of it. Occluded: the line of sight from the
+        camera crosses the blocker polygon's outline before the point.
+        """
         cfg = self.config
-        c, s = math.cos(pose.theta), math.sin(pose.theta)
-        dx, dy = xy[:, 0] - pose.x, xy[:, 1] - pose.y
-        rx, ry = c * dx + s * dy, -s * dx + c * dy  # robot frame
-        cx = rx - cfg.offset  # camera frame, on the robot's axis
-        dist = np.hypot(cx, ry)
-        bearing = np.arctan2(ry, cx)
-        mask = (dist <= cfg.max_range) & (np.abs(bearing) <= 0.5 * cfg.fov) & (cx > 0)
-        return mask, rx, ry
-
-    def _unoccluded(self, cam_xy: tuple[float, float], targets: np.ndarray, blocker: np.ndarray) -> np.ndarray:
-        """Mask of targets whose line of sight from the camera misses the blocker polygon."""
-        if len(targets) == 0:
-            return np.zeros(0, dtype=bool)
-        angles = np.arctan2(targets[:, 1] - cam_xy[1], targets[:, 0] - cam_xy[0])
-        dist = np.hypot(targets[:, 0] - cam_xy[0], targets[:, 1] - cam_xy[1])
-        hit = raycast_segments(cam_xy[0], cam_xy[1], angles, polygon_segments(blocker), np.inf)
-        return hit >= dist
+        rx, ry, cx, dist, dxc, dyc = _camera_frame(xy, pose.x, pose.y, math.cos(pose.theta), math.sin(pose.theta),
+                                                  cfg.offset, cam[0], cam[1])
+        # numpy's arctan2 (not numba's): the same bearings, to the last bit, as before
+        idx = _in_view_unoccluded(dist, np.arctan2(ry, cx), cx, np.arctan2(dyc, dxc), dxc, dyc, cfg.max_range,
+                                  0.5 * cfg.fov, cam[0], cam[1], blocker)
+        return idx, rx, ry
 
     def _report(self, visible: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Indices kept after the miss draws, and their noisy robot-frame positions [m]."""
@@ -186,18 +184,76 @@ class Camera:
         cfg = self.config
         pose = world.robot_pose(team)
         cam = (pose.x + cfg.offset * math.cos(pose.theta), pose.y + cfg.offset * math.sin(pose.theta))
-        blocker = world.robot_footprint(team.opponent)
+        blocker = np.ascontiguousarray(world.robot_footprint(team.opponent), dtype=np.float64)
         crates: list[CrateDetection] = []
         ids, xy, colours = world.crate_positions()
         if len(ids):
-            mask, rx, ry = self._visible(pose, xy)
-            idx = np.flatnonzero(mask)
-            idx = idx[self._unoccluded(cam, xy[idx], blocker)]
+            idx, rx, ry = self._seen(pose, cam, xy, blocker)
             idx, x, y = self._report(idx, rx, ry)
-            crates = [CrateDetection(float(a), float(b), colours[k]) for k, a, b in zip(idx, x, y)]
-        mask, rx, ry = self._visible(pose, self._pantry_xy)
-        idx = np.flatnonzero(mask)
-        idx = idx[self._unoccluded(cam, self._pantry_xy[idx], blocker)]
+            crates = [CrateDetection(a, b, colours[k]) for k, a, b in zip(idx.tolist(), x.tolist(), y.tolist())]
+        idx, rx, ry = self._seen(pose, cam, self._pantry_xy, blocker)
         idx, x, y = self._report(idx, rx, ry)
-        pantries = [PantryDetection(int(self._pantry_ids[k]), float(a), float(b)) for k, a, b in zip(idx, x, y)]
+        pantries = [PantryDetection(self._pantry_id_list[k], a, b) for k, a, b in zip(idx.tolist(), x.tolist(), y.tolist())]
         return crates, pantries
+
+
+@numba.njit(cache=True)
+def _camera_frame(xy, px, py, c, s, offset, camx, camy):
+    """Robot-frame (rx, ry) and camera-frame x of map points, their distance to the camera, and
+    their offset from the camera in the map frame (the arithmetic of the numpy version, in order)."""
+    n = xy.shape[0]
+    rx = np.empty(n)
+    ry = np.empty(n)
+    cx = np.empty(n)
+    dist = np.empty(n)
+    dxc = np.empty(n)
+    dyc = np.empty(n)
+    ns = -s
+    for i in range(n):
+        dx = xy[i, 0] - px
+        dy = xy[i, 1] - py
+        rx[i] = c * dx + s * dy
+        ry[i] = ns * dx + c * dy
+        cx[i] = rx[i] - offset  # camera frame, on the robot's axis
+        dist[i] = math.hypot(cx[i], ry[i])
+        dxc[i] = xy[i, 0] - camx
+        dyc[i] = xy[i, 1] - camy
+    return rx, ry, cx, dist, dxc, dyc
+
+
+@numba.njit(cache=True)
+def _in_view_unoccluded(dist, bearing, cx, sight, dxc, dyc, max_range, half_fov, camx, camy, blocker):
+    """Indices of the points in the field of view whose line of sight (map-frame angle ``sight``
+    from the camera) reaches them before the blocker polygon's outline (exact ray casting with
+    nav_core.raycast's rule: the first edge crossed, parallel edges never)."""
+    n = dist.shape[0]
+    m = blocker.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        if not (dist[i] <= max_range and abs(bearing[i]) <= half_fov and cx[i] > 0):
+            continue
+        dx = math.cos(sight[i])
+        dy = math.sin(sight[i])
+        best = np.inf
+        hit = False
+        for j in range(m):
+            ax = blocker[j, 0]
+            ay = blocker[j, 1]
+            ex = blocker[(j + 1) % m, 0] - ax
+            ey = blocker[(j + 1) % m, 1] - ay
+            denom = dx * ey - dy * ex
+            if denom == 0.0:
+                continue
+            wx = ax - camx
+            wy = ay - camy
+            t = (wx * ey - wy * ex) / denom
+            u = (wx * dy - wy * dx) / denom
+            if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
+                best = t
+                hit = True
+        reach = best if hit else np.inf
+        if reach >= math.hypot(dxc[i], dyc[i]):
+            out[k] = i
+            k += 1
+    return out[:k]

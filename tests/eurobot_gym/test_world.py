@@ -143,3 +143,33 @@ def test_config_errors_name_keys():
     assert err.value.key == "team"
     with pytest.raises(ValueError, match="finite"):
         TableWorld().set_command(Team.BLUE, Twist2D(float("nan"), 0.0))
+
+
+def test_crate_positions_read_in_one_batch_equal_the_bodies_positions():
+    """The batched read of the space gives each crate's own position, also after pushes,
+    picks and places (bodies removed and added, some asleep) and in a pickled copy."""
+    import copy
+    import pickle
+
+    def by_body(world):
+        ids, _, _ = world.crate_positions()
+        return np.array([tuple(world._crate_bodies[int(i)].position) for i in ids]).reshape(-1, 2)
+
+    w = TableWorld()
+    drive_for(w, Team.BLUE, (0.6, 0.4), 2.0)
+    drive_for(w, Team.YELLOW, (0.5, -0.3), 1.5)
+    assert np.array_equal(w.crate_positions()[1], by_body(w))
+    ids, xy, _ = w.crate_positions()
+    p = w.robot_pose(Team.BLUE)
+    near = int(ids[np.argmin(np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y))])
+    assert w.manipulate(Team.BLUE, CrateManipulation(near, PICK)).accepted
+    w.step(1.0)
+    assert near not in w.crate_positions()[0]
+    drive_for(w, Team.BLUE, (-0.3, 0.0), 1.0)  # back off the wall
+    assert w.manipulate(Team.BLUE, CrateManipulation(near, PLACE)).accepted
+    w.step(0.5)
+    assert near in w.crate_positions()[0]
+    assert np.array_equal(w.crate_positions()[1], by_body(w))
+    for clone in (pickle.loads(pickle.dumps(w)), copy.deepcopy(w)):
+        clone.step(0.1)
+        assert np.array_equal(clone.crate_positions()[1], by_body(clone))
