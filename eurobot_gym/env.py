@@ -208,11 +208,13 @@ class EurobotMissionEnv(gym.Env):
                 report = sim.waste_time(self.config.executor.invalid_action_time,
                                         f"action {a} ({self.actions.describe(a)}) is masked out")
         self._steps += 1
-        reward = float(self._reward_score() - self._prev_reward_score)
-        self._prev_reward_score = self._reward_score()
+        scores = sim.scores()
+        reward_score = self._reward_score(scores)
+        reward = float(reward_score - self._prev_reward_score)
+        self._prev_reward_score = reward_score
         terminated = sim.over
         truncated = (not terminated) and self._steps >= self.config.max_steps
-        info = self._info(report, valid)
+        info = self._info(report, valid, scores)
         info["option"] = self.actions.describe(a)
         if self.render_mode == "human":
             self.render()
@@ -262,8 +264,8 @@ class EurobotMissionEnv(gym.Env):
             raise ValueError(f"action {a} is outside the action space: valid actions are 0..{self.actions.n - 1}")
         return a
 
-    def _reward_score(self) -> int:
-        ours, theirs = self.sim.scores()
+    def _reward_score(self, scores: tuple[int, int] | None = None) -> int:
+        ours, theirs = self.sim.scores() if scores is None else scores
         return ours - theirs if self.config.reward == "score_difference" else ours
 
     def _observe(self) -> np.ndarray:
@@ -273,9 +275,9 @@ class EurobotMissionEnv(gym.Env):
         return self.layout.encode((p.x, p.y, p.theta), est.covariance, len(sim.world_model.carried()),
                                   sim.time_left, sim.world_model, sim.time)
 
-    def _info(self, report: OptionReport | None, valid: bool) -> dict[str, Any]:
+    def _info(self, report: OptionReport | None, valid: bool, scores: tuple[int, int] | None = None) -> dict[str, Any]:
         sim = self.sim
-        ours, theirs = sim.scores()
+        ours, theirs = sim.scores() if scores is None else scores
         return {
             "score": int(ours),
             "opponent_score": int(theirs),

@@ -128,7 +128,7 @@ class MissionSimulation:
         self._next_camera = 0.0
         self.last_scan: LaserScan | None = None
         # the LiDAR matters only to a localizer or the obstacle layer (and to pictures)
-        self._known_opponent: np.ndarray | None = None
+        self._known_opponent: list[list[float]] | None = None  # the footprint last marked
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
         self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
@@ -229,12 +229,14 @@ class MissionSimulation:
     def _track_known_opponent(self, now: float) -> None:
         """The fast variant: the opponent's true footprint is the obstacle, and it is always seen."""
         opp = self.world.robot_footprint(self.team.opponent)
+        corners = opp.tolist()
         last = self._known_opponent
-        if last is None or np.max(np.abs(opp - last)) > 0.005:  # re-mark only when it moved
-            self.navigator.set_known_obstacle(opp)
-            self._known_opponent = opp
-        centre = opp.mean(axis=0)
-        self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
+        if last is None or any(abs(a[0] - b[0]) > 0.005 or abs(a[1] - b[1]) > 0.005 for a, b in zip(corners, last)):
+            self.navigator.set_known_obstacle(opp)  # re-mark only when it moved
+            self._known_opponent = corners
+        # the corners' mean, summed in numpy's order
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners
+        self.world_model.observe_opponent((((x0 + x1) + x2) + x3) / 4, (((y0 + y1) + y2) + y3) / 4, now)
 
     def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
         """The opponent is whatever the scan hits off the static map: centre of those points."""

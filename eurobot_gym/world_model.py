@@ -28,8 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from nav_core.geometry import Pose2D, robot_to_map
 
 from . import rules
@@ -170,11 +168,11 @@ class WorldModel:
 
     def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
         if self.association == "seed":
-            if not self.crates:
-                return None
-            xy = np.array([(c.x, c.y) for c in self.crates])
-            hit = np.flatnonzero((np.abs(xy[:, 0] - mx) < self.dedup) & (np.abs(xy[:, 1] - my) < self.dedup))
-            return self.crates[int(hit[0])] if len(hit) else None  # the first in list order, as the seed's any()
+            dedup = self.dedup
+            for c in self.crates:  # the first in list order, as the seed's any()
+                if abs(c.x - mx) < dedup and abs(c.y - my) < dedup:
+                    return c
+            return None
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):
@@ -263,8 +261,11 @@ def in_scoring_zone(x: float, y: float, team: Team) -> bool:
     return _in_pantry(x, y) is not None or rules.NESTS[team].contains(x, y)
 
 
+_PANTRY_RECTS = tuple((p.id, p.rect) for p in rules.PANTRIES)
+
+
 def _in_pantry(x: float, y: float) -> int | None:
-    for p in rules.PANTRIES:
-        if p.rect.contains(x, y):
-            return p.id
+    for pid, rect in _PANTRY_RECTS:
+        if rect.contains(x, y):
+            return pid
     return None

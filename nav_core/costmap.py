@@ -187,8 +187,8 @@ class Costmap:
         # cells changed since the last update, and of all its cells (conservative: grown by marks,
         # emptied by clear_obstacles), so an update looks at these cells only
         h, w = shape
-        self._changed_box = np.array([0, h, 0, w], dtype=np.int64)  # the first update looks everywhere
-        self._occupied_box = np.array([0, h, 0, w], dtype=np.int64)
+        self._changed_box = [0, h, 0, w]  # the first update looks everywhere
+        self._occupied_box = [0, h, 0, w]
         self.max_clearance = self.config.inflation_radius + self.info.resolution
         # cells farther than this (Chebyshev) from a change keep their costs
         self._reach = int(math.ceil(self.max_clearance / self.info.resolution)) + 1
@@ -266,19 +266,15 @@ class Costmap:
         if len(rows):
             cols = np.flatnonzero(hits.any(axis=0))
             self._obstacles &= ~mask
-            _grow(self._changed_box, rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+            _grow(self._changed_box, int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
             self._dirty = True
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
-        window = self.info.polygon_cells(vertices_map)
-        if window is None:
-            return
-        rows, cols, inside = window
-        if inside.any():
-            self._obstacles[rows, cols] |= inside
-            _grow(self._changed_box, rows.start, rows.stop, cols.start, cols.stop)
-            _grow(self._occupied_box, rows.start, rows.stop, cols.start, cols.stop)
+        box = self.info.mark_polygon(self._obstacles, vertices_map)
+        if box is not None:
+            _grow(self._changed_box, *box)
+            _grow(self._occupied_box, *box)
             self._dirty = True
 
     def set_obstacle_polygon(self, vertices_map: np.ndarray) -> None:
@@ -388,7 +384,7 @@ class Costmap:
         if box[1] <= box[0] or box[3] <= box[2]:
             return False
         r0, r1, c0, c1 = _update_obstacle_distance(self._obstacles, self._inflated_obstacles, self._obstacle_d2,
-                                                   self._reach, self._d2_cap, box, self._occupied_box)
+                                                   self._reach, self._d2_cap, *box, *self._occupied_box)
         box[:] = (0, 0, 0, 0)
         if r1 <= r0:
             return False
@@ -516,21 +512,23 @@ def _cells_box(cells: np.ndarray) -> tuple[int, int, int, int]:
     return int(lo[1]), int(hi[1]) + 1, int(lo[0]), int(hi[0]) + 1
 
 
-def _grow(box: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
+def _grow(box: list[int], r0: int, r1: int, c0: int, c1: int) -> None:
     """Grow the half-open box [r0, r1, c0, c1] in place to cover another (an empty one: replace it)."""
-    if box[1] <= box[0] or box[3] <= box[2]:
+    b0, b1, b2, b3 = box
+    if b1 <= b0 or b3 <= b2:
         box[:] = (r0, r1, c0, c1)
     else:
-        box[:] = (min(box[0], r0), max(box[1], r1), min(box[2], c0), max(box[3], c1))
+        box[:] = (min(b0, r0), max(b1, r1), min(b2, c0), max(b3, c1))
 
 
 @numba.njit(cache=True)
-def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, changed_box, occupied_box):
+def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1,
+                              oc_r0, oc_r1, oc_c0, oc_c1):
     """Bring the squared distance field ``d2`` of the obstacle layer up to date with ``obstacles``.
 
     ``inflated`` is the layer ``d2`` reflects; they can differ only inside
-    ``changed_box`` and ``obstacles`` is empty outside ``occupied_box``
-    (half-open [r0, r1, c0, c1] boxes). The cells within ``reach``
+    the changed box (ch_*) and ``obstacles`` is empty outside the occupied
+    box (oc_*) (half-open boxes: rows r0:r1, columns c0:c1). The cells within ``reach``
     (Chebyshev) of a change get the exact squared Euclidean distance
     [cells^2] to the nearest obstacle cell, clipped at ``cap`` (= reach^2:
     farther cells are beyond the clearance cap anyway), which lies within
@@ -548,8 +546,8 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, changed_box, 
     r1 = -1
     c0 = w
     c1 = -1
-    for i in range(max(0, changed_box[0]), min(h, changed_box[1])):
-        for j in range(max(0, changed_box[2]), min(w, changed_box[3])):
+    for i in range(max(0, ch_r0), min(h, ch_r1)):
+        for j in range(max(0, ch_c0), min(w, ch_c1)):
             if obstacles[i, j] != inflated[i, j]:
                 inflated[i, j] = obstacles[i, j]
                 if i < r0:
@@ -566,10 +564,10 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, changed_box, 
     a_r1 = min(h, r1 + reach + 1)
     a_c0 = max(0, c0 - reach)
     a_c1 = min(w, c1 + reach + 1)
-    s_r0 = max(a_r0 - reach, occupied_box[0], 0)
-    s_r1 = min(a_r1 + reach, occupied_box[1], h)
-    s_c0 = max(a_c0 - reach, occupied_box[2], 0)
-    s_c1 = min(a_c1 + reach, occupied_box[3], w)
+    s_r0 = max(a_r0 - reach, oc_r0, 0)
+    s_r1 = min(a_r1 + reach, oc_r1, h)
+    s_c0 = max(a_c0 - reach, oc_c0, 0)
+    s_c1 = min(a_c1 + reach, oc_c1, w)
     if s_r1 <= s_r0 or s_c1 <= s_c0:
         for i in range(a_r0, a_r1):
             for j in range(a_c0, a_c1):

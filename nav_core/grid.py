@@ -99,6 +99,19 @@ class MapMetaData:
             return None
         return slice(iy0, iy1 + 1), slice(ix0, ix1 + 1), inside
 
+    def mark_polygon(self, layer: np.ndarray, vertices: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Set the cells of the boolean (height, width) ``layer`` that :meth:`polygon_cells` finds.
+
+        Returns the polygon's window (row0, row1, col0, col1), half-open, when
+        it holds a cell inside, else None (and ``layer`` is unchanged).
+        """
+        poly = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 2)
+        if len(poly) < 3:
+            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        ix0, iy0, ix1, iy1, any_inside = _mark_polygon(layer, poly, self.origin.x, self.origin.y,
+                                                       self.resolution, self.width, self.height)
+        return (iy0, iy1 + 1, ix0, ix1 + 1) if any_inside else None
+
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Map x and y [m] of every cell centre, each shaped (height, width)."""
         xs = self.origin.x + (np.arange(self.width) + 0.5) * self.resolution
@@ -258,3 +271,16 @@ def _polygon_window(poly, ox, oy, res, width, height):
                 if px < x_cross:
                     inside[r, c] = not inside[r, c]
     return ix0, iy0, ix1, iy1, inside
+
+
+@numba.njit(cache=True)
+def _mark_polygon(layer, poly, ox, oy, res, width, height):
+    """Set ``layer``'s cells inside the polygon; the window (ix0, iy0, ix1, iy1) and whether any was."""
+    ix0, iy0, ix1, iy1, inside = _polygon_window(poly, ox, oy, res, width, height)
+    found = False
+    for r in range(inside.shape[0]):
+        for c in range(inside.shape[1]):
+            if inside[r, c]:
+                layer[iy0 + r, ix0 + c] = True
+                found = True
+    return ix0, iy0, ix1, iy1, found

@@ -26,6 +26,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pymunk
 
@@ -142,6 +143,7 @@ class TableWorld:
         self._footprint_cache: dict[Team, np.ndarray] = {}
         hl, hw = 0.5 * self.config.robot.length, 0.5 * self.config.robot.width
         self._footprint_local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        self._footprint_corners = [(float(lx), float(ly)) for lx, ly in self._footprint_local]
         jitter = self.config.randomisation
         for team in (Team.BLUE, Team.YELLOW):
             p = start_pose(team)
@@ -331,8 +333,10 @@ class TableWorld:
     def robot_twist(self, team: Team) -> Twist2D:
         """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
         b = self._robots[team].body
-        c, s = math.cos(b.angle), math.sin(b.angle)
-        return Twist2D(b.velocity.x * c + b.velocity.y * s, b.angular_velocity)
+        angle = b.angle
+        c, s = math.cos(angle), math.sin(angle)
+        vel = b.velocity
+        return Twist2D(vel.x * c + vel.y * s, b.angular_velocity)
 
     def robot_footprint(self, team: Team) -> np.ndarray:
         """The robot's footprint corners in the map frame, (4, 2) [m] (do not modify)."""
@@ -340,10 +344,8 @@ class TableWorld:
         if corners is None:
             pose = self.robot_pose(team)
             c, s = math.cos(pose.theta), math.sin(pose.theta)
-            local = self._footprint_local
-            corners = np.empty((len(local), 2))
-            corners[:, 0] = pose.x + c * local[:, 0] - s * local[:, 1]
-            corners[:, 1] = pose.y + s * local[:, 0] + c * local[:, 1]
+            x, y = pose.x, pose.y
+            corners = np.array([(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in self._footprint_corners])
             corners.flags.writeable = False
             self._footprint_cache[team] = corners
         return corners
@@ -417,11 +419,8 @@ class TableWorld:
                 got = np.frombuffer(buf.int_buf(), dtype=np.uintp)
                 pos = np.frombuffer(buf.float_buf(), dtype=np.float64).reshape(-1, 2)
                 sorted_ids, rows = self._crate_index
-                k = np.minimum(np.searchsorted(sorted_ids, got), len(sorted_ids) - 1)
-                hit = sorted_ids[k] == got
-                if int(np.count_nonzero(hit)) == len(ids):
-                    xy = np.empty((len(ids), 2), dtype=np.float64)
-                    xy[rows[k[hit]]] = pos[hit]
+                xy = np.empty((len(ids), 2), dtype=np.float64)
+                if _scatter_positions(got, pos, sorted_ids, rows, xy) == len(ids):
                     return xy
                 self._crate_index = None  # body ids change when a world is copied: index them again
         return np.array([tuple(bodies[i].position) for i in ids], dtype=np.float64).reshape(-1, 2)
@@ -484,3 +483,18 @@ class TableWorld:
         self._add_crate_body(cid, x, y, pose.theta)
         r.busy_until = self.time + g.place_duration
         return ManipulationResult(True, "placed", cid, r.busy_until)
+
+
+@numba.njit(cache=True)
+def _scatter_positions(body_ids, positions, sorted_ids, rows, out):
+    """out[rows[k]] = the position of the body with id sorted_ids[k], from a batched read of
+    (body_ids, positions); returns how many of sorted_ids were found."""
+    found = 0
+    n = sorted_ids.shape[0]
+    for i in range(body_ids.shape[0]):
+        k = np.searchsorted(sorted_ids, body_ids[i])
+        if k < n and sorted_ids[k] == body_ids[i]:
+            out[rows[k], 0] = positions[i, 0]
+            out[rows[k], 1] = positions[i, 1]
+            found += 1
+    return found
