@@ -33,7 +33,7 @@ import numba
 import numpy as np
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
-from .costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
+from .costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap, max_cost_under
 from .geometry import Pose2D, Twist2D, wrap_angle
 from .planning import Path
 
@@ -230,6 +230,10 @@ class RegulatedPurePursuit:
         self._xy = np.empty((0, 2))
         self._s = np.empty(0)
         self._index = 0
+        self._goal = Pose2D()
+        self._end_dir = (0.0, 0.0, 0.0)
+        self._params_of: ControllerConfig | None = None
+        self._params = np.empty(0)
 
     @property
     def path(self) -> Path | None:
@@ -243,6 +247,10 @@ class RegulatedPurePursuit:
         seg = np.diff(self._xy, axis=0)
         self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
         self._index = 0
+        self._goal = path.goal
+        if len(self._xy) > 1:  # the last segment's direction, for carrots past the end
+            d = self._xy[-1] - self._xy[-2]
+            self._end_dir = (float(d[0]), float(d[1]), math.hypot(d[0], d[1]))
         self.goal_checker.reset()
 
     def reset(self) -> None:
@@ -264,64 +272,43 @@ class RegulatedPurePursuit:
         if self._path is None:
             return ControlResult(Twist2D(0.0, 0.0), ControlStatus.NO_PLAN)
         dt = cfg.control_period if dt is None else dt
-        goal = self._path.goal
+        goal = self._goal
         dist_goal = math.hypot(goal.x - pose.x, goal.y - pose.y)
-        s_proj, cross = self._project(pose)
-        remaining = max(0.0, self._s[-1] - s_proj)
 
         if self.goal_checker.xy_reached(pose, goal):
+            _, cross = self._project(pose)
             if self.goal_checker.is_reached(pose, goal):
                 return ControlResult(Twist2D(0.0, 0.0), ControlStatus.GOAL_REACHED, (goal.x, goal.y), dist_goal, cross)
             omega = self._rotate_towards(wrap_angle(goal.theta - pose.theta), velocity.omega, dt)
             return ControlResult(Twist2D(0.0, omega), ControlStatus.ROTATING, (goal.x, goal.y), dist_goal, cross)
 
-        lookahead = cfg.lookahead_dist
-        if cfg.use_velocity_scaled_lookahead_dist:
-            lookahead = min(max(abs(velocity.v) * cfg.lookahead_time, cfg.min_lookahead_dist), cfg.max_lookahead_dist)
-        if remaining <= 1e-6:
-            carrot = (goal.x, goal.y)  # past the end: aim at the goal itself
+        # steps 1 and 3-7 in one kernel (numba), in plain float arithmetic
+        if self._params_of is not cfg:
+            self._params, self._params_of = _kernel_params(cfg), cfg
+        costmap = self.costmap
+        xy = self._xy
+        single = len(xy) == 1
+        cross0 = math.hypot(xy[0, 0] - pose.x, xy[0, 1] - pose.y) if single else 0.0
+        if costmap is not None:
+            info = costmap.info
+            clearance = costmap.clearance  # brings the costs up to date too
+            costs = costmap.costs
+            grid = (info.origin.x, info.origin.y, info.resolution, costmap.circumscribed_radius,
+                    float(costmap.circumscribed_cost))
+            samples = costmap.footprint_samples
         else:
-            carrot = self._point_at(s_proj + lookahead)
-        c, s = math.cos(pose.theta), math.sin(pose.theta)
-        dx, dy = carrot[0] - pose.x, carrot[1] - pose.y
-        cx, cy = c * dx + s * dy, -s * dx + c * dy  # carrot in the robot frame
-        l2 = cx * cx + cy * cy
-        angle_to_carrot = math.atan2(cy, cx)
-
-        if cfg.use_rotate_to_heading and abs(angle_to_carrot) > cfg.rotate_to_heading_min_angle:
-            omega = self._rotate_towards(angle_to_carrot, velocity.omega, dt)
-            v = self._limit_v(0.0, velocity.v, dt)
-            return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.ROTATING, l2, remaining)
-
-        curvature = 2.0 * cy / l2 if l2 > 1e-12 else 0.0
-        v = cfg.desired_linear_vel
-        v_curve = v
-        if cfg.use_regulated_linear_velocity_scaling and abs(curvature) > 1e-9:
-            radius = 1.0 / abs(curvature)
-            if radius < cfg.regulated_linear_scaling_min_radius:
-                v_curve = v * radius / cfg.regulated_linear_scaling_min_radius
-        v_cost = v
-        if cfg.use_cost_regulated_linear_velocity_scaling and self.costmap is not None:
-            clearance = self.costmap.clearance_at(pose.x, pose.y)
-            if clearance < cfg.cost_scaling_dist:
-                v_cost = v * cfg.cost_scaling_gain * clearance / cfg.cost_scaling_dist
-        regulated = min(v_curve, v_cost)
-        if regulated < v:
-            v = max(regulated, min(cfg.regulated_linear_scaling_min_speed, v))
-        if remaining < cfg.approach_velocity_scaling_dist:
-            v = max(v * remaining / cfg.approach_velocity_scaling_dist, min(cfg.min_approach_linear_velocity, v))
-        v = self._limit_v(v, velocity.v, dt)
-        omega = v * curvature
-        if abs(omega) > cfg.max_angular_vel:
-            omega = math.copysign(cfg.max_angular_vel, omega)
-            v = abs(omega / curvature)  # keep the arc: slow down rather than leave it
-        return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.TRACKING, l2, remaining)
+            clearance, costs, grid, samples = _NO_CLEARANCE, _NO_COSTS, (0.0, 0.0, 1.0, 1.0, 0.0), _NO_SAMPLES
+        code, v, omega, carrot_x, carrot_y, index, cross = _pursue(
+            xy, self._s, self._index, single, cross0, goal.x, goal.y, self._end_dir[0], self._end_dir[1],
+            self._end_dir[2], pose.x, pose.y, pose.theta, velocity.v, velocity.omega, dt, self._params,
+            costmap is not None, clearance, costs, samples, grid[0], grid[1], grid[2], grid[3], grid[4])
+        self._index = index
+        if code == _BLOCKED:
+            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, (carrot_x, carrot_y), dist_goal, cross)
+        status = ControlStatus.ROTATING if code == _ROTATING else ControlStatus.TRACKING
+        return ControlResult(Twist2D(v, omega), status, (carrot_x, carrot_y), dist_goal, cross)
 
     # --- helpers ---
-    def _limit_v(self, v: float, v_now: float, dt: float) -> float:
-        cfg = self.config
-        return min(max(v, v_now - cfg.max_linear_decel * dt), v_now + cfg.max_linear_accel * dt)
-
     def _rotate_towards(self, angle: float, omega_now: float, dt: float) -> float:
         """Turn-in-place rate towards ``angle`` [rad], limited in speed and acceleration.
 
@@ -334,45 +321,6 @@ class RegulatedPurePursuit:
         step = cfg.max_angular_accel * dt
         return min(max(target, omega_now - step), omega_now + step)
 
-    def _checked(self, pose, v, omega, carrot, dist_goal, cross, status, l2, remaining) -> ControlResult:
-        # look no farther than the carrot, nor past the goal (the carrot may lie beyond it)
-        reach = min(math.sqrt(l2), max(remaining, self.costmap.resolution if self.costmap else 0.0))
-        if self.costmap is not None and self._collides(pose, v, omega, reach):
-            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, carrot, dist_goal, cross)
-        return ControlResult(Twist2D(v, omega), status, carrot, dist_goal, cross)
-
-    def _collides(self, pose: Pose2D, v: float, omega: float, reach: float) -> bool:
-        """Forward-simulate (v, omega) on the costmap up to the time horizon or ``reach`` [m]."""
-        cfg = self.config
-        costmap = self.costmap
-        res = costmap.resolution
-        horizon = cfg.max_allowed_time_to_collision_up_to_carrot
-        if abs(v) > 1e-6:
-            horizon = min(horizon, reach / abs(v))
-            step = res / abs(v)
-        elif abs(omega) > 1e-6:
-            step = min(res / (costmap.circumscribed_radius * abs(omega)), horizon)
-        else:
-            return False
-        n = int(horizon / step)
-        if n < 1:
-            n, step = 1, horizon
-        info = costmap.info
-        costs = costmap.costs
-        k = 0
-        while True:
-            k, x, y, th, cost = _first_costly_sample(
-                costs, info.origin.x, info.origin.y, res, pose.x, pose.y, pose.theta,
-                v, omega, step, k, n, costmap.circumscribed_cost,
-            )
-            if k < 0:
-                return False
-            if cost >= INSCRIBED_INFLATED_OBSTACLE:  # inscribed, lethal, unknown or off the map
-                return True
-            if costmap.footprint_cost(Pose2D(x, y, th)) >= LETHAL_OBSTACLE:
-                return True
-            k += 1
-
     def _project(self, pose: Pose2D) -> tuple[float, float]:
         """Arc length of the robot's projection on the path, and its distance to it [m]."""
         xy, s = self._xy, self._s
@@ -381,24 +329,6 @@ class RegulatedPurePursuit:
         k, arc, dist = _project_on_path(xy, s, self._index, self.config.max_robot_pose_search_dist, pose.x, pose.y)
         self._index = k
         return arc, dist
-
-    def _point_at(self, arc: float) -> tuple[float, float]:
-        """The path point at arc length ``arc`` [m]; beyond the end, on the last segment's extension."""
-        xy, s = self._xy, self._s
-        if len(xy) == 1:
-            return float(xy[0, 0]), float(xy[0, 1])
-        if arc >= s[-1]:
-            d = xy[-1] - xy[-2]
-            n = math.hypot(d[0], d[1])
-            extra = arc - s[-1]
-            if n < 1e-12:
-                return float(xy[-1, 0]), float(xy[-1, 1])
-            return float(xy[-1, 0] + d[0] / n * extra), float(xy[-1, 1] + d[1] / n * extra)
-        j = int(np.searchsorted(s, arc, side="right")) - 1
-        j = min(max(j, 0), len(xy) - 2)
-        seg = s[j + 1] - s[j]
-        u = (arc - s[j]) / seg if seg > 0 else 0.0
-        return float(xy[j, 0] + u * (xy[j + 1, 0] - xy[j, 0])), float(xy[j, 1] + u * (xy[j + 1, 1] - xy[j, 1]))
 
 
 @numba.njit(cache=True)
@@ -460,3 +390,150 @@ def _project_on_path(xy, s, i0, search_dist, px, py):
         k += 1
     arc = s[best_k] + best_u * (s[best_k + 1] - s[best_k])
     return best_k, arc, math.sqrt(best_d2)
+
+
+_TRACKING, _ROTATING, _BLOCKED = 0, 1, 2
+_NO_CLEARANCE = np.zeros((1, 1))
+_NO_COSTS = np.zeros((1, 1), dtype=np.uint8)
+_NO_SAMPLES = np.zeros((0, 2))
+
+
+def _kernel_params(cfg: ControllerConfig) -> np.ndarray:
+    """The controller's parameters as the float64 vector :func:`_pursue` reads."""
+    return np.array([
+        cfg.lookahead_dist, float(cfg.use_velocity_scaled_lookahead_dist), cfg.lookahead_time,
+        cfg.min_lookahead_dist, cfg.max_lookahead_dist, float(cfg.use_rotate_to_heading),
+        cfg.rotate_to_heading_min_angle, cfg.rotate_to_heading_angular_vel, cfg.max_angular_accel,
+        cfg.max_linear_decel, cfg.max_linear_accel, cfg.desired_linear_vel,
+        float(cfg.use_regulated_linear_velocity_scaling), cfg.regulated_linear_scaling_min_radius,
+        float(cfg.use_cost_regulated_linear_velocity_scaling), cfg.cost_scaling_dist, cfg.cost_scaling_gain,
+        cfg.regulated_linear_scaling_min_speed, cfg.approach_velocity_scaling_dist,
+        cfg.min_approach_linear_velocity, cfg.max_angular_vel, cfg.max_allowed_time_to_collision_up_to_carrot,
+        cfg.max_robot_pose_search_dist,
+    ], dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _limit_v_k(p, v, v_now, dt):
+    return min(max(v, v_now - p[9] * dt), v_now + p[10] * dt)
+
+
+@numba.njit(cache=True)
+def _rotate_towards_k(p, angle, omega_now, dt):
+    stop_rate = math.sqrt(2.0 * p[8] * abs(angle))
+    target = math.copysign(min(p[7], stop_rate), angle)
+    step = p[8] * dt
+    return min(max(target, omega_now - step), omega_now + step)
+
+
+@numba.njit(cache=True)
+def _point_at_k(xy, s, arc, ex, ey, en):
+    """The path point at arc length ``arc`` [m]; beyond the end, on the last segment's extension
+    ((ex, ey): that segment, en: its length)."""
+    n = xy.shape[0]
+    if n == 1:
+        return xy[0, 0], xy[0, 1]
+    if arc >= s[n - 1]:
+        extra = arc - s[n - 1]
+        if en < 1e-12:
+            return xy[n - 1, 0], xy[n - 1, 1]
+        return xy[n - 1, 0] + ex / en * extra, xy[n - 1, 1] + ey / en * extra
+    j = np.searchsorted(s, arc, side="right") - 1
+    j = min(max(j, 0), n - 2)
+    seg = s[j + 1] - s[j]
+    u = (arc - s[j]) / seg if seg > 0 else 0.0
+    return xy[j, 0] + u * (xy[j + 1, 0] - xy[j, 0]), xy[j, 1] + u * (xy[j + 1, 1] - xy[j, 1])
+
+
+@numba.njit(cache=True)
+def _collides_k(costs, samples, ox, oy, res, circ_radius, circ_cost, x0, y0, th0, v, omega, reach, horizon):
+    """Forward-simulate (v, omega) from (x0, y0, th0) on the costmap up to ``horizon`` [s] or
+    ``reach`` [m]: whether the footprint meets a lethal cell (samples a cell apart; the full
+    footprint is checked only where the centre's cost reaches the circumscribed cost)."""
+    if abs(v) > 1e-6:
+        horizon = min(horizon, reach / abs(v))
+        step = res / abs(v)
+    elif abs(omega) > 1e-6:
+        step = min(res / (circ_radius * abs(omega)), horizon)
+    else:
+        return False
+    n = int(horizon / step)
+    if n < 1:
+        n, step = 1, horizon
+    k = 0
+    while True:
+        k, x, y, th, cost = _first_costly_sample(costs, ox, oy, res, x0, y0, th0, v, omega, step, k, n, circ_cost)
+        if k < 0:
+            return False
+        if cost >= 253:  # inscribed, lethal, unknown or off the map
+            return True
+        if max_cost_under(costs, samples, x, y, th, ox, oy, res) >= 254:
+            return True
+        k += 1
+
+
+@numba.njit(cache=True)
+def _pursue(xy, s, index, single, cross0, gx, gy, ex, ey, en, px, py, th, v_now, omega_now, dt, p,
+            has_costmap, clearance, costs, samples, ox, oy, res, circ_radius, circ_cost):
+    """RegulatedPurePursuit.compute past the goal check: project, carrot, rotate or regulate, check.
+
+    Returns (code, v, omega, carrot x, carrot y, projection index, cross-track error); code
+    _TRACKING, _ROTATING or _BLOCKED (then the command is zero).
+    """
+    if single:
+        k, s_proj, cross = index, 0.0, cross0
+    else:
+        k, s_proj, cross = _project_on_path(xy, s, index, p[22], px, py)
+    remaining = max(0.0, s[s.shape[0] - 1] - s_proj)
+    lookahead = p[0]
+    if p[1] != 0.0:
+        lookahead = min(max(abs(v_now) * p[2], p[3]), p[4])
+    if remaining <= 1e-6:
+        carrot_x, carrot_y = gx, gy  # past the end: aim at the goal itself
+    else:
+        carrot_x, carrot_y = _point_at_k(xy, s, s_proj + lookahead, ex, ey, en)
+    c = math.cos(th)
+    sn = math.sin(th)
+    dx = carrot_x - px
+    dy = carrot_y - py
+    cx = c * dx + sn * dy
+    cy = -sn * dx + c * dy  # carrot in the robot frame
+    l2 = cx * cx + cy * cy
+    angle_to_carrot = math.atan2(cy, cx)
+    if p[5] != 0.0 and abs(angle_to_carrot) > p[6]:
+        omega = _rotate_towards_k(p, angle_to_carrot, omega_now, dt)
+        v = _limit_v_k(p, 0.0, v_now, dt)
+        code = _ROTATING
+    else:
+        curvature = 2.0 * cy / l2 if l2 > 1e-12 else 0.0
+        v = p[11]
+        v_curve = v
+        if p[12] != 0.0 and abs(curvature) > 1e-9:
+            radius = 1.0 / abs(curvature)
+            if radius < p[13]:
+                v_curve = v * radius / p[13]
+        v_cost = v
+        if p[14] != 0.0 and has_costmap:
+            ix = int(math.floor((px - ox) / res))
+            iy = int(math.floor((py - oy) / res))
+            h, w = clearance.shape
+            cl = clearance[iy, ix] if 0 <= ix < w and 0 <= iy < h else 0.0
+            if cl < p[15]:
+                v_cost = v * p[16] * cl / p[15]
+        regulated = min(v_curve, v_cost)
+        if regulated < v:
+            v = max(regulated, min(p[17], v))
+        if remaining < p[18]:
+            v = max(v * remaining / p[18], min(p[19], v))
+        v = _limit_v_k(p, v, v_now, dt)
+        omega = v * curvature
+        if abs(omega) > p[20]:
+            omega = math.copysign(p[20], omega)
+            v = abs(omega / curvature)  # keep the arc: slow down rather than leave it
+        code = _TRACKING
+    # look no farther than the carrot, nor past the goal (the carrot may lie beyond it)
+    reach = min(math.sqrt(l2), max(remaining, res if has_costmap else 0.0))
+    if has_costmap and _collides_k(costs, samples, ox, oy, res, circ_radius, circ_cost, px, py, th, v, omega,
+                                   reach, p[21]):
+        return _BLOCKED, 0.0, 0.0, carrot_x, carrot_y, k, cross
+    return code, v, omega, carrot_x, carrot_y, k, cross

@@ -37,6 +37,7 @@ __all__ = [
     "CostmapConfig",
     "Costmap",
     "inflate",
+    "max_cost_under",
     "square_footprint",
 ]
 
@@ -439,6 +440,11 @@ class Costmap:
             return 0.0
         return float(self.clearance[iy, ix])
 
+    @property
+    def footprint_samples(self) -> np.ndarray:
+        """The robot-frame points [m] that :meth:`footprint_cost` checks, (N, 2); do not modify."""
+        return self._footprint_samples
+
     def footprint_cost(self, pose: Pose2D) -> int:
         """The highest cost under the footprint placed at ``pose``.
 
@@ -447,7 +453,7 @@ class Costmap:
         half a cell, so an obstacle inside a square robot's corner counts too.
         """
         info = self.info
-        return int(_max_cost_under(self.costs, self._footprint_samples, pose.x, pose.y, pose.theta,
+        return int(max_cost_under(self.costs, self._footprint_samples, pose.x, pose.y, pose.theta,
                                    info.origin.x, info.origin.y, info.resolution))
 
     def in_collision(self, pose: Pose2D) -> bool:
@@ -486,8 +492,12 @@ def _sample_footprint(polygon: np.ndarray, spacing: float, inscribed_radius: flo
 
 
 @numba.njit(cache=True)
-def _max_cost_under(costs, samples, x, y, theta, ox, oy, res):
-    """Highest cost under robot-frame ``samples`` placed at (x, y, theta); off the map is lethal."""
+def max_cost_under(costs, samples, x, y, theta, ox, oy, res):
+    """Highest cost under robot-frame ``samples`` placed at (x, y, theta); off the map is lethal.
+
+    The kernel of :meth:`Costmap.footprint_cost` (with its
+    :attr:`Costmap.footprint_samples`), callable from other numba kernels.
+    """
     c = math.cos(theta)
     s = math.sin(theta)
     h, w = costs.shape

@@ -135,3 +135,146 @@ def test_velocity_scaled_lookahead_is_clamped():
 def test_no_plan_gives_zero_command():
     r = RegulatedPurePursuit(None).compute(Pose2D(), Twist2D(0.3, 0.1))
     assert r.status is ControlStatus.NO_PLAN and r.cmd == (0.0, 0.0)
+
+
+class _Reference(RegulatedPurePursuit):
+    """The controller's step in plain Python (as it was before the numba kernel): the oracle."""
+
+    def compute(self, pose, velocity=Twist2D(0.0, 0.0), dt=None):
+        from nav_core.control import ControlResult
+        from nav_core.geometry import wrap_angle
+
+        cfg = self.config
+        if self._path is None:
+            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.NO_PLAN)
+        dt = cfg.control_period if dt is None else dt
+        goal = self._path.goal
+        dist_goal = math.hypot(goal.x - pose.x, goal.y - pose.y)
+        s_proj, cross = self._project(pose)
+        remaining = max(0.0, self._s[-1] - s_proj)
+        if self.goal_checker.xy_reached(pose, goal):
+            if self.goal_checker.is_reached(pose, goal):
+                return ControlResult(Twist2D(0.0, 0.0), ControlStatus.GOAL_REACHED, (goal.x, goal.y), dist_goal, cross)
+            omega = self._rotate_towards(wrap_angle(goal.theta - pose.theta), velocity.omega, dt)
+            return ControlResult(Twist2D(0.0, omega), ControlStatus.ROTATING, (goal.x, goal.y), dist_goal, cross)
+        lookahead = cfg.lookahead_dist
+        if cfg.use_velocity_scaled_lookahead_dist:
+            lookahead = min(max(abs(velocity.v) * cfg.lookahead_time, cfg.min_lookahead_dist), cfg.max_lookahead_dist)
+        carrot = (goal.x, goal.y) if remaining <= 1e-6 else self._point_at(s_proj + lookahead)
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        dx, dy = carrot[0] - pose.x, carrot[1] - pose.y
+        cx, cy = c * dx + s * dy, -s * dx + c * dy
+        l2 = cx * cx + cy * cy
+        angle_to_carrot = math.atan2(cy, cx)
+        if cfg.use_rotate_to_heading and abs(angle_to_carrot) > cfg.rotate_to_heading_min_angle:
+            omega = self._rotate_towards(angle_to_carrot, velocity.omega, dt)
+            v = self._limit_v(0.0, velocity.v, dt)
+            return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.ROTATING, l2, remaining)
+        curvature = 2.0 * cy / l2 if l2 > 1e-12 else 0.0
+        v = cfg.desired_linear_vel
+        v_curve = v
+        if cfg.use_regulated_linear_velocity_scaling and abs(curvature) > 1e-9:
+            radius = 1.0 / abs(curvature)
+            if radius < cfg.regulated_linear_scaling_min_radius:
+                v_curve = v * radius / cfg.regulated_linear_scaling_min_radius
+        v_cost = v
+        if cfg.use_cost_regulated_linear_velocity_scaling and self.costmap is not None:
+            clearance = self.costmap.clearance_at(pose.x, pose.y)
+            if clearance < cfg.cost_scaling_dist:
+                v_cost = v * cfg.cost_scaling_gain * clearance / cfg.cost_scaling_dist
+        regulated = min(v_curve, v_cost)
+        if regulated < v:
+            v = max(regulated, min(cfg.regulated_linear_scaling_min_speed, v))
+        if remaining < cfg.approach_velocity_scaling_dist:
+            v = max(v * remaining / cfg.approach_velocity_scaling_dist, min(cfg.min_approach_linear_velocity, v))
+        v = self._limit_v(v, velocity.v, dt)
+        omega = v * curvature
+        if abs(omega) > cfg.max_angular_vel:
+            omega = math.copysign(cfg.max_angular_vel, omega)
+            v = abs(omega / curvature)
+        return self._checked(pose, v, omega, carrot, dist_goal, cross, ControlStatus.TRACKING, l2, remaining)
+
+    def _limit_v(self, v, v_now, dt):
+        cfg = self.config
+        return min(max(v, v_now - cfg.max_linear_decel * dt), v_now + cfg.max_linear_accel * dt)
+
+    def _checked(self, pose, v, omega, carrot, dist_goal, cross, status, l2, remaining):
+        from nav_core.control import ControlResult
+
+        reach = min(math.sqrt(l2), max(remaining, self.costmap.resolution if self.costmap else 0.0))
+        if self.costmap is not None and self._collides(pose, v, omega, reach):
+            return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, carrot, dist_goal, cross)
+        return ControlResult(Twist2D(v, omega), status, carrot, dist_goal, cross)
+
+    def _collides(self, pose, v, omega, reach):
+        from nav_core.control import _first_costly_sample
+
+        costmap = self.costmap
+        res = costmap.resolution
+        horizon = self.config.max_allowed_time_to_collision_up_to_carrot
+        if abs(v) > 1e-6:
+            horizon = min(horizon, reach / abs(v))
+            step = res / abs(v)
+        elif abs(omega) > 1e-6:
+            step = min(res / (costmap.circumscribed_radius * abs(omega)), horizon)
+        else:
+            return False
+        n = int(horizon / step)
+        if n < 1:
+            n, step = 1, horizon
+        info = costmap.info
+        k = 0
+        while True:
+            k, x, y, th, cost = _first_costly_sample(costmap.costs, info.origin.x, info.origin.y, res, pose.x, pose.y,
+                                                     pose.theta, v, omega, step, k, n, costmap.circumscribed_cost)
+            if k < 0:
+                return False
+            if cost >= 253:
+                return True
+            if costmap.footprint_cost(Pose2D(x, y, th)) >= 254:
+                return True
+            k += 1
+
+    def _point_at(self, arc):
+        xy, s = self._xy, self._s
+        if len(xy) == 1:
+            return float(xy[0, 0]), float(xy[0, 1])
+        if arc >= s[-1]:
+            d = xy[-1] - xy[-2]
+            n = math.hypot(d[0], d[1])
+            extra = arc - s[-1]
+            if n < 1e-12:
+                return float(xy[-1, 0]), float(xy[-1, 1])
+            return float(xy[-1, 0] + d[0] / n * extra), float(xy[-1, 1] + d[1] / n * extra)
+        j = int(np.searchsorted(s, arc, side="right")) - 1
+        j = min(max(j, 0), len(xy) - 2)
+        seg = s[j + 1] - s[j]
+        u = (arc - s[j]) / seg if seg > 0 else 0.0
+        return float(xy[j, 0] + u * (xy[j + 1, 0] - xy[j, 0])), float(xy[j, 1] + u * (xy[j + 1, 1] - xy[j, 1]))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kernel_step_is_bit_identical_to_the_python_step(table_grid, seed):
+    """The numba step gives exactly the Python step's commands, statuses and carrots, on random
+    paths, poses and velocities near obstacles (with and without a costmap, scaled lookahead)."""
+    rng = np.random.default_rng(seed)
+    cm = Costmap(table_grid)
+    cm.mark_polygon(np.array([[1.3, 0.8], [1.6, 0.8], [1.6, 1.1], [1.3, 1.1]]))
+    cfg = ControllerConfig(use_velocity_scaled_lookahead_dist=bool(seed % 2),
+                           goal_checker=GoalCheckerConfig(xy_goal_tolerance=0.05))
+    for costmap in (cm, None):
+        fast, slow = RegulatedPurePursuit(costmap, cfg), _Reference(costmap, cfg)
+        for _ in range(60):
+            pts = rng.uniform((0.2, 0.2), (2.8, 1.4), (int(rng.integers(1, 6)), 2))
+            path = Path.from_xy(pts, goal_yaw=float(rng.uniform(-3, 3)))
+            for k in range(25):
+                if k % 5 == 0:  # a fresh plan forgets a reached goal; in between, the projection runs on
+                    fast.set_plan(path)
+                    slow.set_plan(path)
+                base = pts[int(rng.integers(len(pts)))]
+                pose = Pose2D(*(base + rng.normal(0, 0.15, 2)), float(rng.uniform(-math.pi, math.pi)))
+                vel = Twist2D(float(rng.uniform(-0.2, 0.6)), float(rng.uniform(-2, 2)))
+                a, b = fast.compute(pose, vel, 0.05), slow.compute(pose, vel, 0.05)
+                assert a.status is b.status and a.cmd == b.cmd
+                assert a.carrot == b.carrot and a.cross_track_error == b.cross_track_error
+                assert a.distance_to_goal == b.distance_to_goal and fast._index == slow._index
