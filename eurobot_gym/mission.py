@@ -132,6 +132,8 @@ class MissionSimulation:
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
         self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
+        self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
+        self._estimate = start
         self.parked = False
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
         self._sense()  # the robot looks around its nest before the first decision
@@ -162,6 +164,8 @@ class MissionSimulation:
 
     def estimate(self) -> Pose2D:
         """The robot's estimated pose (map frame)."""
+        if self._estimate_of is self.localizer:  # nothing moved since the localizer's last update
+            return self._estimate
         return self.localizer.estimate.pose
 
     def tick(self, cmd: Twist2D) -> None:
@@ -190,7 +194,8 @@ class MissionSimulation:
             if self.config.obstacles == "truth":
                 self._track_known_opponent(now)
         self.localizer.update(odom, scan)
-        est = self.localizer.estimate.pose
+        est = self._estimate = self.localizer.estimate.pose
+        self._estimate_of = self.localizer
         if scan is not None and self.config.obstacles == "lidar":
             self.navigator.update_obstacles(est, scan)
             self._spot_opponent(est, scan, now)

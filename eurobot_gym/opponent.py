@@ -82,8 +82,8 @@ def greedy_strategy(view: OpponentView, max_crates_per_pantry: int = 3) -> Drive
         counts = {p.id: 0 for p in rules.PANTRIES}
         for c in view.crates:
             if c.holder is None:
-                for p in rules.PANTRIES:
-                    if p.rect.contains(c.x, c.y):
+                for p, rect in _PANTRY_RECTS:
+                    if rect.contains(c.x, c.y):
                         counts[p.id] += 1
         room = [p for p in rules.PANTRIES if counts[p.id] < max_crates_per_pantry]
         if room:
@@ -116,8 +116,11 @@ def _no_path() -> None:
     return None
 
 
+_PANTRY_RECTS = tuple((p, p.rect) for p in rules.PANTRIES)
+
+
 def _in_any_pantry(crate: CrateState) -> bool:
-    return any(p.rect.contains(crate.x, crate.y) for p in rules.PANTRIES)
+    return any(rect.contains(crate.x, crate.y) for _, rect in _PANTRY_RECTS)
 
 
 class OpponentDriver:

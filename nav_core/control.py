@@ -244,7 +244,7 @@ class RegulatedPurePursuit:
         """Follow ``path`` from now on (a replan keeps nothing of the previous one)."""
         self._path = path
         self._xy = np.ascontiguousarray(path.xy, dtype=np.float64)
-        seg = np.diff(self._xy, axis=0)
+        seg = self._xy[1:] - self._xy[:-1]
         self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
         self._index = 0
         self._goal = path.goal

@@ -384,13 +384,12 @@ class Costmap:
         box = self._changed_box
         if box[1] <= box[0] or box[3] <= box[2]:
             return False
-        r0, r1, c0, c1 = _update_obstacle_distance(self._obstacles, self._inflated_obstacles, self._obstacle_d2,
-                                                   self._reach, self._d2_cap, *box, *self._occupied_box)
+        changed = _reinflate_obstacles(self._obstacles, self._inflated_obstacles, self._obstacle_d2, self._reach,
+                                       self._d2_cap, *box, *self._occupied_box, self._base_costs,
+                                       self._base_clearance, self._lut_cost, self._lut_clearance, self._unknown_arg,
+                                       self._unknown is not None, self._costs, self._clearance)
         box[:] = (0, 0, 0, 0)
-        if r1 <= r0:
-            return False
-        self._combine(r0, r1, c0, c1)
-        return True
+        return changed
 
     def _inflate_base(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
         """Inflate static + keep-out in the window (w_r, w_c); keep the result for its inner part (a_r, a_c)."""
@@ -644,6 +643,19 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
             d = dq * dq + row[v[k]]
             d2[i, j] = d if d < cap else cap
     return a_r0, a_r1, a_c0, a_c1
+
+
+@numba.njit(cache=True)
+def _reinflate_obstacles(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1, oc_r0, oc_r1, oc_c0, oc_c1,
+                         base_costs, base_clearance, lut_cost, lut_clearance, unknown, track_unknown, costs, clearance):
+    """_update_obstacle_distance, then _combine_layers where it rewrote ``d2``; whether anything changed."""
+    r0, r1, c0, c1 = _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1,
+                                               oc_r0, oc_r1, oc_c0, oc_c1)
+    if r1 <= r0:
+        return False
+    _combine_layers(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
+                    costs, clearance, r0, r1, c0, c1)
+    return True
 
 
 @numba.njit(cache=True)

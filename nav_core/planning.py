@@ -104,7 +104,7 @@ class Path:
             raise ValueError(f"poses must be a non-empty (N, 3) array (got shape {poses.shape})")
         poses.flags.writeable = False
         object.__setattr__(self, "poses", poses)
-        seg = np.diff(poses[:, :2], axis=0)
+        seg = poses[1:, :2] - poses[:-1, :2]  # np.diff, without its overhead
         object.__setattr__(self, "_length", float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
 
     @property
@@ -136,7 +136,7 @@ def _poses_from_xy(xy: np.ndarray, goal_yaw: float | None) -> np.ndarray:
     poses = np.empty((len(xy), 3))
     poses[:, :2] = xy
     if len(xy) > 1:
-        d = np.diff(xy, axis=0)
+        d = xy[1:] - xy[:-1]
         poses[:-1, 2] = np.arctan2(d[:, 1], d[:, 0])
         poses[-1, 2] = poses[-2, 2] if goal_yaw is None else goal_yaw
     else:
@@ -604,7 +604,7 @@ class GridPlanner:
 
 def _resample(xy: np.ndarray, spacing: float) -> np.ndarray:
     """Points along the polyline ``xy`` every ``spacing`` metres, keeping both ends."""
-    seg = np.hypot(*np.diff(xy, axis=0).T)
+    seg = np.hypot(*(xy[1:] - xy[:-1]).T)
     keep = np.concatenate(([True], seg > 1e-12))
     xy, seg = xy[keep], seg[seg > 1e-12]
     if len(xy) < 2:

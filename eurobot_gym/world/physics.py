@@ -46,6 +46,11 @@ from .config import WorldConfig
 __all__ = ["ContactKind", "CrateState", "RobotState", "ManipulationResult", "TableWorld", "start_pose"]
 
 _WALL, _CRATE, _ROBOT = 1, 2, 3
+# pymunk's property accessors, called straight (pymunk objects route every attribute set through a
+# Python-level __setattr__): the same calls into Chipmunk, without that detour
+_GET_ANGLE = pymunk.Body.angle.fget
+_SET_VELOCITY = pymunk.Body.velocity.fset
+_SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
 
 
@@ -274,9 +279,12 @@ class TableWorld:
 
     def set_command(self, team: Team, cmd: Twist2D) -> None:
         """The velocity command (v [m/s], omega [rad/s]) the robot's base follows from now on."""
-        if not (math.isfinite(cmd[0]) and math.isfinite(cmd[1])):
+        v, w = cmd
+        if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
-        self._robots[team].command = Twist2D(float(cmd[0]), float(cmd[1]))
+        if not (type(cmd) is Twist2D and type(v) is float and type(w) is float):
+            cmd = Twist2D(float(v), float(w))
+        self._robots[team].command = cmd
 
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
@@ -291,6 +299,7 @@ class TableWorld:
                             min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
         space_step = self._space.step
         copysign, cos, sin = math.copysign, math.cos, math.sin
+        get_angle, set_velocity, set_angular_velocity = _GET_ANGLE, _SET_VELOCITY, _SET_ANGULAR_VELOCITY
         for _ in range(n):
             now = self.time
             for r, cv, cw in targets:
@@ -303,14 +312,14 @@ class TableWorld:
                 if w != cw:
                     w = r.omega = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
                 if v != 0.0:
-                    angle = r.body.angle
-                    r.wheels.velocity = (v * cos(angle), v * sin(angle))
+                    angle = get_angle(r.body)
+                    set_velocity(r.wheels, (v * cos(angle), v * sin(angle)))
                     r.wheels_moving = True
                 elif r.wheels_moving:  # setting pymunk properties is not free: only on change
-                    r.wheels.velocity = (0.0, 0.0)
+                    set_velocity(r.wheels, (0.0, 0.0))
                     r.wheels_moving = False
                 if w != r.wheels_omega:
-                    r.wheels.angular_velocity = w
+                    set_angular_velocity(r.wheels, w)
                     r.wheels_omega = w
             space_step(dt)
             self._steps += 1

@@ -106,10 +106,16 @@ class WheelOdometry:
 
         travel_scale: an extra multiplier of both wheels' travel (injected faults).
         """
-        rel = true_pose.relative_to(self._last_true)
+        # true_pose.relative_to(last), spelled out (Pose2D.inverse, then compose)
+        b = self._last_true
+        c, s = math.cos(b.theta), math.sin(b.theta)
+        ix, iy, ith = -c * b.x - s * b.y, s * b.x - c * b.y, wrap_angle(-b.theta)
+        c, s = math.cos(ith), math.sin(ith)
+        rel_x = ix + c * true_pose.x - s * true_pose.y
+        rel_y = iy + s * true_pose.x + c * true_pose.y
+        drot = wrap_angle(ith + true_pose.theta)
         self._last_true = true_pose
-        dtrans = math.copysign(math.hypot(rel.x, rel.y), rel.x if abs(rel.x) > 1e-12 else 1.0)
-        drot = rel.theta
+        dtrans = math.copysign(math.hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
         half_b = 0.5 * self.wheel_base
         left = dtrans - half_b * drot
         right = dtrans + half_b * drot
@@ -161,7 +167,7 @@ class Camera:
         """
         cfg = self.config
         rx, ry, cx, dist, dxc, dyc = _camera_frame(xy, pose.x, pose.y, math.cos(pose.theta), math.sin(pose.theta),
-                                                  cfg.offset, cam[0], cam[1])
+                                                  cfg.offset, cam[0], cam[1])  # rows of one array
         # numpy's arctan2 (not numba's): the same bearings, to the last bit, as before
         idx = _in_view_unoccluded(dist, np.arctan2(ry, cx), cx, np.arctan2(dyc, dxc), dxc, dyc, cfg.max_range,
                                   0.5 * cfg.fov, cam[0], cam[1], blocker)
@@ -199,15 +205,16 @@ class Camera:
 
 @numba.njit(cache=True)
 def _camera_frame(xy, px, py, c, s, offset, camx, camy):
-    """Robot-frame (rx, ry) and camera-frame x of map points, their distance to the camera, and
-    their offset from the camera in the map frame (the arithmetic of the numpy version, in order)."""
+    """Rows: robot-frame (rx, ry) and camera-frame x of map points, their distance to the camera,
+    and their offset (dx, dy) from the camera in the map frame."""
     n = xy.shape[0]
-    rx = np.empty(n)
-    ry = np.empty(n)
-    cx = np.empty(n)
-    dist = np.empty(n)
-    dxc = np.empty(n)
-    dyc = np.empty(n)
+    out = np.empty((6, n))  # one array out (each returned array costs numba a boxing)
+    rx = out[0]
+    ry = out[1]
+    cx = out[2]
+    dist = out[3]
+    dxc = out[4]
+    dyc = out[5]
     ns = -s
     for i in range(n):
         dx = xy[i, 0] - px
@@ -218,7 +225,7 @@ def _camera_frame(xy, px, py, c, s, offset, camx, camy):
         dist[i] = math.hypot(cx[i], ry[i])
         dxc[i] = xy[i, 0] - camx
         dyc[i] = xy[i, 1] - camy
-    return rx, ry, cx, dist, dxc, dyc
+    return out
 
 
 @numba.njit(cache=True)
