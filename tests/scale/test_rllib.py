@@ -126,10 +126,15 @@ def test_rllib_ppo_trains_checkpoints_resumes_and_its_policy_evaluates(tmp_path,
 def test_ray_evaluation_gives_the_local_results(tmp_path, local_ray):
     from evaluate.cli import main as evaluate_main
 
-    common = ["--policies", "greedy", "--env", "EurobotMissionFast-v0", "--episodes", "4", "--seed", "21",
-              "--no-progress", "--bootstrap", "200"]
-    assert evaluate_main(common + ["--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
-    assert evaluate_main(common + ["--out", str(tmp_path / "local"), "--workers", "1"]) == 0
+    common = ["--policies", "greedy", "--env", "EurobotMissionFast-v0", "--seed", "21", "--no-progress",
+              "--bootstrap", "200"]
+    # an interrupted sweep: 2 episodes, then resumed to 4; the first two are kept, not run again
+    assert evaluate_main(common + ["--episodes", "2", "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    first = (tmp_path / "ray" / "episodes.csv").read_text().splitlines()
+    assert evaluate_main(common + ["--episodes", "4", "--out", str(tmp_path / "ray"), "--backend", "ray",
+                                   "--resume"]) == 0
+    assert (tmp_path / "ray" / "episodes.csv").read_text().splitlines()[:3] == first
+    assert evaluate_main(common + ["--episodes", "4", "--out", str(tmp_path / "local"), "--workers", "1"]) == 0
 
     def rows(name):
         with open(tmp_path / name / "episodes.csv") as fh:
@@ -139,7 +144,7 @@ def test_ray_evaluation_gives_the_local_results(tmp_path, local_ray):
         return out
 
     ray_rows, local_rows = rows("ray"), rows("local")
-    assert len(ray_rows) == 4
+    assert len(ray_rows) == 4 and len((tmp_path / "ray" / "episodes.csv").read_text().splitlines()) == 5
     assert ray_rows == local_rows
 
 
