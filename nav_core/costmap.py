@@ -184,11 +184,12 @@ class Costmap:
         self._keepout_changed = False
         # the obstacle layer, inflated: squared cell distance to its nearest cell, clipped at _d2_cap
         self._inflated_obstacles = np.zeros(shape, dtype=bool)  # the obstacle layer _obstacle_d2 reflects
-        # bounding boxes [r0, r1, c0, c1) (half-open, empty when r1 <= r0) of the obstacle layer's
-        # cells changed since the last update, and of all its cells (conservative: grown by marks,
-        # emptied by clear_obstacles), so an update looks at these cells only
+        # bounding boxes [r0, r1, c0, c1] (half-open) of the obstacle layer's cells changed since the
+        # last update (a few apart: a robot's old and new footprints far from each other are two),
+        # and of all its cells (conservative: grown by marks, emptied by clear_obstacles, empty
+        # when r1 <= r0), so an update looks at these cells only
         h, w = shape
-        self._changed_box = [0, h, 0, w]  # the first update looks everywhere
+        self._changed_boxes = [[0, h, 0, w]]  # the first update looks everywhere
         self._occupied_box = [0, h, 0, w]
         self.max_clearance = self.config.inflation_radius + self.info.resolution
         # cells farther than this (Chebyshev) from a change keep their costs
@@ -243,7 +244,7 @@ class Costmap:
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = True
             box = _cells_box(cells)
-            _grow(self._changed_box, *box)
+            self._note_change(*box)
             _grow(self._occupied_box, *box)
             self._dirty = True
         return len(cells)
@@ -253,7 +254,7 @@ class Costmap:
         cells = self._cells_on_grid(points_map)
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = False
-            _grow(self._changed_box, *_cells_box(cells))
+            self._note_change(*_cells_box(cells))
             self._dirty = True
         return len(cells)
 
@@ -267,14 +268,14 @@ class Costmap:
         if len(rows):
             cols = np.flatnonzero(hits.any(axis=0))
             self._obstacles &= ~mask
-            _grow(self._changed_box, int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+            self._note_change(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
             self._dirty = True
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
         box = self.info.mark_polygon(self._obstacles, vertices_map)
         if box is not None:
-            _grow(self._changed_box, *box)
+            self._note_change(*box)
             _grow(self._occupied_box, *box)
             self._dirty = True
 
@@ -323,7 +324,7 @@ class Costmap:
             occupied = self._obstacles[r0:r1, c0:c1]
             if occupied.any():
                 occupied[:] = False
-                _grow(self._changed_box, r0, r1, c0, c1)
+                self._note_change(r0, r1, c0, c1)
                 self._dirty = True
         self._occupied_box[:] = (0, 0, 0, 0)
 
@@ -379,16 +380,39 @@ class Costmap:
             self.window_updates += 1
         self._dirty = False
 
+    def _note_change(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Record that obstacle-layer cells in rows r0:r1, columns c0:c1 may have changed.
+
+        A box whose cells' costs can interact with another's (closer than
+        twice the inflation reach) is merged with it; distant ones are kept
+        apart, so each is re-inflated in its own small window.
+        """
+        gap = 2 * self._reach
+        boxes = self._changed_boxes
+        k = 0
+        while k < len(boxes):
+            b0, b1, b2, b3 = boxes[k]
+            if r0 <= b1 + gap and b0 <= r1 + gap and c0 <= b3 + gap and b2 <= c1 + gap:
+                r0, r1, c0, c1 = min(r0, b0), max(r1, b1), min(c0, b2), max(c1, b3)
+                boxes.pop(k)
+                k = 0  # the grown box may now reach another
+            else:
+                k += 1
+        boxes.append([r0, r1, c0, c1])
+
     def _update_obstacles(self) -> bool:
-        """Re-inflate the obstacle layer where it changed and combine there; whether it had changed."""
-        box = self._changed_box
-        if box[1] <= box[0] or box[3] <= box[2]:
-            return False
-        changed = _reinflate_obstacles(self._obstacles, self._inflated_obstacles, self._obstacle_d2, self._reach,
-                                       self._d2_cap, *box, *self._occupied_box, self._base_costs,
-                                       self._base_clearance, self._lut_cost, self._lut_clearance, self._unknown_arg,
-                                       self._unknown is not None, self._costs, self._clearance)
-        box[:] = (0, 0, 0, 0)
+        """Re-inflate the obstacle layer where it changed and combine there; whether it had changed.
+
+        Each changed box on its own: the distances come from the current
+        layer, so cells that two boxes' windows share get the same values.
+        """
+        changed = False
+        for box in self._changed_boxes:
+            changed |= _reinflate_obstacles(self._obstacles, self._inflated_obstacles, self._obstacle_d2,
+                                            self._reach, self._d2_cap, *box, *self._occupied_box, self._base_costs,
+                                            self._base_clearance, self._lut_cost, self._lut_clearance,
+                                            self._unknown_arg, self._unknown is not None, self._costs, self._clearance)
+        self._changed_boxes.clear()
         return changed
 
     def _inflate_base(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
