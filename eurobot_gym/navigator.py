@@ -21,7 +21,7 @@ from nav_core.geometry import Pose2D, Twist2D, wrap_angle
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
-from nav_core.planning import GridPlanner, Path, PlanFailure
+from nav_core.planning import GridPlanner, Path, PlanFailure, PlannerConfig
 
 from .config import ExecutorConfig
 from .messages import PoseStamped
@@ -74,6 +74,8 @@ class Navigator:
         self._recovery: list[tuple[float, Twist2D]] = []  # (end time, command) segments
         self._progress_ref: tuple[Pose2D, float] | None = None
         self.replans = 0
+        self._planner_configs: dict[float, PlannerConfig] = {}  # by goal tolerance, for _planner_base
+        self._planner_base = nav.planner
 
     @property
     def last_plan_time(self) -> float:
@@ -111,7 +113,13 @@ class Navigator:
 
     def _plan(self, pose: Pose2D, now: float) -> bool:
         g = self.goal.target.pose
-        self.planner.config = replace(self.nav.planner, goal_tolerance=max(self.nav.planner.goal_tolerance, self.goal.tolerance))
+        tolerance = max(self.nav.planner.goal_tolerance, self.goal.tolerance)
+        if self._planner_base is not self.nav.planner:
+            self._planner_configs, self._planner_base = {}, self.nav.planner
+        config = self._planner_configs.get(tolerance)
+        if config is None:  # one per goal tolerance (a few), not a new one per plan
+            config = self._planner_configs[tolerance] = replace(self.nav.planner, goal_tolerance=tolerance)
+        self.planner.config = config
         path = self.planner.plan(pose, g)
         self._last_plan = now
         self.replans += 1

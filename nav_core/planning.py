@@ -563,23 +563,27 @@ class GridPlanner:
         return Path(_poses_from_xy(xy, goal.theta), cost)
 
     def _nearest_passable(self, costs, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_safe(costs < INSCRIBED_INFLATED_OBSTACLE, costs, xy, radius)
+        return self._nearest_safe(lambda w: costs[w] < INSCRIBED_INFLATED_OBSTACLE, costs, xy, radius)
 
     def _nearest_reachable(self, closed, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_safe(closed.astype(bool), self.costmap.costs, xy, radius)
+        return self._nearest_safe(lambda w: closed[w].astype(bool), self.costmap.costs, xy, radius)
 
     def _nearest_safe(self, mask, costs, xy, radius: float) -> tuple[int, int] | None:
-        """Nearest cell of ``mask``, preferring cells where no heading of the footprint collides.
+        """Nearest cell of the mask (``mask(window)``: its part in a window), preferring cells where
+        no heading of the footprint collides.
 
         A substitute goal below the circumscribed cost is collision-free
         whatever the robot's heading on arrival; only when none lies within
         ``radius`` is a cell inside the circumscribed radius accepted.
         """
-        safe = self._nearest_in(mask & (costs < self.costmap.circumscribed_cost), xy, radius)
+        circumscribed = self.costmap.circumscribed_cost
+        safe = self._nearest_in(lambda w: mask(w) & (costs[w] < circumscribed), xy, radius)
         return safe if safe is not None else self._nearest_in(mask, xy, radius)
 
-    def _nearest_in(self, mask: np.ndarray, xy, radius: float) -> tuple[int, int] | None:
-        """The cell of ``mask`` nearest to map point ``xy`` within ``radius`` [m] (ties: lowest index)."""
+    def _nearest_in(self, mask, xy, radius: float) -> tuple[int, int] | None:
+        """The cell of the mask nearest to map point ``xy`` within ``radius`` [m] (ties: lowest index);
+        ``mask(window)`` gives the mask's part in a window (a (rows, columns) pair of slices), so only
+        the cells within ``radius`` are looked at."""
         if radius <= 0:
             return None
         info = self.costmap.info
@@ -590,7 +594,7 @@ class GridPlanner:
         ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
         if ix0 > ix1 or iy0 > iy1:
             return None
-        sub = mask[iy0 : iy1 + 1, ix0 : ix1 + 1]
+        sub = mask((slice(iy0, iy1 + 1), slice(ix0, ix1 + 1)))
         cx = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * res - xy[0]
         cy = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * res - xy[1]
         d2 = cy[:, None] ** 2 + cx[None, :] ** 2
@@ -611,5 +615,6 @@ def _resample(xy: np.ndarray, spacing: float) -> np.ndarray:
         return xy[:1].copy()
     s = np.concatenate(([0.0], np.cumsum(seg)))
     n = max(1, int(math.ceil(s[-1] / spacing)))
-    t = np.linspace(0.0, s[-1], n + 1)
+    t = np.arange(n + 1) * (s[-1] / n)  # np.linspace(0.0, s[-1], n + 1), to the bit, without its overhead
+    t[-1] = s[-1]
     return np.column_stack((np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])))
