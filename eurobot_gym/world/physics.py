@@ -140,7 +140,8 @@ class TableWorld:
         self._crate_colour: dict[int, Team] = {}
         self._crate_holder: dict[int, Team | None] = {}
         self._crate_cache: tuple[np.ndarray, np.ndarray, list[Team]] | None = None
-        self._crate_index: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # see _crate_xy
+        self._crate_index: tuple[np.ndarray, np.ndarray] | None = None  # see _crate_xy
+        self._crate_list: tuple[list[int], np.ndarray, list[Team]] | None = None  # ids and colours on the table
         self._batch_buffer = None
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
@@ -216,6 +217,7 @@ class TableWorld:
         self._crate_parts[crate_id] = (body, shape, slide, spin)
         self._crate_cache = None
         self._crate_index = None
+        self._crate_list = None
 
     def _remove_crate_body(self, crate_id: int) -> None:
         parts = self._crate_parts.pop(crate_id)
@@ -223,6 +225,7 @@ class TableWorld:
         self._space.remove(*parts)
         self._crate_cache = None
         self._crate_index = None
+        self._crate_list = None
 
     def _build_robot(self, team: Team, pose: Pose2D) -> _Robot:
         rc = self.config.robot
@@ -405,9 +408,13 @@ class TableWorld:
         the LiDAR and the renderer all ask at the same instant.
         """
         if self._crate_cache is None:
-            ids = sorted(self._crate_bodies)
-            self._crate_cache = (np.array(ids, dtype=np.int64), self._crate_xy(ids),
-                                 [self._crate_colour[i] for i in ids])
+            if self._crate_list is None:  # the crates on the table changed (a pick or a place)
+                ids = sorted(self._crate_bodies)
+                id_array = np.array(ids, dtype=np.int64)
+                id_array.flags.writeable = False
+                self._crate_list = (ids, id_array, [self._crate_colour[i] for i in ids])
+            ids, id_array, colours = self._crate_list
+            self._crate_cache = (id_array, self._crate_xy(ids), list(colours))
         return self._crate_cache
 
     def _crate_xy(self, ids: list[int]) -> np.ndarray:

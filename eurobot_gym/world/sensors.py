@@ -156,18 +156,18 @@ class Camera:
         self._pantry_ids = np.array([p.id for p in rules.PANTRIES])
         self._pantry_id_list = [p.id for p in rules.PANTRIES]
 
-    def _seen(self, pose: Pose2D, cam: tuple[float, float], xy: np.ndarray, blocker: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Indices of the points in view and not occluded by ``blocker``, and every point's
-        robot-frame coordinates.
+    def _seen(self, pose: Pose2D, cam: tuple[float, float], crates: np.ndarray, pantries: np.ndarray,
+              blocker: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices of the points (crates, then pantries) in view and not occluded by ``blocker``,
+        and every point's robot-frame coordinates.
 
         In view: within ``max_range`` of the camera and half the field of view
         of its axis, in front of it. Occluded: the line of sight from the
         camera crosses the blocker polygon's outline before the point.
         """
         cfg = self.config
-        rx, ry, cx, dist, dxc, dyc = _camera_frame(xy, pose.x, pose.y, math.cos(pose.theta), math.sin(pose.theta),
-                                                  cfg.offset, cam[0], cam[1])  # rows of one array
+        rx, ry, cx, dist, dxc, dyc = _camera_frame(crates, pantries, pose.x, pose.y, math.cos(pose.theta),
+                                                  math.sin(pose.theta), cfg.offset, cam[0], cam[1])
         # numpy's arctan2 (not numba's): the same bearings, to the last bit, as before
         idx = _in_view_unoccluded(dist, np.arctan2(ry, cx), cx, np.arctan2(dyc, dxc), dxc, dyc, cfg.max_range,
                                   0.5 * cfg.fov, cam[0], cam[1], blocker)
@@ -191,23 +191,25 @@ class Camera:
         pose = world.robot_pose(team)
         cam = (pose.x + cfg.offset * math.cos(pose.theta), pose.y + cfg.offset * math.sin(pose.theta))
         blocker = np.ascontiguousarray(world.robot_footprint(team.opponent), dtype=np.float64)
-        crates: list[CrateDetection] = []
         ids, xy, colours = world.crate_positions()
-        if len(ids):
-            idx, rx, ry = self._seen(pose, cam, xy, blocker)
-            idx, x, y = self._report(idx, rx, ry)
-            crates = [CrateDetection(a, b, colours[k]) for k, a, b in zip(idx.tolist(), x.tolist(), y.tolist())]
-        idx, rx, ry = self._seen(pose, cam, self._pantry_xy, blocker)
-        idx, x, y = self._report(idx, rx, ry)
-        pantries = [PantryDetection(self._pantry_id_list[k], a, b) for k, a, b in zip(idx.tolist(), x.tolist(), y.tolist())]
+        n = len(ids)
+        idx, rx, ry = self._seen(pose, cam, xy, self._pantry_xy, blocker)  # crates and pantries at once
+        split = int(np.searchsorted(idx, n))
+        crates: list[CrateDetection] = []
+        if n:
+            k, x, y = self._report(idx[:split], rx[:n], ry[:n])
+            crates = [CrateDetection(a, b, colours[i]) for i, a, b in zip(k.tolist(), x.tolist(), y.tolist())]
+        k, x, y = self._report(idx[split:] - n, rx[n:], ry[n:])
+        pantries = [PantryDetection(self._pantry_id_list[i], a, b) for i, a, b in zip(k.tolist(), x.tolist(), y.tolist())]
         return crates, pantries
 
 
 @numba.njit(cache=True)
-def _camera_frame(xy, px, py, c, s, offset, camx, camy):
-    """Rows: robot-frame (rx, ry) and camera-frame x of map points, their distance to the camera,
-    and their offset (dx, dy) from the camera in the map frame."""
-    n = xy.shape[0]
+def _camera_frame(xy1, xy2, px, py, c, s, offset, camx, camy):
+    """Rows: robot-frame (rx, ry) and camera-frame x of map points (those of xy1, then of xy2),
+    their distance to the camera, and their offset (dx, dy) from the camera in the map frame."""
+    n1 = xy1.shape[0]
+    n = n1 + xy2.shape[0]
     out = np.empty((6, n))  # one array out (each returned array costs numba a boxing)
     rx = out[0]
     ry = out[1]
@@ -217,14 +219,16 @@ def _camera_frame(xy, px, py, c, s, offset, camx, camy):
     dyc = out[5]
     ns = -s
     for i in range(n):
-        dx = xy[i, 0] - px
-        dy = xy[i, 1] - py
+        x = xy1[i, 0] if i < n1 else xy2[i - n1, 0]
+        y = xy1[i, 1] if i < n1 else xy2[i - n1, 1]
+        dx = x - px
+        dy = y - py
         rx[i] = c * dx + s * dy
         ry[i] = ns * dx + c * dy
         cx[i] = rx[i] - offset  # camera frame, on the robot's axis
         dist[i] = math.hypot(cx[i], ry[i])
-        dxc[i] = xy[i, 0] - camx
-        dyc[i] = xy[i, 1] - camy
+        dxc[i] = x - camx
+        dyc[i] = y - camy
     return out
 
 
