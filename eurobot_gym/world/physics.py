@@ -49,6 +49,7 @@ _WALL, _CRATE, _ROBOT = 1, 2, 3
 # pymunk's property accessors, called straight (pymunk objects route every attribute set through a
 # Python-level __setattr__): the same calls into Chipmunk, without that detour
 _GET_ANGLE = pymunk.Body.angle.fget
+_BLUE, _YELLOW = Team.BLUE, Team.YELLOW
 _SET_VELOCITY = pymunk.Body.velocity.fset
 _SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
@@ -116,6 +117,8 @@ class _Robot:
         self.busy_until = -1.0
         self.wheels_moving = False
         self.wheels_omega = 0.0
+        self.pose: Pose2D | None = None  # true pose, cached until the next physics step
+        self.footprint: np.ndarray | None = None  # corners, likewise
 
 
 class TableWorld:
@@ -145,8 +148,6 @@ class TableWorld:
         self._batch_buffer = None
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
-        self._pose_cache: dict[Team, Pose2D] = {}
-        self._footprint_cache: dict[Team, np.ndarray] = {}
         hl, hw = 0.5 * self.config.robot.length, 0.5 * self.config.robot.width
         self._footprint_local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
         self._footprint_corners = [(float(lx), float(ly)) for lx, ly in self._footprint_local]
@@ -158,6 +159,8 @@ class TableWorld:
                 dth = self.rng.uniform(-jitter.start_yaw_jitter, jitter.start_yaw_jitter)
                 p = Pose2D(p.x + dx, p.y + dy, wrap_angle(p.theta + dth))
             self._robots[team] = self._build_robot(team, p)
+        self._robot_list = tuple(self._robots.values())
+        self._blue, self._yellow = self._robots[Team.BLUE], self._robots[Team.YELLOW]
         self._space.on_collision(_ROBOT, _ROBOT, begin=self._on_contact, data=ContactKind.ROBOT_ROBOT)
         self._space.on_collision(_ROBOT, _WALL, begin=self._on_contact, data=ContactKind.ROBOT_WALL)
         self._space.on_collision(_ROBOT, _CRATE, begin=self._on_contact, data=ContactKind.ROBOT_CRATE)
@@ -287,7 +290,7 @@ class TableWorld:
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
         if not (type(cmd) is Twist2D and type(v) is float and type(w) is float):
             cmd = Twist2D(float(v), float(w))
-        self._robots[team].command = cmd
+        self._robot(team).command = cmd
 
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
@@ -296,7 +299,7 @@ class TableWorld:
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
         targets = []
-        for r in self._robots.values():
+        for r in self._robot_list:
             cv, cw = r.command
             targets.append((r, min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
                             min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
@@ -329,22 +332,31 @@ class TableWorld:
             self.time = self._steps * dt
         if n > 0:  # nothing reads the caches during the steps
             self._crate_cache = None
-            self._pose_cache.clear()
-            self._footprint_cache.clear()
+            for r in self._robot_list:
+                r.pose = r.footprint = None
 
     # --- ground truth ---
+    def _robot(self, team: Team) -> _Robot:
+        """The robot of ``team`` (``self._robots[team]`` without hashing the enum, on the hot path)."""
+        if team is _BLUE:
+            return self._blue
+        if team is _YELLOW:
+            return self._yellow
+        return self._robots[team]
+
     def robot_pose(self, team: Team) -> Pose2D:
         """The robot's true pose in the map frame [m, rad] (cached until the next physics step)."""
-        pose = self._pose_cache.get(team)
+        r = self._robot(team)
+        pose = r.pose
         if pose is None:
-            b = self._robots[team].body
+            b = r.body
             x, y = b.position
-            pose = self._pose_cache[team] = Pose2D(x, y, wrap_angle(b.angle))
+            pose = r.pose = Pose2D(x, y, wrap_angle(_GET_ANGLE(b)))
         return pose
 
     def robot_twist(self, team: Team) -> Twist2D:
         """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
-        b = self._robots[team].body
+        b = self._robot(team).body
         angle = b.angle
         c, s = math.cos(angle), math.sin(angle)
         vel = b.velocity
@@ -352,14 +364,15 @@ class TableWorld:
 
     def robot_footprint(self, team: Team) -> np.ndarray:
         """The robot's footprint corners in the map frame, (4, 2) [m] (do not modify)."""
-        corners = self._footprint_cache.get(team)
+        r = self._robot(team)
+        corners = r.footprint
         if corners is None:
             pose = self.robot_pose(team)
             c, s = math.cos(pose.theta), math.sin(pose.theta)
             x, y = pose.x, pose.y
             corners = np.array([(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in self._footprint_corners])
             corners.flags.writeable = False
-            self._footprint_cache[team] = corners
+            r.footprint = corners
         return corners
 
     def robot_state(self, team: Team) -> RobotState:
@@ -377,12 +390,12 @@ class TableWorld:
         r.body.angular_velocity = 0.0
         r.v = r.omega = 0.0
         self._space.reindex_shapes_for_body(r.body)
-        self._pose_cache.clear()
-        self._footprint_cache.clear()
+        for robot in self._robot_list:
+            robot.pose = robot.footprint = None
 
     def is_busy(self, team: Team) -> bool:
         """Whether the robot's gripper is in the middle of a manipulation."""
-        return self.time < self._robots[team].busy_until - 1e-9
+        return self.time < self._robot(team).busy_until - 1e-9
 
     def carried(self, team: Team) -> tuple[int, ...]:
         """World ids of the crates the robot holds, in pick order."""
