@@ -173,17 +173,18 @@ class Camera:
                                   0.5 * cfg.fov, cam[0], cam[1], blocker)
         return idx, rx, ry
 
-    def _report(self, visible: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Indices kept after the miss draws, and their noisy robot-frame positions [m]."""
+    def _report(self, visible: list[int], rx: list[float], ry: list[float]) -> list[tuple[int, float, float]]:
+        """The (index, x, y) kept after the miss draws, with noisy robot-frame positions [m]
+        (lists, not arrays: a handful of detections a frame)."""
         cfg = self.config
         idx = visible
-        if cfg.miss_probability > 0 and len(idx):
-            idx = idx[self.rng.random(len(idx)) >= cfg.miss_probability]
-        x, y = rx[idx], ry[idx]
-        if cfg.position_sigma > 0 and len(idx):
-            noise = self.rng.normal(0.0, cfg.position_sigma, (len(idx), 2))
-            x, y = x + noise[:, 0], y + noise[:, 1]
-        return idx, x, y
+        if cfg.miss_probability > 0 and idx:
+            draws = self.rng.random(len(idx)).tolist()
+            idx = [i for i, u in zip(idx, draws) if u >= cfg.miss_probability]
+        if cfg.position_sigma > 0 and idx:
+            noise = self.rng.normal(0.0, cfg.position_sigma, (len(idx), 2)).tolist()
+            return [(i, rx[i] + nx, ry[i] + ny) for i, (nx, ny) in zip(idx, noise)]
+        return [(i, rx[i], ry[i]) for i in idx]
 
     def detect(self, world: TableWorld, team: Team) -> tuple[list[CrateDetection], list[PantryDetection]]:
         """What ``team``'s camera reports now."""
@@ -194,13 +195,11 @@ class Camera:
         ids, xy, colours = world.crate_positions()
         n = len(ids)
         idx, rx, ry = self._seen(pose, cam, xy, self._pantry_xy, blocker)  # crates and pantries at once
-        split = int(np.searchsorted(idx, n))
-        crates: list[CrateDetection] = []
-        if n:
-            k, x, y = self._report(idx[:split], rx[:n], ry[:n])
-            crates = [CrateDetection(a, b, colours[i]) for i, a, b in zip(k.tolist(), x.tolist(), y.tolist())]
-        k, x, y = self._report(idx[split:] - n, rx[n:], ry[n:])
-        pantries = [PantryDetection(self._pantry_id_list[i], a, b) for i, a, b in zip(k.tolist(), x.tolist(), y.tolist())]
+        idx, rx, ry = idx.tolist(), rx.tolist(), ry.tolist()
+        split = next((k for k, i in enumerate(idx) if i >= n), len(idx))
+        crates = [CrateDetection(x, y, colours[i]) for i, x, y in self._report(idx[:split], rx, ry)]
+        pantry_ids = self._pantry_id_list
+        pantries = [PantryDetection(pantry_ids[i - n], x, y) for i, x, y in self._report(idx[split:], rx, ry)]
         return crates, pantries
 
 
