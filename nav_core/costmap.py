@@ -320,12 +320,9 @@ class Costmap:
     def clear_obstacles(self) -> None:
         """Empty the obstacle layer."""
         r0, r1, c0, c1 = self._occupied_box
-        if r1 > r0 and c1 > c0:
-            occupied = self._obstacles[r0:r1, c0:c1]
-            if occupied.any():
-                occupied[:] = False
-                self._note_change(r0, r1, c0, c1)
-                self._dirty = True
+        if r1 > r0 and c1 > c0 and _clear_box(self._obstacles, r0, r1, c0, c1):
+            self._note_change(r0, r1, c0, c1)
+            self._dirty = True
         self._occupied_box[:] = (0, 0, 0, 0)
 
     def _cells_on_grid(self, points_map: np.ndarray) -> np.ndarray:
@@ -552,6 +549,18 @@ def _grow(box: list[int], r0: int, r1: int, c0: int, c1: int) -> None:
         box[:] = (r0, r1, c0, c1)
     else:
         box[:] = (min(b0, r0), max(b1, r1), min(b2, c0), max(b3, c1))
+
+
+@numba.njit(cache=True)
+def _clear_box(layer, r0, r1, c0, c1):
+    """Clear rows r0:r1, columns c0:c1 of a boolean layer; whether any cell was set."""
+    found = False
+    for i in range(r0, r1):
+        for j in range(c0, c1):
+            if layer[i, j]:
+                layer[i, j] = False
+                found = True
+    return found
 
 
 @numba.njit(cache=True)

@@ -50,6 +50,7 @@ _WALL, _CRATE, _ROBOT = 1, 2, 3
 # Python-level __setattr__): the same calls into Chipmunk, without that detour
 _GET_ANGLE = pymunk.Body.angle.fget
 _BLUE, _YELLOW = Team.BLUE, Team.YELLOW
+_SCORING_ZONES = tuple(p.rect for p in rules.PANTRIES) + tuple(rules.NESTS.values())
 _SET_VELOCITY = pymunk.Body.velocity.fset
 _SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
@@ -270,7 +271,10 @@ class TableWorld:
 
     def score(self) -> "dict[Team, ScoreBreakdown]":
         """Both teams' scores if the match ended now (see eurobot_gym.scoring)."""
-        crates = [CrateOnTable(c.x, c.y, c.colour, c.holder) for c in self.crates()]
+        # only crates on the table inside a pantry or a nest can score: the others are left out
+        _, xy, colours = self.crate_positions()
+        crates = [CrateOnTable(x, y, colour) for (x, y), colour in zip(xy.tolist(), colours)
+                  if any(zone.contains(x, y) for zone in _SCORING_ZONES)]
         return score_table(crates, {t: self.robot_footprint(t) for t in (Team.BLUE, Team.YELLOW)})
 
     def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, kind: ContactKind) -> None:
