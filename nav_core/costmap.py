@@ -565,7 +565,8 @@ def _clear_box(layer, r0, r1, c0, c1):
 
 @numba.njit(cache=True)
 def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1,
-                              oc_r0, oc_r1, oc_c0, oc_c1):
+                              oc_r0, oc_r1, oc_c0, oc_c1, base_costs, base_clearance, lut_cost, lut_clearance,
+                              unknown, track_unknown, costs, clearance):
     """Bring the squared distance field ``d2`` of the obstacle layer up to date with ``obstacles``.
 
     ``inflated`` is the layer ``d2`` reflects; they can differ only inside
@@ -574,8 +575,10 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
     (Chebyshev) of a change get the exact squared Euclidean distance
     [cells^2] to the nearest obstacle cell, clipped at ``cap`` (= reach^2:
     farther cells are beyond the clearance cap anyway), which lies within
-    ``reach`` of them. ``inflated`` is then updated. Returns the rows and
-    columns (r0, r1, c0, c1) rewritten (r1 <= r0: nothing changed).
+    ``reach`` of them. ``inflated`` is then updated, and each cell whose
+    distance changed gets its combined cost and clearance (_combine_cell).
+    Returns the rows and columns (r0, r1, c0, c1) looked at (r1 <= r0:
+    nothing changed).
 
     The distance is separable: a column pass finds each cell's vertical
     distance to the nearest obstacle in its column, a row pass the lower
@@ -613,7 +616,10 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
     if s_r1 <= s_r0 or s_c1 <= s_c0:
         for i in range(a_r0, a_r1):
             for j in range(a_c0, a_c1):
-                d2[i, j] = cap
+                if d2[i, j] != cap:
+                    d2[i, j] = cap
+                    _combine_cell(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
+                                  costs, clearance, i, j)
         return a_r0, a_r1, a_c0, a_c1
     nr = a_r1 - a_r0
     nc = s_c1 - s_c0
@@ -663,48 +669,66 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
             z[k] = s
             z[k + 1] = np.inf
         i = a_r0 + ii
-        if k < 0:
-            for j in range(a_c0, a_c1):
-                d2[i, j] = cap
-            continue
+        k0 = k
         k = 0
         for j in range(a_c0, a_c1):
-            q = j - s_c0
-            while z[k + 1] < q:
-                k += 1
-            dq = q - v[k]
-            d = dq * dq + row[v[k]]
-            d2[i, j] = d if d < cap else cap
+            if k0 < 0:
+                d = cap
+            else:
+                q = j - s_c0
+                while z[k + 1] < q:
+                    k += 1
+                dq = q - v[k]
+                d = dq * dq + row[v[k]]
+                if d > cap:
+                    d = cap
+            if d != d2[i, j]:  # only where the distance changed can the costs (_combine_cell, inlined)
+                d2[i, j] = d
+                c = lut_cost[d]
+                b = base_costs[i, j]
+                if b > c:
+                    c = b
+                if track_unknown and c < 253 and unknown[i, j]:
+                    c = 255
+                costs[i, j] = c
+                cl = lut_clearance[d]
+                bc = base_clearance[i, j]
+                clearance[i, j] = bc if bc < cl else cl
     return a_r0, a_r1, a_c0, a_c1
 
 
 @numba.njit(cache=True)
 def _reinflate_obstacles(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1, oc_r0, oc_r1, oc_c0, oc_c1,
                          base_costs, base_clearance, lut_cost, lut_clearance, unknown, track_unknown, costs, clearance):
-    """_update_obstacle_distance, then _combine_layers where it rewrote ``d2``; whether anything changed."""
+    """_update_obstacle_distance; whether anything changed."""
     r0, r1, c0, c1 = _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1, ch_c0, ch_c1,
-                                               oc_r0, oc_r1, oc_c0, oc_c1)
-    if r1 <= r0:
-        return False
-    _combine_layers(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
-                    costs, clearance, r0, r1, c0, c1)
-    return True
+                                               oc_r0, oc_r1, oc_c0, oc_c1, base_costs, base_clearance, lut_cost,
+                                               lut_clearance, unknown, track_unknown, costs, clearance)
+    return r1 > r0
 
 
 @numba.njit(cache=True)
 def _combine_layers(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
                     costs, clearance, r0, r1, c0, c1):
-    """Costs = max(base, inflated obstacle layer), clearance = min of both, unknown space applied."""
+    """_combine_cell over rows r0:r1, columns c0:c1."""
     for i in range(r0, r1):
         for j in range(c0, c1):
-            k = d2[i, j]
-            c = lut_cost[k]
-            b = base_costs[i, j]
-            if b > c:
-                c = b
-            if track_unknown and c < 253 and unknown[i, j]:
-                c = 255
-            costs[i, j] = c
-            cl = lut_clearance[k]
-            bc = base_clearance[i, j]
-            clearance[i, j] = bc if bc < cl else cl
+            _combine_cell(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
+                          costs, clearance, i, j)
+
+
+@numba.njit(cache=True)
+def _combine_cell(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
+                  costs, clearance, i, j):
+    """Cost = max(base, inflated obstacle layer), clearance = min of both, unknown space applied."""
+    k = d2[i, j]
+    c = lut_cost[k]
+    b = base_costs[i, j]
+    if b > c:
+        c = b
+    if track_unknown and c < 253 and unknown[i, j]:
+        c = 255
+    costs[i, j] = c
+    cl = lut_clearance[k]
+    bc = base_clearance[i, j]
+    clearance[i, j] = bc if bc < cl else cl
