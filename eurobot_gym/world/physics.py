@@ -46,11 +46,58 @@ from .config import WorldConfig
 __all__ = ["ContactKind", "CrateState", "RobotState", "ManipulationResult", "TableWorld", "start_pose"]
 
 _WALL, _CRATE, _ROBOT = 1, 2, 3
-# pymunk's property accessors, called straight (pymunk objects route every attribute set through a
-# Python-level __setattr__): the same calls into Chipmunk, without that detour
-_GET_ANGLE = pymunk.Body.angle.fget
 _BLUE, _YELLOW = Team.BLUE, Team.YELLOW
 _SCORING_ZONES = tuple(p.rect for p in rules.PANTRIES) + tuple(rules.NESTS.values())
+
+
+def _chipmunk_direct():
+    """Chipmunk's C functions as pymunk 7 binds them, if this pymunk has them where pymunk 7.x does.
+
+    The physics inner loop calls cpSpaceStep and the body accessors straight,
+    doing what pymunk's Space.step and properties do in the common case
+    (pymunk objects route every attribute access through Python-level
+    wrappers, a good part of the loop's time); with another pymunk the
+    public API is used, with the same numbers.
+    """
+    try:
+        from pymunk._chipmunk_cffi import lib
+
+        space, body = pymunk.Space(), pymunk.Body(1.0, 1.0)
+        space.add(body)
+        space.step(0.01)
+        for name in ("_locked", "_add_later", "_remove_later", "_post_step_callbacks", "_bodies_to_check",
+                     "_removed_shapes", "threaded"):
+            getattr(space, name)
+        lib.cpBodySetVelocity(body._body, (1.0, 2.0))
+        lib.cpBodySetAngularVelocity(body._body, 0.5)
+        lib.cpSpaceStep(space._space, 0.01)
+        if lib.cpBodyGetAngle(body._body) != body.angle or tuple(body.velocity) != (1.0, 2.0):
+            return None
+        return lib
+    except Exception:  # pragma: no cover - another pymunk
+        return None
+
+
+_CP = _chipmunk_direct()
+
+
+def _space_step(space: pymunk.Space, dt: float) -> None:
+    """``space.step(dt)``, straight into Chipmunk when pymunk has nothing queued around the step."""
+    if (_CP is None or space.threaded or space._add_later or space._remove_later or space._post_step_callbacks
+            or space._bodies_to_check or space._removed_shapes):
+        space.step(dt)
+        return
+    space._locked = True  # as Space.step: additions and removals in callbacks wait for its end
+    try:
+        _CP.cpSpaceStep(space._space, dt)
+    finally:
+        space._locked = False
+    if space._add_later or space._remove_later or space._post_step_callbacks:
+        space.step(0.0)  # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued
+
+
+# the public accessors, for the loop when _CP is None
+_GET_ANGLE = pymunk.Body.angle.fget
 _SET_VELOCITY = pymunk.Body.velocity.fset
 _SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
@@ -302,17 +349,23 @@ class TableWorld:
         dt = self.physics_dt
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
+        direct = _CP is not None
         targets = []
         for r in self._robot_list:
             cv, cw = r.command
-            targets.append((r, min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
+            body, wheels = (r.body._body, r.wheels._body) if direct else (r.body, r.wheels)
+            targets.append((r, body, wheels, min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
                             min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
-        space_step = self._space.step
+        if direct:
+            get_angle, set_velocity, set_angular_velocity = (_CP.cpBodyGetAngle, _CP.cpBodySetVelocity,
+                                                             _CP.cpBodySetAngularVelocity)
+        else:
+            get_angle, set_velocity, set_angular_velocity = _GET_ANGLE, _SET_VELOCITY, _SET_ANGULAR_VELOCITY
+        space = self._space
         copysign, cos, sin = math.copysign, math.cos, math.sin
-        get_angle, set_velocity, set_angular_velocity = _GET_ANGLE, _SET_VELOCITY, _SET_ANGULAR_VELOCITY
         for _ in range(n):
             now = self.time
-            for r, cv, cw in targets:
+            for r, body, wheels, cv, cw in targets:
                 if now < r.busy_until - 1e-9:  # the gripper works: the base stands still
                     cv = cw = 0.0
                 v = r.v
@@ -322,16 +375,16 @@ class TableWorld:
                 if w != cw:
                     w = r.omega = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
                 if v != 0.0:
-                    angle = get_angle(r.body)
-                    set_velocity(r.wheels, (v * cos(angle), v * sin(angle)))
+                    angle = get_angle(body)
+                    set_velocity(wheels, (v * cos(angle), v * sin(angle)))
                     r.wheels_moving = True
                 elif r.wheels_moving:  # setting pymunk properties is not free: only on change
-                    set_velocity(r.wheels, (0.0, 0.0))
+                    set_velocity(wheels, (0.0, 0.0))
                     r.wheels_moving = False
                 if w != r.wheels_omega:
-                    set_angular_velocity(r.wheels, w)
+                    set_angular_velocity(wheels, w)
                     r.wheels_omega = w
-            space_step(dt)
+            _space_step(space, dt)
             self._steps += 1
             self.time = self._steps * dt
         if n > 0:  # nothing reads the caches during the steps

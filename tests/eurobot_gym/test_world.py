@@ -173,3 +173,31 @@ def test_crate_positions_read_in_one_batch_equal_the_bodies_positions():
     for clone in (pickle.loads(pickle.dumps(w)), copy.deepcopy(w)):
         clone.step(0.1)
         assert np.array_equal(clone.crate_positions()[1], by_body(clone))
+
+
+def test_direct_chipmunk_loop_matches_the_public_api(monkeypatch):
+    """The physics loop's straight calls into Chipmunk give the world that pymunk's public
+    Space.step and body properties give, bit for bit (pushing crates, picking, placing)."""
+    from eurobot_gym.world import physics
+
+    def run():
+        w = TableWorld()
+        trace = []
+        for k in range(40):
+            w.set_command(Team.BLUE, Twist2D(0.6 if k < 25 else -0.3, 0.8 * math.sin(0.3 * k)))
+            w.set_command(Team.YELLOW, Twist2D(0.5, -0.6))
+            w.step(0.05)
+            if k == 20:
+                ids, xy, _ = w.crate_positions()
+                p = w.robot_pose(Team.BLUE)
+                near = int(ids[np.argmin(np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y))])
+                w.manipulate(Team.BLUE, CrateManipulation(near, PICK))
+            if k == 35:
+                w.manipulate(Team.BLUE, CrateManipulation(-1, PLACE))
+            trace.append((w.robot_pose(Team.BLUE), w.robot_pose(Team.YELLOW), w.crate_positions()[1].tobytes()))
+        return trace, dict(w.contacts)
+
+    assert physics._CP is not None  # pymunk 7 as pinned: the direct path is the one in use
+    direct = run()
+    monkeypatch.setattr(physics, "_CP", None)
+    assert run() == direct
