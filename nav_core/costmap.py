@@ -235,6 +235,13 @@ class Costmap:
         view.flags.writeable = False
         return view
 
+    @property
+    def obstacle_bounds(self) -> tuple[int, int, int, int]:
+        """Rows and columns (r0, r1, c0, c1), half-open, outside which the obstacle layer is empty
+        (a bounding box, maybe larger than the tightest one; empty when r1 <= r0 or c1 <= c0)."""
+        r0, r1, c0, c1 = self._occupied_box
+        return r0, r1, c0, c1
+
     def mark_points(self, points_map: np.ndarray) -> int:
         """Mark the cells holding the given map-frame points [m] ((N, 2)) as obstacles.
 

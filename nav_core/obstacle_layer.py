@@ -21,6 +21,7 @@ place it left.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -114,6 +115,72 @@ def _free_cells_mask(mask, sx, sy, ax, ay, bx, by, ox, oy, res):
     return count
 
 
+# a beam's walk stays within a cell of its segment: beams farther than this [cells] from an
+# obstacle cell's centre cannot cross it (half a diagonal, plus a cell of margin for rounding)
+_WALK_REACH = 0.5 * math.sqrt(2.0) + 1.0
+
+
+@numba.njit(cache=True)
+def _cleared_obstacles(obstacles, r0, r1, c0, c1, mask, ax, ay, bx, by, ox, oy, res):
+    """Set ``mask`` on the obstacle cells that the beams' clearing walks cross; how many there are.
+
+    The cells of ``obstacles`` lie in rows r0:r1, columns c0:c1. Each beam
+    runs from (ax, ay) to (bx, by) [m] and clears the cells that
+    :func:`_free_cells_mask` sets for it; only the beams passing near an
+    obstacle cell are walked, so the obstacle cells set are the same.
+    """
+    height, width = mask.shape
+    m = 0
+    for i in range(r0, r1):
+        for j in range(c0, c1):
+            if obstacles[i, j]:
+                m += 1
+    if m == 0:
+        return 0
+    px = np.empty(m)
+    py = np.empty(m)
+    m = 0
+    for i in range(r0, r1):
+        for j in range(c0, c1):
+            if obstacles[i, j]:
+                px[m] = j + 0.5
+                py[m] = i + 0.5
+                m += 1
+    cap = 2 * (width + height) + 4
+    buf_x = np.empty(cap, dtype=np.int64)
+    buf_y = np.empty(cap, dtype=np.int64)
+    reach2 = _WALK_REACH * _WALK_REACH
+    found = 0
+    for b in range(ax.shape[0]):
+        gx0 = (ax[b] - ox) / res
+        gy0 = (ay[b] - oy) / res
+        gx1 = min(max((bx[b] - ox) / res, -2.0), width + 2.0)
+        gy1 = min(max((by[b] - oy) / res, -2.0), height + 2.0)
+        dx = gx1 - gx0
+        dy = gy1 - gy0
+        len2 = dx * dx + dy * dy
+        near = False
+        for k in range(m):
+            u = 0.0
+            if len2 > 0.0:
+                u = min(max(((px[k] - gx0) * dx + (py[k] - gy0) * dy) / len2, 0.0), 1.0)
+            ex = px[k] - gx0 - u * dx
+            ey = py[k] - gy0 - u * dy
+            if ex * ex + ey * ey <= reach2:
+                near = True
+                break
+        if not near:
+            continue
+        n = walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        for k in range(n):
+            cx = buf_x[k]
+            cy = buf_y[k]
+            if 0 <= cx < width and 0 <= cy < height and obstacles[cy, cx] and not mask[cy, cx]:
+                mask[cy, cx] = True
+                found += 1
+    return found
+
+
 class ObstacleLayer:
     """Marks and clears a :class:`Costmap`'s obstacle layer from LiDAR scans.
 
@@ -163,16 +230,18 @@ class ObstacleLayer:
         reach = np.minimum(reach[use], cfg.raytrace_max_range)
         c, s = np.cos(angles[use]), np.sin(angles[use])
         start = cfg.raytrace_min_range
+        r0, r1, c0, c1 = self.costmap.obstacle_bounds
+        if r1 <= r0 or c1 <= c0:
+            return 0, int(use.sum())  # nothing to clear
         mask = self._mask
         mask[:] = False
         o = self.info.origin
-        _free_cells_mask(
-            mask, sensor.x, sensor.y,
+        before = _cleared_obstacles(
+            self.costmap.obstacle_mask, r0, r1, c0, c1, mask,
             sensor.x + start * c, sensor.y + start * s,
             sensor.x + reach * c, sensor.y + reach * s,
             o.x, o.y, self.info.resolution,
         )
-        before = int(np.count_nonzero(self.costmap.obstacle_mask & mask))
         if before:
             self.costmap.clear_cells(mask)
         return before, int(use.sum())

@@ -208,3 +208,32 @@ def test_config_errors_name_the_key():
         ObstacleLayerConfig(raytrace_min_range=5.0)
     with pytest.raises(ConfigError, match="static_tolerance"):
         ObstacleLayerConfig(static_tolerance=math.nan)
+
+
+def test_clearing_only_the_beams_near_obstacles_clears_what_every_beam_would():
+    """Walking only the beams that pass near an obstacle cell clears exactly the cells that
+    walking every beam clears (the full ray-traced free-space mask)."""
+    from nav_core.obstacle_layer import _free_cells_mask
+
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        costmap = room_costmap()
+        layer = ObstacleLayer(costmap, ObstacleLayerConfig(inf_is_valid=bool(trial % 2)))
+        costmap.mark_points(rng.uniform(0.1, 1.9, (int(rng.integers(1, 40)), 2)))
+        if trial % 3 == 0:  # points on cell edges and corners, where walks choose a side
+            costmap.mark_points(np.round(rng.uniform(0.1, 1.9, (20, 2)) / RES) * RES)
+        pose = Pose2D(*rng.uniform(0.2, 1.8, 2), float(rng.uniform(-math.pi, math.pi)))
+        scan = scan_at(pose, BOX, n_beams=int(rng.choice([90, 360, 720])))
+        sensor = pose.compose(scan.sensor_pose)
+        reach = np.where(scan.valid_mask(), scan.ranges, np.nan)
+        if layer.config.inf_is_valid:
+            reach = np.where(np.isposinf(scan.ranges), layer.config.raytrace_max_range, reach)
+        use = np.isfinite(reach) & (reach > 0.0)
+        reach = np.minimum(reach[use], layer.config.raytrace_max_range)
+        angles = scan.angles[use] + sensor.theta
+        full = np.zeros(costmap.shape, dtype=bool)
+        _free_cells_mask(full, sensor.x, sensor.y, np.full(len(reach), sensor.x), np.full(len(reach), sensor.y),
+                         sensor.x + reach * np.cos(angles), sensor.y + reach * np.sin(angles), 0.0, 0.0, RES)
+        expected = costmap.obstacle_mask & ~full
+        layer._clear(sensor, scan.ranges, scan.angles + sensor.theta, scan.valid_mask(), scan.range_max)
+        assert np.array_equal(costmap.obstacle_mask, expected), trial
