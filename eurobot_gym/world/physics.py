@@ -363,30 +363,36 @@ class TableWorld:
             get_angle, set_velocity, set_angular_velocity = _GET_ANGLE, _SET_VELOCITY, _SET_ANGULAR_VELOCITY
         space = self._space
         copysign, cos, sin = math.copysign, math.cos, math.sin
+        # each robot's base state in locals for the loop: [v, omega, wheels moving, wheels omega]
+        states = [[r.v, r.omega, r.wheels_moving, r.wheels_omega] for r in self._robot_list]
+        plan = [(st, r.busy_until - 1e-9, body, wheels, cv, cw) for st, (r, body, wheels, cv, cw) in zip(states, targets)]
+        steps = self._steps
         for _ in range(n):
             now = self.time
-            for r, body, wheels, cv, cw in targets:
-                if now < r.busy_until - 1e-9:  # the gripper works: the base stands still
+            for st, busy_until, body, wheels, cv, cw in plan:
+                if now < busy_until:  # the gripper works: the base stands still
                     cv = cw = 0.0
-                v = r.v
+                v, w, moving, wheels_omega = st
                 if v != cv:
-                    v = r.v = cv if abs(cv - v) <= dv else v + copysign(dv, cv - v)
-                w = r.omega
+                    v = st[0] = cv if abs(cv - v) <= dv else v + copysign(dv, cv - v)
                 if w != cw:
-                    w = r.omega = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
+                    w = st[1] = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
                 if v != 0.0:
                     angle = get_angle(body)
                     set_velocity(wheels, (v * cos(angle), v * sin(angle)))
-                    r.wheels_moving = True
-                elif r.wheels_moving:  # setting pymunk properties is not free: only on change
+                    st[2] = True
+                elif moving:  # setting pymunk properties is not free: only on change
                     set_velocity(wheels, (0.0, 0.0))
-                    r.wheels_moving = False
-                if w != r.wheels_omega:
+                    st[2] = False
+                if w != wheels_omega:
                     set_angular_velocity(wheels, w)
-                    r.wheels_omega = w
+                    st[3] = w
             _space_step(space, dt)
-            self._steps += 1
-            self.time = self._steps * dt
+            steps += 1
+            self._steps = steps
+            self.time = steps * dt
+        for r, (v, w, moving, wheels_omega) in zip(self._robot_list, states):
+            r.v, r.omega, r.wheels_moving, r.wheels_omega = v, w, moving, wheels_omega
         if n > 0:  # nothing reads the caches during the steps
             self._crate_cache = None
             for r in self._robot_list:
