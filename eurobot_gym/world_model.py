@@ -191,8 +191,16 @@ class WorldModel:
             self.pantries[det.id].last_seen = stamp
 
     def _count_pantry_contents(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> None:
-        """Crates seen inside a known pantry's square this frame, by colour."""
+        """Crates seen inside a known pantry's square this frame, by colour.
+
+        A pantry the camera saw in this frame (its detection came with the
+        same stamp, before the crates') with no crate inside is seen empty:
+        its counts go back to zero. A pantry not seen keeps its last counts.
+        """
         counts: dict[int, list[int]] = {}
+        for p in self.pantries.values():
+            if p.last_seen == stamp:
+                counts[p.id] = [0, 0]
         for det in detections:
             mx, my = robot_to_map(pose, det.x, det.y)
             for p in self.pantries.values():

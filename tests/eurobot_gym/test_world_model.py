@@ -90,3 +90,19 @@ def test_a_placed_crate_seen_a_slot_away_is_not_new():
     # the gripper put it 7.5 cm to the side of the recorded point: still crate 1
     assert wm.add_crate_detections([CrateDetection(1.575, 0.8, B)], pose, 0.2) == []
     assert [c.id for c in wm.fetchable()] == []
+
+
+def test_a_pantry_seen_empty_has_its_counts_reset():
+    wm = WorldModel(B)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    wm.add_pantry_detections([PantryDetection(5, 1.5, 0.8)], pose, 0.0)
+    wm.add_crate_detections([CrateDetection(1.45, 0.8, B), CrateDetection(1.55, 0.8, Y)], pose, 0.0)
+    assert (wm.pantries[5].seen_ours, wm.pantries[5].seen_theirs) == (1, 1)
+    # a frame without the pantry in view (and no crates): the counts stay
+    wm.add_crate_detections([], pose, 0.1)
+    assert (wm.pantries[5].seen_ours, wm.pantries[5].seen_theirs) == (1, 1)
+    # the pantry in view again, no crate in it: seen empty
+    wm.add_pantry_detections([PantryDetection(5, 1.5, 0.8)], pose, 0.2)
+    wm.add_crate_detections([CrateDetection(0.5, 0.3, Y)], pose, 0.2)
+    assert (wm.pantries[5].seen_ours, wm.pantries[5].seen_theirs) == (0, 0)
+    assert wm.pantries[5].ours() == 0
