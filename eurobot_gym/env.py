@@ -226,7 +226,8 @@ class EurobotMissionEnv(gym.Env):
             raise RuntimeError("call reset() before action_masks()")
         sim = self.sim
         carried = len(sim.world_model.carried())
-        return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left)
+        return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left,
+                                 deliverable=sim.can_deliver_to)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -133,6 +133,8 @@ class MissionSimulation:
         self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
+        self._deliverable_key: tuple | None = None  # can_deliver_to's answers, for the state of this key
+        self._deliverable: dict[int, bool] = {}
         self._estimate = start
         self.parked = False
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
@@ -383,6 +385,9 @@ class MissionSimulation:
 
     def _protect_placed_crates(self, except_pantry: int | None = None, except_nest: bool = False) -> None:
         """Keep the navigator off the crates we placed (it would push them out of their zones)."""
+        self.navigator.costmap.set_keepout(self._placed_crate_polygons(except_pantry, except_nest))
+
+    def _placed_crate_polygons(self, except_pantry: int | None, except_nest: bool) -> list[np.ndarray]:
         polygons = []
         h = 0.5 * rules.CRATE_LENGTH
         for c in self.world_model.crates:
@@ -391,7 +396,32 @@ class MissionSimulation:
             if (except_pantry is not None and c.placed_in == except_pantry) or (except_nest and c.placed_in == -1):
                 continue
             polygons.append(np.array([[c.x - h, c.y - h], [c.x + h, c.y - h], [c.x + h, c.y + h], [c.x - h, c.y + h]]))
-        self.navigator.costmap.set_keepout(polygons)
+        return polygons
+
+    def can_deliver_to(self, pantry_id: int) -> bool:
+        """Whether DELIVER to this pantry, chosen now, would find a free approach pose.
+
+        The same question :meth:`_deliver` asks when the option starts (the
+        keep-out layer then spares the crates already in that pantry), asked
+        of the costmap without changing it; answers are kept until the clock
+        moves.
+        """
+        pantry = self.world_model.pantries.get(pantry_id)
+        if pantry is None:
+            return False
+        key = (self.world.time, self.stats.options, self.stats.invalid_actions)
+        if self._deliverable_key != key:
+            self._deliverable_key, self._deliverable = key, {}
+        known = self._deliverable.get(pantry_id)
+        if known is None:
+            costmap = self.navigator.costmap
+            keepout = np.zeros(costmap.shape, dtype=bool)
+            for poly in self._placed_crate_polygons(pantry_id, False):
+                costmap.info.mark_polygon(keepout, poly)
+            approach = approach_pose(costmap, (pantry.x, pantry.y), self.config.world.gripper.place_offset,
+                                     self.estimate(), cost_at=lambda x, y: costmap.cost_at_with_keepout(x, y, keepout))
+            known = self._deliverable[pantry_id] = approach is not None
+        return known
 
     def _place(self, approach: Pose2D, pantry_id: int | None) -> OptionReport:
         carried = self.world_model.carried()

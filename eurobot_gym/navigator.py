@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -223,14 +224,18 @@ class Navigator:
 
 
 def approach_pose(costmap: Costmap, target: tuple[float, float], distance: float, here: Pose2D,
-                  directions: int = 16) -> Pose2D | None:
+                  directions: int = 16, cost_at: Callable[[float, float], int] | None = None) -> Pose2D | None:
     """A pose ``distance`` [m] from ``target`` facing it, collision-free for the footprint in any
-    heading, the nearest such to ``here``; None when every direction is blocked."""
+    heading, the nearest such to ``here``; None when every direction is blocked.
+
+    cost_at: the cost of a map point (default: the costmap's :meth:`~Costmap.cost_at`).
+    """
+    cost_at = costmap.cost_at if cost_at is None else cost_at
     best, best_d = None, math.inf
     for k in range(directions):
         a = 2 * math.pi * k / directions
         x, y = target[0] - distance * math.cos(a), target[1] - distance * math.sin(a)
-        if costmap.cost_at(x, y) >= costmap.circumscribed_cost:
+        if cost_at(x, y) >= costmap.circumscribed_cost:
             continue
         d = math.hypot(x - here.x, y - here.y)
         if d < best_d:

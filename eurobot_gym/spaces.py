@@ -22,6 +22,7 @@ its uncertainty, the world model, the clock.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,12 +70,14 @@ class ActionLayout:
             return f"deliver to pantry {o.target}"
         return o.kind.value.replace("_", " ")
 
-    def mask(self, model: WorldModel, carried: int, capacity: int, time_left: float) -> np.ndarray:
+    def mask(self, model: WorldModel, carried: int, capacity: int, time_left: float,
+             deliverable: Callable[[int], bool] | None = None) -> np.ndarray:
         """Validity per action (True = valid); SCAN is always valid.
 
         FETCH i: slot i holds a known crate, not collected, not lying in a
         pantry or our nest (where it already scores), and the gripper has
-        room. DELIVER j: pantry j is known and a crate is carried.
+        room. DELIVER j: pantry j is known, a crate is carried and, given
+        ``deliverable``, ``deliverable(j)`` (a free approach pose, say).
         DELIVER_NEST: a crate is carried. PARK: always, while time is left.
         """
         m = np.zeros(self.n, dtype=bool)
@@ -85,7 +88,7 @@ class ActionLayout:
                         m[c.id - 1] = True
             if carried > 0:
                 for pid in model.pantries:
-                    m[self.deliver0 + pid] = True
+                    m[self.deliver0 + pid] = deliverable is None or deliverable(pid)
                 m[self.deliver_nest] = True
             m[self.park] = True
         m[self.scan] = True

@@ -460,6 +460,23 @@ class Costmap:
             return LETHAL_OBSTACLE
         return int(self.costs[iy, ix])
 
+    def cost_at_with_keepout(self, x: float, y: float, keepout: np.ndarray) -> int:
+        """The cost at map point (x, y) [m] were ``keepout`` (boolean (H, W)) the keep-out layer.
+
+        What :meth:`cost_at` would return after the keep-out layer were
+        replaced by ``keepout``, to the same value, but worked out around the
+        point alone (the costmap itself is left as it is): a way to ask
+        "what if" of the keep-out layer without re-inflating.
+        """
+        ix, iy = self.info.world_to_grid(x, y)
+        if not self.info.in_bounds(ix, iy):
+            return LETHAL_OBSTACLE
+        keepout = np.asarray(keepout, dtype=bool)
+        if keepout.shape != self.shape:
+            raise ValueError(f"keep-out shape {keepout.shape} does not match the costmap {self.shape}")
+        return int(_cost_around(self._static_lethal, self._obstacles, keepout, self._unknown_arg,
+                                self._unknown is not None, ix, iy, self._reach, self._d2_cap, self._lut_cost))
+
     def clearance_at(self, x: float, y: float) -> float:
         """Clearance [m] at map point (x, y); 0 off the grid."""
         ix, iy = self.info.world_to_grid(x, y)
@@ -556,6 +573,25 @@ def _grow(box: list[int], r0: int, r1: int, c0: int, c1: int) -> None:
         box[:] = (r0, r1, c0, c1)
     else:
         box[:] = (min(b0, r0), max(b1, r1), min(b2, c0), max(b3, c1))
+
+
+@numba.njit(cache=True)
+def _cost_around(static, obstacles, keepout, unknown, track_unknown, ix, iy, reach, cap, lut_cost):
+    """Cost of cell (ix, iy) from the lethal cells of the three layers within ``reach`` of it."""
+    h, w = static.shape
+    best = cap
+    for i in range(max(0, iy - reach), min(h, iy + reach + 1)):
+        di = i - iy
+        for j in range(max(0, ix - reach), min(w, ix + reach + 1)):
+            if static[i, j] or obstacles[i, j] or keepout[i, j]:
+                dj = j - ix
+                d = di * di + dj * dj
+                if d < best:
+                    best = d
+    c = lut_cost[best]
+    if track_unknown and c < 253 and unknown[iy, ix]:
+        c = 255
+    return c
 
 
 @numba.njit(cache=True)

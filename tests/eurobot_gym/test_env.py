@@ -212,3 +212,70 @@ def test_record_option_video_keeps_the_motion(tmp_path):
     assert len(env.recorded_frames) >= 20
     env.close()
     assert list(tmp_path.glob("*.mp4"))
+
+
+def _carrying_with_known_pantries(env):
+    """A fast env's sim, reset, carrying one (believed) crate, with every pantry known."""
+    from eurobot_gym import rules
+    from eurobot_gym.world_model import CrateBelief, PantryBelief
+
+    env.reset(seed=0)
+    sim = env.unwrapped.sim
+    for p in rules.PANTRIES:
+        sim.world_model.pantries.setdefault(p.id, PantryBelief(p.id, *p.centre))
+    sim.world_model.crates.append(CrateBelief(99, 0.0, 0.0, sim.team, collected=True))
+    return sim
+
+
+def test_a_pantry_with_every_approach_blocked_is_masked_out():
+    from eurobot_gym.mission import Option, OptionOutcome
+    from eurobot_gym.rules import PANTRIES
+    from nav_core.geometry import Pose2D
+
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none"})
+    sim = _carrying_with_known_pantries(env)
+    lay = env.unwrapped.actions
+    target = PANTRIES[5]  # in the open, at (1.5, 0.8): the opponent parks on it
+    sim.world.teleport(sim.team.opponent, Pose2D(*target.centre, 0.3))
+    sim.navigator.set_known_obstacle(sim.world.robot_footprint(sim.team.opponent))
+    mask = env.unwrapped.action_masks()
+    assert not mask[lay.deliver0 + target.id]
+    assert mask[lay.deliver0 + PANTRIES[0].id] and mask[lay.deliver_nest]
+    # and the option agrees: it would have failed at once
+    report = sim.run(Option(lay.option(lay.deliver0 + target.id).kind, target.id))
+    assert report.outcome is OptionOutcome.FAILED and "no free approach" in report.reason
+
+
+def test_deliverable_answers_what_the_option_would_find():
+    """can_deliver_to asks the costmap without changing it and answers as _deliver would, with the
+    keep-out layer sparing the crates already placed in that pantry."""
+    from eurobot_gym import rules
+    from eurobot_gym.navigator import approach_pose
+    from eurobot_gym.world_model import CrateBelief
+    from nav_core.geometry import Pose2D
+
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none"})
+    sim = _carrying_with_known_pantries(env)
+    rng = np.random.default_rng(1)
+    costmap = sim.navigator.costmap
+    for trial in range(12):
+        # crates placed in and around some pantries, the opponent somewhere near one
+        sim.world_model.crates = [c for c in sim.world_model.crates if c.placed_in is None]
+        for k in range(6):
+            p = rules.PANTRIES[int(rng.integers(len(rules.PANTRIES)))]
+            x, y = np.add(p.centre, rng.uniform(-0.12, 0.12, 2))
+            sim.world_model.crates.append(CrateBelief(200 + k, float(x), float(y), sim.team, True, p.id))
+        p = rules.PANTRIES[int(rng.integers(len(rules.PANTRIES)))]
+        x, y = np.clip(np.add(p.centre, rng.uniform(-0.3, 0.3, 2)), 0.2, (2.8, 1.8))
+        sim.world.teleport(sim.team.opponent, Pose2D(float(x), float(y), float(rng.uniform(-3, 3))))
+        sim.navigator.set_known_obstacle(sim.world.robot_footprint(sim.team.opponent))
+        sim.stats.options += 1  # a new decision
+        before = costmap.costs.copy(), costmap.keepout_mask.copy()
+        answers = {p.id: sim.can_deliver_to(p.id) for p in rules.PANTRIES}
+        assert np.array_equal(costmap.costs, before[0]) and np.array_equal(costmap.keepout_mask, before[1])
+        for p in rules.PANTRIES:
+            sim._protect_placed_crates(except_pantry=p.id)
+            pantry = sim.world_model.pantries[p.id]
+            expected = approach_pose(costmap, (pantry.x, pantry.y), sim.config.world.gripper.place_offset,
+                                     sim.estimate()) is not None
+            assert answers[p.id] == expected, (trial, p.id)
