@@ -135,6 +135,7 @@ class MissionSimulation:
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
         self._deliverable_key: tuple | None = None  # can_deliver_to's answers, for the state of this key
         self._deliverable: dict[int, bool] = {}
+        self._deliverable_keepouts: dict[int | None, np.ndarray] = {}  # the keep-out layers asked with
         self._estimate = start
         self.parked = False
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
@@ -411,15 +412,26 @@ class MissionSimulation:
             return False
         key = (self.world.time, self.stats.options, self.stats.invalid_actions)
         if self._deliverable_key != key:
-            self._deliverable_key, self._deliverable = key, {}
+            self._deliverable_key, self._deliverable, self._deliverable_keepouts = key, {}, {}
         known = self._deliverable.get(pantry_id)
         if known is None:
             costmap = self.navigator.costmap
-            keepout = np.zeros(costmap.shape, dtype=bool)
-            for poly in self._placed_crate_polygons(pantry_id, False):
-                costmap.info.mark_polygon(keepout, poly)
+            # the keep-out layer the option would set: our placed crates but those in this pantry
+            spared = any(c.placed_in == pantry_id for c in self.world_model.crates)
+            which = pantry_id if spared else None  # None: every placed crate, the same for all such pantries
+            keepout = self._deliverable_keepouts.get(which)
+            if keepout is None:
+                keepout = np.zeros(costmap.shape, dtype=bool)
+                for poly in self._placed_crate_polygons(pantry_id, False):
+                    costmap.info.mark_polygon(keepout, poly)
+                self._deliverable_keepouts[which] = keepout
+            if np.array_equal(keepout, costmap.keepout_mask):  # the costmap has it already
+                cost_at = costmap.cost_at
+            else:
+                def cost_at(x: float, y: float) -> int:
+                    return costmap.cost_at_with_keepout(x, y, keepout)
             approach = approach_pose(costmap, (pantry.x, pantry.y), self.config.world.gripper.place_offset,
-                                     self.estimate(), cost_at=lambda x, y: costmap.cost_at_with_keepout(x, y, keepout))
+                                     self.estimate(), cost_at=cost_at)
             known = self._deliverable[pantry_id] = approach is not None
         return known
 
