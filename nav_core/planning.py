@@ -205,17 +205,32 @@ def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
     ``g`` must hold +inf, ``parent`` -1 and ``closed`` 0 on entry. When the goal
     is unreachable every reachable cell ends closed with its least cost in g.
     """
-    height, width = costs.shape
-    n = height * width
+    n = costs.shape[0] * costs.shape[1]
     f = np.empty(n, dtype=np.float64)
     h = np.empty(n, dtype=np.float64)
     heap = np.empty(n, dtype=np.int64)
     pos = np.full(n, -1, dtype=np.int64)
+    touched = np.empty(n, dtype=np.int64)
+    found, expansions, _ = _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, heap, pos, touched)
+    return found, expansions
+
+
+@numba.njit(cache=True)
+def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, heap, pos, touched):
+    """:func:`_astar_kernel` on scratch arrays: ``pos`` must hold -1 on entry (``f``, ``h``,
+    ``heap`` anything); the cells whose g it sets are listed in ``touched``.
+
+    Returns (found, expansions, number of touched cells): resetting those
+    cells of g, parent, closed and pos readies the arrays for the next search.
+    """
+    height, width = costs.shape
     scale = cost_weight / 252.0
     diag = 1.4142135623730951
     start = sy * width + sx
     goal = gy * width + gx
     g[start] = 0.0
+    touched[0] = start
+    n_touched = 1
     ddx = abs(sx - gx)
     ddy = abs(sy - gy)
     h[start] = (ddx + ddy) + (diag - 2.0) * min(ddx, ddy)
@@ -235,7 +250,7 @@ def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
         closed[cur] = 1
         expansions += 1
         if cur == goal:
-            return True, expansions
+            return True, expansions, n_touched
         cy = cur // width
         cx = cur - cy * width
         gcur = g[cur]
@@ -264,6 +279,8 @@ def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
                 g[nb] = cand
                 parent[nb] = cur
                 if first:
+                    touched[n_touched] = nb
+                    n_touched += 1
                     ex = abs(nx - gx)
                     ey = abs(ny - gy)
                     h[nb] = (ex + ey) + (diag - 2.0) * min(ex, ey)
@@ -275,7 +292,18 @@ def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
                     _sift_up(heap, pos, size - 1, f, h)
                 else:
                     _sift_up(heap, pos, pos[nb], f, h)
-    return False, expansions
+    return False, expansions, n_touched
+
+
+@numba.njit(cache=True)
+def _forget_search(g, parent, closed, pos, touched, count):
+    """Reset the cells a search touched: g +inf, parent -1, closed 0, pos -1."""
+    for k in range(count):
+        c = touched[k]
+        g[c] = np.inf
+        parent[c] = -1
+        closed[c] = 0
+        pos[c] = -1
 
 
 @numba.njit(cache=True)
@@ -499,6 +527,28 @@ class GridPlanner:
         self.costmap = costmap
         self.config = config or PlannerConfig()
         self.last_expansions = 0
+        self._scratch: list | None = None  # the search's arrays, kept between plans (see _search_reusing)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_scratch"] = None  # made again on the next plan
+        return state
+
+    def _search_reusing(self, costs: np.ndarray, start: tuple[int, int], goal: tuple[int, int], cost_weight: float):
+        """:func:`_search` on arrays kept from the previous plan, reset where that search touched
+        them instead of allocated and filled anew (the same results)."""
+        n = costs.size
+        sc = self._scratch
+        if sc is None or sc[0].size != n:
+            sc = self._scratch = [np.full(n, np.inf), np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.uint8),
+                                  np.empty(n), np.empty(n), np.empty(n, dtype=np.int64), np.full(n, -1, dtype=np.int64),
+                                  np.empty(n, dtype=np.int64), 0]
+        g, parent, closed, f, h, heap, pos, touched, count = sc
+        if count:
+            _forget_search(g, parent, closed, pos, touched, count)
+        found, expansions, sc[8] = _astar_core(costs, int(start[0]), int(start[1]), int(goal[0]), int(goal[1]),
+                                               float(cost_weight), g, parent, closed, f, h, heap, pos, touched)
+        return found, expansions, g, parent, closed
 
     def plan(self, start: Pose2D, goal: Pose2D) -> Path | PlanFailure:
         """Plan from ``start`` to ``goal`` (map frame) on the costmap's current costs."""
@@ -534,7 +584,7 @@ class GridPlanner:
                     f"goal ({goal.x:.3f}, {goal.y:.3f}) m is in collision and no passable cell "
                     f"lies within goal_tolerance={cfg.goal_tolerance} m",
                 )
-        found, expansions, g, parent, closed = _search(costs, s_cell, target, cfg.cost_weight)
+        found, expansions, g, parent, closed = self._search_reusing(costs, s_cell, target, cfg.cost_weight)
         self.last_expansions = int(expansions)
         width = costs.shape[1]
         if not found:

@@ -289,3 +289,18 @@ def test_distance_field_matches_astar(seed):
             assert field[gy, gx] == pytest.approx(r.cost)
         else:
             assert not np.isfinite(field[gy, gx]) or costs[gy, gx] >= 253
+
+
+def test_a_planner_reusing_its_search_arrays_plans_as_a_fresh_one(table_costmap):
+    """Plans in a row (found, substitute goals, unreachable) on one planner equal those of fresh planners."""
+    rng = np.random.default_rng(5)
+    reused = GridPlanner(table_costmap)
+    for _ in range(40):
+        start = Pose2D(*rng.uniform((0.1, 0.1), (2.9, 1.5)))
+        goal = Pose2D(*rng.uniform((-0.2, -0.2), (3.2, 2.2)), float(rng.uniform(-3, 3)))
+        a, b = reused.plan(start, goal), GridPlanner(table_costmap).plan(start, goal)
+        assert type(a) is type(b)
+        if isinstance(a, Path):
+            assert np.array_equal(a.poses, b.poses) and a.cost == b.cost
+        else:
+            assert a == b
