@@ -115,8 +115,11 @@ class WorldModel:
         matched: set[int] = set()
         if self._ignored:
             self._ignored = [spot for spot in self._ignored if spot[2] > stamp]
-        for det in detections:
-            mx, my = robot_to_map(pose, det.x, det.y)
+        # robot_to_map of each detection, its sine and cosine taken once for the frame
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        px, py = pose.x, pose.y
+        in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
+        for det, (mx, my) in zip(detections, in_map):
             if any(abs(mx - x) < self.dedup and abs(my - y) < self.dedup for x, y, _ in self._ignored):
                 continue
             if not (0.0 < mx < rules.TABLE_LENGTH and 0.0 < my < rules.TABLE_WIDTH) or rules.GRANARY.contains(mx, my):
@@ -140,7 +143,7 @@ class WorldModel:
                     a = 1.0 / min(crate.seen_count, 10)
                     crate.x += a * (mx - crate.x)
                     crate.y += a * (my - crate.y)
-        self._count_pantry_contents(detections, pose, stamp)
+        self._count_pantry_contents(detections, in_map, stamp)
         return created
 
     def _free_id(self) -> int:
@@ -190,7 +193,8 @@ class WorldModel:
                 self.pantries[det.id] = PantryBelief(det.id, mx, my)
             self.pantries[det.id].last_seen = stamp
 
-    def _count_pantry_contents(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> None:
+    def _count_pantry_contents(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
+                               stamp: float) -> None:
         """Crates seen inside a known pantry's square this frame, by colour.
 
         A pantry the camera saw in this frame (its detection came with the
@@ -201,10 +205,11 @@ class WorldModel:
         for p in self.pantries.values():
             if p.last_seen == stamp:
                 counts[p.id] = [0, 0]
-        for det in detections:
-            mx, my = robot_to_map(pose, det.x, det.y)
-            for p in self.pantries.values():
-                if abs(mx - p.x) <= 0.5 * rules.PANTRY_SIZE and abs(my - p.y) <= 0.5 * rules.PANTRY_SIZE:
+        half = 0.5 * rules.PANTRY_SIZE
+        pantries = list(self.pantries.values())
+        for det, (mx, my) in zip(detections, in_map):
+            for p in pantries:
+                if abs(mx - p.x) <= half and abs(my - p.y) <= half:
                     c = counts.setdefault(p.id, [0, 0])
                     c[0 if det.color is self.team else 1] += 1
         for pid, (ours, theirs) in counts.items():
