@@ -365,7 +365,9 @@ class TableWorld:
         copysign, cos, sin = math.copysign, math.cos, math.sin
         # each robot's base state in locals for the loop: [v, omega, wheels moving, wheels omega]
         states = [[r.v, r.omega, r.wheels_moving, r.wheels_omega] for r in self._robot_list]
-        plan = [(st, r.busy_until - 1e-9, body, wheels, cv, cw) for st, (r, body, wheels, cv, cw) in zip(states, targets)]
+        # a base at rest, commanded to rest, stays so without a call into pymunk: left out of the loop
+        plan = [(st, r.busy_until - 1e-9, body, wheels, cv, cw) for st, (r, body, wheels, cv, cw) in zip(states, targets)
+                if not (cv == 0.0 and cw == 0.0 and st[0] == 0.0 and st[1] == 0.0 and not st[2] and st[3] == 0.0)]
         steps = self._steps
         for _ in range(n):
             now = self.time
