@@ -42,7 +42,13 @@ def layouts_for(env: Any = None, crate_slots: int = 32, capacity: int = 4) -> tu
 
 def mask_from_observation(obs: DecodedObservation, actions: ActionLayout, capacity: int,
                           team: Team = Team.BLUE) -> np.ndarray:
-    """The env's action mask, recomputed from the observation alone (same rules as ActionLayout.mask)."""
+    """The env's action mask as far as the observation tells it (ActionLayout.mask's rules).
+
+    One thing the observation cannot tell: whether every approach pose of a
+    pantry is blocked (the env then masks DELIVER to it). So this mask may
+    allow a delivery that the env's forbids, never the reverse; pass the
+    env's ``action_masks()`` when there is an env.
+    """
     m = np.zeros(actions.n, dtype=bool)
     if obs.time_left > 0:
         if obs.carried < capacity:

@@ -107,7 +107,11 @@ def test_observation_mask_matches_env_mask():
     pol = GreedyTaskManager(env)
     for _ in range(5):
         derived = policies.mask_from_observation(pol.layout.decode(obs), pol.actions, pol.capacity)
-        assert np.array_equal(derived, env.unwrapped.action_masks())
+        env_mask = env.unwrapped.action_masks()
+        # equal, but for deliveries to a pantry whose every approach is blocked (unknowable from the observation)
+        differ = np.flatnonzero(derived != env_mask)
+        assert np.all(env_mask <= derived)
+        assert all(pol.actions.deliver0 <= a < pol.actions.deliver0 + 10 for a in differ)
         a, _ = pol.predict(obs)
         obs, *_ = env.step(a)
 
