@@ -1,6 +1,9 @@
 """Fault benchmark: the greedy policy on EurobotMission-v0 under each injected fault.
 
-Run: ``python -m benchmarks.bench_faults [--episodes 20] [--workers 2]``. For
+Run: ``python -m benchmarks.bench_faults [--episodes 20] [--workers 2] [--only kidnap]``
+(``--only``: run just the faults whose name contains one of the given words,
+plus the fault-free run the scores are compared with; ``--verbose``: one line per
+episode). For
 the fault-free run and each fault (see eurobot_gym.faults) over the same
 seeds: mean score (and its difference to fault-free), localization error
 (median, 95th percentile, maximum, pooled at 20 Hz), episodes where the
@@ -83,14 +86,35 @@ def diverged_and_recovered(err: np.ndarray, since: float = 0.0) -> tuple[bool, b
     return diverged, math.isfinite(recovery), recovery
 
 
-def run(episodes: int = 20, workers: int = 2, seed: int = 2000) -> list[Figure]:
-    jobs = [(name, seed + k) for name in FAULTS for k in range(episodes)]
+def episode_line(r: dict, diverged: bool, recovery: float) -> str:
+    """One episode's result for --verbose: score, worst localization error and when, recovery."""
+    e = r["errors"]
+    worst = f"{e.max() * 100:.1f} cm at {np.argmax(e) * CONTROL_DT:.2f} s" if len(e) else "n/a"
+    line = (f"{r['fault'][:24]:<24} seed {r['seed']}: score {r['score']}, loc. error max {worst}, "
+            f"diverged {diverged}, recovery {recovery:.2f} s")
+    return line + (f" (kidnap at {r['kidnaps'][0]:.2f} s)" if r["kidnaps"] else "")
+
+
+def selected_faults(only: list[str] | None) -> list[str]:
+    """The fault names matching any word of ``only`` (all if None), always with "none" first."""
+    if not only:
+        return list(FAULTS)
+    picked = [name for name in FAULTS if name == "none" or any(w.lower() in name.lower() for w in only)]
+    if len(picked) == 1 and only != ["none"]:
+        raise SystemExit(f"no fault matches {only}; faults: {', '.join(FAULTS)}")
+    return picked
+
+
+def run(episodes: int = 20, workers: int = 2, seed: int = 2000, only: list[str] | None = None,
+        verbose: bool = False) -> list[Figure]:
+    names = selected_faults(only)
+    jobs = [(name, seed + k) for name in names for k in range(episodes)]
     ctx = mp.get_context("fork")
     with ctx.Pool(workers) as pool:
         results = pool.map(episode, jobs, chunksize=1)
     base = np.nanmean([r["score"] for r in results if r["fault"] == "none"])
     figures = []
-    for name in FAULTS:
+    for name in names:
         rs = [r for r in results if r["fault"] == name]
         scores = np.array([r["score"] for r in rs], dtype=float)
         errs = np.concatenate([r["errors"] for r in rs]) if rs else np.zeros(0)
@@ -102,6 +126,8 @@ def run(episodes: int = 20, workers: int = 2, seed: int = 2000) -> list[Figure]:
             d, ok, t = diverged_and_recovered(r["errors"], since)
             div += d
             rec += d and ok
+            if verbose:
+                print(episode_line(r, d, t))
             if r["kidnaps"]:
                 kidnap_n += 1
                 kidnap_ok += int(ok and t <= 5.0)
@@ -126,8 +152,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--only", nargs="+", metavar="WORD",
+                        help="run only the faults whose name contains one of these words (and the fault-free run)")
+    parser.add_argument("--verbose", action="store_true", help="print one line per episode")
     args = parser.parse_args()
-    print(format_table("Faults (greedy policy, EurobotMission-v0)", run(args.episodes, args.workers)))
+    print(format_table("Faults (greedy policy, EurobotMission-v0)",
+                       run(args.episodes, args.workers, only=args.only, verbose=args.verbose)))
 
 
 if __name__ == "__main__":

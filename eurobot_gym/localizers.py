@@ -62,8 +62,11 @@ class GroundTruthLocalizer:
 class ParticleFilterLocalizer:
     """AMCL on the known table map (2 cm, borders rasterised where they stand), started at the nest.
 
-    Between filter updates (gated by distance and angle) the estimate is
-    carried forward with odometry through the map -> odom transform.
+    The filter runs at scan time only, as AMCL runs in its laser callback:
+    an odometry-only filter step would use up the update_min_d gate and so
+    skip the measurement of the next scan. Between filter updates (gated by
+    distance and angle) the estimate is carried forward with odometry through
+    the map -> odom transform.
     """
 
     def __init__(self, config: AmclConfig, start: Pose2D, rng: np.random.Generator) -> None:
@@ -73,7 +76,8 @@ class ParticleFilterLocalizer:
 
     def update(self, odom: Odometry, scan: LaserScan | None) -> None:
         self._odom = odom
-        self.filter.update(odom.pose, scan)
+        if scan is not None:
+            self.filter.update(odom.pose, scan)
 
     @property
     def estimate(self) -> PoseWithCovariance:

@@ -34,8 +34,19 @@ Deliberate differences from Nav2, each for a reason given where it is coded:
   hypothesis survives the first scans;
 * a posterior in a single KLD bin keeps ``min_particles`` instead of jumping
   to ``max_particles``;
-* the estimate is the heaviest cluster of the particles as weighted by the
-  last measurement, i.e. before resampling and random injection.
+* the estimate is a cluster of the particles as weighted by the last
+  measurement, i.e. before resampling and random injection: the heaviest,
+  except that the filter stays locked on its current cluster until that has
+  held less than half the weight for ``cluster_switch_updates`` measurements
+  in a row (a lucky random particle cannot make the estimate jump for a scan);
+* scans update the filter even when the robot stands still, every
+  ``update_max_interval`` and, while it is not converged or is injecting
+  random particles, every ``recovery_update_interval``: a robot carried
+  off, or one whose wrong estimate stops its planner, may never move again;
+* some random particles are drawn around the estimate rather than over all
+  free space (``recovery_local_fraction``) when the fit has just dropped or
+  the estimate's cluster is losing weight: a slip or a push by a crate or
+  the opponent is then followed instead of being taken for a kidnapping.
 
 Every random draw comes from the ``np.random.Generator`` given to
 :class:`ParticleFilter`; the numba kernels only consume pre-drawn numbers.
@@ -131,6 +142,15 @@ class AmclConfig:
             (Nav2: 0.25 m, here about one scan of driving at 0.4 m/s at 10 Hz).
         update_min_a: rotation that triggers an update [rad] (about 3 degrees).
         resample_interval: measurement updates between resamplings [-].
+        update_max_interval: a scan at least this long after the last update
+            is used even if the robot has not moved [s] (inf: never, as in
+            AMCL). A robot that was carried off, or whose wrong estimate
+            makes its planner fail, often stands still; with the gate alone
+            the filter would never see that its fit has dropped.
+        recovery_update_interval: the same while the filter is recovering
+            (not converged, or injecting random particles) [s] (0: every
+            scan; inf: only update_max_interval), so that a robot standing
+            still relocalizes as fast as a moving one.
         min_effective_fraction: least effective sample size, as a share of
             the particle count, that one measurement may leave [-]. When the
             full likelihood would leave fewer, it is tempered (raised to a
@@ -146,8 +166,35 @@ class AmclConfig:
         random_pose_clearance: random and global particles are drawn only on
             free cells at least this far from an obstacle [m]; a robot's centre
             cannot come closer than its radius (0 reproduces AMCL).
+        recovery_local_fraction: share of the random particles drawn around
+            the estimate instead of over all free space [-] (0: AMCL), during
+            the first recovery_local_updates resamplings of an injection and
+            whenever the cluster the estimate is on holds less than
+            convergence_weight of the weight. The fit also drops when the
+            robot slips or is pushed (a crate, the opponent) without being
+            carried off: uniform particles almost never land within the few
+            centimetres that would catch such a slip, and the tracked
+            cluster, left behind, can lose to a random particle at the
+            table's near-symmetric (180 degree) pose. Drawing near the
+            estimate lets the filter follow the slip; if that does not
+            restore the fit, the draws become all uniform (a kidnapping),
+            since local draws around a wrong hypothesis slow its replacement.
+            Much like the expansion resetting of Ueda's emcl.
+        recovery_local_sigma_xy: std of the local draws along x and y [m].
+        recovery_local_sigma_theta: std of the local draws in yaw [rad].
+        recovery_local_updates: resamplings with injection, in a row, that
+            draw local particles [-] (10: one second of scans at 10 Hz).
 
-    Convergence flag (on the heaviest cluster)
+    Estimate
+        cluster_switch_updates: the estimate stays on the cluster the filter
+            is locked on while that cluster has particles, until it has held
+            less than half the weight in this many measurement updates in a
+            row [-] (1: always the heaviest cluster, as AMCL). A fresh random
+            particle that fits one scan by luck then cannot make the estimate
+            jump across the table for an update or two; a real kidnapping
+            still switches, a few tenths of a second later.
+
+    Convergence flag (on the cluster of the estimate)
         convergence_xy: largest std of the position along x or y [m].
         convergence_theta: largest std of the yaw [rad].
         convergence_weight: least share of the total weight in the cluster [-].
@@ -174,10 +221,17 @@ class AmclConfig:
     update_min_d: float = 0.02
     update_min_a: float = 0.05
     resample_interval: int = 1
+    update_max_interval: float = 1.0
+    recovery_update_interval: float = 0.0
     min_effective_fraction: float = 0.1
     recovery_alpha_slow: float = 0.001
     recovery_alpha_fast: float = 0.1
     random_pose_clearance: float = 0.1
+    recovery_local_fraction: float = 0.5
+    recovery_local_sigma_xy: float = 0.1
+    recovery_local_sigma_theta: float = 0.1
+    recovery_local_updates: int = 10
+    cluster_switch_updates: int = 3
     convergence_xy: float = 0.05
     convergence_theta: float = 0.1
     convergence_weight: float = 0.9
@@ -210,6 +264,9 @@ class AmclConfig:
         require_non_negative("update_min_d", self.update_min_d)
         require_non_negative("update_min_a", self.update_min_a)
         require_positive("resample_interval", self.resample_interval)
+        for name in ("update_max_interval", "recovery_update_interval"):  # inf allowed: never (AMCL)
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"must be >= 0 (got {getattr(self, name)!r})")
         require_range("min_effective_fraction", self.min_effective_fraction, 0.0, 1.0)
         require_range("recovery_alpha_slow", self.recovery_alpha_slow, 0.0, 1.0)
         require_range("recovery_alpha_fast", self.recovery_alpha_fast, 0.0, 1.0)
@@ -220,6 +277,11 @@ class AmclConfig:
                 f"(got {self.recovery_alpha_fast!r})",
             )
         require_non_negative("random_pose_clearance", self.random_pose_clearance)
+        require_range("recovery_local_fraction", self.recovery_local_fraction, 0.0, 1.0)
+        require_positive("recovery_local_sigma_xy", self.recovery_local_sigma_xy)
+        require_positive("recovery_local_sigma_theta", self.recovery_local_sigma_theta)
+        require_non_negative("recovery_local_updates", self.recovery_local_updates)
+        require_positive("cluster_switch_updates", self.cluster_switch_updates)
         require_positive("convergence_xy", self.convergence_xy)
         require_positive("convergence_theta", self.convergence_theta)
         require_range("convergence_weight", self.convergence_weight, 0.0, 1.0)
@@ -603,11 +665,34 @@ def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndar
 # --- clustering for the estimate -----------------------------------------------
 
 
-def _heaviest_cluster(poses: np.ndarray, weights: np.ndarray, bins: tuple[float, float, float]) -> np.ndarray:
-    """Boolean mask of the particles in the heaviest 26-connected group of occupied bins.
+@numba.njit(cache=True)
+def _window_moments(poses, weights, cx, cy, ct, half_x, half_y, half_t):
+    """Weight sums over the poses within (half_x, half_y, half_t) of (cx, cy, ct).
 
-    The yaw axis wraps around. Falls back to all particles when the cloud is
-    too spread for a dense bin array.
+    Returns (total weight, weight inside, and inside: sum w x, sum w y,
+    sum w sin(theta), sum w cos(theta)); one pass, no temporary arrays.
+    """
+    total = inside = sx = sy = ss = sc = 0.0
+    for i in range(poses.shape[0]):
+        w = weights[i]
+        total += w
+        dt = (poses[i, 2] - ct + math.pi) % (2.0 * math.pi) - math.pi
+        if abs(poses[i, 0] - cx) <= half_x and abs(poses[i, 1] - cy) <= half_y and abs(dt) <= half_t:
+            inside += w
+            sx += w * poses[i, 0]
+            sy += w * poses[i, 1]
+            ss += w * math.sin(poses[i, 2])
+            sc += w * math.cos(poses[i, 2])
+    return total, inside, sx, sy, ss, sc
+
+
+def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
+                       bins: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Cluster label of each particle and total weight of each label.
+
+    Clusters are 26-connected groups of occupied (x, y, yaw) bins; the yaw
+    axis wraps around. All particles form one cluster when the cloud is too
+    spread for a dense bin array.
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
@@ -618,7 +703,7 @@ def _heaviest_cluster(poses: np.ndarray, weights: np.ndarray, bins: tuple[float,
     iy -= iy.min()
     shape = (int(ix.max()) + 1, int(iy.max()) + 1, n_theta)
     if shape[0] * shape[1] * shape[2] > 4_000_000:
-        return np.ones(len(poses), dtype=bool)
+        return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
     occupied = np.zeros(shape, dtype=bool)
     occupied[ix, iy, it] = True
     labels, n_labels = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
@@ -645,8 +730,7 @@ def _heaviest_cluster(poses: np.ndarray, weights: np.ndarray, bins: tuple[float,
         roots = np.array([find(i) for i in range(n_labels + 1)])
         labels = roots[labels]
     particle_label = labels[ix, iy, it]
-    cluster_weight = np.bincount(particle_label, weights=weights)
-    return particle_label == int(np.argmax(cluster_weight))
+    return particle_label, np.bincount(particle_label, weights=weights)
 
 
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
@@ -712,7 +796,13 @@ class ParticleFilter:
 
     def _reset_state(self) -> None:
         self._odom_ref: Pose2D | None = None
+        self._last_scan_update = -math.inf  # stamp of the last update's scan [s]
         self._updates_since_resample = 0
+        self._injection_streak = 0  # resamplings in a row that injected random particles
+        # the hypothesis the estimate is locked on (map pose), carried with odometry
+        self._anchor: Pose2D | None = None
+        self._anchor_outvoted = 0  # measurement updates in a row it held < half the weight
+        self._anchor_support = 1.0
         self.update_count = 0
         self.w_slow = 0.0
         self.w_fast = 0.0
@@ -795,10 +885,12 @@ class ParticleFilter:
         """One filter step for the odometry pose (odom frame) and scan taken there.
 
         Runs only once the robot has moved update_min_d or turned update_min_a
-        since the last update (or with ``force``, or on the first call):
-        motion update with the odometry increment since then, measurement
-        update when the scan has valid beams, resampling every
-        resample_interval measurement updates. Returns whether it ran.
+        since the last update (or with ``force``, or on the first call, or
+        with a scan update_max_interval after the last update, or
+        recovery_update_interval after it while :attr:`recovering`): motion
+        update with the odometry increment since then, measurement update
+        when the scan has valid beams, resampling every resample_interval
+        measurement updates. Returns whether it ran.
         """
         if not self.initialized:
             raise RuntimeError("initialize() or initialize_global() the filter before update()")
@@ -806,27 +898,48 @@ class ParticleFilter:
         if self._odom_ref is not None:
             moved = math.hypot(odom_pose.x - self._odom_ref.x, odom_pose.y - self._odom_ref.y)
             turned = abs(wrap_angle(odom_pose.theta - self._odom_ref.theta))
-            if not force and moved < cfg.update_min_d and turned < cfg.update_min_a:
+            if not force and moved < cfg.update_min_d and turned < cfg.update_min_a \
+                    and not self._timed_update_due(scan):
                 return False
             increment = odometry_increment(self._odom_ref, odom_pose)
             self._poses = sample_odometry_motion(
                 self._poses, increment, (cfg.alpha1, cfg.alpha2, cfg.alpha3, cfg.alpha4), self.rng
             )
+            if self._anchor is not None:
+                self._anchor = self._anchor.compose(odom_pose.relative_to(self._odom_ref))
         self._odom_ref = odom_pose
         self.update_count += 1
         self.last_measurement_used = False
         if scan is not None:
             self._stamp = scan.stamp
+            self._last_scan_update = scan.stamp
             self.last_measurement_used = self._measurement_update(scan)
         self._est_poses = self._poses
         self._est_weights = self._weights
         self._estimate = None
         if self.last_measurement_used:
+            self._track_anchor()
             self._updates_since_resample += 1
             if self._updates_since_resample >= cfg.resample_interval:
                 self._resample()
                 self._updates_since_resample = 0
         return True
+
+    @property
+    def recovering(self) -> bool:
+        """Whether the estimate is not converged or random particles are being injected."""
+        return self.random_particle_probability > 0.0 or not self.estimate.converged
+
+    def _timed_update_due(self, scan: LaserScan | None) -> bool:
+        """Whether ``scan`` should update the filter although the robot has not moved."""
+        if scan is None:
+            return False
+        cfg = self.config
+        # a small tolerance: scans every 0.1 s must pass an interval of 0.1 s
+        since = scan.stamp - self._last_scan_update + 1e-6
+        if since >= cfg.update_max_interval:
+            return True
+        return since >= cfg.recovery_update_interval and self.recovering
 
     def measurement_log_likelihood(self, poses: np.ndarray, scan: LaserScan) -> np.ndarray:
         """Log-likelihood of ``scan`` at each of the (N, 3) map poses, summed over the used beams [-]."""
@@ -881,12 +994,34 @@ class ParticleFilter:
             return 0.0
         return max(0.0, 1.0 - self.w_fast / self.w_slow)
 
+    def _recovery_poses(self, count: int) -> np.ndarray:
+        """(count, 3) random particles: uniform over free space, some near the estimate (see AmclConfig)."""
+        cfg = self.config
+        # a fresh drop of the fit, or the cluster the estimate is on losing
+        # weight: the robot may have slipped and be close by
+        losing = self._anchor is not None and self._anchor_support < cfg.convergence_weight
+        fresh = self._injection_streak <= cfg.recovery_local_updates
+        if cfg.recovery_local_fraction <= 0 or not (fresh or losing):
+            return self.random_free_poses(count)
+        local = self.rng.random(count) < cfg.recovery_local_fraction
+        n_local = int(np.count_nonzero(local))
+        poses = np.empty((count, 3))
+        poses[~local] = self.random_free_poses(count - n_local)
+        sd = np.array([cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta])
+        # around the locked-on cluster (its weighted mean, no clustering needed)
+        centre = (self._anchor if self._anchor is not None else self.estimate.pose).as_array()
+        near = centre + self.rng.standard_normal((n_local, 3)) * sd
+        near[:, 2] = np.mod(near[:, 2] + math.pi, 2.0 * math.pi) - math.pi
+        poses[local] = near
+        return poses
+
     def _resample(self) -> None:
         cfg = self.config
         w_diff = self.random_particle_probability
+        self._injection_streak = self._injection_streak + 1 if w_diff > 0 else 0
         u_random = self.rng.random(cfg.max_particles)
         n_random_max = int(np.count_nonzero(u_random < w_diff)) if w_diff > 0 else 0
-        random_poses = self.random_free_poses(n_random_max) if n_random_max else np.zeros((1, 3))
+        random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
         u_pick = self.rng.random(cfg.max_particles)
         cdf = np.cumsum(self._weights)
         cdf /= cdf[-1]
@@ -914,19 +1049,72 @@ class ParticleFilter:
         """A copy of the current particle set (after any resampling)."""
         return ParticleCloud(self._poses.copy(), self._weights.copy())
 
+    def _anchor_window(self, poses: np.ndarray) -> np.ndarray:
+        """Mask of the poses within two KLD bins of the anchor in x, y and yaw."""
+        cfg = self.config
+        a = self._anchor
+        return ((np.abs(poses[:, 0] - a.x) <= 2.0 * cfg.kld_bin_x)
+                & (np.abs(poses[:, 1] - a.y) <= 2.0 * cfg.kld_bin_y)
+                & (np.abs(np.mod(poses[:, 2] - a.theta + math.pi, 2.0 * math.pi) - math.pi)
+                   <= 2.0 * cfg.kld_bin_theta))
+
+    def _track_anchor(self) -> None:
+        """After a measurement: follow the locked-on hypothesis, release or acquire it.
+
+        The lock follows the weighted mean of the particles around it while
+        they hold half the weight; it is released once they have held less
+        for cluster_switch_updates measurements in a row (at once with 1), or
+        when none is left, and then taken on the heaviest cluster if that
+        holds half the weight. Cheap (one pass over the particles) while
+        locked; the clusters are only computed to acquire a lock.
+        """
+        cfg = self.config
+        poses, weights = self._est_poses, self._est_weights
+        if self._anchor is not None:
+            a = self._anchor
+            total, inside, sx, sy, ss, sc = _window_moments(
+                poses, weights, a.x, a.y, a.theta,
+                2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y, 2.0 * cfg.kld_bin_theta)
+            support = inside / total
+            self._anchor_support = support
+            if support >= 0.5:  # follow the cluster's measured position
+                self._anchor = Pose2D(sx / inside, sy / inside, math.atan2(ss, sc))
+                self._anchor_outvoted = 0
+                return
+            self._anchor_outvoted += 1
+            if support > 0.0 and self._anchor_outvoted < cfg.cluster_switch_updates:
+                return  # held: the estimate stays on this cluster
+            self._anchor = None
+        est = self.estimate  # the heaviest cluster, nothing being held
+        self._anchor = est.pose if est.cluster_weight >= 0.5 else None
+        self._anchor_support = est.cluster_weight
+        self._anchor_outvoted = 0
+
     @property
     def estimate(self) -> PoseWithCovariance:
-        """Pose and covariance of the heaviest cluster of the last weighted set (``/amcl_pose``).
+        """Pose and covariance of a cluster of the last weighted set (``/amcl_pose``).
 
-        Taken from the particles as weighted by the last measurement, before
-        resampling and random-particle injection.
+        The cluster the filter is locked on (the one around its previous
+        estimate, carried with odometry), which is the heaviest unless it has
+        held less than half the weight for fewer than cluster_switch_updates
+        measurement updates in a row (see :class:`AmclConfig`); the heaviest
+        cluster when it is locked on none. Taken from the particles as weighted by the
+        last measurement, before resampling and random-particle injection.
         """
         if not self.initialized:
             raise RuntimeError("the filter is not initialized")
         if self._estimate is None:
             cfg = self.config
             poses, weights = self._est_poses, self._est_weights
-            members = _heaviest_cluster(poses, weights, (cfg.kld_bin_x, cfg.kld_bin_y, cfg.kld_bin_theta))
+            bins = (cfg.kld_bin_x, cfg.kld_bin_y, cfg.kld_bin_theta)
+            labels, cluster_weight = _particle_clusters(poses, weights, bins)
+            chosen = int(np.argmax(cluster_weight))
+            if self._anchor is not None:
+                near = self._anchor_window(poses)
+                if near.any():
+                    chosen = int(np.argmax(np.bincount(labels[near], weights=weights[near],
+                                                       minlength=len(cluster_weight))))
+            members = labels == chosen
             share = float(weights[members].sum() / weights.sum())
             pose, cov = _weighted_pose_stats(poses[members], weights[members])
             converged = bool(

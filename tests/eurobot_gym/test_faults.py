@@ -52,6 +52,29 @@ def test_kidnap_moves_the_robot_behind_the_odometrys_back():
     assert math.hypot(true.x - odo.x, true.y - odo.y) >= 0.45
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_robot_kidnapped_while_standing_still_relocalizes(seed):
+    # the particle filter's distance/angle gate alone would never update a robot
+    # that stands still after being carried off (these seeds stayed 0.7-1.8 m off)
+    env = gym.make("EurobotMission-v0", config={"faults": {"kidnap": {"times": [1.0]}},
+                                                "executor": {"invalid_action_time": 1.0}})
+    env.reset(seed=seed)
+    sim = env.unwrapped.sim
+
+    def stand_still():  # a masked-out action is a no-op that costs invalid_action_time
+        *_, info = env.step(int(np.flatnonzero(~env.unwrapped.action_masks())[0]))
+        assert not info["action_valid"]
+        return info
+
+    info = stand_still()
+    assert sim.faults.kidnapped_at and info["localization_error_m"] > 0.5
+    carried_to = sim.world.robot_pose(sim.team)
+    for _ in range(5):
+        info = stand_still()
+    assert sim.world.robot_pose(sim.team).distance_to(carried_to) < 0.01  # it did not drive
+    assert info["localization_error_m"] < 0.05
+
+
 def test_fault_config_errors_name_the_key():
     with pytest.raises(ConfigError, match="faults.lidar.beam_dropout"):
         gym.make("EurobotMissionFast-v0", config={"faults": {"lidar": {"beam_dropout": 1.5}}})

@@ -342,6 +342,81 @@ def test_recovers_from_a_kidnapping(grid):
     assert pf.pose_in_map(samples[-1].odom_pose).distance_to(samples[-1].true_pose) < 0.03
 
 
+def _stationary_kidnap(grid, cfg, seed=1):
+    """Converge standing at one pose, get carried to another, stand there: scans until < 5 cm (None: never)."""
+    rng = _rng(seed)
+    lidar = LidarModel()
+    here, there = Pose2D(2.2, 0.6, 2.0), Pose2D(1.7, 0.95, 0.4)
+    odom = Pose2D(0.3, -0.1, 0.7)  # the wheels never turn
+    pf = ParticleFilter(grid, cfg, rng)
+    pf.initialize(here, np.diag([1e-4, 1e-4, 1e-3]))
+    t = 0.0
+    for _ in range(20):
+        pf.update(odom, lidar.scan(here, rng, stamp=t))
+        t += 0.1
+    assert pf.pose_in_map(odom).distance_to(here) < 0.01
+    for k in range(50):
+        pf.update(odom, lidar.scan(there, rng, stamp=t))
+        t += 0.1
+        if pf.pose_in_map(odom).distance_to(there) < 0.05:
+            return k + 1
+    return None
+
+
+def test_a_robot_kidnapped_while_standing_still_relocalizes(grid):
+    # timed updates notice the drop of the fit (update_max_interval), then every
+    # scan is used while recovering (recovery_update_interval)
+    scans = _stationary_kidnap(grid, AmclConfig())
+    assert scans is not None and scans <= 20
+    # AMCL's distance/angle gate alone: the filter never runs again
+    assert _stationary_kidnap(grid, AmclConfig(update_max_interval=math.inf, recovery_update_interval=math.inf)) is None
+
+
+def test_follows_a_sideways_push_instead_of_jumping_to_the_symmetric_pose(grid):
+    # a crate or the opponent shoves the robot 8 cm sideways, unseen by odometry;
+    # with uniform random particles only (recovery_local_fraction=0) the estimate
+    # jumped to the table's 180-degree twin pose, 2.7 m away, for over a second
+    before = scripted_tour(_rng(1), duration=3.0)[-1].true_pose
+    pushed = Pose2D(before.x - 0.08 * math.sin(before.theta), before.y + 0.08 * math.cos(before.theta), before.theta)
+    samples = scripted_tour(_rng(1), duration=6.0, kidnap=(3.0, pushed))
+    pf = ParticleFilter(grid, AmclConfig(), _rng(1))
+    pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
+    for s in samples:
+        pf.update(s.odom_pose, s.scan)
+        err = pf.pose_in_map(s.odom_pose).distance_to(s.true_pose)
+        assert err < 0.1  # never more than the push itself
+        if s.t >= 4.0:
+            assert err < 0.02  # caught up within a second
+
+
+def test_the_estimate_stays_on_its_cluster_for_cluster_switch_updates(grid):
+    # two clusters, at A and B; scans from A, then from B. No resampling, no
+    # random particles: the weights only follow the scans.
+    lidar = LidarModel()
+    a, b = Pose2D(2.2, 0.6, 2.0), Pose2D(1.7, 0.95, 0.4)
+
+    def reported(switch_updates):
+        rng = _rng(0)
+        cfg = AmclConfig(recovery_alpha_slow=0.0, recovery_alpha_fast=0.0, min_effective_fraction=0.0,
+                         resample_interval=1000, cluster_switch_updates=switch_updates)
+        pf = ParticleFilter(grid, cfg, rng)
+        pf.initialize_from_cloud(np.vstack([np.tile(a.as_array(), (50, 1)), np.tile(b.as_array(), (50, 1))]))
+        out = []
+        for k, pose in enumerate([a, b, b, b, b, b]):
+            pf.update(Pose2D(), lidar.scan(pose, rng, stamp=0.1 * k), force=True)
+            at_b = pf.particles.weights[50:].sum()
+            out.append(("B" if pf.estimate.pose.distance_to(b) < 1e-9 else "A", bool(at_b > 0.5)))
+        return out
+
+    plain = reported(1)
+    first_b = next(k for k, (_, b_heavier) in enumerate(plain) if b_heavier)
+    assert [est for est, _ in plain] == ["A"] * first_b + ["B"] * (6 - first_b)  # always the heaviest
+    held = reported(3)
+    assert [b_heavier for _, b_heavier in held] == [b_heavier for _, b_heavier in plain]
+    # B is heavier from first_b on, but is reported only at the third such update
+    assert [est for est, _ in held] == ["A"] * (first_b + 2) + ["B"] * (4 - first_b)
+
+
 def test_without_recovery_no_random_particles_are_drawn(grid, tour):
     cfg = AmclConfig(recovery_alpha_slow=0.0, recovery_alpha_fast=0.0)
     pf = ParticleFilter(grid, cfg, _rng())
@@ -456,6 +531,11 @@ def test_filter_refuses_to_run_uninitialized_or_without_an_rng(grid):
         ({"recovery_alpha_slow": 0.2, "recovery_alpha_fast": 0.1}, "recovery_alpha_fast"),
         ({"laser_likelihood_max_dist": float("inf")}, "laser_likelihood_max_dist"),
         ({"update_min_d": float("nan")}, "update_min_d"),
+        ({"update_max_interval": -1.0}, "update_max_interval"),
+        ({"recovery_update_interval": float("nan")}, "recovery_update_interval"),
+        ({"recovery_local_fraction": 1.5}, "recovery_local_fraction"),
+        ({"recovery_local_sigma_xy": 0.0}, "recovery_local_sigma_xy"),
+        ({"cluster_switch_updates": 0}, "cluster_switch_updates"),
     ],
 )
 def test_config_errors_name_the_key(changes, key):
