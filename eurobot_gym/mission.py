@@ -30,7 +30,7 @@ from . import rules
 from .config import EnvConfig
 from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer, SlamLocalizer
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
-from .navigator import NavGoal, Navigator, NavStatus, approach_pose
+from .navigator import NavGoal, Navigator, NavStatus, approach_direction, approach_pose
 from .faults import FaultInjector
 from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
 from .table_map import table_occupancy_grid
@@ -139,6 +139,8 @@ class MissionSimulation:
         self._estimate = start
         self.parked = False
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
+        # pantry id -> approach directions from which a PLACE found no free spot: not tried again
+        self.failed_approaches: dict[int, set[int]] = {}
         self._sense()  # the robot looks around its nest before the first decision
 
     def _make_localizer(self, start: Pose2D, rng: np.random.Generator) -> Localizer:
@@ -431,7 +433,7 @@ class MissionSimulation:
                 def cost_at(x: float, y: float) -> int:
                     return costmap.cost_at_with_keepout(x, y, keepout)
             approach = approach_pose(costmap, (pantry.x, pantry.y), self.config.world.gripper.place_offset,
-                                     self.estimate(), cost_at=cost_at)
+                                     self.estimate(), cost_at=cost_at, skip=self.failed_approaches.get(pantry_id, ()))
             known = self._deliverable[pantry_id] = approach is not None
         return known
 
@@ -448,6 +450,9 @@ class MissionSimulation:
         request = CrateManipulation(belief.id, ManipulationCommand.PLACE)
         result = self.world.manipulate(self.team, CrateManipulation(world_id, ManipulationCommand.PLACE))
         if not result.accepted:
+            if pantry_id is not None and result.reason.startswith("no free spot"):
+                # that side of the pantry is full: the next delivery there comes from another side
+                self.failed_approaches.setdefault(pantry_id, set()).add(approach_direction(approach))
             self.tick(Twist2D(0.0, 0.0))
             return OptionReport(OptionOutcome.FAILED, 0.0, result.reason, request)
         self._carried_map.pop(belief.id, None)
@@ -464,7 +469,8 @@ class MissionSimulation:
         if pantry is None:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"pantry {option.target} unknown")
         approach = approach_pose(self.navigator.costmap, (pantry.x, pantry.y),
-                                 self.config.world.gripper.place_offset, self.estimate())
+                                 self.config.world.gripper.place_offset, self.estimate(),
+                                 skip=self.failed_approaches.get(pantry.id, ()))
         if approach is None:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"no free approach to pantry {pantry.id}")
         return self._place(approach, pantry.id)

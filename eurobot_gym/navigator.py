@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -28,7 +28,7 @@ from .config import ExecutorConfig
 from .messages import PoseStamped
 from .table_map import table_occupancy_grid
 
-__all__ = ["NavStatus", "NavGoal", "Navigator", "approach_pose"]
+__all__ = ["NavStatus", "NavGoal", "Navigator", "approach_direction", "approach_pose"]
 
 
 class NavStatus(enum.Enum):
@@ -224,15 +224,21 @@ class Navigator:
 
 
 def approach_pose(costmap: Costmap, target: tuple[float, float], distance: float, here: Pose2D,
-                  directions: int = 16, cost_at: Callable[[float, float], int] | None = None) -> Pose2D | None:
+                  directions: int = 16, cost_at: Callable[[float, float], int] | None = None,
+                  skip: Collection[int] = ()) -> Pose2D | None:
     """A pose ``distance`` [m] from ``target`` facing it, collision-free for the footprint in any
     heading, the nearest such to ``here``; None when every direction is blocked.
 
-    cost_at: the cost of a map point (default: the costmap's :meth:`~Costmap.cost_at`).
+    The candidates lie in ``directions`` directions around the target, the
+    k-th at angle ``2 pi k / directions`` (see :func:`approach_direction`);
+    those in ``skip`` are left out. cost_at: the cost of a map point
+    (default: the costmap's :meth:`~Costmap.cost_at`).
     """
     cost_at = costmap.cost_at if cost_at is None else cost_at
     best, best_d = None, math.inf
     for k in range(directions):
+        if k in skip:
+            continue
         a = 2 * math.pi * k / directions
         x, y = target[0] - distance * math.cos(a), target[1] - distance * math.sin(a)
         if cost_at(x, y) >= costmap.circumscribed_cost:
@@ -241,3 +247,8 @@ def approach_pose(costmap: Costmap, target: tuple[float, float], distance: float
         if d < best_d:
             best, best_d = Pose2D(x, y, wrap_angle(a)), d
     return best
+
+
+def approach_direction(pose: Pose2D, directions: int = 16) -> int:
+    """The index k of the direction an :func:`approach_pose` result was taken from (its heading)."""
+    return int(round(pose.theta * directions / (2 * math.pi))) % directions

@@ -279,3 +279,30 @@ def test_deliverable_answers_what_the_option_would_find():
             expected = approach_pose(costmap, (pantry.x, pantry.y), sim.config.world.gripper.place_offset,
                                      sim.estimate()) is not None
             assert answers[p.id] == expected, (trial, p.id)
+
+
+def test_a_pantry_side_found_full_is_not_tried_again():
+    """A PLACE that finds no free spot marks that approach direction; the next delivery to the pantry
+    comes from another side, and a pantry full from every side is masked out."""
+    from eurobot_gym.mission import Option, OptionOutcome
+    from eurobot_gym.navigator import approach_direction
+    from eurobot_gym.rules import PANTRIES
+    from eurobot_gym.world.physics import ManipulationResult
+
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none"})
+    sim = _carrying_with_known_pantries(env)
+    lay = env.unwrapped.actions
+    target = PANTRIES[5]
+    sim.world.manipulate = lambda team, req: ManipulationResult(False, "no free spot in front of the robot",
+                                                                req.crate_id, sim.world.time)
+    option = Option(lay.option(lay.deliver0 + target.id).kind, target.id)
+    tried = []
+    for _ in range(3):
+        report = sim.run(option)
+        assert report.outcome is OptionOutcome.FAILED and "no free spot" in report.reason
+        tried.append(approach_direction(sim.world.robot_pose(sim.team)))
+    assert len(set(tried)) == 3 and set(tried) <= sim.failed_approaches[target.id]
+    sim.failed_approaches[target.id] = set(range(16))
+    sim.stats.options += 1  # a new decision: the mask is asked again
+    assert not env.unwrapped.action_masks()[lay.deliver0 + target.id]
+    assert env.unwrapped.action_masks()[lay.deliver0 + PANTRIES[0].id]
