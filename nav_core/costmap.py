@@ -725,10 +725,18 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
                 d = dq * dq + row[v[k]]
                 if d > cap:
                     d = cap
-            if d != d2[i, j]:  # only where the distance changed can the costs
+            if d != d2[i, j]:  # only where the distance changed can the costs (_combine_cell, inlined)
                 d2[i, j] = d
-                _combine_cell(base_costs, base_clearance, d2, lut_cost, lut_clearance, unknown, track_unknown,
-                              costs, clearance, i, j)
+                c = lut_cost[d]
+                b = base_costs[i, j]
+                if b > c:
+                    c = b
+                if track_unknown and c < 253 and unknown[i, j]:
+                    c = 255
+                costs[i, j] = c
+                cl = lut_clearance[d]
+                bc = base_clearance[i, j]
+                clearance[i, j] = bc if bc < cl else cl
     return a_r0, a_r1, a_c0, a_c1
 
 
