@@ -725,7 +725,9 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
                 d = dq * dq + row[v[k]]
                 if d > cap:
                     d = cap
-            if d != d2[i, j]:  # only where the distance changed can the costs (_combine_cell, inlined)
+            # only where the distance changed can the costs: _combine_cell written out, as numba does
+            # not inline the call here and calling it made this pass about 4x slower (measured)
+            if d != d2[i, j]:
                 d2[i, j] = d
                 c = lut_cost[d]
                 b = base_costs[i, j]
