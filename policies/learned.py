@@ -36,16 +36,20 @@ class MaskablePPOPolicy:
 
     def check_compatible(self, observation_space: Any, action_space: Any) -> None:
         """Raise PolicyLoadError if the model was trained for other spaces."""
-        if tuple(self.observation_space.shape) != tuple(observation_space.shape):
-            raise PolicyLoadError(
-                f"model {str(self.path)!r} expects observations of shape {tuple(self.observation_space.shape)}, "
-                f"the env gives {tuple(observation_space.shape)} (another crate_slots setting?)"
-            )
-        if getattr(self.action_space, "n", None) != getattr(action_space, "n", None):
-            raise PolicyLoadError(
-                f"model {str(self.path)!r} has {getattr(self.action_space, 'n', '?')} actions, "
-                f"the env has {getattr(action_space, 'n', '?')}"
-            )
+        check_spaces(self, observation_space, action_space, f"model {str(self.path)!r}")
+
+
+def check_spaces(policy: Any, observation_space: Any, action_space: Any, name: str) -> None:
+    """Raise PolicyLoadError, naming ``name``, if ``policy``'s spaces are not the env's."""
+    if tuple(policy.observation_space.shape) != tuple(observation_space.shape):
+        raise PolicyLoadError(
+            f"{name} expects observations of shape {tuple(policy.observation_space.shape)}, "
+            f"the env gives {tuple(observation_space.shape)} (another crate_slots setting?)"
+        )
+    if getattr(policy.action_space, "n", None) != getattr(action_space, "n", None):
+        raise PolicyLoadError(
+            f"{name} has {getattr(policy.action_space, 'n', '?')} actions, the env has {getattr(action_space, 'n', '?')}"
+        )
 
 
 def load(path: str | Path, env: Any = None) -> MaskablePPOPolicy:

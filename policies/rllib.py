@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .learned import PolicyLoadError
+from .learned import PolicyLoadError, check_spaces
 
 try:
     import torch
@@ -97,8 +97,6 @@ def find_module_dir(path: str | Path) -> Path:
         p / "env_runner" / "rl_module" / "default_policy",
     ]
     for c in candidates:
-        if (c / "class_and_ctor_args.pkl").is_file() and (c / "module_state.pkl").exists():
-            return c
         if (c / "class_and_ctor_args.pkl").is_file() and any(c.glob("module_state*")):
             return c
     raise PolicyLoadError(f"{str(p)!r} holds no RLlib RL module (looked for learner_group/learner/rl_module/"
@@ -117,13 +115,8 @@ class RLlibPolicy:
         self._rng = np.random.default_rng(seed)
 
     def check_compatible(self, observation_space: Any, action_space: Any) -> None:
-        if tuple(self.observation_space.shape) != tuple(observation_space.shape):
-            raise PolicyLoadError(
-                f"RLlib policy {str(self.path)!r} expects observations of shape {tuple(self.observation_space.shape)}, "
-                f"the env gives {tuple(observation_space.shape)} (another crate_slots setting?)")
-        if getattr(self.action_space, "n", None) != getattr(action_space, "n", None):
-            raise PolicyLoadError(f"RLlib policy {str(self.path)!r} has {getattr(self.action_space, 'n', '?')} "
-                                  f"actions, the env has {getattr(action_space, 'n', '?')}")
+        """Raise PolicyLoadError if the module was trained for other spaces."""
+        check_spaces(self, observation_space, action_space, f"RLlib policy {str(self.path)!r}")
 
     def predict(
         self,

@@ -162,15 +162,11 @@ def train_rllib(cfg: TrainConfig, resume: bool = False, progress: bool = True, a
     connect(address)
 
     start = None
-    if resume:
-        found = rllib_checkpoints(ckpt_dir)
-        if not found:
-            LOG.warning("no checkpoint in %s: starting from scratch", ckpt_dir)
-        start_candidates = found
-    else:
-        start_candidates = []
+    candidates = rllib_checkpoints(ckpt_dir) if resume else []
+    if resume and not candidates:
+        LOG.warning("no checkpoint in %s: starting from scratch", ckpt_dir)
     algo = None
-    for path, steps in start_candidates:  # newest first; an unreadable one falls back to the one before
+    for path, steps in candidates:  # newest first; an unreadable one falls back to the one before
         try:
             algo = build_algorithm_config(cfg, seed=cfg.seed + steps).build_algo()
             algo.restore_from_path(str(path.resolve()))
