@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.localization import PoseWithCovariance  # the /amcl_pose record, shared with nav_core
@@ -27,17 +28,16 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class CrateDetection:
-    """A crate seen by the camera: position in the robot frame [m], colour of the face up."""
+class CrateDetection(NamedTuple):
+    """A crate seen by the camera: position in the robot frame [m], colour of the face up
+    (a tuple: the camera makes a handful every frame)."""
 
     x: float
     y: float
     color: Team
 
 
-@dataclass(frozen=True)
-class PantryDetection:
+class PantryDetection(NamedTuple):
     """A pantry seen by the camera: its id and centre in the robot frame [m]."""
 
     id: int

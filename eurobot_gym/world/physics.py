@@ -50,56 +50,140 @@ _BLUE, _YELLOW = Team.BLUE, Team.YELLOW
 _SCORING_ZONES = tuple(p.rect for p in rules.PANTRIES) + tuple(rules.NESTS.values())
 
 
-def _chipmunk_direct():
-    """Chipmunk's C functions as pymunk 7 binds them, if this pymunk has them where pymunk 7.x does.
+def _build_compiled_drive():
+    """The physics loop of :meth:`TableWorld.step` compiled with numba, calling Chipmunk's C
+    functions as pymunk 7 binds them; None when this pymunk or platform does not allow it.
 
-    The physics inner loop calls cpSpaceStep and the body accessors straight,
-    doing what pymunk's Space.step and properties do in the common case
-    (pymunk objects route every attribute access through Python-level
-    wrappers, a good part of the loop's time); with another pymunk the
-    public API is used, with the same numbers.
+    pymunk objects route every call through Python-level wrappers, most of
+    the loop's time at 5 physics steps per control period; the compiled loop
+    does what :func:`_drive_python` does over pymunk's public API, with the
+    same numbers (checked here on a small space, and by the tests on the
+    table). Pointers are passed as machine words, and a cpVect argument as
+    two doubles, which is how the x86-64 and AArch64 C calling conventions
+    pass a struct of two doubles; the check catches a platform where not.
     """
     try:
-        from pymunk._chipmunk_cffi import lib
+        import ctypes
 
-        space, body = pymunk.Space(), pymunk.Body(1.0, 1.0)
-        space.add(body)
-        space.step(0.01)
-        for name in ("_locked", "_add_later", "_remove_later", "_post_step_callbacks", "_bodies_to_check",
-                     "_removed_shapes", "threaded"):
-            getattr(space, name)
-        lib.cpBodySetVelocity(body._body, (1.0, 2.0))
-        lib.cpBodySetAngularVelocity(body._body, 0.5)
-        lib.cpSpaceStep(space._space, 0.01)
-        if lib.cpBodyGetAngle(body._body) != body.angle or tuple(body.velocity) != (1.0, 2.0):
+        from pymunk._chipmunk_cffi import ffi, lib
+
+        def c_function(name, restype, *argtypes):
+            address = int(ffi.cast("uintptr_t", ffi.addressof(lib, name)))
+            return ctypes.CFUNCTYPE(restype, *argtypes)(address)
+
+        word, double = ctypes.c_size_t, ctypes.c_double
+        space_step = c_function("cpSpaceStep", None, word, double)
+        get_angle = c_function("cpBodyGetAngle", double, word)
+        set_velocity = c_function("cpBodySetVelocity", None, word, double, double)
+        set_angular_velocity = c_function("cpBodySetAngularVelocity", None, word, double)
+
+        @numba.njit
+        def drive(pointers, n, dt, steps, dv, dw, base, clock):
+            robots = base.shape[0]
+            for _ in range(n):
+                now = steps * dt
+                for k in range(robots):
+                    cv, cw = base[k, 0], base[k, 1]
+                    if now < base[k, 2] - 1e-9:  # the gripper works: the base stands still
+                        cv = cw = 0.0
+                    v, w = base[k, 3], base[k, 4]
+                    if v != cv:
+                        v = cv if abs(cv - v) <= dv else v + math.copysign(dv, cv - v)
+                        base[k, 3] = v
+                    if w != cw:
+                        w = cw if abs(cw - w) <= dw else w + math.copysign(dw, cw - w)
+                        base[k, 4] = w
+                    if v != 0.0:
+                        angle = get_angle(pointers[1 + k])
+                        set_velocity(pointers[1 + robots + k], v * math.cos(angle), v * math.sin(angle))
+                        base[k, 5] = 1.0
+                    elif base[k, 5] != 0.0:
+                        set_velocity(pointers[1 + robots + k], 0.0, 0.0)
+                        base[k, 5] = 0.0
+                    if w != base[k, 6]:
+                        set_angular_velocity(pointers[1 + robots + k], w)
+                        base[k, 6] = w
+                clock[0] = steps
+                space_step(pointers[0], dt)
+                steps += 1
+            return steps
+
+        def address(cdata) -> int:
+            return int(ffi.cast("uintptr_t", cdata))
+
+        results = []
+        for compiled in (True, False):  # the same small robot both ways: the same numbers?
+            space = pymunk.Space()
+            body = pymunk.Body(6.0, 0.1)
+            wheels = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            space.add(body, pymunk.Poly.create_box(body, (0.3, 0.3)), wheels,
+                      pymunk.PivotJoint(wheels, body, (0.0, 0.0), (0.0, 0.0)), pymunk.GearJoint(wheels, body, 0.0, 1.0))
+            base = np.array([[0.5, 1.5, 0.03, 0.0, 0.0, 0.0, 0.0]])
+            clock = np.zeros(1, dtype=np.int64)
+            if compiled:
+                pointers = np.array([address(space._space), address(body._body), address(wheels._body)], dtype=np.uintp)
+                drive(pointers, 12, 0.01, 0, 0.02, 0.1, base, clock)
+            else:
+                _drive_python(space, [body], [wheels], 12, 0.01, 0, 0.02, 0.1, base, clock)
+            results.append((tuple(body.position), body.angle, tuple(wheels.velocity), wheels.angular_velocity,
+                            base.tobytes(), int(clock[0])))
+        if results[0] != results[1]:
             return None
-        return lib
-    except Exception:  # pragma: no cover - another pymunk
+        return drive, address
+    except Exception:  # pragma: no cover - another pymunk, or no way to call it
         return None
 
 
-_CP = _chipmunk_direct()
+def _drive_python(space, bodies, wheels, n, dt, steps, dv, dw, base, clock):
+    """The physics loop over pymunk's public API: ``n`` steps of ``dt`` from step number ``steps``.
 
-
-def _space_step(space: pymunk.Space, dt: float) -> None:
-    """``space.step(dt)``, straight into Chipmunk when pymunk has nothing queued around the step."""
-    if (_CP is None or space.threaded or space._add_later or space._remove_later or space._post_step_callbacks
-            or space._bodies_to_check or space._removed_shapes):
+    Robot k (pymunk bodies ``bodies[k]`` and ``wheels[k]``) has the row
+    base[k] = (commanded v, commanded omega, busy until, applied v, applied
+    omega, wheels moving, wheels' yaw rate): the command (zero while the
+    gripper is busy), limited by the accelerations dv and dw per step,
+    drives its kinematic wheels body. clock[0] is the step number during a
+    step (for the collision callbacks). Returns the step number after the
+    last step.
+    """
+    copysign, cos, sin = math.copysign, math.cos, math.sin
+    for _ in range(n):
+        now = steps * dt
+        for k in range(len(bodies)):
+            cv, cw, busy_until, v, w, moving, wheels_omega = base[k].tolist()
+            if now < busy_until - 1e-9:
+                cv = cw = 0.0
+            if v != cv:
+                v = base[k, 3] = cv if abs(cv - v) <= dv else v + copysign(dv, cv - v)
+            if w != cw:
+                w = base[k, 4] = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
+            if v != 0.0:
+                angle = bodies[k].angle
+                wheels[k].velocity = (v * cos(angle), v * sin(angle))
+                base[k, 5] = 1.0
+            elif moving != 0.0:  # setting pymunk properties is not free: only on change
+                wheels[k].velocity = (0.0, 0.0)
+                base[k, 5] = 0.0
+            if w != wheels_omega:
+                wheels[k].angular_velocity = w
+                base[k, 6] = w
+        clock[0] = steps
         space.step(dt)
-        return
-    space._locked = True  # as Space.step: additions and removals in callbacks wait for its end
-    try:
-        _CP.cpSpaceStep(space._space, dt)
-    finally:
-        space._locked = False
-    if space._add_later or space._remove_later or space._post_step_callbacks:
-        space.step(0.0)  # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued
+        steps += 1
+    return steps
 
 
-# the public accessors, for the loop when _CP is None
+_COMPILED_DRIVE: tuple | None | bool = False  # built on first use (numba compiles it: about 0.3 s)
+USE_COMPILED_DRIVE = True  # False: always the public-API loop (the tests compare the two)
+
+
+def _compiled_drive():
+    global _COMPILED_DRIVE
+    if _COMPILED_DRIVE is False:
+        _COMPILED_DRIVE = _build_compiled_drive()
+    return _COMPILED_DRIVE if USE_COMPILED_DRIVE else None
+
+
 _GET_ANGLE = pymunk.Body.angle.fget
-_SET_VELOCITY = pymunk.Body.velocity.fset
-_SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
 
 
@@ -153,18 +237,14 @@ def start_pose(team: Team) -> Pose2D:
 class _Robot:
     """A robot's pymunk parts and state."""
 
-    def __init__(self, team: Team, body: pymunk.Body, shape: pymunk.Poly, wheels: pymunk.Body) -> None:
+    def __init__(self, team: Team, row: int, body: pymunk.Body, shape: pymunk.Poly, wheels: pymunk.Body) -> None:
         self.team = team
         self.body = body
         self.shape = shape
         self.wheels = wheels
-        self.command = Twist2D(0.0, 0.0)
-        self.v = 0.0  # applied (limited) speed [m/s]
-        self.omega = 0.0  # applied (limited) yaw rate [rad/s]
+        self.row = row  # its row of the world's base state (see _drive_python)
         self.carried: list[int] = []
         self.busy_until = -1.0
-        self.wheels_moving = False
-        self.wheels_omega = 0.0
         self.pose: Pose2D | None = None  # true pose, cached until the next physics step
         self.footprint: np.ndarray | None = None  # corners, likewise
 
@@ -184,7 +264,13 @@ class TableWorld:
         self.contact_log: list[tuple[float, ContactKind]] = []
         self._space = pymunk.Space()
         self._space.iterations = 10
-        self._space.sleep_time_threshold = 0.3
+        self._space.idle_speed_threshold = self.config.rest_speed
+        self._space.sleep_time_threshold = self.config.rest_time
+        # the robots' bases, a row per robot: commanded and applied velocities (see _drive_python)
+        self._base = np.zeros((2, 7))
+        self._base[:, 2] = -1.0
+        self._clock = np.zeros(1, dtype=np.int64)  # the step number during a physics step
+        self._pointers: tuple | None = None  # the space's and robots' Chipmunk addresses (see step)
         self._build_static()
         self._crate_bodies: dict[int, pymunk.Body] = {}
         self._crate_parts: dict[int, tuple] = {}
@@ -206,7 +292,7 @@ class TableWorld:
                 dx, dy = self.rng.uniform(-jitter.start_position_jitter, jitter.start_position_jitter, 2)
                 dth = self.rng.uniform(-jitter.start_yaw_jitter, jitter.start_yaw_jitter)
                 p = Pose2D(p.x + dx, p.y + dy, wrap_angle(p.theta + dth))
-            self._robots[team] = self._build_robot(team, p)
+            self._robots[team] = self._build_robot(team, len(self._robots), p)
         self._robot_list = tuple(self._robots.values())
         self._blue, self._yellow = self._robots[Team.BLUE], self._robots[Team.YELLOW]
         self._space.on_collision(_ROBOT, _ROBOT, begin=self._on_contact, data=ContactKind.ROBOT_ROBOT)
@@ -278,7 +364,7 @@ class TableWorld:
         self._crate_index = None
         self._crate_list = None
 
-    def _build_robot(self, team: Team, pose: Pose2D) -> _Robot:
+    def _build_robot(self, team: Team, row: int, pose: Pose2D) -> _Robot:
         rc = self.config.robot
         size = (rc.length, rc.width)
         body = pymunk.Body(rc.mass, pymunk.moment_for_box(rc.mass, size))
@@ -296,7 +382,7 @@ class TableWorld:
         turn.max_bias = 0.0
         turn.max_force = rc.motor_torque
         self._space.add(body, shape, wheels, drive, turn)
-        return _Robot(team, body, shape, wheels)
+        return _Robot(team, row, body, shape, wheels)
 
     def _free_place_spot(self, pose: Pose2D) -> tuple[float, float] | None:
         """The first of the gripper's side-by-side slots ahead of the robot not taken by a crate.
@@ -326,79 +412,72 @@ class TableWorld:
 
     def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, kind: ContactKind) -> None:
         self.contacts[kind] += 1
-        self.contact_log.append((self.time, kind))
+        self.contact_log.append((int(self._clock[0]) * self.physics_dt, kind))  # the time before this step
 
     # --- commands and time ---
+    @property
+    def steps(self) -> int:
+        """Physics steps taken since the start of the match."""
+        return self._steps
+
     @property
     def physics_dt(self) -> float:
         """The physics step [s]."""
         return self.config.physics_dt
 
     def set_command(self, team: Team, cmd: Twist2D) -> None:
-        """The velocity command (v [m/s], omega [rad/s]) the robot's base follows from now on."""
+        """The velocity command (v [m/s], omega [rad/s]) the robot's base follows from now on,
+        within the base's speed limits."""
         v, w = cmd
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
-        if not (type(cmd) is Twist2D and type(v) is float and type(w) is float):
-            cmd = Twist2D(float(v), float(w))
-        self._robot(team).command = cmd
+        rc = self.config.robot
+        row = self._base[self._robot(team).row]
+        row[0] = min(max(v, -rc.max_linear_vel), rc.max_linear_vel)
+        row[1] = min(max(w, -rc.max_angular_vel), rc.max_angular_vel)
 
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
-        n = int(round(duration / self.physics_dt))
         dt = self.physics_dt
+        n = int(round(duration / dt))
+        if n <= 0:
+            return
+        base = self._base
+        for r in self._robot_list:
+            base[r.row, 2] = r.busy_until
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
-        direct = _CP is not None
-        targets = []
-        for r in self._robot_list:
-            cv, cw = r.command
-            body, wheels = (r.body._body, r.wheels._body) if direct else (r.body, r.wheels)
-            targets.append((r, body, wheels, min(max(cv, -rc.max_linear_vel), rc.max_linear_vel),
-                            min(max(cw, -rc.max_angular_vel), rc.max_angular_vel)))
-        if direct:
-            get_angle, set_velocity, set_angular_velocity = (_CP.cpBodyGetAngle, _CP.cpBodySetVelocity,
-                                                             _CP.cpBodySetAngularVelocity)
-        else:
-            get_angle, set_velocity, set_angular_velocity = _GET_ANGLE, _SET_VELOCITY, _SET_ANGULAR_VELOCITY
         space = self._space
-        copysign, cos, sin = math.copysign, math.cos, math.sin
-        # each robot's base state in locals for the loop: [v, omega, wheels moving, wheels omega]
-        states = [[r.v, r.omega, r.wheels_moving, r.wheels_omega] for r in self._robot_list]
-        # a base at rest, commanded to rest, stays so without a call into pymunk: left out of the loop
-        plan = [(st, r.busy_until - 1e-9, body, wheels, cv, cw) for st, (r, body, wheels, cv, cw) in zip(states, targets)
-                if not (cv == 0.0 and cw == 0.0 and st[0] == 0.0 and st[1] == 0.0 and not st[2] and st[3] == 0.0)]
         steps = self._steps
-        for _ in range(n):
-            now = self.time
-            for st, busy_until, body, wheels, cv, cw in plan:
-                if now < busy_until:  # the gripper works: the base stands still
-                    cv = cw = 0.0
-                v, w, moving, wheels_omega = st
-                if v != cv:
-                    v = st[0] = cv if abs(cv - v) <= dv else v + copysign(dv, cv - v)
-                if w != cw:
-                    w = st[1] = cw if abs(cw - w) <= dw else w + copysign(dw, cw - w)
-                if v != 0.0:
-                    angle = get_angle(body)
-                    set_velocity(wheels, (v * cos(angle), v * sin(angle)))
-                    st[2] = True
-                elif moving:  # setting pymunk properties is not free: only on change
-                    set_velocity(wheels, (0.0, 0.0))
-                    st[2] = False
-                if w != wheels_omega:
-                    set_angular_velocity(wheels, w)
-                    st[3] = w
-            _space_step(space, dt)
-            steps += 1
-            self._steps = steps
-            self.time = steps * dt
-        for r, (v, w, moving, wheels_omega) in zip(self._robot_list, states):
-            r.v, r.omega, r.wheels_moving, r.wheels_omega = v, w, moving, wheels_omega
-        if n > 0:  # nothing reads the caches during the steps
-            self._crate_cache = None
-            for r in self._robot_list:
-                r.pose = r.footprint = None
+        compiled = None if space.threaded else _compiled_drive()
+        if compiled is not None and (space._add_later or space._remove_later or space._post_step_callbacks
+                                     or space._bodies_to_check or space._removed_shapes):
+            # pymunk has work around its next step (after an addition or a removal): that one step through it
+            steps = _drive_python(space, [r.body for r in self._robot_list], [r.wheels for r in self._robot_list],
+                                  1, dt, steps, dv, dw, base, self._clock)
+            n -= 1
+        if compiled is None:
+            steps = _drive_python(space, [r.body for r in self._robot_list], [r.wheels for r in self._robot_list],
+                                  n, dt, steps, dv, dw, base, self._clock)
+        elif n > 0:
+            drive, address = compiled
+            pointers = self._pointers
+            if pointers is None or pointers[0] is not space._space:  # new in a copy of the world
+                addresses = [space._space] + [r.body._body for r in self._robot_list] + \
+                    [r.wheels._body for r in self._robot_list]
+                pointers = self._pointers = (space._space, np.array([address(a) for a in addresses], dtype=np.uintp))
+            space._locked = True  # as Space.step: additions and removals in callbacks wait for its end
+            try:
+                steps = drive(pointers[1], n, dt, steps, dv, dw, base, self._clock)
+            finally:
+                space._locked = False
+            if space._add_later or space._remove_later or space._post_step_callbacks:
+                space.step(0.0)  # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued
+        self._steps = steps
+        self.time = steps * dt
+        self._crate_cache = None  # nothing reads the caches during the steps
+        for r in self._robot_list:
+            r.pose = r.footprint = None
 
     # --- ground truth ---
     def _robot(self, team: Team) -> _Robot:
@@ -453,7 +532,7 @@ class TableWorld:
         r.body.angle = pose.theta
         r.body.velocity = (0.0, 0.0)
         r.body.angular_velocity = 0.0
-        r.v = r.omega = 0.0
+        self._base[r.row, 3:5] = 0.0
         self._space.reindex_shapes_for_body(r.body)
         for robot in self._robot_list:
             robot.pose = robot.footprint = None
@@ -523,6 +602,7 @@ class TableWorld:
         state = self.__dict__.copy()
         state["_batch_buffer"] = None  # a cffi buffer: made again on demand
         state["_crate_index"] = None  # pymunk body ids are new in a copy
+        state["_pointers"] = None  # and so are the Chipmunk objects
         return state
 
     # --- the gripper ---

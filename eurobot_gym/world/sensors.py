@@ -156,114 +156,88 @@ class Camera:
         self._pantry_ids = np.array([p.id for p in rules.PANTRIES])
         self._pantry_id_list = [p.id for p in rules.PANTRIES]
 
-    def _seen(self, pose: Pose2D, cam: tuple[float, float], crates: np.ndarray, pantries: np.ndarray,
-              blocker: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Indices of the points (crates, then pantries) in view and not occluded by ``blocker``,
-        and every point's robot-frame coordinates.
-
-        In view: within ``max_range`` of the camera and half the field of view
-        of its axis, in front of it. Occluded: the line of sight from the
-        camera crosses the blocker polygon's outline before the point.
-        """
+    def _report(self, idx: list[int], rx: list[float], ry: list[float]) -> list[tuple[int, float, float]]:
+        """The (index, x, y) of the points seen (index idx[k] at rx[k], ry[k]) kept after the miss
+        draws, with noisy robot-frame positions [m] (lists, not arrays: a handful a frame)."""
         cfg = self.config
-        rx, ry, cx, dist, dxc, dyc = _camera_frame(crates, pantries, pose.x, pose.y, math.cos(pose.theta),
-                                                  math.sin(pose.theta), cfg.offset, cam[0], cam[1])
-        # numpy's arctan2 (not numba's): the same bearings, to the last bit, as before
-        idx = _in_view_unoccluded(dist, np.arctan2(ry, cx), cx, np.arctan2(dyc, dxc), dxc, dyc, cfg.max_range,
-                                  0.5 * cfg.fov, cam[0], cam[1], blocker)
-        return idx, rx, ry
-
-    def _report(self, visible: list[int], rx: list[float], ry: list[float]) -> list[tuple[int, float, float]]:
-        """The (index, x, y) kept after the miss draws, with noisy robot-frame positions [m]
-        (lists, not arrays: a handful of detections a frame)."""
-        cfg = self.config
-        idx = visible
-        if cfg.miss_probability > 0 and idx:
-            draws = self.rng.random(len(idx)).tolist()
-            idx = [i for i, u in zip(idx, draws) if u >= cfg.miss_probability]
-        if cfg.position_sigma > 0 and idx:
-            noise = self.rng.normal(0.0, cfg.position_sigma, (len(idx), 2)).tolist()
-            return [(i, rx[i] + nx, ry[i] + ny) for i, (nx, ny) in zip(idx, noise)]
-        return [(i, rx[i], ry[i]) for i in idx]
+        seen = list(zip(idx, rx, ry))
+        if cfg.miss_probability > 0 and seen:
+            draws = self.rng.random(len(seen)).tolist()
+            seen = [p for p, u in zip(seen, draws) if u >= cfg.miss_probability]
+        if cfg.position_sigma > 0 and seen:
+            noise = self.rng.normal(0.0, cfg.position_sigma, (len(seen), 2)).tolist()
+            return [(i, x + nx, y + ny) for (i, x, y), (nx, ny) in zip(seen, noise)]
+        return seen
 
     def detect(self, world: TableWorld, team: Team) -> tuple[list[CrateDetection], list[PantryDetection]]:
         """What ``team``'s camera reports now."""
         cfg = self.config
         pose = world.robot_pose(team)
-        cam = (pose.x + cfg.offset * math.cos(pose.theta), pose.y + cfg.offset * math.sin(pose.theta))
-        blocker = np.ascontiguousarray(world.robot_footprint(team.opponent), dtype=np.float64)
         ids, xy, colours = world.crate_positions()
         n = len(ids)
-        idx, rx, ry = self._seen(pose, cam, xy, self._pantry_xy, blocker)  # crates and pantries at once
-        idx, rx, ry = idx.tolist(), rx.tolist(), ry.tolist()
+        # crates and pantries at once: (index, robot-frame x, y) of each point in view, not occluded
+        idx, rx, ry = _in_view(xy, self._pantry_xy, pose.x, pose.y, pose.theta, cfg.offset, cfg.max_range,
+                               0.5 * cfg.fov, world.robot_footprint(team.opponent)).tolist()
+        if not idx:
+            return [], []
+        idx = [int(i) for i in idx]
         split = next((k for k, i in enumerate(idx) if i >= n), len(idx))
-        crates = [CrateDetection(x, y, colours[i]) for i, x, y in self._report(idx[:split], rx, ry)]
+        crates = [CrateDetection(x, y, colours[i]) for i, x, y in self._report(idx[:split], rx[:split], ry[:split])]
         pantry_ids = self._pantry_id_list
-        pantries = [PantryDetection(pantry_ids[i - n], x, y) for i, x, y in self._report(idx[split:], rx, ry)]
+        pantries = [PantryDetection(pantry_ids[i - n], x, y)
+                    for i, x, y in self._report(idx[split:], rx[split:], ry[split:])]
         return crates, pantries
 
 
 @numba.njit(cache=True)
-def _camera_frame(xy1, xy2, px, py, c, s, offset, camx, camy):
-    """Rows: robot-frame (rx, ry) and camera-frame x of map points (those of xy1, then of xy2),
-    their distance to the camera, and their offset (dx, dy) from the camera in the map frame."""
+def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
+    """Rows (index, robot-frame x, robot-frame y) of the map points (those of xy1, then of xy2) the
+    camera sees from the robot pose (px, py, theta): within ``max_range`` of the camera (``offset``
+    ahead of the centre) and ``half_fov`` of its axis, in front of it, and with the line of sight
+    reaching the point before the outline of the blocker polygon (exact ray casting with
+    nav_core.raycast's rule: the first edge crossed, parallel edges never)."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    camx = px + offset * c
+    camy = py + offset * s
     n1 = xy1.shape[0]
     n = n1 + xy2.shape[0]
-    out = np.empty((6, n))  # one array out (each returned array costs numba a boxing)
-    rx = out[0]
-    ry = out[1]
-    cx = out[2]
-    dist = out[3]
-    dxc = out[4]
-    dyc = out[5]
-    ns = -s
+    m = blocker.shape[0]
+    out = np.empty((3, n))
+    k = 0
     for i in range(n):
         x = xy1[i, 0] if i < n1 else xy2[i - n1, 0]
         y = xy1[i, 1] if i < n1 else xy2[i - n1, 1]
         dx = x - px
         dy = y - py
-        rx[i] = c * dx + s * dy
-        ry[i] = ns * dx + c * dy
-        cx[i] = rx[i] - offset  # camera frame, on the robot's axis
-        dist[i] = math.hypot(cx[i], ry[i])
-        dxc[i] = x - camx
-        dyc[i] = y - camy
-    return out
-
-
-@numba.njit(cache=True)
-def _in_view_unoccluded(dist, bearing, cx, sight, dxc, dyc, max_range, half_fov, camx, camy, blocker):
-    """Indices of the points in the field of view whose line of sight (map-frame angle ``sight``
-    from the camera) reaches them before the blocker polygon's outline (exact ray casting with
-    nav_core.raycast's rule: the first edge crossed, parallel edges never)."""
-    n = dist.shape[0]
-    m = blocker.shape[0]
-    out = np.empty(n, dtype=np.int64)
-    k = 0
-    for i in range(n):
-        if not (dist[i] <= max_range and abs(bearing[i]) <= half_fov and cx[i] > 0):
+        rx = c * dx + s * dy
+        ry = -s * dx + c * dy
+        cx = rx - offset  # camera frame, on the robot's axis
+        if not (cx > 0 and math.hypot(cx, ry) <= max_range and abs(math.atan2(ry, cx)) <= half_fov):
             continue
-        dx = math.cos(sight[i])
-        dy = math.sin(sight[i])
+        dxc = x - camx
+        dyc = y - camy
+        sight = math.atan2(dyc, dxc)
+        ux = math.cos(sight)
+        uy = math.sin(sight)
         best = np.inf
-        hit = False
         for j in range(m):
             ax = blocker[j, 0]
             ay = blocker[j, 1]
             ex = blocker[(j + 1) % m, 0] - ax
             ey = blocker[(j + 1) % m, 1] - ay
-            denom = dx * ey - dy * ex
+            denom = ux * ey - uy * ex
             if denom == 0.0:
                 continue
             wx = ax - camx
             wy = ay - camy
             t = (wx * ey - wy * ex) / denom
-            u = (wx * dy - wy * dx) / denom
+            u = (wx * uy - wy * ux) / denom
             if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
                 best = t
-                hit = True
-        reach = best if hit else np.inf
-        if reach >= math.hypot(dxc[i], dyc[i]):
-            out[k] = i
+        if best >= math.hypot(dxc, dyc):
+            out[0, k] = i
+            out[1, k] = rx
+            out[2, k] = ry
             k += 1
-    return out[:k]
+    return out[:, :k]

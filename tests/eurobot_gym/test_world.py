@@ -175,9 +175,10 @@ def test_crate_positions_read_in_one_batch_equal_the_bodies_positions():
         assert np.array_equal(clone.crate_positions()[1], by_body(clone))
 
 
-def test_direct_chipmunk_loop_matches_the_public_api(monkeypatch):
-    """The physics loop's straight calls into Chipmunk give the world that pymunk's public
-    Space.step and body properties give, bit for bit (pushing crates, picking, placing)."""
+def test_compiled_physics_loop_matches_the_public_api(monkeypatch):
+    """The compiled physics loop (numba calling Chipmunk) gives the world that pymunk's public
+    Space.step and body properties give, bit for bit (pushing crates, picking, placing, the
+    contacts and when they began)."""
     from eurobot_gym.world import physics
 
     def run():
@@ -194,10 +195,52 @@ def test_direct_chipmunk_loop_matches_the_public_api(monkeypatch):
                 w.manipulate(Team.BLUE, CrateManipulation(near, PICK))
             if k == 35:
                 w.manipulate(Team.BLUE, CrateManipulation(-1, PLACE))
-            trace.append((w.robot_pose(Team.BLUE), w.robot_pose(Team.YELLOW), w.crate_positions()[1].tobytes()))
-        return trace, dict(w.contacts)
+            trace.append((w.robot_pose(Team.BLUE), w.robot_pose(Team.YELLOW), w.crate_positions()[1].tobytes(),
+                          w.robot_twist(Team.BLUE), w.is_busy(Team.BLUE)))
+        return trace, dict(w.contacts), list(w.contact_log)
 
-    assert physics._CP is not None  # pymunk 7 as pinned: the direct path is the one in use
-    direct = run()
-    monkeypatch.setattr(physics, "_CP", None)
-    assert run() == direct
+    assert physics._compiled_drive() is not None  # pymunk 7 as pinned: the compiled loop is the one in use
+    compiled = run()
+    assert compiled[1][ContactKind.ROBOT_CRATE] > 0
+    monkeypatch.setattr(physics, "USE_COMPILED_DRIVE", False)
+    assert physics._compiled_drive() is None
+    assert run() == compiled
+
+
+def test_crates_at_rest_fall_asleep_and_wake_when_pushed():
+    """A pushed crate slows to rest and sleeps (rest_speed, rest_time); the robot wakes it
+    again, and with rest_speed 0 a crate the solver leaves at a tiny speed stays awake."""
+    def awake_crates(w):
+        return sum(not b.is_sleeping for b in w._crate_bodies.values())
+
+    def push_and_back_off(w):
+        drive_for(w, Team.BLUE, (0.6, 0.4), 2.0)  # out of the nest, into the crates
+        pushed = awake_crates(w)
+        w.set_command(Team.BLUE, Twist2D(-0.4, 0.0))
+        w.step(0.8)
+        w.set_command(Team.BLUE, Twist2D(0.0, 0.0))
+        w.step(2.0)
+        return pushed
+
+    w = TableWorld()
+    w.step(0.5)
+    assert awake_crates(w) == 0  # untouched crates sleep from the start
+    before = w.crate_positions()[1].copy()
+    pushed = push_and_back_off(w)
+    assert pushed > 0
+    assert awake_crates(w) == 0
+    settled = w.crate_positions()[1].copy()
+    w.step(1.0)
+    assert np.array_equal(w.crate_positions()[1], settled)  # asleep: not moved at all
+    assert not np.array_equal(before, settled)
+    w.set_command(Team.BLUE, Twist2D(0.6, 0.0))
+    w.step(1.0)
+    assert awake_crates(w) > 0  # pushed again
+
+    exact = TableWorld(WorldConfig(rest_speed=0.0))
+    push_and_back_off(exact)
+    assert awake_crates(exact) > 0
+
+    with pytest.raises(ConfigError) as err:
+        from_mapping(WorldConfig, {"rest_speed": -1.0})
+    assert err.value.key == "rest_speed"
