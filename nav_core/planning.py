@@ -605,12 +605,9 @@ class GridPlanner:
         cfg = self.config
         if cfg.use_shortcutting and len(cells) > 2:
             cells = cells[_shortcut(costs, cells)]
-        xy = self.costmap.info.grid_to_world_array(cells)
-        xy[0] = (start.x, start.y)
-        if goal_exact:
-            xy[-1] = (goal.x, goal.y)
-        xy = _resample(xy, cfg.path_spacing)
-        return Path(_poses_from_xy(xy, goal.theta), cost)
+        info = self.costmap.info
+        return Path(_path_poses(cells, info.resolution, info.origin.x, info.origin.y, start.x, start.y, goal.x,
+                                goal.y, goal_exact, cfg.path_spacing, goal.theta), cost)
 
     def _nearest_passable(self, costs, xy, radius: float) -> tuple[int, int] | None:
         return self._nearest_safe(lambda w: costs[w] < INSCRIBED_INFLATED_OBSTACLE, costs, xy, radius)
@@ -656,15 +653,58 @@ class GridPlanner:
         return ix0 + ix, iy0 + iy
 
 
-def _resample(xy: np.ndarray, spacing: float) -> np.ndarray:
-    """Points along the polyline ``xy`` every ``spacing`` metres, keeping both ends."""
-    seg = np.hypot(*(xy[1:] - xy[:-1]).T)
-    keep = np.concatenate(([True], seg > 1e-12))
-    xy, seg = xy[keep], seg[seg > 1e-12]
-    if len(xy) < 2:
-        return xy[:1].copy()
-    s = np.concatenate(([0.0], np.cumsum(seg)))
-    n = max(1, int(math.ceil(s[-1] / spacing)))
-    t = np.arange(n + 1) * (s[-1] / n)  # np.linspace(0.0, s[-1], n + 1), to the bit, without its overhead
-    t[-1] = s[-1]
-    return np.column_stack((np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])))
+@numba.njit(cache=True)
+def _path_poses(cells, res, ox, oy, sx, sy, gx, gy, goal_exact, spacing, goal_yaw):
+    """The poses (N, 3) of a cell path: points every ``spacing`` [m] of arc along the polyline
+    through the cell centres (the first point moved to the start (sx, sy), the last to the goal
+    (gx, gy) when ``goal_exact``), both ends kept, each yaw towards the next point and the last
+    one ``goal_yaw``. Points closer than 1e-12 m to the one before are dropped first."""
+    k = cells.shape[0]
+    px = np.empty(k)
+    py = np.empty(k)
+    for i in range(k):
+        px[i] = (cells[i, 0] + 0.5) * res + ox
+        py[i] = (cells[i, 1] + 0.5) * res + oy
+    px[0] = sx
+    py[0] = sy
+    if goal_exact:
+        px[k - 1] = gx
+        py[k - 1] = gy
+    # the distinct points and their arc lengths
+    s = np.empty(k)
+    s[0] = 0.0
+    m = 1
+    for i in range(1, k):
+        d = math.hypot(px[i] - px[i - 1], py[i] - py[i - 1])
+        if d > 1e-12:
+            px[m] = px[i]
+            py[m] = py[i]
+            s[m] = s[m - 1] + d
+            m += 1
+    if m < 2:
+        poses = np.empty((1, 3))
+        poses[0, 0] = px[0]
+        poses[0, 1] = py[0]
+        poses[0, 2] = goal_yaw
+        return poses
+    total = s[m - 1]
+    n = max(1, int(math.ceil(total / spacing)))
+    step = total / n
+    poses = np.empty((n + 1, 3))
+    j = 0  # the segment s[j] <= t < s[j + 1], as np.interp finds it
+    for i in range(n + 1):
+        if i == n:
+            poses[i, 0] = px[m - 1]
+            poses[i, 1] = py[m - 1]
+            break
+        t = i * step
+        while j < m - 2 and s[j + 1] <= t:
+            j += 1
+        u = t - s[j]
+        ds = s[j + 1] - s[j]
+        poses[i, 0] = (px[j + 1] - px[j]) / ds * u + px[j]
+        poses[i, 1] = (py[j + 1] - py[j]) / ds * u + py[j]
+    for i in range(n):
+        poses[i, 2] = math.atan2(poses[i + 1, 1] - poses[i, 1], poses[i + 1, 0] - poses[i, 0])
+    poses[n, 2] = goal_yaw
+    return poses

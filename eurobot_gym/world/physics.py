@@ -76,11 +76,18 @@ def _build_compiled_drive():
         get_angle = c_function("cpBodyGetAngle", double, word)
         set_velocity = c_function("cpBodySetVelocity", None, word, double, double)
         set_angular_velocity = c_function("cpBodySetAngularVelocity", None, word, double)
+        is_sleeping = c_function("cpBodyIsSleeping", ctypes.c_ubyte, word)
 
         @numba.njit
         def drive(pointers, n, dt, steps, dv, dw, base, clock):
             robots = base.shape[0]
+            crates = pointers.shape[0] - 1 - 2 * robots
             for _ in range(n):
+                if clock[1] == 0:  # only a body awake at the start of a step moves in it
+                    for c in range(crates):
+                        if is_sleeping(pointers[1 + 2 * robots + c]) == 0:
+                            clock[1] = 1
+                            break
                 now = steps * dt
                 for k in range(robots):
                     cv, cw = base[k, 0], base[k, 1]
@@ -111,23 +118,33 @@ def _build_compiled_drive():
         def address(cdata) -> int:
             return int(ffi.cast("uintptr_t", cdata))
 
-        results = []
-        for compiled in (True, False):  # the same small robot both ways: the same numbers?
+        results, awake = [], []
+        for compiled in (True, False):  # the same small robot (and a crate) both ways: the same numbers?
             space = pymunk.Space()
             body = pymunk.Body(6.0, 0.1)
             wheels = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
             space.add(body, pymunk.Poly.create_box(body, (0.3, 0.3)), wheels,
                       pymunk.PivotJoint(wheels, body, (0.0, 0.0), (0.0, 0.0)), pymunk.GearJoint(wheels, body, 0.0, 1.0))
+            crate = pymunk.Body(0.2, 0.01)
+            crate.position = (0.5, 0.0)
+            space.add(crate, pymunk.Poly.create_box(crate, (0.1, 0.1)))
+            space.sleep_time_threshold = 0.05
             base = np.array([[0.5, 1.5, 0.03, 0.0, 0.0, 0.0, 0.0]])
-            clock = np.zeros(1, dtype=np.int64)
-            if compiled:
-                pointers = np.array([address(space._space), address(body._body), address(wheels._body)], dtype=np.uintp)
-                drive(pointers, 12, 0.01, 0, 0.02, 0.1, base, clock)
-            else:
-                _drive_python(space, [body], [wheels], 12, 0.01, 0, 0.02, 0.1, base, clock)
-            results.append((tuple(body.position), body.angle, tuple(wheels.velocity), wheels.angular_velocity,
-                            base.tobytes(), int(clock[0])))
-        if results[0] != results[1]:
+            clock = np.zeros(2, dtype=np.int64)
+            for n in (6, 6):
+                clock[1] = 0
+                if compiled:
+                    pointers = np.array([address(space._space), address(body._body), address(wheels._body),
+                                         address(crate._body)], dtype=np.uintp)
+                    drive(pointers, n, 0.01, int(clock[0]), 0.02, 0.1, base, clock)
+                    awake.append(int(clock[1]))
+                else:
+                    _drive_python(space, [body], [wheels], n, 0.01, int(clock[0]), 0.02, 0.1, base, clock)
+                results.append((tuple(body.position), body.angle, tuple(wheels.velocity), wheels.angular_velocity,
+                                base.tobytes(), int(clock[0]), crate.is_sleeping))
+                clock[0] += 1
+        # the same numbers both ways, and the new crate was awake in the first steps, asleep in the next
+        if results[:2] != results[2:] or awake != [1, 0] or not results[0][-1]:
             return None
         return drive, address
     except Exception:  # pragma: no cover - another pymunk, or no way to call it
@@ -142,8 +159,9 @@ def _drive_python(space, bodies, wheels, n, dt, steps, dv, dw, base, clock):
     omega, wheels moving, wheels' yaw rate): the command (zero while the
     gripper is busy), limited by the accelerations dv and dw per step,
     drives its kinematic wheels body. clock[0] is the step number during a
-    step (for the collision callbacks). Returns the step number after the
-    last step.
+    step (for the collision callbacks); the compiled loop also sets clock[1]
+    to 1 when a crate was awake at the start of a step (the others did not
+    move). Returns the step number after the last step.
     """
     copysign, cos, sin = math.copysign, math.cos, math.sin
     for _ in range(n):
@@ -269,8 +287,9 @@ class TableWorld:
         # the robots' bases, a row per robot: commanded and applied velocities (see _drive_python)
         self._base = np.zeros((2, 7))
         self._base[:, 2] = -1.0
-        self._clock = np.zeros(1, dtype=np.int64)  # the step number during a physics step
-        self._pointers: tuple | None = None  # the space's and robots' Chipmunk addresses (see step)
+        self._clock = np.zeros(2, dtype=np.int64)  # the step number during a physics step; crates awake?
+        self._pointers: tuple | None = None  # the space's, robots' and crates' Chipmunk addresses (see step)
+        self._crate_version = 0  # counts the crates' additions and removals
         self._build_static()
         self._crate_bodies: dict[int, pymunk.Body] = {}
         self._crate_parts: dict[int, tuple] = {}
@@ -352,6 +371,7 @@ class TableWorld:
         self._space.add(body, shape, slide, spin)
         self._crate_bodies[crate_id] = body
         self._crate_parts[crate_id] = (body, shape, slide, spin)
+        self._crate_version += 1
         self._crate_cache = None
         self._crate_index = None
         self._crate_list = None
@@ -360,6 +380,7 @@ class TableWorld:
         parts = self._crate_parts.pop(crate_id)
         del self._crate_bodies[crate_id]
         self._space.remove(*parts)
+        self._crate_version += 1
         self._crate_cache = None
         self._crate_index = None
         self._crate_list = None
@@ -449,33 +470,41 @@ class TableWorld:
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
         space = self._space
         steps = self._steps
+        clock = self._clock
+        clock[1] = 0
+        crates_moved = True
         compiled = None if space.threaded else _compiled_drive()
         if compiled is not None and (space._add_later or space._remove_later or space._post_step_callbacks
                                      or space._bodies_to_check or space._removed_shapes):
             # pymunk has work around its next step (after an addition or a removal): that one step through it
             steps = _drive_python(space, [r.body for r in self._robot_list], [r.wheels for r in self._robot_list],
-                                  1, dt, steps, dv, dw, base, self._clock)
+                                  1, dt, steps, dv, dw, base, clock)
             n -= 1
         if compiled is None:
             steps = _drive_python(space, [r.body for r in self._robot_list], [r.wheels for r in self._robot_list],
-                                  n, dt, steps, dv, dw, base, self._clock)
+                                  n, dt, steps, dv, dw, base, clock)
         elif n > 0:
             drive, address = compiled
             pointers = self._pointers
-            if pointers is None or pointers[0] is not space._space:  # new in a copy of the world
-                addresses = [space._space] + [r.body._body for r in self._robot_list] + \
-                    [r.wheels._body for r in self._robot_list]
-                pointers = self._pointers = (space._space, np.array([address(a) for a in addresses], dtype=np.uintp))
+            if pointers is None or pointers[0] is not space._space or pointers[1] != self._crate_version:
+                # new in a copy of the world, or crates picked or placed
+                bodies = [space._space] + [r.body._body for r in self._robot_list] + \
+                    [r.wheels._body for r in self._robot_list] + [b._body for b in self._crate_bodies.values()]
+                pointers = self._pointers = (space._space, self._crate_version,
+                                             np.array([address(a) for a in bodies], dtype=np.uintp))
             space._locked = True  # as Space.step: additions and removals in callbacks wait for its end
             try:
-                steps = drive(pointers[1], n, dt, steps, dv, dw, base, self._clock)
+                steps = drive(pointers[2], n, dt, steps, dv, dw, base, clock)
             finally:
                 space._locked = False
+            crates_moved = n < int(round(duration / dt)) or clock[1] != 0
             if space._add_later or space._remove_later or space._post_step_callbacks:
                 space.step(0.0)  # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued
+                crates_moved = True
         self._steps = steps
         self.time = steps * dt
-        self._crate_cache = None  # nothing reads the caches during the steps
+        if crates_moved:  # else every crate slept through the steps: the positions read before still hold
+            self._crate_cache = None
         for r in self._robot_list:
             r.pose = r.footprint = None
 
@@ -561,8 +590,9 @@ class TableWorld:
     def crate_positions(self) -> tuple[np.ndarray, np.ndarray, list[Team]]:
         """Crates on the table: ids (K,), positions (K, 2) [m], colours face up (K,).
 
-        Cached until the next physics step or manipulation, since the camera,
-        the LiDAR and the renderer all ask at the same instant.
+        Cached until a physics step in which a crate was awake, or a pick or
+        a place (the camera, the LiDAR and the renderer all ask at the same
+        instant, and sleeping crates do not move); the arrays are read-only.
         """
         if self._crate_cache is None:
             if self._crate_list is None:  # the crates on the table changed (a pick or a place)
@@ -571,7 +601,9 @@ class TableWorld:
                 id_array.flags.writeable = False
                 self._crate_list = (ids, id_array, [self._crate_colour[i] for i in ids])
             ids, id_array, colours = self._crate_list
-            self._crate_cache = (id_array, self._crate_xy(ids), list(colours))
+            xy = self._crate_xy(ids)
+            xy.flags.writeable = False  # kept while the crates sleep: read, never written
+            self._crate_cache = (id_array, xy, list(colours))
         return self._crate_cache
 
     def _crate_xy(self, ids: list[int]) -> np.ndarray:

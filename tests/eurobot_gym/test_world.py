@@ -229,13 +229,17 @@ def test_crates_at_rest_fall_asleep_and_wake_when_pushed():
     pushed = push_and_back_off(w)
     assert pushed > 0
     assert awake_crates(w) == 0
-    settled = w.crate_positions()[1].copy()
+    settled = w.crate_positions()[1]
     w.step(1.0)
-    assert np.array_equal(w.crate_positions()[1], settled)  # asleep: not moved at all
+    assert w.crate_positions()[1] is settled  # asleep: not moved, the positions read before still hold
+    assert np.array_equal(settled, [tuple(w._crate_bodies[int(i)].position) for i in w.crate_positions()[0]])
     assert not np.array_equal(before, settled)
     w.set_command(Team.BLUE, Twist2D(0.6, 0.0))
     w.step(1.0)
     assert awake_crates(w) > 0  # pushed again
+    moved = w.crate_positions()[1]
+    assert moved is not settled and not np.array_equal(moved, settled)
+    assert np.array_equal(moved, [tuple(w._crate_bodies[int(i)].position) for i in w.crate_positions()[0]])
 
     exact = TableWorld(WorldConfig(rest_speed=0.0))
     push_and_back_off(exact)

@@ -304,3 +304,42 @@ def test_a_planner_reusing_its_search_arrays_plans_as_a_fresh_one(table_costmap)
             assert np.array_equal(a.poses, b.poses) and a.cost == b.cost
         else:
             assert a == b
+
+
+def test_path_points_every_spacing_along_the_cell_path():
+    """The path kernel against the plain numpy construction: cell centres, the start and the
+    exact goal at the ends, repeated points dropped, points every ``spacing`` of arc (np.interp),
+    yaws towards the next point and the goal's yaw last."""
+    from nav_core.planning import _path_poses
+
+    rng = np.random.default_rng(3)
+    res, ox, oy = 0.02, -0.1, 0.3
+    for trial in range(400):
+        k = int(rng.integers(1, 10))
+        cells = np.cumsum(rng.integers(-3, 4, (k, 2)), axis=0) + 40
+        if k > 2 and trial % 5 == 0:
+            cells[2] = cells[1]
+        start = (cells[0] + 0.5) * res + (ox, oy) + rng.normal(0.0, 0.01, 2)
+        goal = (cells[-1] + 0.5) * res + (ox, oy) + rng.normal(0.0, 0.01, 2)
+        exact, spacing, yaw = bool(trial % 2), float(rng.choice([0.03, 0.05, 0.1])), float(rng.normal())
+        got = _path_poses(cells, res, ox, oy, *map(float, start), *map(float, goal), exact, spacing, yaw)
+
+        xy = (cells + 0.5) * res + (ox, oy)
+        xy[0] = start
+        if exact:
+            xy[-1] = goal
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        xy = xy[np.concatenate(([True], seg > 1e-12))]
+        assert np.allclose(got[[0, -1], :2], xy[[0, -1]], rtol=0, atol=1e-12)
+        if len(xy) == 1:
+            assert got.shape == (1, 3) and got[0, 2] == yaw
+            continue
+        s = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
+        n = max(1, math.ceil(s[-1] / spacing))
+        t = np.linspace(0.0, s[-1], n + 1)
+        want = np.column_stack((np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])))
+        assert got.shape == (n + 1, 3)
+        assert np.allclose(got[:, :2], want, rtol=0, atol=1e-12)
+        d = np.diff(got[:, :2], axis=0)
+        assert np.allclose(got[:-1, 2], np.arctan2(d[:, 1], d[:, 0]), rtol=0, atol=1e-12)
+        assert got[-1, 2] == yaw
