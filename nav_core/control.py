@@ -233,6 +233,7 @@ class RegulatedPurePursuit:
         self._goal = Pose2D()
         self._end_dir = (0.0, 0.0, 0.0)
         self._params_of: ControllerConfig | None = None
+        self._grid: tuple | None = None  # the costmap's fixed arguments of _pursue, and the costmap
         self._params = np.empty(0)
 
     @property
@@ -290,18 +291,19 @@ class RegulatedPurePursuit:
         single = len(xy) == 1
         cross0 = math.hypot(xy[0, 0] - pose.x, xy[0, 1] - pose.y) if single else 0.0
         if costmap is not None:
-            info = costmap.info
             clearance = costmap.clearance  # brings the costs up to date too
             costs = costmap.costs
-            grid = (info.origin.x, info.origin.y, info.resolution, costmap.circumscribed_radius,
-                    float(costmap.circumscribed_cost))
-            samples = costmap.footprint_samples
+            grid = self._grid
+            if grid is None or grid[0] is not costmap:
+                info = costmap.info
+                grid = self._grid = (costmap, costmap.footprint_samples, info.origin.x, info.origin.y,
+                                     info.resolution, costmap.circumscribed_radius, float(costmap.circumscribed_cost))
         else:
-            clearance, costs, grid, samples = _NO_CLEARANCE, _NO_COSTS, (0.0, 0.0, 1.0, 1.0, 0.0), _NO_SAMPLES
+            clearance, costs, grid = _NO_CLEARANCE, _NO_COSTS, (None, _NO_SAMPLES, 0.0, 0.0, 1.0, 1.0, 0.0)
+        ex, ey, en = self._end_dir
         code, v, omega, carrot_x, carrot_y, index, cross = _pursue(
-            xy, self._s, self._index, single, cross0, goal.x, goal.y, self._end_dir[0], self._end_dir[1],
-            self._end_dir[2], pose.x, pose.y, pose.theta, velocity.v, velocity.omega, dt, self._params,
-            costmap is not None, clearance, costs, samples, grid[0], grid[1], grid[2], grid[3], grid[4])
+            xy, self._s, self._index, single, cross0, goal.x, goal.y, ex, ey, en, pose.x, pose.y, pose.theta,
+            velocity.v, velocity.omega, dt, self._params, costmap is not None, clearance, costs, *grid[1:])
         self._index = index
         if code == _BLOCKED:
             return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, (carrot_x, carrot_y), dist_goal, cross)

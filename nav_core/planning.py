@@ -610,47 +610,67 @@ class GridPlanner:
                                 goal.y, goal_exact, cfg.path_spacing, goal.theta), cost)
 
     def _nearest_passable(self, costs, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_safe(lambda w: costs[w] < INSCRIBED_INFLATED_OBSTACLE, costs, xy, radius)
+        return self._nearest_safe(costs, _NO_CLOSED, xy, radius)
 
     def _nearest_reachable(self, closed, xy, radius: float) -> tuple[int, int] | None:
-        return self._nearest_safe(lambda w: closed[w].astype(bool), self.costmap.costs, xy, radius)
+        return self._nearest_safe(self.costmap.costs, closed, xy, radius)
 
-    def _nearest_safe(self, mask, costs, xy, radius: float) -> tuple[int, int] | None:
-        """Nearest cell of the mask (``mask(window)``: its part in a window), preferring cells where
-        no heading of the footprint collides.
+    def _nearest_safe(self, costs, closed, xy, radius: float) -> tuple[int, int] | None:
+        """Nearest cell within ``radius`` [m] of map point ``xy`` that is passable (below the
+        inscribed cost), or, with a ``closed`` array (the search's), reachable, preferring cells
+        where no heading of the footprint collides (ties: lowest row, then column).
 
         A substitute goal below the circumscribed cost is collision-free
         whatever the robot's heading on arrival; only when none lies within
         ``radius`` is a cell inside the circumscribed radius accepted.
         """
-        circumscribed = self.costmap.circumscribed_cost
-        safe = self._nearest_in(lambda w: mask(w) & (costs[w] < circumscribed), xy, radius)
-        return safe if safe is not None else self._nearest_in(mask, xy, radius)
-
-    def _nearest_in(self, mask, xy, radius: float) -> tuple[int, int] | None:
-        """The cell of the mask nearest to map point ``xy`` within ``radius`` [m] (ties: lowest index);
-        ``mask(window)`` gives the mask's part in a window (a (rows, columns) pair of slices), so only
-        the cells within ``radius`` are looked at."""
         if radius <= 0:
             return None
         info = self.costmap.info
-        res = info.resolution
         lo = info.world_to_grid(xy[0] - radius, xy[1] - radius)
         hi = info.world_to_grid(xy[0] + radius, xy[1] + radius)
         ix0, iy0 = max(0, lo[0]), max(0, lo[1])
         ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
         if ix0 > ix1 or iy0 > iy1:
             return None
-        sub = mask((slice(iy0, iy1 + 1), slice(ix0, ix1 + 1)))
-        cx = info.origin.x + (np.arange(ix0, ix1 + 1) + 0.5) * res - xy[0]
-        cy = info.origin.y + (np.arange(iy0, iy1 + 1) + 0.5) * res - xy[1]
-        d2 = cy[:, None] ** 2 + cx[None, :] ** 2
-        d2 = np.where(sub & (d2 <= radius * radius), d2, np.inf)
-        k = int(np.argmin(d2))
-        if not np.isfinite(d2.flat[k]):
-            return None
-        iy, ix = divmod(k, d2.shape[1])
-        return ix0 + ix, iy0 + iy
+        args = (costs, closed.reshape(costs.shape) if closed.size else closed, closed.size > 0, info.origin.x,
+                info.origin.y, info.resolution, float(xy[0]), float(xy[1]), float(radius), ix0, iy0, ix1, iy1)
+        for limit in (self.costmap.circumscribed_cost, 256):
+            k = _nearest_cell(*args, limit)
+            if k >= 0:
+                return k % costs.shape[1], k // costs.shape[1]
+        return None
+
+
+_NO_CLOSED = np.zeros((0, 0), dtype=np.uint8)
+
+
+@numba.njit(cache=True)
+def _nearest_cell(costs, closed, use_closed, ox, oy, res, x, y, radius, ix0, iy0, ix1, iy1, limit):
+    """Flat index of the cell in columns ix0..ix1, rows iy0..iy1 whose centre lies nearest to map
+    point (x, y) and within ``radius``, among the passable ones (cost below the inscribed cost;
+    with ``use_closed``, those closed in the search instead) whose cost is below ``limit``;
+    ties go to the lowest row, then column; -1 when there is none."""
+    best = -1
+    best_d2 = np.inf
+    r2 = radius * radius
+    for iy in range(iy0, iy1 + 1):
+        cy = oy + (iy + 0.5) * res - y
+        for ix in range(ix0, ix1 + 1):
+            c = costs[iy, ix]
+            if c >= limit:
+                continue
+            if use_closed:
+                if closed[iy, ix] == 0:
+                    continue
+            elif c >= INSCRIBED_INFLATED_OBSTACLE:
+                continue
+            cx = ox + (ix + 0.5) * res - x
+            d2 = cy * cy + cx * cx
+            if d2 <= r2 and d2 < best_d2:
+                best_d2 = d2
+                best = iy * costs.shape[1] + ix
+    return best
 
 
 @numba.njit(cache=True)

@@ -303,7 +303,6 @@ class TableWorld:
         self._robots: dict[Team, _Robot] = {}
         hl, hw = 0.5 * self.config.robot.length, 0.5 * self.config.robot.width
         self._footprint_local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-        self._footprint_corners = [(float(lx), float(ly)) for lx, ly in self._footprint_local]
         jitter = self.config.randomisation
         for team in (Team.BLUE, Team.YELLOW):
             p = start_pose(team)
@@ -543,7 +542,7 @@ class TableWorld:
             pose = self.robot_pose(team)
             c, s = math.cos(pose.theta), math.sin(pose.theta)
             x, y = pose.x, pose.y
-            corners = np.array([(x + c * lx - s * ly, y + s * lx + c * ly) for lx, ly in self._footprint_corners])
+            corners = _place_corners(self._footprint_local, x, y, c, s)
             corners.flags.writeable = False
             r.footprint = corners
         return corners
@@ -689,6 +688,18 @@ class TableWorld:
         self._add_crate_body(cid, x, y, pose.theta)
         r.busy_until = self.time + g.place_duration
         return ManipulationResult(True, "placed", cid, r.busy_until)
+
+
+@numba.njit(cache=True)
+def _place_corners(local, x, y, c, s):
+    """The corners ``local`` ((N, 2), body frame) of a body at (x, y) with heading cos c, sin s."""
+    out = np.empty_like(local)
+    for k in range(local.shape[0]):
+        lx = local[k, 0]
+        ly = local[k, 1]
+        out[k, 0] = x + c * lx - s * ly
+        out[k, 1] = y + s * lx + c * ly
+    return out
 
 
 @numba.njit(cache=True)

@@ -180,12 +180,10 @@ class Camera:
                                0.5 * cfg.fov, world.robot_footprint(team.opponent)).tolist()
         if not idx:
             return [], []
-        idx = [int(i) for i in idx]
-        split = next((k for k, i in enumerate(idx) if i >= n), len(idx))
-        crates = [CrateDetection(x, y, colours[i]) for i, x, y in self._report(idx[:split], rx[:split], ry[:split])]
+        seen = self._report([int(i) for i in idx], rx, ry)
+        crates = [CrateDetection(x, y, colours[i]) for i, x, y in seen if i < n]
         pantry_ids = self._pantry_id_list
-        pantries = [PantryDetection(pantry_ids[i - n], x, y)
-                    for i, x, y in self._report(idx[split:], rx[split:], ry[split:])]
+        pantries = [PantryDetection(pantry_ids[i - n], x, y) for i, x, y in seen if i >= n]
         return crates, pantries
 
 
