@@ -41,19 +41,29 @@ class Localizer(Protocol):
         """(N, 3) particle poses for overlays, or None."""
 
 
+_ZERO_COVARIANCE = np.zeros((3, 3))
+_ZERO_COVARIANCE.flags.writeable = False
+
+
 class GroundTruthLocalizer:
     """The world's true pose (zero covariance): for training and debugging."""
 
     def __init__(self, world: TableWorld, team: Team) -> None:
         self.world = world
         self.team = team
+        self._estimate: tuple[int, PoseWithCovariance] | None = None  # (physics step, estimate)
 
     def update(self, odom: Odometry, scan: LaserScan | None) -> None:
         pass
 
     @property
     def estimate(self) -> PoseWithCovariance:
-        return PoseWithCovariance(self.world.robot_pose(self.team), np.zeros((3, 3)), True, 1.0, self.world.time)
+        w = self.world
+        cached = self._estimate
+        if cached is None or cached[0] != w.steps or cached[1].pose is not w.robot_pose(self.team):
+            cached = self._estimate = (w.steps, PoseWithCovariance(w.robot_pose(self.team), _ZERO_COVARIANCE, True,
+                                                                   1.0, w.time))
+        return cached[1]
 
     def particles(self) -> np.ndarray | None:
         return None

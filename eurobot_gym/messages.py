@@ -69,8 +69,7 @@ class PoseStamped:
     frame_id: str = "map"
 
 
-@dataclass(frozen=True)
-class Odometry:
+class Odometry(NamedTuple):
     """Wheel odometry (nav_msgs/Odometry): pose in the odom frame and body twist, at ``stamp`` [s]."""
 
     pose: Pose2D

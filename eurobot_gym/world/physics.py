@@ -201,7 +201,39 @@ def _compiled_drive():
     return _COMPILED_DRIVE if USE_COMPILED_DRIVE else None
 
 
-_GET_ANGLE = pymunk.Body.angle.fget
+def _body_readers():
+    """(position, velocity, angle, angular velocity) readers of a pymunk Body, straight from
+    Chipmunk's functions when pymunk 7's bindings are there (a pymunk property builds a Vec2d
+    around the same two numbers), else pymunk's properties."""
+    try:
+        from pymunk._chipmunk_cffi import lib
+
+        body = pymunk.Body(1.0, 1.0)
+        body.position, body.velocity, body.angle, body.angular_velocity = (0.25, -1.5), (2.0, 0.5), 0.75, -3.0
+
+        def position(b):
+            v = lib.cpBodyGetPosition(b._body)
+            return v.x, v.y
+
+        def velocity(b):
+            v = lib.cpBodyGetVelocity(b._body)
+            return v.x, v.y
+
+        def angle(b):
+            return lib.cpBodyGetAngle(b._body)
+
+        def angular_velocity(b):
+            return lib.cpBodyGetAngularVelocity(b._body)
+
+        if (position(body), velocity(body), angle(body), angular_velocity(body)) == ((0.25, -1.5), (2.0, 0.5), 0.75, -3.0):
+            return position, velocity, angle, angular_velocity
+    except Exception:  # pragma: no cover - another pymunk
+        pass
+    return (lambda b: tuple(b.position)), (lambda b: tuple(b.velocity)), pymunk.Body.angle.fget, \
+        pymunk.Body.angular_velocity.fget
+
+
+_POSITION, _VELOCITY, _ANGLE, _ANGULAR_VELOCITY = _body_readers()
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
 
 
@@ -287,6 +319,7 @@ class TableWorld:
         # the robots' bases, a row per robot: commanded and applied velocities (see _drive_python)
         self._base = np.zeros((2, 7))
         self._base[:, 2] = -1.0
+        self._speed_limits = (self.config.robot.max_linear_vel, self.config.robot.max_angular_vel)
         self._clock = np.zeros(2, dtype=np.int64)  # the step number during a physics step; crates awake?
         self._pointers: tuple | None = None  # the space's, robots' and crates' Chipmunk addresses (see step)
         self._crate_version = 0  # counts the crates' additions and removals
@@ -451,10 +484,11 @@ class TableWorld:
         v, w = cmd
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
-        rc = self.config.robot
-        row = self._base[self._robot(team).row]
-        row[0] = min(max(v, -rc.max_linear_vel), rc.max_linear_vel)
-        row[1] = min(max(w, -rc.max_angular_vel), rc.max_angular_vel)
+        v_max, w_max = self._speed_limits
+        k = self._robot(team).row
+        base = self._base
+        base[k, 0] = min(max(v, -v_max), v_max)
+        base[k, 1] = min(max(w, -w_max), w_max)
 
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
@@ -522,17 +556,16 @@ class TableWorld:
         pose = r.pose
         if pose is None:
             b = r.body
-            x, y = b.position
-            pose = r.pose = Pose2D(x, y, wrap_angle(_GET_ANGLE(b)))
+            x, y = _POSITION(b)
+            pose = r.pose = Pose2D(x, y, wrap_angle(_ANGLE(b)))
         return pose
 
     def robot_twist(self, team: Team) -> Twist2D:
         """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
         b = self._robot(team).body
-        angle = b.angle
-        c, s = math.cos(angle), math.sin(angle)
-        vel = b.velocity
-        return Twist2D(vel.x * c + vel.y * s, b.angular_velocity)
+        angle = _ANGLE(b)
+        vx, vy = _VELOCITY(b)
+        return Twist2D(vx * math.cos(angle) + vy * math.sin(angle), _ANGULAR_VELOCITY(b))
 
     def robot_footprint(self, team: Team) -> np.ndarray:
         """The robot's footprint corners in the map frame, (4, 2) [m] (do not modify)."""
