@@ -146,55 +146,51 @@ def _poses_from_xy(xy: np.ndarray, goal_yaw: float | None) -> np.ndarray:
 
 # --- numba kernels -------------------------------------------------------------
 
-_DX = np.array([1, -1, 0, 0, 1, 1, -1, -1], dtype=np.int64)
-_DY = np.array([0, 0, 1, -1, 1, -1, 1, -1], dtype=np.int64)
-
+# The open list is a binary heap of cells with their keys (f, h) stored beside them, so sifting
+# compares neighbouring slots instead of looking each cell's keys up; ``pos`` maps a cell to its
+# slot for the decrease-key. Ties: lower f, then lower h, then lower cell index.
 
 @numba.njit(cache=True, inline="always")
-def _heap_less(a: int, b: int, f: np.ndarray, h: np.ndarray) -> bool:
-    fa, fb = f[a], f[b]
+def _heap_less(fa, ha, a, fb, hb, b) -> bool:
     if fa != fb:
         return fa < fb
-    ha, hb = h[a], h[b]
     if ha != hb:
         return ha < hb
     return a < b
 
 
-@numba.njit(cache=True)
-def _sift_up(heap, pos, i, f, h):
-    node = heap[i]
+@numba.njit(cache=True, inline="always")
+def _sift_up(heap, hf, hh, pos, i):
+    node, nf, nh = heap[i], hf[i], hh[i]
     while i > 0:
         parent = (i - 1) >> 1
-        other = heap[parent]
-        if _heap_less(node, other, f, h):
-            heap[i] = other
-            pos[other] = i
+        if _heap_less(nf, nh, node, hf[parent], hh[parent], heap[parent]):
+            heap[i], hf[i], hh[i] = heap[parent], hf[parent], hh[parent]
+            pos[heap[i]] = i
             i = parent
         else:
             break
-    heap[i] = node
+    heap[i], hf[i], hh[i] = node, nf, nh
     pos[node] = i
 
 
-@numba.njit(cache=True)
-def _sift_down(heap, pos, i, size, f, h):
-    node = heap[i]
+@numba.njit(cache=True, inline="always")
+def _sift_down(heap, hf, hh, pos, i, size):
+    node, nf, nh = heap[i], hf[i], hh[i]
     while True:
         child = 2 * i + 1
         if child >= size:
             break
         right = child + 1
-        if right < size and _heap_less(heap[right], heap[child], f, h):
+        if right < size and _heap_less(hf[right], hh[right], heap[right], hf[child], hh[child], heap[child]):
             child = right
-        other = heap[child]
-        if _heap_less(other, node, f, h):
-            heap[i] = other
-            pos[other] = i
+        if _heap_less(hf[child], hh[child], heap[child], nf, nh, node):
+            heap[i], hf[i], hh[i] = heap[child], hf[child], hh[child]
+            pos[heap[i]] = i
             i = child
         else:
             break
-    heap[i] = node
+    heap[i], hf[i], hh[i] = node, nf, nh
     pos[node] = i
 
 
@@ -206,19 +202,21 @@ def _astar_kernel(costs, sx, sy, gx, gy, cost_weight, g, parent, closed):
     is unreachable every reachable cell ends closed with its least cost in g.
     """
     n = costs.shape[0] * costs.shape[1]
-    f = np.empty(n, dtype=np.float64)
     h = np.empty(n, dtype=np.float64)
     heap = np.empty(n, dtype=np.int64)
+    hf = np.empty(n, dtype=np.float64)
+    hh = np.empty(n, dtype=np.float64)
     pos = np.full(n, -1, dtype=np.int64)
     touched = np.empty(n, dtype=np.int64)
-    found, expansions, _ = _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, heap, pos, touched)
+    found, expansions, _ = _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, h, heap, hf, hh, pos,
+                                       touched)
     return found, expansions
 
 
 @numba.njit(cache=True)
-def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, heap, pos, touched):
-    """:func:`_astar_kernel` on scratch arrays: ``pos`` must hold -1 on entry (``f``, ``h``,
-    ``heap`` anything); the cells whose g it sets are listed in ``touched``.
+def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, h, heap, hf, hh, pos, touched):
+    """:func:`_astar_kernel` on scratch arrays: ``pos`` must hold -1 on entry (``h``, ``heap``,
+    ``hf``, ``hh`` anything); the cells whose g it sets are listed in ``touched``.
 
     Returns (found, expansions, number of touched cells): resetting those
     cells of g, parent, closed and pos readies the arrays for the next search.
@@ -234,8 +232,7 @@ def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, hea
     ddx = abs(sx - gx)
     ddy = abs(sy - gy)
     h[start] = (ddx + ddy) + (diag - 2.0) * min(ddx, ddy)
-    f[start] = h[start]
-    heap[0] = start
+    heap[0], hf[0], hh[0] = start, h[start], h[start]
     pos[start] = 0
     size = 1
     expansions = 0
@@ -244,9 +241,8 @@ def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, hea
         size -= 1
         pos[cur] = -1
         if size > 0:
-            heap[0] = heap[size]
-            pos[heap[0]] = 0
-            _sift_down(heap, pos, 0, size, f, h)
+            heap[0], hf[0], hh[0] = heap[size], hf[size], hh[size]
+            _sift_down(heap, hf, hh, pos, 0, size)
         closed[cur] = 1
         expansions += 1
         if cur == goal:
@@ -254,9 +250,13 @@ def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, hea
         cy = cur // width
         cx = cur - cy * width
         gcur = g[cur]
-        for k in range(8):
-            dx = _DX[k]
-            dy = _DY[k]
+        for k in range(8):  # right, left, up, down, then the diagonals (+x+y, +x-y, -x+y, -x-y)
+            if k < 4:
+                dx = 1 if k == 0 else (-1 if k == 1 else 0)
+                dy = 0 if k < 2 else (1 if k == 2 else -1)
+            else:
+                dx = 1 if k < 6 else -1
+                dy = 1 if k % 2 == 0 else -1
             nx = cx + dx
             ny = cy + dy
             if nx < 0 or ny < 0 or nx >= width or ny >= height:
@@ -284,14 +284,12 @@ def _astar_core(costs, sx, sy, gx, gy, cost_weight, g, parent, closed, f, h, hea
                     ex = abs(nx - gx)
                     ey = abs(ny - gy)
                     h[nb] = (ex + ey) + (diag - 2.0) * min(ex, ey)
-                f[nb] = cand + h[nb]
-                if pos[nb] < 0:
-                    heap[size] = nb
-                    pos[nb] = size
+                slot = pos[nb]
+                if slot < 0:  # a new entry at the end, else a decrease-key where it stands
+                    slot = size
                     size += 1
-                    _sift_up(heap, pos, size - 1, f, h)
-                else:
-                    _sift_up(heap, pos, pos[nb], f, h)
+                heap[slot], hf[slot], hh[slot] = nb, cand + h[nb], h[nb]
+                _sift_up(heap, hf, hh, pos, slot)
     return False, expansions, n_touched
 
 
@@ -541,13 +539,13 @@ class GridPlanner:
         sc = self._scratch
         if sc is None or sc[0].size != n:
             sc = self._scratch = [np.full(n, np.inf), np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.uint8),
-                                  np.empty(n), np.empty(n), np.empty(n, dtype=np.int64), np.full(n, -1, dtype=np.int64),
-                                  np.empty(n, dtype=np.int64), 0]
-        g, parent, closed, f, h, heap, pos, touched, count = sc
+                                  np.empty(n), np.empty(n, dtype=np.int64), np.empty(n), np.empty(n),
+                                  np.full(n, -1, dtype=np.int64), np.empty(n, dtype=np.int64), 0]
+        g, parent, closed, h, heap, hf, hh, pos, touched, count = sc
         if count:
             _forget_search(g, parent, closed, pos, touched, count)
-        found, expansions, sc[8] = _astar_core(costs, int(start[0]), int(start[1]), int(goal[0]), int(goal[1]),
-                                               float(cost_weight), g, parent, closed, f, h, heap, pos, touched)
+        found, expansions, sc[9] = _astar_core(costs, int(start[0]), int(start[1]), int(goal[0]), int(goal[1]),
+                                               float(cost_weight), g, parent, closed, h, heap, hf, hh, pos, touched)
         return found, expansions, g, parent, closed
 
     def plan(self, start: Pose2D, goal: Pose2D) -> Path | PlanFailure:
