@@ -119,10 +119,13 @@ class WorldModel:
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         px, py = pose.x, pose.y
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
+        dedup, ignored, granary = self.dedup, self._ignored, rules.GRANARY
+        length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
         for det, (mx, my) in zip(detections, in_map):
-            if any(abs(mx - x) < self.dedup and abs(my - y) < self.dedup for x, y, _ in self._ignored):
+            if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
-            if not (0.0 < mx < rules.TABLE_LENGTH and 0.0 < my < rules.TABLE_WIDTH) or rules.GRANARY.contains(mx, my):
+            if not (0.0 < mx < length and 0.0 < my < width) or (
+                    granary.x_min <= mx <= granary.x_max and granary.y_min <= my <= granary.y_max):
                 continue  # off the playing area: a false detection
             crate = self._associate(mx, my, matched)
             if crate is None:
@@ -173,8 +176,11 @@ class WorldModel:
         if self.association == "seed":
             dedup = self.dedup
             for c in self.crates:  # the first in list order, as the seed's any()
-                if abs(c.x - mx) < dedup and abs(c.y - my) < dedup:
-                    return c
+                dx = c.x - mx
+                if -dedup < dx < dedup:
+                    dy = c.y - my
+                    if -dedup < dy < dedup:
+                        return c
             return None
         best, best_d = None, self.gate
         for c in self.crates:

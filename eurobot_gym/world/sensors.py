@@ -7,6 +7,7 @@ so adding or removing one sensor does not change the others' noise.
 from __future__ import annotations
 
 import math
+import statistics
 
 import numba
 import numpy as np
@@ -155,19 +156,25 @@ class Camera:
         self._pantry_xy = np.array([p.centre for p in rules.PANTRIES])
         self._pantry_ids = np.array([p.id for p in rules.PANTRIES])
         self._pantry_id_list = [p.id for p in rules.PANTRIES]
+        p = config.miss_probability  # a standard normal below this is a miss
+        self._miss_quantile = -math.inf if p <= 0 else (math.inf if p >= 1 else statistics.NormalDist().inv_cdf(p))
 
     def _report(self, idx: list[int], rx: list[float], ry: list[float]) -> list[tuple[int, float, float]]:
         """The (index, x, y) of the points seen (index idx[k] at rx[k], ry[k]) kept after the miss
-        draws, with noisy robot-frame positions [m] (lists, not arrays: a handful a frame)."""
+        draws, with noisy robot-frame positions [m] (lists, not arrays: a handful a frame).
+
+        One call to the Generator a frame: three standard normals per point,
+        the first below the miss probability's normal quantile drops the point
+        (a Bernoulli(miss_probability) draw), the other two times
+        position_sigma are the noise.
+        """
         cfg = self.config
-        seen = list(zip(idx, rx, ry))
-        if cfg.miss_probability > 0 and seen:
-            draws = self.rng.random(len(seen)).tolist()
-            seen = [p for p, u in zip(seen, draws) if u >= cfg.miss_probability]
-        if cfg.position_sigma > 0 and seen:
-            noise = self.rng.normal(0.0, cfg.position_sigma, (len(seen), 2)).tolist()
-            return [(i, x + nx, y + ny) for (i, x, y), (nx, ny) in zip(seen, noise)]
-        return seen
+        if not idx or (cfg.miss_probability <= 0 and cfg.position_sigma <= 0):
+            return list(zip(idx, rx, ry))
+        z = self.rng.standard_normal(3 * len(idx)).tolist()
+        miss, sigma = self._miss_quantile, cfg.position_sigma
+        return [(i, x + sigma * z[3 * k + 1], y + sigma * z[3 * k + 2])
+                for k, (i, x, y) in enumerate(zip(idx, rx, ry)) if z[3 * k] >= miss]
 
     def detect(self, world: TableWorld, team: Team) -> tuple[list[CrateDetection], list[PantryDetection]]:
         """What ``team``'s camera reports now."""

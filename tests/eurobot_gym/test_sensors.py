@@ -96,6 +96,29 @@ def test_camera_misses_and_noise_are_seeded():
     assert a == b
 
 
+def test_camera_miss_rate_and_position_noise_have_their_configured_sizes():
+    """Over many frames a visible crate is missed at miss_probability and reported with
+    Gaussian noise of position_sigma on each axis, around its exact robot-frame position."""
+    w = TableWorld()
+    place(w, Team.BLUE, 1.1, 1.05, -math.pi / 2)
+    exact = Camera(CameraConfig(miss_probability=0.0, position_sigma=0.0), np.random.default_rng(0))
+    truth, _ = exact.detect(w, Team.BLUE)
+    cam = Camera(CameraConfig(miss_probability=0.2, position_sigma=0.01), np.random.default_rng(7))
+    frames = 3000
+    seen, errors = 0, []
+    for _ in range(frames):
+        crates, _ = cam.detect(w, Team.BLUE)
+        seen += len(crates)
+        for d in crates:  # the nearest exact detection is its crate (crates lie 5 cm apart, noise 1 cm)
+            t = min(truth, key=lambda e: math.hypot(e.x - d.x, e.y - d.y))
+            errors.append((d.x - t.x, d.y - t.y))
+    shown = seen / (frames * len(truth))
+    assert abs(shown - 0.8) < 0.01  # about 4 standard errors
+    err = np.array(errors)
+    assert np.all(np.abs(err.mean(axis=0)) < 0.0005)
+    assert np.allclose(err.std(axis=0), 0.01, rtol=0.05)
+
+
 def test_pantry_detection_in_robot_frame():
     w = TableWorld()
     cam = Camera(CameraConfig(miss_probability=0.0, position_sigma=0.0), np.random.default_rng(0))
