@@ -156,10 +156,10 @@ class Costmap:
     Inflation is monotone (the cost falls with the distance to the nearest
     lethal cell), so inflating the union of layers is the cell-wise maximum
     of inflating its parts: the static and keep-out layers (which change
-    once per option) are inflated together with scipy's exact EDT, the
-    obstacle layer (which changes every scan) on its own by an exact
-    windowed EDT in integer squared cell distances (numba), and the two are
-    combined by max (costs) and min (clearance). This gives the same costs
+    once per option) are inflated together, the obstacle layer (which
+    changes every scan) on its own, each by an exact windowed EDT in
+    integer squared cell distances (numba), and the two are combined by
+    max (costs) and min (clearance). This gives the same costs
     and clearances, bit for bit, as inflating the union at once.
 
     Clearance is exact up to ``inflation_radius`` and capped at
@@ -420,18 +420,16 @@ class Costmap:
         return changed
 
     def _inflate_base(self, w_r: slice, w_c: slice, a_r: slice, a_c: slice) -> None:
-        """Inflate static + keep-out in the window (w_r, w_c); keep the result for its inner part (a_r, a_c)."""
+        """Inflate static + keep-out in the window (w_r, w_c); keep the result for its inner part (a_r, a_c).
+
+        What :func:`inflate` gives with ``max_clearance``, bit for bit: the
+        squared cell distances (exact below the cap, numba) through the
+        cost and clearance tables.
+        """
         lethal = self._static_lethal[w_r, w_c] | self._keepout[w_r, w_c]
-        costs, clearance = inflate(
-            lethal,
-            self.info.resolution,
-            self.inscribed_radius,
-            self.config.inflation_radius,
-            self.config.cost_scaling_factor,
-            self.max_clearance,
-        )
-        self._base_costs[w_r, w_c][a_r, a_c] = costs[a_r, a_c]
-        self._base_clearance[w_r, w_c][a_r, a_c] = clearance[a_r, a_c]
+        d2 = _capped_squared_distance(lethal, self._reach, self._d2_cap)[a_r, a_c]
+        self._base_costs[w_r, w_c][a_r, a_c] = self._lut_cost[d2]
+        self._base_clearance[w_r, w_c][a_r, a_c] = self._lut_clearance[d2]
 
     def _combine(self, r0: int, r1: int, c0: int, c1: int) -> None:
         """Combined costs and clearance over rows r0:r1, columns c0:c1 from the base and the obstacle layer."""
@@ -604,6 +602,69 @@ def _clear_box(layer, r0, r1, c0, c1):
                 layer[i, j] = False
                 found = True
     return found
+
+
+@numba.njit(cache=True)
+def _capped_squared_distance(lethal, reach, cap):
+    """Squared Euclidean distance [cells^2] from each cell to the nearest True cell of ``lethal``,
+    exact where it is below ``cap`` (= reach^2), ``cap`` elsewhere (int32).
+
+    Separable, as :func:`_update_obstacle_distance`: the vertical distance
+    to the column's nearest lethal cell, then the lower envelope of the
+    parabolas (x - q)^2 + g(q)^2 along each row (Felzenszwalb and
+    Huttenlocher).
+    """
+    h, w = lethal.shape
+    far = 1 << 30
+    g2 = np.empty((h, w), dtype=np.int64)
+    for j in range(w):
+        last = -far
+        for i in range(h):
+            if lethal[i, j]:
+                last = i
+            g2[i, j] = i - last
+        nxt = far
+        for i in range(h - 1, -1, -1):
+            if lethal[i, j]:
+                nxt = i
+            g = min(g2[i, j], nxt - i)
+            g2[i, j] = g * g if g < reach else cap
+    out = np.empty((h, w), dtype=np.int32)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1, dtype=np.float64)
+    for i in range(h):
+        row = g2[i]
+        k = -1
+        for q in range(w):
+            fq = row[q]
+            if fq >= cap:
+                continue
+            if k < 0:
+                k = 0
+                v[0] = q
+                z[0] = -np.inf
+                z[1] = np.inf
+                continue
+            s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            while s <= z[k]:
+                k -= 1
+                s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+            k += 1
+            v[k] = q
+            z[k] = s
+            z[k + 1] = np.inf
+        if k < 0:
+            for j in range(w):
+                out[i, j] = cap
+            continue
+        k0 = 0
+        for j in range(w):
+            while z[k0 + 1] < j:
+                k0 += 1
+            dq = j - v[k0]
+            d = dq * dq + row[v[k0]]
+            out[i, j] = d if d < cap else cap
+    return out
 
 
 @numba.njit(cache=True)

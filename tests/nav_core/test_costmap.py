@@ -16,7 +16,7 @@ from nav_core.costmap import (
     square_footprint,
 )
 from nav_core.geometry import Pose2D
-from nav_core.grid import OCCUPIED, UNKNOWN, OccupancyGrid
+from nav_core.grid import OCCUPIED, UNKNOWN, MapMetaData, OccupancyGrid
 
 
 def test_footprint_radii():
@@ -181,3 +181,20 @@ def test_layered_inflation_is_bit_identical_to_inflating_the_union(seed):
         costs, clearance = _union_inflation(cm)
         assert np.array_equal(cm.costs, costs)
         assert np.array_equal(cm.clearance, clearance)
+
+
+def test_static_and_keepout_inflation_equals_scipy_inflate_bit_for_bit():
+    """The base layers' numba EDT through the cost and clearance tables gives inflate()'s costs
+    and clearances exactly (random maps of several densities, an empty one among them)."""
+    from nav_core.costmap import _capped_squared_distance
+
+    cm = Costmap(OccupancyGrid(MapMetaData(0.02, 60, 40)), CostmapConfig(footprint=square_footprint(0.3, 0.3)))
+    rng = np.random.default_rng(11)
+    for density in (0.0, 0.002, 0.01, 0.05, 0.3):
+        lethal = rng.random((37, 53)) < density
+        want_costs, want_clearance = inflate(lethal, cm.resolution, cm.inscribed_radius,
+                                             cm.config.inflation_radius, cm.config.cost_scaling_factor,
+                                             cm.max_clearance)
+        d2 = _capped_squared_distance(lethal, cm._reach, cm._d2_cap)
+        assert np.array_equal(cm._lut_cost[d2], want_costs)
+        assert np.array_equal(cm._lut_clearance[d2], want_clearance)
