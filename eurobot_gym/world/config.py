@@ -195,10 +195,13 @@ class WorldConfig:
 
     team: our colour (the opponent plays the other); physics_rate [Hz];
     crate_friction: floor friction coefficient of a pushed crate [-];
-    rest_speed: a crate slower than this [m/s] counts as at rest, and one at
-    rest for ``rest_time`` [s] falls asleep until something touches it
-    (Chipmunk's sleeping: a sleeping crate costs the solver nothing; with 0,
-    only a crate at exactly zero speed counts as at rest).
+    contact_slop: the overlap of two bodies in contact that the solver
+    leaves alone [m] (pymunk's collision_slop, whose default of 0.1 suits
+    pixels, not metres); rest_speed: a crate slower than this [m/s] counts
+    as at rest, and one at rest for ``rest_time`` [s] falls asleep until
+    something touches it (Chipmunk's sleeping: a sleeping crate costs the
+    solver nothing; with 0, only a crate at exactly zero speed counts as at
+    rest).
     """
 
     team: Team = Team.BLUE
@@ -207,12 +210,14 @@ class WorldConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     randomisation: RandomisationConfig = field(default_factory=RandomisationConfig)
     crate_friction: float = 0.4
+    contact_slop: float = 0.002
     rest_speed: float = 0.001
     rest_time: float = 0.3
 
     def __post_init__(self) -> None:
         require_range("physics_rate", self.physics_rate, 10.0, 1000.0)
         require_non_negative("crate_friction", self.crate_friction)
+        require_range("contact_slop", self.contact_slop, 0.0, 0.1)
         require_range("rest_speed", self.rest_speed, 0.0, 0.05)
         require_positive("rest_time", self.rest_time)
 

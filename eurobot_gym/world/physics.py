@@ -314,6 +314,7 @@ class TableWorld:
         self.contact_log: list[tuple[float, ContactKind]] = []
         self._space = pymunk.Space()
         self._space.iterations = 10
+        self._space.collision_slop = self.config.contact_slop
         self._space.idle_speed_threshold = self.config.rest_speed
         self._space.sleep_time_threshold = self.config.rest_time
         # the robots' bases, a row per robot: commanded and applied velocities (see _drive_python)

@@ -248,3 +248,28 @@ def test_crates_at_rest_fall_asleep_and_wake_when_pushed():
     with pytest.raises(ConfigError) as err:
         from_mapping(WorldConfig, {"rest_speed": -1.0})
     assert err.value.key == "rest_speed"
+
+def test_overlapping_crates_are_pushed_apart():
+    """Two crates made to overlap by 1.2 cm are pushed apart to a few millimetres within a second
+    (contact_slop in metres); with pymunk's pixel-sized default slop of 0.1 the overlap stays."""
+    def overlap_after_a_second(config):
+        w = TableWorld(config)
+        ids, _, _ = w.crate_positions()
+        a, b = w._crate_bodies[int(ids[0])], w._crate_bodies[int(ids[1])]
+        d = b.position - a.position
+        assert abs(d) == pytest.approx(rules.CRATE_PITCH)  # side by side, touching
+        a.position = a.position + d * (0.012 / abs(d))
+        w._space.reindex_shapes_for_body(a)
+        a.activate()
+        w.step(1.0)
+        worst = [0.0]
+
+        def deepest(arbiter):
+            for p in arbiter.contact_point_set.points:
+                worst[0] = min(worst[0], p.distance)
+
+        a.each_arbiter(deepest)
+        return -worst[0]
+
+    assert overlap_after_a_second(WorldConfig()) < 0.005
+    assert overlap_after_a_second(WorldConfig(contact_slop=0.1)) > 0.01
