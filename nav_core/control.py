@@ -28,6 +28,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -57,9 +58,8 @@ class ControlStatus(enum.Enum):
     NO_PLAN = "no_plan"  # no path set: command is zero
 
 
-@dataclass(frozen=True)
-class ControlResult:
-    """One control step's output.
+class ControlResult(NamedTuple):
+    """One control step's output (a named tuple: two controllers make one every control period).
 
     cmd: the velocity command [m/s, rad/s]; status: see ControlStatus;
     carrot: map-frame lookahead point [m]; distance_to_goal: Euclidean [m];

@@ -87,6 +87,14 @@ class WheelOdometry:
         self._pose = start
         self._twist = Twist2D(0.0, 0.0)
         self._stamp = 0.0
+        self._normals: list[float] = []  # slip draws taken from rng in blocks (the same stream)
+
+    def _normal(self) -> float:
+        """The next standard normal of rng: drawn 256 at a time, the same numbers one by one."""
+        if not self._normals:
+            self._normals = self.rng.standard_normal(256).tolist()
+            self._normals.reverse()
+        return self._normals.pop()
 
     @property
     def pose(self) -> Pose2D:
@@ -123,8 +131,8 @@ class WheelOdometry:
         cfg = self.config
         scale = (1.0 + cfg.scale_error) * travel_scale
         if cfg.slip_sigma > 0:
-            left *= scale + cfg.slip_sigma * self.rng.standard_normal()
-            right *= scale + cfg.slip_sigma * self.rng.standard_normal()
+            left *= scale + cfg.slip_sigma * self._normal()
+            right *= scale + cfg.slip_sigma * self._normal()
         else:
             left *= scale
             right *= scale
