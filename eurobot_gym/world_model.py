@@ -121,13 +121,19 @@ class WorldModel:
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
         dedup, ignored, granary = self.dedup, self._ignored, rules.GRANARY
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
+        # the seed's rule reads every crate's position for each detection: read once for the frame
+        # (a seed frame moves no crate; the ones it creates are added as they come)
+        known = [(c.x, c.y, c) for c in self.crates] if self.association == "seed" else None
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or (
                     granary.x_min <= mx <= granary.x_max and granary.y_min <= my <= granary.y_max):
                 continue  # off the playing area: a false detection
-            crate = self._associate(mx, my, matched)
+            if known is not None:
+                crate = next((c for x, y, c in known if -dedup < x - mx < dedup and -dedup < y - my < dedup), None)
+            else:
+                crate = self._associate(mx, my, matched)
             if crate is None:
                 crate = self._placed_here(mx, my)
             if crate is None:
@@ -136,6 +142,8 @@ class WorldModel:
                 crate = CrateBelief(self._free_id(), mx, my, det.color, last_seen=stamp)
                 self.crates.append(crate)
                 created.append(crate.id)
+                if known is not None:
+                    known.append((mx, my, crate))
             else:
                 matched.add(crate.id)
                 crate.seen_count += 1
