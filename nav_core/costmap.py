@@ -575,12 +575,23 @@ def _grow(box: list[int], r0: int, r1: int, c0: int, c1: int) -> None:
 
 @numba.njit(cache=True)
 def _cost_around(static, obstacles, keepout, unknown, track_unknown, ix, iy, reach, cap, lut_cost):
-    """Cost of cell (ix, iy) from the lethal cells of the three layers within ``reach`` of it."""
+    """Cost of cell (ix, iy) from the lethal cells of the three layers within ``reach`` of it.
+
+    Rows are searched outwards from the cell's own, and the search stops at
+    the first row farther than the nearest lethal cell found.
+    """
     h, w = static.shape
     best = cap
-    for i in range(max(0, iy - reach), min(h, iy + reach + 1)):
-        di = i - iy
-        for j in range(max(0, ix - reach), min(w, ix + reach + 1)):
+    j0 = max(0, ix - reach)
+    j1 = min(w, ix + reach + 1)
+    for k in range(2 * reach + 1):
+        di = (k + 1) // 2 if k % 2 else -(k // 2)  # 0, 1, -1, 2, -2, ...
+        if di * di >= best:
+            break
+        i = iy + di
+        if i < 0 or i >= h:
+            continue
+        for j in range(j0, j1):
             if static[i, j] or obstacles[i, j] or keepout[i, j]:
                 dj = j - ix
                 d = di * di + dj * dj
