@@ -4,7 +4,8 @@ Run: ``python -m benchmarks.bench_env [--episodes N] [--profile ID]``. Prints,
 per env id and policy, decisions per wall second, sim seconds per wall
 second and the median wall time of a match (one core: one process, the
 opponent and the whole stack included). Targets: EurobotMission-v0 <= 2 s,
-EurobotMissionFast-v0 <= 0.2 s per match. ``--profile ID`` prints where
+EurobotMissionFast-v0 <= 0.2 s per match, after a warm-up of each policy
+(numba's first calls cost once a process, not once a match). ``--profile ID`` prints where
 the time of a greedy match on that id goes (cProfile, by own time).
 """
 
@@ -42,11 +43,18 @@ def run(episodes: int = 3) -> list[Figure]:
     import policies
 
     figures = []
+    names = ("random", "greedy")
     for env_id in eurobot_gym.ENV_IDS:
         env = gym.make(env_id)
-        for name in ("random", "greedy"):
+        # warm-up, once a process: numba compiles the physics loop and loads its cached kernels at
+        # their first call, which a single match may not reach (a PLACE's keep-out, say)
+        for name in names:
+            pol = policies.make(name, env, seed=1)
+            for seed in (997, 998):
+                play(env, pol, seed)
+        for name in names:
             pol = policies.make(name, env, seed=0)
-            play(env, pol, 999)  # warm-up: numba caches, first-call costs
+            play(env, pol, 999)
             walls, decisions, sims = zip(*(play(env, pol, s) for s in range(episodes)))
             wall = statistics.median(walls)
             note = (f"{sum(decisions) / sum(walls):.1f} decisions/s, {sum(sims) / sum(walls):.0f} sim s per wall s, "
