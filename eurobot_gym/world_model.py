@@ -28,6 +28,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
+import numpy as np
+
 from nav_core.geometry import Pose2D, robot_to_map
 
 from . import rules
@@ -123,15 +126,23 @@ class WorldModel:
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
         # the seed's rule reads every crate's position for each detection: read once for the frame
         # (a seed frame moves no crate; the ones it creates are added as they come)
-        known = [(c.x, c.y, c) for c in self.crates] if self.association == "seed" else None
+        seed = self.association == "seed" and bool(detections)
+        if seed:
+            n_known = len(self.crates)
+            known_x = np.empty(n_known + len(detections))
+            known_y = np.empty(n_known + len(detections))
+            known_x[:n_known] = [c.x for c in self.crates]
+            known_y[:n_known] = [c.y for c in self.crates]
+            known = list(self.crates)
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or (
                     granary.x_min <= mx <= granary.x_max and granary.y_min <= my <= granary.y_max):
                 continue  # off the playing area: a false detection
-            if known is not None:
-                crate = next((c for x, y, c in known if -dedup < x - mx < dedup and -dedup < y - my < dedup), None)
+            if seed:
+                k = _first_within(known_x, known_y, n_known, mx, my, dedup)
+                crate = known[k] if k >= 0 else None
             else:
                 crate = self._associate(mx, my, matched)
             if crate is None:
@@ -142,8 +153,10 @@ class WorldModel:
                 crate = CrateBelief(self._free_id(), mx, my, det.color, last_seen=stamp)
                 self.crates.append(crate)
                 created.append(crate.id)
-                if known is not None:
-                    known.append((mx, my, crate))
+                if seed:
+                    known_x[n_known], known_y[n_known] = mx, my
+                    known.append(crate)
+                    n_known += 1
             else:
                 matched.add(crate.id)
                 crate.seen_count += 1
@@ -297,3 +310,16 @@ def _in_pantry(x: float, y: float) -> int | None:
         if x0 <= x <= x1 and y0 <= y <= y1:
             return pid
     return None
+
+
+@numba.njit(cache=True)
+def _first_within(xs, ys, n, x, y, tolerance):
+    """Index of the first of the n points (xs, ys) within ``tolerance`` of (x, y) in both x and y
+    (the seed's duplicate check), -1 when none is."""
+    for i in range(n):
+        dx = xs[i] - x
+        if -tolerance < dx < tolerance:
+            dy = ys[i] - y
+            if -tolerance < dy < tolerance:
+                return i
+    return -1
