@@ -189,7 +189,7 @@ class FaultInjector:
         """Crate detections after misses, colour errors and phantom crates (robot frame)."""
         f = self.config.camera
         if f.extra_miss <= 0 and f.wrong_colour <= 0 and f.false_positive_rate <= 0:
-            return crates  # no camera faults: the detections as they are
+            return list(crates)  # no camera faults: the detections as they are
         out = []
         for d in crates:
             if f.extra_miss > 0 and self.rng.random() < f.extra_miss:

@@ -533,7 +533,11 @@ class TableWorld:
                 space._locked = False
             crates_moved = n < int(round(duration / dt)) or clock[1] != 0
             if space._add_later or space._remove_later or space._post_step_callbacks:
-                space.step(0.0)  # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued
+                # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued. That is
+                # after all n steps, where Space.step would after each: the world's only callback
+                # (_on_contact) counts and logs and queues nothing, and one that added or removed
+                # bodies would have to step through _drive_python instead.
+                space.step(0.0)
                 crates_moved = True
         self._steps = steps
         self.time = steps * dt
