@@ -615,6 +615,34 @@ def _clear_box(layer, r0, r1, c0, c1):
     return found
 
 
+@numba.njit(cache=True, inline="always")
+def _lower_envelope(row, n, cap, v, z):
+    """The lower envelope of the parabolas (x - q)^2 + row[q] of the columns q < n with
+    row[q] < cap (Felzenszwalb and Huttenlocher): v[0..k] their columns left to right, z[j] the
+    x where parabola v[j] takes over (z[0] = -inf, z[k + 1] = +inf); returns k, -1 when no
+    column is below cap. The breakpoints' float comparisons are exact at these magnitudes."""
+    k = -1
+    for q in range(n):
+        fq = row[q]
+        if fq >= cap:
+            continue
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -np.inf
+            z[1] = np.inf
+            continue
+        s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        while s <= z[k]:
+            k -= 1
+            s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    return k
+
+
 @numba.njit(cache=True)
 def _capped_squared_distance(lethal, reach, cap):
     """Squared Euclidean distance [cells^2] from each cell to the nearest True cell of ``lethal``,
@@ -645,25 +673,7 @@ def _capped_squared_distance(lethal, reach, cap):
     z = np.empty(w + 1, dtype=np.float64)
     for i in range(h):
         row = g2[i]
-        k = -1
-        for q in range(w):
-            fq = row[q]
-            if fq >= cap:
-                continue
-            if k < 0:
-                k = 0
-                v[0] = q
-                z[0] = -np.inf
-                z[1] = np.inf
-                continue
-            s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            while s <= z[k]:
-                k -= 1
-                s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            k += 1
-            v[k] = q
-            z[k] = s
-            z[k + 1] = np.inf
+        k = _lower_envelope(row, w, cap, v, z)
         if k < 0:
             for j in range(w):
                 out[i, j] = cap
@@ -764,25 +774,7 @@ def _update_obstacle_distance(obstacles, inflated, d2, reach, cap, ch_r0, ch_r1,
     z = np.empty(nc + 1, dtype=np.float64)
     for ii in range(nr):
         row = g2[ii]
-        k = -1
-        for q in range(nc):
-            fq = row[q]
-            if fq >= cap:
-                continue
-            if k < 0:
-                k = 0
-                v[0] = q
-                z[0] = -np.inf
-                z[1] = np.inf
-                continue
-            s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            while s <= z[k]:
-                k -= 1
-                s = ((fq + q * q) - (row[v[k]] + v[k] * v[k])) / (2.0 * (q - v[k]))
-            k += 1
-            v[k] = q
-            z[k] = s
-            z[k + 1] = np.inf
+        k = _lower_envelope(row, nc, cap, v, z)
         i = a_r0 + ii
         k0 = k
         k = 0
