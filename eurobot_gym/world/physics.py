@@ -294,7 +294,6 @@ class _Robot:
         self.wheels = wheels
         self.row = row  # its row of the world's base state (see _drive_python)
         self.carried: list[int] = []
-        self.busy_until = -1.0
         self.pose: Pose2D | None = None  # true pose, cached until the next physics step
         self.footprint: np.ndarray | None = None  # corners, likewise
 
@@ -317,7 +316,8 @@ class TableWorld:
         self._space.collision_slop = self.config.contact_slop
         self._space.idle_speed_threshold = self.config.rest_speed
         self._space.sleep_time_threshold = self.config.rest_time
-        # the robots' bases, a row per robot: commanded and applied velocities (see _drive_python)
+        # the robots' bases, a row per robot: commanded and applied velocities, and when the gripper's
+        # manipulation ends (see _drive_python)
         self._base = np.zeros((2, 7))
         self._base[:, 2] = -1.0
         self._speed_limits = (self.config.robot.max_linear_vel, self.config.robot.max_angular_vel)
@@ -498,8 +498,6 @@ class TableWorld:
         if n <= 0:
             return
         base = self._base
-        for r in self._robot_list:
-            base[r.row, 2] = r.busy_until
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
         space = self._space
@@ -589,7 +587,7 @@ class TableWorld:
         """Snapshot of one robot."""
         r = self._robots[team]
         return RobotState(team, self.robot_pose(team), self.robot_twist(team), tuple(r.carried),
-                          self.time < r.busy_until - 1e-9)
+                          self.is_busy(team))
 
     def teleport(self, team: Team, pose: Pose2D) -> None:
         """Move a robot instantly (a kidnapping); it keeps its command but loses its speed."""
@@ -605,7 +603,11 @@ class TableWorld:
 
     def is_busy(self, team: Team) -> bool:
         """Whether the robot's gripper is in the middle of a manipulation."""
-        return self.time < self._robot(team).busy_until - 1e-9
+        return self.time < self._busy_until(self._robot(team)) - 1e-9
+
+    def _busy_until(self, r: _Robot) -> float:
+        """When the robot's current manipulation ends [s] (its base's row holds it)."""
+        return float(self._base[r.row, 2])
 
     def carried(self, team: Team) -> tuple[int, ...]:
         """World ids of the crates the robot holds, in pick order."""
@@ -688,7 +690,7 @@ class TableWorld:
         g = self.config.gripper
         cid = int(request.crate_id)
         if self.is_busy(team):
-            return ManipulationResult(False, "gripper busy", cid, r.busy_until)
+            return ManipulationResult(False, "gripper busy", cid, self._busy_until(r))
         if request.command is ManipulationCommand.PICK:
             if cid not in self._crate_colour:
                 return ManipulationResult(False, f"no crate with id {cid}", cid, self.time)
@@ -703,8 +705,8 @@ class TableWorld:
             self._remove_crate_body(cid)
             self._crate_holder[cid] = team
             r.carried.append(cid)
-            r.busy_until = self.time + g.pick_duration
-            return ManipulationResult(True, "picked", cid, r.busy_until)
+            self._base[r.row, 2] = self.time + g.pick_duration
+            return ManipulationResult(True, "picked", cid, self._busy_until(r))
         # PLACE
         if not r.carried:
             return ManipulationResult(False, "carrying no crate", cid, self.time)
@@ -724,8 +726,8 @@ class TableWorld:
         if g.can_flip:
             self._crate_colour[cid] = team
         self._add_crate_body(cid, x, y, pose.theta)
-        r.busy_until = self.time + g.place_duration
-        return ManipulationResult(True, "placed", cid, r.busy_until)
+        self._base[r.row, 2] = self.time + g.place_duration
+        return ManipulationResult(True, "placed", cid, self._busy_until(r))
 
 
 @numba.njit(cache=True)
