@@ -12,34 +12,38 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["raycast_segments", "rectangle_segments", "polygon_segments"]
+__all__ = ["first_hit", "raycast_segments", "rectangle_segments", "polygon_segments"]
+
+
+@numba.njit(cache=True, inline="always")
+def first_hit(ox, oy, dx, dy, segments, max_range):
+    """Distance along the ray from (ox, oy) with unit direction (dx, dy) to the first of the
+    segments ((M, 4) ``[x0, y0, x1, y1]``) it crosses within ``max_range``, +inf when none
+    (numba, callable from other kernels). A ray parallel to a segment never hits it."""
+    best = max_range
+    hit = False
+    for j in range(segments.shape[0]):
+        ax = segments[j, 0]
+        ay = segments[j, 1]
+        ex = segments[j, 2] - ax
+        ey = segments[j, 3] - ay
+        denom = dx * ey - dy * ex
+        if denom == 0.0:
+            continue  # parallel: a grazing ray does not hit a wall's face
+        wx = ax - ox
+        wy = ay - oy
+        t = (wx * ey - wy * ex) / denom  # distance along the ray
+        u = (wx * dy - wy * dx) / denom  # position along the segment
+        if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
+            best = t
+            hit = True
+    return best if hit else np.inf
 
 
 @numba.njit(cache=True)
 def _raycast(ox, oy, angles, segments, max_range, out):
-    n = angles.shape[0]
-    m = segments.shape[0]
-    for i in range(n):
-        dx = math.cos(angles[i])
-        dy = math.sin(angles[i])
-        best = max_range
-        hit = False
-        for j in range(m):
-            ax = segments[j, 0]
-            ay = segments[j, 1]
-            ex = segments[j, 2] - ax
-            ey = segments[j, 3] - ay
-            denom = dx * ey - dy * ex
-            if denom == 0.0:
-                continue  # parallel: a grazing ray does not hit a wall's face
-            wx = ax - ox
-            wy = ay - oy
-            t = (wx * ey - wy * ex) / denom  # distance along the ray
-            u = (wx * dy - wy * dx) / denom  # position along the segment
-            if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
-                best = t
-                hit = True
-        out[i] = best if hit else np.inf
+    for i in range(angles.shape[0]):
+        out[i] = first_hit(ox, oy, math.cos(angles[i]), math.sin(angles[i]), segments, max_range)
 
 
 def raycast_segments(

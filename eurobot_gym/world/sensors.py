@@ -14,7 +14,7 @@ import numpy as np
 
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
 from nav_core.laser import LaserScan
-from nav_core.raycast import polygon_segments, raycast_segments
+from nav_core.raycast import first_hit, polygon_segments, raycast_segments
 
 from .. import rules
 from ..messages import CrateDetection, Odometry, PantryDetection
@@ -207,8 +207,7 @@ def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
     """Rows (index, robot-frame x, robot-frame y) of the map points (those of xy1, then of xy2) the
     camera sees from the robot pose (px, py, theta): within ``max_range`` of the camera (``offset``
     ahead of the centre) and ``half_fov`` of its axis, in front of it, and with the line of sight
-    reaching the point before the outline of the blocker polygon (exact ray casting with
-    nav_core.raycast's rule: the first edge crossed, parallel edges never)."""
+    reaching the point before the outline of the blocker polygon (nav_core.raycast.first_hit)."""
     c = math.cos(theta)
     s = math.sin(theta)
     camx = px + offset * c
@@ -216,6 +215,12 @@ def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
     n1 = xy1.shape[0]
     n = n1 + xy2.shape[0]
     m = blocker.shape[0]
+    edges = np.empty((m, 4))  # the blocker's outline as segments (raycast's polygon_segments)
+    for j in range(m):
+        edges[j, 0] = blocker[j, 0]
+        edges[j, 1] = blocker[j, 1]
+        edges[j, 2] = blocker[(j + 1) % m, 0]
+        edges[j, 3] = blocker[(j + 1) % m, 1]
     out = np.empty((3, n))
     k = 0
     for i in range(n):
@@ -231,24 +236,7 @@ def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
         dxc = x - camx
         dyc = y - camy
         sight = math.atan2(dyc, dxc)
-        ux = math.cos(sight)
-        uy = math.sin(sight)
-        best = np.inf
-        for j in range(m):
-            ax = blocker[j, 0]
-            ay = blocker[j, 1]
-            ex = blocker[(j + 1) % m, 0] - ax
-            ey = blocker[(j + 1) % m, 1] - ay
-            denom = ux * ey - uy * ex
-            if denom == 0.0:
-                continue
-            wx = ax - camx
-            wy = ay - camy
-            t = (wx * ey - wy * ex) / denom
-            u = (wx * uy - wy * ux) / denom
-            if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
-                best = t
-        if best >= math.hypot(dxc, dyc):
+        if first_hit(camx, camy, math.cos(sight), math.sin(sight), edges, np.inf) >= math.hypot(dxc, dyc):
             out[0, k] = i
             out[1, k] = rx
             out[2, k] = ry
