@@ -122,7 +122,7 @@ class WorldModel:
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         px, py = pose.x, pose.y
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
-        dedup, ignored, granary = self.dedup, self._ignored, rules.GRANARY
+        dedup, ignored = self.dedup, self._ignored
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
         # the seed's rule reads every crate's position for each detection: read once for the frame
         # (a seed frame moves no crate; the ones it creates are added as they come)
@@ -133,18 +133,16 @@ class WorldModel:
             known_y = np.empty(n_known + len(detections))
             known_x[:n_known] = [c.x for c in self.crates]
             known_y[:n_known] = [c.y for c in self.crates]
-            known = list(self.crates)
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
-            if not (0.0 < mx < length and 0.0 < my < width) or (
-                    granary.x_min <= mx <= granary.x_max and granary.y_min <= my <= granary.y_max):
+            if not (0.0 < mx < length and 0.0 < my < width) or rules.GRANARY.contains(mx, my):
                 continue  # off the playing area: a false detection
             if seed:
                 k = _first_within(known_x, known_y, n_known, mx, my, dedup)
-                crate = known[k] if k >= 0 else None
+                crate = self.crates[k] if k >= 0 else None  # the arrays follow the list's order
             else:
-                crate = self._associate(mx, my, matched)
+                crate = self._associate_gated(mx, my, matched)
             if crate is None:
                 crate = self._placed_here(mx, my)
             if crate is None:
@@ -155,7 +153,6 @@ class WorldModel:
                 created.append(crate.id)
                 if seed:
                     known_x[n_known], known_y[n_known] = mx, my
-                    known.append(crate)
                     n_known += 1
             else:
                 matched.add(crate.id)
@@ -193,16 +190,9 @@ class WorldModel:
                 best, best_d = c, d
         return best
 
-    def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
-        if self.association == "seed":
-            dedup = self.dedup
-            for c in self.crates:  # the first in list order, as the seed's any()
-                dx = c.x - mx
-                if -dedup < dx < dedup:
-                    dy = c.y - my
-                    if -dedup < dy < dedup:
-                        return c
-            return None
+    def _associate_gated(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
+        """gated_nn: the nearest crate within the gate not matched in this frame and not in the
+        gripper (the seed's rule is add_crate_detections' _first_within)."""
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):
@@ -301,13 +291,13 @@ def in_scoring_zone(x: float, y: float, team: Team) -> bool:
     return _in_pantry(x, y) is not None or rules.NESTS[team].contains(x, y)
 
 
-_PANTRY_BOUNDS = tuple((p.id, p.rect.x_min, p.rect.x_max, p.rect.y_min, p.rect.y_max) for p in rules.PANTRIES)
+_PANTRY_RECTS = tuple((p.id, p.rect) for p in rules.PANTRIES)
 
 
 def _in_pantry(x: float, y: float) -> int | None:
-    """The id of the pantry holding map point (x, y) (edges included: Rect.contains), if any."""
-    for pid, x0, x1, y0, y1 in _PANTRY_BOUNDS:
-        if x0 <= x <= x1 and y0 <= y <= y1:
+    """The id of the pantry holding map point (x, y), if any."""
+    for pid, rect in _PANTRY_RECTS:
+        if rect.contains(x, y):
             return pid
     return None
 
