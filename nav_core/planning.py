@@ -615,8 +615,8 @@ class GridPlanner:
 
     def _nearest_safe(self, costs, closed, xy, radius: float) -> tuple[int, int] | None:
         """Nearest cell within ``radius`` [m] of map point ``xy`` that is passable (below the
-        inscribed cost), or, with a ``closed`` array (the search's), reachable, preferring cells
-        where no heading of the footprint collides (ties: lowest row, then column).
+        inscribed cost), or, with a non-empty ``closed`` array ((H, W), the search's), reachable,
+        preferring cells where no heading of the footprint collides (ties: lowest row, then column).
 
         A substitute goal below the circumscribed cost is collision-free
         whatever the robot's heading on arrival; only when none lies within
@@ -631,8 +631,8 @@ class GridPlanner:
         ix1, iy1 = min(info.width - 1, hi[0]), min(info.height - 1, hi[1])
         if ix0 > ix1 or iy0 > iy1:
             return None
-        args = (costs, closed.reshape(costs.shape) if closed.size else closed, closed.size > 0, info.origin.x,
-                info.origin.y, info.resolution, float(xy[0]), float(xy[1]), float(radius), ix0, iy0, ix1, iy1)
+        args = (costs, closed, closed.size > 0, info.origin.x, info.origin.y, info.resolution, float(xy[0]),
+                float(xy[1]), float(radius), ix0, iy0, ix1, iy1)
         for limit in (self.costmap.circumscribed_cost, 256):
             k = _nearest_cell(*args, limit)
             if k >= 0:
