@@ -90,6 +90,14 @@ class MissionStats:
     trajectory: list[tuple[float, float]] = field(default_factory=list)
 
 
+@functools.cache
+def _static_field() -> LikelihoodField:
+    """Distances to the table's static map (read only, shared): what the LiDAR hits off it is the opponent."""
+    field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
+    field.distance.flags.writeable = False
+    return field
+
+
 class MissionSimulation:
     """One match: build with a config and a Generator, then run options until the clock ends.
 
@@ -130,7 +138,6 @@ class MissionSimulation:
         # the LiDAR matters only to a localizer or the obstacle layer (and to pictures)
         self._known_opponent: list[list[float]] | None = None  # the footprint last marked
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
-        self._static_field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
         self.frame_hook: Callable[[], None] | None = None
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
         self._deliverable_key: tuple | None = None  # can_deliver_to's answers, for the state of this key
@@ -253,7 +260,7 @@ class MissionSimulation:
         pts = scan.points_map(est)
         if len(pts) == 0:
             return
-        off_map = pts[self._static_field.distance_at(pts) > 0.06]
+        off_map = pts[_static_field().distance_at(pts) > 0.06]
         if len(off_map) < 4:
             return
         centre = off_map.mean(axis=0)

@@ -291,8 +291,11 @@ class RegulatedPurePursuit:
         single = len(xy) == 1
         cross0 = math.hypot(xy[0, 0] - pose.x, xy[0, 1] - pose.y) if single else 0.0
         if costmap is not None:
-            clearance = costmap.clearance  # brings the costs up to date too
-            costs = costmap.costs
+            # exact where this step reads: the forward check drives at most max(cruise, current) speed
+            # for its horizon, and the footprint reaches the circumscribed radius around that
+            radius = max(cfg.desired_linear_vel, abs(velocity.v)) * cfg.max_allowed_time_to_collision_up_to_carrot \
+                + costmap.circumscribed_radius
+            costs, clearance = costmap.layers_near(pose.x, pose.y, radius)
             grid = self._grid
             if grid is None or grid[0] is not costmap:
                 info = costmap.info

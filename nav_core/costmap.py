@@ -451,6 +451,38 @@ class Costmap:
             self.update()
         return self._clearance
 
+    def layers_near(self, x: float, y: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(:attr:`costs`, :attr:`clearance`), exact at every cell within ``radius`` [m] of map point
+        (x, y); elsewhere they may lag changes of the obstacle layer.
+
+        A change of the obstacle layer moves costs only within the inflation
+        reach of the changed cells. While every such window stays farther than
+        ``radius``, its re-inflation waits for the next read of the whole map
+        (:attr:`costs`, :meth:`update`), which then brings the windows of all
+        the changes since up to date at once, to the same numbers. A
+        controller reading only around the robot so skips re-inflating an
+        obstacle tracked at the scan rate while it is far away.
+        """
+        if self._dirty and (self._inflated_keepout is None or self._keepout_changed
+                            or self._changes_within(x, y, radius)):
+            self.update()
+        return self._costs, self._clearance
+
+    def _changes_within(self, x: float, y: float, radius: float) -> bool:
+        """Whether a pending obstacle-layer change can move a cost within ``radius`` [m] of (x, y)."""
+        info = self.info
+        res, r = info.resolution, self._reach
+        # cells at most ``reach`` (Chebyshev) from a changed box can change; one cell of slack more
+        px = (x - info.origin.x) / res
+        py = (y - info.origin.y) / res
+        limit = radius / res + 1.0
+        for r0, r1, c0, c1 in self._changed_boxes:
+            dx = max(c0 - r - px, 0.0, px - (c1 + r))
+            dy = max(r0 - r - py, 0.0, py - (r1 + r))
+            if dx * dx + dy * dy <= limit * limit:
+                return True
+        return False
+
     def cost_at(self, x: float, y: float) -> int:
         """Cost of the cell holding map point (x, y) [m]; off the grid counts as lethal."""
         ix, iy = self.info.world_to_grid(x, y)

@@ -278,3 +278,58 @@ def test_kernel_step_is_bit_identical_to_the_python_step(table_grid, seed):
                 assert a.status is b.status and a.cmd == b.cmd
                 assert a.carrot == b.carrot and a.cross_track_error == b.cross_track_error
                 assert a.distance_to_goal == b.distance_to_goal and fast._index == slow._index
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_commands_do_not_depend_on_far_obstacle_updates(table_grid, seed):
+    """The controller reads its costmap only around the robot (layers_near): a tracked obstacle
+    re-marked at every step gives the same commands whether or not its far moves are re-inflated."""
+    rng = np.random.default_rng(seed)
+    lazy_map, eager_map = Costmap(table_grid), Costmap(table_grid)
+    planner = GridPlanner(eager_map)
+    path = planner.plan(Pose2D(0.4, 0.4), Pose2D(2.6, 1.6))
+    lazy, eager = RegulatedPurePursuit(lazy_map), RegulatedPurePursuit(eager_map)
+    lazy.set_plan(path)
+    eager.set_plan(path)
+    pose, vel = Pose2D(0.4, 0.4, 0.0), Twist2D(0.0, 0.0)
+    ox, oy = rng.uniform(2.0, 2.6), rng.uniform(0.3, 1.7)
+    blocked = False
+    for _ in range(400):
+        # far at first, then walking towards the robot until it blocks it
+        to_robot = np.array([pose.x - ox, pose.y - oy])
+        ox, oy = np.clip((ox, oy) + 0.012 * to_robot / np.linalg.norm(to_robot) + rng.normal(0, 0.01, 2), 0.2, 2.8)
+        box = np.array([[ox - 0.15, oy - 0.15], [ox + 0.15, oy - 0.15], [ox + 0.15, oy + 0.15], [ox - 0.15, oy + 0.15]])
+        lazy_map.set_obstacle_polygon(box)
+        eager_map.set_obstacle_polygon(box)
+        eager_map.update()
+        a, b = lazy.compute(pose, vel, 0.05), eager.compute(pose, vel, 0.05)
+        assert a == b
+        if a.status in (ControlStatus.GOAL_REACHED, ControlStatus.BLOCKED):
+            blocked = a.status is ControlStatus.BLOCKED
+            break
+        vel = a.cmd
+        pose = integrate_unicycle(pose, vel.v, vel.omega, 0.05)
+    assert blocked and lazy_map.window_updates < eager_map.window_updates
+
+
+def test_an_obstacle_appearing_just_within_the_forward_check_is_seen(table_grid):
+    """An obstacle dropped ahead at the edge of the forward collision check: the lazy costmap
+    re-inflates it for the controller exactly when the check could reach it."""
+    path = Path.from_xy(np.array([[0.3, 1.0], [2.7, 1.0]]))
+    pose, vel = Pose2D(0.8, 1.0, 0.0), Twist2D(0.5, 0.0)
+    statuses = set()
+    for ahead in np.arange(0.30, 1.2, 0.01):
+        results = []
+        for lazy in (True, False):
+            cm = Costmap(table_grid)
+            ctl = RegulatedPurePursuit(cm, ControllerConfig(lookahead_dist=0.6))  # the check then spans 0.5 m
+            ctl.set_plan(path)
+            ctl.compute(pose, vel, 0.05)  # the costmap is up to date, then the obstacle appears
+            x = pose.x + ahead
+            cm.set_obstacle_polygon(np.array([[x, 0.9], [x + 0.2, 0.9], [x + 0.2, 1.1], [x, 1.1]]))
+            if not lazy:
+                cm.update()
+            results.append(ctl.compute(pose, vel, 0.05))
+        assert results[0] == results[1], ahead
+        statuses.add(results[0].status)
+    assert statuses == {ControlStatus.BLOCKED, ControlStatus.TRACKING}

@@ -198,3 +198,41 @@ def test_static_and_keepout_inflation_equals_scipy_inflate_bit_for_bit():
         d2 = _capped_squared_distance(lethal, cm._reach, cm._d2_cap)
         assert np.array_equal(cm._lut_cost[d2], want_costs)
         assert np.array_equal(cm._lut_clearance[d2], want_clearance)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_layers_near_are_exact_within_the_radius_and_catch_up_on_a_full_read(seed):
+    """A moving obstacle far from the query point is not re-inflated at each move; the cells within
+    the radius match a costmap updated at every move, and so does the whole map once read."""
+    rng = np.random.default_rng(seed)
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    grid.fill_border(1)
+    lazy, eager = Costmap(grid), Costmap(grid)
+    lazy.costs
+    eager.costs
+    x, y = rng.uniform(0.2, 2.8), rng.uniform(0.2, 1.8)
+    qx, qy, radius = rng.uniform(0.2, 2.8), rng.uniform(0.2, 1.8), rng.uniform(0.1, 0.8)
+    xs, ys = np.meshgrid((np.arange(150) + 0.5) * 0.02, (np.arange(100) + 0.5) * 0.02)
+    near = np.hypot(xs - qx, ys - qy) <= radius
+    for _ in range(12):
+        x, y = np.clip((x, y) + rng.normal(0, 0.05, 2), 0.2, 2.8)
+        square = np.array([[x - 0.15, y - 0.15], [x + 0.15, y - 0.15], [x + 0.15, y + 0.15], [x - 0.15, y + 0.15]])
+        lazy.set_obstacle_polygon(square)
+        eager.set_obstacle_polygon(square)
+        costs, clearance = lazy.layers_near(qx, qy, radius)
+        assert np.array_equal(costs[near], eager.costs[near])
+        assert np.array_equal(clearance[near], eager.clearance[near])
+    assert np.array_equal(lazy.costs, eager.costs) and np.array_equal(lazy.clearance, eager.clearance)
+    assert lazy.window_updates <= eager.window_updates  # far moves waited, and were caught up together
+
+
+def test_layers_near_reinflates_a_change_within_reach():
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    cm = Costmap(grid)
+    cm.costs
+    cm.mark_polygon(np.array([[2.4, 1.4], [2.6, 1.4], [2.6, 1.6], [2.4, 1.6]]))
+    costs, _ = cm.layers_near(0.5, 0.5, 0.5)  # far: waits
+    assert costs[75, 125] == 0 and cm.window_updates == 0
+    costs, _ = cm.layers_near(2.0, 1.5, 0.1)  # the inflation reaches 0.36 m around the box: near
+    assert costs[75, 125] == LETHAL_OBSTACLE and cm.window_updates == 1
