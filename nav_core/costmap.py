@@ -26,7 +26,7 @@ from scipy import ndimage
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .geometry import Pose2D, points_in_polygon
-from .grid import OccupancyGrid
+from .grid import OccupancyGrid, _mark_polygon, _polygon_bounds
 
 __all__ = [
     "FREE_SPACE",
@@ -174,6 +174,7 @@ class Costmap:
         self._unknown = grid.unknown_mask() if self.config.track_unknown_space else None
         self._unknown_arg = self._unknown if self._unknown is not None else np.zeros((1, 1), dtype=bool)
         self._obstacles = np.zeros(shape, dtype=bool)
+        self._pending_polygon: np.ndarray | None = None  # set_obstacle_polygon's, not drawn yet
         self._keepout = np.zeros(shape, dtype=bool)
         self._costs = np.empty(shape, dtype=np.uint8)
         self._clearance = np.empty(shape, dtype=np.float64)
@@ -231,6 +232,7 @@ class Costmap:
     @property
     def obstacle_mask(self) -> np.ndarray:
         """Read-only view of the obstacle layer (boolean (H, W))."""
+        self._draw_pending()
         view = self._obstacles.view()
         view.flags.writeable = False
         return view
@@ -239,6 +241,7 @@ class Costmap:
     def obstacle_bounds(self) -> tuple[int, int, int, int]:
         """Rows and columns (r0, r1, c0, c1), half-open, outside which the obstacle layer is empty
         (a bounding box, maybe larger than the tightest one; empty when r1 <= r0 or c1 <= c0)."""
+        self._draw_pending()
         r0, r1, c0, c1 = self._occupied_box
         return r0, r1, c0, c1
 
@@ -247,6 +250,7 @@ class Costmap:
 
         Points off the grid are ignored. Returns the number of points marked.
         """
+        self._draw_pending()
         cells = self._cells_on_grid(points_map)
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = True
@@ -258,6 +262,7 @@ class Costmap:
 
     def clear_points(self, points_map: np.ndarray) -> int:
         """Clear the obstacle-layer cells holding the given map points [m]; returns how many."""
+        self._draw_pending()
         cells = self._cells_on_grid(points_map)
         if len(cells):
             self._obstacles[cells[:, 1], cells[:, 0]] = False
@@ -267,6 +272,7 @@ class Costmap:
 
     def clear_cells(self, mask: np.ndarray) -> None:
         """Clear the obstacle layer wherever the boolean (H, W) ``mask`` is True."""
+        self._draw_pending()
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != self.shape:
             raise ValueError(f"mask shape {mask.shape} does not match the costmap {self.shape}")
@@ -280,6 +286,7 @@ class Costmap:
 
     def mark_polygon(self, vertices_map: np.ndarray) -> None:
         """Mark every cell whose centre lies inside a map-frame polygon [m] as an obstacle."""
+        self._draw_pending()
         box = self.info.mark_polygon(self._obstacles, vertices_map)
         if box is not None:
             self._note_change(*box)
@@ -287,9 +294,39 @@ class Costmap:
             self._dirty = True
 
     def set_obstacle_polygon(self, vertices_map: np.ndarray) -> None:
-        """Replace the obstacle layer by one polygon: :meth:`clear_obstacles`, then :meth:`mark_polygon`."""
-        self.clear_obstacles()
-        self.mark_polygon(vertices_map)
+        """Replace the obstacle layer by one polygon: :meth:`clear_obstacles`, then :meth:`mark_polygon`.
+
+        The polygon's cells are filled in when the layer is next used: an
+        obstacle tracked at the scan rate while far from where the costs are
+        read (:meth:`layers_near`) costs its bounding box per move, not a
+        rasterisation; only the last polygon is ever drawn.
+        """
+        poly = np.array(vertices_map, dtype=np.float64).reshape(-1, 2)  # a copy: it is drawn later
+        if len(poly) < 3:
+            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        info = self.info
+        r0, r1, c0, c1 = self._occupied_box
+        if r1 > r0 and c1 > c0:  # the cells drawn before will be cleared
+            self._note_change(r0, r1, c0, c1)
+        ix0, iy0, ix1, iy1 = _polygon_bounds(poly, info.origin.x, info.origin.y, info.resolution, info.width,
+                                             info.height)
+        if ix0 <= ix1 and iy0 <= iy1:
+            self._note_change(iy0, iy1 + 1, ix0, ix1 + 1)
+        self._pending_polygon = poly
+        self._dirty = True
+
+    def _draw_pending(self) -> None:
+        """Fill in the polygon :meth:`set_obstacle_polygon` left to draw, if any (its changes are noted)."""
+        poly = self._pending_polygon
+        if poly is None:
+            return
+        self._pending_polygon = None
+        info = self.info
+        box = self._occupied_box
+        _, ix0, iy0, ix1, iy1, marked = _replace_with_polygon(
+            self._obstacles, box[0], box[1], box[2], box[3], poly, info.origin.x, info.origin.y, info.resolution,
+            info.width, info.height)
+        box[:] = (iy0, iy1 + 1, ix0, ix1 + 1) if marked else (0, 0, 0, 0)
 
     def _fill_polygon(self, layer: np.ndarray, vertices_map: np.ndarray) -> bool:
         """Set the cells of ``layer`` whose centres lie inside the polygon; whether any did."""
@@ -326,6 +363,7 @@ class Costmap:
 
     def clear_obstacles(self) -> None:
         """Empty the obstacle layer."""
+        self._pending_polygon = None  # never drawn: its cells were noted, clearing covers the rest
         r0, r1, c0, c1 = self._occupied_box
         if r1 > r0 and c1 > c0 and _clear_box(self._obstacles, r0, r1, c0, c1):
             self._note_change(r0, r1, c0, c1)
@@ -347,6 +385,7 @@ class Costmap:
     # --- combined costs ---
     def update(self) -> None:
         """Recompute the combined, inflated costs now (reads do this lazily)."""
+        self._draw_pending()
         h, w = self.shape
         if self._inflated_keepout is None:
             self._inflate_base(slice(None), slice(None), slice(None), slice(None))
@@ -504,6 +543,7 @@ class Costmap:
         keepout = np.asarray(keepout, dtype=bool)
         if keepout.shape != self.shape:
             raise ValueError(f"keep-out shape {keepout.shape} does not match the costmap {self.shape}")
+        self._draw_pending()
         return int(_cost_around(self._static_lethal, self._obstacles, keepout, self._unknown_arg,
                                 self._unknown is not None, ix, iy, self._reach, self._d2_cap, self._lut_cost))
 
@@ -633,6 +673,15 @@ def _cost_around(static, obstacles, keepout, unknown, track_unknown, ix, iy, rea
     if track_unknown and c < 253 and unknown[iy, ix]:
         c = 255
     return c
+
+
+@numba.njit(cache=True)
+def _replace_with_polygon(layer, r0, r1, c0, c1, poly, ox, oy, res, width, height):
+    """_clear_box over rows r0:r1, columns c0:c1, then grid's _mark_polygon: (whether any cell was
+    cleared, the polygon's window ix0, iy0, ix1, iy1, whether any cell was marked)."""
+    cleared = r1 > r0 and c1 > c0 and _clear_box(layer, r0, r1, c0, c1)
+    ix0, iy0, ix1, iy1, marked = _mark_polygon(layer, poly, ox, oy, res, width, height)
+    return cleared, ix0, iy0, ix1, iy1, marked
 
 
 @numba.njit(cache=True)

@@ -229,19 +229,14 @@ class OccupancyGrid:
 
 
 @numba.njit(cache=True)
-def _polygon_window(poly, ox, oy, res, width, height):
-    """The polygon's bounding window on the grid (ix0, iy0, ix1, iy1, clipped; empty when ix0 > ix1
-    or iy0 > iy1) and the mask of the window's cells whose centres lie inside (even-odd rule).
-
-    The same arithmetic as :func:`nav_core.geometry.points_in_polygon` on the
-    cell centres, so the same cells, without the (N, 2) arrays of centres.
-    """
+def _polygon_bounds(poly, ox, oy, res, width, height):
+    """The cells (ix0, iy0, ix1, iy1), inclusive and clipped to the grid (empty when ix0 > ix1 or
+    iy0 > iy1), of the (N, 2) polygon's bounding box: every cell it can hold lies among them."""
     xmin = poly[0, 0]
     xmax = poly[0, 0]
     ymin = poly[0, 1]
     ymax = poly[0, 1]
-    n = poly.shape[0]
-    for k in range(1, n):
+    for k in range(1, poly.shape[0]):
         xmin = min(xmin, poly[k, 0])
         xmax = max(xmax, poly[k, 0])
         ymin = min(ymin, poly[k, 1])
@@ -250,6 +245,19 @@ def _polygon_window(poly, ox, oy, res, width, height):
     iy0 = max(0, int(math.floor((ymin - oy) / res)))
     ix1 = min(width - 1, int(math.floor((xmax - ox) / res)))
     iy1 = min(height - 1, int(math.floor((ymax - oy) / res)))
+    return ix0, iy0, ix1, iy1
+
+
+@numba.njit(cache=True)
+def _polygon_window(poly, ox, oy, res, width, height):
+    """The polygon's bounding window on the grid (ix0, iy0, ix1, iy1, clipped; empty when ix0 > ix1
+    or iy0 > iy1) and the mask of the window's cells whose centres lie inside (even-odd rule).
+
+    The same arithmetic as :func:`nav_core.geometry.points_in_polygon` on the
+    cell centres, so the same cells, without the (N, 2) arrays of centres.
+    """
+    n = poly.shape[0]
+    ix0, iy0, ix1, iy1 = _polygon_bounds(poly, ox, oy, res, width, height)
     if ix0 > ix1 or iy0 > iy1:
         return ix0, iy0, ix1, iy1, np.zeros((0, 0), dtype=np.bool_)
     inside = np.zeros((iy1 - iy0 + 1, ix1 - ix0 + 1), dtype=np.bool_)

@@ -236,3 +236,21 @@ def test_layers_near_reinflates_a_change_within_reach():
     assert costs[75, 125] == 0 and cm.window_updates == 0
     costs, _ = cm.layers_near(2.0, 1.5, 0.1)  # the inflation reaches 0.36 m around the box: near
     assert costs[75, 125] == LETHAL_OBSTACLE and cm.window_updates == 1
+
+
+def test_a_set_polygon_is_drawn_when_the_layer_is_next_used():
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    cm = Costmap(grid)
+    square = np.array([[1.0, 1.0], [1.2, 1.0], [1.2, 1.2], [1.0, 1.2]])
+    for dx in (0.0, 0.5, 1.0):  # only the last one is ever drawn
+        cm.set_obstacle_polygon(square + (dx, 0.0))
+    assert cm.obstacle_mask.sum() == 100 and cm.obstacle_mask[55, 105] and not cm.obstacle_mask[55, 55]
+    assert cm.obstacle_bounds == (50, 61, 100, 111)  # the polygon's window (its far edges lie on cell edges)
+    cm.set_obstacle_polygon(square)
+    cm.mark_points(np.array([[2.5, 0.5]]))  # drawing first, then the point: both are there
+    assert cm.obstacle_mask[55, 55] and cm.obstacle_mask[25, 125] and not cm.obstacle_mask[55, 105]
+    cm.set_obstacle_polygon(square + (0.5, 0.0))
+    cm.clear_obstacles()  # the pending polygon is dropped with the rest
+    assert not cm.obstacle_mask.any() and cm.cost_at(1.6, 1.1) == 0
+    with pytest.raises(ValueError, match="3 vertices"):
+        cm.set_obstacle_polygon(square[:2])
