@@ -69,6 +69,29 @@ def _crate_segments(x: float, y: float, yaw: float) -> np.ndarray:
     return polygon_segments(world)
 
 
+class _NormalBlocks:
+    """Standard normals of a Generator, drawn a block at a time into an array read in order: the
+    same numbers as drawing them one by one (numpy fills an array element by element)."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 256) -> None:
+        self.rng = rng
+        self._block = block
+        self._buffer = np.empty(0)
+        self._next = 0
+
+    def reserve(self, n: int) -> tuple[np.ndarray, int]:
+        """(buffer, start): at least ``n`` normals not yet taken lie in buffer[start:]."""
+        if len(self._buffer) - self._next < n:
+            rest = self._buffer[self._next:]
+            more = self.rng.standard_normal(max(self._block, n - len(rest)))
+            self._buffer, self._next = np.concatenate((rest, more)), 0
+        return self._buffer, self._next
+
+    def advance(self, used: int) -> None:
+        """Take ``used`` normals from the start :meth:`reserve` gave."""
+        self._next += used
+
+
 class WheelOdometry:
     """Wheel odometry: the wheels' true travel since the last update, with slip noise, integrated.
 
@@ -164,50 +187,50 @@ class Camera:
         self._pantry_xy = np.array([p.centre for p in rules.PANTRIES])
         self._pantry_ids = np.array([p.id for p in rules.PANTRIES])
         self._pantry_id_list = [p.id for p in rules.PANTRIES]
+        self._normals = _NormalBlocks(rng)
         p = config.miss_probability  # a standard normal below this is a miss
         self._miss_quantile = -math.inf if p <= 0 else (math.inf if p >= 1 else statistics.NormalDist().inv_cdf(p))
 
-    def _report(self, idx: list[int], rx: list[float], ry: list[float]) -> list[tuple[int, float, float]]:
-        """The (index, x, y) of the points seen (index idx[k] at rx[k], ry[k]) kept after the miss
-        draws, with noisy robot-frame positions [m] (lists, not arrays: a handful a frame).
-
-        One call to the Generator a frame: three standard normals per point,
-        the first below the miss probability's normal quantile drops the point
-        (a Bernoulli(miss_probability) draw), the other two times
-        position_sigma are the noise.
-        """
-        cfg = self.config
-        if not idx or (cfg.miss_probability <= 0 and cfg.position_sigma <= 0):
-            return list(zip(idx, rx, ry))
-        z = self.rng.standard_normal(3 * len(idx)).tolist()
-        miss, sigma = self._miss_quantile, cfg.position_sigma
-        return [(i, x + sigma * z[3 * k + 1], y + sigma * z[3 * k + 2])
-                for k, (i, x, y) in enumerate(zip(idx, rx, ry)) if z[3 * k] >= miss]
-
     def detect(self, world: TableWorld, team: Team) -> tuple[list[CrateDetection], list[PantryDetection]]:
-        """What ``team``'s camera reports now."""
+        """What ``team``'s camera reports now.
+
+        Three standard normals of the camera's Generator per point in view
+        (drawn in blocks: the same stream), in index order: the first below
+        the miss probability's normal quantile drops the point (a
+        Bernoulli(miss_probability) draw), the other two times
+        position_sigma are the noise on its robot-frame position.
+        """
         cfg = self.config
         pose = world.robot_pose(team)
         ids, xy, colours = world.crate_positions()
         n = len(ids)
-        # crates and pantries at once: (index, robot-frame x, y) of each point in view, not occluded
-        idx, rx, ry = _in_view(xy, self._pantry_xy, pose.x, pose.y, pose.theta, cfg.offset, cfg.max_range,
-                               0.5 * cfg.fov, world.robot_footprint(team.opponent)).tolist()
+        noisy = cfg.miss_probability > 0 or cfg.position_sigma > 0
+        normals, start = self._normals.reserve(3 * (n + len(self._pantry_xy)) if noisy else 0)
+        # crates and pantries at once: (index, robot-frame x, y) of each point seen, not occluded, not missed
+        rows, used = _in_view(xy, self._pantry_xy, pose.x, pose.y, pose.theta, cfg.offset, cfg.max_range,
+                              0.5 * cfg.fov, world.robot_footprint(team.opponent), noisy, normals, start,
+                              self._miss_quantile, cfg.position_sigma)
+        self._normals.advance(used)
+        idx, rx, ry = rows.tolist()
         if not idx:
             return [], []
-        seen = self._report([int(i) for i in idx], rx, ry)
-        crates = [CrateDetection(x, y, colours[i]) for i, x, y in seen if i < n]
+        crates = [CrateDetection(x, y, colours[int(i)]) for i, x, y in zip(idx, rx, ry) if i < n]
         pantry_ids = self._pantry_id_list
-        pantries = [PantryDetection(pantry_ids[i - n], x, y) for i, x, y in seen if i >= n]
+        pantries = [PantryDetection(pantry_ids[int(i) - n], x, y) for i, x, y in zip(idx, rx, ry) if i >= n]
         return crates, pantries
 
 
 @numba.njit(cache=True)
-def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
+def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker, noisy, normals, start, miss, sigma):
     """Rows (index, robot-frame x, robot-frame y) of the map points (those of xy1, then of xy2) the
     camera sees from the robot pose (px, py, theta): within ``max_range`` of the camera (``offset``
     ahead of the centre) and ``half_fov`` of its axis, in front of it, and with the line of sight
-    reaching the point before the outline of the blocker polygon (nav_core.raycast.first_hit)."""
+    reaching the point before the outline of the blocker polygon (nav_core.raycast.first_hit).
+
+    When ``noisy``, each point seen takes the next three of ``normals`` from ``start``: it is
+    dropped when the first is below ``miss``, else moved by ``sigma`` times the other two.
+    Returns the rows and how many normals were taken.
+    """
     c = math.cos(theta)
     s = math.sin(theta)
     camx = px + offset * c
@@ -223,6 +246,7 @@ def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
         edges[j, 3] = blocker[(j + 1) % m, 1]
     out = np.empty((3, n))
     k = 0
+    used = 0
     for i in range(n):
         x = xy1[i, 0] if i < n1 else xy2[i - n1, 0]
         y = xy1[i, 1] if i < n1 else xy2[i - n1, 1]
@@ -237,8 +261,15 @@ def _in_view(xy1, xy2, px, py, theta, offset, max_range, half_fov, blocker):
         dyc = y - camy
         sight = math.atan2(dyc, dxc)
         if first_hit(camx, camy, math.cos(sight), math.sin(sight), edges, np.inf) >= math.hypot(dxc, dyc):
+            if noisy:
+                z = start + used
+                used += 3
+                if normals[z] < miss:
+                    continue
+                rx += sigma * normals[z + 1]
+                ry += sigma * normals[z + 2]
             out[0, k] = i
             out[1, k] = rx
             out[2, k] = ry
             k += 1
-    return out[:, :k]
+    return out[:, :k], used
