@@ -138,36 +138,63 @@ class WheelOdometry:
 
         travel_scale: an extra multiplier of both wheels' travel (injected faults).
         """
-        # true_pose.relative_to(last), spelled out (Pose2D.inverse, then compose)
-        b = self._last_true
-        c, s = math.cos(b.theta), math.sin(b.theta)
-        ix, iy, ith = -c * b.x - s * b.y, s * b.x - c * b.y, wrap_angle(-b.theta)
-        c, s = math.cos(ith), math.sin(ith)
-        rel_x = ix + c * true_pose.x - s * true_pose.y
-        rel_y = iy + s * true_pose.x + c * true_pose.y
-        drot = wrap_angle(ith + true_pose.theta)
-        self._last_true = true_pose
-        dtrans = math.copysign(math.hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
-        half_b = 0.5 * self.wheel_base
-        left = dtrans - half_b * drot
-        right = dtrans + half_b * drot
         cfg = self.config
         scale = (1.0 + cfg.scale_error) * travel_scale
         if cfg.slip_sigma > 0:
-            left *= scale + cfg.slip_sigma * self._normal()
-            right *= scale + cfg.slip_sigma * self._normal()
+            z_left, z_right = self._normal(), self._normal()
         else:
-            left *= scale
-            right *= scale
-        n_trans = 0.5 * (left + right)
-        n_rot = (right - left) / self.wheel_base
-        p = self._pose
-        mid = p.theta + 0.5 * n_rot
-        self._pose = Pose2D(p.x + n_trans * math.cos(mid), p.y + n_trans * math.sin(mid), wrap_angle(p.theta + n_rot))
-        dt = stamp - self._stamp
-        self._twist = Twist2D(n_trans / dt, n_rot / dt) if dt > 0 else self._twist
+            z_left = z_right = 0.0
+        b, p = self._last_true, self._pose
+        x, y, theta, v, omega = _integrate_odometry(
+            b.x, b.y, b.theta, true_pose.x, true_pose.y, true_pose.theta, self.wheel_base, scale, cfg.slip_sigma,
+            z_left, z_right, p.x, p.y, p.theta, stamp - self._stamp, self._twist.v, self._twist.omega)
+        self._last_true = true_pose
+        self._pose = Pose2D(x, y, theta)
+        self._twist = Twist2D(v, omega)
         self._stamp = stamp
         return Odometry(self._pose, self._twist, stamp)
+
+
+@numba.njit(cache=True)
+def _wrap(angle):
+    """nav_core.geometry.wrap_angle (numba's float modulo is Python's)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True)
+def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma, z_left, z_right, px, py, pth, dt,
+                        v_last, omega_last):
+    """One WheelOdometry.update: the true motion from pose b to pose t in b's frame (Pose2D.inverse,
+    then compose, spelled out), split into wheel travel, scaled and slipped (slip_sigma times the
+    standard normals z), integrated from pose p by the midpoint rule; returns the new pose and the
+    twist over ``dt`` (the last twist when dt <= 0)."""
+    c = math.cos(bth)
+    s = math.sin(bth)
+    ix = -c * bx - s * by
+    iy = s * bx - c * by
+    ith = _wrap(-bth)
+    c = math.cos(ith)
+    s = math.sin(ith)
+    rel_x = ix + c * tx - s * ty
+    rel_y = iy + s * tx + c * ty
+    drot = _wrap(ith + tth)
+    dtrans = math.copysign(math.hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
+    half_b = 0.5 * wheel_base
+    left = dtrans - half_b * drot
+    right = dtrans + half_b * drot
+    if slip_sigma > 0:
+        left *= scale + slip_sigma * z_left
+        right *= scale + slip_sigma * z_right
+    else:
+        left *= scale
+        right *= scale
+    n_trans = 0.5 * (left + right)
+    n_rot = (right - left) / wheel_base
+    mid = pth + 0.5 * n_rot
+    if dt > 0:
+        v_last = n_trans / dt
+        omega_last = n_rot / dt
+    return px + n_trans * math.cos(mid), py + n_trans * math.sin(mid), _wrap(pth + n_rot), v_last, omega_last
 
 
 class Camera:
