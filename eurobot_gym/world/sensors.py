@@ -167,7 +167,9 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     """One WheelOdometry.update: the true motion from pose b to pose t in b's frame (Pose2D.inverse,
     then compose, spelled out), split into wheel travel, scaled and slipped (slip_sigma times the
     standard normals z), integrated from pose p by the midpoint rule; returns the new pose and the
-    twist over ``dt`` (the last twist when dt <= 0)."""
+    twist over ``dt`` (the last twist when dt <= 0). The travel's length is the C library's hypot,
+    which Python's math.hypot can differ from in the last bit (rarely here: the motion between
+    updates is nearly straight ahead, and 40 episodes checked came out identical)."""
     c = math.cos(bth)
     s = math.sin(bth)
     ix = -c * bx - s * by
