@@ -21,6 +21,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from nav_core.geometry import Pose2D, Twist2D
@@ -90,6 +91,19 @@ class MissionStats:
     trajectory: list[tuple[float, float]] = field(default_factory=list)
 
 
+@numba.njit(cache=True)
+def _moved_and_centre(corners, last, tolerance):
+    """Whether a corner of the (4, 2) footprint moved more than ``tolerance`` [m] in x or y from
+    ``last``, and the corners' mean (summed in numpy's order)."""
+    moved = False
+    for k in range(corners.shape[0]):
+        if abs(corners[k, 0] - last[k, 0]) > tolerance or abs(corners[k, 1] - last[k, 1]) > tolerance:
+            moved = True
+    cx = (((corners[0, 0] + corners[1, 0]) + corners[2, 0]) + corners[3, 0]) / 4
+    cy = (((corners[0, 1] + corners[1, 1]) + corners[2, 1]) + corners[3, 1]) / 4
+    return moved, cx, cy
+
+
 @functools.cache
 def _static_field() -> LikelihoodField:
     """Distances to the table's static map (read only, shared): what the LiDAR hits off it is the opponent."""
@@ -136,7 +150,7 @@ class MissionSimulation:
         self._next_camera = 0.0
         self.last_scan: LaserScan | None = None
         # the LiDAR matters only to a localizer or the obstacle layer (and to pictures)
-        self._known_opponent: list[list[float]] | None = None  # the footprint last marked
+        self._known_opponent: np.ndarray | None = None  # the footprint last marked
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
         self.frame_hook: Callable[[], None] | None = None
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
@@ -246,14 +260,12 @@ class MissionSimulation:
     def _track_known_opponent(self, now: float) -> None:
         """The fast variant: the opponent's true footprint is the obstacle, and it is always seen."""
         opp = self.world.robot_footprint(self.team.opponent)
-        corners = opp.tolist()
         last = self._known_opponent
-        if last is None or any(abs(a[0] - b[0]) > 0.005 or abs(a[1] - b[1]) > 0.005 for a, b in zip(corners, last)):
+        moved, cx, cy = _moved_and_centre(opp, opp if last is None else last, 0.005)
+        if moved or last is None:
             self.navigator.set_known_obstacle(opp)  # re-mark only when it moved
-            self._known_opponent = corners
-        # the corners' mean, summed in numpy's order
-        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners
-        self.world_model.observe_opponent((((x0 + x1) + x2) + x3) / 4, (((y0 + y1) + y2) + y3) / 4, now)
+            self._known_opponent = opp  # read-only: the world hands out a new array each step
+        self.world_model.observe_opponent(cx, cy, now)
 
     def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
         """The opponent is whatever the scan hits off the static map: centre of those points."""

@@ -244,9 +244,7 @@ class RegulatedPurePursuit:
     def set_plan(self, path: Path) -> None:
         """Follow ``path`` from now on (a replan keeps nothing of the previous one)."""
         self._path = path
-        self._xy = np.ascontiguousarray(path.xy, dtype=np.float64)
-        seg = self._xy[1:] - self._xy[:-1]
-        self._s = np.concatenate(([0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))))
+        self._xy, self._s = _arc_lengths(path.xy)
         self._index = 0
         self._goal = path.goal
         if len(self._xy) > 1:  # the last segment's direction, for carrots past the end
@@ -416,6 +414,20 @@ def _kernel_params(cfg: ControllerConfig) -> np.ndarray:
         cfg.min_approach_linear_velocity, cfg.max_angular_vel, cfg.max_allowed_time_to_collision_up_to_carrot,
         cfg.max_robot_pose_search_dist,
     ], dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _arc_lengths(xy):
+    """A contiguous copy of the (N, 2) path points and the arc length at each [m] (0 first: the
+    running sum of np.hypot of the segments, as np.cumsum adds them)."""
+    n = xy.shape[0]
+    out = np.empty((n, 2))
+    s = np.empty(n)
+    for i in range(n):
+        out[i, 0] = xy[i, 0]
+        out[i, 1] = xy[i, 1]
+        s[i] = 0.0 if i == 0 else s[i - 1] + math.hypot(xy[i, 0] - xy[i - 1, 0], xy[i, 1] - xy[i - 1, 1])
+    return out, s
 
 
 @numba.njit(cache=True)
