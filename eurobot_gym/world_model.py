@@ -28,8 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numba
-import numpy as np
 
 from nav_core.geometry import Pose2D, robot_to_map
 
@@ -124,23 +122,18 @@ class WorldModel:
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
         dedup, ignored = self.dedup, self._ignored
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
-        # the seed's rule reads every crate's position for each detection: read once for the frame
-        # (a seed frame moves no crate; the ones it creates are added as they come)
-        seed = self.association == "seed" and bool(detections)
-        if seed:
-            n_known = len(self.crates)
-            known_x = np.empty(n_known + len(detections))
-            known_y = np.empty(n_known + len(detections))
-            known_x[:n_known] = [c.x for c in self.crates]
-            known_y[:n_known] = [c.y for c in self.crates]
+        seed = self.association == "seed"
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or rules.GRANARY.contains(mx, my):
                 continue  # off the playing area: a false detection
-            if seed:
-                k = _first_within(known_x, known_y, n_known, mx, my, dedup)
-                crate = self.crates[k] if k >= 0 else None  # the arrays follow the list's order
+            if seed:  # the seed's duplicate check: the first crate within dedup in x and in y
+                crate = None
+                for known in self.crates:
+                    if abs(known.x - mx) < dedup and abs(known.y - my) < dedup:
+                        crate = known
+                        break
             else:
                 crate = self._associate_gated(mx, my, matched)
             if crate is None:
@@ -151,9 +144,6 @@ class WorldModel:
                 crate = CrateBelief(self._free_id(), mx, my, det.color, last_seen=stamp)
                 self.crates.append(crate)
                 created.append(crate.id)
-                if seed:
-                    known_x[n_known], known_y[n_known] = mx, my
-                    n_known += 1
             else:
                 matched.add(crate.id)
                 crate.seen_count += 1
@@ -192,7 +182,7 @@ class WorldModel:
 
     def _associate_gated(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
         """gated_nn: the nearest crate within the gate not matched in this frame and not in the
-        gripper (the seed's rule is add_crate_detections' _first_within)."""
+        gripper (the seed's rule, in add_crate_detections, takes the first within dedup)."""
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):
@@ -300,16 +290,3 @@ def _in_pantry(x: float, y: float) -> int | None:
         if rect.contains(x, y):
             return pid
     return None
-
-
-@numba.njit(cache=True)
-def _first_within(xs, ys, n, x, y, tolerance):
-    """Index of the first of the n points (xs, ys) within ``tolerance`` of (x, y) in both x and y
-    (the seed's duplicate check), -1 when none is."""
-    for i in range(n):
-        dx = xs[i] - x
-        if -tolerance < dx < tolerance:
-            dy = ys[i] - y
-            if -tolerance < dy < tolerance:
-                return i
-    return -1
