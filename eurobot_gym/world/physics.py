@@ -293,6 +293,7 @@ class _Robot:
         self.shape = shape
         self.wheels = wheels
         self.row = row  # its row of the world's base state (see _drive_python)
+        self.command = (0.0, 0.0)  # the velocity command in that row, as given to set_command
         self.carried: list[int] = []
         self.pose: Pose2D | None = None  # true pose, cached until the next physics step
         self.footprint: np.ndarray | None = None  # corners, likewise
@@ -482,14 +483,17 @@ class TableWorld:
     def set_command(self, team: Team, cmd: Twist2D) -> None:
         """The velocity command (v [m/s], omega [rad/s]) the robot's base follows from now on,
         within the base's speed limits."""
+        r = self._robot(team)
+        if cmd == r.command:  # the base row holds it already
+            return
         v, w = cmd
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
         v_max, w_max = self._speed_limits
-        k = self._robot(team).row
         base = self._base
-        base[k, 0] = min(max(v, -v_max), v_max)
-        base[k, 1] = min(max(w, -w_max), w_max)
+        base[r.row, 0] = min(max(v, -v_max), v_max)
+        base[r.row, 1] = min(max(w, -w_max), w_max)
+        r.command = (v, w)
 
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
