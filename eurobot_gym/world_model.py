@@ -213,12 +213,13 @@ class WorldModel:
             if p.last_seen == stamp:
                 counts[p.id] = [0, 0]
         half = 0.5 * rules.PANTRY_SIZE
-        pantries = list(self.pantries.values())
+        squares = [(p.id, p.x, p.y) for p in self.pantries.values()]
+        team = self.team
         for det, (mx, my) in zip(detections, in_map):
-            for p in pantries:
-                if abs(mx - p.x) <= half and abs(my - p.y) <= half:
-                    c = counts.setdefault(p.id, [0, 0])
-                    c[0 if det.color is self.team else 1] += 1
+            for pid, px, py in squares:
+                if abs(mx - px) <= half and abs(my - py) <= half:
+                    c = counts.setdefault(pid, [0, 0])
+                    c[0 if det.color is team else 1] += 1
         for pid, (ours, theirs) in counts.items():
             self.pantries[pid].seen_ours = ours
             self.pantries[pid].seen_theirs = theirs
