@@ -145,3 +145,43 @@ def test_odometry_exact_without_noise_and_drifts_with_slip():
     assert scaled.pose.distance_to(pose) > 0.05
     reading = exact.update(integrate_unicycle(pose, 0.3, 0.0, 0.05), 10.05)
     assert reading.twist.v == pytest.approx(0.3, rel=1e-3) and reading.stamp == 10.05
+
+
+def test_odometry_kernel_hypot_is_pythons_bit_for_bit():
+    from eurobot_gym.world.sensors import _hypot
+    rng = np.random.default_rng(3)
+    for scale in (1e-300, 1e-6, 0.05, 1.0, 1e300):  # normal numbers (see _hypot)
+        a = rng.normal(0, scale, 4000)
+        b = rng.normal(0, scale, 4000) * rng.choice([1.0, 1e-4, 1e-12, 0.0], 4000)
+        assert all(_hypot(x, y) == math.hypot(x, y) for x, y in zip(a.tolist(), b.tolist()))
+    assert _hypot(math.inf, math.nan) == math.inf and math.isnan(_hypot(math.nan, 1.0)) and _hypot(0.0, -0.0) == 0.0
+
+
+def test_odometry_update_is_the_python_arithmetic():
+    """The numba update against the formulas written out in Python: equal to the last bit."""
+    from nav_core.geometry import wrap_angle
+    rng = np.random.default_rng(5)
+    cfg = OdometryConfig(slip_sigma=0.02, scale_error=0.01)
+    odo = WheelOdometry(cfg, 0.25, np.random.default_rng(9), Pose2D(1.0, 1.0, 0.3))
+    draws = np.random.default_rng(9).standard_normal(1000).tolist()
+    last, pose, twist, stamp = Pose2D(1.0, 1.0, 0.3), Pose2D(1.0, 1.0, 0.3), (0.0, 0.0), 0.0
+    for k in range(400):
+        true = Pose2D(last.x + rng.normal(0, 0.02), last.y + rng.normal(0, 0.02), last.theta + rng.normal(0, 0.2))
+        now = stamp + (0.05 if k % 7 else 0.0)  # sometimes no time passes: the twist is kept
+        reading = odo.update(true, now, 1.1)
+        c, s = math.cos(last.theta), math.sin(last.theta)
+        ix, iy, ith = -c * last.x - s * last.y, s * last.x - c * last.y, wrap_angle(-last.theta)
+        c, s = math.cos(ith), math.sin(ith)
+        rel_x, rel_y = ix + c * true.x - s * true.y, iy + s * true.x + c * true.y
+        drot = wrap_angle(ith + true.theta)
+        dtrans = math.copysign(math.hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
+        scale = (1.0 + cfg.scale_error) * 1.1
+        left = (dtrans - 0.125 * drot) * (scale + cfg.slip_sigma * draws[2 * k])
+        right = (dtrans + 0.125 * drot) * (scale + cfg.slip_sigma * draws[2 * k + 1])
+        n_trans, n_rot = 0.5 * (left + right), (right - left) / 0.25
+        mid = pose.theta + 0.5 * n_rot
+        pose = Pose2D(pose.x + n_trans * math.cos(mid), pose.y + n_trans * math.sin(mid), wrap_angle(pose.theta + n_rot))
+        if now > stamp:
+            twist = (n_trans / (now - stamp), n_rot / (now - stamp))
+        last, stamp = true, now
+        assert reading.pose == pose and tuple(reading.twist) == twist, k
