@@ -36,6 +36,7 @@ import numpy as np
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap, max_cost_under
 from .geometry import Pose2D, Twist2D, wrap_angle
+from .kernels import py_hypot
 from .planning import Path
 
 __all__ = [
@@ -244,12 +245,11 @@ class RegulatedPurePursuit:
     def set_plan(self, path: Path) -> None:
         """Follow ``path`` from now on (a replan keeps nothing of the previous one)."""
         self._path = path
-        self._xy, self._s = _arc_lengths(path.xy)
+        self._xy, self._s, ex, ey, en = _arc_lengths(path.xy)
         self._index = 0
         self._goal = path.goal
         if len(self._xy) > 1:  # the last segment's direction, for carrots past the end
-            d = self._xy[-1] - self._xy[-2]
-            self._end_dir = (float(d[0]), float(d[1]), math.hypot(d[0], d[1]))
+            self._end_dir = (ex, ey, en)
         self.goal_checker.reset()
 
     def reset(self) -> None:
@@ -418,8 +418,9 @@ def _kernel_params(cfg: ControllerConfig) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _arc_lengths(xy):
-    """A contiguous copy of the (N, 2) path points and the arc length at each [m] (0 first: the
-    running sum of np.hypot of the segments, as np.cumsum adds them)."""
+    """A contiguous copy of the (N, 2) path points, the arc length at each [m] (0 first: the
+    running sum of np.hypot of the segments, as np.cumsum adds them), and the last segment's
+    direction and length (Python's math.hypot; zeros for a single point)."""
     n = xy.shape[0]
     out = np.empty((n, 2))
     s = np.empty(n)
@@ -427,7 +428,11 @@ def _arc_lengths(xy):
         out[i, 0] = xy[i, 0]
         out[i, 1] = xy[i, 1]
         s[i] = 0.0 if i == 0 else s[i - 1] + math.hypot(xy[i, 0] - xy[i - 1, 0], xy[i, 1] - xy[i - 1, 1])
-    return out, s
+    if n < 2:
+        return out, s, 0.0, 0.0, 0.0
+    ex = xy[n - 1, 0] - xy[n - 2, 0]
+    ey = xy[n - 1, 1] - xy[n - 2, 1]
+    return out, s, ex, ey, py_hypot(ex, ey)
 
 
 @numba.njit(cache=True)

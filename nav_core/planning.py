@@ -104,8 +104,6 @@ class Path:
             raise ValueError(f"poses must be a non-empty (N, 3) array (got shape {poses.shape})")
         poses.flags.writeable = False
         object.__setattr__(self, "poses", poses)
-        seg = poses[1:, :2] - poses[:-1, :2]  # np.diff, without its overhead
-        object.__setattr__(self, "_length", float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
 
     @property
     def xy(self) -> np.ndarray:
@@ -114,7 +112,10 @@ class Path:
 
     @property
     def length(self) -> float:
-        """Arc length of the polyline [m]."""
+        """Arc length of the polyline [m] (worked out at the first call)."""
+        if self._length < 0.0:
+            seg = self.poses[1:, :2] - self.poses[:-1, :2]  # np.diff, without its overhead
+            object.__setattr__(self, "_length", float(np.hypot(seg[:, 0], seg[:, 1]).sum()))
         return self._length
 
     @property

@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
+from nav_core.kernels import py_hypot
 from nav_core.laser import LaserScan
 from nav_core.raycast import first_hit, polygon_segments, raycast_segments
 
@@ -155,61 +156,6 @@ class WheelOdometry:
         return Odometry(self._pose, self._twist, stamp)
 
 
-@numba.njit(cache=True, inline="always")
-def _two_product(x, y):
-    """x * y as hi + lo exactly (Dekker's product with Veltkamp's split: the pair an fma gives)."""
-    hi = x * y
-    c = 134217729.0 * x  # 2^27 + 1
-    xh = c - (c - x)
-    xl = x - xh
-    c = 134217729.0 * y
-    yh = c - (c - y)
-    yl = y - yh
-    return hi, ((xh * yh - hi) + xh * yl + xl * yh) + xl * yl
-
-
-@numba.njit(cache=True)
-def _hypot(a, b):
-    """Python's math.hypot(a, b), bit for bit for normal numbers (CPython's vector_norm: a lossless
-    sum of the scaled squares, then one differential correction of the root; tested), where the C
-    library's hypot, which numba calls, differs in the last bit for about 0.6 % of inputs.
-    Subnormal results (below 2.2e-308 m: no motion to measure) may differ in the last digit."""
-    a = abs(a)
-    b = abs(b)
-    if math.isinf(a) or math.isinf(b):
-        return math.inf
-    if math.isnan(a) or math.isnan(b):
-        return math.nan
-    top = max(a, b)
-    if top == 0.0:
-        return top
-    _, e = math.frexp(top)
-    factor = 1.0
-    if e < -1023:  # subnormal: scaled to normal numbers first
-        a /= 2.2250738585072014e-308
-        b /= 2.2250738585072014e-308
-        _, e = math.frexp(max(a, b))
-        factor = 2.2250738585072014e-308
-    scale = math.ldexp(1.0, -e)
-    total = 1.0
-    frac1 = 0.0
-    frac2 = 0.0
-    for x in (a * scale, b * scale):
-        hi, lo = _two_product(x, x)
-        s = total + hi
-        frac2 += (total - s) + hi
-        total = s
-        frac1 += lo
-    h = math.sqrt(total - 1.0 + (frac1 + frac2))
-    hi, lo = _two_product(-h, h)
-    s = total + hi
-    frac2 += (total - s) + hi
-    total = s
-    frac1 += lo
-    h += (total - 1.0 + (frac1 + frac2)) / (2.0 * h)
-    return factor * (h / scale)
-
-
 @numba.njit(cache=True)
 def _wrap(angle):
     """nav_core.geometry.wrap_angle (numba's float modulo is Python's)."""
@@ -223,7 +169,7 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     then compose, spelled out), split into wheel travel, scaled and slipped (slip_sigma times the
     standard normals z), integrated from pose p by the midpoint rule; returns the new pose and the
     twist over ``dt`` (the last twist when dt <= 0): the arithmetic of the Python it replaced, bit
-    for bit (hence _hypot)."""
+    for bit (hence py_hypot)."""
     c = math.cos(bth)
     s = math.sin(bth)
     ix = -c * bx - s * by
@@ -234,7 +180,7 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     rel_x = ix + c * tx - s * ty
     rel_y = iy + s * tx + c * ty
     drot = _wrap(ith + tth)
-    dtrans = math.copysign(_hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
+    dtrans = math.copysign(py_hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
     half_b = 0.5 * wheel_base
     left = dtrans - half_b * drot
     right = dtrans + half_b * drot

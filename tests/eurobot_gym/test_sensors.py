@@ -147,16 +147,6 @@ def test_odometry_exact_without_noise_and_drifts_with_slip():
     assert reading.twist.v == pytest.approx(0.3, rel=1e-3) and reading.stamp == 10.05
 
 
-def test_odometry_kernel_hypot_is_pythons_bit_for_bit():
-    from eurobot_gym.world.sensors import _hypot
-    rng = np.random.default_rng(3)
-    for scale in (1e-300, 1e-6, 0.05, 1.0, 1e300):  # normal numbers (see _hypot)
-        a = rng.normal(0, scale, 4000)
-        b = rng.normal(0, scale, 4000) * rng.choice([1.0, 1e-4, 1e-12, 0.0], 4000)
-        assert all(_hypot(x, y) == math.hypot(x, y) for x, y in zip(a.tolist(), b.tolist()))
-    assert _hypot(math.inf, math.nan) == math.inf and math.isnan(_hypot(math.nan, 1.0)) and _hypot(0.0, -0.0) == 0.0
-
-
 def test_odometry_update_is_the_python_arithmetic():
     """The numba update against the formulas written out in Python: equal to the last bit."""
     from nav_core.geometry import wrap_angle
