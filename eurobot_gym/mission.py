@@ -131,6 +131,7 @@ class MissionSimulation:
         start = self.world.robot_pose(self.team)
         self.odometry = WheelOdometry(s.odometry, config.world.robot.wheel_base, odom_rng, start)
         self.localizer = self._make_localizer(start, loc_rng)
+        self._true_localizer = isinstance(self.localizer, GroundTruthLocalizer)
         tm = config.task_manager
         self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate)
         self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar")
@@ -220,7 +221,8 @@ class MissionSimulation:
             if self.config.obstacles == "truth":
                 self._track_known_opponent(now)
         self.localizer.update(odom, scan)
-        est = self._estimate = self.localizer.estimate.pose
+        # the ground truth's estimate is the true pose itself (its covariance is built when asked)
+        est = self._estimate = true_pose if self._true_localizer else self.localizer.estimate.pose
         self._estimate_of = self.localizer
         if scan is not None and self.config.obstacles == "lidar":
             self.navigator.update_obstacles(est, scan)
