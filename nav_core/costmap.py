@@ -323,7 +323,7 @@ class Costmap:
         self._pending_polygon = None
         info = self.info
         box = self._occupied_box
-        _, ix0, iy0, ix1, iy1, marked = _replace_with_polygon(
+        ix0, iy0, ix1, iy1, marked = _replace_with_polygon(
             self._obstacles, box[0], box[1], box[2], box[3], poly, info.origin.x, info.origin.y, info.resolution,
             info.width, info.height)
         box[:] = (iy0, iy1 + 1, ix0, ix1 + 1) if marked else (0, 0, 0, 0)
@@ -677,11 +677,11 @@ def _cost_around(static, obstacles, keepout, unknown, track_unknown, ix, iy, rea
 
 @numba.njit(cache=True)
 def _replace_with_polygon(layer, r0, r1, c0, c1, poly, ox, oy, res, width, height):
-    """_clear_box over rows r0:r1, columns c0:c1, then grid's _mark_polygon: (whether any cell was
-    cleared, the polygon's window ix0, iy0, ix1, iy1, whether any cell was marked)."""
-    cleared = r1 > r0 and c1 > c0 and _clear_box(layer, r0, r1, c0, c1)
-    ix0, iy0, ix1, iy1, marked = _mark_polygon(layer, poly, ox, oy, res, width, height)
-    return cleared, ix0, iy0, ix1, iy1, marked
+    """_clear_box over rows r0:r1, columns c0:c1, then grid's _mark_polygon: the polygon's window
+    (ix0, iy0, ix1, iy1) and whether any cell was marked."""
+    if r1 > r0 and c1 > c0:
+        _clear_box(layer, r0, r1, c0, c1)
+    return _mark_polygon(layer, poly, ox, oy, res, width, height)
 
 
 @numba.njit(cache=True)
