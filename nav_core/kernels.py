@@ -6,7 +6,7 @@ import math
 
 import numba
 
-__all__ = ["py_hypot"]
+__all__ = ["py_hypot", "wrap_angle_k"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -62,3 +62,9 @@ def py_hypot(a, b):
     frac1 += lo
     h += (total - 1.0 + (frac1 + frac2)) / (2.0 * h)
     return factor * (h / scale)
+
+
+@numba.njit(cache=True)
+def wrap_angle_k(angle):
+    """nav_core.geometry.wrap_angle in numba, to the same bit (numba's float modulo is Python's)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi

@@ -65,6 +65,7 @@ from scipy import ndimage
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .geometry import Pose2D, wrap_angle
 from .grid import OccupancyGrid
+from .kernels import wrap_angle_k
 from .laser import LaserScan
 
 __all__ = [
@@ -676,7 +677,7 @@ def _window_moments(poses, weights, cx, cy, ct, half_x, half_y, half_t):
     for i in range(poses.shape[0]):
         w = weights[i]
         total += w
-        dt = (poses[i, 2] - ct + math.pi) % (2.0 * math.pi) - math.pi
+        dt = wrap_angle_k(poses[i, 2] - ct)
         if abs(poses[i, 0] - cx) <= half_x and abs(poses[i, 1] - cy) <= half_y and abs(dt) <= half_t:
             inside += w
             sx += w * poses[i, 0]

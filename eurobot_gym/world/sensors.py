@@ -13,7 +13,7 @@ import numba
 import numpy as np
 
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
-from nav_core.kernels import py_hypot
+from nav_core.kernels import py_hypot, wrap_angle_k
 from nav_core.laser import LaserScan
 from nav_core.raycast import first_hit, polygon_segments, raycast_segments
 
@@ -150,12 +150,6 @@ class WheelOdometry:
 
 
 @numba.njit(cache=True)
-def _wrap(angle):
-    """nav_core.geometry.wrap_angle (numba's float modulo is Python's)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-@numba.njit(cache=True)
 def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma, normals, start, px, py, pth, dt,
                         v_last, omega_last):
     """One WheelOdometry.update: the true motion from pose b to pose t in b's frame (Pose2D.inverse,
@@ -168,12 +162,12 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     s = math.sin(bth)
     ix = -c * bx - s * by
     iy = s * bx - c * by
-    ith = _wrap(-bth)
+    ith = wrap_angle_k(-bth)
     c = math.cos(ith)
     s = math.sin(ith)
     rel_x = ix + c * tx - s * ty
     rel_y = iy + s * tx + c * ty
-    drot = _wrap(ith + tth)
+    drot = wrap_angle_k(ith + tth)
     dtrans = math.copysign(py_hypot(rel_x, rel_y), rel_x if abs(rel_x) > 1e-12 else 1.0)
     half_b = 0.5 * wheel_base
     left = dtrans - half_b * drot
@@ -190,7 +184,7 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     if dt > 0:
         v_last = n_trans / dt
         omega_last = n_rot / dt
-    return px + n_trans * math.cos(mid), py + n_trans * math.sin(mid), _wrap(pth + n_rot), v_last, omega_last
+    return px + n_trans * math.cos(mid), py + n_trans * math.sin(mid), wrap_angle_k(pth + n_rot), v_last, omega_last
 
 
 class Camera:
