@@ -51,19 +51,18 @@ class GroundTruthLocalizer:
     def __init__(self, world: TableWorld, team: Team) -> None:
         self.world = world
         self.team = team
-        self._estimate: tuple[int, PoseWithCovariance] | None = None  # (physics step, estimate)
+        self._estimate: PoseWithCovariance | None = None  # for the world's pose object of this step
 
     def update(self, odom: Odometry, scan: LaserScan | None) -> None:
         pass
 
     @property
     def estimate(self) -> PoseWithCovariance:
-        w = self.world
+        pose = self.world.robot_pose(self.team)  # a new object after every physics step
         cached = self._estimate
-        if cached is None or cached[0] != w.steps or cached[1].pose is not w.robot_pose(self.team):
-            cached = self._estimate = (w.steps, PoseWithCovariance(w.robot_pose(self.team), _ZERO_COVARIANCE, True,
-                                                                   1.0, w.time))
-        return cached[1]
+        if cached is None or cached.pose is not pose:
+            cached = self._estimate = PoseWithCovariance(pose, _ZERO_COVARIANCE, True, 1.0, self.world.time)
+        return cached
 
     def particles(self) -> np.ndarray | None:
         return None

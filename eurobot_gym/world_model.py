@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-
 from nav_core.geometry import Pose2D, robot_to_map
 
 from . import rules
@@ -122,20 +121,12 @@ class WorldModel:
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
         dedup, ignored = self.dedup, self._ignored
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
-        seed = self.association == "seed"
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or rules.GRANARY.contains(mx, my):
                 continue  # off the playing area: a false detection
-            if seed:  # the seed's duplicate check: the first crate within dedup in x and in y
-                crate = None
-                for known in self.crates:
-                    if abs(known.x - mx) < dedup and abs(known.y - my) < dedup:
-                        crate = known
-                        break
-            else:
-                crate = self._associate_gated(mx, my, matched)
+            crate = self._associate(mx, my, matched)
             if crate is None:
                 crate = self._placed_here(mx, my)
             if crate is None:
@@ -180,9 +171,16 @@ class WorldModel:
                 best, best_d = c, d
         return best
 
-    def _associate_gated(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
-        """gated_nn: the nearest crate within the gate not matched in this frame and not in the
-        gripper (the seed's rule, in add_crate_detections, takes the first within dedup)."""
+    def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
+        """The crate a detection at map (mx, my) is: the seed's duplicate check takes the first
+        within dedup in x and in y; gated_nn the nearest within the gate not matched in this
+        frame and not in the gripper."""
+        if self.association == "seed":
+            dedup = self.dedup
+            for c in self.crates:  # the first in list order, as the seed's any()
+                if abs(c.x - mx) < dedup and abs(c.y - my) < dedup:
+                    return c
+            return None
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):
