@@ -26,7 +26,7 @@ from scipy import ndimage
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .geometry import Pose2D, points_in_polygon
-from .grid import OccupancyGrid, _mark_polygon, _polygon_bounds
+from .grid import OccupancyGrid, _mark_polygon, _polygon_bounds, polygon_array
 
 __all__ = [
     "FREE_SPACE",
@@ -301,9 +301,7 @@ class Costmap:
         read (:meth:`layers_near`) costs its bounding box per move, not a
         rasterisation; only the last polygon is ever drawn.
         """
-        poly = np.array(vertices_map, dtype=np.float64).reshape(-1, 2)  # a copy: it is drawn later
-        if len(poly) < 3:
-            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        poly = polygon_array(vertices_map).copy()  # a copy: it is drawn later
         info = self.info
         r0, r1, c0, c1 = self._occupied_box
         if r1 > r0 and c1 > c0:  # the cells drawn before will be cleared

@@ -20,11 +20,19 @@ import numpy as np
 
 from .geometry import Pose2D
 
-__all__ = ["MapMetaData", "OccupancyGrid", "FREE", "OCCUPIED", "UNKNOWN"]
+__all__ = ["MapMetaData", "OccupancyGrid", "polygon_array", "FREE", "OCCUPIED", "UNKNOWN"]
 
 FREE = 0
 OCCUPIED = 100
 UNKNOWN = -1
+
+
+def polygon_array(vertices) -> np.ndarray:
+    """The polygon's vertices as a contiguous float64 (N, 2) array [m]; at least 3 of them."""
+    poly = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 2)
+    if len(poly) < 3:
+        raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+    return poly
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,9 +98,7 @@ class MapMetaData:
         the grid and a boolean mask over that window, or None when the
         polygon misses the grid.
         """
-        poly = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 2)
-        if len(poly) < 3:
-            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        poly = polygon_array(vertices)
         ix0, iy0, ix1, iy1, inside = _polygon_window(poly, self.origin.x, self.origin.y, self.resolution,
                                                       self.width, self.height)
         if ix0 > ix1 or iy0 > iy1:
@@ -105,9 +111,7 @@ class MapMetaData:
         Returns the polygon's window (row0, row1, col0, col1), half-open, when
         it holds a cell inside, else None (and ``layer`` is unchanged).
         """
-        poly = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 2)
-        if len(poly) < 3:
-            raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+        poly = polygon_array(vertices)
         ix0, iy0, ix1, iy1, any_inside = _mark_polygon(layer, poly, self.origin.x, self.origin.y,
                                                        self.resolution, self.width, self.height)
         return (iy0, iy1 + 1, ix0, ix1 + 1) if any_inside else None
