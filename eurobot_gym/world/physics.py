@@ -498,7 +498,7 @@ class TableWorld:
     def step(self, duration: float) -> None:
         """Advance the match by ``duration`` [s], rounded to whole physics steps."""
         dt = self.physics_dt
-        n = int(round(duration / dt))
+        n = total = int(round(duration / dt))
         if n <= 0:
             return
         base = self._base
@@ -533,7 +533,7 @@ class TableWorld:
                 steps = drive(pointers[2], n, dt, steps, dv, dw, base, clock)
             finally:
                 space._locked = False
-            crates_moved = n < int(round(duration / dt)) or clock[1] != 0
+            crates_moved = n < total or clock[1] != 0
             if space._add_later or space._remove_later or space._post_step_callbacks:
                 # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued. That is
                 # after all n steps, where Space.step would after each: the world's only callback
