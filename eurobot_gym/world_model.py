@@ -121,12 +121,20 @@ class WorldModel:
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
         dedup, ignored = self.dedup, self._ignored
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
+        seed = self.association == "seed"
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or rules.GRANARY.contains(mx, my):
                 continue  # off the playing area: a false detection
-            crate = self._associate(mx, my, matched)
+            if seed:  # the seed's duplicate check, written out here: a call per detection costs ~1 % of a fast match
+                crate = None
+                for known in self.crates:  # the first in list order, as the seed's any()
+                    if abs(known.x - mx) < dedup and abs(known.y - my) < dedup:
+                        crate = known
+                        break
+            else:
+                crate = self._associate_gated(mx, my, matched)
             if crate is None:
                 crate = self._placed_here(mx, my)
             if crate is None:
@@ -171,16 +179,9 @@ class WorldModel:
                 best, best_d = c, d
         return best
 
-    def _associate(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
-        """The crate a detection at map (mx, my) is: the seed's duplicate check takes the first
-        within dedup in x and in y; gated_nn the nearest within the gate not matched in this
-        frame and not in the gripper."""
-        if self.association == "seed":
-            dedup = self.dedup
-            for c in self.crates:  # the first in list order, as the seed's any()
-                if abs(c.x - mx) < dedup and abs(c.y - my) < dedup:
-                    return c
-            return None
+    def _associate_gated(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
+        """gated_nn: the nearest crate within the gate not matched in this frame and not in the
+        gripper (the seed's rule, in add_crate_detections, takes the first within dedup)."""
         best, best_d = None, self.gate
         for c in self.crates:
             if c.id in matched or (c.collected and c.placed_in is None):

@@ -111,7 +111,16 @@ class WheelOdometry:
         self._pose = start
         self._twist = Twist2D(0.0, 0.0)
         self._stamp = 0.0
-        self._normals = _NormalBlocks(rng)  # the slip draws, two an update
+        # the slip draws, two an update, drawn in blocks (the same stream); a list popped from Python,
+        # not the camera's _NormalBlocks: for two a period that costs ~1 % more of a fast match
+        self._normals: list[float] = []
+
+    def _normal(self) -> float:
+        """The next standard normal of rng: drawn 256 at a time, the same numbers one by one."""
+        if not self._normals:
+            self._normals = self.rng.standard_normal(256).tolist()
+            self._normals.reverse()
+        return self._normals.pop()
 
     @property
     def pose(self) -> Pose2D:
@@ -134,14 +143,14 @@ class WheelOdometry:
         """
         cfg = self.config
         scale = (1.0 + cfg.scale_error) * travel_scale
-        slip = cfg.slip_sigma > 0
-        normals, start = self._normals.reserve(2 if slip else 0)
+        if cfg.slip_sigma > 0:
+            z_left, z_right = self._normal(), self._normal()
+        else:
+            z_left = z_right = 0.0
         b, p = self._last_true, self._pose
         x, y, theta, v, omega = _integrate_odometry(
             b.x, b.y, b.theta, true_pose.x, true_pose.y, true_pose.theta, self.wheel_base, scale, cfg.slip_sigma,
-            normals, start, p.x, p.y, p.theta, stamp - self._stamp, self._twist.v, self._twist.omega)
-        if slip:
-            self._normals.advance(2)
+            z_left, z_right, p.x, p.y, p.theta, stamp - self._stamp, self._twist.v, self._twist.omega)
         self._last_true = true_pose
         self._pose = Pose2D(x, y, theta)
         self._twist = Twist2D(v, omega)
@@ -150,12 +159,11 @@ class WheelOdometry:
 
 
 @numba.njit(cache=True)
-def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma, normals, start, px, py, pth, dt,
+def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma, z_left, z_right, px, py, pth, dt,
                         v_last, omega_last):
     """One WheelOdometry.update: the true motion from pose b to pose t in b's frame (Pose2D.inverse,
     then compose, spelled out), split into wheel travel, scaled and slipped (slip_sigma times the
-    standard normals normals[start], for the left wheel, and normals[start + 1]), integrated from
-    pose p by the midpoint rule; returns the new pose and the
+    standard normals z), integrated from pose p by the midpoint rule; returns the new pose and the
     twist over ``dt`` (the last twist when dt <= 0): the arithmetic of the Python it replaced, bit
     for bit (hence py_hypot)."""
     c = math.cos(bth)
@@ -173,8 +181,8 @@ def _integrate_odometry(bx, by, bth, tx, ty, tth, wheel_base, scale, slip_sigma,
     left = dtrans - half_b * drot
     right = dtrans + half_b * drot
     if slip_sigma > 0:
-        left *= scale + slip_sigma * normals[start]
-        right *= scale + slip_sigma * normals[start + 1]
+        left *= scale + slip_sigma * z_left
+        right *= scale + slip_sigma * z_right
     else:
         left *= scale
         right *= scale
