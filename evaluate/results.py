@@ -5,7 +5,14 @@ so a run killed at any moment keeps every episode it finished; at worst the
 last line is cut short, and that fragment is dropped when the file is read or
 appended to again. A resumed run asks ``done_keys()`` which (policy, seed)
 pairs are already there and skips them; ``append`` refuses a key that is
-already stored, so an episode is never recorded twice.
+already stored, so an episode is never recorded twice, and a file that holds
+a key twice (edited or concatenated by hand) is refused when it is opened,
+naming both lines. ``load_numbered()`` gives each row with its line number,
+for callers that check the rows further (``evaluate.cli`` refuses rows of
+another experiment).
+
+Every file written here gets the normal mode of a new file (``0o666`` minus
+the umask), the temporary file of ``write_json_atomic`` included.
 
 The store has one writer (the process that collects the workers' results).
 Values are written with ``str()`` (floats round-trip exactly) and read back as
@@ -49,6 +56,25 @@ def parse_bool(text: str) -> bool:
     if t in ("false", "0", "no"):
         return False
     raise ValueError(f"not a boolean: {text!r}")
+
+
+def default_file_mode() -> int:
+    """The mode a new file gets from ``open()``: ``0o666`` minus the process's umask."""
+    mask = _read_umask()
+    return 0o666 & ~mask
+
+
+def _read_umask() -> int:
+    try:  # Linux: read it without changing it (os.umask would, for a moment, for every thread)
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -145,25 +171,43 @@ class ResultsStore:
                 "it was written by another configuration: use another output folder, or delete the file"
             )
 
-    def _read_raw_rows(self) -> list[dict[str, str]]:
+    def _read_numbered_raw_rows(self) -> list[tuple[int, dict[str, str]]]:
+        """The complete rows with their line numbers in the file (the header is line 1).
+
+        A row with the wrong number of values, or whose key is already on an
+        earlier line, is a ResultsFileError naming the file and the line.
+        """
         lines = self._complete_text().splitlines()
         rows = []
+        first_line: dict[tuple[str, ...], int] = {}
         for number, record in enumerate(csv.reader(lines[1:]), start=2):
             if len(record) != len(self.fieldnames):
                 raise ResultsFileError(
                     f"{self.path}, line {number}: {len(record)} values, expected {len(self.fieldnames)}"
                 )
-            rows.append(dict(zip(self.fieldnames, record)))
+            row = dict(zip(self.fieldnames, record))
+            key = self._raw_key(row)
+            if key in first_line:
+                described = ", ".join(f"{k} {v}" for k, v in zip(self.key_fields, key))
+                raise ResultsFileError(
+                    f"{self.path}, line {number}: duplicate episode ({described}), already on line {first_line[key]}"
+                )
+            first_line[key] = number
+            rows.append((number, row))
         return rows
 
-    def _convert(self, row: Mapping[str, str]) -> dict[str, Any]:
+    def _read_raw_rows(self) -> list[dict[str, str]]:
+        return [row for _, row in self._read_numbered_raw_rows()]
+
+    def _convert(self, row: Mapping[str, str], line: int | None = None) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for name, text in row.items():
             conv = self.converters.get(name)
             try:
                 out[name] = conv(text) if conv is not None else text
             except ValueError as err:
-                raise ResultsFileError(f"{self.path}: column {name!r}: cannot read {text!r}: {err}") from err
+                where = f"{self.path}, line {line}" if line is not None else str(self.path)
+                raise ResultsFileError(f"{where}: column {name!r}: cannot read {text!r}: {err}") from err
         return out
 
     def _raw_key(self, row: Mapping[str, Any]) -> tuple[str, ...]:
@@ -171,7 +215,11 @@ class ResultsStore:
 
     def load(self) -> list[dict[str, Any]]:
         """Every complete row in file order, as dicts (values converted where a converter is given)."""
-        return [self._convert(row) for row in self._read_raw_rows()]
+        return [row for _, row in self.load_numbered()]
+
+    def load_numbered(self) -> list[tuple[int, dict[str, Any]]]:
+        """Every complete row in file order with its line number in the file (the header is line 1)."""
+        return [(number, self._convert(row, number)) for number, row in self._read_numbered_raw_rows()]
 
     def done_keys(self) -> set[tuple[Any, ...]]:
         """The key tuples (by default (policy, seed)) already stored, converted like ``load()``."""
@@ -254,12 +302,15 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
 
     The text goes to a temporary file in the same folder, is fsync'ed, then
     replaces ``path`` in one step: a reader sees the old or the new file, never half.
+    The file has the normal mode of a new file (``default_file_mode()``), not
+    the 0600 of a temporary file.
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()

@@ -42,7 +42,12 @@ RESULT_FIELDS = (
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One episode to run: policy spec (see ``policies.make``), seed, env id and config."""
+    """One episode to run: policy spec (see ``policies.make``), seed, env id and config.
+
+    ``label`` is the policy's name in the results (default ``policy_label(policy)``);
+    the CLI passes the label of the spec as the user gave it, since the spec a
+    worker gets is made absolute and may name the model file differently.
+    """
 
     policy: str
     seed: int
@@ -50,10 +55,12 @@ class EpisodeSpec:
     env_config: dict[str, Any] = field(default_factory=dict)
     video_path: str | None = None
     video_px_per_m: float = 100.0
+    label: str | None = None
 
 
 def policy_label(spec: str) -> str:
-    """The name a policy goes by in tables: ``ppo:models/x.zip`` -> ``ppo:x``, ``rllib:runs/y/model`` -> ``rllib:y``."""
+    """The name a policy goes by in tables: ``ppo:models/x.zip`` -> ``ppo:x`` (also ``ppo:x`` and
+    ``ppo:models/x.safetensors``), ``rllib:runs/y/model`` -> ``rllib:y``."""
     if spec.startswith("ppo:"):
         return "ppo:" + Path(spec[4:]).stem
     if spec.startswith("rllib:"):
@@ -116,7 +123,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
     breakdown = sim.world.score()[sim.team]
     errors = np.asarray(sim.stats.localization_errors)
     row = {
-        "policy": policy_label(spec.policy),
+        "policy": spec.label or policy_label(spec.policy),
         "seed": spec.seed,
         "env_id": spec.env_id,
         "score": info["score"],

@@ -210,3 +210,39 @@ def test_write_json_atomic(tmp_path):
         write_json_atomic(path, {"bad": object()})
     assert json.loads(path.read_text()) == {"v": 2}
     assert os.listdir(path.parent) == ["summary.json"]
+
+
+def test_a_key_stored_twice_in_the_file_is_refused_naming_both_lines(tmp_path):
+    path = tmp_path / "e.csv"
+    path.write_text("policy,seed,score,in_nest\na,1,2.0,True\na,2,1.0,False\na,1,2.0,True\n")
+    with pytest.raises(ResultsFileError, match=r"e\.csv, line 4: duplicate episode \(policy a, seed 1\), "
+                                               r"already on line 2"):
+        ResultsStore(path, FIELDS)
+
+
+def test_load_numbered_gives_the_file_lines(tmp_path):
+    path = tmp_path / "e.csv"
+    store = ResultsStore(path, FIELDS, converters=CONVERT)
+    store.append(episode("a", 1))
+    store.append({**episode("b", 2), "policy": 'quoted, "name"'})
+    assert [(n, r["seed"]) for n, r in store.load_numbered()] == [(2, 1), (3, 2)]
+    with open(path, "a") as f:
+        f.write("c,x,1.0,True\n")
+    with pytest.raises(ResultsFileError, match=r"line 4: column 'seed': cannot read 'x'"):
+        ResultsStore(path, FIELDS, converters=CONVERT).load()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+def test_written_files_have_the_normal_mode(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        path = tmp_path / "summary.json"
+        path.write_text("{}")
+        os.chmod(path, 0o600)  # an older summary written with the temporary file's mode
+        write_json_atomic(path, {"v": 1})
+        store = ResultsStore(tmp_path / "e.csv", FIELDS)
+        store.append(episode("a", 1))
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+    assert (tmp_path / "e.csv").stat().st_mode & 0o777 == 0o666 & ~umask
