@@ -130,10 +130,16 @@ class EurobotMissionEnv(gym.Env):
 
     ## Notes
 
-    Same seed and same actions give the same episode, bit for bit. A pickled
-    or deep-copied env continues validly but not bit-identically mid-episode
-    (pymunk's contact cache is not part of the copy); pickle before reset to
-    reproduce an episode exactly.
+    Same seed and same actions give the same episode, bit for bit. So does a
+    copy (``copy.deepcopy`` or pickle) at any point of an episode: given the
+    same actions, it steps on exactly as the original would (observations,
+    rewards, infos, frames). pymunk's own copy of the physics drops Chipmunk's
+    solver state (the joints' accumulated impulses, which bodies sleep), so
+    the physics world is rebuilt and replays its inputs since the reset
+    instead: a copy takes some 40 ms mid-match and 80 ms at its end (a few
+    ms before the first step). Changes made to ``env.unwrapped.sim``
+    objects by hand are copied as they are, except to the pymunk bodies
+    (the copy warns when its replayed bodies differ from the original's).
 
     ## Version History
 

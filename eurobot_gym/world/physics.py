@@ -2,7 +2,16 @@
 
 The ground truth that the navigation stack senses and acts on. A world is
 built fresh for every match and is deterministic: the same seed, config and
-command sequence give the same state, bit for bit.
+command sequence give the same state, bit for bit. A copy (``copy.deepcopy``,
+pickle) is exact too: pymunk's copy of a space keeps the bodies, shapes,
+joints and contacts but not the rest of Chipmunk's solver state (the joints'
+accumulated impulses that warm-start the next step, which bodies sleep, the
+order of the solver's arrays), so a copy made that way drifts from the
+original from its first step. A world therefore pickles as its config, its
+random Generator as it was built, and the inputs given to it since
+(``set_command``, ``step``, ``manipulate``, ``teleport``), and a copy is
+built afresh and replays them: the physics of the match so far again, about
+0.6 ms per second of match time played (some 60 ms at a match's end).
 
 Modelling choices:
 
@@ -22,8 +31,10 @@ Modelling choices:
 
 from __future__ import annotations
 
+import copy
 import enum
 import math
+import warnings
 from dataclasses import dataclass
 
 import numba
@@ -303,11 +314,20 @@ class TableWorld:
     """The table's physics: ``step(duration)`` advances the match clock at the physics rate.
 
     rng: the world's random Generator (used for the optional jitter at build).
+
+    A copy or an unpickled world is rebuilt and replays the inputs the
+    original was given through its methods (see the module's docstring): it
+    is then the original's state bit for bit. A change made behind them, to
+    the pymunk bodies directly, is not in the copy (a warning says so when
+    the replayed bodies do not match the original's).
     """
 
     def __init__(self, config: WorldConfig | None = None, rng: np.random.Generator | None = None) -> None:
         self.config = config or WorldConfig()
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self._built_with = copy.deepcopy(self.rng)  # the Generator before the build's draws, for a copy
+        # every call that changed the world since it was built, (method name, arguments): a copy replays them
+        self._inputs: list[tuple] = []
         self.time = 0.0
         self._steps = 0
         self.contacts = {kind: 0 for kind in ContactKind}
@@ -489,6 +509,7 @@ class TableWorld:
         v, w = cmd
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
+        self._inputs.append(("set_command", team, cmd))
         v_max, w_max = self._speed_limits
         base = self._base
         base[r.row, 0] = min(max(v, -v_max), v_max)
@@ -501,6 +522,7 @@ class TableWorld:
         n = total = int(round(duration / dt))
         if n <= 0:
             return
+        self._inputs.append(("step", duration))
         base = self._base
         rc = self.config.robot
         dv, dw = rc.max_linear_accel * dt, rc.max_angular_accel * dt
@@ -596,6 +618,7 @@ class TableWorld:
     def teleport(self, team: Team, pose: Pose2D) -> None:
         """Move a robot instantly (a kidnapping); it keeps its command but loses its speed."""
         r = self._robots[team]
+        self._inputs.append(("teleport", team, pose))
         r.body.position = (pose.x, pose.y)
         r.body.angle = pose.theta
         r.body.velocity = (0.0, 0.0)
@@ -673,12 +696,30 @@ class TableWorld:
                 self._crate_index = None  # body ids change when a world is copied: index them again
         return np.array([tuple(bodies[i].position) for i in ids], dtype=np.float64).reshape(-1, 2)
 
+    # --- copies ---
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_batch_buffer"] = None  # a cffi buffer: made again on demand
-        state["_crate_index"] = None  # pymunk body ids are new in a copy
-        state["_pointers"] = None  # and so are the Chipmunk objects
-        return state
+        """What a copy rebuilds the world from: the config, the Generator at the build, the inputs
+        since, and a fingerprint of the bodies to check the replay against."""
+        return {"config": self.config, "rng": self._built_with, "inputs": list(self._inputs),
+                "fingerprint": self._fingerprint()}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["config"], copy.deepcopy(state["rng"]))
+        for name, *args in state["inputs"]:
+            getattr(self, name)(*args)
+        if self._fingerprint() != state["fingerprint"]:
+            warnings.warn("this copy of a TableWorld differs from the original: the world was changed other "
+                          "than through set_command, step, manipulate and teleport, and the copy replays only "
+                          "those", RuntimeWarning, stacklevel=2)
+
+    def _fingerprint(self) -> bytes:
+        """The clock, the base rows and every body's position, angle and velocities, as bytes."""
+        bodies = [b for r in self._robot_list for b in (r.body, r.wheels)]
+        bodies += [self._crate_bodies[i] for i in sorted(self._crate_bodies)]
+        values = [float(self._steps)] + [float(i) for i in sorted(self._crate_bodies)]
+        for b in bodies:
+            values.extend((*_POSITION(b), _ANGLE(b), *_VELOCITY(b), _ANGULAR_VELOCITY(b)))
+        return np.array(values).tobytes() + self._base.tobytes()
 
     # --- the gripper ---
     def manipulate(self, team: Team, request: CrateManipulation) -> ManipulationResult:
@@ -691,6 +732,7 @@ class TableWorld:
         can flip, and must land on the playing area outside the granary.
         """
         r = self._robots[team]
+        self._inputs.append(("manipulate", team, request))  # a refused one changes nothing: replayed alike
         g = self.config.gripper
         cid = int(request.crate_id)
         if self.is_busy(team):

@@ -38,6 +38,25 @@ def masked_random_episode(env, seed, max_steps=400, park_after=80.0):
     return history, total, term
 
 
+def test_import_makes_the_wrappers_available_and_stays_light():
+    """In a fresh interpreter: ``import eurobot_gym`` alone gives ``eurobot_gym.wrappers`` (as the
+    README uses it), without loading the env, the physics, video or rendering libraries, or torch."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, eurobot_gym\n"
+        "from gymnasium.wrappers import RecordVideo\n"
+        "assert issubclass(eurobot_gym.wrappers.RecordOptionVideo, RecordVideo)\n"
+        "assert eurobot_gym.wrappers.ActionMaskObservation\n"
+        "heavy = ('moviepy', 'pygame', 'torch', 'stable_baselines3', 'pymunk', 'numba', 'eurobot_gym.env')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 def test_registration_is_idempotent_and_namespaced():
     eurobot_gym.register_envs()
     eurobot_gym.register_envs()
@@ -151,10 +170,11 @@ def test_pickling_before_and_during_an_episode():
     ra = env.step(env.actions.scan)
     rb = clone.step(clone.actions.scan)
     assert np.array_equal(ra[0], rb[0]) and ra[1] == rb[1]
-    # mid-episode the copy runs on (pymunk's contact cache is not pickled, so it is not bit-identical)
+    # mid-episode the copy steps on as the original does, bit for bit (tests/eurobot_gym/test_copy.py)
     mid = pickle.loads(pickle.dumps(env))
-    obs, r, term, trunc, info = mid.step(mid.actions.scan)
-    assert mid.observation_space.contains(obs) and info["sim_time_s"] > ra[4]["sim_time_s"]
+    for _ in range(2):
+        ra, rb = env.step(env.actions.scan), mid.step(mid.actions.scan)
+        assert np.array_equal(ra[0], rb[0]) and ra[1:4] == rb[1:4] and ra[4]["sim_time_s"] == rb[4]["sim_time_s"]
 
 
 def make_fast():
