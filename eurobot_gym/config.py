@@ -113,7 +113,8 @@ class EnvConfig:
     env instead; reward: "score" (change of our
     score) or "score_difference" (ours minus theirs); max_steps: safety cap
     on decisions per episode (truncation) [-]; render_px_per_m: frame
-    resolution [px/m]; render_fps: human-mode frame rate [Hz].
+    resolution [px/m]; render_fps: human-mode frame rate [Hz] (1 to 240: the window waits
+    1 / render_fps between frames).
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -140,7 +141,7 @@ class EnvConfig:
                 f"({self.world.physics_rate:g} Hz / {self.executor.control_rate:g} Hz = {ratio:g})",
             )
         require_range("render_px_per_m", self.render_px_per_m, 20.0, 1000.0)
-        require_positive("render_fps", self.render_fps)
+        require_range("render_fps", self.render_fps, 1.0, 240.0, "Hz")
 
 
 def make_config(

@@ -19,7 +19,13 @@ from nav_core.geometry import Pose2D, wrap_angle
 from nav_core.laser import LaserScan
 
 from .messages import CrateDetection
-from .rules import Team
+from .rules import MATCH_DURATION, Team
+
+MAX_FALSE_POSITIVE_RATE = 20.0
+"""Largest camera false-positive rate [phantom crates per frame] (a Poisson mean, drawn per frame)."""
+
+MAX_KIDNAPS = 100
+"""Most kidnap times in one match [-]."""
 
 __all__ = [
     "LidarFaults",
@@ -51,9 +57,11 @@ class LidarFaults:
 
 @dataclass(frozen=True)
 class OdometryFaults:
-    """slip_burst_rate: bursts of wheel slip per second [1/s]; slip_burst_duration [s];
-    slip_burst_scale: relative error of the wheel travel during a burst [-];
-    scale_error: systematic relative error of the travel [-] (a wrong wheel diameter)."""
+    """slip_burst_rate: bursts of wheel slip per second [1/s] (at most 100; a burst is drawn per
+    odometry update with probability rate x period, so from the control rate on, 20 /s by
+    default, every update starts one); slip_burst_duration [s] (at most the 100 s match);
+    slip_burst_scale: relative error of the wheel travel during a burst [-]; scale_error:
+    systematic relative error of the travel [-] (a wrong wheel diameter)."""
 
     slip_burst_rate: float = 0.0
     slip_burst_duration: float = 0.5
@@ -61,16 +69,17 @@ class OdometryFaults:
     scale_error: float = 0.0
 
     def __post_init__(self) -> None:
-        require_non_negative("slip_burst_rate", self.slip_burst_rate)
-        require_non_negative("slip_burst_duration", self.slip_burst_duration)
+        require_range("slip_burst_rate", self.slip_burst_rate, 0.0, 100.0, "bursts per second")
+        require_range("slip_burst_duration", self.slip_burst_duration, 0.0, MATCH_DURATION, "s")
         require_range("slip_burst_scale", self.slip_burst_scale, 0.0, 1.0)
         require_range("scale_error", self.scale_error, -0.5, 0.5)
 
 
 @dataclass(frozen=True)
 class KidnapFaults:
-    """times: match times at which the robot is moved without its odometry knowing [s];
-    min_distance, max_distance: how far [m]; max_turn: and turned by up to [rad]."""
+    """times: match times at which the robot is moved without its odometry knowing [s]
+    (at most 100 of them, within the 100 s match); min_distance, max_distance: how far [m];
+    max_turn: and turned by up to [rad]."""
 
     times: tuple[float, ...] = ()
     min_distance: float = 0.5
@@ -78,8 +87,10 @@ class KidnapFaults:
     max_turn: float = 1.0
 
     def __post_init__(self) -> None:
+        if len(self.times) > MAX_KIDNAPS:
+            raise ConfigError("times", f"must hold at most {MAX_KIDNAPS} kidnap times (got {len(self.times)})")
         for i, t in enumerate(self.times):
-            require_range(f"times[{i}]", t, 0.0, 100.0)
+            require_range(f"times[{i}]", t, 0.0, MATCH_DURATION, "s")
         require_non_negative("min_distance", self.min_distance)
         if self.max_distance < self.min_distance:
             raise ConfigError("max_distance", f"must be >= min_distance ({self.max_distance} < {self.min_distance})")
@@ -88,7 +99,9 @@ class KidnapFaults:
 
 @dataclass(frozen=True)
 class CameraFaults:
-    """false_positive_rate: phantom crates per frame (Poisson mean) [-]; extra_miss: extra
+    """false_positive_rate: phantom crates per frame (Poisson mean) [-], at most
+    MAX_FALSE_POSITIVE_RATE, 20 (each phantom costs random draws and a world-model
+    association, and 20 a frame already outnumber the real crates in view); extra_miss: extra
     probability of missing a visible crate [-]; wrong_colour: probability that a detection
     reports the other colour [-]."""
 
@@ -97,7 +110,8 @@ class CameraFaults:
     wrong_colour: float = 0.0
 
     def __post_init__(self) -> None:
-        require_non_negative("false_positive_rate", self.false_positive_rate)
+        require_range("false_positive_rate", self.false_positive_rate, 0.0, MAX_FALSE_POSITIVE_RATE,
+                      "phantom crates per frame")
         require_range("extra_miss", self.extra_miss, 0.0, 1.0)
         require_range("wrong_colour", self.wrong_colour, 0.0, 1.0)
 

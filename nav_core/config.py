@@ -27,6 +27,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar, Union
 
+import numpy as np
+
 T = TypeVar("T")
 
 __all__ = [
@@ -40,6 +42,7 @@ __all__ = [
     "require_non_negative",
     "require_range",
     "require_finite",
+    "yaml_problem",
 ]
 
 
@@ -61,31 +64,46 @@ class ConfigError(ValueError):
 # --- checks used by components' __post_init__ --------------------------------
 
 
+def _bounds_text(low: float | None, high: float | None, unit: str) -> str:
+    u = f" {unit}" if unit else ""
+    if low is not None and high is not None:
+        return f"[{low}, {high}]{u}"
+    return f"<= {high}{u}"
+
+
 def require_finite(key: str, value: float) -> None:
     """Raise ConfigError unless ``value`` is a finite number."""
-    if not math.isfinite(value):
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an int beyond the float range
+        raise ConfigError(key, "must be a finite number (got an integer beyond the float range)") from None
+    if not finite:
         raise ConfigError(key, f"must be a finite number (got {value!r})")
 
 
-def require_positive(key: str, value: float) -> None:
-    """Raise ConfigError unless ``value`` is finite and > 0."""
+def require_positive(key: str, value: float, high: float | None = None, unit: str = "") -> None:
+    """Raise ConfigError unless ``value`` is finite and > 0 (and <= ``high`` [``unit``] when given)."""
     require_finite(key, value)
     if not value > 0:
         raise ConfigError(key, f"must be > 0 (got {value!r})")
+    if high is not None and not value <= high:
+        raise ConfigError(key, f"must be > 0 and {_bounds_text(None, high, unit)} (got {value!r})")
 
 
-def require_non_negative(key: str, value: float) -> None:
-    """Raise ConfigError unless ``value`` is finite and >= 0."""
+def require_non_negative(key: str, value: float, high: float | None = None, unit: str = "") -> None:
+    """Raise ConfigError unless ``value`` is finite and >= 0 (and <= ``high`` [``unit``] when given)."""
     require_finite(key, value)
     if not value >= 0:
         raise ConfigError(key, f"must be >= 0 (got {value!r})")
+    if high is not None and not value <= high:
+        raise ConfigError(key, f"must be >= 0 and {_bounds_text(None, high, unit)} (got {value!r})")
 
 
-def require_range(key: str, value: float, low: float, high: float) -> None:
-    """Raise ConfigError unless ``low <= value <= high``."""
+def require_range(key: str, value: float, low: float, high: float, unit: str = "") -> None:
+    """Raise ConfigError unless ``low <= value <= high``; ``unit`` is named in the message."""
     require_finite(key, value)
     if not low <= value <= high:
-        raise ConfigError(key, f"must be in [{low}, {high}] (got {value!r})")
+        raise ConfigError(key, f"must be in {_bounds_text(low, high, unit)} (got {value!r})")
 
 
 # --- loading -----------------------------------------------------------------
@@ -114,9 +132,10 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         raise ConfigError(key, f"expected {_type_name(tp)} (got {value!r})")
     if origin is typing.Literal:
         allowed = typing.get_args(tp)
-        if value not in allowed:
-            raise ConfigError(key, f"must be one of {list(allowed)} (got {value!r})")
-        return value
+        try:
+            return allowed[allowed.index(value)]  # the declared option itself (a str, not an np.str_)
+        except ValueError:  # not among them (or an array, whose comparison has no truth value)
+            raise ConfigError(key, f"must be one of {list(allowed)} (got {value!r})") from None
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
@@ -131,33 +150,42 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         except ValueError:
             allowed = [m.value for m in tp]
             raise ConfigError(key, f"must be one of {allowed} (got {value!r})") from None
+    # numpy scalars are numbers (np.float32(0.3), np.int64(50), np.bool_(True)); every
+    # converted value is a plain Python one, so the frozen tree stays hashable and YAML-dumpable
     if tp is bool:
-        if not isinstance(value, bool):
+        if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(key, f"expected true or false (got {value!r})")
-        return value
+        return bool(value)
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
+        if isinstance(value, (bool, np.bool_)):
             raise ConfigError(key, f"expected an integer (got {value!r})")
-        return value
+        if isinstance(value, (int, np.integer)):
+            return int(value)
+        if isinstance(value, (float, np.floating)) and float(value).is_integer():
+            return int(value)
+        raise ConfigError(key, f"expected an integer (got {value!r})")
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise ConfigError(key, f"expected a number (got {value!r})")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an int beyond the float range
+            raise ConfigError(key, "must be a finite number (got an integer beyond the float range)") from None
         if math.isnan(value):
             raise ConfigError(key, "must not be NaN")
         return value
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(key, f"expected a string (got {value!r})")
-        return value
+        return str(value)
     if origin is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(key, f"expected a mapping (got {value!r})")
         return dict(value)
     if origin is tuple:
         args = typing.get_args(tp)
+        if isinstance(value, np.ndarray) and value.ndim >= 1:
+            value = list(value)
         if not isinstance(value, (list, tuple)):
             raise ConfigError(key, f"expected a list (got {value!r})")
         if len(args) == 2 and args[1] is Ellipsis:
@@ -241,21 +269,75 @@ def from_yaml(cls: type[T], path: str | Path) -> T:
     return from_mapping(cls, read_yaml_mapping(path))
 
 
+def yaml_problem(err: Exception) -> str:
+    """Where and why PyYAML refused a text, without quoting the text.
+
+    PyYAML's own message prints the offending line; this gives the line and
+    column and the parser's description, any quoted excerpt of more than 3
+    characters replaced by '...', so an error never echoes a file's contents.
+    """
+    import re
+
+    mark = getattr(err, "problem_mark", None)
+    where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "position unknown"
+    problem = getattr(err, "problem", None)
+    if not problem:
+        return where
+
+    def mask(m: re.Match) -> str:
+        inner = m.group(0)[1:-1]
+        return m.group(0) if len(inner) <= 3 and inner.isascii() and inner.isprintable() else "'...'"
+
+    quoted = re.compile(r"'[^']*'|\"[^\"]*\"")
+    return f"{where}: {quoted.sub(mask, str(problem))[:120]}"
+
+
+MAX_CONFIG_BYTES = 1 << 20
+"""The largest config file read [bytes] (1 MiB; the full tree dumps to a few kB)."""
+
+
 def read_yaml_mapping(path: str | Path) -> dict[str, Any]:
-    """The top-level mapping of a YAML file; a missing, empty or malformed file is a ConfigError."""
+    """The top-level mapping of a YAML file; a missing, empty or malformed file is a ConfigError.
+
+    Only a regular file of at most :data:`MAX_CONFIG_BYTES` is read (a FIFO or a
+    device such as /dev/zero is refused without reading); text that is not
+    UTF-8, or not valid YAML, is refused without echoing the file's bytes.
+    """
+    import os
+    import stat
+
     import yaml  # local import: only the loaders need PyYAML
 
     path = Path(path)
+    name = repr(str(path))
     try:
-        text = path.read_text(encoding="utf-8")
+        st = os.stat(path)  # before opening: opening a FIFO for reading would block
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError("", f"config file {name} is not a regular file")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError("", f"config file {name} is {st.st_size} bytes, more than the "
+                                  f"{MAX_CONFIG_BYTES} a config file may have")
+        flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+        with os.fdopen(os.open(path, flags), "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):  # replaced since the stat
+                raise ConfigError("", f"config file {name} is not a regular file")
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as err:
-        raise ConfigError("", f"cannot read config file {str(path)!r}: {err.strerror}") from None
+        raise ConfigError("", f"cannot read config file {name}: {err.strerror}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError("", f"config file {name} is more than the {MAX_CONFIG_BYTES} bytes a config file may have")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError("", f"config file {name} is not UTF-8 text (byte {err.start} is not)") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        raise ConfigError("", f"config file {str(path)!r} is not valid YAML: {err}") from None
+        raise ConfigError("", f"config file {name} is not valid YAML ({yaml_problem(err)})") from None
+    except RecursionError:
+        raise ConfigError("", f"config file {name} nests too deeply to be read") from None
     if data is None:
-        raise ConfigError("", f"config file {str(path)!r} is empty")
+        raise ConfigError("", f"config file {name} is empty")
     if not isinstance(data, Mapping):
-        raise ConfigError("", f"config file {str(path)!r} must hold a mapping at the top level")
+        raise ConfigError("", f"config file {name} must hold a mapping at the top level")
     return dict(data)

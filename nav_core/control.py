@@ -195,6 +195,13 @@ class ControllerConfig:
             "max_robot_pose_search_dist",
         ):
             require_positive(name, getattr(self, name))
+        require_positive("control_frequency", self.control_frequency, 1000.0, "Hz")
+        # the forward collision check samples a turn in place about once a cell of footprint arc
+        # over its horizon: horizon x angular velocity bounds its samples per control step
+        require_positive("max_allowed_time_to_collision_up_to_carrot",
+                         self.max_allowed_time_to_collision_up_to_carrot, 10.0, "s")
+        require_positive("max_angular_vel", self.max_angular_vel, 100.0, "rad/s")
+        require_positive("rotate_to_heading_angular_vel", self.rotate_to_heading_angular_vel, 100.0, "rad/s")
         for name in (
             "regulated_linear_scaling_min_speed",
             "approach_velocity_scaling_dist",

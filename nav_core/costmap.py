@@ -54,6 +54,11 @@ def square_footprint(length: float, width: float) -> tuple[tuple[float, float], 
     return ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))
 
 
+MAX_INFLATION_RADIUS = 3.0
+"""Largest inflation radius [m]: the table's length (its cost and clearance tables hold
+(radius / resolution)^2 entries, about 23 000 at 3 m and 2 cm)."""
+
+
 @dataclass(frozen=True)
 class CostmapConfig:
     """Parameters of the costmap (Nav2's global_costmap / local_costmap sections).
@@ -83,7 +88,8 @@ class CostmapConfig:
                 raise ConfigError(f"footprint[{i}]", f"must be finite (got {(vx, vy)!r})")
         if self.inscribed_radius <= 0:
             raise ConfigError("footprint", "must enclose the robot's origin")
-        require_positive("inflation_radius", self.inflation_radius)
+        # the inflation tables grow with the square of the radius in cells
+        require_positive("inflation_radius", self.inflation_radius, MAX_INFLATION_RADIUS, "m")
         require_non_negative("cost_scaling_factor", self.cost_scaling_factor)
         require_range("lethal_threshold", self.lethal_threshold, 1, 100)
 

@@ -92,6 +92,17 @@ _LOG = logging.getLogger(__name__)
 IN_PLACE_TRANSLATION = 0.005
 
 
+MAX_PARTICLES = 1_000_000
+"""Most particles of any set (max_particles, global_particles) [-]."""
+
+MAX_BEAMS = 100_000
+"""Most beams an update may use [-] (far more than any scan has)."""
+
+MAX_UPDATE_COUNT = 100_000
+"""Largest count of measurement updates (resample_interval, recovery_local_updates,
+cluster_switch_updates) [-]: close to 3 hours of scans at 10 Hz."""
+
+
 @dataclass(frozen=True)
 class AmclConfig:
     """Parameters of the particle filter, with Nav2 AMCL's names (its ``amcl`` section).
@@ -245,13 +256,17 @@ class AmclConfig:
                 "max_particles",
                 f"must be >= min_particles ({self.min_particles}) (got {self.max_particles!r})",
             )
-        if self.max_particles > 1_000_000:
-            raise ConfigError("max_particles", f"must be <= 1000000 (got {self.max_particles!r})")
-        require_positive("global_particles", self.global_particles)
+        if self.max_particles > MAX_PARTICLES:
+            raise ConfigError("max_particles", f"must be <= {MAX_PARTICLES} particles (got {self.max_particles!r})")
+        # counts bounded by what one update can hold and run: particles as max_particles
+        # (1e6: about half a second for one likelihood evaluation), beams as a scan can have
+        require_positive("global_particles", self.global_particles, MAX_PARTICLES, "particles")
         require_range("pf_err", self.pf_err, 1e-6, 1.0)
         require_positive("pf_z", self.pf_z)
-        for name in ("kld_bin_x", "kld_bin_y", "kld_bin_theta"):
-            require_positive(name, getattr(self, name))
+        # a KLD bin key holds +-2^20 bins per axis: 1 mm bins cover +-1 km, 1 mrad all yaws
+        require_range("kld_bin_x", self.kld_bin_x, 1e-3, 10.0, "m")
+        require_range("kld_bin_y", self.kld_bin_y, 1e-3, 10.0, "m")
+        require_range("kld_bin_theta", self.kld_bin_theta, 1e-3, 2.0 * math.pi, "rad")
         for name in ("alpha1", "alpha2", "alpha3", "alpha4"):
             require_non_negative(name, getattr(self, name))
         require_range("z_hit", self.z_hit, 0.0, 1.0)
@@ -260,11 +275,11 @@ class AmclConfig:
             raise ConfigError("z_rand", "z_hit + z_rand must be > 0 (got 0 for both)")
         require_positive("sigma_hit", self.sigma_hit)
         require_positive("laser_likelihood_max_dist", self.laser_likelihood_max_dist)
-        require_positive("max_beams", self.max_beams)
+        require_range("max_beams", self.max_beams, 1, MAX_BEAMS)
         require_range("occupied_threshold", self.occupied_threshold, 1, 100)
         require_non_negative("update_min_d", self.update_min_d)
         require_non_negative("update_min_a", self.update_min_a)
-        require_positive("resample_interval", self.resample_interval)
+        require_range("resample_interval", self.resample_interval, 1, MAX_UPDATE_COUNT)
         for name in ("update_max_interval", "recovery_update_interval"):  # inf allowed: never (AMCL)
             if not getattr(self, name) >= 0:
                 raise ConfigError(name, f"must be >= 0 (got {getattr(self, name)!r})")
@@ -281,8 +296,8 @@ class AmclConfig:
         require_range("recovery_local_fraction", self.recovery_local_fraction, 0.0, 1.0)
         require_positive("recovery_local_sigma_xy", self.recovery_local_sigma_xy)
         require_positive("recovery_local_sigma_theta", self.recovery_local_sigma_theta)
-        require_non_negative("recovery_local_updates", self.recovery_local_updates)
-        require_positive("cluster_switch_updates", self.cluster_switch_updates)
+        require_range("recovery_local_updates", self.recovery_local_updates, 0, MAX_UPDATE_COUNT)
+        require_range("cluster_switch_updates", self.cluster_switch_updates, 1, MAX_UPDATE_COUNT)
         require_positive("convergence_xy", self.convergence_xy)
         require_positive("convergence_theta", self.convergence_theta)
         require_range("convergence_weight", self.convergence_weight, 0.0, 1.0)

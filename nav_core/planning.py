@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .config import require_non_negative, require_positive
+from .config import require_non_negative, require_positive, require_range
 from .costmap import INSCRIBED_INFLATED_OBSTACLE, Costmap
 from .geometry import Pose2D
 
@@ -511,7 +511,8 @@ class PlannerConfig:
         require_non_negative("cost_weight", self.cost_weight)
         require_non_negative("start_escape_radius", self.start_escape_radius)
         require_non_negative("goal_tolerance", self.goal_tolerance)
-        require_positive("path_spacing", self.path_spacing)
+        # the output path holds length / path_spacing poses: 1 mm keeps a 10 m path at 10 000
+        require_range("path_spacing", self.path_spacing, 1e-3, 10.0, "m")
 
 
 class GridPlanner:

@@ -66,6 +66,16 @@ def _logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
 
+MAX_MAP_CELLS = 4_000_000
+"""Most cells of a SLAM map [-] (4 x 3 m at 2 mm is 3 million; the arrays take about 73 bytes a cell)."""
+
+MAX_SIGMA_CELLS = 25
+"""Widest blur of the scan-matching lookups, in cells [-] (a 151 x 151 cell stencil)."""
+
+MAX_SEARCH_POSES = 100_000
+"""Most poses of the coarse scan-matching search [-] (the default searches 2541)."""
+
+
 @dataclass(frozen=True)
 class SlamConfig:
     """Parameters of :class:`OccupancyGridSlam` (the slam_toolbox parameter file's role).
@@ -154,7 +164,7 @@ class SlamConfig:
     minimum_travel_heading: float = math.radians(2.0)
 
     def __post_init__(self) -> None:
-        require_positive("resolution", self.resolution)
+        require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
         require_finite("origin_x", self.origin_x)
         require_finite("origin_y", self.origin_y)
         require_positive("size_x", self.size_x)
@@ -162,6 +172,11 @@ class SlamConfig:
         for key in ("size_x", "size_y"):
             if getattr(self, key) < 2 * self.resolution:
                 raise ConfigError(key, f"must span at least two cells of {self.resolution} m")
+        # the map's arrays take about 73 bytes a cell, and every accepted scan rebuilds its lookups
+        cells = round(self.size_x / self.resolution) * round(self.size_y / self.resolution)
+        if cells > MAX_MAP_CELLS:
+            raise ConfigError("size_x", f"size_x x size_y at resolution {self.resolution} m makes {cells} cells, "
+                                        f"more than the {MAX_MAP_CELLS} a SLAM map may have")
         require_positive("hit_log_odds", self.hit_log_odds)
         require_finite("miss_log_odds", self.miss_log_odds)
         if not self.miss_log_odds < 0:
@@ -187,8 +202,29 @@ class SlamConfig:
             raise ConfigError("fine_linear_resolution", "must not exceed coarse_linear_step")
         if self.fine_angular_resolution > self.coarse_angular_step:
             raise ConfigError("fine_angular_resolution", "must not exceed coarse_angular_step")
-        require_positive("coarse_sigma", self.coarse_sigma)
-        require_positive("fine_sigma", self.fine_sigma)
+        # the refinement halves its steps down to these: 1e-5 is at most a dozen halvings
+        if self.fine_linear_resolution < 1e-5:
+            raise ConfigError("fine_linear_resolution", f"must be >= 1e-05 m (got {self.fine_linear_resolution!r})")
+        if self.fine_angular_resolution < 1e-5:
+            raise ConfigError("fine_angular_resolution", f"must be >= 1e-05 rad (got {self.fine_angular_resolution!r})")
+        # the exhaustive coarse search scores every pose of its window, at every accepted scan
+        n_lin = round(self.coarse_linear_window / self.coarse_linear_step)
+        n_ang = round(self.coarse_angular_window / self.coarse_angular_step)
+        poses = (2 * n_lin + 1) ** 2 * (2 * n_ang + 1)
+        if poses > MAX_SEARCH_POSES:
+            key = "coarse_angular_window" if 2 * n_ang + 1 > (2 * n_lin + 1) ** 2 else "coarse_linear_window"
+            raise ConfigError(key, f"the coarse search window holds {poses} poses "
+                              f"((2 x {n_lin} + 1)^2 x (2 x {n_ang} + 1)), more than {MAX_SEARCH_POSES}: "
+                              f"narrow the windows or widen the steps")
+        # the blur stencils span 3 sigma each way, for every occupied cell at every scan; below
+        # 1 micrometre 1 / sigma^2 overflows (and a blur of a millionth of a cell is none)
+        for key in ("coarse_sigma", "fine_sigma"):
+            require_positive(key, getattr(self, key))
+            if getattr(self, key) < 1e-6:
+                raise ConfigError(key, f"must be >= 1e-06 m (got {getattr(self, key)!r})")
+            if getattr(self, key) > MAX_SIGMA_CELLS * self.resolution:
+                raise ConfigError(key, f"must be <= {MAX_SIGMA_CELLS} cells of {self.resolution} m "
+                                       f"({MAX_SIGMA_CELLS * self.resolution:g} m) (got {getattr(self, key)!r})")
         require_positive("prior_linear_sigma", self.prior_linear_sigma)
         require_positive("prior_angular_sigma", self.prior_angular_sigma)
         require_non_negative("odometry_prior_weight", self.odometry_prior_weight)

@@ -18,7 +18,12 @@ __all__ = [
     "CameraConfig",
     "SensorsConfig",
     "WorldConfig",
+    "MAX_SENSOR_RATE",
 ]
+
+MAX_SENSOR_RATE = 1000.0
+"""Fastest sensor rate [Hz]: the fastest physics (world.physics_rate <= 1000 Hz); the
+simulation reads a sensor at most once a control period anyway."""
 
 
 @dataclass(frozen=True)
@@ -109,8 +114,8 @@ class RandomisationConfig:
 class LidarConfig:
     """A 2D LiDAR at the robot's centre.
 
-    n_beams; rate [Hz]; range_min, range_max [m]; noise_sigma: Gaussian
-    range noise [m]; dropout: probability that a beam returns nothing;
+    n_beams (at most 4096); rate [Hz] (at most MAX_SENSOR_RATE); range_min,
+    range_max [m]; noise_sigma: Gaussian range noise [m]; dropout: probability that a beam returns nothing;
     mount_height: the scan plane's height [m]: only what is taller is seen
     (borders 0.07 m, granary 0.055 m, robots; not the 0.03 m crates).
     """
@@ -125,7 +130,7 @@ class LidarConfig:
 
     def __post_init__(self) -> None:
         require_range("n_beams", self.n_beams, 1, 4096)
-        require_positive("rate", self.rate)
+        require_positive("rate", self.rate, MAX_SENSOR_RATE, "Hz")
         require_positive("range_min", self.range_min)
         require_positive("range_max", self.range_max)
         if self.range_min >= self.range_max:
@@ -141,7 +146,7 @@ class OdometryConfig:
 
     slip_sigma: relative std of each wheel's travel per update [-];
     scale_error: systematic relative error of both wheels' travel [-]
-    (a wrong wheel radius); rate: publishing rate [Hz].
+    (a wrong wheel radius); rate: publishing rate [Hz] (at most MAX_SENSOR_RATE).
     """
 
     slip_sigma: float = 0.02
@@ -151,7 +156,7 @@ class OdometryConfig:
     def __post_init__(self) -> None:
         require_non_negative("slip_sigma", self.slip_sigma)
         require_range("scale_error", self.scale_error, -0.5, 0.5)
-        require_positive("rate", self.rate)
+        require_positive("rate", self.rate, MAX_SENSOR_RATE, "Hz")
 
 
 @dataclass(frozen=True)
@@ -159,8 +164,8 @@ class CameraConfig:
     """The perception camera at the robot's front, looking forward.
 
     fov: horizontal field of view [rad] (60 degrees); max_range [m];
-    rate [Hz]; position_sigma: Gaussian noise of detected positions [m];
-    miss_probability: chance a visible object is not reported; offset: the
+    rate [Hz] (at most MAX_SENSOR_RATE); position_sigma: Gaussian noise of
+    detected positions [m]; miss_probability: chance a visible object is not reported; offset: the
     camera's distance ahead of the robot's centre [m].
     """
 
@@ -174,7 +179,7 @@ class CameraConfig:
     def __post_init__(self) -> None:
         require_range("fov", self.fov, 1e-3, 2 * math.pi)
         require_positive("max_range", self.max_range)
-        require_positive("rate", self.rate)
+        require_positive("rate", self.rate, MAX_SENSOR_RATE, "Hz")
         require_non_negative("position_sigma", self.position_sigma)
         require_range("miss_probability", self.miss_probability, 0.0, 1.0)
         require_non_negative("offset", self.offset)
