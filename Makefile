@@ -39,7 +39,7 @@ test-scale: $(SCALE_STAMP)
 # The main job: the seed's greedy task manager, the rules-aware heuristic and the shipped
 # PPO agent on the full stack, 20 paired seeds, against the greedy opponent.
 evaluate: $(STAMP)
-	$(PY) -m evaluate --policies greedy heuristic ppo:models/ppo_fast.zip --env EurobotMission-v0 \
+	$(PY) -m evaluate --policies greedy heuristic ppo:ppo_fast --env EurobotMission-v0 \
 		--episodes 20 --seed 1000 --opponent greedy --out reports/main
 
 # Every benchmark of the project, one table (add --update-readme to refresh the README).

@@ -8,12 +8,13 @@ builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent;
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from .base import Policy, ScriptedPolicy, layouts_for, mask_from_observation
 from .greedy import GreedyTaskManager
 from .heuristic import HeuristicPolicy
-from .learned import MaskablePPOPolicy, PolicyLoadError, load
+from .learned import SHIPPED_MODELS, MaskablePPOPolicy, PolicyLoadError, load, resolve_model_path
 from .random_policy import RandomPolicy
 
 __all__ = [
@@ -28,6 +29,9 @@ __all__ = [
     "load",
     "make",
     "mask_from_observation",
+    "model_files",
+    "resolve_model_path",
+    "SHIPPED_MODELS",
     "NAMES",
 ]
 
@@ -55,3 +59,17 @@ def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
     if spec == "random":
         return RandomPolicy(env, seed=seed)
     raise ValueError(f"unknown policy {spec!r}: use one of {', '.join(NAMES)}")
+
+
+def model_files(spec: str) -> list[Path]:
+    """The files a policy spec loads (the model file of ``ppo:``, every file of an ``rllib:`` folder), sorted.
+
+    Scripted policies load nothing: an empty list. Used to record model hashes
+    in run manifests.
+    """
+    if spec.startswith("ppo:"):
+        return [resolve_model_path(spec[4:])]
+    if spec.startswith("rllib:"):
+        root = Path(spec[6:])
+        return sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+    return []

@@ -1,28 +1,42 @@
-"""Learned policies: a MaskablePPO agent loaded from disk, behind the Policy protocol."""
+"""Learned policies: a MaskablePPO agent loaded from a safe model file, behind the Policy protocol."""
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["PolicyLoadError", "MaskablePPOPolicy", "load"]
+from .model_format import (
+    PolicyLoadError,
+    NeedsTrust,
+    build_policy,
+    is_zip,
+    load_sb3_zip_trusted,
+    read_model_file,
+    read_sb3_zip,
+)
 
+__all__ = ["PolicyLoadError", "MaskablePPOPolicy", "load", "resolve_model_path", "SHIPPED_MODELS"]
 
-class PolicyLoadError(ValueError):
-    """A model file is missing, corrupt, or does not fit the env; the message names the file."""
+# the agents shipped inside the package: ``ppo:NAME`` finds them from any working folder
+SHIPPED_MODELS = Path(__file__).resolve().parent / "models"
+MODEL_SUFFIXES = (".safetensors", ".zip")
 
 
 class MaskablePPOPolicy:
-    """A trained sb3-contrib MaskablePPO model; masks are passed to its ``predict``."""
+    """A trained MaskablePPO policy network (sb3-contrib's MaskableActorCriticPolicy) behind the Policy protocol.
 
-    def __init__(self, model: Any, path: Path) -> None:
-        self.model = model
+    ``metadata`` is the model file's JSON (spaces, net_arch, step count, and
+    what training recorded); masks are passed to the network's ``predict``.
+    """
+
+    def __init__(self, network: Any, path: Path, metadata: dict[str, Any] | None = None) -> None:
+        self.network = network
         self.path = path
-        self.observation_space = model.observation_space
-        self.action_space = model.action_space
+        self.metadata = dict(metadata or {})
+        self.observation_space = network.observation_space
+        self.action_space = network.action_space
 
     def predict(
         self,
@@ -32,7 +46,7 @@ class MaskablePPOPolicy:
         deterministic: bool = True,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, Any]:
-        return self.model.predict(observation, state, episode_start, deterministic, action_masks=action_masks)
+        return self.network.predict(observation, state, episode_start, deterministic, action_masks=action_masks)
 
     def check_compatible(self, observation_space: Any, action_space: Any) -> None:
         """Raise PolicyLoadError if the model was trained for other spaces."""
@@ -52,36 +66,63 @@ def check_spaces(policy: Any, observation_space: Any, action_space: Any, name: s
         )
 
 
-def load(path: str | Path, env: Any = None) -> MaskablePPOPolicy:
-    """Load a MaskablePPO model saved by ``train`` (a .zip); with ``env``, check its spaces.
+def resolve_model_path(path: str | Path) -> Path:
+    """The model file that ``ppo:PATH`` names.
 
-    A missing, truncated or foreign file, or one trained for other spaces,
-    is a :class:`PolicyLoadError` naming the file.
+    ``PATH`` as given if it is a file; else with the suffix ``.safetensors``
+    (then ``.zip``) added; else, for a bare name such as ``ppo_fast``, the
+    shipped model of that name in :data:`SHIPPED_MODELS`. A name that
+    matches nothing is returned as given (loading it then names the file).
     """
     p = Path(path)
-    if p.suffix != ".zip" and not p.exists() and p.with_suffix(".zip").exists():
-        p = p.with_suffix(".zip")
-    if not p.is_file():
-        raise PolicyLoadError(f"model file {str(p)!r} does not exist")
-    if not zipfile.is_zipfile(p):
-        raise PolicyLoadError(f"model file {str(p)!r} is not a stable-baselines3 model (not a zip archive)")
-    try:
-        with zipfile.ZipFile(p) as zf:
-            names = set(zf.namelist())
-            bad = zf.testzip()
-    except (zipfile.BadZipFile, OSError) as err:
-        raise PolicyLoadError(f"model file {str(p)!r} is corrupt: {err}") from None
-    if bad is not None:
-        raise PolicyLoadError(f"model file {str(p)!r} is corrupt (member {bad!r} fails its checksum)")
-    if "data" not in names or "policy.pth" not in names:
-        raise PolicyLoadError(f"model file {str(p)!r} is not a stable-baselines3 model (no 'data' / 'policy.pth')")
-    from sb3_contrib import MaskablePPO
+    candidates = [p] + [p.with_name(p.name + s) for s in MODEL_SUFFIXES if p.suffix not in MODEL_SUFFIXES]
+    if len(p.parts) == 1:
+        candidates += [SHIPPED_MODELS / c.name for c in candidates]
+    for c in candidates:
+        if c.is_file():
+            return c
+    return p
 
+
+def load(path: str | Path, env: Any = None, trust: bool = False) -> MaskablePPOPolicy:
+    """Load a trained MaskablePPO policy; with ``env``, check its spaces. Nothing is unpickled unless ``trust``.
+
+    ``path`` is a model file (``.safetensors``, see :mod:`policies.model_format`),
+    a legacy stable-baselines3 ``.zip`` (read without unpickling), or the name
+    of a shipped model (``ppo_fast``). A missing, truncated, foreign or unsafe
+    file, or one trained for other spaces, is a :class:`PolicyLoadError`
+    naming the file and the reason. ``trust=True`` lets stable-baselines3
+    unpickle a legacy zip that needs it (code in the file then runs; a
+    warning says so).
+    """
+    p = resolve_model_path(path)
+    if not p.exists():
+        raise PolicyLoadError(f"model file {str(p)!r} does not exist (nor a shipped model of that name in "
+                              f"{str(SHIPPED_MODELS)!r})")
+    if is_zip(p):
+        try:
+            content = read_sb3_zip(p)
+        except NeedsTrust as err:
+            if not trust:
+                raise PolicyLoadError(
+                    f"{err}. Loading it would unpickle code from the file. If you trust its source, convert it "
+                    f"once: python -m policies.convert {str(p)!r} --trust-model --out model.safetensors"
+                ) from None
+            content = load_sb3_zip_trusted(p)
+    else:
+        content = read_model_file(p)
     try:
-        model = MaskablePPO.load(p, device="cpu")
-    except Exception as err:  # sb3 raises many kinds on foreign content
-        raise PolicyLoadError(f"model file {str(p)!r} could not be loaded as MaskablePPO: {err}") from None
-    policy = MaskablePPOPolicy(model, p)
+        network = build_policy(content.metadata)
+    except (ValueError, TypeError) as err:
+        raise PolicyLoadError(f"model file {str(p)!r}: {err}") from None
+    try:
+        network.load_state_dict(content.policy_state(), strict=True)
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[0:3]
+        raise PolicyLoadError(f"model file {str(p)!r}: its weights do not fit the network it describes: "
+                              f"{' '.join(first)}") from None
+    network.set_training_mode(False)
+    policy = MaskablePPOPolicy(network, p, content.metadata)
     if env is not None:
         base = getattr(env, "unwrapped", env)
         policy.check_compatible(base.observation_space, base.action_space)

@@ -118,3 +118,9 @@ class TrainConfig:
         require_range("final_eval_episodes", self.final_eval_episodes, 0, 10**6)
         if not self.out_dir:
             raise ConfigError("out_dir", "must not be empty")
+        from eurobot_gym.registration import ENV_IDS
+
+        for key in ("env_id", "eval_env_id", "final_eval_env_id"):
+            value = getattr(self, key)
+            if value.removeprefix("eurobot_gym:") not in ENV_IDS:
+                raise ConfigError(key, f"must be one of the eurobot-gym envs {sorted(ENV_IDS)} (got {value!r})")

@@ -18,11 +18,15 @@ What a run writes under ``out_dir``:
 * ``checkpoints/rllib_<steps>_steps/``: RLlib algorithm checkpoints (module,
   optimizer, connector and metrics state) every ``checkpoint_freq``
   decisions, each written to a temporary folder and renamed when complete,
-  with ``rng_<steps>_steps.pkl`` (the driver's RNG states);
+  with ``rng_<steps>_steps.json`` (the driver's RNG states, :mod:`train.rng`);
 * ``tb/rllib/``: TensorBoard scalars per training iteration;
   ``eval/evaluations.jsonl``: the periodic evaluations;
 * ``model/``: the final checkpoint (``policies.make("rllib:<out_dir>/model")``)
   and ``final_eval.json``.
+
+RLlib's checkpoints hold pickles (the module's class and constructor
+arguments, connector and optimizer state): restoring one runs code from it,
+so resume and load only checkpoints you wrote or trust.
 
 ``--resume`` restores the newest complete checkpoint (an unreadable one
 falls back to the one before) with its step count; the envs restart on
@@ -35,7 +39,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import pickle
 import random
 import re
 import shutil
@@ -151,7 +154,10 @@ def train_rllib(cfg: TrainConfig, resume: bool = False, progress: bool = True, a
     from policies.rllib import RLlibPolicy
 
     from .ray_cluster import connect
-    from .run import evaluate_model, rng_state, set_rng_state, versions
+    from eurobot_gym.provenance import versions
+
+    from .evaluation import evaluate_model
+    from .rng import RNGFileError, read_rng_file, set_rng_state, write_rng_file
 
     out = Path(cfg.out_dir)
     ckpt_dir = out / "checkpoints"
@@ -185,16 +191,15 @@ def train_rllib(cfg: TrainConfig, resume: bool = False, progress: bool = True, a
         steps = 0
     else:
         steps = start[1]
-        rng_file = ckpt_dir / f"rng_{steps}_steps.pkl"
-        if rng_file.exists():
-            set_rng_state(pickle.loads(rng_file.read_bytes()))
+        try:
+            set_rng_state(read_rng_file(ckpt_dir / f"rng_{steps}_steps.json"))
+        except RNGFileError as err:  # the weights are whole: go on, with fresh global RNG streams
+            LOG.warning("%s: resuming without the global RNG states of the checkpoint", err)
         LOG.info("resumed from %s at %d steps", start[0], steps)
 
     def checkpoint(at: int) -> None:
         _save(algo, ckpt_dir / f"rllib_{at}_steps")
-        rng_tmp = ckpt_dir / f".rng_{at}.tmp"
-        rng_tmp.write_bytes(pickle.dumps(rng_state()))
-        rng_tmp.replace(ckpt_dir / f"rng_{at}_steps.pkl")
+        write_rng_file(ckpt_dir / f"rng_{at}_steps.json")
 
     writer = SummaryWriter(str(out / "tb" / "rllib"))
     eval_log = out / "eval" / "evaluations.jsonl"

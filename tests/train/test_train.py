@@ -46,17 +46,20 @@ def test_maskable_ppo_smoke_run_saves_a_model_that_loads_and_predicts(tmp_path):
     cfg = write_yaml(tmp_path, smoke_config(tmp_path))
     assert main(["--config", str(cfg), "--no-progress"]) == 0
     run = tmp_path / "run"
-    for name in ("model.zip", "config.yaml", "versions.json", "final_eval.json"):
+    for name in ("model.safetensors", "config.yaml", "versions.json", "final_eval.json"):
         assert (run / name).is_file(), name
+    assert not list(run.rglob("*.zip")) and not list(run.rglob("*.pkl")), "a run writes no pickles"
     report = json.loads((run / "final_eval.json").read_text())
     assert report["num_timesteps"] >= 192 and report["final_eval"]["episodes"] == 1
     env = gym.make("EurobotMissionFast-v0")
-    pol = policies.make(f"ppo:{run / 'model.zip'}", env)
+    pol = policies.make(f"ppo:{run / 'model.safetensors'}", env)
+    assert pol.metadata["num_timesteps"] == report["num_timesteps"]
+    assert pol.metadata["training"]["config"]["seed"] == 3
     obs, _ = env.reset(seed=0)
     a, _ = pol.predict(obs, action_masks=env.unwrapped.action_masks())
     assert env.unwrapped.action_masks()[int(a)]
     # a corrupt newest checkpoint: --resume falls back to the one before and nothing else is lost
-    ckpts = sorted((run / "checkpoints").glob("model_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    ckpts = sorted((run / "checkpoints").glob("model_*_steps.safetensors"), key=lambda p: int(p.stem.split("_")[1]))
     newest = ckpts[-1]
     newest.write_bytes(newest.read_bytes()[:100])
     assert main(["--config", str(cfg), "--no-progress", "--resume", "--total-timesteps", "320"]) == 0
@@ -65,7 +68,7 @@ def test_maskable_ppo_smoke_run_saves_a_model_that_loads_and_predicts(tmp_path):
     # a model for other spaces is refused with a clear message
     small = gym.make("EurobotMissionFast-v0", config={"task_manager": {"crate_slots": 8}})
     with pytest.raises(policies.PolicyLoadError, match="shape"):
-        policies.load(run / "model.zip", small)
+        policies.load(run / "model.safetensors", small)
 
 
 @pytest.mark.slow
@@ -93,10 +96,8 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert main(["--config", str(cfg), "--no-progress", "--resume"]) == 0
     report = json.loads((tmp_path / "run" / "final_eval.json").read_text())
     assert report["num_timesteps"] >= 448
-    from sb3_contrib import MaskablePPO
-
-    final = MaskablePPO.load(tmp_path / "run" / "model.zip")
-    assert final.num_timesteps == report["num_timesteps"]
+    final = policies.load(tmp_path / "run" / "model.safetensors")
+    assert final.metadata["num_timesteps"] == report["num_timesteps"]
     assert latest_checkpoint(ckpt)[1] > killed_at
 
 
@@ -109,18 +110,114 @@ def test_config_errors_name_the_key(tmp_path):
     assert TrainConfig().n_envs == 2
 
 
-def test_rng_state_round_trip():
-    import pickle
+def test_rng_state_round_trip_through_its_json_file(tmp_path):
     import random
 
     import torch
 
-    from train.run import rng_state, set_rng_state
+    from train.rng import read_rng_file, write_rng_file
 
-    saved = pickle.loads(pickle.dumps(rng_state()))  # as written next to a checkpoint
-    first = (random.random(), np.random.random(), torch.rand(1).item())
-    set_rng_state(saved)
-    assert (random.random(), np.random.random(), torch.rand(1).item()) == first
+    random.gauss(0, 1)
+    np.random.normal()  # a cached Gaussian is part of the state
+    path = write_rng_file(tmp_path / "rng.json")
+    first = (random.random(), random.gauss(0, 1), np.random.random(), np.random.normal(), torch.rand(1).item())
+    from train.rng import set_rng_state
+
+    set_rng_state(read_rng_file(path))
+    assert (random.random(), random.gauss(0, 1), np.random.random(), np.random.normal(), torch.rand(1).item()) == first
+    assert json.loads(path.read_text())["format"] == "eurobot-gym/rng-state"
+
+
+def test_damaged_rng_files_are_errors_naming_file_and_field(tmp_path):
+    from train.rng import RNGFileError, read_rng_file, write_rng_file
+
+    path = write_rng_file(tmp_path / "rng.json")
+    good = json.loads(path.read_text())
+    with pytest.raises(RNGFileError, match="does not exist"):
+        read_rng_file(tmp_path / "none.json")
+    path.write_text(path.read_text()[:300])
+    with pytest.raises(RNGFileError, match="rng.json.*truncated"):
+        read_rng_file(path)
+    for field, value in (("numpy", {**good["numpy"], "keys": [1, 2]}), ("torch", "%%%"),
+                         ("python", {**good["python"], "state": "x"})):
+        path.write_text(json.dumps({**good, field: value}))
+        with pytest.raises(RNGFileError, match=field):
+            read_rng_file(path)
+
+
+@pytest.mark.slow
+def test_resume_falls_back_past_damaged_pairs_completes_a_finished_run_and_runs_no_pickle(tmp_path, caplog):
+    import base64
+    import os
+    import pickle
+
+    data = smoke_config(tmp_path, steps=192)
+    data["eval_episodes"] = 0
+    cfg = write_yaml(tmp_path, data)
+    assert main(["--config", str(cfg), "--no-progress"]) == 0
+    run = tmp_path / "run"
+    ckpt = run / "checkpoints"
+    # killed during its final evaluation: the model and final_eval.json are missing; --resume completes the run
+    (run / "final_eval.json").unlink()
+    (run / "model.safetensors").unlink()
+    assert main(["--config", str(cfg), "--no-progress", "--resume"]) == 0
+    assert json.loads((run / "final_eval.json").read_text())["num_timesteps"] == 192
+    assert policies.load(run / "model.safetensors").metadata["num_timesteps"] == 192
+    # the newest pair loses its RNG file, the one before has a truncated RNG file: both skipped with a warning
+    (ckpt / "rng_192_steps.json").unlink()
+    rng128 = ckpt / "rng_128_steps.json"
+    rng128.write_text(rng128.read_text()[:100])
+    # and a pickled RNG file of an older version, carrying a payload, is never loaded
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    (ckpt / "rng_64_steps.pkl").write_bytes(pickle.dumps(Payload()))
+    (ckpt / "model_999_steps.zip").write_bytes(base64.b64decode(base64.b64encode(pickle.dumps(Payload()))))
+    caplog.set_level("INFO", logger="train")
+    assert main(["--config", str(cfg), "--no-progress", "--resume", "--total-timesteps", "256"]) == 0
+    text = caplog.text
+    assert "rng_192_steps.json' does not exist" in text and "rng_128_steps.json' is truncated" in text
+    assert "rng_64_steps.pkl was written by an older version" in text
+    assert "resumed from" in text and "model_64_steps.safetensors" in text
+    assert not marker.exists()
+    assert json.loads((run / "final_eval.json").read_text())["num_timesteps"] >= 256
+
+
+@pytest.mark.slow
+def test_resume_refuses_another_config_or_other_spaces(tmp_path, capsys):
+    data = smoke_config(tmp_path, steps=64)
+    data.update(eval_episodes=0, final_eval_episodes=0)
+    cfg = write_yaml(tmp_path, data)
+    assert main(["--config", str(cfg), "--no-progress"]) == 0
+    other = write_yaml(tmp_path, {**data, "ppo": {**data["ppo"], "n_epochs": 3}})
+    assert main(["--config", str(other), "--no-progress", "--resume"]) == 2
+    assert "ppo.n_epochs" in capsys.readouterr().err
+    # a checkpoint made for other spaces (its run's config gone): a clear error, not a traceback
+    (tmp_path / "run" / "config.yaml").unlink()
+    slots = write_yaml(tmp_path, {**data, "env_config": {"task_manager": {"crate_slots": 8}}})
+    assert main(["--config", str(slots), "--no-progress", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "trained for observations [223] and 45 actions" in err and "Traceback" not in err
+
+
+def test_train_cli_errors_are_one_line(tmp_path, capsys):
+    assert main(["--config", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+    assert main(["--config", str(write_yaml(tmp_path, {"env_id": "CartPole-v1"}))]) == 2
+    assert "env_id" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(b"seed: [1\n\xff")
+    assert main(["--config", str(bad)]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
+
+
+def test_train_help_shows_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "(default:" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "train" / "configs").glob("*.yaml")), ids=lambda p: p.name)
