@@ -40,7 +40,7 @@ test-scale: $(SCALE_STAMP)
 # PPO agent on the full stack, 20 paired seeds, against the greedy opponent.
 evaluate: $(STAMP)
 	$(PY) -m evaluate --policies greedy heuristic ppo:ppo_fast --env EurobotMission-v0 \
-		--episodes 20 --seed 1000 --opponent greedy --out reports/main
+		--episodes 20 --seed 1000 --opponent greedy --out reports/main --overwrite
 
 # Every benchmark of the project, one table (add --update-readme to refresh the README).
 benchmark: $(STAMP)
