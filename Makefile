@@ -25,10 +25,10 @@ test: $(STAMP)
 
 setup-scale: $(SCALE_STAMP)
 
-$(SCALE_STAMP): setup.cfg pyproject.toml constraints.txt
+$(SCALE_STAMP): setup.cfg pyproject.toml constraints-scale.txt
 	test -x $(SCALE_PY) || $(PYTHON) -m venv $(SCALE_VENV)
 	$(SCALE_PY) -m pip install --quiet --upgrade pip
-	$(SCALE_PY) -m pip install --quiet -c constraints.txt -e ".[dev,scale]"
+	$(SCALE_PY) -m pip install --quiet -c constraints-scale.txt -e ".[dev,scale]"
 	touch $(SCALE_STAMP)
 
 # The whole suite again with the scale extra (RLlib's gymnasium), the Ray tests included:

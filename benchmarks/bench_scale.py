@@ -79,7 +79,7 @@ def run(decisions: int = 1024) -> list[Figure]:
     except ImportError:
         print("Ray is not installed (pip install -e '.[scale]'): RLlib figures skipped")
         return figures
-    from train.ray_cluster import connect
+    from eurobot_gym.ray_cluster import connect
 
     connect(None)
     for runners in (1, 2):

@@ -31,7 +31,7 @@ class RayPool:
     """Episodes as Ray tasks; ``address`` None starts a local instance on loopback."""
 
     def __init__(self, address: str | None = None, max_in_flight: int | None = None, num_cpus: int | None = None) -> None:
-        from train.ray_cluster import connect
+        from eurobot_gym.ray_cluster import connect
 
         connect(address, num_cpus=num_cpus)
         import ray

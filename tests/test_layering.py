@@ -26,7 +26,7 @@ FORBIDDEN = {
 CONFINED = {
     "pymunk": ("eurobot_gym.world",),
     "pygame": ("eurobot_gym.render",),
-    "ray": ("eurobot_gym.rllib", "policies.rllib", "train.rllib_backend", "train.ray_cluster", "evaluate.ray_backend"),
+    "ray": ("eurobot_gym.rllib", "policies.rllib", "train.rllib_backend", "eurobot_gym.ray_cluster", "evaluate.ray_backend"),
 }
 
 

@@ -153,7 +153,7 @@ def train_rllib(cfg: TrainConfig, resume: bool = False, progress: bool = True, a
     from nav_core.config import to_mapping
     from policies.rllib import RLlibPolicy
 
-    from .ray_cluster import connect
+    from eurobot_gym.ray_cluster import connect
     from eurobot_gym.provenance import versions
 
     from .evaluation import evaluate_model

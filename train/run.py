@@ -122,7 +122,13 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         from .rllib_backend import train_rllib
 
-        return train_rllib(cfg, resume=args.resume, progress=not args.no_progress, address=args.address)
+        from eurobot_gym.ray_cluster import ClusterAuthError
+
+        try:
+            return train_rllib(cfg, resume=args.resume, progress=not args.no_progress, address=args.address)
+        except ClusterAuthError as err:  # one line that says what to set (never the token)
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     if args.address:
         print("error: --address is for --backend rllib (the sb3 backend runs on this machine)", file=sys.stderr)
         return 2

@@ -3,7 +3,7 @@
 ``ray start --head`` without a token is refused (Ray 2.61 has token auth on
 by default); ``ray get-auth-token --generate`` makes the head's token, then
 ``ray start --head`` runs on a free loopback port with one CPU
-and no dashboard, and ``train.ray_cluster.connect(address=...)`` attaches to
+and no dashboard, and ``eurobot_gym.ray_cluster.connect(address=...)`` attaches to
 it with the token in RAY_AUTH_TOKEN and runs a task. Without the token, with a
 wrong one, or with RAY_AUTH_MODE=disabled, ``connect`` fails with
 ClusterAuthError, through the GCS port and through Ray Client (``ray://``):
@@ -42,7 +42,7 @@ pytestmark = pytest.mark.xdist_group("ray")
 
 DRIVER = textwrap.dedent("""
     import json, sys
-    from train.ray_cluster import ClusterAuthError, connect
+    from eurobot_gym.ray_cluster import ClusterAuthError, connect
     try:
         connect(address=sys.argv[1])
     except ClusterAuthError as err:
