@@ -1,12 +1,16 @@
 """Mission env benchmark: wall time of a 100 s match per registered id, masked random and greedy.
 
-Run: ``python -m benchmarks.bench_env [--episodes N] [--profile ID]``. Prints,
-per env id and policy, decisions per wall second, sim seconds per wall
-second and the median wall time of a match (one core: one process, the
-opponent and the whole stack included). Targets: EurobotMission-v0 <= 2 s,
-EurobotMissionFast-v0 <= 0.2 s per match, after a warm-up of each policy
-(numba's first calls cost once a process, not once a match). ``--profile ID`` prints where
-the time of a greedy match on that id goes (cProfile, by own time).
+Run: ``python -m benchmarks.bench_env [--episodes N] [--profile ID]``. Plays,
+per env id and policy, ``--episodes`` matches (default 20, seeds from
+:data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
+the opponent and the whole stack included, after a warm-up of each policy
+(numba's first calls cost once a process, not once a match), and prints
+the mean and the worst wall time of a match, with the slowest seed, and the
+real-time factor (sim seconds per wall second over all matches). Targets:
+EurobotMission-v0 at most 2 s for every match and 1.2 s on average;
+EurobotMissionFast-v0 at most 0.2 s on average, and for uniform random masked
+actions at least 1000x real time. ``--profile ID`` prints where the time of
+a greedy match on that id goes (cProfile, by own time).
 """
 
 from __future__ import annotations
@@ -19,7 +23,11 @@ import numpy as np
 
 from benchmarks.support.report import Figure, format_table
 
-TARGET_S = {"EurobotMission-v0": 2.0, "EurobotMissionFast-v0": 0.2}
+FIRST_SEED = 40_000
+# (mean, worst) wall time of a match [s]; None: no target
+TARGET_S = {"EurobotMission-v0": (1.2, 2.0), "EurobotMissionFast-v0": (0.2, None)}
+# real-time factor of uniform random masked actions [sim s / wall s]
+TARGET_RTF = {"EurobotMissionFast-v0": 1000.0}
 
 
 def play(env, policy, seed: int) -> tuple[float, int, float]:
@@ -36,7 +44,7 @@ def play(env, policy, seed: int) -> tuple[float, int, float]:
     return time.perf_counter() - t0, n, info["sim_time_s"]
 
 
-def run(episodes: int = 3) -> list[Figure]:
+def run(episodes: int = 20) -> list[Figure]:
     import gymnasium as gym
 
     import eurobot_gym
@@ -44,23 +52,36 @@ def run(episodes: int = 3) -> list[Figure]:
 
     figures = []
     names = ("random", "greedy")
+    seeds = range(FIRST_SEED, FIRST_SEED + episodes)
     for env_id in eurobot_gym.ENV_IDS:
         env = gym.make(env_id)
         # warm-up, once a process: numba compiles the physics loop and loads its cached kernels at
         # their first call, which a single match may not reach (a PLACE's keep-out, say)
         for name in names:
             pol = policies.make(name, env, seed=1)
-            for seed in (997, 998):
+            for seed in (997, 998, 999):
                 play(env, pol, seed)
+        mean_target, worst_target = TARGET_S.get(env_id, (None, None))
         for name in names:
-            pol = policies.make(name, env, seed=0)
-            play(env, pol, 999)
-            walls, decisions, sims = zip(*(play(env, pol, s) for s in range(episodes)))
-            wall = statistics.median(walls)
-            note = (f"{sum(decisions) / sum(walls):.1f} decisions/s, {sum(sims) / sum(walls):.0f} sim s per wall s, "
+            walls, decisions, sims = [], [], []
+            for seed in seeds:
+                # random draws its actions from its own generator, seeded per match: the same matches every run
+                pol = policies.make(name, env, seed=seed)
+                w, n, sim = play(env, pol, seed)
+                walls.append(w)
+                decisions.append(n)
+                sims.append(sim)
+            slowest = int(np.argmax(walls))
+            rtf = sum(sims) / sum(walls)
+            note = (f"{episodes} seeds from {FIRST_SEED}; {sum(decisions) / sum(walls):.1f} decisions/s, "
                     f"{np.mean(decisions):.0f} decisions/match")
-            figures.append(Figure(f"{env_id}, {name}: wall time of a 100 s match", wall, "s",
-                                  TARGET_S.get(env_id), note=note))
+            figures.append(Figure(f"{env_id}, {name}: mean wall time of a 100 s match", float(np.mean(walls)), "s",
+                                  mean_target, note=note))
+            figures.append(Figure(f"{env_id}, {name}: worst wall time of a 100 s match", float(walls[slowest]), "s",
+                                  worst_target, note=f"seed {seeds[slowest]}; fastest {min(walls):.3f} s"))
+            target_rtf = TARGET_RTF.get(env_id) if name == "random" else None
+            figures.append(Figure(f"{env_id}, {name}: real-time factor", rtf, "x", target_rtf,
+                                  higher_is_better=True, note="sim s per wall s over all matches"))
         env.close()
     return figures
 
@@ -89,7 +110,7 @@ def profile(env_id: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=20, help="matches per env id and policy")
     parser.add_argument("--profile", default=None, help="env id to profile")
     args = parser.parse_args()
     if args.profile:
