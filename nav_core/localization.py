@@ -702,13 +702,95 @@ def _window_moments(poses, weights, cx, cy, ct, half_x, half_y, half_t):
     return total, inside, sx, sy, ss, sc
 
 
+@numba.njit(cache=True)
+def _cluster_kernel(ix: np.ndarray, iy: np.ndarray, it: np.ndarray, ny: int, nt: int, wrap: bool,
+                    weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Labels of 26-connected occupied bins (union-find over the occupied ones) and their weights.
+
+    Bins are (ix, iy, it) in a box of ``(max(ix) + 1, ny, nt)``; with
+    ``wrap`` the yaw axis is circular. Clusters are numbered in the C order
+    of their first bin, which is the order of the labels ``ndimage.label``
+    gives (a cluster merged across the yaw seam by its lowest label), so
+    ties between clusters of equal weight go the same way.
+    """
+    n = ix.shape[0]
+    nx = 0
+    for i in range(n):
+        nx = max(nx, ix[i] + 1)
+    node = np.full(nx * ny * nt, -1, dtype=np.int64)
+    parent = np.empty(n, dtype=np.int64)
+    cells = np.empty(n, dtype=np.int64)
+    node_of = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        c = (ix[i] * ny + iy[i]) * nt + it[i]
+        if node[c] < 0:
+            node[c] = m
+            parent[m] = m
+            cells[m] = c
+            m += 1
+        node_of[i] = node[c]
+    for k in range(m):
+        c = cells[k]
+        t = c % nt
+        y = (c // nt) % ny
+        x = c // (nt * ny)
+        for dx in range(-1, 2):
+            xx = x + dx
+            if xx < 0 or xx >= nx:
+                continue
+            for dy in range(-1, 2):
+                yy = y + dy
+                if yy < 0 or yy >= ny:
+                    continue
+                for dt in range(-1, 2):
+                    tt = t + dt
+                    if wrap:
+                        tt %= nt
+                    elif tt < 0 or tt >= nt:
+                        continue
+                    j = node[(xx * ny + yy) * nt + tt]
+                    if j < 0 or j == k:
+                        continue
+                    a = k
+                    while parent[a] != a:
+                        parent[a] = parent[parent[a]]
+                        a = parent[a]
+                    b = j
+                    while parent[b] != b:
+                        parent[b] = parent[parent[b]]
+                        b = parent[b]
+                    if a != b:
+                        parent[max(a, b)] = min(a, b)
+    order = np.argsort(cells[:m])
+    group = np.full(m, -1, dtype=np.int64)
+    n_groups = 0
+    for q in range(m):
+        r = order[q]
+        while parent[r] != r:
+            r = parent[r]
+        if group[r] < 0:
+            group[r] = n_groups
+            n_groups += 1
+    labels = np.empty(n, dtype=np.int64)
+    cluster_weight = np.zeros(n_groups)
+    for i in range(n):
+        r = node_of[i]
+        while parent[r] != r:
+            r = parent[r]
+        labels[i] = group[r]
+        cluster_weight[labels[i]] += weights[i]
+    return labels, cluster_weight
+
+
 def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
                        bins: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
     """Cluster label of each particle and total weight of each label.
 
     Clusters are 26-connected groups of occupied (x, y, yaw) bins; the yaw
     axis wraps around. All particles form one cluster when the cloud is too
-    spread for a dense bin array.
+    spread for a dense bin array. Labels count from 0 in the C order of each
+    cluster's first bin (see :func:`_cluster_kernel`).
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
@@ -720,33 +802,7 @@ def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
     shape = (int(ix.max()) + 1, int(iy.max()) + 1, n_theta)
     if shape[0] * shape[1] * shape[2] > 4_000_000:
         return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
-    occupied = np.zeros(shape, dtype=bool)
-    occupied[ix, iy, it] = True
-    labels, n_labels = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
-    if n_labels > 1 and n_theta > 2:
-        parent = np.arange(n_labels + 1)
-
-        def find(a: int) -> int:
-            while parent[a] != a:
-                parent[a] = parent[parent[a]]
-                a = int(parent[a])
-            return a
-
-        first = labels[:, :, 0]
-        last = labels[:, :, -1]
-        for sx in (-1, 0, 1):
-            for sy in (-1, 0, 1):
-                a = first[max(0, sx): shape[0] + min(0, sx), max(0, sy): shape[1] + min(0, sy)]
-                b = last[max(0, -sx): shape[0] + min(0, -sx), max(0, -sy): shape[1] + min(0, -sy)]
-                both = (a > 0) & (b > 0)
-                for la, lb in set(zip(a[both].tolist(), b[both].tolist())):
-                    ra, rb = find(la), find(lb)
-                    if ra != rb:
-                        parent[max(ra, rb)] = min(ra, rb)
-        roots = np.array([find(i) for i in range(n_labels + 1)])
-        labels = roots[labels]
-    particle_label = labels[ix, iy, it]
-    return particle_label, np.bincount(particle_label, weights=weights)
+    return _cluster_kernel(ix, iy, it, shape[1], n_theta, n_theta > 2, np.ascontiguousarray(weights, dtype=np.float64))
 
 
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:

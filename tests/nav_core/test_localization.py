@@ -550,3 +550,60 @@ def test_config_checks_direct_construction_too():
     assert err.value.key == "alpha1"
     cfg = dataclasses.replace(AmclConfig(), sigma_hit=0.05)
     assert cfg.sigma_hit == 0.05 and cfg.recovery_enabled
+
+
+def _reference_clusters(poses, weights, bins):
+    """Clusters by scipy's ndimage.label (26-connected) plus a union across the yaw seam: the reference."""
+    bx, by, bt = bins
+    n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
+    ix = np.floor(poses[:, 0] / bx).astype(np.int64)
+    iy = np.floor(poses[:, 1] / by).astype(np.int64)
+    it = np.floor((poses[:, 2] + math.pi) / bt).astype(np.int64) % n_theta
+    ix -= ix.min()
+    iy -= iy.min()
+    occupied = np.zeros((ix.max() + 1, iy.max() + 1, n_theta), dtype=bool)
+    occupied[ix, iy, it] = True
+    labels, n = ndimage.label(occupied, structure=np.ones((3, 3, 3), dtype=bool))
+    parent = list(range(n + 1))
+
+    def find(a):
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    if n_theta > 2:
+        for x, y in zip(*np.nonzero(occupied[:, :, 0])):
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    xx, yy = x + dx, y + dy
+                    if 0 <= xx < occupied.shape[0] and 0 <= yy < occupied.shape[1] and occupied[xx, yy, -1]:
+                        a, b = find(labels[x, y, 0]), find(labels[xx, yy, -1])
+                        parent[max(a, b)] = min(a, b)
+    roots = np.array([find(i) for i in range(n + 1)])[labels[ix, iy, it]]
+    used = np.unique(roots)  # in label order: the C order of each cluster's first bin
+    particle = np.searchsorted(used, roots)
+    return particle, np.bincount(particle, weights=weights)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 400), st.integers(0, 2**32 - 1), st.sampled_from([5.0, 30.0, 90.0, 120.0, 200.0]),
+       st.sampled_from(["uniform", "blobs", "ring"]))
+def test_particle_clusters_match_ndimage_label_with_the_yaw_seam(n, seed, bin_deg, kind):
+    from nav_core.localization import _particle_clusters
+
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        poses = np.column_stack([rng.uniform(0, 3, n), rng.uniform(0, 2, n), rng.uniform(-math.pi, math.pi, n)])
+    elif kind == "blobs":
+        c = rng.integers(0, 4, n)
+        poses = np.column_stack([rng.normal(c * 0.3, 0.04, n), rng.normal(c * 0.2, 0.04, n),
+                                 np.mod(rng.normal(c * 1.5 + 3.0, 0.2, n) + math.pi, 2 * math.pi) - math.pi])
+    else:  # around the yaw seam: clusters that only the wrap joins
+        poses = np.column_stack([rng.normal(1, 0.05, n), rng.normal(1, 0.05, n),
+                                 np.where(rng.random(n) < 0.5, math.pi - 0.01, -math.pi + 0.01)])
+    weights = rng.random(n) if seed % 2 else np.ones(n)
+    bins = (0.05, 0.05, math.radians(bin_deg))
+    labels, cluster_weight = _particle_clusters(poses, weights, bins)
+    ref_labels, ref_weight = _reference_clusters(poses, weights, bins)
+    assert np.array_equal(labels, ref_labels)
+    assert np.array_equal(cluster_weight, ref_weight)  # the same sums in the same order: bit for bit
