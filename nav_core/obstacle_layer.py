@@ -33,7 +33,7 @@ from .config import ConfigError, require_non_negative, require_positive
 from .costmap import LETHAL_OBSTACLE, Costmap
 from .geometry import Pose2D
 from .laser import LaserScan
-from .traversal import walk_ray
+from .traversal import CLIP_MARGIN, clip_segment, ray_buffer_size, walk_ray, walk_ray_clipped
 
 __all__ = ["ObstacleLayerConfig", "ObstacleLayer", "ObstacleLayerUpdate"]
 
@@ -96,16 +96,18 @@ def _free_cells_mask(mask, sx, sy, ax, ay, bx, by, ox, oy, res):
     are not set. Returns the number of cells set (with repeats).
     """
     height, width = mask.shape
-    cap = 2 * (width + height) + 4
+    # each beam is clipped to the grid (plus a margin) before it is walked: one buffer of the
+    # clipped walk's size serves a sensor anywhere; a beam missing the grid walks nothing
+    cap = ray_buffer_size(width, height)
     buf_x = np.empty(cap, dtype=np.int64)
     buf_y = np.empty(cap, dtype=np.int64)
     count = 0
     for b in range(ax.shape[0]):
         gx0 = (ax[b] - ox) / res
         gy0 = (ay[b] - oy) / res
-        gx1 = min(max((bx[b] - ox) / res, -2.0), width + 2.0)
-        gy1 = min(max((by[b] - oy) / res, -2.0), height + 2.0)
-        n = walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        gx1 = (bx[b] - ox) / res
+        gy1 = (by[b] - oy) / res
+        n = walk_ray_clipped(gx0, gy0, gx1, gy1, width, height, buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
@@ -146,16 +148,19 @@ def _cleared_obstacles(obstacles, r0, r1, c0, c1, mask, ax, ay, bx, by, ox, oy, 
                 px[m] = j + 0.5
                 py[m] = i + 0.5
                 m += 1
-    cap = 2 * (width + height) + 4
+    cap = ray_buffer_size(width, height)
     buf_x = np.empty(cap, dtype=np.int64)
     buf_y = np.empty(cap, dtype=np.int64)
     reach2 = _WALK_REACH * _WALK_REACH
     found = 0
     for b in range(ax.shape[0]):
-        gx0 = (ax[b] - ox) / res
-        gy0 = (ay[b] - oy) / res
-        gx1 = min(max((bx[b] - ox) / res, -2.0), width + 2.0)
-        gy1 = min(max((by[b] - oy) / res, -2.0), height + 2.0)
+        # the same clipped segment as walk_ray_clipped's in _free_cells_mask
+        inside, gx0, gy0, gx1, gy1 = clip_segment(
+            (ax[b] - ox) / res, (ay[b] - oy) / res, (bx[b] - ox) / res, (by[b] - oy) / res,
+            -CLIP_MARGIN, -CLIP_MARGIN, width + CLIP_MARGIN, height + CLIP_MARGIN,
+        )
+        if not inside:
+            continue
         dx = gx1 - gx0
         dy = gy1 - gy0
         len2 = dx * dx + dy * dy
@@ -201,7 +206,12 @@ class ObstacleLayer:
         self._mask = np.zeros(static.shape, dtype=bool)
 
     def update(self, robot_pose: Pose2D, scan: LaserScan) -> ObstacleLayerUpdate:
-        """Clear, then mark, the costmap from ``scan`` taken with the robot at ``robot_pose`` (map frame)."""
+        """Clear, then mark, the costmap from ``scan`` taken with the robot at ``robot_pose`` (map frame).
+
+        Beams are clipped to the costmap before they are traced: a sensor off the
+        costmap, however far, clears and marks only what its beams reach on it, and a
+        non-finite pose clears and marks nothing.
+        """
         cfg = self.config
         sensor = robot_pose.compose(scan.sensor_pose)
         ranges = scan.ranges
@@ -255,9 +265,15 @@ class ObstacleLayer:
         r = ranges[use]
         pts = np.column_stack((sensor.x + r * np.cos(angles[use]), sensor.y + r * np.sin(angles[use])))
         info = self.info
+        # on the grid or not is decided in float: a point far off it (or NaN, from a
+        # non-finite pose) has no int64 cell index
+        with np.errstate(invalid="ignore", over="ignore"):
+            g = np.floor((pts - (info.origin.x, info.origin.y)) / info.resolution)
+            on = (g[:, 0] >= 0) & (g[:, 0] < info.width) & (g[:, 1] >= 0) & (g[:, 1] < info.height)
+        if not on.any():
+            return 0
+        pts = pts[on]
         cells = info.world_to_grid_array(pts)
-        on = (cells[:, 0] >= 0) & (cells[:, 0] < info.width) & (cells[:, 1] >= 0) & (cells[:, 1] < info.height)
-        pts, cells = pts[on], cells[on]
         gap = self._static_distance[cells[:, 1], cells[:, 0]] - info.resolution
         away = gap > cfg.static_tolerance + 1e-9
         if not away.any():

@@ -17,7 +17,10 @@ integrated into it at the matched pose:
   near the odometry instead of jumping to a look-alike pose.
 * **Mapping** is log-odds occupancy. Every beam is traced through the grid
   (exact cell traversal, Amanatides-Woo): the cells it crosses collect a
-  *miss*, the cell of its end point a *hit*. Per scan a cell takes one update,
+  *miss*, the cell of its end point a *hit*. Each beam is clipped to the map
+  (plus a two-cell margin) before it is walked, so a sensor far off the map,
+  however far, costs one map crossing per beam and marks only the cells of
+  the map the beam really crosses. Per scan a cell takes one update,
   a hit if at least as many beams ended in it as crossed it, else a miss, so
   that the cells around the robot (crossed by hundreds of beams) are not
   over-weighted and a wall grazed by one beam and hit by another stays a wall.
@@ -48,7 +51,7 @@ from .config import ConfigError, require_finite, require_non_negative, require_p
 from .geometry import Pose2D, wrap_angle
 from .grid import UNKNOWN, MapMetaData, OccupancyGrid
 from .laser import LaserScan
-from .traversal import grid_ray_cells, walk_ray
+from .traversal import grid_ray_cells, ray_buffer_size, walk_ray_clipped
 
 __all__ = [
     "SlamConfig",
@@ -75,6 +78,10 @@ MAX_SIGMA_CELLS = 25
 MAX_SEARCH_POSES = 100_000
 """Most poses of the coarse scan-matching search [-] (the default searches 2541)."""
 
+MAX_MAP_COORD_CELLS = 2**32
+"""Farthest a map's edge may lie from its frame's origin, in cells [-]: there float64
+positions resolve about a millionth of a cell (at 2 cm cells, 86 000 km)."""
+
 
 @dataclass(frozen=True)
 class SlamConfig:
@@ -84,7 +91,8 @@ class SlamConfig:
     cell-aligned with ``table_occupancy_grid(0.02, 0.5)``):
 
     resolution: cell edge [m/cell].
-    origin_x, origin_y: map-frame position of the lower-left corner of the map [m].
+    origin_x, origin_y: map-frame position of the lower-left corner of the map [m];
+        finite, and the map within MAX_MAP_COORD_CELLS cells of the frame's origin.
     size_x, size_y: extent of the map along x and y [m].
 
     Log-odds occupancy:
@@ -172,6 +180,15 @@ class SlamConfig:
         for key in ("size_x", "size_y"):
             if getattr(self, key) < 2 * self.resolution:
                 raise ConfigError(key, f"must span at least two cells of {self.resolution} m")
+        # positions are turned into cells as (x - origin) / resolution in float64: a map farther
+        # than MAX_MAP_COORD_CELLS cells from the frame's origin no longer resolves its own cells
+        for key, origin, size in (("origin_x", self.origin_x, self.size_x), ("origin_y", self.origin_y, self.size_y)):
+            reach = abs(origin) + size
+            if reach > MAX_MAP_COORD_CELLS * self.resolution:
+                raise ConfigError(key, f"the map must lie within {MAX_MAP_COORD_CELLS:.4g} cells of "
+                                       f"{self.resolution} m ({MAX_MAP_COORD_CELLS * self.resolution:.4g} m) of the "
+                                       f"frame's origin, where float64 positions still resolve a cell "
+                                       f"(got {key}={origin!r}, size {size!r})")
         # the map's arrays take about 73 bytes a cell, and every accepted scan rebuilds its lookups
         cells = round(self.size_x / self.resolution) * round(self.size_y / self.resolution)
         if cells > MAX_MAP_CELLS:
@@ -281,17 +298,20 @@ def _integrate_scan(
     height, width = log_odds.shape
     gx0 = (sx - ox) / res
     gy0 = (sy - oy) / res
-    cap = 2 * (width + height) + 4
+    # every ray is clipped to the grid (plus a margin) before it is walked, so one buffer
+    # of the clipped walk's size serves a sensor anywhere, however far off the grid
+    cap = ray_buffer_size(width, height)
     buf_x = np.empty(cap, dtype=np.int64)
     buf_y = np.empty(cap, dtype=np.int64)
     n_touched = 0
+    if not (math.isfinite(gx0) and math.isfinite(gy0)):
+        return 0
     for b in range(ex.shape[0]):
         gx1 = (ex[b] - ox) / res
         gy1 = (ey[b] - oy) / res
-        # clip the far end into a band around the grid so the walk stays bounded
-        gx1 = min(max(gx1, -2.0), width + 2.0)
-        gy1 = min(max(gy1, -2.0), height + 2.0)
-        n = walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        if not (math.isfinite(gx1) and math.isfinite(gy1)):
+            continue
+        n = walk_ray_clipped(gx0, gy0, gx1, gy1, width, height, buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
@@ -301,9 +321,11 @@ def _integrate_scan(
                     touched[n_touched] = idx
                     n_touched += 1
                 misses[idx] += 1
-        cx = int(math.floor(gx1))
-        cy = int(math.floor(gy1))
-        if 0 <= cx < width and 0 <= cy < height:
+        # the end point's cell, range-checked before its index is taken (int() of a
+        # coordinate far off the grid would overflow); int() is floor() here, as gx1 >= 0
+        if 0.0 <= gx1 < width and 0.0 <= gy1 < height:
+            cx = int(gx1)
+            cy = int(gy1)
             idx = cy * width + cx
             if hits[idx] == 0 and misses[idx] == 0:
                 touched[n_touched] = idx
@@ -425,10 +447,12 @@ def _coarse_search(
                 sy = y * inv_res
                 total = 0.0
                 for k in range(n):
-                    cx = int(math.floor(gx[k] + sx))
-                    cy = int(math.floor(gy[k] + sy))
-                    if 0 <= cx < width and 0 <= cy < height:
-                        total += lookup[cy, cx]
+                    # range-checked before the index is taken: int() of a point far off the
+                    # grid would overflow; on the grid int() is floor()
+                    u = gx[k] + sx
+                    v = gy[k] + sy
+                    if 0.0 <= u < width and 0.0 <= v < height:
+                        total += lookup[int(v), int(u)]
                 resp = total / n
                 score = resp - _prior_penalty(
                     i * lin_step, j * lin_step, a * ang_step, inv_var_lin, inv_var_ang, weight
@@ -451,6 +475,8 @@ def _bilinear_response(lookup, ox, oy, res, px, py, x, y, th):
     for k in range(n):
         u = (x + c * px[k] - s * py[k] - ox) * inv_res - 0.5
         v = (y + s * px[k] + c * py[k] - oy) * inv_res - 0.5
+        if not (-1.0 <= u < width and -1.0 <= v < height):
+            continue  # no lookup cell within reach (and floor() of such a u could overflow)
         i0 = int(math.floor(u))
         j0 = int(math.floor(v))
         fu = u - i0
@@ -530,6 +556,8 @@ class OccupancyGridSlam:
         initial_pose: Pose2D | None = None,
         initial_map: OccupancyGrid | None = None,
     ) -> None:
+        if initial_pose is not None and not _is_finite_pose(initial_pose):
+            raise ValueError(f"initial pose must be finite (got {initial_pose!r})")
         self.config = config or SlamConfig()
         cfg = self.config
         self.info = initial_map.info if initial_map is not None else cfg.map_info()
@@ -603,13 +631,19 @@ class OccupancyGridSlam:
 
     def process(self, odom_pose: Pose2D, scan: LaserScan) -> ScanMatch:
         """As :meth:`update`, but reports whether the scan was matched and mapped."""
-        if not all(math.isfinite(v) for v in (odom_pose.x, odom_pose.y, odom_pose.theta)):
+        if not _is_finite_pose(odom_pose):
             raise ValueError(f"odometry pose must be finite (got {odom_pose!r})")
+        if not _is_finite_pose(scan.sensor_pose):
+            raise ValueError(f"the scan's sensor pose must be finite (got {scan.sensor_pose!r})")
         cfg = self.config
-        if self._map_from_odom is None:
+        map_from_odom = self._map_from_odom
+        if map_from_odom is None:
             start = odom_pose if self._initial_pose is None else self._initial_pose
-            self._map_from_odom = start.compose(odom_pose.inverse())
-        predicted = self._map_from_odom.compose(odom_pose)
+            map_from_odom = start.compose(odom_pose.inverse())
+        predicted = map_from_odom.compose(odom_pose)
+        if not (_is_finite_pose(map_from_odom) and _is_finite_pose(predicted)):
+            raise ValueError(f"the map-frame pose of odometry pose {odom_pose!r} overflows (got {predicted!r})")
+        self._map_from_odom = map_from_odom
         self._pose = predicted
         points = scan.points_robot()
         n_points = len(points)
@@ -677,6 +711,8 @@ class OccupancyGridSlam:
         """Trace beams from the sensor at ``pose`` to the (hit-depth pushed) end points; rebuild lookups."""
         cfg = self.config
         sensor = pose.compose(sensor_pose)
+        if not _is_finite_pose(sensor):
+            raise ValueError(f"sensor pose must be finite (got {sensor!r} from robot pose {pose!r})")
         ends = _points_to_map(points_robot, pose)
         o = self.info.origin
         _integrate_scan(
@@ -710,6 +746,10 @@ class OccupancyGridSlam:
 
 
 # --- helpers and metrics ---------------------------------------------------------
+
+
+def _is_finite_pose(p: Pose2D) -> bool:
+    return math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.theta)
 
 
 def _gaussian_kernel(sigma: float, resolution: float) -> np.ndarray:

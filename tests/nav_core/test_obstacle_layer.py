@@ -1,6 +1,12 @@
-"""Obstacle layer: marking from scans, ray-traced clearing, range limits, on small hand-made rooms."""
+"""Obstacle layer: marking from scans, ray-traced clearing, range limits, sensors off the costmap,
+on small hand-made rooms."""
 
 import math
+import pathlib
+import subprocess
+import sys
+import textwrap
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -237,3 +243,114 @@ def test_clearing_only_the_beams_near_obstacles_clears_what_every_beam_would():
         expected = costmap.obstacle_mask & ~full
         layer._clear(sensor, scan.ranges, scan.angles + sensor.theta, scan.valid_mask(), scan.range_max)
         assert np.array_equal(costmap.obstacle_mask, expected), trial
+
+
+# --- sensors off the costmap -----------------------------------------------------------------
+
+
+def reference_walk(gx0: float, gy0: float, gx1: float, gy1: float) -> list[tuple[int, int]]:
+    """The cells the segment [cell units] crosses, end cell excluded: the exact cell traversal in
+    rational arithmetic (slow), of the whole segment, unclipped, unbounded; y first at a corner."""
+    x0, y0, x1, y1 = (Fraction(v) for v in (gx0, gy0, gx1, gy1))
+    ix, iy, ex, ey = math.floor(x0), math.floor(y0), math.floor(x1), math.floor(y1)
+    dx, dy = x1 - x0, y1 - y0
+    sx, sy = (dx > 0) - (dx < 0), (dy > 0) - (dy < 0)
+    tx = None if dx == 0 else ((ix + 1 - x0) if dx > 0 else (x0 - ix)) / abs(dx)
+    ty = None if dy == 0 else ((iy + 1 - y0) if dy > 0 else (y0 - iy)) / abs(dy)
+    cells = []
+    for _ in range(abs(ex - ix) + abs(ey - iy)):
+        cells.append((ix, iy))
+        if iy == ey or (ix != ex and (ty is None or (tx is not None and tx < ty))):
+            ix += sx
+            tx += 1 / abs(dx)
+        else:
+            iy += sy
+            ty += 1 / abs(dy)
+    return cells
+
+
+def filled_room() -> Costmap:
+    """The room with an obstacle marked in every cell inside its walls."""
+    costmap = room_costmap()
+    centres = (np.arange(1, 39) + 0.5) * RES
+    xx, yy = np.meshgrid(centres, centres)
+    costmap.mark_points(np.column_stack((xx.ravel(), yy.ravel())))
+    assert costmap.obstacle_mask.sum() == 38 * 38
+    return costmap
+
+
+# (robot x, y [m], heading [rad]) off the 2 x 2 m room, up to 0.5 m (10 cells) away
+OFF_ROOM_POSES = [Pose2D(-0.37, 0.83, 0.21), Pose2D(0.91, -0.43, 1.37), Pose2D(2.38, 2.17, -2.29),
+                  Pose2D(2.46, 0.61, 2.83), Pose2D(-0.21, 2.33, -0.61)]
+
+
+@pytest.mark.parametrize("pose", OFF_ROOM_POSES, ids=str)
+def test_beams_from_off_the_costmap_clear_exactly_the_cells_they_cross(pose):
+    """No-return beams (cleared out to 4 m, past the room's far side) from a sensor off the costmap:
+    each is clipped to the costmap before it is walked, and clears exactly the obstacle cells the
+    whole beam crosses (the exact rational walk of the unclipped segment), without being bent."""
+    from nav_core.obstacle_layer import _free_cells_mask
+
+    costmap = filled_room()
+    before = costmap.obstacle_mask.copy()
+    layer = ObstacleLayer(costmap, ObstacleLayerConfig(inf_is_valid=True, raytrace_max_range=4.0))
+    inc = 0.0371
+    scan = LaserScan(-0.35, inc, np.full(19, np.inf), 0.05, 3.5)
+    sensor = pose.compose(scan.sensor_pose)
+    angles = scan.angles + sensor.theta
+    bx, by = sensor.x + 4.0 * np.cos(angles), sensor.y + 4.0 * np.sin(angles)
+    crossed = np.zeros(costmap.shape, dtype=bool)
+    for x1, y1 in zip(bx, by):
+        for ix, iy in reference_walk(sensor.x / RES, sensor.y / RES, x1 / RES, y1 / RES):
+            if 0 <= ix < 40 and 0 <= iy < 40:
+                crossed[iy, ix] = True
+    assert (crossed & before).sum() > 20  # the beams do cross the room
+    mask = np.zeros(costmap.shape, dtype=bool)
+    _free_cells_mask(mask, sensor.x, sensor.y, np.full(len(bx), sensor.x), np.full(len(bx), sensor.y), bx, by,
+                     0.0, 0.0, RES)
+    assert np.array_equal(mask, crossed)
+    update = layer.update(pose, scan)
+    assert update.cleared == (crossed & before).sum() and update.marked == 0
+    assert np.array_equal(costmap.obstacle_mask, before & ~crossed)
+
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def test_sensors_far_off_the_costmap_neither_crash_nor_hang():
+    """Beams long enough to reach the room from 1 km and from 1e12 m: walked only across the room
+    (a whole walk writes past its buffer, or never ends); non-finite poses clear and mark nothing.
+    In a fresh interpreter, since heap corruption would kill this one."""
+    code = textwrap.dedent("""
+        import math
+        import numpy as np
+        from nav_core.costmap import Costmap
+        from nav_core.geometry import Pose2D
+        from nav_core.grid import OccupancyGrid
+        from nav_core.laser import LaserScan
+        from nav_core.obstacle_layer import ObstacleLayer, ObstacleLayerConfig
+
+        RES = 0.05
+        blind = LaserScan(0.0, 0.01, np.array([np.inf]), 0.05, 3.5)  # one no-return beam straight ahead
+        short = LaserScan(-0.5, 0.01, np.full(100, 1.0), 0.05, 3.5)  # returns 1 m away
+        for x, theta, reach in ((-1e3, 0.0, 2e3), (1e3, math.pi, 2e3), (-1e12, 0.0, 2e12),
+                                (1e12, math.pi, 2e12), (math.nan, 0.0, 3.0), (-math.inf, 0.0, 3.0)):
+            grid = OccupancyGrid.from_extent(0.0, 0.0, 2.0, 2.0, RES)
+            grid.fill_border(1)
+            costmap = Costmap(grid)
+            costmap.mark_points(np.array([[x * RES, 1.0125] for x in (3.5, 10.5, 30.5)]
+                                         + [[x * RES, 0.5125] for x in (3.5, 10.5, 30.5)]))
+            layer = ObstacleLayer(costmap, ObstacleLayerConfig(inf_is_valid=True, raytrace_max_range=reach))
+            cleared = layer.update(Pose2D(x, 1.0125, theta), blind).cleared
+            marked = layer.update(Pose2D(x, 1.0125, theta), short).marked
+            left = sorted((int(c), int(r)) for r, c in np.argwhere(costmap.obstacle_mask))
+            print(cleared, marked, left)
+    """)
+    try:
+        done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=180)
+    except subprocess.TimeoutExpired:
+        pytest.fail("still running after 180 s")
+    assert done.returncode == 0, f"exit status {done.returncode}\n{done.stdout}\n{done.stderr[-3000:]}"
+    row_20_cleared = "3 0 [(3, 10), (10, 10), (30, 10)]"
+    nothing = "0 0 [(3, 10), (3, 20), (10, 10), (10, 20), (30, 10), (30, 20)]"
+    assert done.stdout.splitlines() == [row_20_cleared] * 4 + [nothing] * 2

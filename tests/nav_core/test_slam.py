@@ -1,7 +1,13 @@
 """Occupancy-grid SLAM: ray traversal, log-odds updates, mapping a corridor and the table, tracking,
-degenerate scans, map_server round trip, the map-quality metric and config validation."""
+degenerate scans, sensors far off the map, map_server round trip, the map-quality metric and config
+validation."""
 
 import math
+import subprocess
+import sys
+import textwrap
+from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +30,7 @@ from nav_core.slam import (
     occupancy_iou,
     visible_obstacle_mask,
 )
+from nav_core.traversal import walk_ray
 
 N_BEAMS = 360
 INC = 2.0 * math.pi / N_BEAMS
@@ -86,6 +93,71 @@ def test_ray_cells_match_dense_sampling(x0, y0, x1, y1):
         assert gap < 1e-3
     n_expected = abs(end[0] - math.floor(x0)) + abs(end[1] - math.floor(y0))
     assert len(cells) == n_expected  # a 4-connected walk: one cell per boundary crossed
+
+
+def reference_walk(gx0: float, gy0: float, gx1: float, gy1: float) -> list[tuple[int, int]]:
+    """The cells the segment [cell units] crosses, end cell excluded, in order: the exact cell
+    traversal in rational arithmetic (slow), of the whole segment, with no clipping, no bounds
+    and no rounding. At an exact corner it steps y first, as the numba walk does."""
+    x0, y0, x1, y1 = (Fraction(v) for v in (gx0, gy0, gx1, gy1))
+    ix, iy, ex, ey = math.floor(x0), math.floor(y0), math.floor(x1), math.floor(y1)
+    dx, dy = x1 - x0, y1 - y0
+    sx, sy = (dx > 0) - (dx < 0), (dy > 0) - (dy < 0)
+    # the parameter t of the next x (y) cell boundary along the segment; None: never
+    tx = None if dx == 0 else ((ix + 1 - x0) if dx > 0 else (x0 - ix)) / abs(dx)
+    ty = None if dy == 0 else ((iy + 1 - y0) if dy > 0 else (y0 - iy)) / abs(dy)
+    cells = []
+    for _ in range(abs(ex - ix) + abs(ey - iy)):
+        cells.append((ix, iy))
+        if iy == ey or (ix != ex and (ty is None or (tx is not None and tx < ty))):
+            ix += sx
+            tx += 1 / abs(dx)
+        else:
+            iy += sy
+            ty += 1 / abs(dy)
+    return cells
+
+
+def on_grid(cells, width: int, height: int) -> list[tuple[int, int]]:
+    return [(x, y) for x, y in cells if 0 <= x < width and 0 <= y < height]
+
+
+def test_ray_cells_from_far_off_the_grid_are_the_cells_on_it():
+    """The segment is clipped to the grid before it is walked: from 1e12 m away it costs one grid
+    crossing (the whole walk is 1e12 cells) and gives the on-grid cells of the whole segment."""
+    row = [[x, 0] for x in range(5)]
+    assert grid_ray_cells(INFO, -1e12, 0.55, 5.5, 0.55).tolist() == row
+    assert grid_ray_cells(INFO, -1e3, 0.55, 5.5, 0.55).tolist() == row
+    assert grid_ray_cells(INFO, 5.5, 0.55, 1e12, 0.55).tolist() == [[x, 0] for x in range(5, 10)]
+    assert grid_ray_cells(INFO, -1e12, 0.55, 1e12, 0.55).tolist() == [[x, 0] for x in range(10)]
+    assert grid_ray_cells(INFO, 1e300, 0.55, -1e300, 0.55).tolist() == [[x, 0] for x in range(9, -1, -1)]
+    # y = x + 0.25 from 1e12 m away (exact in floats; the line passes no cell corner)
+    expected = on_grid(reference_walk(-3.0, -2.75, 5.5, 5.75), 10, 10)
+    assert len(expected) == 10
+    assert [tuple(c) for c in grid_ray_cells(INFO, -1e12, -1e12 + 0.25, 5.5, 5.75).tolist()] == expected
+    # segments that miss the grid cross nothing, however long
+    assert grid_ray_cells(INFO, -1e12, 20.5, 1e12, 20.5).tolist() == []
+    assert grid_ray_cells(INFO, -1e12, -1e12, -1e12 + 3.0, -1e12 + 2.0).tolist() == []
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError, match="finite"):
+            grid_ray_cells(INFO, bad, 0.5, 5.5, 0.5)
+        with pytest.raises(ValueError, match="finite"):
+            grid_ray_cells(INFO, 0.5, 0.5, 5.5, bad)
+
+
+def test_walk_ray_refuses_a_walk_longer_than_its_buffers():
+    """A walk longer than its buffers is an IndexError, not a write past them (here into the rest
+    of the arrays the buffers are views of); a cell index beyond int64 is one too."""
+    bx, by = np.full(20, -7, dtype=np.int64), np.full(20, -7, dtype=np.int64)
+    with pytest.raises(IndexError):
+        walk_ray(0.5, 0.5, 10.5, 0.5, bx[:4], by[:4])
+    assert np.all(bx[4:] == -7) and np.all(by[4:] == -7)
+    with pytest.raises(IndexError):
+        walk_ray(1e30, 0.5, 1e30, 1.5, bx, by)
+    assert walk_ray(0.5, 0.5, 4.5, 0.5, bx[:4], by[:4]) == 4 and bx[:4].tolist() == [0, 1, 2, 3]
+    for bad in (math.nan, math.inf, -math.inf):
+        assert walk_ray(bad, 0.5, 4.5, 0.5, bx, by) == 0
+        assert walk_ray(0.5, 0.5, 4.5, bad, bx, by) == 0
 
 
 # --- log-odds updates --------------------------------------------------------------
@@ -152,6 +224,71 @@ def test_hit_depth_puts_a_face_on_a_cell_boundary_into_the_cell_behind_it():
     deep = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "hit_depth": 0.05}), initial_pose=pose)
     deep.update(pose, face)
     assert deep.log_odds()[5, 4] < 0 < deep.log_odds()[5, 5]
+
+
+# beams with a sensor off the map, on a 20 x 15 cell map of 0.1 m cells: (sensor x, y [m], beam
+# angle [rad], range [m]); the far ends of some lie beyond the map's far side
+OUTSIDE_BEAMS = [
+    (-0.73, 0.31, 0.23, 1.9),  # from the left, ends inside
+    (-0.73, 0.41, 0.17, 3.4),  # from the left, across the map and out past its right side
+    (0.87, -0.64, 1.31, 3.1),  # from below, across and out past the top
+    (2.43, 1.87, -2.41, 1.3),  # from the upper right, ends inside
+    (2.61, -0.37, 2.53, 4.3),  # from the lower right, out past the left side and the top
+    (-2.93, 0.53, 0.05, 4.0),  # from 29 cells off, ends inside
+    (1.03, 0.77, 2.9, 2.7),  # from inside, out past the left side
+    (0.57, 0.44, -1.1, 5.7),  # from inside, out past the bottom, far
+    (-0.5, -0.05, 0.0, 3.0),  # along the map, half a cell below it: nothing
+    (-0.7, 2.0, 0.3, 1.0),  # misses the map: nothing
+]
+OUTSIDE_MAP = dict(ONE_CELL, size_x=2.0, size_y=1.5)
+
+
+def single_beam_update(x: float, y: float, angle: float, r: float):
+    """(log-odds after one beam from a sensor at (x, y), sensor cell coordinates, end cell coordinates)."""
+    cfg = SlamConfig(**OUTSIDE_MAP)
+    pose = Pose2D(x, y, 0.0)
+    scan = LaserScan(angle, 0.01, np.array([r]), 0.05, 10.0)
+    slam = OccupancyGridSlam(cfg, initial_pose=pose)
+    assert slam.process(pose, scan).integrated
+    end = scan.points_map(pose)[0]  # the end point as SLAM computes it
+    return slam.log_odds(), (x / cfg.resolution, y / cfg.resolution), tuple(end / cfg.resolution)
+
+
+def expected_single_beam(start, end, width=20, height=15) -> dict[tuple[int, int], float]:
+    cfg = SlamConfig(**OUTSIDE_MAP)
+    cells = {c: cfg.miss_log_odds for c in on_grid(reference_walk(*start, *end), width, height)}
+    end_cell = (math.floor(end[0]), math.floor(end[1]))
+    if 0 <= end_cell[0] < width and 0 <= end_cell[1] < height:
+        cells[end_cell] = cfg.hit_log_odds
+    return cells
+
+
+def nonzero_cells(lo: np.ndarray) -> dict[tuple[int, int], float]:
+    return {(int(ix), int(iy)): float(lo[iy, ix]) for iy, ix in np.argwhere(lo != 0.0)}
+
+
+def test_beams_from_or_to_off_the_map_mark_exactly_the_cells_they_cross_on_it():
+    """Each beam is clipped to the map before it is walked; the cells it marks are those the whole
+    beam crosses on the map (the exact rational walk of the unclipped segment): a beam is not bent
+    towards the map, and none of its cells off the map is written."""
+    for beam in OUTSIDE_BEAMS:
+        lo, start, end = single_beam_update(*beam)
+        assert nonzero_cells(lo) == pytest.approx(expected_single_beam(start, end)), beam
+
+
+def test_random_beams_across_the_map_edge_mark_exactly_the_cells_they_cross():
+    rng = np.random.default_rng(11)
+    crossing = 0
+    for _ in range(150):
+        # sensors up to 1 m (10 cells) off the map, beams up to 3.5 m in any direction
+        x, y = rng.uniform(-1.0, 3.0), rng.uniform(-1.0, 2.5)
+        if 0.0 <= x < 2.0 and 0.0 <= y < 1.5 and rng.random() < 0.7:
+            continue  # mostly sensors off the map
+        lo, start, end = single_beam_update(x, y, rng.uniform(-math.pi, math.pi), rng.uniform(0.1, 3.5))
+        expected = expected_single_beam(start, end)
+        crossing += bool(expected)
+        assert nonzero_cells(lo) == pytest.approx(expected), (x, y)
+    assert crossing > 30
 
 
 # --- mapping and tracking ------------------------------------------------------------
@@ -313,6 +450,157 @@ def test_non_finite_odometry_is_an_error():
         OccupancyGridSlam().update(Pose2D(math.nan, 0.0, 0.0), degenerate_scans()["empty"])
 
 
+# --- sensors far off the map ---------------------------------------------------------------------
+# run in a fresh interpreter: a walk writing past its buffer corrupts the heap (and kills the
+# interpreter, maybe later), one that does not end hangs it
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run_isolated(code: str, timeout: float = 180.0) -> str:
+    """stdout of ``code`` run by a fresh interpreter in the project root; fails on a crash or a hang."""
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"still running after {timeout} s")
+    assert done.returncode == 0, f"exit status {done.returncode}\n{done.stdout}\n{done.stderr[-3000:]}"
+    return done.stdout
+
+
+@pytest.mark.parametrize("far", [1e3, 1e12, 1e300])
+def test_scans_from_far_off_the_map_map_nothing_and_neither_crash_nor_hang(far):
+    """A robot teleported far off a map with walls on it: its scans are matched (the map has walls)
+    and integrated, each beam is walked at most across the map, and nothing is written."""
+    out = run_isolated(f"""
+        import numpy as np
+        from benchmarks.support.table_sim import scripted_tour
+        from nav_core.geometry import Pose2D
+        from nav_core.slam import OccupancyGridSlam
+
+        def state(slam):
+            return [slam.log_odds(), slam.occupancy_grid().data, slam._hit_sum_x.copy(),
+                    slam._hit_sum_y.copy(), slam._hit_count.copy(), slam._lookup_fine.copy()]
+
+        samples = scripted_tour(np.random.default_rng(4), duration=3.0)
+        slam = OccupancyGridSlam(initial_pose=samples[0].true_pose)
+        for s in samples[:15]:
+            slam.update(s.odom_pose, s.scan)
+        assert slam._occupied_cells >= slam.config.min_map_cells  # so the far scans are matched
+        before = state(slam)
+        n = slam.n_integrated
+        for k, s in enumerate(samples[15:25]):
+            o = s.odom_pose
+            for dx, dy in (({far!r}, 0.0), (-{far!r}, {far!r} * (k % 2)), (0.0, -{far!r})):
+                r = slam.process(Pose2D(o.x + dx, o.y + dy, o.theta), s.scan)
+                assert r.integrated and not r.matched, r
+        assert slam.n_integrated == n + 30
+        assert all(np.array_equal(a, b) for a, b in zip(before, state(slam)))
+        if {far!r} < 1e15:  # back on the map, mapping goes on (from 1e300 m the correction is lost)
+            s = samples[30]
+            slam.process(s.odom_pose, s.scan)
+            assert not np.array_equal(slam.log_odds(), before[0])
+        print("nothing written")
+    """)
+    assert out.split() == ["nothing", "written"]
+
+
+def test_a_map_far_from_the_sensor_maps_nothing():
+    """The colleague's case: the map placed 1 km off the table (``origin_x: -1000``)."""
+    out = run_isolated("""
+        import numpy as np
+        from benchmarks.support.table_sim import scripted_tour
+        from nav_core.slam import OccupancyGridSlam, SlamConfig
+
+        samples = scripted_tour(np.random.default_rng(4), duration=3.0)
+        for origin in ((-1000.0, -0.5), (-0.5, 1000.0), (5e7, -5e7)):
+            slam = OccupancyGridSlam(SlamConfig(origin_x=origin[0], origin_y=origin[1]), samples[0].true_pose)
+            for s in samples:
+                slam.update(s.odom_pose, s.scan)
+            assert slam.n_integrated > 3 and np.all(slam.occupancy_grid().data == -1)
+        print("nothing mapped")
+    """)
+    assert out.split() == ["nothing", "mapped"]
+
+
+def test_the_env_with_its_slam_map_far_off_the_table_runs():
+    out = run_isolated("""
+        import gymnasium as gym
+        import eurobot_gym
+        from nav_core.config import ConfigError
+
+        env = gym.make("EurobotMissionSLAM-v0", config={"nav": {"slam": {"origin_x": -1000}}})
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for _ in range(20):
+            env.step(env.action_space.sample())
+        env.close()
+        try:
+            gym.make("EurobotMissionSLAM-v0", config={"nav": {"slam": {"origin_x": 1e12}}})
+        except ConfigError as err:
+            print("refused", err.key)
+        print("ran")
+    """)
+    assert out.split() == ["refused", "nav.slam.origin_x", "ran"]
+
+
+def test_non_finite_poses_are_a_value_error_and_change_nothing():
+    out = run_isolated("""
+        import math
+        import numpy as np
+        from benchmarks.support.table_sim import scripted_tour
+        from nav_core.geometry import Pose2D
+        from nav_core.laser import LaserScan
+        from nav_core.slam import OccupancyGridSlam
+
+        samples = scripted_tour(np.random.default_rng(4), duration=3.0)
+        s0, s1 = samples[0], samples[10]
+
+        def attempt(name, make, step=None):
+            try:
+                slam = make()
+                if step is not None:
+                    before = (slam.log_odds(), slam.map_to_odom, slam.pose, slam.n_integrated)
+                    try:
+                        step(slam)
+                    finally:
+                        after = (slam.log_odds(), slam.map_to_odom, slam.pose, slam.n_integrated)
+                        assert np.array_equal(before[0], after[0]) and before[1:] == after[1:], name
+            except ValueError as err:
+                print(name, "ValueError", str(err).split(" (got")[0].replace(" ", "_"))
+            else:
+                print(name, "accepted")
+
+        def mapped():
+            slam = OccupancyGridSlam(initial_pose=s0.true_pose)
+            slam.update(s0.odom_pose, s0.scan)
+            return slam
+
+        def with_sensor(scan, pose):
+            return LaserScan(scan.angle_min, scan.angle_increment, scan.ranges, scan.range_min,
+                             scan.range_max, scan.stamp, pose)
+
+        for bad in (math.nan, math.inf, -math.inf):
+            attempt("initial", lambda: OccupancyGridSlam(initial_pose=Pose2D(bad, 0.5, 0.0)))
+            attempt("odom", mapped, lambda slam: slam.update(Pose2D(1.0, bad, 0.0), s1.scan))
+            attempt("sensor", mapped,
+                    lambda slam: slam.update(s1.odom_pose, with_sensor(s1.scan, Pose2D(bad, 0.0, 0.0))))
+            attempt("first-sensor", OccupancyGridSlam,
+                    lambda slam: slam.update(s0.odom_pose, with_sensor(s0.scan, Pose2D(0.0, 0.0, bad))))
+        # finite poses whose map-frame pose overflows
+        attempt("overflow", lambda: OccupancyGridSlam(initial_pose=Pose2D(-1e308, 0.0, 0.0)),
+                lambda slam: slam.update(Pose2D(1e308, 0.0, 0.0), s0.scan))
+    """)
+    lines = out.splitlines()
+    assert lines == [
+        "initial ValueError initial_pose_must_be_finite",
+        "odom ValueError odometry_pose_must_be_finite",
+        "sensor ValueError the_scan's_sensor_pose_must_be_finite",
+        "first-sensor ValueError the_scan's_sensor_pose_must_be_finite",
+    ] * 3 + ["overflow ValueError the_map-frame_pose_of_odometry_pose_Pose2D(x=1e+308,_y=0.0,_theta=0.0)_overflows"]
+
+
 # --- saving and loading ---------------------------------------------------------------------
 
 
@@ -396,6 +684,9 @@ def test_visible_obstacle_mask_by_hand():
         ("max_match_beams", 0),
         ("minimum_travel_distance", -0.1),
         ("origin_x", math.inf),
+        # farther than 2^32 cells from the frame's origin float64 no longer resolves the cells
+        ("origin_x", 1e12),
+        ("origin_y", -9e7),
     ],
 )
 def test_config_errors_name_the_key(key, value):
