@@ -27,13 +27,14 @@ import json
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from eurobot_gym.files import fsync_dir, write_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -56,38 +57,6 @@ def parse_bool(text: str) -> bool:
     if t in ("false", "0", "no"):
         return False
     raise ValueError(f"not a boolean: {text!r}")
-
-
-def default_file_mode() -> int:
-    """The mode a new file gets from ``open()``: ``0o666`` minus the process's umask."""
-    mask = _read_umask()
-    return 0o666 & ~mask
-
-
-def _read_umask() -> int:
-    try:  # Linux: read it without changing it (os.umask would, for a moment, for every thread)
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # e.g. platforms without directory handles
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 class ResultsStore:
@@ -270,7 +239,7 @@ class ResultsStore:
             f.flush()
             os.fsync(f.fileno())
         if new_file:
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         self._keys.add(key)
 
 
@@ -305,19 +274,6 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
     The file has the normal mode of a new file (``default_file_mode()``), not
     the 0600 of a temporary file.
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(to_jsonable(obj), indent=2, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        os.chmod(tmp, default_file_mode())  # mkstemp makes it 0600
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(target.parent)
+    target = write_atomic(path, text.encode("utf-8"))
     return target

@@ -33,13 +33,14 @@ import math
 import os
 import re
 import stat
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from eurobot_gym.files import write_atomic
 
 __all__ = [
     "FORMAT",
@@ -303,23 +304,9 @@ def write_model_file(path: str | Path, tensors: dict[str, Any], metadata: dict[s
     """Write tensors and metadata as one safetensors file, atomically (normal file mode)."""
     from safetensors.torch import save
 
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
     data = save({k: v.detach().cpu().contiguous() for k, v in tensors.items()},
                 metadata={METADATA_KEY: json.dumps(metadata, sort_keys=True, allow_nan=False)})
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    target = write_atomic(path, data)
     return target
 
 
@@ -409,8 +396,6 @@ def _readable(field: Any, name: str, where: str) -> dict[str, Any]:
 
 def _space_from_summary(summary: dict[str, Any], name: str, where: str) -> Any:
     """A Box or Discrete space from the readable summary SB3 writes beside a pickled space."""
-    from gymnasium import spaces
-
     kind = str(summary.get(":type:", ""))
     if kind.endswith("spaces.discrete.Discrete'>"):
         try:

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import random
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from eurobot_gym.files import write_atomic
 
 __all__ = ["RNGFileError", "rng_state", "set_rng_state", "write_rng_file", "read_rng_file"]
 
@@ -58,21 +58,8 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 def write_rng_file(path: str | Path, state: dict[str, Any] | None = None) -> Path:
     """Write the current (or the given) RNG states to ``path`` atomically, with the normal file mode."""
-    target = Path(path)
     text = json.dumps(state if state is not None else rng_state())
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    target = write_atomic(path, text.encode("utf-8"))
     return target
 
 
