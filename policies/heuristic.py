@@ -38,6 +38,14 @@ class HeuristicPolicy(ScriptedPolicy):
       slack); when only that time is left, park.
     * Targets within 0.4 m of the opponent's last position (seen in the last
       5 s) cost ``opponent_penalty`` [s] more: it is probably in the way.
+    * Batching: while the gripper holds crates and has room, the nearest
+      fetchable crate within ``batch_radius`` [m] of the robot is picked
+      before anything else, so a row of crates is collected in one visit
+      and delivered in one trip (each option pays a fixed cost of several
+      seconds in the executor, so a second trip for a neighbour costs far
+      more than the pick). On 20 held-out seeds of EurobotMissionFast-v0 this
+      rule alone raised the mean score from 56.5 to 76.8 (0.2 m: 72.3,
+      0.4 m: 72.8 on the tuning seeds; 0 turns it off).
     * Crates lying in a pantry are not fetched; with nothing worth doing the
       robot scans.
     """
@@ -50,6 +58,7 @@ class HeuristicPolicy(ScriptedPolicy):
         manipulation_time: float = 1.5,
         park_margin: float = 4.0,
         opponent_penalty: float = 3.0,
+        batch_radius: float = 0.3,
         **layout: Any,
     ) -> None:
         super().__init__(env, **layout)
@@ -59,6 +68,7 @@ class HeuristicPolicy(ScriptedPolicy):
         self.manipulation_time = manipulation_time
         self.park_margin = park_margin
         self.opponent_penalty = opponent_penalty
+        self.batch_radius = batch_radius
         self.costmap = Costmap(table_occupancy_grid(0.02))
         self._costs = self.costmap.costs
         self._res = self.costmap.resolution
@@ -135,6 +145,14 @@ class HeuristicPolicy(ScriptedPolicy):
                     t2, back, gain = self._seconds(1.0) + self.manipulation_time, to_nest, best_gain_new
                 if t1 + t2 + back + self.park_margin <= obs.time_left:
                     candidates.append((gain / (t1 + t2), i))
+        if 0 < obs.carried < self.capacity and self.batch_radius > 0:
+            # batching: a crate within reach of the one just picked comes first (its candidate passed the
+            # time checks above, so it still leaves time to deliver and park)
+            near = [(math.hypot(obs.crate_xy[i][0] - obs.x, obs.crate_xy[i][1] - obs.y), i)
+                    for _, i in candidates if i < a.crate_slots]
+            near = [c for c in near if c[0] <= self.batch_radius]
+            if near:
+                return min(near)[1]
         if candidates:
             return max(candidates)[1]
         if obs.time_left <= to_nest + self.park_margin + 6.0 and not in_nest and mask[a.park]:

@@ -135,3 +135,18 @@ def test_load_errors_name_the_file(tmp_path):
         zf.writestr("hello.txt", "hi")
     with pytest.raises(PolicyLoadError, match="not a stable-baselines3 model"):
         policies.load(foreign)
+
+
+def test_heuristic_batches_a_neighbouring_crate_before_delivering():
+    # holding one crate at (1.5, 1.3), facing an empty pantry 5 (1.5, 0.8); a loose crate 0.2 m away
+    crates = [(1.5, 1.3, Team.BLUE, True), (1.7, 1.3, Team.BLUE, False)]
+    obs, mask = observation(pose=(1.5, 1.3, -math.pi / 2), crates=crates, pantries=[(5, 0, 0)], carried=1)
+    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    assert int(a) == 1  # the neighbour first: one trip for both
+    a, _ = HeuristicPolicy(batch_radius=0.0).predict(obs, action_masks=mask)
+    assert int(a) == ACTIONS.deliver0 + 5  # without batching the held crate goes first
+    # a crate beyond the radius does not jump the queue
+    far = [(1.5, 1.3, Team.BLUE, True), (2.3, 1.3, Team.BLUE, False)]
+    obs, mask = observation(pose=(1.5, 1.3, -math.pi / 2), crates=far, pantries=[(5, 0, 0)], carried=1)
+    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    assert int(a) == ACTIONS.deliver0 + 5
