@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from nav_core.config import ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range
+from nav_core.config import (
+    ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range, to_mapping)
 from nav_core.params import NavConfig
 
 from .faults import FaultsConfig
-from .world.config import SensorsConfig, WorldConfig
+from .world.config import LidarConfig, SensorsConfig, WorldConfig
 
 __all__ = ["TaskManagerConfig", "ExecutorConfig", "EnvConfig", "make_config"]
 
@@ -151,7 +152,10 @@ def make_config(
     """An EnvConfig from an EnvConfig, a (partial, nested) mapping, or a YAML file path.
 
     Mappings and files override ``base`` (default: the defaults); errors name
-    the key path (and the file).
+    the key path (and the file). A sensor may be named by its preset:
+    ``{"sensors": {"lidar": "realistic"}}`` is LidarConfig.preset("realistic")
+    in place of ``base``'s LiDAR, and ``{"sensors": {"lidar": {"preset":
+    "realistic", "noise_sigma": 0.005}}}`` that preset with fields changed.
     """
     base = base or EnvConfig()
     if config is None:
@@ -159,7 +163,26 @@ def make_config(
     if isinstance(config, EnvConfig):
         return config
     if isinstance(config, (str, Path)):
-        return override(base, read_yaml_mapping(config))
+        return override(base, _expand_presets(read_yaml_mapping(config)))
     if isinstance(config, Mapping):
-        return override(base, config)
+        return override(base, _expand_presets(config))
     raise ConfigError("config", f"expected a mapping, a YAML path or an EnvConfig (got {type(config).__name__})")
+
+
+def _expand_presets(changes: Mapping[str, Any]) -> Mapping[str, Any]:
+    """``changes`` with a LiDAR preset name (``sensors.lidar: "realistic"``, or a ``preset`` key in
+    that section) replaced by all of the preset's fields, the section's other keys applied over them."""
+    sensors = changes.get("sensors")
+    lidar = sensors.get("lidar") if isinstance(sensors, Mapping) else None
+    if isinstance(lidar, str):
+        name, fields, key = lidar, {}, "sensors.lidar"
+    elif isinstance(lidar, Mapping) and "preset" in lidar:
+        name, key = lidar["preset"], "sensors.lidar.preset"
+        fields = {k: v for k, v in lidar.items() if k != "preset"}
+    else:
+        return changes
+    try:
+        preset = LidarConfig.preset(name)
+    except ConfigError as err:
+        raise ConfigError(key, err.reason) from None
+    return {**changes, "sensors": {**sensors, "lidar": {**to_mapping(preset), **fields}}}

@@ -14,6 +14,7 @@ __all__ = [
     "GripperConfig",
     "RandomisationConfig",
     "LidarConfig",
+    "LIDAR_PRESETS",
     "OdometryConfig",
     "CameraConfig",
     "SensorsConfig",
@@ -112,12 +113,41 @@ class RandomisationConfig:
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """A 2D LiDAR at the robot's centre.
+    """A 2D LiDAR at the robot's centre, and its error model.
 
-    n_beams (at most 4096); rate [Hz] (at most MAX_SENSOR_RATE); range_min,
-    range_max [m]; noise_sigma: Gaussian range noise [m]; dropout: probability that a beam returns nothing;
-    mount_height: the scan plane's height [m]: only what is taller is seen
-    (borders 0.07 m, granary 0.055 m, robots; not the 0.03 m crates).
+    n_beams (at most 4096), spread evenly over a full turn; rate [Hz] (at most
+    MAX_SENSOR_RATE); range_min, range_max [m]: readings below range_min are
+    reported as they are (consumers drop them, as LaserScan says), readings at
+    or beyond range_max as +inf; mount_height: the scan plane's height [m]:
+    only what is taller is seen (borders 0.07 m, granary 0.055 m, robots; not
+    the 0.03 m crates).
+
+    The error model, applied in this order to each beam's exact range r:
+
+    - mixed_pixel_rate [-], mixed_pixel_threshold [m]: a beam at a depth edge
+      (the exact range of a neighbouring beam differs from r by more than the
+      threshold) returns, with this probability, a range drawn uniformly
+      between r and that neighbour's (the spot straddles both surfaces);
+    - range_scale_error [-]: systematic relative error of every range (the
+      reading is (1 + error) r); range_scale_spread [-]: half-width of a
+      uniform unit-to-unit scale error, drawn once when the sensor is built
+      (each env reset builds one) and added to range_scale_error;
+    - noise_sigma [m] + noise_sigma_per_m [m/m] x r: std of the Gaussian
+      range noise;
+    - dropout [-]: probability that a beam returns nothing; grazing_dropout
+      [-]: further probability of no return for a beam hitting a surface
+      edge-on, rising linearly in cos(incidence) from 0 at incidence
+      grazing_onset [rad] (the beam's angle to the surface normal) to this
+      value at 90 degrees (the returned light falls with cos(incidence));
+    - spurious_rate [-]: probability per beam of a spurious short return
+      (dust, a specular glint), uniform between range_min and r.
+
+    The defaults are the project's original sensor (constant 1 cm noise, no
+    other error): with every term after noise_sigma and dropout at zero a
+    scan draws exactly the numbers it always drew, so default episodes are
+    unchanged. ``LidarConfig.preset("realistic")`` is an RPLIDAR A2-class
+    sensor (see LIDAR_PRESETS); ``config={"sensors": {"lidar": "realistic"}}``
+    selects it in the env.
     """
 
     n_beams: int = 360
@@ -125,7 +155,15 @@ class LidarConfig:
     range_min: float = 0.12
     range_max: float = 3.5
     noise_sigma: float = 0.01
+    noise_sigma_per_m: float = 0.0
+    range_scale_error: float = 0.0
+    range_scale_spread: float = 0.0
     dropout: float = 0.0
+    grazing_dropout: float = 0.0
+    grazing_onset: float = math.radians(60.0)
+    spurious_rate: float = 0.0
+    mixed_pixel_rate: float = 0.0
+    mixed_pixel_threshold: float = 0.1
     mount_height: float = 0.05
 
     def __post_init__(self) -> None:
@@ -136,8 +174,49 @@ class LidarConfig:
         if self.range_min >= self.range_max:
             raise ConfigError("range_min", f"must be below range_max ({self.range_min} >= {self.range_max})")
         require_non_negative("noise_sigma", self.noise_sigma)
+        require_range("noise_sigma_per_m", self.noise_sigma_per_m, 0.0, 1.0, "m/m")
+        require_range("range_scale_error", self.range_scale_error, -0.5, 0.5)
+        require_range("range_scale_spread", self.range_scale_spread, 0.0, 0.5)
         require_range("dropout", self.dropout, 0.0, 1.0)
+        require_range("grazing_dropout", self.grazing_dropout, 0.0, 1.0)
+        require_range("grazing_onset", self.grazing_onset, 0.0, 0.5 * math.pi, "rad")
+        require_range("spurious_rate", self.spurious_rate, 0.0, 1.0)
+        require_range("mixed_pixel_rate", self.mixed_pixel_rate, 0.0, 1.0)
+        require_positive("mixed_pixel_threshold", self.mixed_pixel_threshold)
         require_positive("mount_height", self.mount_height)
+
+    @property
+    def uses_error_model(self) -> bool:
+        """Whether any term of the error model beyond the original constant noise and dropout is on."""
+        return (self.noise_sigma_per_m > 0 or self.range_scale_error != 0 or self.range_scale_spread > 0
+                or self.grazing_dropout > 0 or self.spurious_rate > 0 or self.mixed_pixel_rate > 0)
+
+    @classmethod
+    def preset(cls, name: str) -> "LidarConfig":
+        """The named sensor of LIDAR_PRESETS; ConfigError naming the presets for any other name."""
+        try:
+            return LIDAR_PRESETS[name]
+        except (KeyError, TypeError):
+            raise ConfigError("", f"unknown LiDAR preset {name!r} (presets: {', '.join(LIDAR_PRESETS)})") from None
+
+
+LIDAR_PRESETS: dict[str, LidarConfig] = {
+    # the project's original sensor, the default
+    "default": LidarConfig(),
+    # A Slamtec RPLIDAR A2M8-class triangulation LiDAR (datasheet figures in brackets). 0.9 degree
+    # resolution at 10 Hz [0.9 deg typical at 10 Hz, 4 kHz sampling] -> 400 beams; range 0.15-12 m
+    # [0.15-12 m]; accuracy [1 % of the range up to 3 m (A2M12/A3: 2.5 % beyond), resolution < 1 % of
+    # the distance]: read harshly as 1 % of the range for the noise's std (plus a 2 mm floor) and a
+    # unit-to-unit scale error of up to +-1 %. Not on the datasheet, chosen as typical of the class:
+    # 1 % lost points, returns lost beyond 60 degrees of incidence (up to 90 % edge-on), a spurious
+    # short return every ~500 beams, mixed pixels on 30 % of the beams at a >10 cm depth edge.
+    "realistic": LidarConfig(
+        n_beams=400, rate=10.0, range_min=0.15, range_max=12.0,
+        noise_sigma=0.002, noise_sigma_per_m=0.01, range_scale_error=0.0, range_scale_spread=0.01,
+        dropout=0.01, grazing_dropout=0.9, grazing_onset=math.radians(60.0),
+        spurious_rate=0.002, mixed_pixel_rate=0.3, mixed_pixel_threshold=0.1),
+}
+"""Named LiDAR sensors: "default" (the original model) and "realistic" (RPLIDAR A2-class)."""
 
 
 @dataclass(frozen=True)

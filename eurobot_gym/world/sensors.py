@@ -28,11 +28,20 @@ __all__ = ["Lidar", "WheelOdometry", "Camera"]
 
 
 class Lidar:
-    """A 2D LiDAR at the robot's centre: exact ray casting, Gaussian noise, dropouts.
+    """A 2D LiDAR at the robot's centre: exact ray casting, then the error model of LidarConfig.
 
     Beams run counter-clockwise from -pi in the robot frame. Sees the static
     faces taller than the mount height and the other robot (robots are taller
     than any mount height); crates (0.03 m) only if mounted below them.
+
+    With the config's error model off (the default: constant noise and
+    dropout only), a scan draws ``normal(0, noise_sigma, n_beams)`` then
+    ``random(n_beams)`` for the dropouts, as the sensor always did. With it on,
+    each scan draws ``standard_normal(n_beams)`` then ``random((5, n_beams))``
+    (dropout, spurious pick, spurious range, mixed-pixel pick, mixed-pixel
+    fraction), whatever terms are on. ``range_scale``: this unit's range
+    scale [-] (a reading is range_scale times the range, plus noise), its
+    spread drawn once, when the sensor is built, if range_scale_spread > 0.
     """
 
     def __init__(self, config: LidarConfig, rng: np.random.Generator) -> None:
@@ -41,9 +50,12 @@ class Lidar:
         self._static = table_lidar_segments(config.mount_height)
         self._increment = 2.0 * math.pi / config.n_beams
         self._beam_angles = -math.pi + self._increment * np.arange(config.n_beams)
+        self._error_model = config.uses_error_model
+        spread = config.range_scale_spread
+        self.range_scale = 1.0 + config.range_scale_error + (rng.uniform(-spread, spread) if spread > 0 else 0.0)
 
     def scan(self, world: TableWorld, team: Team, noisy: bool = True) -> LaserScan:
-        """One sweep from ``team``'s robot at the world's current time."""
+        """One sweep from ``team``'s robot at the world's current time (``noisy=False``: the exact ranges)."""
         cfg = self.config
         pose = world.robot_pose(team)
         parts = [self._static, polygon_segments(world.robot_footprint(team.opponent))]
@@ -52,7 +64,11 @@ class Lidar:
                 if crate.holder is None:
                     parts.append(_crate_segments(crate.x, crate.y, crate.yaw))
         segments = np.vstack(parts)
-        ranges = raycast_segments(pose.x, pose.y, self._beam_angles + pose.theta, segments, cfg.range_max)
+        angles = self._beam_angles + pose.theta
+        if noisy and self._error_model:
+            ranges = self._modelled_ranges(pose.x, pose.y, angles, segments)
+            return LaserScan(-math.pi, self._increment, ranges, cfg.range_min, cfg.range_max, world.time)
+        ranges = raycast_segments(pose.x, pose.y, angles, segments, cfg.range_max)
         if noisy:
             if cfg.noise_sigma > 0:
                 ranges = ranges + self.rng.normal(0.0, cfg.noise_sigma, cfg.n_beams)
@@ -60,6 +76,93 @@ class Lidar:
                 ranges[self.rng.random(cfg.n_beams) < cfg.dropout] = np.inf
         ranges[ranges >= cfg.range_max] = np.inf
         return LaserScan(-math.pi, self._increment, ranges, cfg.range_min, cfg.range_max, world.time)
+
+    def _modelled_ranges(self, x: float, y: float, angles: np.ndarray, segments: np.ndarray) -> np.ndarray:
+        """The ranges of one sweep from (x, y) along map-frame ``angles`` under the full error model [m]."""
+        cfg = self.config
+        n = cfg.n_beams
+        exact = np.empty(n)
+        cos_incidence = np.empty(n)
+        _cast_with_incidence(x, y, angles, segments, cfg.range_max, exact, cos_incidence)
+        z = self.rng.standard_normal(n)
+        u = self.rng.random((5, n))
+        out = np.empty(n)
+        _apply_error_model(exact, cos_incidence, z, u, self.range_scale, cfg.noise_sigma, cfg.noise_sigma_per_m,
+                           cfg.dropout, cfg.grazing_dropout, math.cos(cfg.grazing_onset), cfg.spurious_rate,
+                           cfg.mixed_pixel_rate, cfg.mixed_pixel_threshold, cfg.range_min, cfg.range_max, out)
+        return out
+
+
+@numba.njit(cache=True)
+def _cast_with_incidence(ox, oy, angles, segments, max_range, ranges, cos_incidence):
+    """nav_core.raycast's exact cast (the same arithmetic, so the same ranges), which also keeps the
+    segment each ray hits: ranges[i] is the distance along ray i to the first segment within
+    ``max_range`` (+inf when none), cos_incidence[i] the cosine of the ray's angle to that segment's
+    normal (1 when nothing is hit)."""
+    for i in range(angles.shape[0]):
+        dx = math.cos(angles[i])
+        dy = math.sin(angles[i])
+        best = max_range
+        hit = -1
+        for j in range(segments.shape[0]):
+            ax = segments[j, 0]
+            ay = segments[j, 1]
+            ex = segments[j, 2] - ax
+            ey = segments[j, 3] - ay
+            denom = dx * ey - dy * ex
+            if denom == 0.0:
+                continue
+            wx = ax - ox
+            wy = ay - oy
+            t = (wx * ey - wy * ex) / denom
+            u = (wx * dy - wy * dx) / denom
+            if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
+                best = t
+                hit = j
+        if hit < 0:
+            ranges[i] = np.inf
+            cos_incidence[i] = 1.0
+        else:
+            ex = segments[hit, 2] - segments[hit, 0]
+            ey = segments[hit, 3] - segments[hit, 1]
+            ranges[i] = best
+            cos_incidence[i] = abs(dx * ey - dy * ex) / math.sqrt(ex * ex + ey * ey)
+
+
+@numba.njit(cache=True)
+def _apply_error_model(exact, cos_incidence, z, u, scale, sigma0, sigma_per_m, dropout, grazing, cos_onset,
+                       spurious, mixed, threshold, range_min, range_max, out):
+    """LidarConfig's error model on one sweep's exact ranges (+inf: no hit), into ``out``.
+
+    z: a standard normal per beam; u: (5, n) uniforms per beam: dropout, spurious pick, spurious
+    range, mixed-pixel pick, mixed-pixel fraction. The beams are a full turn, so beam 0 and beam
+    n - 1 are neighbours.
+    """
+    n = exact.shape[0]
+    for i in range(n):
+        true = exact[i]
+        r = true
+        if mixed > 0.0 and math.isfinite(true) and u[3, i] < mixed:
+            # the neighbour across the larger depth step, if one exceeds the threshold
+            other = true
+            step = threshold
+            for j in ((i + n - 1) % n, (i + 1) % n):
+                d = abs(exact[j] - true)
+                if math.isfinite(exact[j]) and d > step:
+                    other = exact[j]
+                    step = d
+            r = true + u[4, i] * (other - true)
+        if math.isfinite(r):
+            r = scale * r + (sigma0 + sigma_per_m * r) * z[i]
+        p = dropout
+        if grazing > 0.0 and math.isfinite(true) and cos_incidence[i] < cos_onset:
+            p = p + (1.0 - p) * grazing * (cos_onset - cos_incidence[i]) / cos_onset
+        if u[0, i] < p:
+            r = np.inf
+        elif u[1, i] < spurious:
+            top = min(true, range_max)
+            r = range_min + u[2, i] * max(top - range_min, 0.0)
+        out[i] = np.inf if r >= range_max else r
 
 
 def _crate_segments(x: float, y: float, yaw: float) -> np.ndarray:

@@ -58,6 +58,54 @@ def test_lidar_noise_and_dropout_are_seeded():
     assert np.std(a.ranges[ok] - exact.ranges[ok]) == pytest.approx(0.01, rel=0.25)
 
 
+
+def test_default_lidar_scans_are_the_original_sensor_bit_for_bit():
+    """The default LidarConfig (and any with the error model off) draws and returns exactly what the
+    sensor did before the error model: its arithmetic written out, and scans recorded from that code."""
+    import hashlib
+
+    from eurobot_gym.table_map import table_lidar_segments
+    from nav_core.raycast import polygon_segments, raycast_segments
+
+    def original_scan(world, cfg, rng):  # the scan as it was (crates unseen at the 5 cm mount)
+        pose = world.robot_pose(Team.BLUE)
+        opponent = polygon_segments(world.robot_footprint(Team.YELLOW))
+        segments = np.vstack((table_lidar_segments(cfg.mount_height), opponent))
+        inc = 2.0 * math.pi / cfg.n_beams
+        angles = -math.pi + inc * np.arange(cfg.n_beams) + pose.theta
+        ranges = raycast_segments(pose.x, pose.y, angles, segments, cfg.range_max)
+        if cfg.noise_sigma > 0:
+            ranges = ranges + rng.normal(0.0, cfg.noise_sigma, cfg.n_beams)
+        if cfg.dropout > 0:
+            ranges[rng.random(cfg.n_beams) < cfg.dropout] = np.inf
+        ranges[ranges >= cfg.range_max] = np.inf
+        return ranges
+
+    recorded = {  # sha256 of three scans' ranges, from the code before the error model existed
+        LidarConfig(): "e4c0523af97e414abc9ce1477bb29562c51b8ba5c784f2c871fe76c7de026d8b",
+        LidarConfig(noise_sigma=0.02, dropout=0.2): "ca4b0a86d1a7fcf298675120516e5cd21a0b4ecdd77f246c6f1df06a9daa6e03",
+    }
+    for cfg, digest in recorded.items():
+        assert not cfg.uses_error_model
+        w = TableWorld()
+        place(w, Team.BLUE, 1.2, 0.7, 0.3)
+        place(w, Team.YELLOW, 2.0, 1.1, 1.0)
+        lidar, reference = Lidar(cfg, np.random.default_rng(7)), np.random.default_rng(7)
+        h = hashlib.sha256()
+        for _ in range(3):
+            ranges = lidar.scan(w, Team.BLUE).ranges
+            assert ranges.tobytes() == original_scan(w, cfg, reference).tobytes()
+            h.update(ranges.tobytes())
+        assert h.hexdigest() == digest
+        assert lidar.rng.random() == reference.random()  # and nothing more was drawn
+    for cfg in (LidarConfig(n_beams=720, range_max=2.0, noise_sigma=0.0), LidarConfig(dropout=1.0)):
+        w = TableWorld()
+        place(w, Team.BLUE, 0.4, 1.3, -2.0)
+        lidar, reference = Lidar(cfg, np.random.default_rng(3)), np.random.default_rng(3)
+        assert lidar.range_scale == 1.0
+        for _ in range(2):
+            assert lidar.scan(w, Team.BLUE).ranges.tobytes() == original_scan(w, cfg, reference).tobytes()
+
 def test_camera_field_of_view_and_occlusion():
     w = TableWorld()
     cam = Camera(CameraConfig(miss_probability=0.0, position_sigma=0.0), np.random.default_rng(0))
