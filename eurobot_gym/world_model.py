@@ -9,9 +9,40 @@ Crate association, two strategies:
   lies within 0.05 m in both x and y (collected crates included); otherwise it
   is a new crate with id ``len(crates) + 1``. With localization noise and
   crates 5 cm apart this both merges neighbours and duplicates crates.
-* ``gated_nn``: gated nearest neighbour: a detection is matched to the
-  nearest crate not yet matched in this frame within ``association_gate``
-  (Euclidean) and the crate's position is smoothed towards it; otherwise new.
+* ``gated_nn``: global nearest neighbour per camera frame. Each detection may
+  take one crate on the floor (not in the gripper, not placed) within
+  ``association_gate`` (Euclidean); the frame's pairing minimises the total
+  squared distance, an unpaired detection costing the gate squared
+  (:func:`min_cost_assignment` on each group of detections that compete
+  for a crate). A paired crate's position is the mean of its sightings (the
+  last 10 weighted most); an unpaired detection is a placed crate seen
+  again, or a new crate.
+
+Negative evidence (``forget``), in each camera frame, from the estimated pose:
+
+* every crate on the floor that lies inside the camera's field of view and
+  range by ``NegativeEvidence.margin``, with the line of sight clear of the
+  opponent's last sighting by ``occluder_radius``, and took no detection,
+  counts a miss (a detection resets the count). At ``misses`` misses it is
+  dropped, at ``opponent_misses`` when the opponent was seen within
+  ``opponent_reach`` of it since it was last seen;
+* every crate on the floor believed inside our robot's footprint is dropped
+  at once: a crate cannot lie under the robot, it was pushed away.
+
+A dropped crate leaves ``crates`` (its id, hence its observation slot, is
+free for the next new crate; the other crates keep theirs) and is recorded
+in ``dropped``. The counts come from the camera's miss probability
+(:meth:`NegativeEvidence.for_camera`): with the default 5 % misses at
+10 Hz, 6 and 2. A crate really there and in view for a whole 100 s match is
+dropped with probability 950 x 0.05^6 = 1.5e-5 (5e-4 for all 32 crates),
+one the opponent passed by with 0.05^2 = 0.25 %. ``forget`` needs the
+camera's geometry and defaults to on for ``gated_nn`` with a camera and off
+for ``seed``, whose behaviour stays the seed's exactly. Negative evidence
+trusts the estimated pose and the camera's nominal miss probability: a
+robot that is lost (a kidnap) drops crates it expects and does not see, and
+a camera fault that misses more (``faults.camera.extra_miss``) drops real
+crates more often (a run of 6 misses at 30 % starts in 5 of 10 000 frames);
+such a crate comes back as a new one when it is seen again.
 
 Deviations from the seed, where its pseudo-code cannot be followed literally:
 
@@ -25,8 +56,11 @@ Deviations from the seed, where its pseudo-code cannot be followed literally:
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from nav_core.geometry import Pose2D, robot_to_map
 
@@ -34,12 +68,35 @@ from . import rules
 from .messages import CrateDetection, PantryDetection
 from .rules import Team
 
-__all__ = ["CrateBelief", "PantryBelief", "OpponentBelief", "WorldModel", "in_scoring_zone"]
+if TYPE_CHECKING:
+    from .world.config import CameraConfig, RobotConfig
+
+__all__ = [
+    "CrateBelief",
+    "PantryBelief",
+    "OpponentBelief",
+    "DropReason",
+    "DroppedCrate",
+    "NegativeEvidence",
+    "WorldModel",
+    "in_scoring_zone",
+    "misses_to_drop",
+    "min_cost_assignment",
+]
+
+ASSOCIATIONS = ("seed", "gated_nn")
+SMOOTHING_SIGHTINGS = 10
+"""A belief's position is the mean of its first sightings, then an exponential mean with weight 1/10."""
 
 
 @dataclass
 class CrateBelief:
-    """A crate as the robot believes it: seed fields plus where it was placed, if placed."""
+    """A crate as the robot believes it: seed fields, where it was placed, if placed, and its negative evidence.
+
+    misses: frames since it was last seen in which the camera should have
+    seen it [-]; opponent_near: when the opponent was last seen within its
+    reach of the crate [s].
+    """
 
     id: int
     x: float
@@ -49,6 +106,8 @@ class CrateBelief:
     placed_in: int | None = None  # pantry id, or -1 for our nest
     seen_count: int = 1
     last_seen: float = 0.0
+    misses: int = 0
+    opponent_near: float = -math.inf
 
 
 @dataclass
@@ -82,11 +141,104 @@ class OpponentBelief:
         return math.isfinite(self.stamp)
 
 
+class DropReason(enum.Enum):
+    """Why negative evidence dropped a crate."""
+
+    UNSEEN = "unseen"  # in view for NegativeEvidence.misses frames, not detected
+    UNSEEN_AFTER_OPPONENT = "unseen after the opponent"  # the same, opponent_misses frames, the opponent near it
+    UNDER_ROBOT = "under our robot"  # its believed position lies inside our robot's footprint
+
+
+@dataclass(frozen=True)
+class DroppedCrate:
+    """A crate dropped by negative evidence: a copy of its belief as it was, when [s], and why."""
+
+    belief: CrateBelief
+    stamp: float
+    reason: DropReason
+
+
+def misses_to_drop(miss_probability: float, frames: float, false_drop: float) -> int:
+    """The fewest consecutive misses k with ``frames * (1 - p) * p**k <= false_drop``.
+
+    A real crate in view for ``frames`` camera frames, each missed with
+    probability p independently, sees a run of k misses start about
+    ``frames * (1 - p) * p**k`` times: k bounds its chance of being
+    dropped by ``false_drop``. 0 (never drop) when p >= 1; at least 1.
+    """
+    p = miss_probability
+    if p >= 1.0:
+        return 0
+    if p <= 0.0:
+        return 1
+    k = 1
+    while frames * (1.0 - p) * p ** k > false_drop:
+        k += 1
+    return k
+
+
+@dataclass(frozen=True)
+class NegativeEvidence:
+    """When the world model drops a crate the camera should see and does not.
+
+    misses: expected-but-missed frames after which a crate is dropped [-];
+    opponent_misses: the same for a crate the opponent was seen within
+    ``opponent_reach`` of since the crate was last seen [-]; margin: how far
+    inside the field of view and the range a belief must lie to count as in
+    view, for its own error and the pose's (so nothing nearer to the camera
+    than margin / sin(fov / 2) counts) [m]; occluder_radius: the opponent,
+    as an occluder, is a disc of this radius around its last sighting (half
+    the 0.42 m diagonal of a 0.30 m robot and the LiDAR sighting's error, 8
+    cm at the 99th percentile) [m]; opponent_reach: the opponent's gripper
+    reach (0.25 m) and the sighting's error [m].
+    """
+
+    misses: int = 6
+    opponent_misses: int = 2
+    margin: float = 0.03
+    occluder_radius: float = 0.30
+    opponent_reach: float = 0.30
+
+    def __post_init__(self) -> None:
+        if self.misses < 1 or self.opponent_misses < 1:
+            raise ValueError(f"misses and opponent_misses must be >= 1 (got {self.misses}, {self.opponent_misses})")
+        if self.margin < 0 or self.occluder_radius < 0 or self.opponent_reach < 0:
+            raise ValueError("margin, occluder_radius and opponent_reach must be >= 0")
+
+    @classmethod
+    def for_camera(cls, camera: CameraConfig, false_drop: float = 1e-4,
+                   opponent_false_drop: float = 1e-2) -> NegativeEvidence:
+        """Counts from the camera's miss probability.
+
+        ``misses``: a real crate in view for a whole match (the camera's rate
+        times MATCH_DURATION frames) is dropped with probability at most
+        ``false_drop``; ``opponent_misses``: a real crate the opponent drove
+        past is dropped with probability at most ``opponent_false_drop``
+        (both at least 1; the opponent's never more than the other).
+        """
+        p = camera.miss_probability
+        k = misses_to_drop(p, camera.rate * rules.MATCH_DURATION, false_drop)
+        if k == 0:  # a camera that reports nothing proves nothing: never drop
+            return cls(misses=1 << 30, opponent_misses=1 << 30)
+        k_opp = 1  # one sighting of the opponent there: the chance of k_opp misses in a row, p^k_opp
+        while p ** k_opp > opponent_false_drop and k_opp < k:
+            k_opp += 1
+        return cls(misses=k, opponent_misses=k_opp)
+
+
 class WorldModel:
     """Crates, pantries and the opponent as the robot believes them.
 
     team: our colour; association: "seed" or "gated_nn"; association_gate:
-    the gate of gated_nn [m]; dedup_tolerance: the seed's 0.05 m box.
+    the gate of gated_nn [m]; dedup_tolerance: the seed's 0.05 m box;
+    camera: the camera's geometry (its fov, max_range, offset, rate,
+    miss_probability), for negative evidence (None: none); forget: whether
+    crates that should be seen and are not are dropped (None: on for
+    gated_nn with a camera, off for seed; True needs a camera);
+    negative_evidence: its counts and margins (None:
+    :meth:`NegativeEvidence.for_camera`); robot: our robot's footprint (its
+    length and width), so that, when forgetting, a crate believed under it
+    is dropped (None: not).
     """
 
     def __init__(
@@ -95,46 +247,69 @@ class WorldModel:
         association: str = "seed",
         association_gate: float = 0.06,
         dedup_tolerance: float = 0.05,
+        camera: CameraConfig | None = None,
+        forget: bool | None = None,
+        negative_evidence: NegativeEvidence | None = None,
+        robot: RobotConfig | None = None,
     ) -> None:
-        if association not in ("seed", "gated_nn"):
+        if association not in ASSOCIATIONS:
             raise ValueError(f"association must be 'seed' or 'gated_nn' (got {association!r})")
+        if forget is None:
+            forget = association == "gated_nn" and camera is not None
+        if forget and camera is None:
+            raise ValueError("forget needs the camera's geometry: pass camera=CameraConfig(...)")
         self.team = team
         self.association = association
         self.gate = association_gate
         self.dedup = dedup_tolerance
+        self.camera = camera
+        self.forget_unseen = forget
+        self.negative_evidence = (negative_evidence or NegativeEvidence.for_camera(camera)) if forget else None
+        # our robot's half length and half width [m] (0: not known, no belief is dropped for lying under it)
+        self._half_body = (0.5 * robot.length, 0.5 * robot.width) if robot is not None and forget else (0.0, 0.0)
         self.crates: list[CrateBelief] = []
         self.pantries: dict[int, PantryBelief] = {}
         self.opponent = OpponentBelief()
         self.nest_crates = 0
+        self.dropped: list[DroppedCrate] = []  # crates dropped by negative evidence, in order
         self._ignored: list[tuple[float, float, float]] = []  # (x, y, until) of crates given up
 
     # --- detections ---
     def add_crate_detections(self, detections: list[CrateDetection], pose: Pose2D, stamp: float) -> list[int]:
         """Integrate one camera frame (the seed's crate_cb); returns ids of crates created."""
-        created = []
-        matched: set[int] = set()
         if self._ignored:
             self._ignored = [spot for spot in self._ignored if spot[2] > stamp]
         # robot_to_map of each detection, its sine and cosine taken once for the frame
         c, s = math.cos(pose.theta), math.sin(pose.theta)
         px, py = pose.x, pose.y
         in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
+        if self.association == "seed":
+            created, seen = self._associate_seed(detections, in_map, stamp)
+        else:
+            created, seen = self._associate_gated(detections, in_map, stamp)
+        if self.negative_evidence is not None:
+            self._count_misses(seen, pose, stamp)
+        self._count_pantry_contents(detections, in_map, stamp)
+        return created
+
+    def _associate_seed(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
+                        stamp: float) -> tuple[list[int], set[int]]:
+        """The seed's rule: the first crate (list order) within the dedup box, else a new one."""
+        created: list[int] = []
+        seen: set[int] = set()
         dedup, ignored = self.dedup, self._ignored
         length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
-        seed = self.association == "seed"
         for det, (mx, my) in zip(detections, in_map):
             if ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored):
                 continue
             if not (0.0 < mx < length and 0.0 < my < width) or rules.GRANARY.contains(mx, my):
                 continue  # off the playing area: a false detection
-            if seed:  # the seed's duplicate check, written out here: a call per detection costs ~1 % of a fast match
-                crate = None
-                for known in self.crates:  # the first in list order, as the seed's any()
-                    if abs(known.x - mx) < dedup and abs(known.y - my) < dedup:
-                        crate = known
-                        break
-            else:
-                crate = self._associate_gated(mx, my, matched)
+            # the seed's duplicate check, written out here: a call per detection costs ~1 % of a fast match
+            crate = None
+            for known in self.crates:  # the first in list order, as the seed's any()
+                if abs(known.x - mx) < dedup and abs(known.y - my) < dedup:
+                    crate = known
+                    break
             if crate is None:
                 crate = self._placed_here(mx, my)
             if crate is None:
@@ -144,17 +319,122 @@ class WorldModel:
                 self.crates.append(crate)
                 created.append(crate.id)
             else:
-                matched.add(crate.id)
+                seen.add(id(crate))
                 crate.seen_count += 1
                 crate.last_seen = stamp
+                crate.misses = 0
                 if not crate.collected or crate.placed_in is not None:
                     crate.color = det.color
-                if self.association == "gated_nn" and not crate.collected:
-                    a = 1.0 / min(crate.seen_count, 10)
-                    crate.x += a * (mx - crate.x)
-                    crate.y += a * (my - crate.y)
-        self._count_pantry_contents(detections, in_map, stamp)
-        return created
+        return created, seen
+
+    def _associate_gated(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
+                         stamp: float) -> tuple[list[int], set[int]]:
+        """gated_nn: the frame's detections paired with the crates on the floor by one global nearest
+        neighbour assignment within the gate (see the module docstring); an unpaired detection is a
+        placed crate seen again, or a new crate."""
+        created: list[int] = []
+        seen: set[int] = set()
+        dedup, ignored = self.dedup, self._ignored
+        length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
+        usable = [(det, mx, my) for det, (mx, my) in zip(detections, in_map)
+                  if not (ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored))
+                  and 0.0 < mx < length and 0.0 < my < width and not rules.GRANARY.contains(mx, my)]
+        if not usable:
+            return created, seen
+        floor = [b for b in self.crates if not b.collected]
+        gate = self.gate
+        gate2 = gate * gate
+        # the pairs (belief, squared distance) within the gate of each detection
+        pairs: list[list[tuple[int, float]]] = [[] for _ in usable]
+        for i, (_, mx, my) in enumerate(usable):
+            for j, b in enumerate(floor):
+                dx = b.x - mx
+                if dx > gate or dx < -gate:
+                    continue
+                dy = b.y - my
+                if dy > gate or dy < -gate:
+                    continue
+                d2 = dx * dx + dy * dy
+                if d2 < gate2:
+                    pairs[i].append((j, d2))
+        match = _assign_within_gate(pairs, gate2)
+        for (det, mx, my), j in zip(usable, match):
+            if j >= 0:
+                b = floor[j]
+                seen.add(id(b))
+                b.seen_count += 1
+                b.last_seen = stamp
+                b.misses = 0
+                b.color = det.color
+                a = 1.0 / min(b.seen_count, SMOOTHING_SIGHTINGS)
+                b.x += a * (mx - b.x)
+                b.y += a * (my - b.y)
+                continue
+            placed = self._placed_here(mx, my)
+            if placed is not None:
+                placed.seen_count += 1
+                placed.last_seen = stamp
+                placed.color = det.color
+                continue
+            fresh = CrateBelief(self._free_id(), mx, my, det.color, last_seen=stamp)
+            self.crates.append(fresh)
+            created.append(fresh.id)
+            seen.add(id(fresh))
+        return created, seen
+
+    def _count_misses(self, seen: set[int], pose: Pose2D, stamp: float) -> None:
+        """Negative evidence: a crate on the floor under our robot is dropped; one the camera should have
+        seen (``seen``: the ids of the beliefs detected in this frame) and did not counts a miss."""
+        ne = self.negative_evidence
+        cam = self.camera
+        assert ne is not None and cam is not None
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        camx, camy = pose.x + cam.offset * c, pose.y + cam.offset * s
+        reach = cam.max_range - ne.margin
+        half_fov = 0.5 * cam.fov
+        margin = ne.margin
+        opp = self.opponent
+        occluded = opp.seen
+        ex, ey, r2 = opp.x - camx, opp.y - camy, ne.occluder_radius ** 2  # the opponent seen from the camera
+        px, py = pose.x, pose.y
+        hl, hw = self._half_body
+        gone = []
+        for b in self.crates:
+            if b.collected:
+                continue
+            bx, by = b.x, b.y
+            if hl > 0:  # a crate cannot lie under our robot: it was pushed away (a crate's 2.5 cm half-width
+                # beyond the body's outline leaves room for the belief's and the pose's errors)
+                dx, dy = bx - px, by - py
+                if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
+                    gone.append(b)
+                    self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, DropReason.UNDER_ROBOT))
+                    continue
+            if id(b) in seen:
+                continue
+            # in view: inside the range and the field of view by the margin, in front of the camera
+            dx, dy = bx - camx, by - camy
+            if dx > reach or dx < -reach or dy > reach or dy < -reach:
+                continue
+            cx, cy = c * dx + s * dy, c * dy - s * dx
+            r = math.hypot(cx, cy)
+            if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
+                continue
+            if occluded:  # and the line of sight clear of the opponent's disc
+                t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
+                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+                qx, qy = ex - t * dx, ey - t * dy
+                if qx * qx + qy * qy <= r2:
+                    continue
+            b.misses += 1
+            after_opponent = b.opponent_near > b.last_seen
+            if b.misses >= (ne.opponent_misses if after_opponent else ne.misses):
+                gone.append(b)
+                reason = DropReason.UNSEEN_AFTER_OPPONENT if after_opponent else DropReason.UNSEEN
+                self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, reason))
+        if gone:
+            dead = {id(b) for b in gone}
+            self.crates = [b for b in self.crates if id(b) not in dead]
 
     def _free_id(self) -> int:
         used = {c.id for c in self.crates}
@@ -173,18 +453,6 @@ class WorldModel:
         best, best_d = None, 0.15
         for c in self.crates:
             if c.placed_in is None or (c.placed_in != zone and not (in_nest and c.placed_in == -1)):
-                continue
-            d = math.hypot(c.x - mx, c.y - my)
-            if d < best_d:
-                best, best_d = c, d
-        return best
-
-    def _associate_gated(self, mx: float, my: float, matched: set[int]) -> CrateBelief | None:
-        """gated_nn: the nearest crate within the gate not matched in this frame and not in the
-        gripper (the seed's rule, in add_crate_detections, takes the first within dedup)."""
-        best, best_d = None, self.gate
-        for c in self.crates:
-            if c.id in matched or (c.collected and c.placed_in is None):
                 continue
             d = math.hypot(c.x - mx, c.y - my)
             if d < best_d:
@@ -226,6 +494,12 @@ class WorldModel:
     def observe_opponent(self, x: float, y: float, stamp: float) -> None:
         """Record a sighting of the opponent at map (x, y) [m]."""
         self.opponent = OpponentBelief(x, y, stamp)
+        ne = self.negative_evidence
+        if ne is not None:
+            r2 = ne.opponent_reach ** 2
+            for b in self.crates:
+                if not b.collected and (b.x - x) ** 2 + (b.y - y) ** 2 <= r2:
+                    b.opponent_near = stamp
 
     # --- manipulation outcomes ---
     def crate(self, crate_id: int) -> CrateBelief | None:
@@ -236,11 +510,20 @@ class WorldModel:
         return None
 
     def mark_picked(self, crate_id: int) -> None:
-        """The gripper picked this crate."""
+        """The gripper picked this crate.
+
+        A crate dropped by negative evidence whose id no other crate has
+        taken since comes back, in the gripper: it was there after all.
+        """
         c = self.crate(crate_id)
-        if c is not None:
-            c.collected = True
-            c.placed_in = None
+        if c is None:
+            c = next((d.belief for d in reversed(self.dropped) if d.belief.id == crate_id), None)
+            if c is None:
+                return
+            c = dataclasses.replace(c, misses=0)
+            self.crates.append(c)
+        c.collected = True
+        c.placed_in = None
 
     def forget(self, crate_id: int, stamp: float = -math.inf, ignore_for: float = 0.0) -> None:
         """Drop a crate that was not where we believed it, or that cannot be reached.
@@ -274,6 +557,110 @@ class WorldModel:
     def fetchable(self) -> list[CrateBelief]:
         """Crates known, not collected, and not lying in a pantry or our nest (where they score)."""
         return [c for c in self.crates if not c.collected and not in_scoring_zone(c.x, c.y, self.team)]
+
+
+def min_cost_assignment(cost: list[list[float]]) -> list[int]:
+    """The column of each row in a minimum-total-cost assignment of an n x m cost matrix, n <= m.
+
+    The Hungarian method with potentials (O(n^2 m)), in plain Python for the
+    few-by-few problems of one camera frame, where importing
+    scipy.optimize (half a second) would cost more than every frame of a
+    match; the same answers as scipy's ``linear_sum_assignment`` up to ties.
+    """
+    n = len(cost)
+    if n == 0:
+        return []
+    m = len(cost[0])
+    if m < n:
+        raise ValueError(f"need at least as many columns as rows (got {n} x {m})")
+    inf = math.inf
+    u = [0.0] * (n + 1)
+    v = [0.0] * (m + 1)
+    row_of = [0] * (m + 1)  # row_of[j]: the row (1-based) holding column j, 0 for none
+    way = [0] * (m + 1)
+    for i in range(1, n + 1):
+        row_of[0] = i
+        j0 = 0
+        minv = [inf] * (m + 1)
+        used = [False] * (m + 1)
+        while True:
+            used[j0] = True
+            i0 = row_of[j0]
+            row = cost[i0 - 1]
+            delta, j1 = inf, 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = row[j - 1] - u[i0] - v[j]
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta, j1 = minv[j], j
+            for j in range(m + 1):
+                if used[j]:
+                    u[row_of[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if row_of[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            row_of[j0] = row_of[j1]
+            j0 = j1
+    out = [-1] * n
+    for j in range(1, m + 1):
+        if row_of[j]:
+            out[row_of[j] - 1] = j - 1
+    return out
+
+
+def _assign_within_gate(pairs: list[list[tuple[int, float]]], unmatched: float) -> list[int]:
+    """The belief of each detection (-1: none) in the pairing of least total cost, where leaving a
+    detection unpaired costs ``unmatched``; ``pairs[i]`` lists detection i's (belief, cost) within
+    its gate. Detections that share no candidate are independent: each connected group is solved
+    on its own, and a group of one detection with one candidate is that pair."""
+    n = len(pairs)
+    match = [-1] * n
+    # union-find over detections sharing a candidate belief
+    parent = list(range(n))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    owner: dict[int, int] = {}
+    for i, cands in enumerate(pairs):
+        for j, _ in cands:
+            k = owner.setdefault(j, i)
+            if k != i:
+                parent[root(i)] = root(k)
+    groups: dict[int, list[int]] = {}
+    for i, cands in enumerate(pairs):
+        if cands:
+            groups.setdefault(root(i), []).append(i)
+    for rows in groups.values():
+        if len(rows) == 1 and len(pairs[rows[0]]) == 1:  # one detection, one candidate: inside its gate
+            match[rows[0]] = pairs[rows[0]][0][0]
+            continue
+        cols = sorted({j for i in rows for j, _ in pairs[i]})
+        col_of = {j: k for k, j in enumerate(cols)}
+        big = unmatched * (len(rows) + 1)  # dearer than leaving every detection alone: never chosen
+        width = len(cols) + len(rows)  # the beliefs, then one "new crate" column per detection
+        cost = []
+        for r, i in enumerate(rows):
+            line = [big] * width
+            for j, c in pairs[i]:
+                line[col_of[j]] = c
+            line[len(cols) + r] = unmatched
+            cost.append(line)
+        for r, k in enumerate(min_cost_assignment(cost)):
+            if k < len(cols):
+                match[rows[r]] = cols[k]
+    return match
 
 
 def in_scoring_zone(x: float, y: float, team: Team) -> bool:
