@@ -22,7 +22,7 @@ from nav_core.params import NavConfig
 from .faults import FaultsConfig
 from .world.config import LidarConfig, SensorsConfig, WorldConfig
 
-__all__ = ["TaskManagerConfig", "ExecutorConfig", "EnvConfig", "make_config"]
+__all__ = ["TaskManagerConfig", "RecoveryConfig", "ExecutorConfig", "EnvConfig", "make_config"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,55 @@ class TaskManagerConfig:
 
 
 @dataclass(frozen=True)
+class RecoveryConfig:
+    """Our robot's recovery when a plan fails or the robot is blocked (Nav2's recovery behaviours).
+
+    enabled: run the behaviour sequence (False: the previous recovery, the one
+        the opponent's driver keeps: back up and turn when blocked, with
+        ``recovery_*`` and ``max_recoveries`` above, and a failed plan fails the
+        option at once);
+    behaviours: the sequence, tried in turn between replans, each only where it
+        applies: "escape" (pushed or pinned, by the opponent close or against
+        an obstacle: drive out along the plan, or back off and turn away from
+        the opponent), "clear" (clear the LiDAR obstacle layer around the
+        robot), "backup", "spin" (turn away from the nearest obstacle), "wait";
+    max_attempts: behaviours run per option before it fails [-];
+    max_time: sim time spent in behaviours per option before it fails [s];
+    clear_radius: the cleared disc around the robot [m];
+    backup_distance [m], backup_speed [m/s]: the back-up move;
+    spin_angle: the turn of "spin" [rad]; wait_time: the wait [s];
+    escape_radius: centre distance to the opponent's last sighting under which
+        "escape" applies [m]; escape_distance [m], escape_speed [m/s]: its move;
+    opponent_memory: how old a sighting of the opponent still counts [s].
+    """
+
+    enabled: bool = True
+    behaviours: tuple[Literal["escape", "clear", "backup", "spin", "wait"], ...] = (
+        "escape", "clear", "backup", "spin", "wait")
+    max_attempts: int = 5
+    max_time: float = 6.0
+    clear_radius: float = 0.6
+    backup_distance: float = 0.12
+    backup_speed: float = 0.15
+    spin_angle: float = 1.57
+    wait_time: float = 1.0
+    escape_radius: float = 0.55
+    escape_distance: float = 0.15
+    escape_speed: float = 0.25
+    opponent_memory: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.enabled and not self.behaviours:
+            raise ConfigError("behaviours", "must name at least one behaviour (or set enabled: false)")
+        require_range("max_attempts", self.max_attempts, 1, 100)
+        require_positive("max_time", self.max_time, 100.0, "s")
+        for name, high in (("clear_radius", 3.0), ("backup_distance", 1.0), ("backup_speed", 1.0),
+                           ("spin_angle", 6.283185307179586), ("wait_time", 10.0), ("escape_radius", 3.0),
+                           ("escape_distance", 1.0), ("escape_speed", 1.0), ("opponent_memory", 100.0)):
+            require_positive(name, getattr(self, name), high)
+
+
+@dataclass(frozen=True)
 class ExecutorConfig:
     """The option executor (the seed's send_goal / check_goal_reached / trigger_manipulation).
 
@@ -68,7 +117,8 @@ class ExecutorConfig:
     invalid_action_time: the sim time a masked-out action costs [s];
     failure_time: the least sim time a failed option takes [s];
     unreachable_memory: how long a crate that could not be reached or
-    grabbed is kept out of the world model [s].
+    grabbed is kept out of the world model [s]; recovery: our robot's
+    recovery behaviours (:class:`RecoveryConfig`).
     """
 
     control_rate: float = 20.0
@@ -85,6 +135,7 @@ class ExecutorConfig:
     invalid_action_time: float = 0.25
     failure_time: float = 0.5
     unreachable_memory: float = 10.0
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)

@@ -39,6 +39,8 @@ INFO_KEYS = (
     "localization_error_m",
     "action_mask",
     "is_success",
+    "recoveries",
+    "recoveries_total",
 )
 
 
@@ -125,8 +127,15 @@ class EurobotMissionEnv(gym.Env):
     crates_delivered, option_duration_s, sim_time_s, option_outcome
     (reached, failed, timeout, invalid), action_valid, collisions,
     localization_error_m (true vs estimated, for diagnostics), action_mask,
-    is_success (our score above the opponent's), plus option (the action's
-    name) and option_reason.
+    is_success (our score above the opponent's), recoveries (the navigator's
+    recovery behaviours that ran during this step's option, by name, in
+    order: escape, clear, backup, spin, wait; see
+    ``executor.recovery`` and :mod:`eurobot_gym.navigator`) and
+    recoveries_total (runs of each configured behaviour over the match so
+    far, every name present, zeros included; ``{"backup_turn": n}`` with
+    ``executor.recovery.enabled: false``), plus option (the action's name)
+    and option_reason (for a navigation failure after recovery, the last
+    failure, which behaviours ran and why the recovery gave up).
 
     ## Notes
 
@@ -147,6 +156,18 @@ class EurobotMissionEnv(gym.Env):
       the known map, LiDAR obstacle layer), EurobotMissionSLAM-v0 (SLAM, no
       map), EurobotMissionFast-v0 (ground-truth pose, the opponent's true
       footprint as obstacle; same physics, planner and controller).
+    * v0, changed in place (episodes differ from earlier v0 runs of the same
+      seed): our robot's navigator recovers before an option fails. A
+      failed plan, the first one of an option included, no longer fails the
+      option at once, and a blocked or stuck robot no longer only backs up
+      and turns: Nav2-style behaviours (escape when pushed or pinned by the
+      opponent or against an obstacle, clear the LiDAR obstacle layer
+      around the robot, back up, spin away from the nearest obstacle, wait)
+      run in turn between replans, bounded per
+      option by ``executor.recovery.max_attempts`` and ``max_time``; info
+      gained ``recoveries`` and ``recoveries_total``. The opponent's driver
+      keeps the previous recovery, and ``executor.recovery.enabled: false``
+      gives our robot the previous behaviour again, episode for episode.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -299,7 +320,16 @@ class EurobotMissionEnv(gym.Env):
             "is_success": bool(ours > theirs),
             "option": "reset" if report is None else "",
             "option_reason": report.reason if report else "",
+            "recoveries": list(report.recoveries) if report else [],
+            "recoveries_total": self._recoveries_total(),
         }
+
+    def _recoveries_total(self) -> dict[str, int]:
+        """Runs of each recovery behaviour over the match so far, every configured name present."""
+        rec = self.config.executor.recovery
+        names = dict.fromkeys(rec.behaviours if rec.enabled else ("backup_turn",))
+        counts = self.sim.stats.recoveries
+        return {name: int(counts.get(name, 0)) for name in names}
 
     def _renderer_obj(self):
         if self._renderer is None:

@@ -71,12 +71,14 @@ class OptionOutcome(enum.Enum):
 
 @dataclass
 class OptionReport:
-    """What an option did: outcome, sim time taken [s], why, and the manipulation sent."""
+    """What an option did: outcome, sim time taken [s], why, the manipulation sent, and the
+    navigator's recovery behaviours that ran during it (by name, in order)."""
 
     outcome: OptionOutcome
     duration: float
     reason: str = ""
     manipulation: CrateManipulation | None = None
+    recoveries: tuple[str, ...] = ()
 
 
 @dataclass
@@ -87,6 +89,7 @@ class MissionStats:
     options: int = 0
     options_failed: int = 0
     invalid_actions: int = 0
+    recoveries: dict[str, int] = field(default_factory=dict)  # recovery behaviour name -> runs
     localization_errors: list[float] = field(default_factory=list)
     trajectory: list[tuple[float, float]] = field(default_factory=list)
 
@@ -134,7 +137,8 @@ class MissionSimulation:
         self._true_localizer = isinstance(self.localizer, GroundTruthLocalizer)
         tm = config.task_manager
         self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate)
-        self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar")
+        self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar",
+                                   recovery=config.executor.recovery)
         self.faults = FaultInjector(config.faults, fault_rng)
         behaviour = config.faults.opponent.behaviour
         if behaviour != "normal":  # a faulty opponent replaces the configured strategy
@@ -144,6 +148,7 @@ class MissionSimulation:
         self.opponent = OpponentDriver(self.world, self.team.opponent, opponent_strategy, config.nav, config.executor)
         self.opponent.other_path = self.planned_path
         self.stats = MissionStats()
+        self._option_recoveries: list[str] = []  # the recovery behaviours run during the current option
         self._dt = config.executor.control_period
         self._scan_period = 1.0 / s.lidar.rate
         self._camera_period = 1.0 / s.camera.rate
@@ -268,6 +273,7 @@ class MissionSimulation:
             self.navigator.set_known_obstacle(opp)  # re-mark only when it moved
             self._known_opponent = opp  # read-only: the world hands out a new array each step
         self.world_model.observe_opponent(cx, cy, now)
+        self.navigator.note_opponent(cx, cy, now)
 
     def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
         """The opponent is whatever the scan hits off the static map: centre of those points."""
@@ -283,12 +289,14 @@ class MissionSimulation:
         if n > 1e-6:  # the box's centre lies behind the faces the LiDAR sees
             centre = centre + away / n * 0.1
         self.world_model.observe_opponent(float(centre[0]), float(centre[1]), now)
+        self.navigator.note_opponent(float(centre[0]), float(centre[1]), now)
 
     # --- options ---
     def run(self, option: Option) -> OptionReport:
         """Execute one option until it ends (done, failed, timeout or match over)."""
         t0 = self.world.time
         self.stats.options += 1
+        self._option_recoveries = []
         if self.parked and option.kind is not OptionKind.PARK:
             self.parked = False
         handler = {
@@ -308,6 +316,9 @@ class MissionSimulation:
             # policy that retries the impossible from spinning through its decisions)
             self._hold(t0 + self.config.executor.failure_time)
         report.duration = self.world.time - t0
+        report.recoveries = tuple(self._option_recoveries)
+        for name in report.recoveries:
+            self.stats.recoveries[name] = self.stats.recoveries.get(name, 0) + 1
         if report.outcome in (OptionOutcome.FAILED, OptionOutcome.TIMEOUT):
             self.stats.options_failed += 1
         return report
@@ -327,6 +338,12 @@ class MissionSimulation:
 
     def _drive(self, goal: NavGoal) -> OptionReport | None:
         """Navigate to ``goal``; None on arrival, else the failure/timeout report."""
+        try:
+            return self._navigate(goal)
+        finally:  # the recoveries the navigator ran for this goal, however it ended
+            self._option_recoveries.extend(self.navigator.recoveries)
+
+    def _navigate(self, goal: NavGoal) -> OptionReport | None:
         nav = self.navigator
         nav.start(goal, self.estimate(), self.world.time)
         deadline = self.world.time + self.config.executor.option_timeout

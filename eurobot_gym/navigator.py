@@ -3,8 +3,27 @@
 The seed's Nav2 stack behind ``send_goal``: :meth:`Navigator.start` takes a
 PoseStamped-shaped goal and :meth:`Navigator.tick` returns the velocity
 command for one control period, replanning on a period and when the path
-is blocked, and recovering from a blocked path by backing up, turning and
-replanning, a bounded number of times.
+is blocked.
+
+When a plan fails (the first one of a goal included) or the robot is
+blocked or makes no progress, a recovery runs before the goal is given up,
+as Nav2's behaviour tree runs its recoveries between replans:
+
+* :class:`RecoverySequence` (our robot): behaviours tried in turn, each
+  followed by a replan, each only where it applies (:data:`RECOVERY_BEHAVIOURS`:
+  ``escape`` when pushed or pinned by the opponent or against an obstacle,
+  ``clear`` the LiDAR obstacle layer around the robot, ``backup``, ``spin``
+  away from the nearest obstacle, ``wait``), bounded per goal in behaviours
+  run and in sim time;
+* :class:`BackUpAndTurn` (the opponent's driver, and ours with
+  ``executor.recovery.enabled: false``): the previous recovery, back up and
+  turn when blocked, a bounded number of times; a failed plan fails at once.
+
+Every behaviour moves the robot only by velocity commands within the
+controller's limits (the physics resolves every contact), checks the
+costmap before it moves (a spin with no free way turns as far as the
+physics lets it, as the previous recovery did), and is bounded in time;
+none draws a random number. A move ends early when it stalls.
 """
 
 from __future__ import annotations
@@ -13,22 +32,44 @@ import enum
 import math
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numpy as np
 
 from nav_core.control import ControlStatus, RegulatedPurePursuit
-from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, Costmap
-from nav_core.geometry import Pose2D, Twist2D, wrap_angle
+from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
+from nav_core.geometry import Pose2D, Twist2D, points_in_polygon, wrap_angle
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
 from nav_core.planning import GridPlanner, Path, PlanFailure, PlannerConfig
 
-from .config import ExecutorConfig
+from .config import ExecutorConfig, RecoveryConfig
 from .messages import PoseStamped
 from .table_map import table_occupancy_grid
 
-__all__ = ["NavStatus", "NavGoal", "Navigator", "approach_direction", "approach_pose"]
+__all__ = [
+    "NavStatus",
+    "NavGoal",
+    "Navigator",
+    "Recovery",
+    "RecoveryBehaviour",
+    "RecoverySequence",
+    "BackUpAndTurn",
+    "RECOVERY_BEHAVIOURS",
+    "RECOVERY_NAMES",
+    "Escape",
+    "ClearCostmapAroundRobot",
+    "BackUp",
+    "SpinAway",
+    "Wait",
+    "clear_around",
+    "straight_move_free",
+    "touching",
+    "turn_free",
+    "approach_direction",
+    "approach_pose",
+]
 
 
 class NavStatus(enum.Enum):
@@ -51,10 +92,659 @@ class NavGoal:
     yaw_tolerance: float = 0.15
 
 
-class Navigator:
-    """Costmap (static table + obstacle layer), global planner, controller and recovery."""
+# --- recovery: the robot's footprint against the costmap ---
 
-    def __init__(self, nav: NavConfig, executor: ExecutorConfig, lidar_obstacles: bool) -> None:
+def _lethal_at(costmap: Costmap, points_map: np.ndarray) -> np.ndarray:
+    """Flat indices of the lethal (or unknown) cells holding map points [m] ((N, 2)); -1 for a
+    point off the grid, which counts as lethal."""
+    info = costmap.info
+    cells = info.world_to_grid_array(points_map)
+    on = (cells[:, 0] >= 0) & (cells[:, 0] < info.width) & (cells[:, 1] >= 0) & (cells[:, 1] < info.height)
+    flat = np.where(on, cells[:, 1] * info.width + cells[:, 0], -1)
+    costs = costmap.costs.ravel()
+    lethal = np.ones(len(flat), dtype=bool)
+    lethal[on] = costs[flat[on]] >= LETHAL_OBSTACLE
+    return np.unique(flat[lethal])
+
+
+def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    x, y = points_robot[:, 0], points_robot[:, 1]
+    return np.column_stack((pose.x + c * x - s * y, pose.y + s * x + c * y))
+
+
+def _half_extent(costmap: Costmap) -> tuple[float, float]:
+    """Half the footprint's length (along x) and width (along y) [m]."""
+    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
+    return float(np.max(np.abs(fp[:, 0]))), float(np.max(np.abs(fp[:, 1])))
+
+
+_TOUCH_CELLS = 2
+"""What lies this many cells or less outside the footprint (or inside it) touches the robot
+already: a move that slides along it is free (the costmap's border ring lies inside the real
+border, and a pressed robot touches what presses it)."""
+
+
+def _strip(costmap: Costmap, distance: float) -> np.ndarray:
+    """Robot-frame points [m] covering what the footprint's leading face sweeps over a straight move
+    of ``distance`` (negative: backwards), from one cell inside the face, :data:`_TOUCH_CELLS` in
+    from the sides."""
+    res = costmap.resolution
+    hl, hw = _half_extent(costmap)
+    side = _TOUCH_CELLS * res
+    xs = np.arange(hl - res, hl + abs(distance) + 0.5 * res, 0.5 * res)
+    ys = np.arange(-hw + side, hw - side + 1e-9, 0.5 * res)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack((gx.ravel(), gy.ravel()))
+    if distance < 0:
+        pts[:, 0] = -pts[:, 0]
+    return pts
+
+
+def straight_move_free(costmap: Costmap, pose: Pose2D, distance: float) -> bool:
+    """Whether the robot at ``pose`` can drive ``distance`` [m] straight ahead (negative: back)
+    without its leading face meeting a lethal cell of the costmap."""
+    return len(_lethal_at(costmap, _to_map(pose, _strip(costmap, distance)))) == 0
+
+
+def turn_free(costmap: Costmap, pose: Pose2D, angle: float, step: float = 0.1) -> bool:
+    """Whether the robot at ``pose`` can turn in place by ``angle`` [rad] without its footprint
+    sweeping over a lethal cell outside where it stands (a corner swinging into a wall, say);
+    what touches the footprint already (:data:`_TOUCH_CELLS` or less outside it) does not count."""
+    samples = costmap.footprint_samples
+    n = max(1, int(math.ceil(abs(angle) / step)))
+    # the turned footprints' points in the robot's frame now, those clear of its outline kept
+    rel = angle * np.arange(1, n + 1) / n
+    rc, rs = np.cos(rel)[:, None], np.sin(rel)[:, None]
+    x = (rc * samples[:, 0] - rs * samples[:, 1]).ravel()
+    y = (rs * samples[:, 0] + rc * samples[:, 1]).ravel()
+    hl, _ = _half_extent(costmap)
+    grown = np.asarray(costmap.config.footprint, dtype=np.float64) * ((hl + _TOUCH_CELLS * costmap.resolution) / hl)
+    outside = ~points_in_polygon(np.column_stack((x, y)), grown)
+    if not outside.any():
+        return True
+    return len(_lethal_at(costmap, _to_map(pose, np.column_stack((x[outside], y[outside]))))) == 0
+
+
+def touching(costmap: Costmap, pose: Pose2D) -> bool:
+    """Whether a lethal cell lies under the footprint at ``pose`` or :data:`_TOUCH_CELLS` or less
+    outside it: the robot touches something (the controller's forward check then refuses most
+    moves)."""
+    samples = costmap.footprint_samples
+    hl, _ = _half_extent(costmap)
+    grown = samples * ((hl + _TOUCH_CELLS * costmap.resolution) / hl)
+    return len(_lethal_at(costmap, _to_map(pose, np.vstack((samples, grown))))) > 0
+
+
+def _nearest_lethal_bearing(costmap: Costmap, pose: Pose2D, radius: float) -> float | None:
+    """Bearing [rad, robot frame] of the nearest lethal cell within ``radius`` [m] of the robot, if any."""
+    info = costmap.info
+    res = info.resolution
+    ix, iy = info.world_to_grid(pose.x, pose.y)
+    r = int(math.ceil(radius / res))
+    r0, r1 = max(0, iy - r), min(info.height, iy + r + 1)
+    c0, c1 = max(0, ix - r), min(info.width, ix + r + 1)
+    if r1 <= r0 or c1 <= c0:
+        return None
+    rows, cols = np.nonzero(costmap.costs[r0:r1, c0:c1] >= LETHAL_OBSTACLE)
+    if len(rows) == 0:
+        return None
+    x = info.origin.x + (cols + c0 + 0.5) * res - pose.x
+    y = info.origin.y + (rows + r0 + 0.5) * res - pose.y
+    d = np.hypot(x, y)
+    k = int(np.argmin(d))  # the first of equals, in row-major order: deterministic
+    if d[k] > radius:
+        return None
+    return wrap_angle(math.atan2(y[k], x[k]) - pose.theta)
+
+
+# --- recovery: motions (each a velocity command per control period, bounded in time) ---
+
+class Motion(Protocol):
+    """One move of a recovery behaviour: a command per control period until it is done."""
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        """This period's command; None when the move is done."""
+
+
+class Stall:
+    """A move's own progress checker: stalled when the estimated pose has moved less than 1 cm and
+    0.03 rad in the last ``patience`` [s] (something holds the robot that the costmap missed)."""
+
+    def __init__(self, patience: float = 0.6) -> None:
+        self.patience = patience
+        self._ref: tuple[Pose2D, float] | None = None
+
+    def stalled(self, pose: Pose2D, now: float) -> bool:
+        ref = self._ref
+        if ref is None or ref[0].distance_to(pose) > 0.01 or abs(wrap_angle(pose.theta - ref[0].theta)) > 0.03:
+            self._ref = (pose, now)
+            return False
+        return now - ref[1] >= self.patience - 1e-9
+
+
+class Drive:
+    """Straight ahead by ``distance`` [m] (negative: backwards) at ``speed`` [m/s], measured on the
+    estimated pose; stops early where the costmap shows a lethal cell just ahead of the leading
+    face, when it stalls (:class:`Stall`), and after |distance| / speed + 1 s at most."""
+
+    def __init__(self, distance: float, speed: float) -> None:
+        self.distance, self.speed = distance, speed
+        self._start: tuple[Pose2D, float] | None = None
+        self._stall = Stall()
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._start is None:
+            self._start = (pose, now)
+        p0, t0 = self._start
+        left = abs(self.distance) - p0.distance_to(pose)
+        if left <= 0.005 or now - t0 >= abs(self.distance) / self.speed + 1.0 or self._stall.stalled(pose, now):
+            return None
+        ahead = math.copysign(min(left, 0.04) + nav.costmap.resolution, self.distance)
+        if not straight_move_free(nav.costmap, pose, ahead):
+            return None
+        return Twist2D(math.copysign(self.speed, self.distance), 0.0)
+
+
+class Turn:
+    """In place by ``angle`` [rad] (positive: counter-clockwise) at up to ``rate`` [rad/s], slowing
+    down near the end, measured on the estimated heading; stops when it stalls (:class:`Stall`),
+    and after |angle| / rate + 1 s at most."""
+
+    def __init__(self, angle: float, rate: float) -> None:
+        self.angle, self.rate = angle, rate
+        self._turned = 0.0
+        self._last: float | None = None
+        self._t0 = 0.0
+        self._stall = Stall()
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._last is None:
+            self._last, self._t0 = pose.theta, now
+        self._turned += wrap_angle(pose.theta - self._last)
+        self._last = pose.theta
+        left = abs(self.angle) - math.copysign(1.0, self.angle) * self._turned
+        if left <= 0.03 or now - self._t0 >= abs(self.angle) / self.rate + 1.0 or self._stall.stalled(pose, now):
+            return None
+        return Twist2D(0.0, math.copysign(min(self.rate, max(0.4, 3.0 * left)), self.angle))
+
+
+class Hold:
+    """Stand still for ``duration`` [s]; with ``poll`` [s], when the navigator has no path (its plan
+    failed), try one that often and end as soon as one is found (the way opened)."""
+
+    def __init__(self, duration: float, poll: float | None = None) -> None:
+        self.duration, self.poll = duration, poll
+        self._t0: float | None = None
+        self._next_poll = math.inf
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._t0 is None:
+            self._t0 = now
+            self._next_poll = now + self.poll if self.poll is not None else math.inf
+        if now - self._t0 >= self.duration - 1e-9:
+            return None
+        if now >= self._next_poll - 1e-9:
+            self._next_poll += self.poll
+            if nav.path is None and nav.plan_exists(pose, now):
+                return None
+        return Twist2D(0.0, 0.0)
+
+
+class FollowPath:
+    """Along the navigator's current path at ``speed`` [m/s] (a carrot 0.15 m ahead, turning in
+    place first when it lies more than 0.5 rad off the heading), checking only what the leading
+    face sweeps: a robot pressed from behind or from the side drives out along its plan, which the
+    controller refuses while the footprint touches the obstacle. Done once 0.1 m out where the
+    robot touches nothing (:func:`touching`), after ``distance`` [m], at the path's end,
+    where the way ahead is not free, when it stalls (:class:`Stall`), or after distance / speed
+    + 1 s."""
+
+    def __init__(self, distance: float, speed: float) -> None:
+        self.distance, self.speed = distance, speed
+        self._start: tuple[Pose2D, float] | None = None
+        self._stall = Stall()
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._start is None:
+            self._start = (pose, now)
+        p0, t0 = self._start
+        path = nav.path
+        moved = p0.distance_to(pose)
+        if path is None or moved >= self.distance or now - t0 >= self.distance / self.speed + 1.0 \
+                or self._stall.stalled(pose, now):
+            return None
+        if moved >= 0.1 and not touching(nav.costmap, pose):
+            return None
+        xy = path.xy
+        d = np.hypot(xy[:, 0] - pose.x, xy[:, 1] - pose.y)
+        k = int(np.argmin(d))
+        step = np.hypot(*np.diff(xy[k:], axis=0).T) if len(xy) - k > 1 else np.zeros(0)
+        ahead = np.concatenate(([0.0], np.cumsum(step)))
+        j = k + int(np.searchsorted(ahead, 0.15))
+        if j >= len(xy):
+            if d[-1] < 0.05:
+                return None
+            j = len(xy) - 1
+        alpha = wrap_angle(math.atan2(xy[j, 1] - pose.y, xy[j, 0] - pose.x) - pose.theta)
+        if abs(alpha) > 0.5:
+            turn = math.copysign(min(abs(alpha), 0.15), alpha)
+            if not turn_free(nav.costmap, pose, turn):
+                return None
+            return Twist2D(0.0, math.copysign(min(nav.turn_rate, max(0.4, 3.0 * abs(alpha))), alpha))
+        if not straight_move_free(nav.costmap, pose, 0.04 + nav.costmap.resolution):
+            return None
+        return Twist2D(self.speed, max(-nav.turn_rate, min(nav.turn_rate, 2.5 * alpha)))
+
+
+class TurnAway:
+    """Turn away from a point [m] that lies ahead (within 60 degrees of the heading), by up to
+    ``angle`` [rad], the side that puts it farther off the heading, if the footprint can swing
+    there; nothing otherwise. Decided from the pose it starts at."""
+
+    def __init__(self, point: tuple[float, float], angle: float, rate: float) -> None:
+        self.point, self.angle, self.rate = point, angle, rate
+        self._turn: Turn | None = None
+        self._done = False
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._done:
+            return None
+        if self._turn is None:
+            bearing = wrap_angle(math.atan2(self.point[1] - pose.y, self.point[0] - pose.x) - pose.theta)
+            if abs(bearing) > math.pi / 3:
+                self._done = True
+                return None
+            turn = math.copysign(min(self.angle, math.pi / 2), -bearing if bearing else 1.0)
+            if not turn_free(nav.costmap, pose, turn):
+                self._done = True
+                return None
+            self._turn = Turn(turn, self.rate)
+        cmd = self._turn.command(nav, pose, now)
+        self._done = cmd is None
+        return cmd
+
+
+# --- recovery: behaviours (strategy objects; each says where it applies) ---
+
+class RecoveryBehaviour(Protocol):
+    """One recovery behaviour: ``name`` (as logged in info) and what it does from here."""
+
+    name: str
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        """The moves to run from ``pose``, ``[]`` when it acted at once (cleared the costmap), or
+        None where it does not apply (nothing to clear, no room to move)."""
+
+
+class Escape:
+    """Escape from a pinned position: the opponent close (its last sighting within
+    ``escape_radius`` [m], at most ``opponent_memory`` [s] old), pushing or pinning the robot, or
+    the footprint touching an obstacle (:func:`touching`: a wall the corner would sweep into):
+
+    * go round: with a plan to the goal (the current one, a new one, or, the opponent close, one
+      made once the LiDAR's marks around the robot are cleared but for the opponent's core,
+      :func:`clear_around`), drive out along it (:class:`FollowPath`, checking only what the
+      leading face sweeps, 4 ``escape_distance`` at most), which the controller refuses while
+      the footprint touches the opponent or the wall;
+    * else, the opponent close, back off: drive ``escape_distance`` [m] (or half of it) forward
+      or back, after a turn of 45 or 90 degrees if that does better, the way free in the
+      costmap, whichever gains most in distance from the opponent plus half its progress
+      towards the goal (at least 3 cm, never 2 cm closer to the opponent; the least turn among
+      equals), then turn away from the opponent if it is still ahead (:class:`TurnAway`). A
+      robot pressed against a wall so slips along it, towards its goal if it can.
+
+    The replan that follows plans around the opponent as the costmap shows it."""
+
+    name = "escape"
+    _TURNS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2, -math.pi / 2)
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+
+    def _moves(self, distance: float) -> list[tuple[float, float, float]]:
+        """The candidate (turn [rad], distance [m], direction) moves, in order of preference."""
+        return [(turn, d, sign) for turn in self._TURNS for d in (distance, 0.5 * distance) for sign in (1.0, -1.0)]
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        cfg = self.cfg
+        opp = nav.opponent_near(pose, now, cfg.escape_radius, cfg.opponent_memory)
+        if opp is None and not touching(nav.costmap, pose):
+            return None
+        speed = nav.linear_speed(cfg.escape_speed)
+        # out along a plan: the current one, a new one, or one made round the opponent's core
+        # once the LiDAR's marks around the robot are cleared (the next scans mark them again)
+        if nav.path is not None or nav.plan_exists(pose, now) or (
+                opp is not None and clear_around(nav, pose, now, cfg.clear_radius, cfg.opponent_memory)
+                and nav.plan_exists(pose, now)):
+            follow = FollowPath(4 * cfg.escape_distance, speed)
+            if follow.command(nav, pose, now) is not None:
+                return [FollowPath(4 * cfg.escape_distance, speed)]
+        if opp is None:  # against the static map: out along the plan or not at all
+            return None
+        here = math.hypot(pose.x - opp[0], pose.y - opp[1])
+        goal = nav.goal.target.pose
+        to_goal = math.hypot(pose.x - goal.x, pose.y - goal.y)
+        best: tuple[float, float, float] | None = None  # (score, turn, signed distance)
+        for turn, d, sign in self._moves(cfg.escape_distance):
+            heading = pose.theta + turn
+            x = pose.x + sign * d * math.cos(heading)
+            y = pose.y + sign * d * math.sin(heading)
+            away = math.hypot(x - opp[0], y - opp[1]) - here
+            gain = away + 0.5 * (to_goal - math.hypot(x - goal.x, y - goal.y))
+            score = gain - 0.01 * abs(turn)  # the least turn among equally good ways
+            if gain < 0.03 or away < -0.02 or (best is not None and score <= best[0]):
+                continue
+            if turn and not turn_free(nav.costmap, pose, turn):
+                continue
+            if not straight_move_free(nav.costmap, Pose2D(pose.x, pose.y, heading), sign * d):
+                continue
+            best = (score, turn, sign * d)
+        if best is None:
+            return None
+        _, turn, distance = best
+        moves: list[Motion] = [Turn(turn, nav.turn_rate)] if turn else []
+        moves.append(Drive(distance, speed))
+        moves.append(TurnAway(opp, cfg.spin_angle, nav.turn_rate))
+        return moves
+
+
+def clear_around(nav: "Navigator", pose: Pose2D, now: float, radius: float, memory: float) -> bool:
+    """Clear the LiDAR obstacle layer within ``radius`` [m] of ``pose`` but for the core of the
+    opponent where it was seen at most ``memory`` [s] ago (a disc of half the footprint's width
+    and a cell about its sighted centre); whether anything was cleared. Nothing to clear when the
+    obstacle layer is ground truth (the fast variant)."""
+    if nav.obstacle_layer is None:
+        return False
+    costmap = nav.costmap
+    info = costmap.info
+    r0, r1, c0, c1 = costmap.obstacle_bounds
+    if r1 <= r0 or c1 <= c0:
+        return False
+    cx = info.origin.x + (np.arange(c0, c1) + 0.5) * info.resolution
+    cy = info.origin.y + (np.arange(r0, r1) + 0.5) * info.resolution
+    window = (cx[None, :] - pose.x) ** 2 + (cy[:, None] - pose.y) ** 2 <= radius * radius
+    opp = nav.opponent_near(pose, now, radius + 0.3, memory)
+    if opp is not None:
+        core = _half_extent(costmap)[1] + info.resolution
+        window &= (cx[None, :] - opp[0]) ** 2 + (cy[:, None] - opp[1]) ** 2 > core * core
+    window &= costmap.obstacle_mask[r0:r1, c0:c1]
+    if not window.any():
+        return False
+    mask = np.zeros(costmap.shape, dtype=bool)
+    mask[r0:r1, c0:c1] = window
+    costmap.clear_cells(mask)
+    return True
+
+
+class ClearCostmapAroundRobot:
+    """Nav2's ClearCostmapAroundRobot: forget the obstacle layer within ``clear_radius`` [m] of the
+    robot (what the LiDAR marked there: a spurious return, the trail the opponent left), but for
+    the opponent's core where it was just seen (:func:`clear_around`); the replan follows at once
+    and the next scans mark what is really there. Applies only to a LiDAR obstacle layer with
+    something marked in that disc."""
+
+    name = "clear"
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        return [] if clear_around(nav, pose, now, self.cfg.clear_radius, self.cfg.opponent_memory) else None
+
+
+class BackUp:
+    """Nav2's BackUp: drive ``backup_distance`` [m] backwards at ``backup_speed`` [m/s], where the
+    costmap shows the way behind free (or its first few centimetres free and the robot's centre
+    below the inscribed cost where it would end, the previous recovery's test); the move stops
+    where something turns up just behind."""
+
+    name = "backup"
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        d = self.cfg.backup_distance
+        costmap = nav.costmap
+        back = pose.compose(Pose2D(-d, 0.0, 0.0))
+        if not (straight_move_free(costmap, pose, -d) or (
+                straight_move_free(costmap, pose, -0.04 - costmap.resolution)
+                and costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE)):
+            return None
+        return [Drive(-d, nav.linear_speed(self.cfg.backup_speed))]
+
+
+class SpinAway:
+    """Nav2's Spin, aimed: turn ``spin_angle`` [rad] away from the close opponent or else the
+    nearest lethal cell within 0.5 m (either way when there is none, alternating), the other way
+    if that one would swing the footprint into something. If both would (a square robot's
+    corner against a wall), first make room: drive 1, 2 or 3 ``backup_distance`` [m] forward
+    or back, the least that will do, where the way is free and the turn then is (of two
+    equal, to where the clearance is larger). If nothing
+    does, turn the first way all the same, as far as the physics lets it (a corner on the
+    costmap's border ring, which lies inside the real border, turns free; a robot held fast
+    stalls and the turn ends)."""
+
+    name = "spin"
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+        self._turns = 0
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        cfg = self.cfg
+        opp = nav.opponent_near(pose, now, cfg.escape_radius, cfg.opponent_memory)
+        if opp is not None:
+            bearing: float | None = wrap_angle(math.atan2(opp[1] - pose.y, opp[0] - pose.x) - pose.theta)
+        else:
+            bearing = _nearest_lethal_bearing(nav.costmap, pose, 0.5)
+        self._turns += 1
+        if bearing is None:
+            sign = 1.0 if self._turns % 2 else -1.0
+        else:  # the obstacle on the left: turn right, and the other way round
+            sign = -1.0 if bearing > 0 else 1.0
+        costmap = nav.costmap
+        for s in (sign, -sign):
+            if turn_free(costmap, pose, s * cfg.spin_angle):
+                return [Turn(s * cfg.spin_angle, nav.turn_rate)]
+        for k in (1, 2, 3):
+            best: tuple[float, float, float] | None = None  # (clearance there, signed distance, turn)
+            for d in (k * cfg.backup_distance, -k * cfg.backup_distance):
+                moved = pose.compose(Pose2D(d, 0.0, 0.0))
+                clearance = costmap.clearance_at(moved.x, moved.y)
+                if (best is not None and clearance <= best[0]) or not straight_move_free(costmap, pose, d):
+                    continue
+                for s in (sign, -sign):
+                    if turn_free(costmap, moved, s * cfg.spin_angle):
+                        best = (clearance, d, s * cfg.spin_angle)
+                        break
+            if best is not None:
+                return [Drive(best[1], nav.linear_speed(cfg.backup_speed)), Turn(best[2], nav.turn_rate)]
+        return [Turn(sign * cfg.spin_angle, nav.turn_rate)]
+
+
+class Wait:
+    """Nav2's Wait: stand still ``wait_time`` [s] (the opponent may move on, the LiDAR clears what
+    it marked wrongly), trying a plan every 0.25 s and ending when one is found; always applies."""
+
+    name = "wait"
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        return [Hold(self.cfg.wait_time, poll=0.25)]
+
+
+RECOVERY_BEHAVIOURS: dict[str, Callable[[RecoveryConfig], RecoveryBehaviour]] = {
+    "escape": Escape,
+    "clear": ClearCostmapAroundRobot,
+    "backup": BackUp,
+    "spin": SpinAway,
+    "wait": Wait,
+}
+"""The behaviours ``executor.recovery.behaviours`` can name, by name."""
+
+RECOVERY_NAMES: tuple[str, ...] = tuple(RECOVERY_BEHAVIOURS)
+"""Their names, in the default order."""
+
+
+# --- recovery: who runs the behaviours, and how far ---
+
+class Recovery(Protocol):
+    """What the navigator runs when a plan fails or the robot is blocked, until it gives up.
+
+    cause: "plan" (the plan failed), "blocked" (the controller would collide)
+    or "stuck" (no progress, Nav2's progress checker).
+    """
+
+    ran: list[str]
+
+    def reset(self) -> None:
+        """A new goal: the budget is whole again, nothing has run."""
+
+    def begin(self, nav: "Navigator", pose: Pose2D, now: float, cause: str) -> bool:
+        """Start the next recovery; False: give up (budget spent, nothing applies)."""
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        """This period's command; None when the recovery is done (the navigator replans)."""
+
+    def give_up(self, failure: str) -> str:
+        """The reason the goal fails with, from the last failure."""
+
+
+class RecoverySequence:
+    """Nav2's recovery round: the configured behaviours in turn, one per recovery, skipping those
+    that do not apply, until ``max_attempts`` have run or ``max_time`` [s] of sim time was spent
+    in them for this goal (a behaviour still running then is cut short). A recovery that comes
+    after the robot got on (0.15 m from where the last behaviour left it) starts the round from
+    the first behaviour again: that one helped, the next trouble is a new one."""
+
+    PROGRESS = 0.15
+    """How far [m] the robot must get from where the last behaviour ended for the round to start over."""
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+        self.behaviours = [RECOVERY_BEHAVIOURS[name](cfg) for name in cfg.behaviours]
+        self.reset()
+
+    def reset(self) -> None:
+        self.ran: list[str] = []
+        self.time_used = 0.0
+        self._next = 0
+        self._moves: list[Motion] = []
+        self._started = 0.0
+        self._nothing_applies = False
+        self._left_at: Pose2D | None = None  # where the last behaviour ended
+
+    def begin(self, nav: "Navigator", pose: Pose2D, now: float, cause: str) -> bool:
+        cfg = self.cfg
+        if len(self.ran) >= cfg.max_attempts or self.time_used >= cfg.max_time - 1e-9:
+            return False
+        if self._left_at is not None and self._left_at.distance_to(pose) >= self.PROGRESS:
+            self._next = 0
+        for _ in range(len(self.behaviours)):
+            behaviour = self.behaviours[self._next % len(self.behaviours)]
+            self._next += 1
+            moves = behaviour.plan(nav, pose, now)
+            if moves is not None:
+                self.ran.append(behaviour.name)
+                self._moves, self._started = list(moves), now
+                return True
+        self._nothing_applies = True
+        return False
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self.time_used + (now - self._started) < self.cfg.max_time - 1e-9:
+            while self._moves:
+                cmd = self._moves[0].command(nav, pose, now)
+                if cmd is not None:
+                    return cmd
+                self._moves.pop(0)
+        self._moves = []
+        self.time_used += now - self._started
+        self._started = now
+        self._left_at = pose
+        return None
+
+    def give_up(self, failure: str) -> str:
+        cfg = self.cfg
+        if self._nothing_applies:
+            why = "no recovery behaviour applies"
+        elif len(self.ran) >= cfg.max_attempts:
+            why = f"max_attempts={cfg.max_attempts} reached"
+        else:
+            why = f"max_time={cfg.max_time:g} s reached"
+        ran = ", ".join(self.ran) if self.ran else "none"
+        return f"{failure} (recovery gave up: {why}; ran {ran} in {self.time_used:.1f} s)"
+
+
+class BackUpAndTurn:
+    """The previous recovery (the opponent's driver keeps it): when blocked or stuck, back up
+    ``recovery_backup_time`` [s] at ``recovery_backup_speed`` [m/s] where the cell behind is free,
+    then turn ``recovery_rotate_angle`` [rad], alternating sides, at most ``max_recoveries`` times
+    per goal; a failed plan fails the goal at once."""
+
+    name = "backup_turn"
+
+    def __init__(self, executor: ExecutorConfig, turn_rate: float) -> None:
+        self.cfg = executor
+        self.turn_rate = turn_rate
+        self.reset()
+
+    def reset(self) -> None:
+        self.ran: list[str] = []
+        self._segments: list[tuple[float, Twist2D]] = []  # (end time, command)
+        self._fresh = False
+        self._cause = ""
+
+    def begin(self, nav: "Navigator", pose: Pose2D, now: float, cause: str) -> bool:
+        cfg = self.cfg
+        self._cause = cause
+        if cause == "plan" or len(self.ran) >= cfg.max_recoveries:
+            return False
+        self.ran.append(self.name)
+        segments: list[tuple[float, Twist2D]] = []
+        t = now
+        back = pose.compose(Pose2D(-cfg.recovery_backup_speed * cfg.recovery_backup_time, 0.0, 0.0))
+        if nav.costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE:
+            t += cfg.recovery_backup_time
+            segments.append((t, Twist2D(-cfg.recovery_backup_speed, 0.0)))
+        if cfg.recovery_rotate_angle > 0:
+            sign = 1.0 if len(self.ran) % 2 else -1.0
+            t += cfg.recovery_rotate_angle / self.turn_rate
+            segments.append((t, Twist2D(0.0, sign * self.turn_rate)))
+        self._segments = segments
+        self._fresh = True
+        return True
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        if self._fresh:  # the first period of a recovery: its first segment (or a standstill)
+            self._fresh = False
+            return self._segments[0][1] if self._segments else Twist2D(0.0, 0.0)
+        while self._segments and now >= self._segments[0][0]:
+            self._segments.pop(0)
+        return self._segments[0][1] if self._segments else None
+
+    def give_up(self, failure: str) -> str:
+        if self._cause != "plan":
+            return f"blocked or stuck after {len(self.ran)} recoveries"
+        return failure
+
+
+# --- the navigator ---
+
+class Navigator:
+    """Costmap (static table + obstacle layer), global planner, controller and recovery.
+
+    recovery: our robot's recovery behaviours (:class:`RecoverySequence`);
+    None or ``enabled: false`` keeps :class:`BackUpAndTurn`, as the opponent's
+    driver does.
+    """
+
+    def __init__(self, nav: NavConfig, executor: ExecutorConfig, lidar_obstacles: bool,
+                 recovery: RecoveryConfig | None = None) -> None:
         self.nav = nav
         self.cfg = executor
         self.costmap = Costmap(table_occupancy_grid(0.02), nav.costmap)
@@ -65,15 +755,16 @@ class Navigator:
         self.controller = RegulatedPurePursuit(
             self.costmap, replace(ctl, goal_checker=replace(ctl.goal_checker, xy_goal_tolerance=0.02))
         )
+        self.recovery: Recovery = (RecoverySequence(recovery) if recovery is not None and recovery.enabled
+                                   else BackUpAndTurn(executor, ctl.rotate_to_heading_angular_vel))
         self.goal: NavGoal | None = None
         self.status = NavStatus.IDLE
         self.failure = ""
         self.path: Path | None = None
         self._last_plan = -math.inf
         self._blocked_since: float | None = None
-        self._recoveries = 0
-        self._recovery: list[tuple[float, Twist2D]] = []  # (end time, command) segments
         self._progress_ref: tuple[Pose2D, float] | None = None
+        self._opponent: tuple[float, float, float] | None = None  # last sighting: x, y [m], stamp [s]
         self.replans = 0
         self._planner_configs: dict[float, PlannerConfig] = {}  # by goal tolerance, for _planner_base
         self._planner_base = nav.planner
@@ -82,6 +773,20 @@ class Navigator:
     def last_plan_time(self) -> float:
         """When the current path was planned [s of match time]."""
         return self._last_plan
+
+    @property
+    def recoveries(self) -> list[str]:
+        """The recovery behaviours run for the current (or last) goal, in order, by name."""
+        return list(self.recovery.ran)
+
+    @property
+    def turn_rate(self) -> float:
+        """The yaw rate of turns in place [rad/s] (the controller's rotate-to-heading rate)."""
+        return self.nav.controller.rotate_to_heading_angular_vel
+
+    def linear_speed(self, speed: float) -> float:
+        """``speed`` [m/s] within the controller's cruise speed."""
+        return min(speed, self.nav.controller.desired_linear_vel)
 
     # --- obstacles ---
     def update_obstacles(self, pose_estimate: Pose2D, scan: LaserScan) -> None:
@@ -93,18 +798,34 @@ class Navigator:
         """Replace the obstacle layer with one known footprint (map frame polygon [m])."""
         self.costmap.set_obstacle_polygon(footprint)
 
+    def note_opponent(self, x: float, y: float, stamp: float) -> None:
+        """A sighting of the opponent's centre at map (x, y) [m] at ``stamp`` [s] (for recovery)."""
+        self._opponent = (x, y, stamp)
+
+    def opponent_near(self, pose: Pose2D, now: float, radius: float, memory: float) -> tuple[float, float] | None:
+        """The opponent's last sighted centre [m] if within ``radius`` [m] of ``pose`` and at most
+        ``memory`` [s] old, else None."""
+        o = self._opponent
+        if o is None or now - o[2] > memory or math.hypot(o[0] - pose.x, o[1] - pose.y) > radius:
+            return None
+        return o[0], o[1]
+
+    def plan_exists(self, pose: Pose2D, now: float) -> bool:
+        """Whether a plan to the goal can be made from ``pose`` now (it becomes the current path)."""
+        return self._plan(pose, now)
+
     # --- goals ---
     def start(self, goal: NavGoal, pose: Pose2D, now: float) -> None:
-        """Navigate to ``goal`` from ``pose`` (the seed's send_goal)."""
+        """Navigate to ``goal`` from ``pose`` (the seed's send_goal); a failed first plan starts a
+        recovery (or fails the goal, when there is none to run)."""
         self.goal = goal
         self.status = NavStatus.DRIVING
         self.failure = ""
-        self._recoveries = 0
-        self._recovery = []
+        self.recovery.reset()
         self._blocked_since = None
         self._progress_ref = (pose, now)
         if not self._plan(pose, now):
-            self.status = NavStatus.FAILED
+            self._recover(pose, now, "plan")
 
     def cancel(self) -> None:
         """Drop the goal."""
@@ -149,18 +870,17 @@ class Navigator:
             return Twist2D(0.0, 0.0)
         dt = self.cfg.control_period
         if self.status is NavStatus.DRIVING and self._stuck(pose, now):
-            return self._start_recovery(pose, now)
+            return self._recover(pose, now, "stuck")
         if self.status is NavStatus.RECOVERING:
-            while self._recovery and now >= self._recovery[0][0]:
-                self._recovery.pop(0)
-            if self._recovery:
-                return self._recovery[0][1]
+            cmd = self.recovery.command(self, pose, now)
+            if cmd is not None:
+                return cmd
             self.status = NavStatus.DRIVING
             self._progress_ref = (pose, now)
             if not self._plan(pose, now):
-                return self._fail()
+                return self._recover(pose, now, "plan")
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
-            return self._fail()
+            return self._recover(pose, now, "plan")
         result = self.controller.compute(pose, velocity, dt)
         if result.status is ControlStatus.GOAL_REACHED:
             g = self.goal.target.pose
@@ -174,7 +894,7 @@ class Navigator:
             if self._blocked_since is None:
                 self._blocked_since = now
             if now - self._blocked_since >= self.cfg.blocked_patience:
-                return self._start_recovery(pose, now)
+                return self._recover(pose, now, "blocked")
             return Twist2D(0.0, 0.0)
         self._blocked_since = None
         return result.cmd
@@ -196,27 +916,28 @@ class Navigator:
         rate = self.nav.controller.rotate_to_heading_angular_vel
         return Twist2D(0.0, max(-rate, min(rate, 3.0 * err)))
 
-    def _start_recovery(self, pose: Pose2D, now: float) -> Twist2D:
+    _CAUSES = {"plan": None, "blocked": "blocked: the path ahead would collide",
+               "stuck": "stuck: no progress"}
+
+    def _recover(self, pose: Pose2D, now: float, cause: str) -> Twist2D:
+        """Start the next recovery (``cause``: plan, blocked, stuck) and return its first command;
+        a recovery that acted at once (cleared the costmap) is followed by a replan at once. When
+        the recovery gives up, the goal fails with the reason."""
         self._blocked_since = None
-        if self._recoveries >= self.cfg.max_recoveries:
-            self.failure = f"blocked or stuck after {self._recoveries} recoveries"
-            return self._fail()
-        self._recoveries += 1
-        cfg = self.cfg
-        segments: list[tuple[float, Twist2D]] = []
-        t = now
-        back = pose.compose(Pose2D(-cfg.recovery_backup_speed * cfg.recovery_backup_time, 0.0, 0.0))
-        if self.costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE:
-            t += cfg.recovery_backup_time
-            segments.append((t, Twist2D(-cfg.recovery_backup_speed, 0.0)))
-        if cfg.recovery_rotate_angle > 0:
-            sign = 1.0 if self._recoveries % 2 else -1.0
-            rate = self.nav.controller.rotate_to_heading_angular_vel
-            t += cfg.recovery_rotate_angle / rate
-            segments.append((t, Twist2D(0.0, sign * rate)))
-        self._recovery = segments
-        self.status = NavStatus.RECOVERING
-        return segments[0][1] if segments else Twist2D(0.0, 0.0)
+        if self._CAUSES[cause] is not None:
+            self.failure = self._CAUSES[cause]
+        while self.recovery.begin(self, pose, now, cause):
+            self.status = NavStatus.RECOVERING
+            cmd = self.recovery.command(self, pose, now)
+            if cmd is not None:
+                return cmd
+            self.status = NavStatus.DRIVING
+            self._progress_ref = (pose, now)
+            if self._plan(pose, now):
+                return Twist2D(0.0, 0.0)
+            cause = "plan"
+        self.failure = self.recovery.give_up(self.failure)
+        return self._fail()
 
     def _fail(self) -> Twist2D:
         self.status = NavStatus.FAILED

@@ -57,7 +57,7 @@ import numpy as np
 from .manifest import (MANIFEST_NAME, ManifestError, build_manifest, check_resume, read_manifest, seed_range,
                        write_manifest)
 from .results import ResultsFileError, ResultsStore, parse_bool, write_json_atomic
-from .runner import RESULT_FIELDS, EpisodeSpec, policy_label, run_episode
+from .runner import RECOVERY_FIELDS, RESULT_FIELDS, EpisodeSpec, policy_label, run_episode
 
 LOG = logging.getLogger("evaluate")
 
@@ -84,6 +84,8 @@ CONVERTERS = {
     "invalid_options": float,
     "failed_options": float,
     "collisions": float,
+    "recoveries": float,
+    **{field: float for field in RECOVERY_FIELDS},
     "mean_localization_error_m": float,
     "max_localization_error_m": float,
     "decisions": float,

@@ -15,7 +15,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["EpisodeSpec", "RESULT_FIELDS", "run_episode", "policy_label"]
+__all__ = ["EpisodeSpec", "RESULT_FIELDS", "RECOVERY_FIELDS", "run_episode", "policy_label"]
+
+RECOVERY_FIELDS = tuple(f"recoveries_{name}" for name in ("escape", "clear", "backup", "spin", "wait"))
+"""Per-episode runs of each recovery behaviour of our robot's navigator (the names of
+``eurobot_gym.navigator.RECOVERY_NAMES``); the ``recoveries`` column is their total (plus the
+previous back-up-and-turn recovery's runs, with ``executor.recovery.enabled: false``)."""
 
 RESULT_FIELDS = (
     "policy",
@@ -32,6 +37,8 @@ RESULT_FIELDS = (
     "invalid_options",
     "failed_options",
     "collisions",
+    "recoveries",
+    *RECOVERY_FIELDS,
     "mean_localization_error_m",
     "max_localization_error_m",
     "decisions",
@@ -122,6 +129,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
     sim = env.unwrapped.sim
     breakdown = sim.world.score()[sim.team]
     errors = np.asarray(sim.stats.localization_errors)
+    recoveries = info["recoveries_total"]
     row = {
         "policy": spec.label or policy_label(spec.policy),
         "seed": spec.seed,
@@ -137,6 +145,8 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
         "invalid_options": invalid,
         "failed_options": failed,
         "collisions": info["collisions"],
+        "recoveries": sum(recoveries.values()),
+        **{field: recoveries.get(field.removeprefix("recoveries_"), 0) for field in RECOVERY_FIELDS},
         "mean_localization_error_m": round(float(errors.mean()), 5) if len(errors) else 0.0,
         "max_localization_error_m": round(float(errors.max()), 5) if len(errors) else 0.0,
         "decisions": decisions,

@@ -1,22 +1,53 @@
-"""The costmap's obstacle layer fed by LiDAR scans: marking and ray-traced clearing (Nav2's ObstacleLayer).
+"""The costmap's obstacle layer fed by LiDAR scans: marking with evidence, ray-traced clearing and
+footprint clearing (Nav2's ObstacleLayer, with a confirmation step as STVL's users configure).
 
-For each scan, in Nav2's order:
+For each scan:
 
-1. **Clearing**: every beam is traced from the sensor through the grid; the
+1. **Returns**: the end points of beams that returned within
+   ``obstacle_min_range`` .. ``obstacle_max_range`` are obstacle returns,
+   except those on (within ``static_tolerance`` of) an obstacle of the static
+   map (a wall seen by the LiDAR is already in the map) and those inside the
+   robot's own footprint.
+2. **Clearing**: every beam is traced from the sensor through the grid; the
    cells it crosses (its end cell excluded, since that is where it hit
-   something) are free space, and any obstacle marked there earlier is
-   removed. Only ``raytrace_min_range`` .. ``raytrace_max_range`` of each
-   beam clears; with ``inf_is_valid`` a no-return beam clears out to
+   something) are free space: an obstacle marked there is removed and the
+   evidence gathered there is forgotten, unless a return of this same scan
+   falls in the cell (marking wins over a ray of the same scan that grazes
+   it). Only ``raytrace_min_range`` .. ``raytrace_max_range`` of each beam
+   clears; with ``inf_is_valid`` a no-return beam clears out to
    ``raytrace_max_range``.
-2. **Marking**: the end points of beams that returned within
-   ``obstacle_min_range`` .. ``obstacle_max_range`` become obstacles, except
-   those on (within ``static_tolerance`` of) an obstacle of the static map:
-   a wall seen by the LiDAR is already in the map and is not duplicated.
+3. **Marking, with evidence**: a return's cell becomes lethal when it is
+   confirmed, either
 
-Marking after clearing lets an obstacle seen in this scan win over a ray of
-the same scan that grazes it. The result: the planner avoids the opponent
-robot where the LiDAR sees it, and forgets it once beams pass through the
-place it left.
+   * by **repetition**: at least ``confirm_hits`` of the last
+     ``confirm_window`` scans had a return in the cell or within
+     ``confirm_reach`` cells of it (and no ray cleared them since), or
+   * by its **cluster**: at least ``cluster_points`` returns of this scan
+     (itself included; those just beyond the marking range count, as the
+     rest of a body the range cuts) lie within its cluster radius
+     (``cluster_radius``, growing to ``cluster_beams`` beam spacings far away),
+     or
+   * by its **range**: it lies within ``entry_band`` of ``obstacle_max_range``,
+     where a body coming into the marking range is first seen, by a beam or
+     two, and where a stray return is too far away to box the robot in.
+
+   A spurious return is a single beam, alone where it lands, and the next
+   scans' rays pass through its cell: to be confirmed it needs another one
+   next to it within the window, before a ray clears it, which is rare. A
+   body (the opponent robot, a box) gives a run of adjacent returns in every
+   scan: it is lethal after the first scan that sees it, as without evidence,
+   when cluster_points of its returns are seen or it comes into the marking
+   range; seen by fewer nearer (an edge coming out from behind something), it
+   waits for the next scan. ``confirm_hits = 1``
+   marks every return at once (the layer without evidence). A confirmed
+   cell stays lethal until a ray clears it, as in Nav2.
+4. **Footprint clearing** (Nav2's ``footprint_clearing_enabled``): the cells
+   under the robot's own footprint (their centres inside it) are cleared,
+   evidence and all: nothing but the robot can be where it stands.
+
+The result: the planner avoids the opponent robot from the scan that first
+sees its body, forgets it once beams pass through the place it left, and is
+not boxed in by single stray returns next to the robot.
 """
 
 from __future__ import annotations
@@ -29,13 +60,17 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from .config import ConfigError, require_non_negative, require_positive
+from .config import ConfigError, require_non_negative, require_positive, require_range
 from .costmap import LETHAL_OBSTACLE, Costmap
 from .geometry import Pose2D
 from .laser import LaserScan
 from .traversal import CLIP_MARGIN, clip_segment, ray_buffer_size, walk_ray, walk_ray_clipped
 
-__all__ = ["ObstacleLayerConfig", "ObstacleLayer", "ObstacleLayerUpdate"]
+__all__ = ["ObstacleLayerConfig", "ObstacleLayer", "ObstacleLayerUpdate", "MAX_CONFIRM_WINDOW"]
+
+
+MAX_CONFIRM_WINDOW = 32
+"""Longest confirmation window [scans]: a cell's evidence is one bit per scan in a uint32."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +92,38 @@ class ObstacleLayerConfig:
         not marked [m]; 0 still spares the cells touching a wall, where a
         point on the wall's face lands half the time. Covers range noise and
         localisation error at walls.
+    confirm_hits: scans with a return in a cell (or near it, see
+        confirm_reach) among the last confirm_window that make the cell
+        lethal [scans], 1 to 32; 1 marks every return at once.
+    confirm_window: the scans, counted back from the current one, in which
+        confirm_hits must fall [scans], confirm_hits to 32; scans lost before
+        they reach the layer do not count.
+    confirm_reach: a return within this many cells (Chebyshev) of the cell
+        counts as a hit of it [cells], 0 to 3: range noise and a slowly moving
+        body move the end points of the same beams by a cell or so from scan
+        to scan.
+    cluster_points: a return with at least this many returns of the same scan
+        (itself included) within its cluster radius is confirmed at once
+        [returns], 0 to 4096; 0 turns the rule off, 1 confirms every return.
+        Returns beyond obstacle_max_range (by a cluster radius at most) count
+        as neighbours, though they are not marked: a body entering the range
+        is confirmed by the part of it still beyond.
+    cluster_radius: see cluster_points [m], in (0, 0.5]: at least the gap
+        between adjacent beams' end points on a body near the robot, plus the
+        range noise.
+    cluster_beams: the radius grows with the range to this many beam
+        spacings (range x angle_increment) [spacings], in [0, 16]: farther
+        away, a body's returns lie farther apart (1 degree at 2.5 m: 4.4 cm)
+        and a lost beam doubles the gap.
+    entry_band: returns farther from the sensor than obstacle_max_range minus
+        this are confirmed at once [m], in [0, obstacle_max_range]; 0 turns
+        the rule off. A body entering the marking range is first seen there,
+        often by one or two beams (the opponent on the table, at 2.2-2.5 m).
+    footprint_clearing_enabled: clear the cells under the robot's footprint at
+        every update, and drop the returns inside it.
+    footprint_clearing_radius: None clears the costmap's footprint polygon
+        placed at the robot's pose (Nav2's behaviour); a number clears a disc
+        of that radius about the robot's centre instead [m], in [0, 1].
     """
 
     obstacle_max_range: float = 2.5
@@ -67,6 +134,15 @@ class ObstacleLayerConfig:
     marking: bool = True
     clearing: bool = True
     static_tolerance: float = 0.03
+    confirm_hits: int = 2
+    confirm_window: int = 3
+    confirm_reach: int = 1
+    cluster_points: int = 3
+    cluster_radius: float = 0.06
+    cluster_beams: float = 3.0
+    entry_band: float = 0.3
+    footprint_clearing_enabled: bool = True
+    footprint_clearing_radius: float | None = None
 
     def __post_init__(self) -> None:
         require_positive("obstacle_max_range", self.obstacle_max_range)
@@ -78,14 +154,28 @@ class ObstacleLayerConfig:
         if self.raytrace_min_range >= self.raytrace_max_range:
             raise ConfigError("raytrace_min_range", "must be below raytrace_max_range")
         require_non_negative("static_tolerance", self.static_tolerance)
+        require_range("confirm_hits", self.confirm_hits, 1, MAX_CONFIRM_WINDOW, "scans")
+        require_range("confirm_window", self.confirm_window, 1, MAX_CONFIRM_WINDOW, "scans")
+        if self.confirm_window < self.confirm_hits:
+            raise ConfigError("confirm_window",
+                              f"must be >= confirm_hits ({self.confirm_window} < {self.confirm_hits})")
+        require_range("confirm_reach", self.confirm_reach, 0, 3, "cells")
+        require_range("cluster_points", self.cluster_points, 0, 4096, "returns")
+        require_positive("cluster_radius", self.cluster_radius, 0.5, "m")
+        require_non_negative("cluster_beams", self.cluster_beams, 16.0, "beam spacings")
+        require_non_negative("entry_band", self.entry_band, self.obstacle_max_range, "m")
+        if self.footprint_clearing_radius is not None:
+            require_range("footprint_clearing_radius", self.footprint_clearing_radius, 0.0, 1.0, "m")
 
 
 class ObstacleLayerUpdate(NamedTuple):
-    """What one scan did: obstacle points marked, obstacle cells cleared, beams traced."""
+    """What one scan did: returns marked (their cells lethal), obstacle cells cleared (by rays and
+    by the footprint), beams traced, and returns that only added evidence (not confirmed yet)."""
 
     marked: int
     cleared: int
     traced: int
+    pending: int = 0
 
 
 @numba.njit(cache=True)
@@ -117,73 +207,288 @@ def _free_cells_mask(mask, sx, sy, ax, ay, bx, by, ox, oy, res):
     return count
 
 
-# a beam's walk stays within a cell of its segment: beams farther than this [cells] from an
-# obstacle cell's centre cannot cross it (half a diagonal, plus a cell of margin for rounding)
+# a beam's walk stays within a cell of its segment: beams farther than this [cells] from a
+# candidate cell's centre cannot cross it (half a diagonal, plus a cell of margin for rounding)
 _WALK_REACH = 0.5 * math.sqrt(2.0) + 1.0
 
 
 @numba.njit(cache=True)
-def _cleared_obstacles(obstacles, r0, r1, c0, c1, mask, ax, ay, bx, by, ox, oy, res):
-    """Set ``mask`` on the obstacle cells that the beams' clearing walks cross; how many there are.
+def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, ax, ay, bx, by, ox, oy, res):
+    """Flat indices of the candidate cells (the obstacle cells, which lie in rows r0:r1 and columns
+    c0:c1, and the ``evidence`` cells, flat) that the beams' clearing walks cross, each once.
 
-    The cells of ``obstacles`` lie in rows r0:r1, columns c0:c1. Each beam
-    runs from (ax, ay) to (bx, by) [m] and clears the cells that
-    :func:`_free_cells_mask` sets for it; only the beams passing near an
-    obstacle cell are walked, so the obstacle cells set are the same.
+    Each beam runs from (ax, ay) to (bx, by) [m], on the ray from the sensor
+    (sx, sy) [m], and crosses the cells that :func:`_free_cells_mask` sets for
+    it. Only the beams passing near a candidate are walked, so the cells found
+    are the same; and only the beams whose bearing from the sensor lies
+    within a candidate's angular reach are tested for passing near it.
+    ``candidate`` is a flat boolean scratch, all False on entry and on return.
     """
-    height, width = mask.shape
-    m = 0
+    height, width = obstacles.shape
+    m = evidence.shape[0]
     for i in range(r0, r1):
         for j in range(c0, c1):
             if obstacles[i, j]:
                 m += 1
-    if m == 0:
-        return 0
-    px = np.empty(m)
-    py = np.empty(m)
+    cells = np.empty(m, dtype=np.int64)
     m = 0
     for i in range(r0, r1):
         for j in range(c0, c1):
             if obstacles[i, j]:
-                px[m] = j + 0.5
-                py[m] = i + 0.5
+                cells[m] = i * width + j
+                candidate[i * width + j] = True
                 m += 1
-    cap = ray_buffer_size(width, height)
-    buf_x = np.empty(cap, dtype=np.int64)
-    buf_y = np.empty(cap, dtype=np.int64)
-    reach2 = _WALK_REACH * _WALK_REACH
-    found = 0
-    for b in range(ax.shape[0]):
-        # the same clipped segment as walk_ray_clipped's in _free_cells_mask
-        inside, gx0, gy0, gx1, gy1 = clip_segment(
+    for k in range(evidence.shape[0]):
+        c = evidence[k]
+        if not candidate[c]:
+            cells[m] = c
+            candidate[c] = True
+            m += 1
+    out = np.empty(m, dtype=np.int64)
+    nb = ax.shape[0]
+    if m == 0 or nb == 0:
+        for k in range(m):
+            candidate[cells[k]] = False
+        return out[:0]
+    # each beam clipped as walk_ray_clipped clips it in _free_cells_mask, and its bearing
+    seg = np.empty((nb, 4))
+    inside = np.zeros(nb, dtype=np.bool_)
+    bearing = np.empty(nb)
+    for b in range(nb):
+        ok, gx0, gy0, gx1, gy1 = clip_segment(
             (ax[b] - ox) / res, (ay[b] - oy) / res, (bx[b] - ox) / res, (by[b] - oy) / res,
             -CLIP_MARGIN, -CLIP_MARGIN, width + CLIP_MARGIN, height + CLIP_MARGIN,
         )
-        if not inside:
+        inside[b] = ok
+        seg[b, 0] = gx0
+        seg[b, 1] = gy0
+        seg[b, 2] = gx1
+        seg[b, 3] = gy1
+        bearing[b] = math.atan2(by[b] - ay[b], bx[b] - ax[b]) if ok else 0.0
+    order = np.argsort(bearing)
+    sorted_bearing = bearing[order]
+    near = np.zeros(nb, dtype=np.bool_)
+    gsx = (sx - ox) / res
+    gsy = (sy - oy) / res
+    reach2 = _WALK_REACH * _WALK_REACH
+    for k in range(m):
+        pxk = cells[k] % width + 0.5
+        pyk = cells[k] // width + 0.5
+        d = math.hypot(pxk - gsx, pyk - gsy)
+        # a beam within reach of the cell's centre has its ray from the sensor within reach: its
+        # bearing is within asin(reach / d) of the cell's (a margin for rounding)
+        if not (d > _WALK_REACH + 1e-6) or not math.isfinite(d):
+            lo_1, hi_1, lo_2, hi_2 = 0, nb, 0, 0
+        else:
+            phi = math.atan2(pyk - gsy, pxk - gsx)
+            half = math.asin(_WALK_REACH / d) + 1e-6
+            lo_1 = np.searchsorted(sorted_bearing, phi - half)
+            hi_1 = np.searchsorted(sorted_bearing, phi + half, side="right")
+            lo_2 = hi_2 = 0
+            if phi - half < -math.pi:  # the interval wraps round -pi
+                lo_2 = np.searchsorted(sorted_bearing, phi - half + 2.0 * math.pi)
+                hi_2 = nb
+            elif phi + half > math.pi:
+                lo_2 = 0
+                hi_2 = np.searchsorted(sorted_bearing, phi + half - 2.0 * math.pi, side="right")
+        for part in range(2):
+            lo, hi = (lo_1, hi_1) if part == 0 else (lo_2, hi_2)
+            for q in range(lo, hi):
+                b = order[q]
+                if near[b] or not inside[b]:
+                    continue
+                gx0 = seg[b, 0]
+                gy0 = seg[b, 1]
+                dx = seg[b, 2] - gx0
+                dy = seg[b, 3] - gy0
+                len2 = dx * dx + dy * dy
+                u = 0.0
+                if len2 > 0.0:
+                    u = min(max(((pxk - gx0) * dx + (pyk - gy0) * dy) / len2, 0.0), 1.0)
+                ex = pxk - gx0 - u * dx
+                ey = pyk - gy0 - u * dy
+                if ex * ex + ey * ey <= reach2:
+                    near[b] = True
+    cap = ray_buffer_size(width, height)
+    buf_x = np.empty(cap, dtype=np.int64)
+    buf_y = np.empty(cap, dtype=np.int64)
+    found = 0
+    for b in range(nb):
+        if not near[b]:
             continue
-        dx = gx1 - gx0
-        dy = gy1 - gy0
-        len2 = dx * dx + dy * dy
-        near = False
-        for k in range(m):
-            u = 0.0
-            if len2 > 0.0:
-                u = min(max(((px[k] - gx0) * dx + (py[k] - gy0) * dy) / len2, 0.0), 1.0)
-            ex = px[k] - gx0 - u * dx
-            ey = py[k] - gy0 - u * dy
-            if ex * ex + ey * ey <= reach2:
-                near = True
-                break
-        if not near:
-            continue
-        n = walk_ray(gx0, gy0, gx1, gy1, buf_x, buf_y)
+        n = walk_ray(seg[b, 0], seg[b, 1], seg[b, 2], seg[b, 3], buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
-            if 0 <= cx < width and 0 <= cy < height and obstacles[cy, cx] and not mask[cy, cx]:
-                mask[cy, cx] = True
+            if 0 <= cx < width and 0 <= cy < height and candidate[cy * width + cx]:
+                candidate[cy * width + cx] = False
+                out[found] = cy * width + cx
                 found += 1
-    return found
+    for k in range(m):
+        candidate[cells[k]] = False
+    return out[:found]
+
+
+@numba.njit(cache=True)
+def _obstacle_returns(ranges, angles, valid, sx, sy, mark_lo, mark_hi, beyond, ox, oy, res, width, height,
+                      static_distance, static_gap, footprint, footprint_reach, disc, rx, ry, rtheta):
+    """The obstacle returns of a scan: (x, y [m], range [m], cell (flat)) of each, those in the
+    marking range mark_lo..mark_hi first, then those up to ``beyond`` [m] outside it, and how many
+    are in it.
+
+    A return counts when its cell lies on the grid, more than ``static_gap`` [m] (between cell
+    edges) from the static map (``static_distance``: per cell (flat) to the nearest static cell,
+    between centres [m]) and, unless ``footprint`` is empty, outside the robot at (rx, ry,
+    rtheta): inside the polygon ``footprint`` (robot frame, the even-odd rule of
+    :func:`nav_core.geometry.points_in_polygon`) or, when ``disc`` > 0, the disc of that radius.
+    """
+    n = ranges.shape[0]
+    px = np.empty(n)
+    py = np.empty(n)
+    dist = np.empty(n)
+    cell = np.empty(n, dtype=np.int64)
+    inside = np.zeros(n, dtype=np.bool_)
+    c = math.cos(rtheta)
+    s = math.sin(rtheta)
+    nv = footprint.shape[0]
+    m = 0
+    for b in range(n):
+        r = ranges[b]
+        if not valid[b] or r < mark_lo - beyond or r > mark_hi + beyond:
+            continue
+        x = sx + r * math.cos(angles[b])
+        y = sy + r * math.sin(angles[b])
+        fx = math.floor((x - ox) / res)
+        fy = math.floor((y - oy) / res)
+        if not (fx >= 0 and fx < width and fy >= 0 and fy < height):
+            continue
+        k = int(fy) * width + int(fx)
+        if not static_distance[k] - res > static_gap:
+            continue
+        dx = x - rx
+        dy = y - ry
+        if disc > 0.0:
+            if dx * dx + dy * dy < disc * disc:
+                continue
+        elif nv > 0 and dx * dx + dy * dy <= footprint_reach * footprint_reach:
+            qx = c * dx + s * dy
+            qy = -s * dx + c * dy
+            odd = False
+            for v in range(nv):
+                ax = footprint[v, 0]
+                ay = footprint[v, 1]
+                bx = footprint[(v + 1) % nv, 0]
+                by = footprint[(v + 1) % nv, 1]
+                if ay == by:
+                    continue
+                if (ay > qy) != (by > qy) and qx < ax + (qy - ay) * ((bx - ax) / (by - ay)):
+                    odd = not odd
+            if odd:
+                continue
+        px[m] = x
+        py[m] = y
+        dist[m] = r
+        cell[m] = k
+        inside[m] = mark_lo <= r <= mark_hi
+        m += 1
+    order = np.empty(m, dtype=np.int64)
+    n_in = 0
+    for k in range(m):
+        if inside[k]:
+            order[n_in] = k
+            n_in += 1
+    j = n_in
+    for k in range(m):
+        if not inside[k]:
+            order[j] = k
+            j += 1
+    return px[order], py[order], dist[order], cell[order], n_in
+
+
+@numba.njit(cache=True)
+def _weigh_evidence(hit, px, py, radius, crossed, history, last_hit, scan, window, hits, reach, min_points,
+                    width, height, scratch):
+    """One scan's evidence: the crossed cells that no return of the scan fell in are forgotten
+    (their history reset), the cells of the returns get this scan's hit, and each return is
+    confirmed or not. Returns (the forgotten cells, per return whether it is confirmed).
+
+    hit: per return its cell (flat); px, py: the returns [m], followed by the returns beyond the
+    marking range that count as their cluster's neighbours; radius: per return its cluster
+    radius [m]; crossed: the cells the clearing walks crossed (flat, each once); history,
+    last_hit: the cells' evidence (flat): bit k of history is a hit k scans before last_hit;
+    window, hits, reach, min_points: confirm_window, confirm_hits, confirm_reach and
+    cluster_points. ``scratch`` is a flat uint8 grid, all 0 on entry and on return.
+    """
+    n = hit.shape[0]
+    for k in range(n):
+        scratch[hit[k]] = 1
+    forget = np.empty(crossed.shape[0], dtype=np.int64)
+    nf = 0
+    for k in range(crossed.shape[0]):
+        c = crossed[k]
+        if scratch[c] == 0:
+            history[c] = 0
+            forget[nf] = c
+            nf += 1
+    for k in range(n):
+        c = hit[k]
+        if scratch[c] == 1:  # once per cell and scan, however many returns fall in it
+            scratch[c] = 2
+            age = scan - last_hit[c]
+            h = (np.int64(history[c]) << age) & 0xFFFFFFFF if age < 32 else np.int64(0)
+            history[c] = np.uint32(h | 1)
+            last_hit[c] = scan
+    bits = (np.int64(1) << window) - 1
+    confirmed = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        cy = hit[k] // width
+        cx = hit[k] - cy * width
+        seen = np.int64(0)
+        for i in range(max(0, cy - reach), min(height, cy + reach + 1)):
+            for j in range(max(0, cx - reach), min(width, cx + reach + 1)):
+                age = scan - last_hit[i * width + j]
+                if age < window:
+                    seen |= (np.int64(history[i * width + j]) << age) & bits
+        count = 0
+        while seen:
+            count += seen & 1
+            seen >>= 1
+        confirmed[k] = count >= hits
+    if min_points > 0:
+        for i in range(n):
+            if confirmed[i]:
+                continue
+            r2 = radius[i] * radius[i]
+            count = 1
+            for j in range(px.shape[0]):
+                if j != i:
+                    dx = px[j] - px[i]
+                    dy = py[j] - py[i]
+                    if dx * dx + dy * dy <= r2:
+                        count += 1
+            confirmed[i] = count >= min_points
+    for k in range(n):
+        scratch[hit[k]] = 0
+    return forget[:nf], confirmed
+
+
+@numba.njit(cache=True)
+def _live_evidence(evidence, hit, listed, history, last_hit, scan, window):
+    """The cells (flat) whose evidence can still confirm them: those of ``evidence`` and ``hit``
+    with a hit within the last ``window`` scans and a history not reset, each once; ``listed``
+    (flat boolean) is True exactly at them on return, as at ``evidence`` on entry."""
+    out = np.empty(evidence.shape[0] + hit.shape[0], dtype=np.int64)
+    n = 0
+    for k in range(evidence.shape[0]):
+        listed[evidence[k]] = False
+    for src in (evidence, hit):
+        for k in range(src.shape[0]):
+            c = src[k]
+            if not listed[c] and history[c] != 0 and scan - last_hit[c] < window:
+                listed[c] = True
+                out[n] = c
+                n += 1
+    return out[:n]
 
 
 class ObstacleLayer:
@@ -191,7 +496,10 @@ class ObstacleLayer:
 
     The static obstacles are read from ``costmap`` when the layer is created
     (lethal cells not in the obstacle layer), so create it before marking
-    anything by hand.
+    anything by hand. The robot's footprint is the costmap's
+    (``costmap.config.footprint``). Cells marked or cleared by others (by
+    hand, a recovery clearing the costmap) are the layer's as well: rays
+    clear them, the footprint clears them.
     """
 
     def __init__(self, costmap: Costmap, config: ObstacleLayerConfig | None = None) -> None:
@@ -200,35 +508,102 @@ class ObstacleLayer:
         self.info = costmap.info
         static = (costmap.costs == LETHAL_OBSTACLE) & ~costmap.obstacle_mask
         if static.any():
-            self._static_distance = ndimage.distance_transform_edt(~static) * self.info.resolution
+            self._static_distance = (ndimage.distance_transform_edt(~static) * self.info.resolution).reshape(-1)
         else:
-            self._static_distance = np.full(static.shape, np.inf)
-        self._mask = np.zeros(static.shape, dtype=bool)
+            self._static_distance = np.full(static.size, np.inf)
+        self._footprint = np.asarray(costmap.config.footprint, dtype=np.float64)
+        self._footprint_reach = float(np.max(np.hypot(self._footprint[:, 0], self._footprint[:, 1])))
+        size = static.size
+        # evidence per cell (flat): bit k of _history is a return k scans before the scan _last_hit
+        self._history = np.zeros(size, dtype=np.uint32)
+        self._last_hit = np.full(size, -(1 << 40), dtype=np.int64)
+        self._scan = 0  # scans received
+        self._evidence = np.zeros(0, dtype=np.int64)  # the cells whose evidence is live (flat)
+        self._listed = np.zeros(size, dtype=bool)  # True at _evidence
+        # scratches of the kernels, all False / 0 between updates
+        self._candidate = np.zeros(size, dtype=bool)
+        self._scratch = np.zeros(size, dtype=np.uint8)
+        self._footprint_mask = np.zeros(static.shape, dtype=bool)
+
+    def evidence_hits(self) -> np.ndarray:
+        """Per cell, the scans among the last ``confirm_window`` with a return in it (int (H, W))."""
+        window = self.config.confirm_window
+        out = np.zeros(self._history.size, dtype=np.int64)
+        cells = self._evidence
+        age = self._scan - self._last_hit[cells]
+        bits = (self._history[cells].astype(np.int64) << age) & ((1 << window) - 1)
+        out[cells] = [int(b).bit_count() for b in bits]
+        return out.reshape(self._footprint_mask.shape)
 
     def update(self, robot_pose: Pose2D, scan: LaserScan) -> ObstacleLayerUpdate:
-        """Clear, then mark, the costmap from ``scan`` taken with the robot at ``robot_pose`` (map frame).
+        """Clear, mark, then clear the footprint of, the costmap from ``scan`` taken with the robot at
+        ``robot_pose`` (map frame).
 
         Beams are clipped to the costmap before they are traced: a sensor off the
         costmap, however far, clears and marks only what its beams reach on it, and a
         non-finite pose clears and marks nothing.
         """
         cfg = self.config
+        info = self.info
+        self._scan += 1
         sensor = robot_pose.compose(scan.sensor_pose)
         ranges = scan.ranges
         angles = scan.angles + sensor.theta
         valid = scan.valid_mask()
-        cleared = traced = 0
-        if cfg.clearing:
-            cleared, traced = self._clear(sensor, ranges, angles, valid, scan.range_max)
-        marked = 0
-        if cfg.marking:
-            marked = self._mark(sensor, ranges, angles, valid)
-        return ObstacleLayerUpdate(marked, cleared, traced)
+        px, py, dist, cells, n = self._returns(robot_pose, sensor, ranges, angles, valid, abs(scan.angle_increment))
+        hit = cells[:n]
+        crossed, traced = self._crossed(sensor, ranges, angles, valid, scan.range_max) if cfg.clearing else (hit[:0], 0)
+        radius = np.maximum(cfg.cluster_radius, cfg.cluster_beams * abs(scan.angle_increment) * dist[:n])
+        forget, confirmed = _weigh_evidence(
+            hit, px, py, radius, crossed, self._history, self._last_hit, self._scan,
+            cfg.confirm_window, cfg.confirm_hits, cfg.confirm_reach, cfg.cluster_points, info.width, info.height,
+            self._scratch,
+        )
+        cleared = self._clear_obstacles(forget)
+        confirmed |= dist[:n] > cfg.obstacle_max_range - cfg.entry_band
+        marked = int(np.count_nonzero(confirmed))
+        if marked:
+            self.costmap.mark_points(np.column_stack((px[:n][confirmed], py[:n][confirmed])))
+        if cfg.footprint_clearing_enabled:
+            cleared += self._clear_footprint(robot_pose)
+        self._evidence = _live_evidence(self._evidence, hit, self._listed, self._history, self._last_hit,
+                                        self._scan, cfg.confirm_window)
+        return ObstacleLayerUpdate(marked, cleared, traced, n - marked)
 
-    def _clear(
-        self, sensor: Pose2D, ranges: np.ndarray, angles: np.ndarray, valid: np.ndarray, range_max: float
-    ) -> tuple[int, int]:
+    # --- the steps ---
+    def _returns(self, robot_pose: Pose2D, sensor: Pose2D, ranges: np.ndarray, angles: np.ndarray,
+                 valid: np.ndarray, increment: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """The obstacle returns: x, y [m] (map frame), range [m] and cell (flat) of each, and how many
+        are in the marking range (those come first). On the grid, away from the static map and,
+        with footprint clearing, outside the footprint; after those in the marking range, the ones
+        a cluster radius beyond it at most, which may be their neighbours (the rest of a body the
+        range cuts)."""
         cfg = self.config
+        if not cfg.marking:
+            empty = np.zeros(0)
+            return empty, empty, empty, np.zeros(0, dtype=np.int64), 0
+        beyond = 0.0
+        if cfg.cluster_points:
+            beyond = max(cfg.cluster_radius, cfg.cluster_beams * increment * cfg.obstacle_max_range)
+        footprint, disc = self._footprint, 0.0
+        if not cfg.footprint_clearing_enabled:
+            footprint = self._footprint[:0]
+        elif cfg.footprint_clearing_radius is not None:
+            footprint, disc = self._footprint[:0], cfg.footprint_clearing_radius
+        info = self.info
+        return _obstacle_returns(
+            ranges, angles, valid, sensor.x, sensor.y, cfg.obstacle_min_range, cfg.obstacle_max_range, beyond,
+            info.origin.x, info.origin.y, info.resolution, info.width, info.height, self._static_distance,
+            cfg.static_tolerance + 1e-9, footprint, self._footprint_reach, disc, robot_pose.x, robot_pose.y,
+            robot_pose.theta,
+        )
+
+    def _crossed(self, sensor: Pose2D, ranges: np.ndarray, angles: np.ndarray, valid: np.ndarray,
+                 range_max: float) -> tuple[np.ndarray, int]:
+        """The obstacle and evidence cells (flat indices) this scan's clearing walks cross, and the
+        number of beams traced."""
+        cfg = self.config
+        none = np.zeros(0, dtype=np.int64)
         reach = np.where(valid, ranges, np.nan)
         if cfg.inf_is_valid:
             with np.errstate(invalid="ignore"):
@@ -236,46 +611,62 @@ class ObstacleLayer:
             reach = np.where(no_return, cfg.raytrace_max_range, reach)
         use = np.isfinite(reach) & (reach > cfg.raytrace_min_range)
         if not use.any():
-            return 0, 0
+            return none, 0
+        traced = int(use.sum())
+        r0, r1, c0, c1 = self.costmap.obstacle_bounds
+        if (r1 <= r0 or c1 <= c0) and not len(self._evidence):
+            return none, traced  # nothing to clear
         reach = np.minimum(reach[use], cfg.raytrace_max_range)
         c, s = np.cos(angles[use]), np.sin(angles[use])
         start = cfg.raytrace_min_range
-        r0, r1, c0, c1 = self.costmap.obstacle_bounds
-        if r1 <= r0 or c1 <= c0:
-            return 0, int(use.sum())  # nothing to clear
-        mask = self._mask
-        mask[:] = False
         o = self.info.origin
-        before = _cleared_obstacles(
-            self.costmap.obstacle_mask, r0, r1, c0, c1, mask,
-            sensor.x + start * c, sensor.y + start * s,
+        crossed = _crossed_cells(
+            self.costmap.obstacle_mask, r0, max(r0, r1), c0, max(c0, c1), self._evidence, self._candidate,
+            sensor.x, sensor.y, sensor.x + start * c, sensor.y + start * s,
             sensor.x + reach * c, sensor.y + reach * s,
             o.x, o.y, self.info.resolution,
         )
-        if before:
-            self.costmap.clear_cells(mask)
-        return before, int(use.sum())
+        return crossed, traced
 
-    def _mark(self, sensor: Pose2D, ranges: np.ndarray, angles: np.ndarray, valid: np.ndarray) -> int:
-        cfg = self.config
-        with np.errstate(invalid="ignore"):
-            use = valid & (ranges >= cfg.obstacle_min_range) & (ranges <= cfg.obstacle_max_range)
-        if not use.any():
+    def _clear_obstacles(self, cells: np.ndarray) -> int:
+        """Clear the obstacle cells among ``cells`` (flat); how many there were."""
+        lethal = cells[self.costmap.obstacle_mask.reshape(-1)[cells]]
+        if len(lethal):
+            width = self.info.width
+            self.costmap.clear_points(self.info.grid_to_world_array(np.column_stack((lethal % width, lethal // width))))
+        return len(lethal)
+
+    def _clear_footprint(self, robot_pose: Pose2D) -> int:
+        """Free the cells whose centres lie under the robot's footprint (or clearing disc) at
+        ``robot_pose``, evidence and obstacles; returns how many obstacle cells were cleared."""
+        if not (math.isfinite(robot_pose.x) and math.isfinite(robot_pose.y) and math.isfinite(robot_pose.theta)):
             return 0
-        r = ranges[use]
-        pts = np.column_stack((sensor.x + r * np.cos(angles[use]), sensor.y + r * np.sin(angles[use])))
         info = self.info
-        # on the grid or not is decided in float: a point far off it (or NaN, from a
-        # non-finite pose) has no int64 cell index
-        with np.errstate(invalid="ignore", over="ignore"):
-            g = np.floor((pts - (info.origin.x, info.origin.y)) / info.resolution)
-            on = (g[:, 0] >= 0) & (g[:, 0] < info.width) & (g[:, 1] >= 0) & (g[:, 1] < info.height)
-        if not on.any():
-            return 0
-        pts = pts[on]
-        cells = info.world_to_grid_array(pts)
-        gap = self._static_distance[cells[:, 1], cells[:, 0]] - info.resolution
-        away = gap > cfg.static_tolerance + 1e-9
-        if not away.any():
-            return 0
-        return self.costmap.mark_points(pts[away])
+        radius = self.config.footprint_clearing_radius
+        if radius is None:
+            c, s = math.cos(robot_pose.theta), math.sin(robot_pose.theta)
+            fp = self._footprint
+            poly = np.column_stack((robot_pose.x + c * fp[:, 0] - s * fp[:, 1],
+                                    robot_pose.y + s * fp[:, 0] + c * fp[:, 1]))
+            mask = self._footprint_mask
+            box = info.mark_polygon(mask, poly)
+            if box is None:
+                return 0
+            r0, r1, c0, c1 = box
+            rows, cols = np.nonzero(mask[r0:r1, c0:c1])
+            mask[r0:r1, c0:c1] = False
+        else:
+            res = info.resolution
+            k = int(math.ceil(radius / res)) + 1
+            ix = int(math.floor((robot_pose.x - info.origin.x) / res))
+            iy = int(math.floor((robot_pose.y - info.origin.y) / res))
+            r0, r1 = max(0, iy - k), min(info.height, iy + k + 1)
+            c0, c1 = max(0, ix - k), min(info.width, ix + k + 1)
+            if r1 <= r0 or c1 <= c0:
+                return 0
+            xs = info.origin.x + (np.arange(c0, c1) + 0.5) * res - robot_pose.x
+            ys = info.origin.y + (np.arange(r0, r1) + 0.5) * res - robot_pose.y
+            rows, cols = np.nonzero(xs[None, :] ** 2 + ys[:, None] ** 2 < radius * radius)
+        cells = (rows + r0) * info.width + cols + c0
+        self._history[cells] = 0
+        return self._clear_obstacles(cells)

@@ -1,0 +1,234 @@
+"""Our robot's recovery: a failed plan or a blocked robot runs behaviours before the option fails.
+
+Small cases checked by hand: a robot boxed in by marks that a clearing removes, a robot boxed in
+by a known obstacle that goes away during the recovery, one that never goes away (the bound), a
+robot with the opponent pressing on its front (a kinematic navigator, no physics), and the same
+episode twice.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import eurobot_gym  # noqa: F401
+from eurobot_gym.config import ExecutorConfig, RecoveryConfig, make_config
+from eurobot_gym.messages import PoseStamped
+from eurobot_gym.navigator import (RECOVERY_NAMES, NavGoal, Navigator, NavStatus, straight_move_free, touching,
+                                   turn_free)
+from nav_core.config import ConfigError
+from nav_core.geometry import Pose2D, Twist2D
+from nav_core.params import NavConfig
+
+
+def _table_costmap():
+    """The navigator's costmap of the empty table: its border is the ring of cells 2.98-3.00 m in x
+    (and so on at the other sides), nothing else near the right border at y = 1."""
+    return Navigator(NavConfig(), ExecutorConfig(), lidar_obstacles=False).costmap
+
+
+def test_straight_moves_turns_and_touching_against_the_border_by_hand():
+    """A 0.30 m square robot facing the right border (lethal from x = 2.98 m), checked by hand."""
+    costmap = _table_costmap()
+    at = Pose2D(2.78, 1.0, 0.0)  # front face at 2.93 m
+    assert straight_move_free(costmap, at, 0.03)  # the face sweeps to 2.96 (plus a cell): clear
+    assert not straight_move_free(costmap, at, 0.06)  # to 2.99: the border
+    assert straight_move_free(costmap, at, -0.3)  # backwards: open table
+    # a 45 degree turn swings a corner to 2.78 + 0.212 = 2.99 m: the border; 8 cm farther in, free
+    assert not turn_free(costmap, at, math.pi / 4)
+    assert turn_free(costmap, Pose2D(2.70, 1.0, 0.0), math.pi / 4)
+    # touching: the border within 2 cells (4 cm) of the footprint
+    assert not touching(costmap, at)  # 5 cm gap
+    assert touching(costmap, Pose2D(2.80, 1.0, 0.0))  # 3 cm gap
+
+
+def _first_fetch(env) -> int:
+    """The first valid fetch action."""
+    lay = env.unwrapped.actions
+    mask = env.unwrapped.action_masks()
+    fetch = [a for a in np.flatnonzero(mask) if a < lay.deliver0]
+    assert fetch, "no crate known from the nest"
+    return int(fetch[0])
+
+
+def _box_in(sim, half: float = 0.24, thickness: float = 0.03) -> None:
+    """Four walls of marked obstacle cells around the robot's true position, ``half`` [m] from it."""
+    p = sim.world.robot_pose(sim.team)
+    h, t = half, thickness
+    costmap = sim.navigator.costmap
+    for x0, y0, x1, y1 in ((-h - t, -h - t, h + t, -h), (-h - t, h, h + t, h + t),
+                           (-h - t, -h, -h, h), (h, -h, h + t, h)):
+        costmap.mark_polygon(np.array([[p.x + x0, p.y + y0], [p.x + x1, p.y + y0],
+                                       [p.x + x1, p.y + y1], [p.x + x0, p.y + y1]]))
+
+
+def test_a_failed_first_plan_is_recovered_by_clearing_the_marks_around_the_robot():
+    """Marks (spurious returns, say) all round the robot: the first plan fails; the old navigator
+    failed the option at once, now the obstacle layer is cleared around the robot and it goes."""
+    env = gym.make("EurobotMission-v0", config={"opponent": "none"})
+    env.reset(seed=3)
+    sim = env.unwrapped.sim
+    a = _first_fetch(env)
+    p = sim.estimate()
+    ring = np.linspace(0, 2 * math.pi, 200, endpoint=False)
+    sim.navigator.costmap.mark_points(np.column_stack((p.x + 0.25 * np.cos(ring), p.y + 0.25 * np.sin(ring))))
+    assert not sim.navigator.planner.plan(p, Pose2D(1.5, 1.0)).ok  # boxed in
+    _, _, _, _, info = env.step(a)
+    assert info["recoveries"][0] == "clear"
+    assert info["option_outcome"] == "reached", info["option_reason"]
+    assert info["recoveries_total"]["clear"] >= 1
+    assert list(info["recoveries_total"]) == list(RECOVERY_NAMES)
+
+
+def test_a_boxed_in_robot_recovers_once_the_obstacle_goes_and_names_its_behaviours():
+    """A known obstacle boxes the robot in (the fast variant: no LiDAR layer to clear); it is
+    removed 1.5 s into the option. The recovery runs (no clearing: nothing seen to doubt), a
+    replan finds the way, the option succeeds; info names the behaviours in order and counts them."""
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none"})
+    env.reset(seed=3)
+    sim = env.unwrapped.sim
+    a = _first_fetch(env)
+    _box_in(sim)
+    t0 = sim.time
+
+    def lift() -> None:
+        if sim.time >= t0 + 1.5:
+            sim.navigator.costmap.clear_obstacles()
+
+    sim.frame_hook = lift
+    _, _, _, _, info = env.step(a)
+    assert info["option_outcome"] == "reached", info["option_reason"]
+    ran = info["recoveries"]
+    assert ran and set(ran) <= set(RECOVERY_NAMES) and "clear" not in ran and "escape" not in ran
+    assert sum(info["recoveries_total"].values()) == len(ran)
+    assert info["option_duration_s"] > 1.5
+
+
+@pytest.mark.parametrize("max_time, max_attempts", [(6.0, 5), (2.0, 5), (6.0, 2)])
+def test_an_impossible_goal_fails_within_the_recovery_bound(max_time, max_attempts):
+    """Boxed in for good: every behaviour runs in vain and the option fails once max_attempts
+    behaviours ran or max_time [s] went by in them, with the reason and the behaviours named."""
+    env = gym.make("EurobotMissionFast-v0", config={
+        "opponent": "none", "executor": {"recovery": {"max_time": max_time, "max_attempts": max_attempts}}})
+    env.reset(seed=3)
+    sim = env.unwrapped.sim
+    a = _first_fetch(env)
+    _box_in(sim)
+    _, _, _, _, info = env.step(a)
+    assert info["option_outcome"] == "failed"
+    assert "recovery gave up" in info["option_reason"] and "no_path" in info["option_reason"]
+    ran = info["recoveries"]
+    assert 1 <= len(ran) <= max_attempts
+    period = sim.config.executor.control_period
+    assert info["option_duration_s"] <= max(max_time, sim.config.executor.failure_time) + 2 * period + 1e-9
+    if len(ran) < max_attempts:
+        assert f"max_time={max_time:g} s reached" in info["option_reason"]
+
+
+def test_without_recovery_a_failed_first_plan_fails_at_once_as_before():
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none", "executor": {"recovery": {"enabled": False}}})
+    env.reset(seed=3)
+    sim = env.unwrapped.sim
+    a = _first_fetch(env)
+    _box_in(sim)
+    _, _, _, _, info = env.step(a)
+    assert info["option_outcome"] == "failed" and info["option_reason"].startswith("no_path")
+    assert info["recoveries"] == [] and info["recoveries_total"] == {"backup_turn": 0}
+    assert info["option_duration_s"] == pytest.approx(sim.config.executor.failure_time, abs=0.051)
+
+
+def _kinematic_run(nav: Navigator, pose: Pose2D, goal: NavGoal, opponent: tuple[float, float], dt: float,
+                   limit: float = 20.0) -> tuple[list[tuple[float, Pose2D, Twist2D]], float]:
+    """Drive ``nav`` on an ideal unicycle (no physics) until it is done; the opponent stays put."""
+    now = 0.0
+    nav.note_opponent(*opponent, now)
+    nav.start(goal, pose, now)
+    trace = []
+    while nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING) and now < limit:
+        nav.note_opponent(*opponent, now)  # seen every period
+        cmd = nav.tick(pose, Twist2D(0.0, 0.0), now)
+        trace.append((now, pose, cmd))
+        th = pose.theta + cmd.omega * dt
+        pose = Pose2D(pose.x + cmd.v * dt * math.cos(th), pose.y + cmd.v * dt * math.sin(th), th)
+        now += dt
+    return trace, now
+
+
+def test_the_opponent_pressing_on_the_front_makes_the_robot_back_off_and_turn_away():
+    """The opponent's footprint touches the robot's front and stands on the goal: the first plan
+    fails, the first behaviour is the escape, which backs straight off (within the speed limits),
+    then turns away from it; the goal then fails within the recovery's bound."""
+    nav_cfg, executor = NavConfig(), ExecutorConfig()
+    rec = RecoveryConfig()
+    nav = Navigator(nav_cfg, executor, lidar_obstacles=False, recovery=rec)
+    here = Pose2D(1.5, 1.0, 0.0)
+    opp = (1.5 + 0.30, 1.0)  # 0.30 x 0.30 robots, face to face
+    h = 0.15
+    nav.set_known_obstacle(np.array([[opp[0] - h, opp[1] - h], [opp[0] + h, opp[1] - h],
+                                     [opp[0] + h, opp[1] + h], [opp[0] - h, opp[1] + h]]))
+    goal = NavGoal(PoseStamped(Pose2D(*opp), 0.0), 0.05)
+    trace, end = _kinematic_run(nav, here, goal, opp, executor.control_period)
+    assert nav.status is NavStatus.FAILED and "goal_blocked" in nav.failure and "recovery gave up" in nav.failure
+    assert nav.recoveries[0] == "escape" and set(nav.recoveries) <= set(RECOVERY_NAMES)
+    assert len(nav.recoveries) <= rec.max_attempts and end <= rec.max_time + 2 * executor.control_period
+    first = trace[0][2]
+    assert first.v < 0 and first.omega == 0.0  # straight back, away from the opponent
+    ctl = nav_cfg.controller
+    assert all(abs(c.v) <= ctl.desired_linear_vel + 1e-12 and abs(c.omega) <= ctl.rotate_to_heading_angular_vel + 1e-12
+               for _, _, c in trace)
+    # backed off the escape distance (within a control period's travel), then turned away
+    k = next(i for i, (_, _, c) in enumerate(trace) if c.v >= 0)
+    backed = trace[k][1]
+    assert here.x - backed.x == pytest.approx(rec.escape_distance, abs=rec.escape_speed * executor.control_period + 0.006)
+    turned = next(p for _, p, c in trace[k:] if c.v == 0.0 and c.omega == 0.0)
+    assert abs(turned.theta) > 1.0  # the opponent is no longer ahead
+
+
+def test_the_same_seed_and_actions_give_the_same_episode_recoveries_included():
+    def run() -> list:
+        env = gym.make("EurobotMissionFast-v0", config={"faults": {"opponent": {"behaviour": "ram"}}})
+        obs, info = env.reset(seed=11)
+        sim = env.unwrapped.sim
+        _box_in(sim)
+        t0 = sim.time
+        sim.frame_hook = lambda: sim.navigator.costmap.clear_obstacles() if sim.time >= t0 + 1.0 else None
+        out = []
+        lay = env.unwrapped.actions
+        for _ in range(6):
+            mask = env.unwrapped.action_masks()
+            a = int(np.flatnonzero(mask)[0]) if mask[:lay.deliver0].any() else lay.scan
+            obs, r, term, trunc, info = env.step(a)
+            out.append((obs.tobytes(), r, info["recoveries"], dict(info["recoveries_total"]), info["option_reason"],
+                        info["sim_time_s"]))
+        return out
+
+    first, second = run(), run()
+    assert first == second
+    assert any(step[2] for step in first)  # recoveries did run
+
+
+def test_recovery_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.max_time"):
+        make_config({"executor": {"recovery": {"max_time": -1.0}}})
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.behaviours\[1\]"):
+        make_config({"executor": {"recovery": {"behaviours": ["clear", "dance"]}}})
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.behaviours"):
+        make_config({"executor": {"recovery": {"behaviours": []}}})
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.max_attempts"):
+        make_config({"executor": {"recovery": {"max_attempts": 0}}})
+    cfg = make_config({"executor": {"recovery": {"behaviours": ["wait"], "wait_time": 0.5}}})
+    assert cfg.executor.recovery.behaviours == ("wait",)
+
+
+def test_the_evaluate_csv_counts_each_behaviour():
+    from evaluate.runner import RECOVERY_FIELDS, RESULT_FIELDS, EpisodeSpec, run_episode
+
+    assert RECOVERY_FIELDS == tuple(f"recoveries_{n}" for n in RECOVERY_NAMES)
+    row, _ = run_episode(EpisodeSpec("greedy", 3, "EurobotMissionFast-v0",
+                                     {"faults": {"opponent": {"behaviour": "ram"}}}))
+    assert set(RESULT_FIELDS) == set(row)
+    assert row["recoveries"] == sum(row[f] for f in RECOVERY_FIELDS)
+    assert row["recoveries"] > 0
