@@ -33,14 +33,17 @@ class TaskManagerConfig:
         (3 in the seed; the rules set no limit);
     goal_threshold: distance to a crate or pantry that triggers the
         manipulation [m] (the seed's 0.25 m);
-    crate_association: "seed" (the seed's 5 cm box dedup) or "gated_nn";
+    crate_association: "gated_nn" (one global nearest-neighbour pairing per
+        camera frame within the gate, and a crate the camera should see but
+        does not is forgotten) or "seed" (the seed's 5 cm box dedup, never
+        forgetting: the seed's beliefs bit for bit);
     association_gate: gate of gated_nn association [m];
     crate_slots: crate slots in the observation and the action space [-].
     """
 
     max_crates_per_pantry: int = 3
     goal_threshold: float = 0.25
-    crate_association: Literal["seed", "gated_nn"] = "seed"
+    crate_association: Literal["seed", "gated_nn"] = "gated_nn"
     association_gate: float = 0.06
     crate_slots: int = 32
 

@@ -136,7 +136,8 @@ class MissionSimulation:
         self.localizer = self._make_localizer(start, loc_rng)
         self._true_localizer = isinstance(self.localizer, GroundTruthLocalizer)
         tm = config.task_manager
-        self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate)
+        self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate,
+                                      camera=s.camera, robot=config.world.robot)
         self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar",
                                    recovery=config.executor.recovery)
         self.faults = FaultInjector(config.faults, fault_rng)

@@ -138,7 +138,8 @@ def test_unreachable_goal_fails_within_timeout():
     from eurobot_gym.messages import CrateDetection
 
     opp = sim.world.robot_pose(sim.team.opponent)
-    sim.world_model.add_crate_detections([CrateDetection(0.0, 0.0, sim.team)], type(opp)(opp.x + 0.05, opp.y, 0.0), 0.0)
+    # seen from 0.3 m away (a belief under the robot's own pose would be dropped at once)
+    sim.world_model.add_crate_detections([CrateDetection(0.3, 0.0, sim.team)], type(opp)(opp.x - 0.25, opp.y, 0.0), 0.0)
     crate_id = sim.world_model.crates[0].id
     obs, r, term, trunc, info = env.step(crate_id - 1)
     assert info["option_outcome"] in ("failed", "timeout")
