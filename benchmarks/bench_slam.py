@@ -1,10 +1,20 @@
-"""Occupancy-grid SLAM benchmark: the 100 s scripted tour of the table, seed fixed.
+"""Occupancy-grid SLAM benchmark: five 100 s tours of the table under three LiDAR noise models, seeds fixed.
 
 Run from the project root:  .venv/bin/python -m benchmarks.bench_slam
 
-The tour (benchmarks.support.table_sim) drives the robot around the table
-with its realistic odometry drift and LiDAR noise (360 beams, 10 Hz, 1 cm
-sigma, 3.5 m range). Printed, not asserted:
+Each tour (benchmarks.support.table_sim.benchmark_tours: the original loop,
+the loop reversed at 0.6 m/s, a figure-eight, lawnmower rows, seeded random
+waypoints) drives the robot about the table with its realistic odometry
+drift (10-50 cm over a tour), a scan every 0.1 s, under each LiDAR model:
+
+* ``1 cm``: the project's sensor, 360 beams, 1 cm sigma, 3.5 m range;
+* ``1.5 cm + 1% scale``: the same with 1.5 cm sigma and every range read 1 % long;
+* ``RPLIDAR A2``: the env's ``realistic`` preset (400 beams, 2 mm + 1 % of
+  the range, grazing-angle dropouts, spurious short returns, mixed pixels at
+  depth steps) with the unit's range scale at the edge of its +-1 % spread
+  (1.01).
+
+Printed, not asserted, for every (tour, noise model):
 
 * map agreement: IoU of occupied cells against the true occupancy.
   The truth is ``table_occupancy_grid(0.02, margin=0.5)``: the 3 x 2 m playing
@@ -12,36 +22,48 @@ sigma, 3.5 m range). Printed, not asserted:
   on exactly the SLAM map's grid (same 2 cm cells, same origin (-0.5, -0.5) m,
   200 x 150 cells). A true obstacle cell counts when a LiDAR can reveal it:
   every visible face cell, plus any deeper obstacle cell the SLAM map has
-  observed (``occupancy_iou(observable_only=True)``). Also printed: the share
-  of mapped walls within one cell of a true obstacle and of true faces with a
-  mapped wall within one cell.
-* trajectory RMSE of the map-frame pose against the true pose, every scan.
+  observed (``occupancy_iou(observable_only=True)``).
+* trajectory RMSE and largest error of the map-frame pose against the true
+  pose, every scan.
 * time per scan update, median over the scans that were matched and mapped;
   the first update (numba JIT or cache load) is printed on its own.
 
-References computed in the same run: odometry-only mapping (no scan
-matching) for the map and trajectory, and a plain-numpy implementation of the
-same steps (vectorised numpy, dense ray sampling instead of the exact cell
-walk) for the update time, timed on the first scans of the tour.
+and, per noise model, the worst over the tours, which carries the targets
+(IoU >= 0.90, RMSE <= 2 cm, max <= 5 cm). References computed in the same
+run: odometry-only mapping (no scan matching) on every tour, and a
+plain-numpy implementation of the scan-to-map steps (vectorised numpy, dense
+ray sampling instead of the exact cell walk) for the update time, timed on
+the first scans of the first tour.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
 
 from benchmarks.support.report import Figure
-from benchmarks.support.table_sim import LidarModel, OdometryNoise, scripted_tour
+from benchmarks.support.table_sim import LidarModel, OdometryNoise, Tour, benchmark_tours, scripted_tour
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, wrap_angle
 from nav_core.slam import OccupancyGridSlam, SlamConfig, occupancy_iou, visible_obstacle_mask
 
 SEED = 2026
-NUMPY_SCANS = 150  # the numpy reference is timed on this many scans of the tour
+TOUR_SEED = 7  # the random-waypoint tour's draw
+NUMPY_SCANS = 150  # the numpy reference is timed on this many scans of the first tour
+NOISE_MODELS: dict[str, LidarModel] = {
+    "1 cm": LidarModel(),
+    "1.5 cm + 1% scale": LidarModel.biased(sigma=0.015, range_scale=1.01),
+    "RPLIDAR A2": LidarModel.realistic(range_scale=1.01),
+}
+IOU_TARGET = 0.90
+RMSE_TARGET = 2.0  # [cm]
+MAX_TARGET = 5.0  # [cm]
+UPDATE_TARGET = 5.0  # [ms]
 
 
 @dataclass
@@ -243,87 +265,158 @@ def run_slam(name: str, slam: OccupancyGridSlam, samples, truth) -> RunResult:
 
 
 @dataclass
+class Case:
+    """One (tour, noise model) pair: SLAM and odometry-only mapping on the same samples."""
+
+    tour: str
+    noise: str
+    odo_drift: float  # [m] largest odometry error over the tour
+    n_scans: int
+    slam: RunResult
+    odometry_only: RunResult
+
+
+@dataclass
 class Measurements:
     """Everything the benchmark measures, printed by main() and turned into Figures by run()."""
 
-    lidar: LidarModel
-    samples: list
-    odo_drift: float  # [m] largest odometry error over the tour
-    results: list[RunResult]  # SLAM, odometry-only mapping
-    numba_short: RunResult  # SLAM on the first NUMPY_SCANS scans
+    cases: list[Case]
+    numba_short: RunResult  # SLAM on the first NUMPY_SCANS scans of the first tour, 1 cm noise
     numpy_short: RunResult  # the plain-numpy reference on the same scans
+    first_ms: float  # the very first update of the run (numba compile or cache load)
+    wall_s: float
 
 
-def measure() -> Measurements:
-    """Run the tour through SLAM, odometry-only mapping and the numpy reference, seed fixed."""
-    lidar, odometry = LidarModel(), OdometryNoise()
-    samples = scripted_tour(np.random.default_rng(SEED), lidar=lidar, odometry=odometry)
+def tour_samples(tour: Tour, lidar: LidarModel, seed: int, duration: float = 100.0):
+    """The tour's samples under ``lidar``, odometry noise and LiDAR draws from ``seed``."""
+    return scripted_tour(np.random.default_rng(seed), duration=duration, speed=tour.speed, lidar=lidar,
+                         odometry=OdometryNoise(), waypoints=tour.waypoints)
+
+
+def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: int | None = None) -> Measurements:
+    """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed."""
+    t_start = time.perf_counter()
     truth = table_occupancy_grid(0.02, 0.5)
-    config = SlamConfig()
+    config = config or SlamConfig()
     assert config.map_info() == truth.info  # the truth is on the SLAM map's own grid
-    start = samples[0].true_pose
-    odo_drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
+    odometry_only = replace(config, use_scan_matching=False)
+    tours = benchmark_tours(TOUR_SEED)[:n_tours]
+    cases = []
+    first_ms = math.nan
+    short = None
+    for ti, tour in enumerate(tours):
+        for ni, (noise, lidar) in enumerate(NOISE_MODELS.items()):
+            samples = tour_samples(tour, lidar, SEED + 100 * ti + ni, duration)
+            if short is None:
+                short = samples[:NUMPY_SCANS]
+            start = samples[0].true_pose
+            slam = run_slam("SLAM", OccupancyGridSlam(config, start), samples, truth)
+            if math.isnan(first_ms):
+                first_ms = slam.first_ms
+            odo = run_slam("odometry only", OccupancyGridSlam(odometry_only, start), samples, truth)
+            drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
+            cases.append(Case(tour.name, noise, drift, len(samples), slam, odo))
+    start = short[0].true_pose
+    # the reference covers the scan-to-map steps only: both run without the pose-graph back end
+    front_end = replace(config, use_loop_closure=False) if hasattr(config, "use_loop_closure") else config
+    numba_short = run_slam(f"SLAM (numba), first {NUMPY_SCANS} scans", OccupancyGridSlam(front_end, start),
+                           short, truth)
+    numpy_short = run_slam(f"SLAM (plain numpy), first {NUMPY_SCANS} scans",
+                           NumpyOccupancyGridSlam(front_end, start), short, truth)
+    return Measurements(cases, numba_short, numpy_short, first_ms, time.perf_counter() - t_start)
 
-    results = [
-        run_slam("SLAM (numba)", OccupancyGridSlam(config, start), samples, truth),
-        run_slam("odometry-only mapping", OccupancyGridSlam(SlamConfig(use_scan_matching=False), start),
-                 samples, truth),
-    ]
-    short = samples[:NUMPY_SCANS]
-    numba_short = run_slam(f"SLAM (numba), first {NUMPY_SCANS} scans", OccupancyGridSlam(config, start),
-                           short, truth)
-    numpy_short = run_slam(f"SLAM (plain numpy), first {NUMPY_SCANS} scans", NumpyOccupancyGridSlam(config, start),
-                           short, truth)
-    return Measurements(lidar, samples, odo_drift, results, numba_short, numpy_short)
+
+def worst_by_noise(cases: list[Case]) -> dict[str, dict[str, tuple[float, str]]]:
+    """Per noise model: the worst IoU, RMSE and max error over the tours, each with its tour."""
+    out: dict[str, dict[str, tuple[float, str]]] = {}
+    for noise in dict.fromkeys(c.noise for c in cases):
+        group = [c for c in cases if c.noise == noise]
+        iou = min(group, key=lambda c: c.slam.iou)
+        rmse = max(group, key=lambda c: c.slam.rmse_xy)
+        mx = max(group, key=lambda c: c.slam.max_xy)
+        odo_iou = max(c.odometry_only.iou for c in group)
+        odo_rmse = min(c.odometry_only.rmse_xy for c in group)
+        out[noise] = {
+            "iou": (iou.slam.iou, iou.tour),
+            "rmse": (rmse.slam.rmse_xy * 100, rmse.tour),
+            "max": (mx.slam.max_xy * 100, mx.tour),
+            "odo_iou": (odo_iou, ""),
+            "odo_rmse": (odo_rmse * 100, ""),
+        }
+    return out
+
+
+def update_times(cases: list[Case]) -> tuple[float, float]:
+    """(median, worst p95) of the per-case median update times [ms]."""
+    medians = [c.slam.median_ms for c in cases]
+    return float(np.median(medians)), float(max(c.slam.p95_ms for c in cases))
 
 
 def run() -> list[Figure]:
     """The benchmark's figures and targets (the same measurements main() prints)."""
     m = measure()
-    slam, odo = m.results
-    return [
-        Figure("SLAM map IoU (observable cells)", slam.iou, "", 0.90, higher_is_better=True,
-               note=f"odometry-only mapping {odo.iou:.3f}"),
-        Figure("SLAM trajectory RMSE", slam.rmse_xy * 100, "cm", 2.0,
-               note=f"odometry-only {odo.rmse_xy * 100:.2f} cm; max {slam.max_xy * 100:.2f} cm"),
-        Figure("SLAM trajectory RMSE yaw", math.degrees(slam.rmse_yaw), "deg"),
-        Figure("SLAM update, median", slam.median_ms, "ms", 5.0, note=f"p95 {slam.p95_ms:.2f} ms"),
-        Figure(f"SLAM update, plain numpy reference, first {NUMPY_SCANS} scans", m.numpy_short.median_ms, "ms",
-               note=f"{m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x the numba update on the same scans"),
-        Figure("SLAM first update (numba compile or cache load)", slam.first_ms, "ms", note="one-off"),
+    figures = []
+    for noise, w in worst_by_noise(m.cases).items():
+        figures += [
+            Figure(f"SLAM map IoU, worst of {len(m.cases) // len(NOISE_MODELS)} tours, {noise}", w["iou"][0], "",
+                   IOU_TARGET, higher_is_better=True,
+                   note=f"{w['iou'][1]}; odometry-only mapping at best {w['odo_iou'][0]:.3f}"),
+            Figure(f"SLAM trajectory RMSE, worst tour, {noise}", w["rmse"][0], "cm", RMSE_TARGET,
+                   note=f"{w['rmse'][1]}; odometry-only at best {w['odo_rmse'][0]:.2f} cm"),
+            Figure(f"SLAM trajectory max error, worst tour, {noise}", w["max"][0], "cm", MAX_TARGET,
+                   note=w["max"][1]),
+        ]
+    median, p95 = update_times(m.cases)
+    figures += [
+        Figure("SLAM update, median", median, "ms", UPDATE_TARGET,
+               note=f"median of the {len(m.cases)} runs' medians; worst run's p95 {p95:.2f} ms"),
+        Figure(f"SLAM scan-to-map update, plain numpy reference, first {NUMPY_SCANS} scans", m.numpy_short.median_ms,
+               "ms", note=f"{m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x the numba update on the same scans"),
+        Figure("SLAM first update (numba compile or cache load)", m.first_ms, "ms", note="one-off"),
     ]
+    return figures
+
+
+def print_report(m: Measurements) -> None:
+    """The per-(tour, noise model) table, the worst cases against the targets, the update times."""
+    header = (f"{'tour':<15} {'noise model':<18} {'odo drift':>9} {'IoU':>6} {'RMSE':>8} {'max':>8} {'RMSE yaw':>9} "
+              f"{'median':>8} {'p95':>8} {'| odo-only IoU':>14} {'RMSE':>8}")
+    print(header)
+    print("-" * len(header))
+    for c in m.cases:
+        r, o = c.slam, c.odometry_only
+        print(f"{c.tour:<15} {c.noise:<18} {c.odo_drift * 100:7.1f}cm {r.iou:6.3f} {r.rmse_xy * 100:6.2f}cm "
+              f"{r.max_xy * 100:6.2f}cm {math.degrees(r.rmse_yaw):7.2f}deg {r.median_ms:6.2f}ms {r.p95_ms:6.2f}ms "
+              f"| {o.iou:12.3f} {o.rmse_xy * 100:6.2f}cm")
+    print()
+    print(f"worst over the tours (targets: IoU >= {IOU_TARGET}, RMSE <= {RMSE_TARGET} cm, max <= {MAX_TARGET} cm):")
+    for noise, w in worst_by_noise(m.cases).items():
+        iou, rmse, mx = w["iou"], w["rmse"], w["max"]
+        met = [iou[0] >= IOU_TARGET, rmse[0] <= RMSE_TARGET, mx[0] <= MAX_TARGET]
+        print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
+              f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3; "
+              f"odometry-only: IoU at best {w['odo_iou'][0]:.3f}, RMSE at best {w['odo_rmse'][0]:.2f} cm")
+    median, p95 = update_times(m.cases)
+    print(f"update: median of the runs' medians {median:.2f} ms (target <= {UPDATE_TARGET} ms), "
+          f"worst run's p95 {p95:.2f} ms")
+    print(f"numba vs plain numpy (same {NUMPY_SCANS} scans): {m.numba_short.median_ms:.2f} vs "
+          f"{m.numpy_short.median_ms:.2f} ms median, {m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x faster")
+    print(f"first update (numba JIT compile or on-disk cache load): {m.first_ms:.0f} ms, excluded from the medians; "
+          f"total run {m.wall_s:.0f} s")
 
 
 def main() -> None:
-    t_start = time.perf_counter()
-    m = measure()
-    lidar, samples, odo_drift = m.lidar, m.samples, m.odo_drift
-    results, numba_short, numpy_short = m.results, m.numba_short, m.numpy_short
-
-    print(f"SLAM benchmark: seed {SEED}, {samples[-1].t:.0f} s tour, {len(samples)} scans at 10 Hz, "
-          f"{lidar.n_beams} beams, sigma {lidar.sigma * 100:.0f} cm, range {lidar.range_max} m; "
-          f"odometry drifts up to {odo_drift * 100:.1f} cm")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="40 s tours instead of 100 s (the same 5 tours x 3 noise models)")
+    args = parser.parse_args()
+    duration = 40.0 if args.quick else 100.0
+    print(f"SLAM benchmark: seed {SEED}, {len(benchmark_tours(TOUR_SEED))} tours of {duration:.0f} s "
+          f"x {len(NOISE_MODELS)} LiDAR models ({', '.join(NOISE_MODELS)}), a scan every 0.1 s")
     print("truth: table_occupancy_grid(0.02, margin=0.5), the SLAM map's grid (2 cm, origin (-0.5, -0.5), 200 x 150); "
           "IoU counts visible faces + observed deeper obstacle cells")
     print()
-    header = (f"{'run':<38} {'IoU':>6} {'walls<=1c':>10} {'faces<=1c':>10} {'RMSE xy':>9} {'max xy':>8} "
-              f"{'RMSE yaw':>9} {'median':>8} {'p95':>8} {'first':>9} {'updates':>8}")
-    print(header)
-    print("-" * len(header))
-    for r in results + [numba_short, numpy_short]:
-        print(f"{r.name:<38} {r.iou:6.3f} {r.wall_precision:10.3f} {r.wall_recall:10.3f} "
-              f"{r.rmse_xy * 100:7.2f}cm {r.max_xy * 100:6.2f}cm {math.degrees(r.rmse_yaw):7.2f}deg "
-              f"{r.median_ms:6.2f}ms {r.p95_ms:6.2f}ms {r.first_ms:7.1f}ms {r.n_updates:8d}")
-    print()
-    slam = results[0]
-    print(f"targets: IoU >= 0.90 -> {slam.iou:.3f}; trajectory RMSE <= 2 cm -> {slam.rmse_xy * 100:.2f} cm; "
-          f"update <= 5 ms -> {slam.median_ms:.2f} ms median")
-    print(f"scan matching vs odometry only: RMSE {slam.rmse_xy * 100:.2f} vs {results[1].rmse_xy * 100:.2f} cm, "
-          f"IoU {slam.iou:.3f} vs {results[1].iou:.3f}")
-    print(f"numba vs plain numpy (same {NUMPY_SCANS} scans): {numba_short.median_ms:.2f} vs "
-          f"{numpy_short.median_ms:.2f} ms median, {numpy_short.median_ms / numba_short.median_ms:.1f}x faster")
-    print(f"first update (numba JIT compile or on-disk cache load): {slam.first_ms:.0f} ms, "
-          f"excluded from the medians; total run {time.perf_counter() - t_start:.0f} s")
+    print_report(measure(duration=duration))
 
 
 if __name__ == "__main__":

@@ -33,15 +33,122 @@ TOUR_WAYPOINTS = np.array(
 )
 
 
+
+@dataclass(frozen=True)
+class Tour:
+    """A closed path for :func:`scripted_tour`: name, waypoints (N, 2) [m], cruise speed [m/s]."""
+
+    name: str
+    waypoints: np.ndarray
+    speed: float
+
+
+def loop_tour() -> Tour:
+    """The original loop (TOUR_WAYPOINTS) at 0.4 m/s."""
+    return Tour("loop", TOUR_WAYPOINTS, 0.4)
+
+
+def reverse_loop_tour() -> Tour:
+    """The original loop driven the other way round, faster (0.6 m/s)."""
+    return Tour("reverse-fast", TOUR_WAYPOINTS[::-1].copy(), 0.6)
+
+
+def figure_eight_tour(n_points: int = 24) -> Tour:
+    """A figure-eight over the table's free width (lobes about x = 0.55 and 2.45 m), 0.35 m/s."""
+    t = 2.0 * math.pi * np.arange(n_points) / n_points
+    pts = np.column_stack((1.5 + 1.15 * np.sin(t), 0.8 + 0.45 * np.sin(2.0 * t)))
+    return Tour("figure-eight", pts, 0.35)
+
+
+def back_and_forth_tour() -> Tour:
+    """Lawnmower rows along the table (y = 0.3, 0.65, 1.0, 1.3 m) and straight back, 0.45 m/s."""
+    rows = [0.3, 0.65, 1.0, 1.3]
+    pts = []
+    for k, y in enumerate(rows):
+        xs = (0.3, 2.7) if k % 2 == 0 else (2.7, 0.3)
+        pts += [(xs[0], y), (xs[1], y)]
+    return Tour("back-and-forth", np.array(pts), 0.45)
+
+
+def random_waypoint_tour(rng: np.random.Generator, n_points: int = 10) -> Tour:
+    """Waypoints drawn uniformly over the free area below the granary (0.3-2.7 x 0.3-1.3 m),
+    at least 0.4 m apart, with a cruise speed drawn in 0.3-0.5 m/s."""
+    pts: list[tuple[float, float]] = []
+    while len(pts) < n_points:
+        p = (float(rng.uniform(0.3, 2.7)), float(rng.uniform(0.3, 1.3)))
+        if not pts or math.hypot(p[0] - pts[-1][0], p[1] - pts[-1][1]) >= 0.4:
+            pts.append(p)
+    return Tour("random", np.array(pts), float(rng.uniform(0.3, 0.5)))
+
+
+def benchmark_tours(seed: int = 0) -> list[Tour]:
+    """Five different paths about the table: loop, reverse-fast, figure-eight, back-and-forth, random."""
+    return [loop_tour(), reverse_loop_tour(), figure_eight_tour(), back_and_forth_tour(),
+            random_waypoint_tour(np.random.default_rng(seed))]
+
+
 @dataclass(frozen=True)
 class LidarModel:
-    """A 2D LiDAR: beam count, range interval [m], range noise sigma [m], dropout probability."""
+    """A 2D LiDAR: beam count, range interval [m], range noise sigma [m], dropout probability.
+
+    With only those fields set (the default), a scan draws ``normal(0, sigma,
+    n_beams)`` then, if ``dropout > 0``, ``random(n_beams)``: the original
+    model, draw for draw. The other fields switch on an error model in the
+    manner of the env's LiDAR (``eurobot_gym.world.sensors``), computed here
+    on this simulator's own ray cast:
+
+    range_scale: a reading is ``range_scale`` times the true range, plus noise [-];
+    sigma_per_m: noise sigma growing with the range, added to ``sigma`` [m/m];
+    grazing_dropout: probability that a return is lost edge-on, reached linearly
+        from ``grazing_onset`` (angle of incidence to the face's normal) [-, rad];
+    spurious_rate: probability that a beam returns a uniform range between
+        ``range_min`` and its true range (dust, a cable, the robot's own mast) [-];
+    mixed_pixel_rate: probability that a beam next to a depth step of more than
+        ``mixed_pixel_threshold`` [m] returns a range between the two sides [-].
+
+    With the error model on, a scan draws ``standard_normal(n_beams)`` then
+    ``random((5, n_beams))`` (dropout, spurious pick, spurious range,
+    mixed-pixel pick, mixed-pixel fraction).
+    """
 
     n_beams: int = 360
     range_min: float = 0.12
     range_max: float = 3.5
     sigma: float = 0.01
     dropout: float = 0.0
+    range_scale: float = 1.0
+    sigma_per_m: float = 0.0
+    grazing_dropout: float = 0.0
+    grazing_onset: float = math.radians(60.0)
+    spurious_rate: float = 0.0
+    mixed_pixel_rate: float = 0.0
+    mixed_pixel_threshold: float = 0.1
+
+    @classmethod
+    def biased(cls, sigma: float = 0.015, range_scale: float = 1.01) -> "LidarModel":
+        """The default sensor with more noise (1.5 cm) and a range scale error (+1 %)."""
+        return cls(sigma=sigma, range_scale=range_scale)
+
+    @classmethod
+    def realistic(cls, range_scale: float = 1.0) -> "LidarModel":
+        """An RPLIDAR A2-class unit, the figures of the env's ``realistic`` LiDAR preset.
+
+        400 beams at 10 Hz, 0.15-12 m; noise 2 mm + 1 % of the range; 1 % lost
+        points; returns lost beyond 60 degrees of incidence, up to 90 % edge-on;
+        a spurious short return every ~500 beams; mixed pixels on 30 % of the
+        beams at a depth step over 10 cm. The env draws this unit's range scale
+        within +-1 %; here it is an argument, so that a benchmark can fix it.
+        """
+        return cls(n_beams=400, range_min=0.15, range_max=12.0, sigma=0.002, dropout=0.01,
+                   range_scale=range_scale, sigma_per_m=0.01, grazing_dropout=0.9,
+                   grazing_onset=math.radians(60.0), spurious_rate=0.002, mixed_pixel_rate=0.3,
+                   mixed_pixel_threshold=0.1)
+
+    @property
+    def uses_error_model(self) -> bool:
+        """Whether any term beyond constant noise and dropout is on."""
+        return (self.range_scale != 1.0 or self.sigma_per_m > 0 or self.grazing_dropout > 0
+                or self.spurious_rate > 0 or self.mixed_pixel_rate > 0)
 
     def scan(
         self,
@@ -56,12 +163,75 @@ class LidarModel:
             segments = np.vstack((segments, extra_segments))
         inc = 2.0 * math.pi / self.n_beams
         angles_robot = -math.pi + inc * np.arange(self.n_beams)
+        if self.uses_error_model:
+            ranges = self._modelled_ranges(pose, angles_robot + pose.theta, segments, rng)
+            return LaserScan(-math.pi, inc, ranges, self.range_min, self.range_max, stamp)
         ranges = raycast_segments(pose.x, pose.y, angles_robot + pose.theta, segments, self.range_max)
         ranges = ranges + rng.normal(0.0, self.sigma, self.n_beams)
         if self.dropout > 0:
             ranges[rng.random(self.n_beams) < self.dropout] = np.nan
         ranges[ranges >= self.range_max] = np.inf
         return LaserScan(-math.pi, inc, ranges, self.range_min, self.range_max, stamp)
+
+    def _modelled_ranges(
+        self, pose: Pose2D, angles: np.ndarray, segments: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        n = self.n_beams
+        exact, cos_incidence = _cast_with_incidence(pose.x, pose.y, angles, segments, self.range_max)
+        z = rng.standard_normal(n)
+        u = rng.random((5, n))
+        finite = np.isfinite(exact)
+        r = exact.copy()
+        if self.mixed_pixel_rate > 0:
+            # the neighbour across the larger depth step (the sweep is a full turn), if over the threshold
+            other = exact.copy()
+            step = np.full(n, self.mixed_pixel_threshold)
+            for nb in (np.roll(exact, 1), np.roll(exact, -1)):
+                with np.errstate(invalid="ignore"):
+                    d = np.abs(nb - exact)
+                take = np.isfinite(nb) & finite & (d > step)
+                other[take] = nb[take]
+                step[take] = d[take]
+            mixed = finite & (u[3] < self.mixed_pixel_rate)
+            r[mixed] = exact[mixed] + u[4, mixed] * (other[mixed] - exact[mixed])
+        ok = np.isfinite(r)
+        r[ok] = self.range_scale * r[ok] + (self.sigma + self.sigma_per_m * r[ok]) * z[ok]
+        p = np.full(n, self.dropout)
+        cos_onset = math.cos(self.grazing_onset)
+        if self.grazing_dropout > 0:
+            graze = finite & (cos_incidence < cos_onset)
+            p[graze] += (1.0 - p[graze]) * self.grazing_dropout * (cos_onset - cos_incidence[graze]) / cos_onset
+        lost = u[0] < p
+        spurious = ~lost & (u[1] < self.spurious_rate)
+        top = np.minimum(exact, self.range_max)
+        r[spurious] = self.range_min + u[2, spurious] * np.maximum(top[spurious] - self.range_min, 0.0)
+        r[lost] = np.inf
+        r[r >= self.range_max] = np.inf
+        return r
+
+
+def _cast_with_incidence(
+    ox: float, oy: float, angles: np.ndarray, segments: np.ndarray, max_range: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ranges along map-frame ``angles`` from (ox, oy) (+inf: nothing within ``max_range``) and
+    the cosine of each ray's angle to the normal of the face it hits (1 when none)."""
+    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    ax, ay = segments[None, :, 0], segments[None, :, 1]
+    ex, ey = segments[None, :, 2] - ax, segments[None, :, 3] - ay
+    denom = dx * ey - dy * ex
+    wx, wy = ax - ox, ay - oy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (wx * ey - wy * ex) / denom
+        u = (wx * dy - wy * dx) / denom
+    valid = (denom != 0.0) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0) & (t <= max_range)
+    t = np.where(valid, t, np.inf)
+    hit = np.argmin(t, axis=1)
+    rows = np.arange(len(angles))
+    ranges = t[rows, hit]
+    seg_len = np.hypot(ex[0, hit], ey[0, hit])
+    cos_incidence = np.abs(dx[:, 0] * ey[0, hit] - dy[:, 0] * ex[0, hit]) / seg_len
+    cos_incidence[~np.isfinite(ranges)] = 1.0
+    return ranges, cos_incidence
 
 
 @dataclass(frozen=True)
