@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 from nav_core.config import (
     ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range, to_mapping)
+from nav_core.control import ControllerConfig
 from nav_core.params import NavConfig
 
 from .faults import FaultsConfig
@@ -120,8 +121,12 @@ class ExecutorConfig:
     invalid_action_time: the sim time a masked-out action costs [s];
     failure_time: the least sim time a failed option takes [s];
     unreachable_memory: how long a crate that could not be reached or
-    grabbed is kept out of the world model [s]; recovery: our robot's
-    recovery behaviours (:class:`RecoveryConfig`).
+    grabbed is kept out of the world model [s]; place_backoff: how far the
+    robot backs away from a crate it has just placed [m] (0: not at all), so
+    that its corners clear the crate when it next turns on the spot (the
+    footprint's half diagonal exceeds the gap to a crate placed
+    ``place_offset`` ahead), at place_backoff_speed [m/s]; recovery: our
+    robot's recovery behaviours (:class:`RecoveryConfig`).
     """
 
     control_rate: float = 20.0
@@ -138,11 +143,15 @@ class ExecutorConfig:
     invalid_action_time: float = 0.25
     failure_time: float = 0.5
     unreachable_memory: float = 10.0
+    place_backoff: float = 0.06
+    place_backoff_speed: float = 0.25
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)
         require_non_negative("unreachable_memory", self.unreachable_memory)
+        require_range("place_backoff", self.place_backoff, 0.0, 0.5)
+        require_positive("place_backoff_speed", self.place_backoff_speed)
         for name in ("replan_period", "option_timeout", "progress_timeout", "recovery_backup_time", "recovery_backup_speed",
                      "scan_angle", "scan_rate", "invalid_action_time", "failure_time"):
             require_positive(name, getattr(self, name))
@@ -154,6 +163,13 @@ class ExecutorConfig:
     def control_period(self) -> float:
         """1 / control_rate [s]."""
         return 1.0 / self.control_rate
+
+
+# The navigation stack as the env runs it: nav_core's defaults (the seed's Nav2 parameters), but for
+# the approach to a goal, which brakes at 1 m/s^2 (well inside the controller's 2.5 m/s^2) instead
+# of Nav2's linear slow-down over the last 0.4 m, which stretches the last centimetres of every
+# option (a placing approach took 1.8 s for 0.36 m, 0.7 s at cruise speed).
+ENV_NAV = NavConfig(controller=ControllerConfig(approach_decel=1.0))
 
 
 @dataclass(frozen=True)
@@ -174,7 +190,7 @@ class EnvConfig:
 
     world: WorldConfig = field(default_factory=WorldConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
-    nav: NavConfig = field(default_factory=NavConfig)
+    nav: NavConfig = field(default_factory=lambda: ENV_NAV)
     task_manager: TaskManagerConfig = field(default_factory=TaskManagerConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     faults: FaultsConfig = field(default_factory=FaultsConfig)

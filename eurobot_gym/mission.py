@@ -31,7 +31,7 @@ from . import rules
 from .config import EnvConfig
 from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer, SlamLocalizer
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
-from .navigator import NavGoal, Navigator, NavStatus, approach_direction, approach_pose
+from .navigator import Drive, NavGoal, Navigator, NavStatus, approach_direction, approach_pose
 from .faults import FaultInjector
 from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
 from .table_map import table_occupancy_grid
@@ -381,8 +381,10 @@ class MissionSimulation:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"crate {option.target} unknown")
         tm = self.config.task_manager
         reach = self.config.world.gripper.reach
-        # stop short of the crate: the front touches it at ~0.175 m; the gripper reaches 0.25 m
-        tolerance = min(tm.goal_threshold, 0.7 * reach + 0.01)
+        # stop short of the crate, within reach (0.25 m): a 0.30 m robot's front touches a crate lying
+        # across its way at 0.175 m and one lying along it at 0.225 m, and pushes it on while it
+        # brakes; 0.215 m (less the braking) touches few, and leaves the camera's position error room
+        tolerance = min(tm.goal_threshold, 0.86 * reach)
         goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
         failed = self._drive(goal)
         if failed is not None:
@@ -501,7 +503,21 @@ class MissionSimulation:
                                      est.y + offset * math.sin(est.theta))
         self.stats.crates_delivered += 1
         self._wait_gripper()
+        self._back_off()
         return OptionReport(OptionOutcome.REACHED, 0.0, "placed", request)
+
+    def _back_off(self) -> None:
+        """Back away from the crate just placed by ``executor.place_backoff`` (where the costmap shows
+        the way behind free; the move stops early when something turns up or the robot stalls)."""
+        cfg = self.config.executor
+        if cfg.place_backoff <= 0.0:
+            return
+        move = Drive(-cfg.place_backoff, cfg.place_backoff_speed)
+        while not self.over:
+            cmd = move.command(self.navigator, self.estimate(), self.world.time)
+            if cmd is None:
+                break
+            self.tick(cmd)
 
     def _deliver(self, option: Option) -> OptionReport:
         pantry = self.world_model.pantries.get(option.target)

@@ -761,6 +761,7 @@ class Navigator:
         self.status = NavStatus.IDLE
         self.failure = ""
         self.path: Path | None = None
+        self._stops_short = False  # the controller follows a plan shortened by _stopping_path
         self._last_plan = -math.inf
         self._blocked_since: float | None = None
         self._progress_ref: tuple[Pose2D, float] | None = None
@@ -850,8 +851,45 @@ class Navigator:
             self.path = None
             return False
         self.path = path
-        self.controller.set_plan(path)
+        stopping = self._stopping_path(path)
+        self._stops_short = stopping is not path
+        self.controller.set_plan(stopping)
         return True
+
+    # how far inside the goal's tolerance the controller's plan ends [m]
+    _STOP_MARGIN = 0.01
+
+    def _stopping_path(self, path: Path) -> Path:
+        """The plan as the controller follows it: ending where the robot first comes within the goal's
+        tolerance (less :data:`_STOP_MARGIN`), not at the goal itself, for a goal reached at a distance
+        (a crate to pick: 0.185 m), so that the controller slows down for where the robot stops and
+        its collision check looks no farther (the goal may lie against a wall). Unchanged for a goal
+        of a few centimetres, or a plan that never comes that close. Should the controller reach
+        that end still outside the tolerance (its own goal check allows 2 cm), it follows the whole
+        plan from there (:meth:`tick`)."""
+        stop = self.goal.tolerance - self._STOP_MARGIN
+        if stop <= 0.02 or len(path) < 2:
+            return path
+        g = self.goal.target.pose
+        d = np.hypot(path.poses[:, 0] - g.x, path.poses[:, 1] - g.y)
+        inside = np.flatnonzero(d <= stop)
+        if len(inside) == 0 or inside[0] == 0:
+            return path
+        k = int(inside[0])
+        # where the segment (k-1, k) crosses the circle of radius ``stop`` about the goal
+        a, b = path.poses[k - 1, :2], path.poses[k, :2]
+        ab, ag = b - a, np.array([g.x, g.y]) - a
+        aa = float(ab @ ab)
+        t = 1.0
+        if aa > 1e-12:
+            # |a + t ab - g|^2 = stop^2, the root in [0, 1] where the segment enters the circle
+            bq = -2.0 * float(ab @ ag)
+            cq = float(ag @ ag) - stop * stop
+            disc = max(0.0, bq * bq - 4.0 * aa * cq)
+            t = min(1.0, max(0.0, (-bq - math.sqrt(disc)) / (2.0 * aa)))
+        end = a + t * ab
+        poses = np.vstack((path.poses[:k], [[end[0], end[1], path.poses[k - 1, 2]]]))
+        return Path(poses, path.cost, path.frame_id)
 
     def arrived(self, pose: Pose2D) -> bool:
         """The seed's check_goal_reached: within the goal's tolerance (and facing it if asked)."""
@@ -879,13 +917,20 @@ class Navigator:
             self._progress_ref = (pose, now)
             if not self._plan(pose, now):
                 return self._recover(pose, now, "plan")
+        g = self.goal.target.pose
+        if self.goal.face and math.hypot(pose.x - g.x, pose.y - g.y) <= self.goal.tolerance:
+            # there but not facing the goal's heading: turn on the spot (RPP's rotate to goal heading;
+            # the controller would aim at the path's end, a point a centimetre or two away)
+            self._blocked_since = None
+            return self._turn_to(pose, g.theta, velocity)
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._recover(pose, now, "plan")
         result = self.controller.compute(pose, velocity, dt)
+        if result.status is ControlStatus.GOAL_REACHED and self._stops_short:
+            self._stops_short = False  # at the shortened plan's end, not there yet: the whole plan
+            self.controller.set_plan(self.path)
+            result = self.controller.compute(pose, velocity, dt)
         if result.status is ControlStatus.GOAL_REACHED:
-            g = self.goal.target.pose
-            if self.goal.face and math.hypot(pose.x - g.x, pose.y - g.y) <= self.goal.tolerance:
-                return self._turn_to(pose, g.theta)
             # at the path's end but not within tolerance (a substitute goal): as close as it gets
             self.status = NavStatus.FAILED
             self.failure = "goal not reachable within tolerance"
@@ -911,10 +956,14 @@ class Navigator:
             return True
         return False
 
-    def _turn_to(self, pose: Pose2D, yaw: float) -> Twist2D:
+    def _turn_to(self, pose: Pose2D, yaw: float, velocity: Twist2D) -> Twist2D:
+        """Turn on the spot towards ``yaw`` as the controller's rotate-to-heading turns: at up to
+        rotate_to_heading_angular_vel, slowing so as to stop there at max_angular_accel."""
         err = wrap_angle(yaw - pose.theta)
-        rate = self.nav.controller.rotate_to_heading_angular_vel
-        return Twist2D(0.0, max(-rate, min(rate, 3.0 * err)))
+        c = self.nav.controller
+        target = math.copysign(min(c.rotate_to_heading_angular_vel, math.sqrt(2.0 * c.max_angular_accel * abs(err))), err)
+        step = c.max_angular_accel * self.cfg.control_period
+        return Twist2D(0.0, min(max(target, velocity.omega - step), velocity.omega + step))
 
     _CAUSES = {"plan": None, "blocked": "blocked: the path ahead would collide",
                "stuck": "stuck: no progress"}

@@ -144,6 +144,10 @@ class ControllerConfig:
         centre's clearance to the nearest obstacle is below cost_scaling_dist [m].
     approach_velocity_scaling_dist: remaining path length below which speed
         is scaled down linearly [m], not below min_approach_linear_velocity [m/s].
+    approach_decel: when positive, the approach slows as a robot braking at
+        this rate [m/s^2] would, speed sqrt(2 approach_decel remaining) (not
+        below min_approach_linear_velocity), in place of the linear scaling;
+        0 (the default) keeps Nav2's linear scaling.
     max_allowed_time_to_collision_up_to_carrot: horizon of the forward
         collision check [s] (never beyond the carrot).
     max_robot_pose_search_dist: how far along the path the projection of the
@@ -172,6 +176,7 @@ class ControllerConfig:
     cost_scaling_gain: float = 1.0
     approach_velocity_scaling_dist: float = 0.4
     min_approach_linear_velocity: float = 0.05
+    approach_decel: float = 0.0
     max_allowed_time_to_collision_up_to_carrot: float = 1.0
     max_robot_pose_search_dist: float = 1.0
     goal_checker: GoalCheckerConfig = GoalCheckerConfig()
@@ -207,8 +212,12 @@ class ControllerConfig:
             "approach_velocity_scaling_dist",
             "min_approach_linear_velocity",
             "max_allowed_time_to_collision_up_to_carrot",
+            "approach_decel",
         ):
             require_non_negative(name, getattr(self, name))
+        if self.approach_decel > self.max_linear_decel:
+            raise ConfigError("approach_decel", f"must not exceed max_linear_decel ({self.max_linear_decel:g} m/s^2), "
+                                                f"got {self.approach_decel:g}")
         require_range("rotate_to_heading_min_angle", self.rotate_to_heading_min_angle, 0.0, math.pi)
         if self.min_lookahead_dist > self.max_lookahead_dist:
             raise ConfigError(
@@ -419,7 +428,7 @@ def _kernel_params(cfg: ControllerConfig) -> np.ndarray:
         float(cfg.use_cost_regulated_linear_velocity_scaling), cfg.cost_scaling_dist, cfg.cost_scaling_gain,
         cfg.regulated_linear_scaling_min_speed, cfg.approach_velocity_scaling_dist,
         cfg.min_approach_linear_velocity, cfg.max_angular_vel, cfg.max_allowed_time_to_collision_up_to_carrot,
-        cfg.max_robot_pose_search_dist,
+        cfg.max_robot_pose_search_dist, cfg.approach_decel,
     ], dtype=np.float64)
 
 
@@ -552,7 +561,11 @@ def _pursue(xy, s, index, single, cross0, gx, gy, ex, ey, en, px, py, th, v_now,
         regulated = min(v_curve, v_cost)
         if regulated < v:
             v = max(regulated, min(p[17], v))
-        if remaining < p[18]:
+        if p[23] > 0.0:
+            v_stop = math.sqrt(2.0 * p[23] * remaining)
+            if v_stop < v:
+                v = max(v_stop, min(p[19], v))
+        elif remaining < p[18]:
             v = max(v * remaining / p[18], min(p[19], v))
         v = _limit_v_k(p, v, v_now, dt)
         omega = v * curvature

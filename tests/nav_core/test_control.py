@@ -1,9 +1,11 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from nav_core.config import ConfigError
 from nav_core.control import ControllerConfig, ControlStatus, GoalCheckerConfig, RegulatedPurePursuit
 from nav_core.costmap import Costmap
 from nav_core.geometry import Pose2D, Twist2D, integrate_unicycle
@@ -132,6 +134,31 @@ def test_velocity_scaled_lookahead_is_clamped():
     assert slow.carrot[0] == pytest.approx(0.2) and fast.carrot[0] == pytest.approx(0.4)
 
 
+def test_approach_brakes_at_approach_decel_instead_of_the_linear_slow_down():
+    """With approach_decel, the speed on approach is sqrt(2 a r) (r: path left), not below the
+    least approach speed; without it, Nav2's linear scaling over approach_velocity_scaling_dist."""
+    path = Path.from_xy(np.column_stack((np.linspace(0.5, 1.5, 101), np.full(101, 1.0))), goal_yaw=0.0)
+    braking = ControllerConfig(approach_decel=1.0, max_linear_accel=100.0, max_linear_decel=100.0,
+                               use_cost_regulated_linear_velocity_scaling=False)
+    linear = ControllerConfig(max_linear_accel=100.0, max_linear_decel=100.0,
+                              use_cost_regulated_linear_velocity_scaling=False)
+    for remaining in (0.6, 0.125, 0.08, 0.02, 0.0005):
+        pose = Pose2D(1.5 - remaining, 1.0, 0.0)
+        for cfg in (braking, linear):
+            ctl = RegulatedPurePursuit(None, replace(cfg, goal_checker=GoalCheckerConfig(xy_goal_tolerance=1e-4)))
+            ctl.set_plan(path)
+            v = ctl.compute(pose, Twist2D(0.5, 0.0), 0.05).cmd.v
+            if cfg is braking:
+                want = min(0.5, max(math.sqrt(2.0 * remaining), 0.05))
+            else:
+                want = 0.5 if remaining >= 0.4 else max(0.5 * remaining / 0.4, 0.05)
+            assert v == pytest.approx(want, abs=1e-9), (remaining, cfg is braking)
+    with pytest.raises(ConfigError, match="approach_decel"):
+        ControllerConfig(approach_decel=3.0)  # beyond max_linear_decel 2.5
+    with pytest.raises(ConfigError, match="approach_decel"):
+        ControllerConfig(approach_decel=-1.0)
+
+
 def test_no_plan_gives_zero_command():
     r = RegulatedPurePursuit(None).compute(Pose2D(), Twist2D(0.3, 0.1))
     assert r.status is ControlStatus.NO_PLAN and r.cmd == (0.0, 0.0)
@@ -185,7 +212,11 @@ class _Reference(RegulatedPurePursuit):
         regulated = min(v_curve, v_cost)
         if regulated < v:
             v = max(regulated, min(cfg.regulated_linear_scaling_min_speed, v))
-        if remaining < cfg.approach_velocity_scaling_dist:
+        if cfg.approach_decel > 0.0:
+            v_stop = math.sqrt(2.0 * cfg.approach_decel * remaining)
+            if v_stop < v:
+                v = max(v_stop, min(cfg.min_approach_linear_velocity, v))
+        elif remaining < cfg.approach_velocity_scaling_dist:
             v = max(v * remaining / cfg.approach_velocity_scaling_dist, min(cfg.min_approach_linear_velocity, v))
         v = self._limit_v(v, velocity.v, dt)
         omega = v * curvature
@@ -260,7 +291,7 @@ def test_kernel_step_is_bit_identical_to_the_python_step(table_grid, seed):
     rng = np.random.default_rng(seed)
     cm = Costmap(table_grid)
     cm.mark_polygon(np.array([[1.3, 0.8], [1.6, 0.8], [1.6, 1.1], [1.3, 1.1]]))
-    cfg = ControllerConfig(use_velocity_scaled_lookahead_dist=bool(seed % 2),
+    cfg = ControllerConfig(use_velocity_scaled_lookahead_dist=bool(seed % 2), approach_decel=1.0 * (seed >= 2),
                            goal_checker=GoalCheckerConfig(xy_goal_tolerance=0.05))
     for costmap in (cm, None):
         fast, slow = RegulatedPurePursuit(costmap, cfg), _Reference(costmap, cfg)
