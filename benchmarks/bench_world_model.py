@@ -18,11 +18,11 @@ true crates still on the table:
 * failed fetches: FETCH options that failed or timed out, and the match
   time they took.
 
-Four world models, each built where the mission builds its own and given
-the env's camera and robot (``_world_model_as``: the mission does not pass
-them yet): ``seed`` (the seed's rule; forgetting off by default, so the
-seed's behaviour), ``seed + forget``, ``gated_nn`` (forgetting on by
-default) and ``gated_nn, no forget``. Figures are the mean over the seeds,
+Four world models, each built where the mission builds its own, with the
+env's camera and robot (``_world_model_as``): ``seed`` (the seed's rule;
+forgetting off by default, so the seed's behaviour), ``seed + forget``,
+``gated_nn`` (the env's default; forgetting on by default) and ``gated_nn,
+no forget``. Figures are the mean over the seeds,
 with the worst seed in the note. 20 seeds take about 40 s on the
 project's machine.
 """
