@@ -74,6 +74,7 @@ class InputError(Exception):
 CONVERTERS = {
     "seed": int,
     "score": float,
+    "bound": float,
     "opponent_score": float,
     "won": parse_bool,
     "draw": parse_bool,
@@ -248,6 +249,9 @@ def summarise(rows: list[dict[str, Any]], labels: list[str], n_resamples: int, s
             "collisions": mean("collisions"),
             "localization_error": mean("mean_localization_error_m"),
             "decisions": mean("decisions"),
+            "bound": mean("bound"),
+            # the policy's mean score over the mean bound of its seeds
+            "share_of_bound": float(np.mean(scores)) / mean("bound") if mean("bound") > 0 else float("nan"),
         }
         table.append(row)
         stats[label] = {"score": summary, "win_rate": wr, **{k: v for k, v in row.items() if isinstance(v, float)}}
@@ -260,6 +264,13 @@ def summarise(rows: list[dict[str, Any]], labels: list[str], n_resamples: int, s
             if len(seeds):
                 comparisons[row["policy"]] = paired_comparison(a, b, rng, n_resamples=n_resamples)
     return table, comparisons, stats
+
+
+def bound_note(table: list[dict[str, Any]]) -> str:
+    """One line: the mean strategy bound (evaluate.bound) and each policy's share of it."""
+    shares = ", ".join(f"{row['policy']} {100 * row['share_of_bound']:.0f}%" for row in table)
+    return (f"strategy bound (ground truth, no opponent, modelled option times; evaluate.bound): mean "
+            f"{table[0]['bound']:.1f}; share of bound: {shares}")
 
 
 def make_plots(out: Path, labels: list[str], details: list[dict[str, Any]], rows: list[dict[str, Any]],
@@ -585,6 +596,8 @@ def run(args: argparse.Namespace) -> int:
         f"{manifest['env_config']['resolved_sha256'][:12]}), code {manifest['code_fingerprint'][:12]}; "
         f"see {MANIFEST_NAME}",
     ]
+    if table:
+        notes.append(bound_note(table))
     if missing:
         notes.append(f"{len(missing)} episodes missing (failed): see summary.json")
     report = write_report(out / "report.md", table, comparisons, plots, title="Policy evaluation", notes=notes)
@@ -603,6 +616,8 @@ def run(args: argparse.Namespace) -> int:
         "failures": [{"policy": s.label, "seed": s.seed, "error": e} for s, e in failures],
     })
     print(format_terminal_report(table, comparisons))
+    if table:
+        print(f"\n{bound_note(table)}")
     print(f"\nreport: {report}")
     return 1 if failures else 0
 

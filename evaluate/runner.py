@@ -2,7 +2,8 @@
 
 Every episode is independent and deterministic given (policy, seed, env):
 the env is reset with the seed and the policy is rebuilt (or reused when it
-keeps no state). A worker returns one result row (the CSV's columns) and the
+keeps no state). The ``bound`` column is the seed's strategy bound
+(:mod:`evaluate.bound`: the best plan's score on the true start, no opponent). A worker returns one result row (the CSV's columns) and the
 episode's detail (score over match time, positions) for the plots.
 """
 
@@ -27,6 +28,7 @@ RESULT_FIELDS = (
     "seed",
     "env_id",
     "score",
+    "bound",
     "opponent_score",
     "won",
     "draw",
@@ -106,6 +108,9 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
     env = gym.make(spec.env_id, config=config or None, render_mode="rgb_array" if spec.video_path else None)
     pol = _policy_for(spec.policy, env, spec.seed)
     obs, info = env.reset(seed=spec.seed)
+    from .bound import bound_for_env
+
+    bound = bound_for_env(env, spec.seed).score  # the seed's start, before the first step (cached by table)
     frames: list[np.ndarray] = []
     if spec.video_path:
         frames.append(env.render())
@@ -135,6 +140,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
         "seed": spec.seed,
         "env_id": spec.env_id,
         "score": info["score"],
+        "bound": bound,
         "opponent_score": info["opponent_score"],
         "won": info["score"] > info["opponent_score"],
         "draw": info["score"] == info["opponent_score"],
