@@ -1,6 +1,6 @@
 """policies: one Policy protocol for scripted and learned strategies.
 
-``policies.make("greedy" | "heuristic" | "random" | "ppo:PATH" | "rllib:PATH", env=None)``
+``policies.make("greedy" | "heuristic" | "planner" | "random" | "ppo:PATH" | "rllib:PATH", env=None)``
 builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent;
 ``rllib:PATH`` a policy trained with ``python -m train --backend rllib``
 (needs the ``scale`` extra).
@@ -14,6 +14,7 @@ from typing import Any
 from .base import Policy, ScriptedPolicy, layouts_for, mask_from_observation
 from .greedy import GreedyTaskManager
 from .heuristic import HeuristicPolicy
+from .planner import PlannerConfig, PlannerPolicy
 from .learned import SHIPPED_MODELS, MaskablePPOPolicy, PolicyLoadError, load, resolve_model_path
 from .random_policy import RandomPolicy
 
@@ -21,6 +22,8 @@ __all__ = [
     "GreedyTaskManager",
     "HeuristicPolicy",
     "MaskablePPOPolicy",
+    "PlannerConfig",
+    "PlannerPolicy",
     "Policy",
     "PolicyLoadError",
     "RandomPolicy",
@@ -35,11 +38,11 @@ __all__ = [
     "NAMES",
 ]
 
-NAMES = ("greedy", "heuristic", "random", "ppo:PATH", "rllib:PATH")
+NAMES = ("greedy", "heuristic", "planner", "random", "ppo:PATH", "rllib:PATH")
 
 
 def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
-    """A policy from its name: greedy, heuristic, random, ppo:PATH or rllib:PATH (a trained model)."""
+    """A policy from its name: greedy, heuristic, planner, random, ppo:PATH or rllib:PATH (a trained model)."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy must be one of {', '.join(NAMES)} (got {spec!r})")
     if spec.startswith("ppo:"):
@@ -56,6 +59,8 @@ def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
         return GreedyTaskManager(env, max_crates_per_pantry=cap)
     if spec == "heuristic":
         return HeuristicPolicy(env)
+    if spec == "planner":
+        return PlannerPolicy(env)
     if spec == "random":
         return RandomPolicy(env, seed=seed)
     raise ValueError(f"unknown policy {spec!r}: use one of {', '.join(NAMES)}")

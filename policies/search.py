@@ -97,22 +97,29 @@ class OptionTimes:
 
 @dataclass(frozen=True)
 class CrateSpot:
-    """A crate to collect: ``target`` names it to the caller (an observation slot), (x, y) [m]."""
+    """A crate to collect: ``target`` names it to the caller (an observation slot), (x, y) [m];
+    extra_s: time a fetch of it takes beyond the model (the opponent in the way, say) [s]."""
 
     target: int
     x: float
     y: float
+    extra_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class PantrySpot:
-    """A pantry we may deliver to: id, centre (x, y) [m], crates of our and their colour in it."""
+    """A pantry we may deliver to: id, centre (x, y) [m], crates of our and their colour in it;
+    extra_s: time a delivery to it takes beyond the model [s]; now: whether the first option of
+    a plan may deliver to it (False: only later ones, e.g. a pantry the robot has not seen yet
+    but will have by then)."""
 
     id: int
     x: float
     y: float
     ours: int = 0
     theirs: int = 0
+    extra_s: float = 0.0
+    now: bool = True
 
 
 @dataclass(frozen=True)
@@ -145,7 +152,8 @@ class SearchConfig:
     [points]; fetch_stop, deliver_stop: how far short of its target an option leaves the robot
     [m]; park: whether plans may end with PARK; nest: whether nest deliveries are tried;
     budget_s: wall time after which the search returns its best plan so far [s] (None: no limit;
-    the first layer runs whatever the budget).
+    the first layer runs whatever the budget); max_generated: plans generated after which it
+    does so [-] (None: no limit; unlike the wall time, the same on every machine).
     """
 
     beam_width: int = 64
@@ -159,6 +167,7 @@ class SearchConfig:
     park: bool = True
     nest: bool = True
     budget_s: float | None = None
+    max_generated: int | None = None
 
     def __post_init__(self) -> None:
         if self.beam_width < 1:
@@ -278,7 +287,8 @@ def search(table: Table, times: OptionTimes, config: SearchConfig = SearchConfig
     complete = True
     while beam:
         # the first layer always runs: a plan that can take an option has a first step
-        if cfg.budget_s is not None and generated > 1 and time.perf_counter() - t_start > cfg.budget_s:
+        if generated > 1 and ((cfg.max_generated is not None and generated >= cfg.max_generated)
+                              or (cfg.budget_s is not None and time.perf_counter() - t_start > cfg.budget_s)):
             complete = False
             break
         children: dict[tuple, _Node] = {}
@@ -303,18 +313,18 @@ def search(table: Table, times: OptionTimes, config: SearchConfig = SearchConfig
                     left >>= 1
                     i += 1
                 for d, i in heapq.nsmallest(cfg.fetch_branching, near):
-                    end = t + fetch(d)
+                    c = crates[i]
+                    end = t + fetch(d) + c.extra_s
                     if end > horizon:
                         continue
-                    c = crates[i]
                     px, py = _stop_short(x, y, c.x, c.y, cfg.fetch_stop)
                     add(_Node(node.points, end, px, py, node.carried + 1, node.left & ~(1 << i), node.ours,
                               node.total, node.nest, node, StepKind.FETCH, c.target, t))
             if node.carried > 0:
                 for j, p in enumerate(pantries):
-                    if node.total[j] >= cfg.pantry_capacity:
+                    if node.total[j] >= cfg.pantry_capacity or (node is root and not p.now):
                         continue
-                    end = t + deliver(math.hypot(p.x - x, p.y - y))
+                    end = t + deliver(math.hypot(p.x - x, p.y - y)) + p.extra_s
                     if end > horizon:
                         continue
                     ours = node.ours[j]

@@ -1,0 +1,185 @@
+"""PlannerPolicy: at every decision, the option search on the robot's belief; the plan's first option is played."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from eurobot_gym import rules
+from eurobot_gym.rules import Team
+from eurobot_gym.scoring import crate_pantry
+from eurobot_gym.spaces import DecodedObservation
+from eurobot_gym.world_model import in_scoring_zone
+
+from .base import ScriptedPolicy
+from .search import CrateSpot, OptionTimes, PantrySpot, Plan, SearchConfig, StepKind, Table, search
+
+__all__ = ["PlannerConfig", "PlannerPolicy"]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How the planner searches at each decision.
+
+    budget_s: wall time of one decision's search at most [s] (a match takes some 40 decisions);
+    max_generated: plans one search generates at most [-] (the same on every machine: with
+    it the decisions do not depend on the machine's speed while the wall-time budget is not
+    reached); beam_width, fetch_branching, rate, carried_value: the search's (see
+    :class:`policies.search.SearchConfig`); park_margin: slack kept before the end of the
+    match when parking [s] (the executor's options vary by 1-1.5 s around the model);
+    park_slack: how long before the last moment to park the robot drives home anyway when the
+    plan holds nothing but the park [s]; opponent_radius [m], opponent_memory [s],
+    opponent_penalty [s]: a target within opponent_radius of the opponent's sighting of the
+    last opponent_memory seconds costs opponent_penalty more (it is probably in the way);
+    unseen_pantries: plans may deliver to pantries not seen yet after their first option (where
+    the rules put them, assumed empty: the robot will have seen them when it gets there);
+    wall_clearance: crates believed nearer than this to the table's border are left alone (pushed
+    there, they lie in the costmap's inflation: fetches of them fail after many seconds) [m];
+    failed_radius [m], failed_penalty [s]: a crate within failed_radius of where a fetch of this
+    match did not pick a crate costs failed_penalty more per such fetch.
+    """
+
+    budget_s: float = 0.1
+    max_generated: int | None = 12_000
+    beam_width: int = 24
+    fetch_branching: int = 5
+    rate: float = 2.0
+    carried_value: float = 2.0
+    park_margin: float = 3.0
+    park_slack: float = 4.0
+    opponent_radius: float = 0.4
+    opponent_memory: float = 5.0
+    opponent_penalty: float = 3.0
+    unseen_pantries: bool = True
+    wall_clearance: float = 0.11
+    failed_radius: float = 0.06
+    failed_penalty: float = 30.0
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> "PlannerConfig":
+        """A config from keyword values; an unknown key is a ValueError naming it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"planner config: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        return cls(**values)
+
+
+class PlannerPolicy(ScriptedPolicy):
+    """Plays the first option of the best plan the option search finds on the decoded observation.
+
+    The search (:func:`policies.search.search`) sees what the observation holds and nothing
+    else: the estimated pose, the crates the world model knows (not collected, not already
+    scoring), the pantries it has seen with the crates of each colour it saw or put there, our
+    nest's count, the clock. Option times come from the executor's calibrated model. Each
+    decision replans from scratch, so a crate that vanishes or a pantry the opponent takes
+    changes the plan at the next decision. The action is valid by construction: crates are
+    taken from the mask while the gripper has room, pantries from the mask while a crate is
+    held. When the best plan is only the park, the robot scans (to find crates) until parking
+    is due. ``planning_time_s`` adds up the wall time of the searches since the last reset.
+    """
+
+    def __init__(self, env: Any = None, config: PlannerConfig | None = None, times: OptionTimes | None = None,
+                 team: Team | None = None, **layout: Any) -> None:
+        super().__init__(env, **layout)
+        base = getattr(env, "unwrapped", env)
+        self.team = team or (base.config.world.team if base is not None else Team.BLUE)
+        self.config = config or PlannerConfig()
+        self.times = times or OptionTimes.load()
+        c = self.config
+        self.search_config = SearchConfig(beam_width=c.beam_width, fetch_branching=c.fetch_branching, rate=c.rate,
+                                          carried_value=c.carried_value, margin_s=c.park_margin,
+                                          budget_s=c.budget_s, max_generated=c.max_generated)
+        self.nest_xy = rules.NESTS[self.team].centre
+        self.planning_time_s = 0.0
+        self.decisions = 0
+        self.last_plan: Plan | None = None
+        self._pending_fetch: tuple[float, float, int] | None = None  # target of the last fetch, crates held then
+        self.failed_fetches: list[tuple[float, float]] = []
+
+    def reset(self) -> None:
+        self.planning_time_s = 0.0
+        self.decisions = 0
+        self.last_plan = None
+        self._pending_fetch = None
+        self.failed_fetches = []
+
+    # --- the belief as a table ---
+    def table(self, obs: DecodedObservation, mask: np.ndarray) -> Table:
+        """The search's table from the observation (and the env's mask, for what it forbids)."""
+        a = self.actions
+        c = self.config
+        opp = (obs.opponent_xy[0], obs.opponent_xy[1]) if obs.opponent_seen and obs.opponent_age < c.opponent_memory \
+            else None
+
+        def extra(x: float, y: float) -> float:
+            return c.opponent_penalty if opp is not None and math.hypot(x - opp[0], y - opp[1]) < c.opponent_radius else 0.0
+
+        def failed(x: float, y: float) -> float:
+            return c.failed_penalty * sum(math.hypot(x - fx, y - fy) < c.failed_radius for fx, fy in self.failed_fetches)
+
+        w = c.wall_clearance
+
+        crates = []
+        for i in range(a.crate_slots):
+            if obs.carried < self.capacity:
+                ok = bool(mask[i])
+            else:  # the mask forbids every fetch while the gripper is full: the plan still needs them
+                ok = bool(obs.crate_known[i] and not obs.crate_collected[i])
+            if not ok:
+                continue
+            x, y = float(obs.crate_xy[i][0]), float(obs.crate_xy[i][1])
+            if in_scoring_zone(x, y, self.team) or crate_pantry(x, y) is not None:
+                continue
+            if not (w <= x <= rules.TABLE_LENGTH - w and w <= y <= rules.TABLE_WIDTH - w):
+                continue
+            crates.append(CrateSpot(i, x, y, extra(x, y) + failed(x, y)))
+        pantries = []
+        for j in range(len(obs.pantry_known)):
+            if not obs.pantry_known[j]:
+                if c.unseen_pantries:  # where the rules put it, empty as far as we know; not deliverable yet
+                    x, y = rules.PANTRIES[j].centre
+                    pantries.append(PantrySpot(j, x, y, 0, 0, extra(x, y), now=False))
+                continue
+            if obs.carried > 0 and not mask[a.deliver0 + j]:
+                continue
+            x, y = float(obs.pantry_xy[j][0]), float(obs.pantry_xy[j][1])
+            pantries.append(PantrySpot(j, x, y, int(obs.pantry_ours[j]), int(obs.pantry_theirs[j]), extra(x, y)))
+        return Table((float(obs.x), float(obs.y)), float(obs.time_left), tuple(crates), tuple(pantries),
+                     self.nest_xy, carried=int(obs.carried), capacity=self.capacity, nest_crates=int(obs.nest_crates))
+
+    # --- the decision ---
+    def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:
+        a = self.actions
+        if self._pending_fetch is not None:  # the last option was a fetch: did it pick a crate?
+            fx, fy, held = self._pending_fetch
+            if obs.carried <= held:
+                self.failed_fetches.append((fx, fy))
+            self._pending_fetch = None
+        action = self._decide(obs, mask)
+        if action < a.crate_slots:
+            self._pending_fetch = (float(obs.crate_xy[action][0]), float(obs.crate_xy[action][1]), int(obs.carried))
+        return action
+
+    def _decide(self, obs: DecodedObservation, mask: np.ndarray) -> int:
+        a = self.actions
+        t0 = time.perf_counter()
+        plan = search(self.table(obs, mask), self.times, self.search_config)
+        self.planning_time_s += time.perf_counter() - t0
+        self.decisions += 1
+        self.last_plan = plan
+        step = plan.first
+        if step is not None and step.kind is not StepKind.PARK:
+            action = {StepKind.FETCH: lambda: step.target, StepKind.DELIVER: lambda: a.deliver0 + step.target,
+                      StepKind.NEST: lambda: a.deliver_nest}[step.kind]()
+            if mask[action]:
+                return action
+        to_nest = self.times.park(math.hypot(obs.x - self.nest_xy[0], obs.y - self.nest_xy[1]))
+        # nothing fits before the end (step None): the park may still end partly in the nest
+        if step is None or obs.time_left <= to_nest + self.config.park_margin + self.config.park_slack:
+            return a.park
+        return a.scan
