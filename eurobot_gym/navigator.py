@@ -223,22 +223,34 @@ class Stall:
         return now - ref[1] >= self.patience - 1e-9
 
 
-class Drive:
-    """Straight ahead by ``distance`` [m] (negative: backwards) at ``speed`` [m/s], measured on the
-    estimated pose; stops early where the costmap shows a lethal cell just ahead of the leading
-    face, when it stalls (:class:`Stall`), and after |distance| / speed + 1 s at most."""
+class _Move:
+    """A move of ``distance`` [m] at ``speed`` [m/s]: where and when it began, and its stall check."""
 
     def __init__(self, distance: float, speed: float) -> None:
         self.distance, self.speed = distance, speed
         self._start: tuple[Pose2D, float] | None = None
         self._stall = Stall()
 
-    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+    def _moved(self, pose: Pose2D, now: float) -> float | None:
+        """How far the robot got since the move's first command [m]; None once it is over by time
+        (|distance| / speed + 1 s) or stalled (:class:`Stall`)."""
         if self._start is None:
             self._start = (pose, now)
         p0, t0 = self._start
-        left = abs(self.distance) - p0.distance_to(pose)
-        if left <= 0.005 or now - t0 >= abs(self.distance) / self.speed + 1.0 or self._stall.stalled(pose, now):
+        if now - t0 >= abs(self.distance) / self.speed + 1.0 or self._stall.stalled(pose, now):
+            return None
+        return p0.distance_to(pose)
+
+
+class Drive(_Move):
+    """Straight ahead by ``distance`` [m] (negative: backwards) at ``speed`` [m/s], measured on the
+    estimated pose; stops early where the costmap shows a lethal cell just ahead of the leading
+    face, when it stalls (:class:`Stall`), and after |distance| / speed + 1 s at most."""
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        moved = self._moved(pose, now)
+        left = 0.0 if moved is None else abs(self.distance) - moved
+        if left <= 0.005:
             return None
         ahead = math.copysign(min(left, 0.04) + nav.costmap.resolution, self.distance)
         if not straight_move_free(nav.costmap, pose, ahead):
@@ -291,7 +303,7 @@ class Hold:
         return Twist2D(0.0, 0.0)
 
 
-class FollowPath:
+class FollowPath(_Move):
     """Along the navigator's current path at ``speed`` [m/s] (a carrot 0.15 m ahead, turning in
     place first when it lies more than 0.5 rad off the heading), checking only what the leading
     face sweeps: a robot pressed from behind or from the side drives out along its plan, which the
@@ -300,19 +312,10 @@ class FollowPath:
     where the way ahead is not free, when it stalls (:class:`Stall`), or after distance / speed
     + 1 s."""
 
-    def __init__(self, distance: float, speed: float) -> None:
-        self.distance, self.speed = distance, speed
-        self._start: tuple[Pose2D, float] | None = None
-        self._stall = Stall()
-
     def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
-        if self._start is None:
-            self._start = (pose, now)
-        p0, t0 = self._start
         path = nav.path
-        moved = p0.distance_to(pose)
-        if path is None or moved >= self.distance or now - t0 >= self.distance / self.speed + 1.0 \
-                or self._stall.stalled(pose, now):
+        moved = None if path is None else self._moved(pose, now)
+        if moved is None or moved >= self.distance:
             return None
         if moved >= 0.1 and not touching(nav.costmap, pose):
             return None
