@@ -24,7 +24,9 @@ median fixed cost of fetches and of deliveries, with the targets of 2 s and
 2.5 s, the mean share of each phase, and a least-squares time model per
 option kind: duration = a + b * (straight-line distance from the option's
 start to its target), which ``--write`` stores with the residual spread and
-the number of options behind it.
+the number of options behind it, and a two-part model: the median duration of
+options whose target lay within 0.3 m (a crate beside the one just picked) and
+a line fitted on the others (``near_*``, ``far_*`` keys).
 """
 
 from __future__ import annotations
@@ -132,15 +134,34 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
     return rows
 
 
-def fit(rows: list[dict[str, Any]]) -> dict[str, float]:
-    """Least squares duration = a + b * straight-line distance, with the residual spread."""
-    d = np.array([r["straight"] for r in rows])
-    t = np.array([r["duration"] for r in rows])
+NEAR_M = 0.3
+"""Targets nearer than this [m] (a crate beside the one just picked, within the gripper's reach)
+are timed apart from the others in the two-part model."""
+
+
+def _line(d: np.ndarray, t: np.ndarray) -> tuple[float, float, float]:
+    """Least squares t = a + b d: (a, b, residual sd)."""
+    if len(d) < 3:
+        return float(np.mean(t)) if len(t) else 0.0, 0.0, 0.0
     A = np.column_stack((np.ones_like(d), d))
     (a, b), *_ = np.linalg.lstsq(A, t, rcond=None)
     resid = t - (a + b * d)
-    return {"intercept_s": float(a), "per_metre_s": float(b), "residual_sd_s": float(resid.std(ddof=2) if len(t) > 2 else 0.0),
-            "median_fixed_s": float(np.median([r["fixed"] for r in rows])), "n": len(rows)}
+    return float(a), float(b), float(resid.std(ddof=2))
+
+
+def fit(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Least squares duration = a + b * straight-line distance, with the residual spread; and a
+    two-part model: the median duration of options whose target lay within NEAR_M (``near_*``),
+    a line fitted on the others (``far_*``)."""
+    d = np.array([r["straight"] for r in rows])
+    t = np.array([r["duration"] for r in rows])
+    a, b, sd = _line(d, t)
+    near = d <= NEAR_M
+    fa, fb, fsd = _line(d[~near], t[~near])
+    return {"intercept_s": a, "per_metre_s": b, "residual_sd_s": sd,
+            "median_fixed_s": float(np.median([r["fixed"] for r in rows])), "n": len(rows),
+            "near_m": NEAR_M, "near_median_s": float(np.median(t[near])) if near.any() else fa + fb * NEAR_M,
+            "near_n": int(near.sum()), "far_intercept_s": fa, "far_per_metre_s": fb, "far_residual_sd_s": fsd}
 
 
 def summarise(rows: list[dict[str, Any]], policies_run: list[str], seeds: list[int]) -> tuple[list[Figure], dict]:

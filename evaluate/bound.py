@@ -91,7 +91,7 @@ def bound_for_env(env: Any, seed: int) -> BoundResult:
     base = env.unwrapped
     plan = bound_of_table(truth_table(base.sim))
     env_id = env.spec.id if env.spec else type(base).__name__
-    return BoundResult(seed, env_id, plan.points, plan, plan.time_s)
+    return BoundResult(seed, env_id, int(round(plan.points)), plan, plan.time_s)
 
 
 def bound_for_seed(seed: int, env_id: str = "EurobotMission-v0",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, fields
@@ -40,7 +41,13 @@ class PlannerConfig:
     wall_clearance: crates believed nearer than this to the table's border are left alone (pushed
     there, they lie in the costmap's inflation: fetches of them fail after many seconds) [m];
     failed_radius [m], failed_penalty [s]: a crate within failed_radius of where a fetch of this
-    match did not pick a crate costs failed_penalty more per such fetch.
+    match did not pick a crate costs failed_penalty more per such fetch; failed_delivery_penalty:
+    a pantry costs this much more per delivery to it that placed nothing [s]; park_per_m: the park's
+    drive in the time model [s/m] (slower than the delivery's fit: a late park loses 10 points);
+    contested_hold, centre_hold: what a lead of one crate is worth (share of the majority's 5
+    points) in a pantry on the opponent's half of the table and on the centre line, where the
+    opponent delivers too (our half: 1); batch_radius: the search's (a crate this near the
+    robot is fetched first while the gripper holds one and has room) [m].
     """
 
     budget_s: float = 0.1
@@ -58,6 +65,11 @@ class PlannerConfig:
     wall_clearance: float = 0.11
     failed_radius: float = 0.06
     failed_penalty: float = 30.0
+    failed_delivery_penalty: float = 10.0
+    park_per_m: float = 2.5
+    contested_hold: float = 0.6
+    centre_hold: float = 0.8
+    batch_radius: float = 0.3
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> "PlannerConfig":
@@ -89,24 +101,30 @@ class PlannerPolicy(ScriptedPolicy):
         base = getattr(env, "unwrapped", env)
         self.team = team or (base.config.world.team if base is not None else Team.BLUE)
         self.config = config or PlannerConfig()
-        self.times = times or OptionTimes.load()
         c = self.config
+        self.times = dataclasses.replace(times or OptionTimes.load(), park_per_m=c.park_per_m)
         self.search_config = SearchConfig(beam_width=c.beam_width, fetch_branching=c.fetch_branching, rate=c.rate,
                                           carried_value=c.carried_value, margin_s=c.park_margin,
-                                          budget_s=c.budget_s, max_generated=c.max_generated)
+                                          budget_s=c.budget_s, max_generated=c.max_generated,
+                                          batch_radius=c.batch_radius)
         self.nest_xy = rules.NESTS[self.team].centre
+        self._our_side = 1.0 if self.nest_xy[0] > 0.5 * rules.TABLE_LENGTH else -1.0
         self.planning_time_s = 0.0
         self.decisions = 0
         self.last_plan: Plan | None = None
         self._pending_fetch: tuple[float, float, int] | None = None  # target of the last fetch, crates held then
+        self._pending_delivery: tuple[int, int] | None = None  # pantry of the last delivery, crates held then
         self.failed_fetches: list[tuple[float, float]] = []
+        self.failed_deliveries: dict[int, int] = {}  # pantry id -> deliveries there that placed nothing
 
     def reset(self) -> None:
         self.planning_time_s = 0.0
         self.decisions = 0
         self.last_plan = None
         self._pending_fetch = None
+        self._pending_delivery = None
         self.failed_fetches = []
+        self.failed_deliveries = {}
 
     # --- the belief as a table ---
     def table(self, obs: DecodedObservation, mask: np.ndarray) -> Table:
@@ -123,6 +141,10 @@ class PlannerPolicy(ScriptedPolicy):
             return c.failed_penalty * sum(math.hypot(x - fx, y - fy) < c.failed_radius for fx, fy in self.failed_fetches)
 
         w = c.wall_clearance
+
+        def hold(x: float) -> float:
+            side = (x - 0.5 * rules.TABLE_LENGTH) * self._our_side
+            return 1.0 if side > 0.05 else c.centre_hold if side > -0.05 else c.contested_hold
 
         crates = []
         for i in range(a.crate_slots):
@@ -143,12 +165,14 @@ class PlannerPolicy(ScriptedPolicy):
             if not obs.pantry_known[j]:
                 if c.unseen_pantries:  # where the rules put it, empty as far as we know; not deliverable yet
                     x, y = rules.PANTRIES[j].centre
-                    pantries.append(PantrySpot(j, x, y, 0, 0, extra(x, y), now=False))
+                    pantries.append(PantrySpot(j, x, y, 0, 0, extra(x, y), now=False, hold=hold(x)))
                 continue
             if obs.carried > 0 and not mask[a.deliver0 + j]:
                 continue
             x, y = float(obs.pantry_xy[j][0]), float(obs.pantry_xy[j][1])
-            pantries.append(PantrySpot(j, x, y, int(obs.pantry_ours[j]), int(obs.pantry_theirs[j]), extra(x, y)))
+            penalty = extra(x, y) + c.failed_delivery_penalty * self.failed_deliveries.get(j, 0)
+            pantries.append(PantrySpot(j, x, y, int(obs.pantry_ours[j]), int(obs.pantry_theirs[j]), penalty,
+                                       hold=hold(x)))
         return Table((float(obs.x), float(obs.y)), float(obs.time_left), tuple(crates), tuple(pantries),
                      self.nest_xy, carried=int(obs.carried), capacity=self.capacity, nest_crates=int(obs.nest_crates))
 
@@ -160,9 +184,16 @@ class PlannerPolicy(ScriptedPolicy):
             if obs.carried <= held:
                 self.failed_fetches.append((fx, fy))
             self._pending_fetch = None
+        if self._pending_delivery is not None:  # the last option was a delivery: did it place a crate?
+            pid, held = self._pending_delivery
+            if obs.carried >= held:
+                self.failed_deliveries[pid] = self.failed_deliveries.get(pid, 0) + 1
+            self._pending_delivery = None
         action = self._decide(obs, mask)
         if action < a.crate_slots:
             self._pending_fetch = (float(obs.crate_xy[action][0]), float(obs.crate_xy[action][1]), int(obs.carried))
+        elif a.deliver0 <= action < a.deliver_nest:
+            self._pending_delivery = (action - a.deliver0, int(obs.carried))
         return action
 
     def _decide(self, obs: DecodedObservation, mask: np.ndarray) -> int:

@@ -58,7 +58,9 @@ class OptionTimes:
 
     park: there is no fit of its own (PARK holds the robot until the end of the match, so its
     drive cannot be timed from the option's duration); a park is a delivery's drive to a
-    facing pose without the place and the back-off: the delivery's fit less ``park_saving_s``.
+    facing pose without the place and the back-off: the delivery's fit less ``park_saving_s``,
+    at ``park_per_m`` [s/m] if given (a park that comes too late loses 10 points: a caller
+    may want it slower than the delivery's fit, fitted mostly on short drives).
     """
 
     fetch_s: float = 0.067
@@ -66,10 +68,19 @@ class OptionTimes:
     deliver_s: float = 2.51
     deliver_per_m: float = 1.46
     park_saving_s: float = 1.0
+    park_per_m: float | None = None
+    near_m: float = 0.0
+    fetch_near_s: float | None = None
+    deliver_near_s: float | None = None
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "OptionTimes":
-        """The model of an option-times JSON file (default: the package's calibrated one)."""
+    def load(cls, path: str | Path | None = None, two_part: bool = True) -> "OptionTimes":
+        """The model of an option-times JSON file (default: the package's calibrated one).
+
+        two_part: use the file's two-part fits where it has them (a target within ``near_m``
+        takes the median time of such options, farther ones the line fitted on those alone);
+        else, or in a file without them, the single line per kind.
+        """
         p = Path(path) if path is not None else DEFAULT_TIMES_PATH
         doc = json.loads(p.read_text(encoding="utf-8"))
         if doc.get("format") != "eurobot-gym option times":
@@ -77,6 +88,10 @@ class OptionTimes:
         kinds = doc["kinds"]
         try:
             f, d = kinds["fetch"], kinds["deliver"]
+            if two_part and all("far_intercept_s" in k for k in (f, d)):
+                return cls(float(f["far_intercept_s"]), float(f["far_per_metre_s"]), float(d["far_intercept_s"]),
+                           float(d["far_per_metre_s"]), near_m=float(f["near_m"]),
+                           fetch_near_s=float(f["near_median_s"]), deliver_near_s=float(d["near_median_s"]))
             return cls(float(f["intercept_s"]), float(f["per_metre_s"]), float(d["intercept_s"]),
                        float(d["per_metre_s"]))
         except KeyError as err:
@@ -84,15 +99,20 @@ class OptionTimes:
 
     def fetch(self, d: float) -> float:
         """Seconds to drive ``d`` [m] to a crate and pick it."""
+        if self.fetch_near_s is not None and d <= self.near_m:
+            return self.fetch_near_s
         return self.fetch_s + self.fetch_per_m * d
 
     def deliver(self, d: float) -> float:
         """Seconds to drive ``d`` [m] to a pantry (or the nest), place a crate and back off."""
+        if self.deliver_near_s is not None and d <= self.near_m:
+            return self.deliver_near_s
         return self.deliver_s + self.deliver_per_m * d
 
     def park(self, d: float) -> float:
         """Seconds to drive ``d`` [m] into the nest and face the audience."""
-        return max(0.0, self.deliver(d) - self.park_saving_s)
+        per_m = self.deliver_per_m if self.park_per_m is None else self.park_per_m
+        return max(0.0, self.deliver_s + per_m * d - self.park_saving_s)
 
 
 @dataclass(frozen=True)
@@ -111,7 +131,9 @@ class PantrySpot:
     """A pantry we may deliver to: id, centre (x, y) [m], crates of our and their colour in it;
     extra_s: time a delivery to it takes beyond the model [s]; now: whether the first option of
     a plan may deliver to it (False: only later ones, e.g. a pantry the robot has not seen yet
-    but will have by then)."""
+    but will have by then); hold: the share of the majority's points a lead of one crate is
+    worth (1: it holds to the end; less where the opponent may come and tie or take it; a lead
+    of two always counts in full)."""
 
     id: int
     x: float
@@ -120,6 +142,7 @@ class PantrySpot:
     theirs: int = 0
     extra_s: float = 0.0
     now: bool = True
+    hold: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -153,7 +176,10 @@ class SearchConfig:
     [m]; park: whether plans may end with PARK; nest: whether nest deliveries are tried;
     budget_s: wall time after which the search returns its best plan so far [s] (None: no limit;
     the first layer runs whatever the budget); max_generated: plans generated after which it
-    does so [-] (None: no limit; unlike the wall time, the same on every machine).
+    does so [-] (None: no limit; unlike the wall time, the same on every machine);
+    batch_radius: while the gripper holds a crate and has room, a crate within this distance of
+    the robot is fetched before anything else (0: off) [m] (each trip between crates and
+    pantries risks a failed option or the opponent in the way, which the time model averages out).
     """
 
     beam_width: int = 64
@@ -168,6 +194,7 @@ class SearchConfig:
     nest: bool = True
     budget_s: float | None = None
     max_generated: int | None = None
+    batch_radius: float = 0.0
 
     def __post_init__(self) -> None:
         if self.beam_width < 1:
@@ -196,17 +223,18 @@ class Step:
     target: int
     start_s: float
     end_s: float
-    points: int
+    points: float
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The best plan found: its steps, the points its end state gains [-], when its last step
+    """The best plan found: its steps, the points its end state gains [-] (whole points unless a
+    pantry's ``hold`` is below 1), when its last step
     ends [s from now], the plans the search generated [-], and whether the search ran to its end
     (False: stopped by ``budget_s``)."""
 
     steps: tuple[Step, ...]
-    points: int
+    points: float
     time_s: float
     generated: int = 0
     complete: bool = True
@@ -217,13 +245,15 @@ class Plan:
         return self.steps[0] if self.steps else None
 
 
-def delivery_gain(ours: int, theirs: int) -> int:
+def delivery_gain(ours: int, theirs: int, hold: float = 1.0) -> float:
     """Points one more crate of ours brings a pantry holding ``ours`` and ``theirs``: 3, plus 5 if
-    it gives us the strict majority."""
-    gain = POINTS.crate_in_pantry
-    if ours + 1 > theirs and not ours > theirs:
-        gain += POINTS.pantry_majority
-    return gain
+    it gives us the strict majority (a lead of one counting ``hold`` of the 5, see PantrySpot)."""
+    def majority(lead: int) -> float:
+        return POINTS.pantry_majority if lead >= 2 else POINTS.pantry_majority * hold if lead == 1 else 0.0
+
+    if hold == 1.0:
+        return POINTS.crate_in_pantry + (POINTS.pantry_majority if ours + 1 > theirs and not ours > theirs else 0)
+    return POINTS.crate_in_pantry + majority(ours + 1 - theirs) - majority(ours - theirs)
 
 
 class _Node:
@@ -312,15 +342,24 @@ def search(table: Table, times: OptionTimes, config: SearchConfig = SearchConfig
                         near.append((math.hypot(c.x - x, c.y - y), i))
                     left >>= 1
                     i += 1
-                for d, i in heapq.nsmallest(cfg.fetch_branching, near):
+                nearest = heapq.nsmallest(cfg.fetch_branching, near)
+                batching = node.carried > 0 and bool(nearest) and nearest[0][0] <= cfg.batch_radius
+                if batching:
+                    nearest = [n for n in nearest if n[0] <= cfg.batch_radius]
+                fetched = 0
+                for d, i in nearest:
                     c = crates[i]
                     end = t + fetch(d) + c.extra_s
                     if end > horizon:
                         continue
+                    fetched += 1
                     px, py = _stop_short(x, y, c.x, c.y, cfg.fetch_stop)
                     add(_Node(node.points, end, px, py, node.carried + 1, node.left & ~(1 << i), node.ours,
                               node.total, node.nest, node, StepKind.FETCH, c.target, t))
-            if node.carried > 0:
+                batching = batching and fetched > 0  # no time left for the near crate: deliver instead
+            else:
+                batching = False
+            if node.carried > 0 and not batching:
                 for j, p in enumerate(pantries):
                     if node.total[j] >= cfg.pantry_capacity or (node is root and not p.now):
                         continue
@@ -328,7 +367,7 @@ def search(table: Table, times: OptionTimes, config: SearchConfig = SearchConfig
                     if end > horizon:
                         continue
                     ours = node.ours[j]
-                    gain = delivery_gain(ours, node.total[j] - ours)
+                    gain = delivery_gain(ours, node.total[j] - ours, p.hold)
                     px, py = _stop_short(x, y, p.x, p.y, cfg.deliver_stop)
                     add(_Node(node.points + gain, end, px, py, node.carried - 1, node.left,
                               node.ours[:j] + (ours + 1,) + node.ours[j + 1:],

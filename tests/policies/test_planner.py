@@ -141,3 +141,12 @@ def test_a_match_stays_valid_and_within_the_planning_budget():
     env.close()
     assert pol.decisions > 10 and pol.planning_time_s < 5.0
     assert info["score"] > 0
+
+
+def test_a_pantry_where_a_delivery_failed_costs_more():
+    # pantries 7 (2.2, 0.8) and 9 (2.9, 0.8), both empty, on our half; one crate held, the robot beside 7
+    obs, mask = observation(pose=(2.2, 1.05, 0.0), pantries=[(7, 0, 0), (9, 0, 0)], carried=1)
+    pol = PlannerPolicy(config=EXACT)
+    assert int(pol.predict(obs, action_masks=mask)[0]) == ACTIONS.deliver0 + 7
+    # nothing placed (still one held): the next decision goes to the other pantry
+    assert int(pol.predict(obs, action_masks=mask)[0]) == ACTIONS.deliver0 + 9

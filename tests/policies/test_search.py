@@ -1,5 +1,6 @@
 """The option search on small hand-made tables whose best plan is known by hand or by brute force."""
 
+import dataclasses
 import math
 
 import pytest
@@ -146,3 +147,25 @@ def test_a_wide_beam_finds_what_brute_force_finds(crates, pantries, theirs, time
     plan = search(table, TIMES, EXACT)
     assert plan.points == brute_force(table, TIMES)
     assert plan.time_s <= time_left
+
+
+def test_a_narrow_lead_counts_its_hold():
+    assert delivery_gain(0, 0, hold=0.5) == 3 + 2.5  # a lead of one: half the majority
+    assert delivery_gain(1, 0, hold=0.5) == 3 + 2.5  # a lead of two: the rest of it
+    assert delivery_gain(0, 1, hold=0.5) == 3  # a tie
+    # one crate held, two empty pantries equally far: the one whose lead holds
+    table = Table((0.0, 0.0), 10.0, (), (PantrySpot(0, 1.0, 0.0, hold=0.4), PantrySpot(1, -1.0, 0.0, hold=0.9)), FAR,
+                  carried=1)
+    plan = search(table, TIMES, EXACT)
+    assert kinds(plan) == [(StepKind.DELIVER, 1)] and plan.points == pytest.approx(3 + 4.5)
+
+
+def test_batching_fetches_the_near_crate_before_any_delivery():
+    # one crate held, one 0.25 m off, an empty pantry at the robot, 3 s left: time for one delivery only.
+    # Delivering at once: 8 points in 1 s; fetching first (1.5 s) then delivering (1.25 s): 8 in 2.75 s
+    table = Table((0.0, 0.0), 3.0, (CrateSpot(1, 0.25, 0.0),), (PantrySpot(0, 0.0, 0.0),), FAR, carried=1)
+    free = search(table, TIMES, EXACT)
+    batched = search(table, TIMES, dataclasses.replace(EXACT, batch_radius=0.3))
+    assert free.points == batched.points == 8
+    assert free.time_s == pytest.approx(1.0) and batched.time_s == pytest.approx(2.75)
+    assert free.steps[0].kind is StepKind.DELIVER and batched.steps[0].kind is StepKind.FETCH
