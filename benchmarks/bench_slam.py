@@ -94,16 +94,23 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
         ex = pose.x + c * points_robot[:, 0] - s * points_robot[:, 1]
         ey = pose.y + s * points_robot[:, 0] + c * points_robot[:, 1]
         g0 = np.array([(sensor.x - info.origin.x) / res, (sensor.y - info.origin.y) / res])
-        gx1 = (ex - info.origin.x) / res
-        gy1 = (ey - info.origin.y) / res
+        rx = (ex - info.origin.x) / res
+        ry = (ey - info.origin.y) / res
+        length = np.maximum(np.hypot(rx - g0[0], ry - g0[1]), 1e-12)
+        # the hit's cell hit_depth behind the end point; cleared up to the free-space margin short of it
+        f_hit = 1.0 + cfg.hit_depth / (res * length)
+        gx1, gy1 = g0[0] + f_hit * (rx - g0[0]), g0[1] + f_hit * (ry - g0[1])
+        f_free = np.maximum(length + (cfg.hit_depth - cfg.free_space_margin) / res
+                            - cfg.free_space_margin_per_m * length, 0.0) / length
+        fx, fy = g0[0] + f_free * (rx - g0[0]), g0[1] + f_free * (ry - g0[1])
         # dense samples along every ray, a quarter cell apart
-        length = np.hypot(gx1 - g0[0], gy1 - g0[1])
         n = int(np.ceil(length.max() * 4)) + 1
         t = np.linspace(0.0, 1.0, n)[None, :]
-        sx = np.floor(g0[0] + t * (gx1 - g0[0])[:, None]).astype(np.int64)
-        sy = np.floor(g0[1] + t * (gy1 - g0[1])[:, None]).astype(np.int64)
+        sx = np.floor(g0[0] + t * (fx - g0[0])[:, None]).astype(np.int64)
+        sy = np.floor(g0[1] + t * (fy - g0[1])[:, None]).astype(np.int64)
+        fcx, fcy = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
         ecx, ecy = np.floor(gx1).astype(np.int64), np.floor(gy1).astype(np.int64)
-        crossed = ~((sx == ecx[:, None]) & (sy == ecy[:, None]))
+        crossed = ~((sx == fcx[:, None]) & (sy == fcy[:, None])) & (f_free > 0)[:, None]
         inside = crossed & (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
         ray_idx = np.broadcast_to(np.arange(len(ex))[:, None], sx.shape)[inside]
         cell_idx = sy[inside] * w + sx[inside]
@@ -113,8 +120,8 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
         ok = (ecx >= 0) & (ecx < w) & (ecy >= 0) & (ecy < h)
         end_idx = ecy[ok] * w + ecx[ok]
         hits = np.bincount(end_idx, minlength=h * w)
-        self._hit_sum_x += np.bincount(end_idx, weights=gx1[ok], minlength=h * w)
-        self._hit_sum_y += np.bincount(end_idx, weights=gy1[ok], minlength=h * w)
+        self._hit_sum_x += np.bincount(end_idx, weights=rx[ok], minlength=h * w)
+        self._hit_sum_y += np.bincount(end_idx, weights=ry[ok], minlength=h * w)
         self._hit_count += hits
         touched = (hits + misses) > 0
         delta = np.where(hits >= misses, cfg.hit_log_odds, cfg.miss_log_odds)
@@ -135,9 +142,10 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
         iy, ix = np.nonzero(occupied)
         idx = iy * w + ix
         count = self._hit_count[idx]
-        safe = np.maximum(count, 1.0)
-        mx = np.where(count > 0, self._hit_sum_x[idx] / safe, ix + 0.5)
-        my = np.where(count > 0, self._hit_sum_y[idx] / safe, iy + 0.5)
+        keep = count > 0  # an occupied cell without hits (inside a loaded map's walls) adds nothing
+        iy, ix, idx, count = iy[keep], ix[keep], idx[keep], count[keep]
+        mx = self._hit_sum_x[idx] / count
+        my = self._hit_sum_y[idx] / count
         r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / res)))
         off = np.arange(-r, r + 1)
         ox, oy = np.meshgrid(off, off)
@@ -151,9 +159,13 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
 
     def _match(self, points_robot: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
         cfg = self.config
-        n = len(points_robot)
-        m = min(n, cfg.max_match_beams)
-        pts = points_robot[np.floor(np.arange(m) * (n / m)).astype(np.int64)] if n > m else points_robot
+
+        def subsample(limit):
+            n = len(points_robot)
+            m = min(n, limit)
+            return points_robot[np.floor(np.arange(m) * (n / m)).astype(np.int64)] if n > m else points_robot
+
+        pts = subsample(cfg.max_match_beams)
         res = self.info.resolution
         o = self.info.origin
         ivl, iva = 1.0 / cfg.prior_linear_sigma**2, 1.0 / cfg.prior_angular_sigma**2
@@ -185,6 +197,7 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
 
         # fine: hill-climb over the 27 neighbours with bilinear lookups, halving steps
         fine = self._lookup_fine
+        pts = subsample(cfg.max_refine_beams)
 
         def responses(xs, ys, ts):
             cc, ss = np.cos(ts)[:, None], np.sin(ts)[:, None]
@@ -318,7 +331,7 @@ def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: 
             cases.append(Case(tour.name, noise, drift, len(samples), slam, odo))
     start = short[0].true_pose
     # the reference covers the scan-to-map steps only: both run without the pose-graph back end
-    front_end = replace(config, use_loop_closure=False) if hasattr(config, "use_loop_closure") else config
+    front_end = replace(config, use_loop_closure=False)
     numba_short = run_slam(f"SLAM (numba), first {NUMPY_SCANS} scans", OccupancyGridSlam(front_end, start),
                            short, truth)
     numpy_short = run_slam(f"SLAM (plain numpy), first {NUMPY_SCANS} scans",
@@ -370,8 +383,9 @@ def run() -> list[Figure]:
     figures += [
         Figure("SLAM update, median", median, "ms", UPDATE_TARGET,
                note=f"median of the {len(m.cases)} runs' medians; worst run's p95 {p95:.2f} ms"),
-        Figure(f"SLAM scan-to-map update, plain numpy reference, first {NUMPY_SCANS} scans", m.numpy_short.median_ms,
-               "ms", note=f"{m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x the numba update on the same scans"),
+        Figure(f"SLAM scan-to-map update, plain numpy reference, first {NUMPY_SCANS} scans",
+               m.numpy_short.median_ms, "ms",
+               note=f"{m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x the numba update on the same scans"),
         Figure("SLAM first update (numba compile or cache load)", m.first_ms, "ms", note="one-off"),
     ]
     return figures

@@ -1,4 +1,4 @@
-"""Occupancy-grid SLAM (the slam_toolbox role): log-odds mapping and correlative scan matching.
+"""Occupancy-grid SLAM (the slam_toolbox role): log-odds mapping, correlative scan matching, loop closure.
 
 Each accepted scan is first matched against the map built so far, then
 integrated into it at the matched pose:
@@ -17,13 +17,31 @@ integrated into it at the matched pose:
   near the odometry instead of jumping to a look-alike pose.
 * **Mapping** is log-odds occupancy. Every beam is traced through the grid
   (exact cell traversal, Amanatides-Woo): the cells it crosses collect a
-  *miss*, the cell of its end point a *hit*. Each beam is clipped to the map
+  *miss*, the cell ``hit_depth`` behind its end point a *hit*; the last
+  ``free_space_margin`` (plus ``free_space_margin_per_m`` of the range) before
+  the hit is left alone, so that range noise and a range scale error do not
+  clear the faces they overshoot. Each beam is clipped to the map
   (plus a two-cell margin) before it is walked, so a sensor far off the map,
   however far, costs one map crossing per beam and marks only the cells of
   the map the beam really crosses. Per scan a cell takes one update,
   a hit if at least as many beams ended in it as crossed it, else a miss, so
   that the cells around the robot (crossed by hundreds of beams) are not
   over-weighted and a wall grazed by one beam and hit by another stays a wall.
+
+* **Global consistency** is a pose graph (:mod:`nav_core.pose_graph`), in
+  the spirit of slam_toolbox and Cartographer. Every ``node_every`` accepted
+  scans become a node, joined to the previous one by the front end's
+  relative pose. Consecutive nodes are grouped into submaps that are frozen
+  once complete (their scans rendered at the poses of that moment; the
+  first submap is the first scan alone). Each new node's scan is matched,
+  correlatively and coarse to fine, against older frozen submaps about the
+  pose the graph predicts there; a match above ``loop_min_response`` is a
+  loop-closure edge to the submap's anchor node. The graph is then optimised
+  (sparse Levenberg-Marquardt on SE(2), Huber kernel on loop edges), the
+  map -> odom correction follows the newest node, and every
+  ``map_rebuild_every`` nodes the map is rebuilt from the nodes' scans at
+  their optimised poses. A map that slowly crept (turned, stretched) under
+  scan-to-map matching alone is pulled back to the frozen submaps.
 
 The pose estimate is kept as slam_toolbox's map -> odom correction: between
 two accepted scans the pose follows the odometry; each match updates the
@@ -51,6 +69,7 @@ from .config import ConfigError, require_finite, require_non_negative, require_p
 from .geometry import Pose2D, wrap_angle
 from .grid import UNKNOWN, MapMetaData, OccupancyGrid
 from .laser import LaserScan
+from .pose_graph import PoseGraph, information_matrix
 from .traversal import grid_ray_cells, ray_buffer_size, walk_ray_clipped
 
 __all__ = [
@@ -126,8 +145,11 @@ class SlamConfig:
         mean lookup value over the beams, in [0, 1] [-].
     minimum_match_response: a match scoring below this is rejected and the
         odometry prediction kept [-].
-    max_match_beams: beams used for matching, evenly sub-sampled (all valid
+    max_match_beams: beams used for the exhaustive coarse search, evenly sub-sampled (all valid
         beams are used for mapping).
+    max_refine_beams: beams used for the refinement, evenly sub-sampled: more
+        than the coarse search, as a young map's likelihood field is bumpy
+        between sparse hits, and few beams let the pose slide along the bumps.
     min_scan_points: fewer valid beams than this and the scan is ignored
         (neither matched nor mapped).
     min_map_cells: fewer occupied cells than this and the scan is mapped at the
@@ -139,6 +161,39 @@ class SlamConfig:
         next one is processed [m].
     minimum_travel_heading: rotation since the last accepted scan before the
         next one is processed [rad].
+
+    Mapping against range noise and range scale error:
+
+    free_space_margin, free_space_margin_per_m: a beam clears the cells it
+        crosses only up to this far short of its hit [m], plus this share of its
+        range [m/m]: a return the noise (or a range scale error, which grows
+        with the range) put beyond a face must not clear the face's cell.
+
+    The pose-graph back end (slam_toolbox's loop closure role; needs
+    use_scan_matching):
+
+    use_loop_closure: keep a pose graph and close loops; False is the
+        scan-to-map front end alone.
+    node_every: accepted scans per pose-graph node.
+    first_submap_nodes: nodes of the first frozen submap (1: the first scan
+        alone, taken at the initial pose, so the map frame stays where the
+        first scan put it).
+    submap_nodes: nodes of every later frozen submap.
+    max_submaps: submaps frozen at most (memory: about 16 bytes a map cell each).
+    loop_linear_window, loop_linear_step, loop_angular_window, loop_angular_step:
+        the exhaustive search of a node's scan in a frozen submap about the
+        pose the graph predicts there [m, rad].
+    loop_min_response: a loop-closure match scoring below this is dropped [-].
+    loop_submaps_per_node: submaps each node is matched against (the first,
+        then the others in turn).
+    loop_skip_newest: the newest frozen submaps left out (they share the
+        node's own drift).
+    sequential_sigma_linear, sequential_sigma_angular: the uncertainty of the
+        front end's pose between consecutive nodes [m, rad].
+    loop_sigma_linear, loop_sigma_angular: that of a loop-closure match [m, rad]
+        (robust: under a Huber kernel).
+    map_rebuild_every: nodes between rebuilds of the map from the nodes' scans
+        at their optimised poses (once loops have closed).
     """
 
     resolution: float = 0.02
@@ -152,6 +207,8 @@ class SlamConfig:
     max_log_odds: float = 3.5
     occupied_threshold: int = 65
     hit_depth: float = 0.01
+    free_space_margin: float = 0.01
+    free_space_margin_per_m: float = 0.0075
     use_scan_matching: bool = True
     coarse_linear_window: float = 0.25
     coarse_linear_step: float = 0.05
@@ -166,10 +223,28 @@ class SlamConfig:
     odometry_prior_weight: float = 0.05
     minimum_match_response: float = 0.25
     max_match_beams: int = 120
+    max_refine_beams: int = 400
     min_scan_points: int = 20
     min_map_cells: int = 20
     minimum_travel_distance: float = 0.02
     minimum_travel_heading: float = math.radians(2.0)
+    use_loop_closure: bool = True
+    node_every: int = 5
+    submap_nodes: int = 10
+    first_submap_nodes: int = 1
+    max_submaps: int = 40
+    loop_linear_window: float = 0.10
+    loop_linear_step: float = 0.02
+    loop_angular_window: float = math.radians(4.0)
+    loop_angular_step: float = math.radians(1.0)
+    loop_min_response: float = 0.45
+    loop_submaps_per_node: int = 2
+    loop_skip_newest: int = 1
+    sequential_sigma_linear: float = 0.02
+    sequential_sigma_angular: float = math.radians(1.0)
+    loop_sigma_linear: float = 0.01
+    loop_sigma_angular: float = math.radians(0.5)
+    map_rebuild_every: int = 10
 
     def __post_init__(self) -> None:
         require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
@@ -247,10 +322,32 @@ class SlamConfig:
         require_non_negative("odometry_prior_weight", self.odometry_prior_weight)
         require_range("minimum_match_response", self.minimum_match_response, 0.0, 1.0)
         require_range("max_match_beams", self.max_match_beams, 3, 100_000)
+        require_range("max_refine_beams", self.max_refine_beams, 3, 100_000)
         require_range("min_scan_points", self.min_scan_points, 1, 100_000)
         require_range("min_map_cells", self.min_map_cells, 1, 10_000_000)
         require_non_negative("minimum_travel_distance", self.minimum_travel_distance)
         require_non_negative("minimum_travel_heading", self.minimum_travel_heading)
+        require_non_negative("free_space_margin", self.free_space_margin)
+        require_range("free_space_margin_per_m", self.free_space_margin_per_m, 0.0, 0.5)
+        require_range("node_every", self.node_every, 1, 100_000)
+        require_range("submap_nodes", self.submap_nodes, 1, 100_000)
+        require_range("first_submap_nodes", self.first_submap_nodes, 1, 100_000)
+        require_range("max_submaps", self.max_submaps, 1, 10_000)
+        require_non_negative("loop_linear_window", self.loop_linear_window)
+        require_positive("loop_linear_step", self.loop_linear_step)
+        require_range("loop_angular_window", self.loop_angular_window, 0.0, math.pi)
+        require_positive("loop_angular_step", self.loop_angular_step)
+        n_lin = round(self.loop_linear_window / self.loop_linear_step)
+        n_ang = round(self.loop_angular_window / self.loop_angular_step)
+        if (2 * n_lin + 1) ** 2 * (2 * n_ang + 1) > MAX_SEARCH_POSES:
+            raise ConfigError("loop_linear_window", f"the loop-closure search window holds more than "
+                                                    f"{MAX_SEARCH_POSES} poses: narrow it or widen its steps")
+        require_range("loop_min_response", self.loop_min_response, 0.0, 1.0)
+        require_range("loop_submaps_per_node", self.loop_submaps_per_node, 0, 1000)
+        require_range("loop_skip_newest", self.loop_skip_newest, 0, 10_000)
+        for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
+            require_positive(key, getattr(self, key))
+        require_range("map_rebuild_every", self.map_rebuild_every, 1, 100_000)
 
     def map_info(self) -> MapMetaData:
         """The map's geometry, derived from resolution, origin and size."""
@@ -286,14 +383,21 @@ class ScanMatch:
 @numba.njit(cache=True)
 def _integrate_scan(
     log_odds, observed, hits, misses, touched, hit_sum_x, hit_sum_y, hit_count, sx, sy, ex, ey,
-    ox, oy, res, l_hit, l_miss, l_min, l_max,
+    ox, oy, res, l_hit, l_miss, l_min, l_max, depth, free_margin, free_margin_per_m,
 ):
     """Add one scan to the log-odds grid: rays from sensor (sx, sy) to end points (ex, ey) [m].
 
     Per cell one update per scan: a hit if at least as many beams ended in it
-    as crossed it, else a miss. Every end point is also added to its cell's
-    running sum of hit positions [cell units], whose mean is where in the cell
-    the obstacle's face lies. Returns the number of cells updated.
+    as crossed it, else a miss. A beam's hit goes to the cell ``depth`` [m]
+    behind its end point (the hit depth), and it clears the cells it crosses
+    up to ``free_margin`` [m] plus ``free_margin_per_m`` [m/m] of its range
+    short of that point (the cell where that stretch begins excluded, as the
+    end cell of any walk), so that a return the noise or a range scale error
+    put beyond a face does not clear the face's cell. The end point itself (not
+    pushed) is added to the hit cell's running sum of hit positions [cell
+    units], whose mean is where the obstacle's face lies: the matcher scores
+    unpushed end points against those means. Returns the number of cells
+    updated.
     """
     height, width = log_odds.shape
     gx0 = (sx - ox) / res
@@ -307,11 +411,21 @@ def _integrate_scan(
     if not (math.isfinite(gx0) and math.isfinite(gy0)):
         return 0
     for b in range(ex.shape[0]):
-        gx1 = (ex[b] - ox) / res
-        gy1 = (ey[b] - oy) / res
-        if not (math.isfinite(gx1) and math.isfinite(gy1)):
+        rx = (ex[b] - ox) / res
+        ry = (ey[b] - oy) / res
+        if not (math.isfinite(rx) and math.isfinite(ry)):
             continue
-        n = walk_ray_clipped(gx0, gy0, gx1, gy1, width, height, buf_x, buf_y)
+        length = math.hypot(rx - gx0, ry - gy0)
+        # the hit's cell lies hit_depth behind the end point; the beam clears up to free_margin short of that
+        f_hit = 1.0 + depth / (res * length) if length > 0.0 else 1.0
+        gx1 = gx0 + f_hit * (rx - gx0)
+        gy1 = gy0 + f_hit * (ry - gy0)
+        # the beam is walked up to its margin short of the hit [cells along the beam]
+        reach = length + (depth - free_margin) / res - free_margin_per_m * length
+        n = 0
+        if reach > 0.0 and length > 0.0:
+            f = reach / length
+            n = walk_ray_clipped(gx0, gy0, gx0 + f * (rx - gx0), gy0 + f * (ry - gy0), width, height, buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
@@ -331,8 +445,8 @@ def _integrate_scan(
                 touched[n_touched] = idx
                 n_touched += 1
             hits[idx] += 1
-            hit_sum_x[idx] += gx1
-            hit_sum_y[idx] += gy1
+            hit_sum_x[idx] += rx
+            hit_sum_y[idx] += ry
             hit_count[idx] += 1
     flat = log_odds.reshape(-1)
     seen = observed.reshape(-1)
@@ -385,8 +499,8 @@ def _build_centroid_field(log_odds, l_occupied, hit_sum_x, hit_sum_y, hit_count,
     """``out`` = max over occupied cells of exp(-d^2 / 2 sigma^2), d from the cell's mean hit.
 
     A likelihood field whose peaks sit where the beams actually ended, to
-    within a fraction of a cell, rather than at cell centres; a cell without
-    recorded hits (a loaded map) peaks at its centre. ``inv_two_var`` is
+    within a fraction of a cell, rather than at cell centres; an occupied cell
+    without recorded hits (inside a loaded map's walls) adds nothing. ``inv_two_var`` is
     1 / (2 sigma^2) in cell units, ``r`` the stencil radius [cells].
     """
     height, width = log_odds.shape
@@ -396,12 +510,10 @@ def _build_centroid_field(log_odds, l_occupied, hit_sum_x, hit_sum_y, hit_count,
             if log_odds[iy, ix] < l_occupied:
                 continue
             idx = iy * width + ix
-            if hit_count[idx] > 0:
-                mx = hit_sum_x[idx] / hit_count[idx]
-                my = hit_sum_y[idx] / hit_count[idx]
-            else:
-                mx = ix + 0.5
-                my = iy + 0.5
+            if hit_count[idx] <= 0:
+                continue  # no face recorded (inside a loaded map's walls)
+            mx = hit_sum_x[idx] / hit_count[idx]
+            my = hit_sum_y[idx] / hit_count[idx]
             for y in range(max(iy - r, 0), min(iy + r + 1, height)):
                 dy = y + 0.5 - my
                 for x in range(max(ix - r, 0), min(ix + r + 1, width)):
@@ -583,6 +695,16 @@ class OccupancyGridSlam:
         self._last_accepted_odom: Pose2D | None = None
         self.last_match: ScanMatch | None = None
         self.n_integrated = 0
+        # the back end: pose-graph nodes (every node_every accepted scans), frozen submaps
+        self.graph = PoseGraph()
+        self._nodes: list[_Node] = []
+        self._submaps: list[_Submap] = []
+        self._since_node = 0
+        self._submap_start = 0
+        self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
+        self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
+        self.n_loop_closures = 0
+        self.n_map_rebuilds = 0
 
     # --- outputs ---
     @property
@@ -660,9 +782,6 @@ class OccupancyGridSlam:
             _log.debug("scan with %d valid beams ignored (min_scan_points=%d)", n_points, cfg.min_scan_points)
             self.last_match = skipped
             return skipped
-        # the hit depth moves the end points to where the map puts obstacles,
-        # for matching as for mapping, so that the two agree without a bias
-        points = _push_away(points, scan.sensor_pose, cfg.hit_depth)
         pose, response, matched = predicted, math.nan, False
         if cfg.use_scan_matching and self._occupied_cells >= cfg.min_map_cells:
             pose, response = self._match(points, predicted)
@@ -676,9 +795,135 @@ class OccupancyGridSlam:
         self._pose = pose
         self._last_accepted_odom = odom_pose
         self.n_integrated += 1
+        if cfg.use_loop_closure and cfg.use_scan_matching:
+            self._since_node += 1
+            if not self._nodes or self._since_node >= cfg.node_every:
+                self._since_node = 0
+                pose = self._add_node(points, pose, odom_pose, scan.sensor_pose)
         result = ScanMatch(pose, response, matched, True, n_points)
         self.last_match = result
         return result
+
+    # --- the back end: pose graph, frozen submaps, loop closure ---
+    def _add_node(self, points_robot: np.ndarray, pose: Pose2D, odom_pose: Pose2D, sensor_pose: Pose2D) -> Pose2D:
+        """A pose-graph node at ``pose``, its loop closures, the optimisation; returns the corrected pose."""
+        cfg = self.config
+        graph = self.graph
+        n = graph.add_node(pose)
+        self._nodes.append(_Node(np.ascontiguousarray(points_robot), sensor_pose, odom_pose))
+        if n > 0:
+            graph.add_edge(n - 1, n, pose.relative_to(graph.pose(n - 1)), self._seq_info)
+        closed = 0
+        for submap in self._loop_candidates(n):
+            # where the node lies in the frozen submap's own map, from its anchor's current pose
+            predicted = submap.anchor_pose.compose(pose.relative_to(graph.pose(submap.anchor)))
+            matched, response = self._match_submap(points_robot, predicted, submap)
+            if response >= cfg.loop_min_response:
+                graph.add_edge(submap.anchor, n, matched.relative_to(submap.anchor_pose), self._loop_info,
+                               robust=True)
+                closed += 1
+        if closed:
+            self.n_loop_closures += closed
+            graph.optimize(max_iterations=10)
+            pose = graph.pose(n)
+            self._map_from_odom = pose.compose(odom_pose.inverse())
+            self._pose = pose
+        start = self._submap_start
+        if n + 1 - start >= (cfg.first_submap_nodes if start == 0 else cfg.submap_nodes) \
+                and len(self._submaps) < cfg.max_submaps:
+            self._submaps.append(self._freeze_submap(range(start, n + 1)))
+            self._submap_start = n + 1
+        if self.n_loop_closures and (n + 1) % cfg.map_rebuild_every == 0:
+            self.rebuild_map()
+        return pose
+
+    def _loop_candidates(self, n: int) -> list["_Submap"]:
+        """The frozen submaps node ``n`` is matched against: the oldest, then the others in turn."""
+        cfg = self.config
+        usable = self._submaps[: max(0, len(self._submaps) - cfg.loop_skip_newest)]
+        if not usable or cfg.loop_submaps_per_node == 0:
+            return []
+        picked = [usable[0]]
+        rest = usable[1:]
+        for k in range(min(len(rest), cfg.loop_submaps_per_node - 1)):
+            picked.append(rest[(n * (cfg.loop_submaps_per_node - 1) + k) % len(rest)])
+        return picked
+
+    def _match_submap(self, points_robot: np.ndarray, predicted: Pose2D, submap: "_Submap") -> tuple[Pose2D, float]:
+        """Correlative match of the scan against a frozen submap, about ``predicted`` (its map coordinates)."""
+        cfg = self.config
+        pts = _subsample(points_robot, cfg.max_match_beams)
+        px = np.ascontiguousarray(pts[:, 0])
+        py = np.ascontiguousarray(pts[:, 1])
+        o = self.info.origin
+        res = self.info.resolution
+        inv_var_lin = 1.0 / cfg.prior_linear_sigma**2
+        inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
+        x, y, th, _, _ = _coarse_search(
+            submap.lookup_coarse, o.x, o.y, res, px, py, predicted.x, predicted.y, predicted.theta,
+            int(round(cfg.loop_linear_window / cfg.loop_linear_step)), cfg.loop_linear_step,
+            int(round(cfg.loop_angular_window / cfg.loop_angular_step)), cfg.loop_angular_step,
+            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
+        )
+        fine_pts = _subsample(points_robot, cfg.max_refine_beams)
+        px = np.ascontiguousarray(fine_pts[:, 0])
+        py = np.ascontiguousarray(fine_pts[:, 1])
+        x, y, th, _, response = _refine(
+            submap.lookup_fine, o.x, o.y, res, px, py, x, y, th,
+            predicted.x, predicted.y, predicted.theta,
+            cfg.loop_linear_step, cfg.loop_angular_step,
+            cfg.fine_linear_resolution, cfg.fine_angular_resolution,
+            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8,
+        )
+        return Pose2D(x, y, wrap_angle(th)), float(response)
+
+    def _render(self, node_ids) -> tuple[np.ndarray, ...]:
+        """The nodes' scans integrated at their graph poses into fresh layers:
+        (log_odds, observed, hit_sum_x, hit_sum_y, hit_count)."""
+        cfg = self.config
+        h, w = self.info.height, self.info.width
+        log_odds = np.zeros((h, w))
+        observed = np.zeros((h, w), dtype=np.uint8)
+        hit_sum_x, hit_sum_y, hit_count = np.zeros(h * w), np.zeros(h * w), np.zeros(h * w)
+        o = self.info.origin
+        for k in node_ids:
+            node = self._nodes[k]
+            pose = self.graph.pose(k)
+            sensor = pose.compose(node.sensor_pose)
+            ends = _points_to_map(node.points_robot, pose)
+            _integrate_scan(
+                log_odds, observed, self._hits, self._misses, self._touched, hit_sum_x, hit_sum_y, hit_count,
+                sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
+                o.x, o.y, self.info.resolution,
+                cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds, cfg.hit_depth,
+                cfg.free_space_margin, cfg.free_space_margin_per_m,
+            )
+        return log_odds, observed, hit_sum_x, hit_sum_y, hit_count
+
+    def _freeze_submap(self, node_ids) -> "_Submap":
+        cfg = self.config
+        node_ids = list(node_ids)
+        log_odds, _, hx, hy, hc = self._render(node_ids)
+        coarse = np.zeros_like(log_odds)
+        fine = np.zeros_like(log_odds)
+        _build_lookup(log_odds, self._l_occupied, self._kernel_coarse, coarse)
+        res = self.info.resolution
+        _build_centroid_field(log_odds, self._l_occupied, hx, hy, hc, 0.5 * (res / cfg.fine_sigma) ** 2,
+                              max(1, int(math.ceil(3.0 * cfg.fine_sigma / res))), fine)
+        return _Submap(node_ids[0], self.graph.pose(node_ids[0]), coarse, fine)
+
+    def rebuild_map(self) -> None:
+        """Replace the map by the pose-graph nodes' scans integrated at their optimised poses."""
+        if not self._nodes:
+            return
+        log_odds, observed, hx, hy, hc = self._render(range(len(self._nodes)))
+        self._log_odds[:] = log_odds
+        self._observed[:] = observed
+        self._hit_sum_x[:] = hx
+        self._hit_sum_y[:] = hy
+        self._hit_count[:] = hc
+        self._rebuild_lookups()
+        self.n_map_rebuilds += 1
 
     # --- steps (overridable, e.g. by a reference implementation) ---
     def _match(self, points_robot: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
@@ -698,6 +943,9 @@ class OccupancyGridSlam:
             n_lin, cfg.coarse_linear_step, n_ang, cfg.coarse_angular_step,
             inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
         )
+        fine_pts = _subsample(points_robot, cfg.max_refine_beams)
+        px = np.ascontiguousarray(fine_pts[:, 0])
+        py = np.ascontiguousarray(fine_pts[:, 1])
         x, y, th, _, response = _refine(
             self._lookup_fine, o.x, o.y, res, px, py, x, y, th,
             predicted.x, predicted.y, predicted.theta,
@@ -719,7 +967,8 @@ class OccupancyGridSlam:
             self._log_odds, self._observed, self._hits, self._misses, self._touched,
             self._hit_sum_x, self._hit_sum_y, self._hit_count, sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
             o.x, o.y, self.info.resolution,
-            cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
+            cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds, cfg.hit_depth,
+            cfg.free_space_margin, cfg.free_space_margin_per_m,
         )
         self._rebuild_lookups()
 
@@ -742,10 +991,44 @@ class OccupancyGridSlam:
         lo = np.log(p / (1.0 - p))
         self._log_odds[:] = np.where(known, np.clip(lo, cfg.min_log_odds, cfg.max_log_odds), 0.0)
         self._observed[:] = known
+        # a loaded map keeps no hits: an occupied cell next to a free one gets one on its edges
+        # towards its free neighbours, where the measured end points the matcher scores lie
+        occupied = self._log_odds >= self._l_occupied
+        free = known & ~occupied
+        pad = np.pad(free, 1)
+        toward_x = pad[1:-1, 2:].astype(np.float64) - pad[1:-1, :-2]
+        toward_y = pad[2:, 1:-1].astype(np.float64) - pad[:-2, 1:-1]
+        face = occupied & (pad[1:-1, 2:] | pad[1:-1, :-2] | pad[2:, 1:-1] | pad[:-2, 1:-1])
+        iy, ix = np.nonzero(face)
+        idx = iy * self.info.width + ix
+        self._hit_sum_x[idx] = ix + 0.5 + 0.5 * toward_x[iy, ix]
+        self._hit_sum_y[idx] = iy + 0.5 + 0.5 * toward_y[iy, ix]
+        self._hit_count[idx] = 1.0
         self._rebuild_lookups()
 
 
 # --- helpers and metrics ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Node:
+    """What a pose-graph node keeps of its scan: the (hit-depth pushed) end points in the robot
+    frame [m], the sensor's pose on the robot and the odometry pose it was taken at."""
+
+    points_robot: np.ndarray
+    sensor_pose: Pose2D
+    odom_pose: Pose2D
+
+
+@dataclass(frozen=True)
+class _Submap:
+    """A frozen stretch of the map: the scans of consecutive nodes integrated at the poses they had
+    when it was frozen, its matching lookups, and its anchor node and that node's pose then."""
+
+    anchor: int
+    anchor_pose: Pose2D
+    lookup_coarse: np.ndarray
+    lookup_fine: np.ndarray
 
 
 def _is_finite_pose(p: Pose2D) -> bool:

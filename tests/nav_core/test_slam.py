@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from benchmarks.support.table_sim import LidarModel, scripted_tour
+from benchmarks.support.table_sim import LidarModel, reverse_loop_tour, scripted_tour
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D
@@ -164,7 +164,7 @@ def test_walk_ray_refuses_a_walk_longer_than_its_buffers():
 
 ONE_CELL = dict(
     resolution=0.1, origin_x=0.0, origin_y=0.0, size_x=1.0, size_y=1.0, hit_depth=0.0,
-    min_scan_points=1, use_scan_matching=False,
+    free_space_margin=0.0, free_space_margin_per_m=0.0, min_scan_points=1, use_scan_matching=False,
 )
 
 
@@ -224,6 +224,27 @@ def test_hit_depth_puts_a_face_on_a_cell_boundary_into_the_cell_behind_it():
     deep = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "hit_depth": 0.05}), initial_pose=pose)
     deep.update(pose, face)
     assert deep.log_odds()[5, 4] < 0 < deep.log_odds()[5, 5]
+
+
+def test_the_free_space_margin_leaves_the_cells_just_short_of_a_hit_alone():
+    pose = Pose2D(0.05, 0.55, 0.0)
+    beam = LaserScan(0.0, 0.01, np.array([0.72]), 0.05, 3.5)  # ends at x = 0.77, cell 7
+    # 0.15 m short of the hit is x = 0.62: cells 0..5 crossed, cell 6 left alone
+    fixed = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "free_space_margin": 0.15}), initial_pose=pose)
+    fixed.update(pose, beam)
+    row = fixed.log_odds()[5]
+    assert row[:6].tolist() == pytest.approx([fixed.config.miss_log_odds] * 6)
+    assert row[6] == 0.0 and row[7] == pytest.approx(fixed.config.hit_log_odds)
+    # 0.05 m plus 0.2 m per metre of the 0.72 m range (0.194 m) short: x = 0.576, cells 0..4
+    scaled = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "free_space_margin": 0.05, "free_space_margin_per_m": 0.2}),
+                               initial_pose=pose)
+    scaled.update(pose, beam)
+    row = scaled.log_odds()[5]
+    assert np.count_nonzero(row[:5] < 0) == 5 and row[5] == 0.0 and row[6] == 0.0 and row[7] > 0
+    # a beam shorter than its margin clears nothing and still hits
+    short = OccupancyGridSlam(SlamConfig(**{**ONE_CELL, "free_space_margin": 0.9}), initial_pose=pose)
+    short.update(pose, beam)
+    assert nonzero_cells(short.log_odds()) == {(7, 5): pytest.approx(short.config.hit_log_odds)}
 
 
 # beams with a sensor off the map, on a 20 x 15 cell map of 0.1 m cells: (sensor x, y [m], beam
@@ -330,7 +351,9 @@ def test_corridor_walls_land_within_one_cell_and_drift_is_corrected():
     precision, recall = within_one_cell(grid, corridor_truth(grid.info))
     assert precision == 1.0
     assert recall > 0.97
-    assert occupancy_iou(grid, corridor_truth(grid.info)) > 0.85
+    # the free-space margin (kept against range noise and scale errors) leaves a noise hit or two
+    # just in front of the walls uncleared: 0.83 here, 0.90 without it
+    assert occupancy_iou(grid, corridor_truth(grid.info)) > 0.80
 
 
 def test_corridor_without_matching_is_worse_so_the_matcher_does_the_work():
@@ -359,7 +382,7 @@ def test_table_walls_land_within_one_cell_of_the_truth(table_run):
     precision, recall = within_one_cell(grid, truth)
     assert precision == 1.0
     assert recall > 0.97
-    assert occupancy_iou(grid, truth) > 0.90
+    assert occupancy_iou(grid, truth) > 0.88  # 0.90 over 100 s tours (bench_slam); 40 s here
 
 
 def test_table_pose_tracking_beats_odometry(table_run):
@@ -697,3 +720,78 @@ def test_config_errors_name_the_key(key, value):
 
 def test_default_map_is_aligned_with_the_table_grid():
     assert SlamConfig().map_info() == table_occupancy_grid(0.02, 0.5).info
+
+
+# --- the pose-graph back end: loop closure on noisy, biased sensors --------------------------------
+
+
+def trajectory_rotation_deg(estimates: list[Pose2D], truth: list[Pose2D]) -> float:
+    """The rotation [deg] of the least-squares rigid fit of the estimated positions onto the true ones:
+    how far the map frame has turned against the world (the map is built at those poses)."""
+    a = np.array([[p.x, p.y] for p in truth])
+    b = np.array([[p.x, p.y] for p in estimates])
+    u, _, vt = np.linalg.svd((b - b.mean(0)).T @ (a - a.mean(0)))
+    r = u @ vt
+    return math.degrees(math.atan2(r[1, 0], r[0, 0]))
+
+
+@pytest.fixture(scope="module")
+def biased_tour():
+    """40 s of the reverse loop at 0.6 m/s, LiDAR 1.5 cm sigma and every range 1 % long."""
+    tour = reverse_loop_tour()
+    return scripted_tour(np.random.default_rng(11), duration=40.0, speed=tour.speed,
+                         waypoints=tour.waypoints, lidar=LidarModel.biased())
+
+
+def run_tour(samples, config: SlamConfig) -> tuple[OccupancyGridSlam, list[Pose2D]]:
+    slam = OccupancyGridSlam(config, initial_pose=samples[0].true_pose)
+    return slam, [slam.update(s.odom_pose, s.scan) for s in samples]
+
+
+def test_slam_on_a_noisy_tour_keeps_its_map_aligned(biased_tour):
+    samples = biased_tour
+    truth_poses = [s.true_pose for s in samples]
+    slam, poses = run_tour(samples, SlamConfig())
+    assert slam.n_loop_closures > 50
+    rotation = trajectory_rotation_deg(poses, truth_poses)
+    errors = np.array([p.distance_to(t) for p, t in zip(poses, truth_poses)])
+    truth = table_occupancy_grid(0.02, 0.5)
+    assert abs(rotation) < 0.3
+    assert np.sqrt(np.mean(errors**2)) < 0.025
+    assert occupancy_iou(slam.occupancy_grid(), truth) > 0.85
+    # the scan-to-map front end alone lets the map turn on the same samples
+    _, alone = run_tour(samples, SlamConfig(use_loop_closure=False))
+    assert abs(trajectory_rotation_deg(alone, truth_poses)) > abs(rotation) + 0.2
+
+
+def shift_map(slam: OccupancyGridSlam, cells: int) -> None:
+    """Move the tracking map ``cells`` cells along +x, as a map that crept would have moved."""
+    h, w = slam.info.height, slam.info.width
+    for name in ("_log_odds", "_observed"):
+        layer = getattr(slam, name)
+        layer[:] = np.roll(layer, cells, axis=1)
+    for name in ("_hit_sum_x", "_hit_sum_y", "_hit_count"):
+        flat = getattr(slam, name)
+        flat[:] = np.roll(flat.reshape(h, w), cells, axis=1).reshape(-1)
+    slam._hit_sum_x += cells * slam._hit_count  # the mean hits move with their cells [cell units]
+    slam._rebuild_lookups()
+
+
+@pytest.mark.parametrize("loop_closure", [True, False])
+def test_loop_closure_fixes_a_drift_injected_into_the_map(loop_closure):
+    samples = scripted_tour(np.random.default_rng(3), duration=30.0)
+    slam = OccupancyGridSlam(SlamConfig(use_loop_closure=loop_closure), initial_pose=samples[0].true_pose)
+    errors = []
+    for k, s in enumerate(samples):
+        if k == 150:
+            shift_map(slam, 3)  # 6 cm: the scan-to-map matcher follows the map there
+        errors.append(slam.update(s.odom_pose, s.scan).distance_to(s.true_pose))
+    errors = np.array(errors)
+    assert errors[:150].max() < 0.04
+    assert errors[150:170].max() > 0.04  # the drift took hold
+    if loop_closure:
+        # matches against the frozen submaps pull the nodes back; the map is rebuilt at their poses
+        assert errors[-50:].max() < 0.02
+        assert slam.n_map_rebuilds > 0
+    else:
+        assert errors[-50:].min() > 0.04

@@ -1,0 +1,261 @@
+"""A 2D pose graph (SE(2) nodes, relative-pose edges) and its sparse Levenberg-Marquardt optimiser.
+
+The graph is the back end of :mod:`nav_core.slam`: nodes are robot poses in
+the map frame, edges are measured poses of one node in the frame of another
+(``z = x_i^-1 x_j``), each with a 3 x 3 information matrix over (x, y, theta)
+in the frame of ``z``. Optimisation minimises the sum of the squared
+Mahalanobis errors, robust edges (loop closures) under a Huber kernel so
+that one wrong match cannot drag the whole trajectory, with Gauss-Newton
+steps damped Levenberg-Marquardt style; the normal equations are sparse
+(3 x 3 blocks, one per node pair joined by an edge) and solved with
+scipy.sparse. Fixed nodes (by default the first) hold the gauge.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+from .geometry import Pose2D
+
+__all__ = ["PoseGraph", "PoseGraphResult", "information_matrix", "relative_pose_error"]
+
+
+@dataclass(frozen=True)
+class PoseGraphResult:
+    """Outcome of :meth:`PoseGraph.optimize`.
+
+    iterations: LM iterations run; initial_cost, final_cost: the (robust) sum of
+    squared Mahalanobis errors before and after [-]; converged: the last step
+    changed no pose by more than the tolerance.
+    """
+
+    iterations: int
+    initial_cost: float
+    final_cost: float
+    converged: bool
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def relative_pose_error(xi: np.ndarray, xj: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Errors (E, 3) of edges: ``z^-1 (x_i^-1 x_j)`` as (x, y, theta), for (E, 3) arrays of poses."""
+    ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+    cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+    dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+    # x_i^-1 x_j, translation part, minus z's translation, rotated into z's frame
+    lx = ci * dx + si * dy - z[:, 0]
+    ly = -si * dx + ci * dy - z[:, 1]
+    return np.column_stack((cz * lx + sz * ly, -sz * lx + cz * ly, _wrap(xj[:, 2] - xi[:, 2] - z[:, 2])))
+
+
+class PoseGraph:
+    """Nodes (poses in the map frame [m, rad]) and relative-pose edges; :meth:`optimize` moves the nodes."""
+
+    def __init__(self) -> None:
+        self._poses: list[tuple[float, float, float]] = []
+        self._edges_i: list[int] = []
+        self._edges_j: list[int] = []
+        self._z: list[tuple[float, float, float]] = []
+        self._info: list[np.ndarray] = []
+        self._robust: list[bool] = []
+        self.fixed: set[int] = {0}
+
+    # --- building ---
+    def add_node(self, pose: Pose2D) -> int:
+        """A new node at ``pose``; returns its index."""
+        self._poses.append((pose.x, pose.y, pose.theta))
+        return len(self._poses) - 1
+
+    def add_edge(
+        self, i: int, j: int, measurement: Pose2D, information: np.ndarray, robust: bool = False
+    ) -> int:
+        """An edge saying node ``j`` lies at ``measurement`` in node ``i``'s frame; returns its index.
+
+        information: 3 x 3 symmetric positive (semi-)definite matrix over the
+        error (x [m], y [m], theta [rad]) in the measurement's frame.
+        robust: the edge's error goes through the Huber kernel (loop closures).
+        """
+        n = len(self._poses)
+        if not (0 <= i < n and 0 <= j < n) or i == j:
+            raise ValueError(f"an edge joins two different existing nodes (got {i}, {j} of {n})")
+        info = np.asarray(information, dtype=np.float64)
+        if info.shape != (3, 3) or not np.all(np.isfinite(info)) or not np.allclose(info, info.T):
+            raise ValueError("information must be a finite symmetric 3 x 3 matrix")
+        self._edges_i.append(i)
+        self._edges_j.append(j)
+        self._z.append((measurement.x, measurement.y, measurement.theta))
+        self._info.append(info)
+        self._robust.append(robust)
+        return len(self._z) - 1
+
+    # --- reading ---
+    @property
+    def n_nodes(self) -> int:
+        return len(self._poses)
+
+    @property
+    def n_edges(self) -> int:
+        return len(self._z)
+
+    def pose(self, i: int) -> Pose2D:
+        """Node ``i``'s pose in the map frame [m, rad]."""
+        x, y, t = self._poses[i]
+        return Pose2D(x, y, t)
+
+    def poses(self) -> np.ndarray:
+        """All node poses, (N, 3) rows of (x [m], y [m], theta [rad])."""
+        return np.array(self._poses, dtype=np.float64).reshape(-1, 3)
+
+    def set_poses(self, poses: np.ndarray) -> None:
+        """Replace all node poses ((N, 3), as :meth:`poses` returns)."""
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape != (self.n_nodes, 3):
+            raise ValueError(f"expected ({self.n_nodes}, 3) poses (got {poses.shape})")
+        self._poses = [tuple(map(float, p)) for p in poses]
+
+    def edge_errors(self) -> np.ndarray:
+        """The (E, 3) edge errors at the current poses (see :func:`relative_pose_error`)."""
+        x = self.poses()
+        i, j = np.array(self._edges_i, dtype=np.int64), np.array(self._edges_j, dtype=np.int64)
+        return relative_pose_error(x[i], x[j], np.array(self._z, dtype=np.float64).reshape(-1, 3))
+
+    # --- optimisation ---
+    def optimize(
+        self,
+        max_iterations: int = 20,
+        huber_delta: float = 3.0,
+        tolerance: float = 1e-6,
+        initial_damping: float = 1e-4,
+    ) -> PoseGraphResult:
+        """Levenberg-Marquardt over the free nodes; returns what it did.
+
+        huber_delta: Mahalanobis distance [-] beyond which a robust edge's cost
+        grows linearly instead of quadratically. tolerance: stop once no pose
+        moves by more than this (metres and radians alike).
+        """
+        n, m = self.n_nodes, self.n_edges
+        if n == 0 or m == 0:
+            return PoseGraphResult(0, 0.0, 0.0, True)
+        x = self.poses()
+        ei = np.array(self._edges_i, dtype=np.int64)
+        ej = np.array(self._edges_j, dtype=np.int64)
+        z = np.array(self._z, dtype=np.float64)
+        omega = np.array(self._info, dtype=np.float64)
+        robust = np.array(self._robust, dtype=bool)
+        free = np.ones(n, dtype=bool)
+        for k in self.fixed:
+            if 0 <= k < n:
+                free[k] = False
+        if not free.any():
+            return PoseGraphResult(0, 0.0, 0.0, True)
+        index = np.cumsum(free) - 1  # a free node's block in the reduced system
+        n_free = int(free.sum())
+
+        def cost_and_weights(xx: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+            e = relative_pose_error(xx[ei], xx[ej], z)
+            d2 = np.einsum("ka,kab,kb->k", e, omega, e)
+            w = np.ones(m)
+            c = d2.copy()
+            d = np.sqrt(np.maximum(d2, 0.0))
+            big = robust & (d > huber_delta)
+            w[big] = huber_delta / d[big]
+            c[big] = 2.0 * huber_delta * d[big] - huber_delta**2
+            return float(c.sum()), e, w
+
+        cost, e, w = cost_and_weights(x)
+        initial = cost
+        damping = initial_damping
+        converged = False
+        it = 0
+        for it in range(1, max_iterations + 1):
+            a_blk, b_blk = self._jacobians(x, ei, ej, z)
+            wo = omega * w[:, None, None]
+            # per-edge blocks of J^T W J and J^T W e
+            haa = np.einsum("kia,kij,kjb->kab", a_blk, wo, a_blk)
+            hab = np.einsum("kia,kij,kjb->kab", a_blk, wo, b_blk)
+            hbb = np.einsum("kia,kij,kjb->kab", b_blk, wo, b_blk)
+            wea = np.einsum("kia,kij,kj->ka", a_blk, wo, e)
+            web = np.einsum("kia,kij,kj->ka", b_blk, wo, e)
+            rows, cols, vals = [], [], []
+            g = np.zeros(3 * n_free)
+            for nodes_r, nodes_c, blk in ((ei, ei, haa), (ei, ej, hab), (ej, ei, np.transpose(hab, (0, 2, 1))),
+                                          (ej, ej, hbb)):
+                ok = free[nodes_r] & free[nodes_c]
+                r0, c0 = 3 * index[nodes_r[ok]], 3 * index[nodes_c[ok]]
+                for a in range(3):
+                    for b in range(3):
+                        rows.append(r0 + a)
+                        cols.append(c0 + b)
+                        vals.append(blk[ok, a, b])
+            for nodes, vec in ((ei, wea), (ej, web)):
+                ok = free[nodes]
+                for a in range(3):
+                    np.add.at(g, 3 * index[nodes[ok]] + a, vec[ok, a])
+            h = sparse.coo_matrix(
+                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n_free, 3 * n_free)
+            ).tocsc()
+            diag = h.diagonal()
+            while True:
+                damped = h + sparse.diags(damping * np.maximum(diag, 1e-9) + 1e-12, format="csc")
+                step = spsolve(damped, -g)
+                if not np.all(np.isfinite(step)):
+                    damping *= 10.0
+                    if damping > 1e8:
+                        return PoseGraphResult(it, initial, cost, False)
+                    continue
+                trial = x.copy()
+                trial[free] += step.reshape(-1, 3)
+                trial[:, 2] = _wrap(trial[:, 2])
+                new_cost, new_e, new_w = cost_and_weights(trial)
+                if new_cost <= cost:
+                    x, cost, e, w = trial, new_cost, new_e, new_w
+                    damping = max(damping / 10.0, 1e-9)
+                    break
+                damping *= 10.0
+                if damping > 1e8:
+                    self.set_poses(x)
+                    return PoseGraphResult(it, initial, cost, True)
+            if np.max(np.abs(step)) < tolerance:
+                converged = True
+                break
+        self.set_poses(x)
+        return PoseGraphResult(it, initial, cost, converged)
+
+    @staticmethod
+    def _jacobians(x: np.ndarray, ei: np.ndarray, ej: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """d error / d x_i and d error / d x_j, (E, 3, 3) each."""
+        xi, xj = x[ei], x[ej]
+        ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+        dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+        m = len(ei)
+        # R_z^T R_i^T, and R_z^T (d R_i^T / d theta_i) (t_j - t_i)
+        rzt_rit = np.empty((m, 2, 2))
+        c, s = cz * ci - sz * si, cz * si + sz * ci  # cos, sin of (theta_i + theta_z)
+        rzt_rit[:, 0, 0], rzt_rit[:, 0, 1] = c, s
+        rzt_rit[:, 1, 0], rzt_rit[:, 1, 1] = -s, c
+        dth = np.column_stack((-s * dx + c * dy, -c * dx - s * dy))
+        a_blk = np.zeros((m, 3, 3))
+        b_blk = np.zeros((m, 3, 3))
+        a_blk[:, :2, :2] = -rzt_rit
+        a_blk[:, :2, 2] = dth
+        a_blk[:, 2, 2] = -1.0
+        b_blk[:, :2, :2] = rzt_rit
+        b_blk[:, 2, 2] = 1.0
+        return a_blk, b_blk
+
+
+def information_matrix(sigma_linear: float, sigma_angular: float) -> np.ndarray:
+    """diag(1 / sigma^2) for independent x, y [m] and theta [rad] errors."""
+    if not (sigma_linear > 0 and sigma_angular > 0 and math.isfinite(sigma_linear) and math.isfinite(sigma_angular)):
+        raise ValueError("sigmas must be positive and finite")
+    return np.diag([1.0 / sigma_linear**2, 1.0 / sigma_linear**2, 1.0 / sigma_angular**2])
+
+

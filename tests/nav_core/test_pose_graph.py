@@ -1,0 +1,120 @@
+"""The SE(2) pose graph: edge errors and Jacobians, hand-made graphs with known optima, the robust kernel."""
+
+import math
+
+import numpy as np
+import pytest
+
+from nav_core.geometry import Pose2D
+from nav_core.pose_graph import PoseGraph, information_matrix, relative_pose_error
+
+
+def test_edge_error_is_zero_for_the_measured_relative_pose_and_wraps_the_angle():
+    a, b = Pose2D(1.0, 2.0, 3.0), Pose2D(-0.5, 0.7, -3.0)
+    z = b.relative_to(a)
+    e = relative_pose_error(np.array([[a.x, a.y, a.theta]]), np.array([[b.x, b.y, b.theta]]),
+                            np.array([[z.x, z.y, z.theta]]))
+    assert np.abs(e).max() < 1e-12
+    # node j 0.1 m further along z's own x axis than measured: error (0.1, 0, 0)
+    b2 = a.compose(z).compose(Pose2D(0.1, 0.0, 0.0))
+    e = relative_pose_error(np.array([[a.x, a.y, a.theta]]), np.array([[b2.x, b2.y, b2.theta]]),
+                            np.array([[z.x, z.y, z.theta]]))
+    assert e[0] == pytest.approx([0.1, 0.0, 0.0], abs=1e-12)
+
+
+def test_jacobians_match_finite_differences():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(6, 3))
+    z = rng.normal(size=(6, 3))
+    ei, ej = np.arange(6), np.roll(np.arange(6), -1)
+    a_blk, b_blk = PoseGraph._jacobians(x, ei, ej, z)
+    eps = 1e-7
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = eps
+        num_a = (relative_pose_error(x[ei] + d, x[ej], z) - relative_pose_error(x[ei] - d, x[ej], z)) / (2 * eps)
+        num_b = (relative_pose_error(x[ei], x[ej] + d, z) - relative_pose_error(x[ei], x[ej] - d, z)) / (2 * eps)
+        assert np.abs(num_a - a_blk[:, :, k]).max() < 1e-6
+        assert np.abs(num_b - b_blk[:, :, k]).max() < 1e-6
+
+
+def test_a_square_of_consistent_edges_is_recovered_from_a_bad_start():
+    truth = [Pose2D(0, 0, 0), Pose2D(1, 0, math.pi / 2), Pose2D(1, 1, math.pi), Pose2D(0, 1, -math.pi / 2)]
+    graph = PoseGraph()
+    graph.add_node(truth[0])
+    for p, (dx, dy, dth) in zip(truth[1:], [(0.2, -0.1, 0.3), (-0.15, 0.2, -0.4), (0.1, 0.25, 0.5)]):
+        graph.add_node(Pose2D(p.x + dx, p.y + dy, p.theta + dth))
+    info = information_matrix(0.01, math.radians(1.0))
+    for a in range(4):
+        b = (a + 1) % 4
+        graph.add_edge(a, b, truth[b].relative_to(truth[a]), info)
+    result = graph.optimize()
+    assert result.converged and result.final_cost < 1e-12 < result.initial_cost
+    for k, p in enumerate(truth):
+        got = graph.pose(k)
+        assert got.distance_to(p) < 1e-8
+        assert abs(math.remainder(got.theta - p.theta, 2 * math.pi)) < 1e-8
+
+
+def test_conflicting_edges_meet_at_the_least_squares_answer():
+    # along x: 0 -> 1 measured 1.0, 1 -> 2 measured 1.0, 0 -> 2 measured 2.3, equal weights.
+    # minimising (x1 - 1)^2 + (x2 - x1 - 1)^2 + (x2 - 2.3)^2: x1 = 1.1, x2 = 2.2
+    graph = PoseGraph()
+    for x in (0.0, 0.5, 3.0):
+        graph.add_node(Pose2D(x, 0.0, 0.0))
+    info = information_matrix(0.05, 0.01)
+    graph.add_edge(0, 1, Pose2D(1.0, 0.0, 0.0), info)
+    graph.add_edge(1, 2, Pose2D(1.0, 0.0, 0.0), info)
+    graph.add_edge(0, 2, Pose2D(2.3, 0.0, 0.0), info)
+    graph.optimize()
+    poses = graph.poses()
+    assert poses[:, 0] == pytest.approx([0.0, 1.1, 2.2], abs=1e-9)
+    assert np.abs(poses[:, 1:]).max() < 1e-9
+    # weights matter: the direct edge 4x as sure pulls x2 to (2 + 4 * 2.3 * 1.5) / ... solved exactly
+    graph = PoseGraph()
+    for x in (0.0, 0.5, 3.0):
+        graph.add_node(Pose2D(x, 0.0, 0.0))
+    graph.add_edge(0, 1, Pose2D(1.0, 0.0, 0.0), info)
+    graph.add_edge(1, 2, Pose2D(1.0, 0.0, 0.0), info)
+    graph.add_edge(0, 2, Pose2D(2.3, 0.0, 0.0), 4.0 * info)
+    graph.optimize()
+    # (x1 - 1)^2 + (x2 - x1 - 1)^2 + 4 (x2 - 2.3)^2: x2 = 2 x1, 5 x2 - x1 = 10.2 -> x1 = 10.2 / 9
+    assert graph.poses()[1:, 0] == pytest.approx([10.2 / 9, 20.4 / 9], abs=1e-9)
+
+
+def test_a_wrong_robust_loop_edge_is_outvoted_but_a_plain_one_drags_the_chain():
+    def chain(robust: bool) -> PoseGraph:
+        graph = PoseGraph()
+        info = information_matrix(0.01, math.radians(0.5))
+        for k in range(11):
+            graph.add_node(Pose2D(0.1 * k, 0.0, 0.0))
+        for k in range(10):
+            graph.add_edge(k, k + 1, Pose2D(0.1, 0.0, 0.0), info)
+        # a right loop edge and a wrong one (0.5 m off) of the same weight
+        graph.add_edge(0, 10, Pose2D(1.0, 0.0, 0.0), info, robust=robust)
+        graph.add_edge(0, 10, Pose2D(1.0, 0.5, 0.0), info, robust=robust)
+        return graph
+
+    robust, plain = chain(True), chain(False)
+    robust.optimize(max_iterations=50)
+    plain.optimize(max_iterations=50)
+    # quadratic costs split the difference; the Huber kernel caps the wrong edge's pull
+    assert abs(plain.pose(10).y) > 0.05
+    assert abs(robust.pose(10).y) < abs(plain.pose(10).y)
+
+
+def test_fixed_nodes_hold_the_gauge_and_bad_edges_are_refused():
+    graph = PoseGraph()
+    graph.add_node(Pose2D(1.0, 2.0, 0.5))
+    graph.add_node(Pose2D(0.0, 0.0, 0.0))
+    graph.add_edge(0, 1, Pose2D(1.0, 0.0, 0.0), information_matrix(0.01, 0.01))
+    graph.optimize()
+    assert graph.pose(0) == Pose2D(1.0, 2.0, 0.5)
+    expected = Pose2D(1.0, 2.0, 0.5).compose(Pose2D(1.0, 0.0, 0.0))
+    assert graph.pose(1).distance_to(expected) < 1e-9
+    with pytest.raises(ValueError, match="two different"):
+        graph.add_edge(0, 0, Pose2D(), np.eye(3))
+    with pytest.raises(ValueError, match="two different"):
+        graph.add_edge(0, 5, Pose2D(), np.eye(3))
+    with pytest.raises(ValueError, match="symmetric"):
+        graph.add_edge(0, 1, Pose2D(), np.ones((2, 2)))
