@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from eurobot_gym import rules
-from eurobot_gym.rules import Team
+from eurobot_gym.rules import POINTS, Team
 from eurobot_gym.scoring import crate_pantry
 from eurobot_gym.spaces import DecodedObservation
 from eurobot_gym.world_model import in_scoring_zone
@@ -47,7 +47,11 @@ class PlannerConfig:
     contested_hold, centre_hold: what a lead of one crate is worth (share of the majority's 5
     points) in a pantry on the opponent's half of the table and on the centre line, where the
     opponent delivers too (our half: 1); batch_radius: the search's (a crate this near the
-    robot is fetched first while the gripper holds one and has room) [m].
+    robot is fetched first while the gripper holds one and has room) [m]; time_scale: the model's
+    option times are multiplied by this (the model is fitted on successful options; failed ones
+    cost a match some 16 s more) [-]; last_park_slack: when the plan no longer parks but the
+    model's own (unscaled) park time still fits, the robot parks unless the plan gains at least
+    10 + this many points [points].
     """
 
     budget_s: float = 0.1
@@ -56,7 +60,7 @@ class PlannerConfig:
     fetch_branching: int = 5
     rate: float = 2.0
     carried_value: float = 2.0
-    park_margin: float = 3.0
+    park_margin: float = 4.0
     park_slack: float = 4.0
     opponent_radius: float = 0.4
     opponent_memory: float = 5.0
@@ -66,10 +70,12 @@ class PlannerConfig:
     failed_radius: float = 0.06
     failed_penalty: float = 30.0
     failed_delivery_penalty: float = 10.0
-    park_per_m: float = 2.5
+    park_per_m: float = 4.0
     contested_hold: float = 0.6
     centre_hold: float = 0.8
     batch_radius: float = 0.3
+    time_scale: float = 1.2
+    last_park_slack: float = 2.0
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> "PlannerConfig":
@@ -102,7 +108,9 @@ class PlannerPolicy(ScriptedPolicy):
         self.team = team or (base.config.world.team if base is not None else Team.BLUE)
         self.config = config or PlannerConfig()
         c = self.config
-        self.times = dataclasses.replace(times or OptionTimes.load(), park_per_m=c.park_per_m)
+        model = times or OptionTimes.load()
+        self.times = model.scaled(c.time_scale, park_per_m=c.park_per_m)
+        self._fast_times = model
         self.search_config = SearchConfig(beam_width=c.beam_width, fetch_branching=c.fetch_branching, rate=c.rate,
                                           carried_value=c.carried_value, margin_s=c.park_margin,
                                           budget_s=c.budget_s, max_generated=c.max_generated,
@@ -204,12 +212,21 @@ class PlannerPolicy(ScriptedPolicy):
         self.decisions += 1
         self.last_plan = plan
         step = plan.first
+        parks = any(s.kind is StepKind.PARK for s in plan.steps)
+        d_nest = math.hypot(obs.x - self.nest_xy[0], obs.y - self.nest_xy[1])
+        if not parks and mask[a.park] and not rules.NESTS[self.team].contains(obs.x, obs.y):
+            # the plan can no longer park in time by the cautious model; a park now may still make it
+            # (full: 10, partly: 5), worth more than a plan of less than that
+            if plan.points < POINTS.robot_partly_in_nest or (
+                    plan.points < POINTS.robot_fully_in_nest + self.config.last_park_slack
+                    and obs.time_left >= self._fast_times.park(d_nest)):
+                return a.park
         if step is not None and step.kind is not StepKind.PARK:
             action = {StepKind.FETCH: lambda: step.target, StepKind.DELIVER: lambda: a.deliver0 + step.target,
                       StepKind.NEST: lambda: a.deliver_nest}[step.kind]()
             if mask[action]:
                 return action
-        to_nest = self.times.park(math.hypot(obs.x - self.nest_xy[0], obs.y - self.nest_xy[1]))
+        to_nest = self.times.park(d_nest)
         # nothing fits before the end (step None): the park may still end partly in the nest
         if step is None or obs.time_left <= to_nest + self.config.park_margin + self.config.park_slack:
             return a.park

@@ -97,6 +97,16 @@ class OptionTimes:
         except KeyError as err:
             raise ValueError(f"{p}: kinds.{err.args[0]} missing (need fetch and deliver fits)") from None
 
+    def scaled(self, factor: float, park_per_m: float | None = None) -> "OptionTimes":
+        """Every time of this model multiplied by ``factor``; the park at ``park_per_m`` [s/m] (scaled too) if given."""
+        def mul(v: float | None) -> float | None:
+            return None if v is None else v * factor
+
+        per_m = self.park_per_m if park_per_m is None else park_per_m
+        return OptionTimes(self.fetch_s * factor, self.fetch_per_m * factor, self.deliver_s * factor,
+                           self.deliver_per_m * factor, self.park_saving_s * factor, mul(per_m), self.near_m,
+                           mul(self.fetch_near_s), mul(self.deliver_near_s))
+
     def fetch(self, d: float) -> float:
         """Seconds to drive ``d`` [m] to a crate and pick it."""
         if self.fetch_near_s is not None and d <= self.near_m:
