@@ -40,6 +40,9 @@ class PlannerConfig:
     the rules put them, assumed empty: the robot will have seen them when it gets there);
     wall_clearance: crates believed nearer than this to the table's border are left alone (pushed
     there, they lie in the costmap's inflation: fetches of them fail after many seconds) [m];
+    zone_clearance: so are crates believed within this distance of a pantry or our nest (mostly
+    crates placed there seen again, which the gripper does not take out of a scoring zone; 0.08
+    scored 2.4 points less over seeds 3000-3019 and 4000-4019, so off by default) [m];
     failed_radius [m], failed_penalty [s]: a crate within failed_radius of where a fetch of this
     match did not pick a crate costs failed_penalty more per such fetch; failed_delivery_penalty:
     a pantry costs this much more per delivery to it that placed nothing [s]; park_per_m: the park's
@@ -67,6 +70,7 @@ class PlannerConfig:
     opponent_penalty: float = 3.0
     unseen_pantries: bool = True
     wall_clearance: float = 0.11
+    zone_clearance: float = 0.0
     failed_radius: float = 0.06
     failed_penalty: float = 30.0
     failed_delivery_penalty: float = 10.0
@@ -163,7 +167,7 @@ class PlannerPolicy(ScriptedPolicy):
             if not ok:
                 continue
             x, y = float(obs.crate_xy[i][0]), float(obs.crate_xy[i][1])
-            if in_scoring_zone(x, y, self.team) or crate_pantry(x, y) is not None:
+            if in_scoring_zone(x, y, self.team) or crate_pantry(x, y) is not None or self._near_zone(x, y):
                 continue
             if not (w <= x <= rules.TABLE_LENGTH - w and w <= y <= rules.TABLE_WIDTH - w):
                 continue
@@ -183,6 +187,11 @@ class PlannerPolicy(ScriptedPolicy):
                                        hold=hold(x)))
         return Table((float(obs.x), float(obs.y)), float(obs.time_left), tuple(crates), tuple(pantries),
                      self.nest_xy, carried=int(obs.carried), capacity=self.capacity, nest_crates=int(obs.nest_crates))
+
+    def _near_zone(self, x: float, y: float) -> bool:
+        m = self.config.zone_clearance
+        zones = [p.rect for p in rules.PANTRIES] + [rules.NESTS[self.team]]
+        return any(z.x_min - m <= x <= z.x_max + m and z.y_min - m <= y <= z.y_max + m for z in zones)
 
     # --- the decision ---
     def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:

@@ -1,5 +1,6 @@
 """PlannerPolicy: the option search on the belief, valid actions, and no reading of the ground truth."""
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -150,3 +151,11 @@ def test_a_pantry_where_a_delivery_failed_costs_more():
     assert int(pol.predict(obs, action_masks=mask)[0]) == ACTIONS.deliver0 + 7
     # nothing placed (still one held): the next decision goes to the other pantry
     assert int(pol.predict(obs, action_masks=mask)[0]) == ACTIONS.deliver0 + 9
+
+
+def test_a_crate_beside_a_pantry_is_left_alone():
+    # (2.2, 0.93): 3 cm outside pantry 7's zone, most likely a crate placed there seen again
+    obs, mask = observation(pose=(2.2, 1.3, 0.0), crates=[(2.2, 0.93), (2.6, 1.3)], pantries=[(7, 1, 0)])
+    assert int(PlannerPolicy(config=EXACT).predict(obs, action_masks=mask)[0]) == 0  # off by default: the nearer
+    cleared = PlannerPolicy(config=dataclasses.replace(EXACT, zone_clearance=0.08))
+    assert int(cleared.predict(obs, action_masks=mask)[0]) == 1
