@@ -54,7 +54,10 @@ class PlannerConfig:
     option times are multiplied by this (the model is fitted on successful options; failed ones
     cost a match some 16 s more) [-]; last_park_slack: when the plan no longer parks but the
     model's own (unscaled) park time still fits, the robot parks unless the plan gains at least
-    10 + this many points [points].
+    10 + this many points [points]; stuck_time [s], stuck_per_m [s/m]: after an option that took
+    stuck_time or more and changed nothing the robot holds (a navigation timeout: it is probably
+    boxed in), the next decision's targets cost stuck_per_m more per metre away (a short way out
+    is likelier to exist than a long one).
     """
 
     budget_s: float = 0.1
@@ -80,6 +83,8 @@ class PlannerConfig:
     batch_radius: float = 0.3
     time_scale: float = 1.2
     last_park_slack: float = 2.0
+    stuck_time: float = 12.0
+    stuck_per_m: float = 10.0
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> "PlannerConfig":
@@ -128,6 +133,8 @@ class PlannerPolicy(ScriptedPolicy):
         self._pending_delivery: tuple[int, int] | None = None  # pantry of the last delivery, crates held then
         self.failed_fetches: list[tuple[float, float]] = []
         self.failed_deliveries: dict[int, int] = {}  # pantry id -> deliveries there that placed nothing
+        self._last: tuple[float, int] | None = None  # time left and crates held at the last decision
+        self._stuck = False
 
     def reset(self) -> None:
         self.planning_time_s = 0.0
@@ -137,6 +144,8 @@ class PlannerPolicy(ScriptedPolicy):
         self._pending_delivery = None
         self.failed_fetches = []
         self.failed_deliveries = {}
+        self._last = None
+        self._stuck = False
 
     # --- the belief as a table ---
     def table(self, obs: DecodedObservation, mask: np.ndarray) -> Table:
@@ -147,7 +156,10 @@ class PlannerPolicy(ScriptedPolicy):
             else None
 
         def extra(x: float, y: float) -> float:
-            return c.opponent_penalty if opp is not None and math.hypot(x - opp[0], y - opp[1]) < c.opponent_radius else 0.0
+            e = c.opponent_penalty if opp is not None and math.hypot(x - opp[0], y - opp[1]) < c.opponent_radius else 0.0
+            if self._stuck:
+                e += c.stuck_per_m * math.hypot(x - obs.x, y - obs.y)
+            return e
 
         def failed(x: float, y: float) -> float:
             return c.failed_penalty * sum(math.hypot(x - fx, y - fy) < c.failed_radius for fx, fy in self.failed_fetches)
@@ -206,6 +218,9 @@ class PlannerPolicy(ScriptedPolicy):
             if obs.carried >= held:
                 self.failed_deliveries[pid] = self.failed_deliveries.get(pid, 0) + 1
             self._pending_delivery = None
+        self._stuck = (self._last is not None and self._last[0] - obs.time_left >= self.config.stuck_time
+                       and self._last[1] == obs.carried)
+        self._last = (float(obs.time_left), int(obs.carried))
         action = self._decide(obs, mask)
         if action < a.crate_slots:
             self._pending_fetch = (float(obs.crate_xy[action][0]), float(obs.crate_xy[action][1]), int(obs.carried))

@@ -159,3 +159,21 @@ def test_a_crate_beside_a_pantry_is_left_alone():
     assert int(PlannerPolicy(config=EXACT).predict(obs, action_masks=mask)[0]) == 0  # off by default: the nearer
     cleared = PlannerPolicy(config=dataclasses.replace(EXACT, zone_clearance=0.08))
     assert int(cleared.predict(obs, action_masks=mask)[0]) == 1
+
+
+def test_after_a_long_option_that_changed_nothing_near_targets_are_preferred():
+    crates = [(1.8, 1.0), (2.5, 1.0)]
+    pol = PlannerPolicy(config=EXACT)
+    obs, mask = observation(pose=(1.5, 1.0, 0.0), crates=crates, pantries=[(5, 0, 0)], carried=1, time_left=60.0)
+    pol.predict(obs, action_masks=mask)
+    assert all(c.extra_s == 0.0 for c in pol.table(LAYOUT.decode(obs), mask).crates)
+    # 15 s later, still one crate held and nothing else changed: a navigation timeout
+    obs, mask = observation(pose=(1.5, 1.0, 0.0), crates=crates, pantries=[(5, 0, 0)], carried=1, time_left=45.0)
+    pol.predict(obs, action_masks=mask)
+    extra = [c.extra_s for c in pol.table(LAYOUT.decode(obs), mask).crates]
+    # 10 s/m away; the near crate was the one the first decision fetched: a failed fetch, 30 s more
+    assert extra == pytest.approx([30.0 + 10.0 * 0.3, 10.0 * 1.0], abs=0.01)
+    # a short option after it: back to normal (the failed fetch stays)
+    obs, mask = observation(pose=(1.5, 1.0, 0.0), crates=crates, pantries=[(5, 0, 0)], carried=2, time_left=43.0)
+    pol.predict(obs, action_masks=mask)
+    assert [c.extra_s for c in pol.table(LAYOUT.decode(obs), mask).crates] == pytest.approx([30.0, 0.0])
