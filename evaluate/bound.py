@@ -4,8 +4,9 @@
 
 The table is the seed's true start (every crate where it really lies, every pantry, the robot's
 true pose, 100 s on the clock), the opponent left out; option times come from the executor's
-calibrated model (``policies/data/option_times.json``: duration = a + b * straight-line
-distance per option kind). :func:`policies.search.search` plans fetches of up to
+calibrated model (``policies/data/option_times.json``: per option kind, the median duration
+of options whose target lay within 0.3 m, and duration = a + b * straight-line distance for
+the others). :func:`policies.search.search` plans fetches of up to
 ``carry_capacity`` crates, pantry and nest deliveries and the final park, once per ranking of a
 small portfolio (the rate at which time is worth points, the worth of a crate held); the bound
 is the best plan's predicted score. It is the score this executor could make if its options

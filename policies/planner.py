@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, fields
@@ -24,40 +23,43 @@ __all__ = ["PlannerConfig", "PlannerPolicy"]
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """How the planner searches at each decision.
+    """How the planner searches at each decision (times in seconds of match time unless said).
 
-    budget_s: wall time of one decision's search at most [s] (a match takes some 40 decisions);
-    max_generated: plans one search generates at most [-] (the same on every machine: with
-    it the decisions do not depend on the machine's speed while the wall-time budget is not
-    reached); beam_width, fetch_branching, rate, carried_value: the search's (see
-    :class:`policies.search.SearchConfig`); park_margin: slack kept before the end of the
-    match when parking [s] (the executor's options vary by 1-1.5 s around the model);
-    park_slack: how long before the last moment to park the robot drives home anyway when the
-    plan holds nothing but the park [s]; opponent_radius [m], opponent_memory [s],
-    opponent_penalty [s]: a target within opponent_radius of the opponent's sighting of the
-    last opponent_memory seconds costs opponent_penalty more (it is probably in the way);
-    unseen_pantries: plans may deliver to pantries not seen yet after their first option (where
-    the rules put them, assumed empty: the robot will have seen them when it gets there);
-    wall_clearance: crates believed nearer than this to the table's border are left alone (pushed
-    there, they lie in the costmap's inflation: fetches of them fail after many seconds) [m];
-    zone_clearance: so are crates believed within this distance of a pantry or our nest (mostly
-    crates placed there seen again, which the gripper does not take out of a scoring zone; 0.08
-    scored 2.4 points less over seeds 3000-3019 and 4000-4019, so off by default) [m];
-    failed_radius [m], failed_penalty [s]: a crate within failed_radius of where a fetch of this
-    match did not pick a crate costs failed_penalty more per such fetch; failed_delivery_penalty:
-    a pantry costs this much more per delivery to it that placed nothing [s]; park_per_m: the park's
-    drive in the time model [s/m] (slower than the delivery's fit: a late park loses 10 points);
-    contested_hold, centre_hold: what a lead of one crate is worth (share of the majority's 5
-    points) in a pantry on the opponent's half of the table and on the centre line, where the
-    opponent delivers too (our half: 1); batch_radius: the search's (a crate this near the
-    robot is fetched first while the gripper holds one and has room) [m]; time_scale: the model's
-    option times are multiplied by this (the model is fitted on successful options; failed ones
-    cost a match some 16 s more) [-]; last_park_slack: when the plan no longer parks but the
-    model's own (unscaled) park time still fits, the robot parks unless the plan gains at least
-    10 + this many points [points]; stuck_time [s], stuck_per_m [s/m]: after an option that took
-    stuck_time or more and changed nothing the robot holds (a navigation timeout: it is probably
-    boxed in), the next decision's targets cost stuck_per_m more per metre away (a short way out
-    is likelier to exist than a long one).
+    * budget_s: wall time of one decision's search at most [s of wall time] (a match takes some
+      40 decisions); max_generated: plans one search generates at most [-] (the same on every
+      machine: while the wall-time budget is not reached, decisions do not depend on the
+      machine's speed);
+    * beam_width, fetch_branching, rate, carried_value, batch_radius: the search's (see
+      :class:`policies.search.SearchConfig`);
+    * time_scale: the model's option times are multiplied by this [-] (the model is fitted on
+      successful options; failed ones cost a match some 16 s more); park_per_m: the park's
+      drive [s/m] (slower than the delivery's fit: a late park loses 10 points);
+    * park_margin: slack a plan keeps before the end of the match when it parks [s];
+      park_slack: how long before the last moment to park the robot drives home anyway when
+      the plan holds nothing but the park [s]; last_park_slack: when the plan no longer parks
+      in time but the model's own (unscaled) park time still fits, the robot parks unless the
+      plan gains at least 10 + this many points [points];
+    * opponent_radius [m], opponent_memory [s], opponent_penalty [s]: a target within
+      opponent_radius of the opponent's sighting of the last opponent_memory seconds costs
+      opponent_penalty more (it is probably in the way);
+    * contested_hold, centre_hold: what a lead of one crate is worth (share of the majority's
+      5 points) in a pantry on the opponent's half of the table and on the centre line, where
+      the opponent delivers too (our half: 1) [-];
+    * unseen_pantries: plans may deliver to pantries not seen yet after their first option
+      (where the rules put them, assumed empty: the robot will have seen them by then);
+    * wall_clearance: crates believed nearer than this to the table's border are left alone
+      (pushed there, they lie in the costmap's inflation: fetches of them fail after many
+      seconds) [m]; zone_clearance: so are crates believed within this distance of a pantry or
+      our nest (mostly crates placed there seen again, which the gripper does not take out of a
+      scoring zone; 0.08 scored 2.4 points less over seeds 3000-3019 and 4000-4019, so 0: off) [m];
+    * failed_radius [m], failed_penalty [s]: a crate within failed_radius of where a fetch of
+      this match did not pick a crate costs failed_penalty more per such fetch;
+      failed_delivery_penalty: a pantry costs this much more per delivery to it that placed
+      nothing [s];
+    * stuck_time [s], stuck_per_m [s/m]: after an option that took stuck_time or more and
+      changed nothing the robot holds (a navigation timeout: it is probably boxed in), the next
+      decision's targets cost stuck_per_m more per metre away (a short way out is likelier to
+      exist than a long one).
     """
 
     budget_s: float = 0.1
@@ -85,6 +87,20 @@ class PlannerConfig:
     last_park_slack: float = 2.0
     stuck_time: float = 12.0
     stuck_per_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.budget_s is not None and self.budget_s < 0:
+            raise ValueError(f"planner config: budget_s must be >= 0 or None (got {self.budget_s})")
+        if self.max_generated is not None and self.max_generated < 1:
+            raise ValueError(f"planner config: max_generated must be >= 1 or None (got {self.max_generated})")
+        for name in ("beam_width", "fetch_branching"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"planner config: {name} must be >= 1 (got {getattr(self, name)})")
+        for name in ("contested_hold", "centre_hold"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"planner config: {name} must be in [0, 1] (got {getattr(self, name)})")
+        if self.time_scale <= 0:
+            raise ValueError(f"planner config: time_scale must be > 0 (got {self.time_scale})")
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> "PlannerConfig":

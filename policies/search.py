@@ -8,7 +8,8 @@ still to collect, what each pantry holds, our nest); :class:`OptionTimes` what e
 :func:`search` runs a beam search over single options and returns the :class:`Plan` whose end
 state scores most, in points gained from now (RULES.md, as :mod:`eurobot_gym.scoring` counts them):
 
-* a crate delivered to a pantry is 3, plus 5 when it gives us the strict majority there;
+* a crate delivered to a pantry is 3, plus 5 when it gives us the strict majority there (a
+  lead of one counting a pantry's ``hold`` of the 5, where the opponent may come and take it);
 * a crate put in our nest is 2 while fewer than 6 lie there;
 * ending fully in the nest is 10 (a plan may end with PARK, reached before the end of the match
   by ``margin_s``); a crate still held at the end is worth nothing;
@@ -20,6 +21,9 @@ the robot came from. Each beam layer adds one option to every plan in the beam a
 ``beam_width`` best by ``score now (parking if it still can) + carried_value * crates held -
 rate * time used``; plans reaching the same state (crates left, pantry counts, load, last
 option) keep the quickest. With a beam wider than the number of plans the search is exhaustive.
+With ``batch_radius``, a plan holding a crate with room for more fetches a crate that near before
+anything else. The search stops at ``budget_s`` of wall time or ``max_generated`` plans with the
+best plan so far.
 """
 
 from __future__ import annotations
