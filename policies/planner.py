@@ -25,10 +25,11 @@ __all__ = ["PlannerConfig", "PlannerPolicy"]
 class PlannerConfig:
     """How the planner searches at each decision (times in seconds of match time unless said).
 
-    * budget_s: wall time of one decision's search at most [s of wall time] (a match takes some
-      40 decisions); max_generated: plans one search generates at most [-] (the same on every
-      machine: while the wall-time budget is not reached, decisions do not depend on the
-      machine's speed);
+    * max_generated: plans one search generates at most [-] (the same on every machine, so the
+      same observations give the same decisions anywhere: about 20 ms a decision, some 40 a
+      match, on the project's machine); budget_s: an optional cap on one decision's search in
+      wall time [s] (None, the default: no cap; with one, a loaded machine may cut a search
+      short and change a decision);
     * beam_width, fetch_branching, rate, carried_value, batch_radius: the search's (see
       :class:`policies.search.SearchConfig`);
     * time_scale: the model's option times are multiplied by this [-] (the model is fitted on
@@ -62,7 +63,7 @@ class PlannerConfig:
       exist than a long one).
     """
 
-    budget_s: float = 0.1
+    budget_s: float | None = None
     max_generated: int | None = 12_000
     beam_width: int = 24
     fetch_branching: int = 5
