@@ -852,30 +852,9 @@ class OccupancyGridSlam:
     def _match_submap(self, points_robot: np.ndarray, predicted: Pose2D, submap: "_Submap") -> tuple[Pose2D, float]:
         """Correlative match of the scan against a frozen submap, about ``predicted`` (its map coordinates)."""
         cfg = self.config
-        pts = _subsample(points_robot, cfg.max_match_beams)
-        px = np.ascontiguousarray(pts[:, 0])
-        py = np.ascontiguousarray(pts[:, 1])
-        o = self.info.origin
-        res = self.info.resolution
-        inv_var_lin = 1.0 / cfg.prior_linear_sigma**2
-        inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
-        x, y, th, _, _ = _coarse_search(
-            submap.lookup_coarse, o.x, o.y, res, px, py, predicted.x, predicted.y, predicted.theta,
-            int(round(cfg.loop_linear_window / cfg.loop_linear_step)), cfg.loop_linear_step,
-            int(round(cfg.loop_angular_window / cfg.loop_angular_step)), cfg.loop_angular_step,
-            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
-        )
-        fine_pts = _subsample(points_robot, cfg.max_refine_beams)
-        px = np.ascontiguousarray(fine_pts[:, 0])
-        py = np.ascontiguousarray(fine_pts[:, 1])
-        x, y, th, _, response = _refine(
-            submap.lookup_fine, o.x, o.y, res, px, py, x, y, th,
-            predicted.x, predicted.y, predicted.theta,
-            cfg.loop_linear_step, cfg.loop_angular_step,
-            cfg.fine_linear_resolution, cfg.fine_angular_resolution,
-            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8,
-        )
-        return Pose2D(x, y, wrap_angle(th)), float(response)
+        return _correlative_match(cfg, points_robot, predicted, submap.lookup_coarse, submap.lookup_fine, self.info,
+                                  cfg.loop_linear_window, cfg.loop_linear_step,
+                                  cfg.loop_angular_window, cfg.loop_angular_step)
 
     def _render(self, node_ids) -> tuple[np.ndarray, ...]:
         """The nodes' scans integrated at their graph poses into fresh layers:
@@ -929,31 +908,9 @@ class OccupancyGridSlam:
     def _match(self, points_robot: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
         """Coarse-to-fine correlative match about ``predicted``; returns (pose, response)."""
         cfg = self.config
-        pts = _subsample(points_robot, cfg.max_match_beams)
-        px = np.ascontiguousarray(pts[:, 0])
-        py = np.ascontiguousarray(pts[:, 1])
-        o = self.info.origin
-        res = self.info.resolution
-        inv_var_lin = 1.0 / cfg.prior_linear_sigma**2
-        inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
-        n_lin = int(round(cfg.coarse_linear_window / cfg.coarse_linear_step))
-        n_ang = int(round(cfg.coarse_angular_window / cfg.coarse_angular_step))
-        x, y, th, _, _ = _coarse_search(
-            self._lookup_coarse, o.x, o.y, res, px, py, predicted.x, predicted.y, predicted.theta,
-            n_lin, cfg.coarse_linear_step, n_ang, cfg.coarse_angular_step,
-            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
-        )
-        fine_pts = _subsample(points_robot, cfg.max_refine_beams)
-        px = np.ascontiguousarray(fine_pts[:, 0])
-        py = np.ascontiguousarray(fine_pts[:, 1])
-        x, y, th, _, response = _refine(
-            self._lookup_fine, o.x, o.y, res, px, py, x, y, th,
-            predicted.x, predicted.y, predicted.theta,
-            cfg.coarse_linear_step, cfg.coarse_angular_step,
-            cfg.fine_linear_resolution, cfg.fine_angular_resolution,
-            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8,
-        )
-        return Pose2D(x, y, wrap_angle(th)), float(response)
+        return _correlative_match(cfg, points_robot, predicted, self._lookup_coarse, self._lookup_fine, self.info,
+                                  cfg.coarse_linear_window, cfg.coarse_linear_step,
+                                  cfg.coarse_angular_window, cfg.coarse_angular_step)
 
     def _integrate(self, points_robot: np.ndarray, pose: Pose2D, sensor_pose: Pose2D) -> None:
         """Trace beams from the sensor at ``pose`` to the (hit-depth pushed) end points; rebuild lookups."""
@@ -1105,3 +1062,36 @@ def occupancy_iou(
     if union == 0:
         return 1.0
     return int(np.count_nonzero(est & ref)) / union
+
+
+def _correlative_match(cfg: "SlamConfig", points_robot: np.ndarray, predicted: Pose2D, lookup_coarse: np.ndarray,
+                       lookup_fine: np.ndarray, info, linear_window: float, linear_step: float,
+                       angular_window: float, angular_step: float) -> tuple[Pose2D, float]:
+    """Coarse-to-fine correlative match of the scan's points (robot frame) against a map's lookup grids
+    about ``predicted``: an exhaustive search of the coarse grid over the window, then a refinement
+    on the fine grid, both weighted by the odometry prior; returns (pose, response)."""
+    pts = _subsample(points_robot, cfg.max_match_beams)
+    px = np.ascontiguousarray(pts[:, 0])
+    py = np.ascontiguousarray(pts[:, 1])
+    o = info.origin
+    res = info.resolution
+    inv_var_lin = 1.0 / cfg.prior_linear_sigma**2
+    inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
+    n_lin = int(round(linear_window / linear_step))
+    n_ang = int(round(angular_window / angular_step))
+    x, y, th, _, _ = _coarse_search(
+        lookup_coarse, o.x, o.y, res, px, py, predicted.x, predicted.y, predicted.theta,
+        n_lin, linear_step, n_ang, angular_step,
+        inv_var_lin, inv_var_ang, cfg.odometry_prior_weight,
+    )
+    fine_pts = _subsample(points_robot, cfg.max_refine_beams)
+    px = np.ascontiguousarray(fine_pts[:, 0])
+    py = np.ascontiguousarray(fine_pts[:, 1])
+    x, y, th, _, response = _refine(
+        lookup_fine, o.x, o.y, res, px, py, x, y, th,
+        predicted.x, predicted.y, predicted.theta,
+        linear_step, angular_step,
+        cfg.fine_linear_resolution, cfg.fine_angular_resolution,
+        inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8,
+    )
+    return Pose2D(x, y, wrap_angle(th)), float(response)
