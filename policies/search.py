@@ -357,7 +357,7 @@ def search(table: Table, times: OptionTimes, config: SearchConfig = SearchConfig
                     left >>= 1
                     i += 1
                 nearest = heapq.nsmallest(cfg.fetch_branching, near)
-                batching = node.carried > 0 and bool(nearest) and nearest[0][0] <= cfg.batch_radius
+                batching = cfg.batch_radius > 0.0 and node.carried > 0 and bool(nearest) and nearest[0][0] <= cfg.batch_radius
                 if batching:
                     nearest = [n for n in nearest if n[0] <= cfg.batch_radius]
                 fetched = 0

@@ -137,6 +137,14 @@ def brute_force(table: Table, times: OptionTimes) -> int:
 point = st.tuples(st.integers(0, 20), st.integers(0, 20)).map(lambda p: (p[0] / 10, p[1] / 10))
 
 
+def test_batch_radius_zero_does_not_force_a_crate_on_the_same_spot():
+    """Two crates on one spot, time for one trip: with batch_radius 0 (off) the search may deliver the
+    first crate at once instead of being made to fetch its twin (hypothesis found this case)."""
+    table = Table((0.0, 0.0), 6.0, (CrateSpot(0, 0.1, 1.0), CrateSpot(1, 0.1, 1.0)),
+                  (PantrySpot(0, 0.0, 0.0, 0, 0),), FAR, capacity=2)
+    assert search(table, TIMES, EXACT).points == brute_force(table, TIMES) == 8
+
+
 @settings(max_examples=25, deadline=None)
 @given(crates=st.lists(point, min_size=1, max_size=4), pantries=st.lists(point, min_size=1, max_size=2),
        theirs=st.integers(0, 2), time_left=st.integers(4, 24), capacity=st.integers(1, 3))
