@@ -12,16 +12,17 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["first_hit", "raycast_segments", "rectangle_segments", "polygon_segments"]
+__all__ = ["first_hit", "first_hit_segment", "raycast_segments", "rectangle_segments", "polygon_segments"]
 
 
 @numba.njit(cache=True, inline="always")
-def first_hit(ox, oy, dx, dy, segments, max_range):
-    """Distance along the ray from (ox, oy) with unit direction (dx, dy) to the first of the
-    segments ((M, 4) ``[x0, y0, x1, y1]``) it crosses within ``max_range``, +inf when none
-    (numba, callable from other kernels). A ray parallel to a segment never hits it."""
+def first_hit_segment(ox, oy, dx, dy, segments, max_range):
+    """(distance, index): the distance along the ray from (ox, oy) with unit direction (dx, dy) to
+    the first of the segments ((M, 4) ``[x0, y0, x1, y1]``) it crosses within ``max_range``, and
+    that segment's row; (+inf, -1) when none (numba, callable from other kernels). A ray parallel
+    to a segment never hits it."""
     best = max_range
-    hit = False
+    hit = -1
     for j in range(segments.shape[0]):
         ax = segments[j, 0]
         ay = segments[j, 1]
@@ -36,8 +37,16 @@ def first_hit(ox, oy, dx, dy, segments, max_range):
         u = (wx * dy - wy * dx) / denom  # position along the segment
         if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
             best = t
-            hit = True
-    return best if hit else np.inf
+            hit = j
+    return (best, hit) if hit >= 0 else (np.inf, -1)
+
+
+@numba.njit(cache=True, inline="always")
+def first_hit(ox, oy, dx, dy, segments, max_range):
+    """Distance along the ray from (ox, oy) with unit direction (dx, dy) to the first of the
+    segments ((M, 4) ``[x0, y0, x1, y1]``) it crosses within ``max_range``, +inf when none
+    (:func:`first_hit_segment` without the index)."""
+    return first_hit_segment(ox, oy, dx, dy, segments, max_range)[0]
 
 
 @numba.njit(cache=True)

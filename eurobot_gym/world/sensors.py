@@ -15,7 +15,7 @@ import numpy as np
 from nav_core.geometry import Pose2D, Twist2D, wrap_angle
 from nav_core.kernels import py_hypot, wrap_angle_k
 from nav_core.laser import LaserScan
-from nav_core.raycast import first_hit, polygon_segments, raycast_segments
+from nav_core.raycast import first_hit, first_hit_segment, polygon_segments, raycast_segments
 
 from .. import rules
 from ..messages import CrateDetection, Odometry, PantryDetection
@@ -95,30 +95,14 @@ class Lidar:
 
 @numba.njit(cache=True)
 def _cast_with_incidence(ox, oy, angles, segments, max_range, ranges, cos_incidence):
-    """nav_core.raycast's exact cast (the same arithmetic, so the same ranges), which also keeps the
-    segment each ray hits: ranges[i] is the distance along ray i to the first segment within
+    """nav_core.raycast's exact cast (:func:`~nav_core.raycast.first_hit_segment`, so the same ranges),
+    keeping the segment each ray hits: ranges[i] is the distance along ray i to the first segment within
     ``max_range`` (+inf when none), cos_incidence[i] the cosine of the ray's angle to that segment's
     normal (1 when nothing is hit)."""
     for i in range(angles.shape[0]):
         dx = math.cos(angles[i])
         dy = math.sin(angles[i])
-        best = max_range
-        hit = -1
-        for j in range(segments.shape[0]):
-            ax = segments[j, 0]
-            ay = segments[j, 1]
-            ex = segments[j, 2] - ax
-            ey = segments[j, 3] - ay
-            denom = dx * ey - dy * ex
-            if denom == 0.0:
-                continue
-            wx = ax - ox
-            wy = ay - oy
-            t = (wx * ey - wy * ex) / denom
-            u = (wx * dy - wy * dx) / denom
-            if t >= 0.0 and 0.0 <= u <= 1.0 and t <= best:
-                best = t
-                hit = j
+        best, hit = first_hit_segment(ox, oy, dx, dy, segments, max_range)
         if hit < 0:
             ranges[i] = np.inf
             cos_incidence[i] = 1.0
