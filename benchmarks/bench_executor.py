@@ -85,6 +85,7 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
     dt = sim.config.executor.control_period
     cruise = sim.config.nav.controller.desired_linear_vel
     phases = dict.fromkeys(PHASES, 0.0)
+    driven = [0.0, sim.world.robot_pose(sim.team)]  # this option's path length [m], the last pose
     tick = sim.tick
 
     def timed_tick(cmd: Any) -> None:  # observes each control period; the tick itself is unchanged
@@ -98,6 +99,9 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
             phase = "cruise" if abs(cmd.v) >= 0.9 * cruise else "slow"
         phases[phase] += dt
         tick(cmd)
+        p, b = driven[1], sim.world.robot_pose(sim.team)
+        driven[0] += math.hypot(b.x - p.x, b.y - p.y)
+        driven[1] = b
 
     sim.tick = timed_tick
     rows: list[dict[str, Any]] = []
@@ -107,22 +111,14 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
         a = int(a)
         start = sim.world.robot_pose(sim.team)
         kind, target = _kind_and_target(sim, base.actions.option(a))
-        trail = [start]
         for k in phases:
             phases[k] = 0.0
-        inner = sim.tick
-
-        def trail_tick(cmd: Any, inner: Any = inner) -> None:
-            inner(cmd)
-            trail.append(sim.world.robot_pose(sim.team))
-
-        sim.tick = trail_tick
+        driven[:] = [0.0, start]
         obs, _, term, trunc, info = env.step(a)
-        sim.tick = inner
         done = term or trunc
         if kind is None or target is None or not info.get("action_valid", True):
             continue
-        path = float(sum(math.hypot(b.x - p.x, b.y - p.y) for p, b in zip(trail, trail[1:])))
+        path = driven[0]
         duration = float(info["option_duration_s"])
         rows.append({
             "policy": policy, "seed": seed, "kind": kind, "outcome": info["option_outcome"],
