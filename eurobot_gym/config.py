@@ -39,7 +39,11 @@ class TaskManagerConfig:
         does not is forgotten) or "seed" (the seed's 5 cm box dedup, never
         forgetting: the seed's beliefs bit for bit);
     association_gate: gate of gated_nn association [m];
-    crate_slots: crate slots in the observation and the action space [-].
+    crate_slots: crate slots in the observation and the action space [-];
+    steal_from_pantries: FETCH also offers a crate lying in a pantry with
+        the opponent's colour up (the pantries are shared: the rules allow
+        stealing and flipping there; a PLACE puts our colour up); False: no
+        crate lying in a pantry is fetchable, as before this key existed.
     """
 
     max_crates_per_pantry: int = 3
@@ -47,6 +51,7 @@ class TaskManagerConfig:
     crate_association: Literal["seed", "gated_nn"] = "gated_nn"
     association_gate: float = 0.06
     crate_slots: int = 32
+    steal_from_pantries: bool = True
 
     def __post_init__(self) -> None:
         require_range("max_crates_per_pantry", self.max_crates_per_pantry, 1, 100)

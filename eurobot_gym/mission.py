@@ -33,6 +33,7 @@ from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
 from .navigator import Drive, NavGoal, Navigator, NavStatus, approach_direction, approach_pose
 from .faults import FaultInjector
+from .scoring import crate_pantry
 from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
 from .table_map import table_occupancy_grid
 from .world.physics import ContactKind, TableWorld
@@ -137,7 +138,8 @@ class MissionSimulation:
         self._true_localizer = isinstance(self.localizer, GroundTruthLocalizer)
         tm = config.task_manager
         self.world_model = WorldModel(self.team, tm.crate_association, tm.association_gate,
-                                      camera=s.camera, robot=config.world.robot)
+                                      camera=s.camera, robot=config.world.robot,
+                                      steal_from_pantries=tm.steal_from_pantries)
         self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar",
                                    recovery=config.executor.recovery)
         self.faults = FaultInjector(config.faults, fault_rng)
@@ -414,13 +416,16 @@ class MissionSimulation:
         of the belief: the gripper does not grab a crate it was not aimed at
         (a crate it just placed, say).
         """
-        ids, xy, _ = self.world.crate_positions()
+        ids, xy, colours = self.world.crate_positions()
         if len(ids) == 0:
             return None
         p = self.world.robot_pose(self.team)
         reach = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y) <= self.config.world.gripper.reach
-        # nor one already scoring in a pantry or our nest
-        reach &= np.array([not in_scoring_zone(float(cx), float(cy), self.team) for cx, cy in xy], dtype=bool)
+        # nor one already scoring for us in a pantry or our nest (one of theirs in a pantry, if stealing)
+        steal = self.world_model.steal_from_pantries
+        reach &= np.array([not in_scoring_zone(float(cx), float(cy), self.team)
+                           or (steal and colour is not self.team and crate_pantry(float(cx), float(cy)) is not None)
+                           for (cx, cy), colour in zip(xy, colours)], dtype=bool)
         if not reach.any():
             return None
         d = np.where(reach, np.hypot(xy[:, 0] - x, xy[:, 1] - y), np.inf)

@@ -75,7 +75,9 @@ class ActionLayout:
         """Validity per action (True = valid); SCAN is always valid.
 
         FETCH i: slot i holds a known crate, not collected, not lying in a
-        pantry or our nest (where it already scores), and the gripper has
+        pantry or our nest (where it already scores; but one of the
+        opponent's colour lying in a pantry is fetchable when the world model
+        steals, ``task_manager.steal_from_pantries``), and the gripper has
         room. DELIVER j: pantry j is known, a crate is carried and, given
         ``deliverable``, ``deliverable(j)`` (a free approach pose, say).
         DELIVER_NEST: a crate is carried. PARK: always, while time is left.

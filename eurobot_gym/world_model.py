@@ -238,7 +238,8 @@ class WorldModel:
     negative_evidence: its counts and margins (None:
     :meth:`NegativeEvidence.for_camera`); robot: our robot's footprint (its
     length and width), so that, when forgetting, a crate believed under it
-    is dropped (None: not).
+    is dropped (None: not); steal_from_pantries: whether crates of the
+    opponent's colour lying in a pantry are fetchable (:meth:`fetchable`).
     """
 
     def __init__(
@@ -251,6 +252,7 @@ class WorldModel:
         forget: bool | None = None,
         negative_evidence: NegativeEvidence | None = None,
         robot: RobotConfig | None = None,
+        steal_from_pantries: bool = False,
     ) -> None:
         if association not in ASSOCIATIONS:
             raise ValueError(f"association must be 'seed' or 'gated_nn' (got {association!r})")
@@ -259,6 +261,7 @@ class WorldModel:
         if forget and camera is None:
             raise ValueError("forget needs the camera's geometry: pass camera=CameraConfig(...)")
         self.team = team
+        self.steal_from_pantries = steal_from_pantries
         self.association = association
         self.gate = association_gate
         self.dedup = dedup_tolerance
@@ -555,8 +558,18 @@ class WorldModel:
             self.pantries[pantry_id].crates.append(crate_id)
 
     def fetchable(self) -> list[CrateBelief]:
-        """Crates known, not collected, and not lying in a pantry or our nest (where they score)."""
-        return [c for c in self.crates if not c.collected and not in_scoring_zone(c.x, c.y, self.team)]
+        """Crates known, not collected, and not lying in a pantry or our nest (where they score).
+
+        With ``steal_from_pantries``, a crate lying in a pantry with the
+        opponent's colour up (and not one we placed) is fetchable too: the
+        pantries are shared, and the rules allow stealing and flipping there.
+        """
+        return [c for c in self.crates if not c.collected and
+                (not in_scoring_zone(c.x, c.y, self.team) or (self.steal_from_pantries and self.stealable(c)))]
+
+    def stealable(self, c: CrateBelief) -> bool:
+        """Whether crate ``c`` lies in a pantry with the opponent's colour up, and was not placed by us."""
+        return c.placed_in is None and c.color is not self.team and _in_pantry(c.x, c.y) is not None
 
 
 def min_cost_assignment(cost: list[list[float]]) -> list[int]:

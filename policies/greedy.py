@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from eurobot_gym.scoring import crate_pantry
 from eurobot_gym.spaces import DecodedObservation
 
 from .base import ScriptedPolicy
@@ -23,7 +24,9 @@ class GreedyTaskManager(ScriptedPolicy):
       ``min(uncollected, key=hypot(robot - crate))``): the nearest known crate
       not collected, by Euclidean distance from the estimated pose, *while
       the gripper has room* (the seed never checks room: taken literally it
-      always prefers a crate and never delivers while one is known).
+      always prefers a crate and never delivers while one is known), and
+      not lying in a pantry (the mask offers crates of the opponent's colour
+      lying in one, for stealing; the seed's manager fetches none there).
     * "Priority 2: Drop at nearest available pantry" (``select_nearest_pantry``:
       pantries with ``len(p.crates) < max_crates_per_pantry``): when carrying,
       the nearest known pantry holding fewer than ``max_crates_per_pantry``
@@ -44,7 +47,7 @@ class GreedyTaskManager(ScriptedPolicy):
         a = self.actions
         here = (obs.x, obs.y)
         if obs.carried < self.capacity:
-            crates = [i for i in range(a.crate_slots) if mask[i]]
+            crates = [i for i in range(a.crate_slots) if mask[i] and crate_pantry(*obs.crate_xy[i]) is None]
             if crates:
                 return min(crates, key=lambda i: (math.dist(here, obs.crate_xy[i]), i))
         if obs.carried > 0:

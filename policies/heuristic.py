@@ -46,8 +46,14 @@ class HeuristicPolicy(ScriptedPolicy):
       more than the pick). On 20 held-out seeds of EurobotMissionFast-v0 this
       rule alone raised the mean score from 56.5 to 76.8 (0.2 m: 72.3,
       0.4 m: 72.8 on the tuning seeds; 0 turns it off).
-    * Crates lying in a pantry are not fetched; with nothing worth doing the
-      robot scans.
+    * Stealing and flipping (``steal``): a crate of the opponent's colour
+      lying in a pantry (the mask offers no other crate lying in one) is
+      worth what its removal does to our majority there (+5 when the pantry
+      is tied) plus what it brings where it goes, its own pantry included
+      with one crate of theirs fewer: picked up and put back flipped, it
+      scores 3 for us (and the majority where that tips it) at the cost of
+      one short trip. False: crates lying in a pantry are not fetched.
+    * With nothing worth doing the robot scans.
     """
 
     def __init__(
@@ -59,6 +65,7 @@ class HeuristicPolicy(ScriptedPolicy):
         park_margin: float = 4.0,
         opponent_penalty: float = 3.0,
         batch_radius: float = 0.3,
+        steal: bool = True,
         **layout: Any,
     ) -> None:
         super().__init__(env, **layout)
@@ -69,6 +76,7 @@ class HeuristicPolicy(ScriptedPolicy):
         self.park_margin = park_margin
         self.opponent_penalty = opponent_penalty
         self.batch_radius = batch_radius
+        self.steal = steal
         self.costmap = Costmap(table_occupancy_grid(0.02))
         self._costs = self.costmap.costs
         self._res = self.costmap.resolution
@@ -130,17 +138,23 @@ class HeuristicPolicy(ScriptedPolicy):
                 if not mask[i]:
                     continue
                 cx, cy = obs.crate_xy[i]
-                if crate_pantry(cx, cy) is not None:
+                source = crate_pantry(cx, cy)
+                if source is not None and not (self.steal and obs.crate_colour[i] < 0 and obs.pantry_ours[source] == 0):
                     continue
                 t1 = self._seconds(self._distance(field, cx, cy)) + self.manipulation_time + opp_near(cx, cy)
                 if known_pantries:
                     def trip(j: int) -> float:
                         return self._seconds(1.2 * math.dist((cx, cy), obs.pantry_xy[j])) + self.manipulation_time
 
-                    j = max(known_pantries, key=lambda j: (pantry_value[j] / trip(j), -j))
+                    values, taken = pantry_value, 0.0
+                    if source is not None:  # one of theirs leaves its pantry: its majority, and its value there
+                        values, taken = self._after_steal(obs, source, pantry_value)
+                    j = max(known_pantries, key=lambda j: (values[j] / trip(j), -j))
                     t2 = trip(j)
                     back = self._seconds(1.2 * math.dist(obs.pantry_xy[j], self.nest_xy))
-                    gain = pantry_value[j]
+                    gain = values[j] + taken
+                elif source is not None:
+                    continue
                 else:  # no pantry seen yet: assume one a metre away
                     t2, back, gain = self._seconds(1.0) + self.manipulation_time, to_nest, best_gain_new
                 if t1 + t2 + back + self.park_margin <= obs.time_left:
@@ -164,6 +178,15 @@ class HeuristicPolicy(ScriptedPolicy):
         ours, theirs = obs.pantry_ours, obs.pantry_theirs
         gains_majority = (ours + 1 > theirs) & ~(ours > theirs)
         return POINTS.crate_in_pantry + POINTS.pantry_majority * gains_majority.astype(float)
+
+    def _after_steal(self, obs: DecodedObservation, source: int, values: np.ndarray) -> tuple[np.ndarray, float]:
+        """Pantry values once a crate of theirs has left pantry ``source``, and what its leaving gains us."""
+        ours, theirs = int(obs.pantry_ours[source]), int(obs.pantry_theirs[source])
+        after = max(theirs - 1, 0)
+        taken = POINTS.pantry_majority * float(ours > after and not ours > theirs)
+        values = values.copy()
+        values[source] = POINTS.crate_in_pantry + POINTS.pantry_majority * float(ours + 1 > after and not ours > after)
+        return values, taken
 
     def _opponent_filter(self, obs: DecodedObservation):
         if obs.opponent_seen and obs.opponent_age < 5.0:

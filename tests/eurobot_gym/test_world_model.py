@@ -413,3 +413,18 @@ def test_min_cost_assignment_matches_scipy(case):
     ours = min_cost_assignment(cost)
     assert sorted(ours) == sorted(set(ours)) and all(0 <= j < len(cost[0]) for j in ours)
     assert sum(cost[i][j] for i, j in enumerate(ours)) == pytest.approx(sum(cost[i][j] for i, j in zip(rows, cols)))
+
+
+@pytest.mark.parametrize("steal", [False, True])
+def test_crates_of_theirs_in_a_pantry_are_fetchable_only_when_stealing(steal):
+    wm = WorldModel(B, steal_from_pantries=steal)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    wm.add_crate_detections([CrateDetection(1.5, 0.8, Y), CrateDetection(0.8, 0.8, B), CrateDetection(1.0, 1.0, Y)], pose, 0.0)
+    theirs_in_pantry, ours_in_pantry, loose = wm.crates
+    fetchable = [c.id for c in wm.fetchable()]
+    assert (theirs_in_pantry.id in fetchable) is steal
+    assert ours_in_pantry.id not in fetchable and loose.id in fetchable
+    # one we placed is never stolen back, whatever colour the belief had before
+    wm.mark_picked(loose.id)
+    wm.mark_placed(loose.id, 5, 1.45, 0.8)
+    assert loose.id not in [c.id for c in wm.fetchable()]

@@ -16,9 +16,9 @@ LAYOUT = ObservationLayout(32, 4)
 ACTIONS = ActionLayout(32)
 
 
-def observation(pose=(1.5, 1.0, 0.0), crates=(), pantries=(), carried=0, time_left=80.0, opponent=None):
+def observation(pose=(1.5, 1.0, 0.0), crates=(), pantries=(), carried=0, time_left=80.0, opponent=None, steal=False):
     """An observation from a hand-built belief: crates as (x, y, colour, collected), pantries as (id, ours, theirs)."""
-    wm = WorldModel(Team.BLUE)
+    wm = WorldModel(Team.BLUE, steal_from_pantries=steal)
     for i, (x, y, colour, collected) in enumerate(crates):
         wm.crates.append(CrateBelief(i + 1, x, y, colour, collected))
     from eurobot_gym import rules
@@ -150,3 +150,24 @@ def test_heuristic_batches_a_neighbouring_crate_before_delivering():
     obs, mask = observation(pose=(1.5, 1.3, -math.pi / 2), crates=far, pantries=[(5, 0, 0)], carried=1)
     a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
     assert int(a) == ACTIONS.deliver0 + 5
+
+
+def test_heuristic_steals_and_flips_a_crate_of_theirs_where_it_pays_and_greedy_does_not():
+    # a yellow crate alone in pantry 5 (1.5, 0.8), 0.2 m ahead: flipped there it wins the pantry (8 points)
+    # for one short trip; a loose crate lies 1.3 m away by the right border
+    crates = [(1.5, 0.8, Team.YELLOW, False), (2.8, 0.4, Team.BLUE, False)]
+    obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 0, 1), (9, 0, 0)], steal=True)
+    assert mask[0] and mask[1]  # the mask offers the crate of theirs lying in a pantry
+    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    assert int(a) == 0
+    a, _ = HeuristicPolicy(steal=False).predict(obs, action_masks=mask)
+    assert int(a) == 1
+    a, _ = GreedyTaskManager().predict(obs, action_masks=mask)
+    assert int(a) == 1  # the seed's manager fetches nothing lying in a pantry, however near
+    # a pantry holding crates of ours is left alone (the robot would push them out of it)
+    obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 1, 2), (9, 0, 0)], steal=True)
+    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    assert int(a) == 1
+    # without stealing in the env the mask does not offer it
+    obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 0, 1), (9, 0, 0)])
+    assert not mask[0] and mask[1]
