@@ -421,8 +421,9 @@ class MissionSimulation:
             return None
         p = self.world.robot_pose(self.team)
         reach = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y) <= self.config.world.gripper.reach
-        # nor one already scoring for us in a pantry or our nest (one of theirs in a pantry, if stealing)
-        steal = self.world_model.steal_from_pantries
+        # nor one already scoring in a pantry or our nest; one of theirs in a pantry only when stealing one
+        # (aimed at a crate believed in a pantry: a fetch of a loose crate never takes one out of a pantry)
+        steal = self.world_model.steal_from_pantries and crate_pantry(x, y) is not None
         reach &= np.array([not in_scoring_zone(float(cx), float(cy), self.team)
                            or (steal and colour is not self.team and crate_pantry(float(cx), float(cy)) is not None)
                            for (cx, cy), colour in zip(xy, colours)], dtype=bool)

@@ -52,7 +52,12 @@ class HeuristicPolicy(ScriptedPolicy):
       is tied) plus what it brings where it goes, its own pantry included
       with one crate of theirs fewer: picked up and put back flipped, it
       scores 3 for us (and the majority where that tips it) at the cost of
-      one short trip. False: crates lying in a pantry are not fetched.
+      one short trip. Off by default: on the full stack (EurobotMission-v0,
+      greedy opponent, seeds 3000-3019) it cost our score 1.3 points (93.1
+      without, 91.7 with; 91.1 stealing only where it wins a majority) and
+      took 1.3 from the opponent's; on the fast variant it gained 2.7 on
+      those seeds and 0.1 on 30 others. Crates lying in a pantry are then
+      not fetched.
     * With nothing worth doing the robot scans.
     """
 
@@ -65,7 +70,7 @@ class HeuristicPolicy(ScriptedPolicy):
         park_margin: float = 4.0,
         opponent_penalty: float = 3.0,
         batch_radius: float = 0.3,
-        steal: bool = True,
+        steal: bool = False,
         **layout: Any,
     ) -> None:
         super().__init__(env, **layout)

@@ -158,15 +158,15 @@ def test_heuristic_steals_and_flips_a_crate_of_theirs_where_it_pays_and_greedy_d
     crates = [(1.5, 0.8, Team.YELLOW, False), (2.8, 0.4, Team.BLUE, False)]
     obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 0, 1), (9, 0, 0)], steal=True)
     assert mask[0] and mask[1]  # the mask offers the crate of theirs lying in a pantry
-    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    a, _ = HeuristicPolicy(steal=True).predict(obs, action_masks=mask)
     assert int(a) == 0
-    a, _ = HeuristicPolicy(steal=False).predict(obs, action_masks=mask)
-    assert int(a) == 1
+    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    assert int(a) == 1  # stealing is off by default
     a, _ = GreedyTaskManager().predict(obs, action_masks=mask)
     assert int(a) == 1  # the seed's manager fetches nothing lying in a pantry, however near
     # a pantry holding crates of ours is left alone (the robot would push them out of it)
     obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 1, 2), (9, 0, 0)], steal=True)
-    a, _ = HeuristicPolicy().predict(obs, action_masks=mask)
+    a, _ = HeuristicPolicy(steal=True).predict(obs, action_masks=mask)
     assert int(a) == 1
     # without stealing in the env the mask does not offer it
     obs, mask = observation(pose=(1.5, 1.0, -math.pi / 2), crates=crates, pantries=[(5, 0, 1), (9, 0, 0)])
