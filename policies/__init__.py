@@ -1,9 +1,10 @@
 """policies: one Policy protocol for scripted and learned strategies.
 
-``policies.make("greedy" | "heuristic" | "planner" | "random" | "ppo:PATH" | "rllib:PATH", env=None)``
+``policies.make("greedy" | "heuristic" | "planner" | "random" | "ppo:PATH" | "rllib:PATH" | "onnx:PATH", env=None)``
 builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent;
 ``rllib:PATH`` a policy trained with ``python -m train --backend rllib``
-(needs the ``scale`` extra).
+(needs the ``scale`` extra); ``onnx:PATH`` an ONNX selector written by
+``python -m policies.export`` (needs the ``onnx`` extra).
 """
 
 from __future__ import annotations
@@ -38,11 +39,11 @@ __all__ = [
     "NAMES",
 ]
 
-NAMES = ("greedy", "heuristic", "planner", "random", "ppo:PATH", "rllib:PATH")
+NAMES = ("greedy", "heuristic", "planner", "random", "ppo:PATH", "rllib:PATH", "onnx:PATH")
 
 
 def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
-    """A policy from its name: greedy, heuristic, planner, random, ppo:PATH or rllib:PATH (a trained model)."""
+    """A policy from its name: greedy, heuristic, planner, random, ppo:PATH, rllib:PATH or onnx:PATH (a trained model)."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy must be one of {', '.join(NAMES)} (got {spec!r})")
     if spec.startswith("ppo:"):
@@ -53,6 +54,10 @@ def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
         except ImportError as err:
             raise PolicyLoadError(f"policy {spec!r} needs Ray RLlib: pip install -e '.[scale]' ({err})") from None
         return load_rllib(spec[6:], env, seed=seed)
+    if spec.startswith("onnx:"):
+        from .onnx_policy import load_onnx
+
+        return load_onnx(spec[5:], env, seed=seed)
     if spec == "greedy":
         base = getattr(env, "unwrapped", env)
         cap = base.config.task_manager.max_crates_per_pantry if base is not None else 3
@@ -67,13 +72,15 @@ def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
 
 
 def model_files(spec: str) -> list[Path]:
-    """The files a policy spec loads (the model file of ``ppo:``, every file of an ``rllib:`` folder), sorted.
+    """The files a policy spec loads (the model file of ``ppo:`` and ``onnx:``, every file of an ``rllib:`` folder), sorted.
 
     Scripted policies load nothing: an empty list. Used to record model hashes
     in run manifests.
     """
     if spec.startswith("ppo:"):
         return [resolve_model_path(spec[4:])]
+    if spec.startswith("onnx:"):
+        return [Path(spec[5:])]
     if spec.startswith("rllib:"):
         root = Path(spec[6:])
         return sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]

@@ -52,6 +52,21 @@ class MaskablePPOPolicy:
         """Raise PolicyLoadError if the model was trained for other spaces."""
         check_spaces(self, observation_space, action_space, f"model {str(self.path)!r}")
 
+    def actor_layers(self) -> list[Any]:
+        """The modules that map a flat observation to the action logits, in order (for the ONNX export).
+
+        The features extractor of a 1-D Box observation is a Flatten (a
+        no-op on a batch); any other one is refused rather than left out.
+        """
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        net = self.network
+        extractor = net.features_extractor if net.share_features_extractor else net.pi_features_extractor
+        if type(extractor) is not FlattenExtractor or len(net.observation_space.shape) != 1:
+            raise TypeError(f"model {str(self.path)!r}: only a flat observation with a FlattenExtractor can be "
+                            f"exported (got {type(extractor).__name__}, shape {net.observation_space.shape})")
+        return [*net.mlp_extractor.policy_net, net.action_net]
+
 
 def check_spaces(policy: Any, observation_space: Any, action_space: Any, name: str) -> None:
     """Raise PolicyLoadError, naming ``name``, if ``policy``'s spaces are not the env's."""

@@ -118,6 +118,25 @@ class RLlibPolicy:
         """Raise PolicyLoadError if the module was trained for other spaces."""
         check_spaces(self, observation_space, action_space, f"RLlib policy {str(self.path)!r}")
 
+    def actor_layers(self) -> list[Any]:
+        """The modules that map a flat observation to the (unmasked) action logits, in order (for the ONNX export).
+
+        The actor encoder (its own, or the one shared with the critic) and the
+        ``pi`` head, both RLlib MLPs (``net.mlp``: an nn.Sequential).
+        """
+        encoder = self.module.encoder
+        actor = getattr(encoder, "actor_encoder", None)  # None when the actor shares the critic's encoder
+        if actor is None:
+            actor = getattr(encoder, "encoder", None)
+        parts = []
+        for name, part in (("actor encoder", actor), ("pi head", getattr(self.module, "pi", None))):
+            mlp = getattr(getattr(part, "net", None), "mlp", None)
+            if not isinstance(mlp, torch.nn.Sequential):
+                raise TypeError(f"RLlib policy {str(self.path)!r}: its {name} is not an MLP ({type(part).__name__}); "
+                                "only MLP modules can be exported")
+            parts += list(mlp)
+        return parts
+
     def predict(
         self,
         observation: Any,
