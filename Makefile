@@ -28,7 +28,7 @@ setup-scale: $(SCALE_STAMP)
 $(SCALE_STAMP): setup.cfg pyproject.toml constraints-scale.txt
 	test -x $(SCALE_PY) || $(PYTHON) -m venv $(SCALE_VENV)
 	$(SCALE_PY) -m pip install --quiet --upgrade pip
-	$(SCALE_PY) -m pip install --quiet -c constraints-scale.txt -e ".[dev,scale]"
+	$(SCALE_PY) -m pip install --quiet -c constraints-scale.txt -e ".[dev,scale,onnx]"
 	touch $(SCALE_STAMP)
 
 # The whole suite again with the scale extra (RLlib's gymnasium), the Ray tests included:

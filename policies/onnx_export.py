@@ -208,9 +208,26 @@ def _onnx_version() -> str:
 
 
 def _recorded_env(policy: Any) -> tuple[str | None, dict[str, Any]]:
-    """The env id and env config a policy's training recorded, if its metadata holds them."""
+    """The env id and env config a policy's training recorded, if it can be found.
+
+    A model file's metadata (``training.config``); for an RLlib checkpoint,
+    the run's ``config.yaml`` (``python -m train`` writes it in the run
+    folder, above ``model/`` and ``checkpoints/<name>/``).
+    """
     training = getattr(policy, "metadata", {}).get("training")
     config = training.get("config") if isinstance(training, dict) else None
+    if config is None and getattr(policy, "path", None) is not None and Path(policy.path).is_dir():
+        import yaml
+
+        folder = Path(policy.path).resolve()
+        for run in (folder, folder.parent, folder.parent.parent):
+            try:
+                found = yaml.safe_load((run / "config.yaml").read_text(encoding="utf-8"))
+            except (OSError, yaml.YAMLError, UnicodeDecodeError):
+                continue
+            if isinstance(found, dict) and found.get("backend") == "rllib":
+                config = found
+                break
     if isinstance(config, dict) and isinstance(config.get("env_id"), str):
         env_config = config.get("env_config")
         return config["env_id"], env_config if isinstance(env_config, dict) else {}
@@ -221,9 +238,10 @@ def export_selector(spec: str, out: str | Path, env_id: str | None = None) -> Pa
     """Export the actor of ``spec`` (``ppo:PATH`` or ``rllib:PATH``) as an ONNX selector at ``out``; returns ``out``.
 
     ``env_id``: the env whose layout the file records (default: the one the
-    model's training recorded, else EurobotMission-v0); the model's spaces
-    are checked against it. The file is checked with onnx's checker and
-    written atomically.
+    model's training recorded, see :func:`_recorded_env`, else
+    EurobotMission-v0), made with the env config training recorded (its
+    crate_slots decide the layout); the model's spaces are checked against
+    it. The file is checked with onnx's checker and written atomically.
     """
     import gymnasium as gym
 
@@ -238,7 +256,7 @@ def export_selector(spec: str, out: str | Path, env_id: str | None = None) -> Pa
     env_id = env_id or recorded or DEFAULT_ENV_ID
     if env_id not in eurobot_gym.ENV_IDS:
         raise ExportError(f"unknown env id {env_id!r}: one of {', '.join(eurobot_gym.ENV_IDS)}")
-    env = gym.make(env_id, config=(env_config or None) if env_id == recorded else None)
+    env = gym.make(env_id, config=env_config or None)
     try:
         policy.check_compatible(env.unwrapped.observation_space, env.unwrapped.action_space)
         layers = policy.actor_layers()

@@ -232,3 +232,12 @@ def test_export_cli_refuses_scripted_policies_and_bad_env_ids(tmp_path, capsys):
     assert export_main(["ppo:no_such_model", "--out", str(tmp_path / "g.onnx")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+def test_exporting_an_rllib_module_without_ray_names_the_extra(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is not None:
+        pytest.skip("Ray is installed: tests/scale/test_rllib_onnx.py exports RLlib modules")
+    assert export_main([f"rllib:{tmp_path}", "--out", str(tmp_path / "r.onnx")]) == 2
+    assert "needs Ray RLlib: pip install -e '.[scale]'" in capsys.readouterr().err
