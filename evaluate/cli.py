@@ -132,7 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", nargs="+", default=["greedy", "heuristic"], metavar="POLICY",
                    help="the policies to compare, the first is the baseline of the paired comparisons: greedy, "
                         "heuristic, random, ppo:PATH (a model file, or a shipped model's name, e.g. ppo:ppo_fast), "
-                        "rllib:PATH (a model folder written by python -m train --backend rllib)")
+                        "rllib:PATH (a model folder written by python -m train --backend rllib), "
+                        "onnx:PATH (an ONNX selector written by python -m policies.export)")
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(env_ids)}")
     p.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per policy")
     p.add_argument("--seed", type=int, default=1000, help="first seed")
@@ -633,6 +634,8 @@ def _absolute(spec: str) -> str:
         return "ppo:" + str(Path(policies.resolve_model_path(spec[4:])).resolve())
     if spec.startswith("rllib:"):
         return "rllib:" + str(Path(spec[6:]).resolve())
+    if spec.startswith("onnx:"):
+        return "onnx:" + str(Path(spec[5:]).resolve())
     return spec
 
 

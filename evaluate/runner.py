@@ -69,9 +69,11 @@ class EpisodeSpec:
 
 def policy_label(spec: str) -> str:
     """The name a policy goes by in tables: ``ppo:models/x.zip`` -> ``ppo:x`` (also ``ppo:x`` and
-    ``ppo:models/x.safetensors``), ``rllib:runs/y/model`` -> ``rllib:y``."""
+    ``ppo:models/x.safetensors``), ``rllib:runs/y/model`` -> ``rllib:y``, ``onnx:out/z.onnx`` -> ``onnx:z``."""
     if spec.startswith("ppo:"):
         return "ppo:" + Path(spec[4:]).stem
+    if spec.startswith("onnx:"):
+        return "onnx:" + Path(spec[5:]).stem
     if spec.startswith("rllib:"):
         p = Path(spec[6:].rstrip("/"))
         return "rllib:" + (p.parent.name if p.name == "model" and p.parent.name else p.name)

@@ -241,3 +241,12 @@ def test_exporting_an_rllib_module_without_ray_names_the_extra(tmp_path, capsys)
         pytest.skip("Ray is installed: tests/scale/test_rllib_onnx.py exports RLlib modules")
     assert export_main([f"rllib:{tmp_path}", "--out", str(tmp_path / "r.onnx")]) == 2
     assert "needs Ray RLlib: pip install -e '.[scale]'" in capsys.readouterr().err
+
+
+def test_evaluate_names_a_selector_by_its_file_and_resolves_its_path(tmp_path, monkeypatch):
+    from evaluate.cli import _absolute
+    from evaluate.runner import policy_label
+
+    assert policy_label("onnx:out/selector.onnx") == "onnx:selector"
+    monkeypatch.chdir(tmp_path)
+    assert _absolute("onnx:sel.onnx") == f"onnx:{tmp_path.resolve() / 'sel.onnx'}"
