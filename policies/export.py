@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         out = export_selector(args.policy, args.out, env_id=args.env)
-    except (PolicyLoadError, ExportError, TypeError) as err:
+    except (PolicyLoadError, ExportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"wrote {out}")

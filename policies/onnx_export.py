@@ -259,7 +259,10 @@ def export_selector(spec: str, out: str | Path, env_id: str | None = None) -> Pa
     env = gym.make(env_id, config=env_config or None)
     try:
         policy.check_compatible(env.unwrapped.observation_space, env.unwrapped.action_space)
-        layers = policy.actor_layers()
+        try:
+            layers = policy.actor_layers()
+        except TypeError as err:  # a network the export does not cover (another features extractor, a recurrent encoder)
+            raise ExportError(str(err)) from None
         obs_size = int(env.unwrapped.observation_space.shape[0])
         n = int(env.unwrapped.action_space.n)
         graph = actor_graph(layers, obs_size, n, name="eurobot_gym_selector")

@@ -59,7 +59,6 @@ METADATA_KEYS = (
     "source_sha256",
 )
 MAX_FILE_BYTES = 1 << 30  # a selector is about a megabyte; this bounds what a reader allocates
-_ONNX_MAGIC_HINT = "an ONNX file is a protobuf ModelProto, as python -m policies.export writes"
 
 
 def onnx_session(model: bytes, where: str) -> Any:
@@ -82,7 +81,8 @@ def onnx_session(model: bytes, where: str) -> Any:
         return ort.InferenceSession(model, sess_options=options, providers=["CPUExecutionProvider"])
     except Exception as err:  # onnxruntime raises its own (pybind) kinds on foreign or damaged content
         text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise PolicyLoadError(f"{where} is not an ONNX model or is damaged ({_ONNX_MAGIC_HINT}): {text}") from None
+        raise PolicyLoadError(f"{where} is not an ONNX model, or a damaged one, or one that needs files beside it "
+                              f"(onnxruntime: {text})") from None
 
 
 def _read_file(path: Path) -> bytes:
@@ -180,6 +180,8 @@ class OnnxPolicy:
         logits = self.logits(observation).astype(np.float64)
         if action_masks is not None:
             mask = np.asarray(action_masks, dtype=bool).reshape(len(logits), self.action_count)
+            if not mask.any(axis=1).all():
+                raise ValueError("an action mask allows no action (the env's always allows scan)")
             logits = np.where(mask, logits, -np.inf)
         if deterministic:
             actions = np.argmax(logits, axis=1)

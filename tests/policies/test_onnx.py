@@ -250,3 +250,25 @@ def test_evaluate_names_a_selector_by_its_file_and_resolves_its_path(tmp_path, m
     assert policy_label("onnx:out/selector.onnx") == "onnx:selector"
     monkeypatch.chdir(tmp_path)
     assert _absolute("onnx:sel.onnx") == f"onnx:{tmp_path.resolve() / 'sel.onnx'}"
+
+
+def test_running_a_selector_needs_no_torch(selector):
+    """A robot runs the selector with numpy and onnxruntime: loading and predicting import no torch."""
+    import subprocess
+    from pathlib import Path
+
+    code = (
+        "import sys, numpy as np, policies\n"
+        f"p = policies.make('onnx:{selector}')\n"
+        "a, _ = p.predict(np.zeros(223, dtype=np.float32), action_masks=np.ones(45, dtype=bool))\n"
+        "assert 0 <= int(a) < 45\n"
+        "bad = [m for m in ('torch', 'stable_baselines3', 'sb3_contrib', 'onnx') if m in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[2])
+
+
+def test_a_mask_that_allows_nothing_is_an_error(selector):
+    p = policies.make(f"onnx:{selector}")
+    with pytest.raises(ValueError, match="allows no action"):
+        p.predict(np.zeros(223, dtype=np.float32), action_masks=np.zeros(45, dtype=bool))
