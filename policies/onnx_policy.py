@@ -146,6 +146,10 @@ class OnnxPolicy:
         if inputs[0].type != "tensor(float)" or len(shape) != 2 or shape[1] != self.observation_size:
             raise PolicyLoadError(f"{where}: input {INPUT_NAME!r} is {inputs[0].type} {shape}; its metadata says "
                                   f"float32 [batch, {self.observation_size}]")
+        out = next(o for o in outputs if o.name == OUTPUT_NAME)
+        if len(out.shape) != 2 or out.shape[1] != self.action_count:
+            raise PolicyLoadError(f"{where}: output {OUTPUT_NAME!r} has shape {list(out.shape)}; its metadata says "
+                                  f"[batch, {self.action_count}]")
 
     def check_compatible(self, observation_space: Any, action_space: Any) -> None:
         """Raise PolicyLoadError if the selector was exported for other spaces than the env's."""

@@ -272,3 +272,16 @@ def test_a_mask_that_allows_nothing_is_an_error(selector):
     p = policies.make(f"onnx:{selector}")
     with pytest.raises(ValueError, match="allows no action"):
         p.predict(np.zeros(223, dtype=np.float32), action_masks=np.zeros(45, dtype=bool))
+
+
+def test_metadata_that_contradicts_the_graph_is_refused(tmp_path, selector):
+    import onnx
+
+    model = onnx.load(selector)
+    for prop in model.metadata_props:
+        if prop.key == "action_count":
+            prop.value = "46"
+    path = tmp_path / "lying.onnx"
+    path.write_bytes(model.SerializeToString())
+    with pytest.raises(PolicyLoadError, match="output 'logits' has shape \\['batch', 45\\]; its metadata says \\[batch, 46\\]"):
+        policies.make(f"onnx:{path}")
