@@ -22,7 +22,7 @@ from policies.onnx_policy import onnx_session  # noqa: E402
 
 ENV_ID = "EurobotMissionFast-v0"
 N_PARITY = 1000
-REAL_EPISODES = 4
+REAL_EPISODES = 10
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_onnx_logits_match_pytorch_and_masked_choices_agree(selector, env):
     ppo = policies.make("ppo:ppo_fast", env)
     onnx_policy = policies.make(f"onnx:{selector}", env)
     real_obs, real_masks = real_observations(env, ppo, REAL_EPISODES)
-    assert 50 <= len(real_obs) < N_PARITY
+    assert 100 <= len(real_obs) < N_PARITY
     rng = np.random.default_rng(19)
     space = env.observation_space
     space.seed(19)
