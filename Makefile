@@ -17,7 +17,7 @@ setup: $(STAMP)
 $(STAMP): setup.cfg pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev,onnx]"
 	touch $(STAMP)
 
 test: $(STAMP)
@@ -28,7 +28,7 @@ setup-scale: $(SCALE_STAMP)
 $(SCALE_STAMP): setup.cfg pyproject.toml constraints-scale.txt
 	test -x $(SCALE_PY) || $(PYTHON) -m venv $(SCALE_VENV)
 	$(SCALE_PY) -m pip install --quiet --upgrade pip
-	$(SCALE_PY) -m pip install --quiet -c constraints-scale.txt -e ".[dev,scale]"
+	$(SCALE_PY) -m pip install --quiet -c constraints-scale.txt -e ".[dev,scale,onnx]"
 	touch $(SCALE_STAMP)
 
 # The whole suite again with the scale extra (RLlib's gymnasium), the Ray tests included:
