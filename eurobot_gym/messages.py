@@ -12,7 +12,10 @@ import enum
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 from nav_core.geometry import Pose2D, Twist2D
+from nav_core.laser import LaserScan
 from nav_core.localization import PoseWithCovariance  # the /amcl_pose record, shared with nav_core
 
 from .rules import Team
@@ -25,6 +28,7 @@ __all__ = [
     "PoseStamped",
     "PoseWithCovariance",
     "Odometry",
+    "TickMessages",
 ]
 
 
@@ -75,3 +79,31 @@ class Odometry(NamedTuple):
     pose: Pose2D
     twist: Twist2D
     stamp: float = 0.0
+
+
+@dataclass(frozen=True)
+class TickMessages:
+    """What the robot's topics carry in one control period of the mission simulation: what a
+    tick observer (``MissionSimulation.tick_observers``) is handed, e.g. to write a ROS 2 bag.
+
+    stamp: the match clock [s]; odometry: the wheel odometry's reading (/odom);
+    scan: the LiDAR sweep taken this period, None between sweeps (/scan);
+    estimate: the localizer's map-frame pose (/amcl_pose; with ``odometry``
+    it gives the map -> odom transform); crates, pantries: the camera's
+    detections (robot frame) when it took a frame this period, else None
+    (/crate/detections, /pantry/detections); manipulation: the pick/place
+    request sent to the gripper since the previous period, if any
+    (/manipulation/command); plan: the navigator's current global plan,
+    (N, 3) [x, y, yaw] map frame [m, rad], None when it has none (/plan);
+    true_pose: the robot's true pose (map frame), for evaluation only.
+    """
+
+    stamp: float
+    odometry: Odometry
+    scan: LaserScan | None
+    estimate: PoseWithCovariance
+    crates: tuple[CrateDetection, ...] | None
+    pantries: tuple[PantryDetection, ...] | None
+    manipulation: CrateManipulation | None
+    plan: np.ndarray | None
+    true_pose: Pose2D

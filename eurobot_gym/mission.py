@@ -11,6 +11,12 @@ reads the results. One control period (:meth:`MissionSimulation.tick`):
 4. odometry is read every period, the LiDAR and the camera at their rates;
 5. the localizer takes odometry and scan; the obstacle layer takes the scan;
 6. the world model takes the camera's detections at the estimated pose.
+
+Each period ends by handing the :class:`~eurobot_gym.messages.TickMessages`
+of that period (odometry, scan, estimate, detections, manipulation, plan)
+to every callable in :attr:`MissionSimulation.tick_observers` (the seam a
+ROS 2 bag recorder plugs into). Observers only read: an episode is the same
+with and without them; with none registered, no record is built.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from nav_core.laser import LaserScan, LikelihoodField
 from . import rules
 from .config import EnvConfig
 from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer, SlamLocalizer
-from .messages import CrateManipulation, ManipulationCommand, PoseStamped
+from .messages import CrateManipulation, ManipulationCommand, PoseStamped, TickMessages
 from .navigator import Drive, NavGoal, Navigator, NavStatus, approach_direction, approach_pose
 from .faults import FaultInjector
 from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
@@ -160,6 +166,11 @@ class MissionSimulation:
         self._known_opponent: np.ndarray | None = None  # the footprint last marked
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
         self.frame_hook: Callable[[], None] | None = None
+        # called with each control period's TickMessages (after sensing); see tick_messages()
+        self.tick_observers: list[Callable[[TickMessages], None]] = []
+        self._tick_scan: LaserScan | None = None  # this period's sweep, the camera's frame, the request sent
+        self._tick_detections: tuple | None = None
+        self._tick_manipulation: CrateManipulation | None = None
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
         self._deliverable_key: tuple | None = None  # can_deliver_to's answers, for the state of this key
         self._deliverable: dict[int, bool] = {}
@@ -207,8 +218,23 @@ class MissionSimulation:
         self.opponent.tick(self._dt)
         self.world.step(self._dt)
         self._sense()
+        if self.tick_observers:
+            messages = self.tick_messages()
+            for observer in self.tick_observers:
+                observer(messages)
+        self._tick_manipulation = None
         if self.frame_hook is not None:
             self.frame_hook()
+
+    def tick_messages(self) -> TickMessages:
+        """The topics' messages of the latest control period (after the last sensing), as
+        :attr:`tick_observers` get them; read-only (the localizer's estimate is its cached one)."""
+        seen = self._tick_detections
+        crates, pantries = (None, None) if seen is None else (tuple(seen[0]), tuple(seen[1]))
+        path = self.navigator.path
+        return TickMessages(self.world.time, self._odometry_reading, self._tick_scan, self.localizer.estimate,
+                            crates, pantries, self._tick_manipulation, None if path is None else path.poses,
+                            self.world.robot_pose(self.team))
 
     def _sense(self) -> None:
         w = self.world
@@ -216,7 +242,7 @@ class MissionSimulation:
         if self.faults.kidnap_due(now):
             self._kidnap()
         true_pose = w.robot_pose(self.team)
-        odom = self.odometry.update(true_pose, now, self.faults.wheel_scale(now, self._dt))
+        odom = self._odometry_reading = self.odometry.update(true_pose, now, self.faults.wheel_scale(now, self._dt))
         scan = None
         if now >= self._next_scan - 1e-9:
             self._next_scan += self._scan_period
@@ -227,6 +253,8 @@ class MissionSimulation:
             if self.config.obstacles == "truth":
                 self._track_known_opponent(now)
         self.localizer.update(odom, scan)
+        self._tick_scan = scan
+        self._tick_detections = None
         # the ground truth's estimate is the true pose itself (its covariance is built when asked)
         est = self._estimate = true_pose if self._true_localizer else self.localizer.estimate.pose
         self._estimate_of = self.localizer
@@ -240,6 +268,7 @@ class MissionSimulation:
             crates = self.faults.detections(crates, cam.fov, cam.max_range, cam.offset)
             self.world_model.add_pantry_detections(pantries, est, now)
             self.world_model.add_crate_detections(crates, est, now)
+            self._tick_detections = (crates, pantries)
         err = math.hypot(est.x - true_pose.x, est.y - true_pose.y)
         self.stats.localization_errors.append(err)
         self.stats.trajectory.append((true_pose.x, true_pose.y))
@@ -397,6 +426,7 @@ class MissionSimulation:
             self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
             self.tick(Twist2D(0.0, 0.0))
             return OptionReport(OptionOutcome.FAILED, 0.0, "no crate within reach", request)
+        self._tick_manipulation = request
         result = self.world.manipulate(self.team, CrateManipulation(target, ManipulationCommand.PICK))
         if not result.accepted:
             self.tick(Twist2D(0.0, 0.0))
@@ -488,7 +518,7 @@ class MissionSimulation:
             return failed
         belief = carried[0]
         world_id = self._carried_map.get(belief.id, -1)
-        request = CrateManipulation(belief.id, ManipulationCommand.PLACE)
+        request = self._tick_manipulation = CrateManipulation(belief.id, ManipulationCommand.PLACE)
         result = self.world.manipulate(self.team, CrateManipulation(world_id, ManipulationCommand.PLACE))
         if not result.accepted:
             if pantry_id is not None and result.reason.startswith("no free spot"):
