@@ -111,7 +111,8 @@ class BagRecorder:
     messages of a SLAM localizer [s] (the known map of the other localizers
     is written once). Use :meth:`attach` after the env's reset, and
     :meth:`close` (or a ``with`` block) at the end; ``counts`` holds the
-    messages written per topic.
+    messages written per topic. An attached recorder holds an open bag: close
+    it before copying or pickling the env.
     """
 
     def __init__(self, path: str | Path, storage: str = "sqlite3", map_period: float = 1.0) -> None:
@@ -127,7 +128,10 @@ class BagRecorder:
         self.store = eurobot_typestore()
         self.ros = RosMessages(self.store)
         self.map_period = float(map_period)
-        self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        try:
+            self._writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
+        except TypeError:  # a rosbags before the version argument writes its one version
+            self._writer = Writer(self.path, storage_plugin=plugins[storage])
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
         self._sim = None

@@ -49,6 +49,7 @@ __all__ = [
     "replay_amcl",
     "write_trajectory",
     "read_trajectory",
+    "map_fractions",
     "main",
 ]
 
@@ -59,7 +60,8 @@ _log = logging.getLogger(__name__)
 class ReplayResult:
     """What a replay produced.
 
-    trajectory: (N, 4) [stamp s, x m, y m, yaw rad] map-frame pose after each scan;
+    trajectory: (N, 4) [stamp s, x m, y m, yaw rad] map-frame pose after each scan (the online
+        estimate, as the robot had it then);
     times: (N,) wall time of each scan's update [s]; grid: the map (SLAM), else None;
     integrated: scans added to the map (SLAM); matched: scans whose match was accepted (SLAM);
     loop_closures: loop-closure edges (SLAM).

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import Pose2D, quaternion_to_yaw, yaw_to_quaternion, Quaternion
+from ..geometry import Pose2D, Quaternion, quaternion_to_yaw, yaw_to_quaternion
 from ..grid import OccupancyGrid
 from ..laser import LaserScan
 from . import LogFormatError, LogScan, SensorLog
@@ -237,7 +237,8 @@ def _interpolate(stamps: np.ndarray, poses: np.ndarray, t: float) -> Pose2D | No
 
 
 def read_rosbag2(path: str | Path, scan_topic: str | None = None, odom_topic: str | None = None) -> SensorLog:
-    """The scans of a ROS 2 bag with their odometry poses (see the module's docstring).
+    """The scans of a ROS 2 bag (its folder, or a .db3 / .mcap file in it) with their odometry poses
+    (see the module's docstring).
 
     scan_topic, odom_topic: default the bag's only LaserScan / Odometry
     topic, else ``/scan`` / ``/odom``. Errors (LogFormatError) name the bag

@@ -1,0 +1,28 @@
+"""python -m evaluate.rosbag: input errors are one line and exit code 2; an MCAP bag replays."""
+
+import pytest
+
+from evaluate.rosbag import main, record_episode
+
+
+def test_an_existing_output_folder_is_refused(tmp_path, capsys):
+    assert main(["--out", str(tmp_path)]) == 2
+    assert "exists already" in capsys.readouterr().err
+
+
+def test_an_unknown_env_is_refused(tmp_path, capsys):
+    assert main(["--env", "Nope-v0", "--out", str(tmp_path / "bag")]) == 2
+    assert "not a Eurobot env" in capsys.readouterr().err
+    assert not (tmp_path / "bag").exists()
+
+
+def test_an_mcap_bag_of_a_short_match_reads_back(tmp_path):
+    pytest.importorskip("rosbags")
+    from nav_core.logs import read_log
+
+    out = tmp_path / "bag"
+    summary = record_episode("greedy", "EurobotMission-v0", 7, out, storage="mcap", config={"max_steps": 2})
+    assert any(p.suffix == ".mcap" for p in out.iterdir())
+    log = read_log(out)
+    assert len(log) == summary["messages"]["/scan"]
+    assert all(b.stamp > a.stamp for a, b in zip(log.scans, log.scans[1:]))
