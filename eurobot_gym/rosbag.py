@@ -21,8 +21,10 @@ stamped in sim time (the match clock, from 0 s), with the seed's topic graph:
 | /manipulation/command | eurobot_interfaces/CrateManipulation | every pick / place request |
 
 The seed's own messages are defined in :data:`EUROBOT_INTERFACES` (.msg
-text) and registered with the bag, which stores their definitions, so any
-rosbag2 reader (rosbags, ``ros2 bag``) can decode them without the package.
+text) and registered with the bag, which stores their definitions: rosbags
+(and any reader that decodes from the stored definitions) reads them without
+the package; ``ros2 bag play`` needs an eurobot_interfaces package built from
+them for those three topics (the standard ones play as they are).
 The recorder only reads the simulation: an episode is the same with and
 without it.
 """

@@ -11,7 +11,9 @@ bag folder ``--out`` (sqlite3, or mcap with ``--storage mcap``), in sim time:
 /scan, /odom, /tf, /tf_static, /map, /plan, /amcl_pose, /clock and the seed's
 /crate/detections, /pantry/detections and /manipulation/command, whose
 eurobot_interfaces definitions the bag carries. The bag replays with
-``python -m nav_core.replay OUT --slam --out DIR`` or with ``ros2 bag play``.
+``python -m nav_core.replay OUT --slam --out DIR``, or with ``ros2 bag play``
+(the seed's three topics need an eurobot_interfaces package built from the
+definitions).
 Needs the ``ros`` extra (``pip install -e '.[ros]'``). Input errors: one
 ``error:`` line, exit code 2.
 """
