@@ -13,7 +13,7 @@ stamped in sim time (the match clock, from 0 s), with the seed's topic graph:
 | /tf | tf2_msgs/TFMessage: map -> odom, odom -> base_link | every control period |
 | /tf_static | tf2_msgs/TFMessage: base_link -> laser | with the first scan |
 | /scan | sensor_msgs/LaserScan (frame laser) | every LiDAR sweep (10 Hz) |
-| /amcl_pose | geometry_msgs/PoseWithCovarianceStamped | every LiDAR sweep |
+| /amcl_pose | geometry_msgs/PoseWithCovarianceStamped | at the LiDAR's rate (10 Hz) |
 | /map | nav_msgs/OccupancyGrid | at the start (the known table map); SLAM: its map every ``map_period`` |
 | /plan | nav_msgs/Path | whenever the navigator's plan changes (empty: no plan) |
 | /crate/detections | eurobot_interfaces/CrateDetectionArray (frame base_link) | every camera frame |
@@ -144,6 +144,7 @@ class BagRecorder:
         self._static_map: OccupancyGrid | None = None
         self._slam = None
         self._scan_period = 0.0
+        self._next_pose = 0.0
 
     # --- lifecycle ---
     def attach(self, sim: Any) -> None:
@@ -206,6 +207,8 @@ class BagRecorder:
                 self._write("/tf_static", t, ros.tf([ros.transform(t, "base_link", "laser", m.scan.sensor_pose)]))
                 self._static_written = True
             self._write("/scan", t, ros.laser_scan(m.scan, "laser", self._scan_period))
+        if t >= self._next_pose - 1e-9:  # at the LiDAR's rate, scans or not (the fast variant takes none)
+            self._next_pose += self._scan_period
             self._write("/amcl_pose", t, ros.pose_with_covariance(t, est.pose, est.covariance))
         self._write_map(t)
         self._write_plan(t, m.plan)

@@ -26,3 +26,11 @@ def test_an_mcap_bag_of_a_short_match_reads_back(tmp_path):
     log = read_log(out)
     assert len(log) == summary["messages"]["/scan"]
     assert all(b.stamp > a.stamp for a, b in zip(log.scans, log.scans[1:]))
+
+
+def test_the_fast_variant_has_poses_but_no_scans(tmp_path):
+    pytest.importorskip("rosbags")
+    summary = record_episode("greedy", "EurobotMissionFast-v0", 7, tmp_path / "bag", config={"max_steps": 2})
+    counts = summary["messages"]
+    assert counts["/scan"] == 0 and counts["/tf_static"] == 0  # the fast variant takes no scans
+    assert abs(counts["/amcl_pose"] - counts["/odom"] / 2) <= 1  # still at the LiDAR's 10 Hz
