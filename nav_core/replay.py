@@ -260,9 +260,11 @@ def main(argv: list[str] | None = None) -> int:
         summary: dict = {"log": str(args.log), "format": log.format, "scans_in_log": len(log),
                          "range_max_m": log.range_max(), "odometry_path_m": round(log.travelled(), 3),
                          "notes": log.notes}
+        if args.max_scans:  # the map spans the scans replayed, not the whole log
+            log.scans = log.scans[:args.max_scans]
         if args.slam:
             config = slam_config_for(log, args.resolution, args.margin)
-            result = replay_slam(log, config, args.max_scans)
+            result = replay_slam(log, config)
             grid = result.grid
             yaml_path = map_io.save_map(grid, args.out / "map.yaml", occupied_thresh=config.occupied_threshold / 100.0)
             summary.update(mode="slam", map=str(yaml_path), map_cells=[grid.info.width, grid.info.height],
@@ -275,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             grid = map_io.load_map(args.amcl)
             start = Pose2D(*args.initial_pose) if args.initial_pose else None
-            result = replay_amcl(log, grid, amcl_config_for(grid), start, seed=args.seed, max_scans=args.max_scans)
+            result = replay_amcl(log, grid, amcl_config_for(grid), start, seed=args.seed)
             summary.update(mode="amcl", map=str(args.amcl))
     except (LogFormatError, ConfigError, map_io.MapFormatError, ImportError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
