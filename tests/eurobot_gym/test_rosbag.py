@@ -55,6 +55,20 @@ def test_an_observer_changes_nothing_and_sees_every_tick():
     assert [(m.true_pose.x, m.true_pose.y) for m in seen] == traj_observed[1:]
 
 
+def test_without_observers_no_record_is_built(monkeypatch):
+    env = gym.make("EurobotMission-v0", config=CONFIG)
+    env.reset(seed=SEED)
+    sim = env.unwrapped.sim
+
+    def refuse():
+        raise AssertionError("tick_messages built without an observer")
+
+    monkeypatch.setattr(sim, "tick_messages", refuse)
+    env.step(env.unwrapped.actions.scan)  # turning in place: a few dozen control periods
+    assert sim.time > 1.0
+    env.close()
+
+
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
     pytest.importorskip("rosbags")
