@@ -15,7 +15,7 @@ from nav_core.replay import (amcl_config_for, main, map_fractions, read_trajecto
                              slam_config_for, write_trajectory)
 
 INTEL = Path(__file__).parent / "data" / "intel-lab-corrected-flaser.log.gz"
-N_SCANS = 300  # the first 300 scans: about 150 m of the lab's corridors, one loop
+N_SCANS = 300  # the first 300 scans: 183 m of driving through the lab's corridors
 
 
 def drifted(log: SensorLog, n: int, scale: float = 1.01, yaw_per_m: float = math.radians(0.25)) -> SensorLog:
