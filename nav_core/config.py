@@ -122,6 +122,9 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         args = typing.get_args(tp)
         if value is None and type(None) in args:
             return None
+        others = [arg for arg in args if arg is not type(None)]
+        if len(others) == 1:  # an optional field: the one type's own error, naming the key inside it
+            return _convert(value, others[0], key)
         for arg in args:
             if arg is type(None):
                 continue

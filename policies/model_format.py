@@ -7,8 +7,9 @@ A model file (``*.safetensors``) holds
   optimizer's per-parameter state;
 * one JSON document in the safetensors header (metadata key ``eurobot_gym``):
   the format and its version, the policy class (one of
-  :data:`POLICY_CLASSES`), its keyword arguments (net_arch, activation by
-  name), the observation and action spaces, the step count, and whatever the
+  :data:`POLICY_CLASSES`: the MLP, or :class:`policies.slot_policy.SlotPolicy`),
+  its keyword arguments (net_arch, activation by name; hidden for the slot
+  network), the observation and action spaces, the step count, and whatever the
   writer adds (training config, package versions, evaluations).
 
 Reading it parses JSON and copies tensor bytes: a file from a stranger can be
@@ -65,7 +66,7 @@ FORMAT = "eurobot-gym/policy"
 FORMAT_VERSION = 1
 METADATA_KEY = "eurobot_gym"
 # the policy classes a file may name, and the activations by name (no class is ever looked up from a file)
-POLICY_CLASSES = ("MaskableActorCriticPolicy",)
+POLICY_CLASSES = ("MaskableActorCriticPolicy", "SlotPolicy")
 ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu", "gelu", "silu")
 MAX_FILE_BYTES = 2 << 30  # a policy of this project is a few MB; this bounds what a reader allocates
 MAX_ZIP_MEMBER_BYTES = 1 << 30
@@ -189,8 +190,21 @@ def policy_metadata(policy: Any, **extra: Any) -> dict[str, Any]:
     """The JSON metadata of a MaskableActorCriticPolicy (``extra`` entries are added as they are)."""
     from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
+    from .slot_policy import SlotPolicy
+
+    if type(policy) is SlotPolicy:
+        meta = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "policy_class": "SlotPolicy",
+            "policy_kwargs": {"hidden": int(policy.hidden)},
+            "observation_space": space_to_json(policy.observation_space),
+            "action_space": space_to_json(policy.action_space),
+        }
+        meta.update(extra)
+        return meta
     if type(policy) is not MaskableActorCriticPolicy:
-        raise TypeError(f"a policy file holds a MaskableActorCriticPolicy, not {type(policy).__name__}")
+        raise TypeError(f"a policy file holds a MaskableActorCriticPolicy or a SlotPolicy, not {type(policy).__name__}")
     net_arch = policy.net_arch
     meta = {
         "format": FORMAT,
@@ -232,6 +246,8 @@ def build_policy(metadata: dict[str, Any], where: str = "model") -> Any:
     kwargs = metadata.get("policy_kwargs")
     if not isinstance(kwargs, dict):
         raise ValueError("policy_kwargs must be a mapping")
+    if metadata["policy_class"] == "SlotPolicy":
+        return _build_slot_policy(metadata, kwargs)
     unknown = set(kwargs) - {"net_arch", "activation_fn", "ortho_init", "share_features_extractor"}
     if unknown:
         raise ValueError(f"policy_kwargs has unknown keys {sorted(unknown)}")
@@ -253,6 +269,23 @@ def build_policy(metadata: dict[str, Any], where: str = "model") -> Any:
         ortho_init=kwargs.get("ortho_init", True),
         share_features_extractor=kwargs.get("share_features_extractor", True),
     )
+
+
+def _build_slot_policy(metadata: dict[str, Any], kwargs: dict[str, Any]) -> Any:
+    from gymnasium import spaces
+
+    from .slot_policy import SlotPolicy
+
+    if set(kwargs) != {"hidden"}:
+        raise ValueError(f"policy_kwargs of a SlotPolicy must be exactly {{hidden}} (got {sorted(kwargs)})")
+    hidden = kwargs["hidden"]
+    if not isinstance(hidden, int) or isinstance(hidden, bool) or not 1 <= hidden <= 4096:
+        raise ValueError(f"policy_kwargs.hidden must be an integer in [1, 4096] (got {hidden!r})")
+    obs_space = space_from_json(metadata.get("observation_space"), "observation_space")
+    act_space = space_from_json(metadata.get("action_space"), "action_space")
+    if not isinstance(act_space, spaces.Discrete):
+        raise ValueError("action_space must be Discrete for a SlotPolicy")
+    return SlotPolicy(obs_space, act_space, lambda _: 0.0, hidden=hidden)
 
 
 # --- optimizer state as tensors + JSON ---------------------------------------------------------------

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from nav_core.config import ConfigError, require_non_negative, require_positive, require_range
 
-__all__ = ["PPOConfig", "RLlibConfig", "TrainConfig"]
+__all__ = ["ImitationConfig", "PPOConfig", "RLlibConfig", "TrainConfig"]
 
 
 @dataclass(frozen=True)
@@ -16,8 +16,11 @@ class PPOConfig:
 
     learning_rate; n_steps: rollout length per env [decisions]; batch_size;
     n_epochs; gamma: discount per decision; gae_lambda; clip_range;
-    ent_coef; vf_coef; max_grad_norm; net_arch: hidden layer sizes of the
-    policy and value networks.
+    ent_coef; vf_coef; max_grad_norm; policy: "mlp" (sb3's MlpPolicy over
+    the flat observation) or "slot" (:class:`policies.slot_policy.SlotPolicy`:
+    one network shared by every crate slot and every pantry); net_arch:
+    hidden layer sizes of the MLP's policy and value networks; hidden: the
+    slot network's width.
     """
 
     learning_rate: float = 3e-4
@@ -31,9 +34,12 @@ class PPOConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     net_arch: tuple[int, ...] = (256, 256)
+    policy: Literal["mlp", "slot"] = "mlp"
+    hidden: int = 64
 
     def __post_init__(self) -> None:
         require_positive("learning_rate", self.learning_rate)
+        require_range("hidden", self.hidden, 1, 4096)
         require_range("n_steps", self.n_steps, 8, 1_000_000)
         require_range("batch_size", self.batch_size, 2, 1_000_000)
         require_range("n_epochs", self.n_epochs, 1, 1000)
@@ -45,6 +51,47 @@ class PPOConfig:
         require_positive("max_grad_norm", self.max_grad_norm)
         if not self.net_arch or any(n <= 0 for n in self.net_arch):
             raise ConfigError("net_arch", f"must be a list of positive layer sizes (got {list(self.net_arch)})")
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """The imitation warm start before PPO (:mod:`train.imitation`): behaviour cloning, then DAgger rounds.
+
+    teacher: the policy imitated (a ``policies.make`` name: planner,
+    heuristic, greedy); rounds: data rounds (round 0: the teacher plays;
+    later ones: the student plays and the teacher labels) [-]; matches: per
+    round [-]; beta: probability that the teacher takes a decision over in
+    rounds after the first [-]; epochs: passes over all data per round [-];
+    learning_rate, batch_size: of the cloning (Adam); value_coef: weight of
+    the critic's least-squares loss on discounted returns [-]; workers:
+    processes that play the matches [-]; data_seed: the first match's seed
+    for training seed 0 (held apart from the evaluation seeds; each training
+    seed adds 100,000, so two seeds' runs see different matches) [-].
+    """
+
+    teacher: str = "planner"
+    rounds: int = 3
+    matches: int = 300
+    beta: float = 0.5
+    epochs: int = 30
+    learning_rate: float = 1e-3
+    batch_size: int = 256
+    value_coef: float = 0.002
+    workers: int = 2
+    data_seed: int = 200_000
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.teacher, str) or not self.teacher or self.teacher.startswith(("ppo:", "rllib:")):
+            raise ConfigError("teacher", f"must name a scripted policy: planner, heuristic or greedy (got {self.teacher!r})")
+        require_range("rounds", self.rounds, 1, 100)
+        require_range("matches", self.matches, 1, 1_000_000)
+        require_range("beta", self.beta, 0.0, 1.0)
+        require_range("epochs", self.epochs, 1, 10_000)
+        require_positive("learning_rate", self.learning_rate)
+        require_range("batch_size", self.batch_size, 1, 1_000_000)
+        require_non_negative("value_coef", self.value_coef)
+        require_range("workers", self.workers, 1, 64)
+        require_range("data_seed", self.data_seed, 0, 2**31 - 1)
 
 
 @dataclass(frozen=True)
@@ -88,7 +135,9 @@ class TrainConfig:
     the model at the end; out_dir: where the run is written; backend:
     "sb3" (stable-baselines3 MaskablePPO, local processes) or "rllib" (Ray
     RLlib PPO with action masking; the ``scale`` extra), also set by
-    ``--backend``; rllib: the RLlib backend's own settings.
+    ``--backend``; rllib: the RLlib backend's own settings; imitation: an
+    imitation warm start before PPO (None: PPO from scratch; with it,
+    total_timesteps may be 0 for the cloned student alone; sb3 backend).
     """
 
     env_id: str = "EurobotMissionFast-v0"
@@ -108,9 +157,12 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     backend: Literal["sb3", "rllib"] = "sb3"
     rllib: RLlibConfig = field(default_factory=RLlibConfig)
+    imitation: ImitationConfig | None = None
 
     def __post_init__(self) -> None:
-        require_range("total_timesteps", self.total_timesteps, 1, 10**9)
+        require_range("total_timesteps", self.total_timesteps, 0 if self.imitation is not None else 1, 10**9)
+        if self.imitation is not None and self.backend != "sb3":
+            raise ConfigError("imitation", "the imitation warm start runs on the sb3 backend only (backend: sb3)")
         require_range("n_envs", self.n_envs, 1, 64)
         require_range("eval_freq", self.eval_freq, 1, 10**9)
         require_range("eval_episodes", self.eval_episodes, 0, 10**6)

@@ -275,8 +275,14 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
         random.seed(cfg.seed)
         np.random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
+    if p.policy == "slot":
+        from policies.slot_policy import SlotPolicy
+
+        policy_class, policy_kwargs = SlotPolicy, {"hidden": p.hidden}
+    else:
+        policy_class, policy_kwargs = "MlpPolicy", {"net_arch": list(p.net_arch)}
     model = MaskablePPO(
-        "MlpPolicy",
+        policy_class,
         vec,
         learning_rate=p.learning_rate,
         n_steps=p.n_steps,
@@ -288,7 +294,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
         ent_coef=p.ent_coef,
         vf_coef=p.vf_coef,
         max_grad_norm=p.max_grad_norm,
-        policy_kwargs={"net_arch": list(p.net_arch)},
+        policy_kwargs=policy_kwargs,
         tensorboard_log=str(out / "tb"),
         seed=cfg.seed,
         device=cfg.device,
@@ -307,11 +313,20 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
         set_rng_state(rng)
         LOG.info("resumed from %s at %d steps", content.path, steps)
 
+    t0 = time.time()
+    record: dict[str, Any] = {"seed": cfg.seed, "config": config_map, "versions": run_versions}
+    if cfg.imitation is not None and start is None:  # a PPO checkpoint already holds the warm start
+        from .imitation import run_imitation
+
+        record["imitation"] = run_imitation(
+            cfg.imitation, model, cfg.env_id, cfg.env_config, out, p.gamma, cfg.seed,
+            save=lambda path: save_maskable_ppo(path, model, training=record))
+        if cfg.eval_episodes > 0:  # the curve's first point: the student before PPO
+            student = evaluate_model(model, cfg.eval_env_id, cfg.env_config, cfg.eval_episodes, cfg.eval_seed)
+            append_curve(out / "eval" / "curve.csv", 0, time.time() - t0, student["mean_score"], "imitation")
     # SB3 seeds the vec env with cfg.seed + i when it sets up a model; put our seeds back,
     # shifted by the steps done, so a resumed run does not replay the opening episodes
     vec.seed(base_seed)
-    t0 = time.time()
-    record = {"seed": cfg.seed, "config": config_map, "versions": run_versions}
 
     def save_checkpoint() -> None:
         steps = int(model.num_timesteps)
@@ -340,6 +355,14 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
                               best_mean_score=float(self.parent.best_mean_reward))
             return True
 
+    class CurveLog(BaseCallback):
+        """One row of eval/curve.csv per periodic evaluation: decisions, wall time [s], mean score."""
+
+        def _on_step(self) -> bool:
+            append_curve(out / "eval" / "curve.csv", int(model.num_timesteps), wall_before + time.time() - t0,
+                         float(self.parent.last_mean_reward), "ppo")
+            return True
+
     callbacks: list[Any] = [Checkpoint()]
     if cfg.eval_episodes > 0:
         callbacks.append(MaskableEvalCallback(
@@ -349,6 +372,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
             log_path=str(out / "eval"),
             best_model_save_path=None,
             callback_on_new_best=SaveBest(),
+            callback_after_eval=CurveLog(),
             deterministic=True,
             verbose=0,
         ))
@@ -373,8 +397,22 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
     save_maskable_ppo(out / "model.safetensors", model, train_wall_time_s=wall, training=record,
                       final_eval=report.get("final_eval"))
     (out / "final_eval.json").write_text(json.dumps(report, indent=2))
+    if (out / "eval" / "curve.csv").is_file():
+        from .curves import plot_curves
+
+        plot_curves([out], out / "learning_curve.png")
     LOG.info("done: %d decisions in %.0f s; model %s", model.num_timesteps, wall, out / "model.safetensors")
     return 0
+
+
+def append_curve(path: Path, decisions: int, wall_s: float, mean_score: float, stage: str) -> None:
+    """Add one evaluation to a run's learning curve (``decisions,wall_s,mean_score,stage``; header on creation)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    new = not path.is_file()
+    with open(path, "a") as f:
+        if new:
+            f.write("decisions,wall_s,mean_score,stage\n")
+        f.write(f"{decisions},{wall_s:.1f},{mean_score:.3f},{stage}\n")
 
 
 def progress_log(total: int, every_s: float = 30.0) -> Any:
