@@ -46,7 +46,36 @@ class MaskablePPOPolicy:
         deterministic: bool = True,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, Any]:
+        obs = np.asarray(observation)
+        if deterministic and obs.ndim == 1 and obs.shape == self.observation_space.shape:
+            return np.asarray(self.choose(obs, action_masks)), state
         return self.network.predict(observation, state, episode_start, deterministic, action_masks=action_masks)
+
+    def logits(self, observation: np.ndarray) -> np.ndarray:
+        """The actor's action logits for one flat observation, unmasked (float32)."""
+        import torch
+
+        net = self.network
+        with torch.inference_mode():
+            x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
+            features = net.extract_features(x, net.pi_features_extractor) if not net.share_features_extractor \
+                else net.extract_features(x)
+            return net.action_net(net.mlp_extractor.forward_actor(features))[0].numpy()
+
+    def choose(self, observation: np.ndarray, action_masks: np.ndarray | None = None) -> int:
+        """The deterministic choice for one observation: the valid action of the highest logit.
+
+        The same action as the network's masked ``predict(deterministic=True)``
+        (the mode of the masked distribution), without building the
+        distribution: a third of the time for the slot network.
+        """
+        logits = self.logits(observation)
+        if action_masks is not None:
+            mask = np.asarray(action_masks, dtype=bool).reshape(-1)
+            if mask.shape != logits.shape:
+                raise ValueError(f"action mask has {mask.size} entries; the model has {logits.size} actions")
+            logits = np.where(mask, logits, -np.inf)
+        return int(np.argmax(logits))
 
     def check_compatible(self, observation_space: Any, action_space: Any) -> None:
         """Raise PolicyLoadError if the model was trained for other spaces."""

@@ -63,7 +63,8 @@ class ImitationConfig:
     round [-]; beta: probability that the teacher takes a decision over in
     rounds after the first [-]; epochs: passes over all data per round [-];
     learning_rate, batch_size: of the cloning (Adam); value_coef: weight of
-    the critic's least-squares loss on discounted returns [-]; workers:
+    the critic's least-squares loss on discounted returns, in units of the
+    largest return [-]; workers:
     processes that play the matches [-]; data_seed: the first match's seed
     for training seed 0 (held apart from the evaluation seeds; each training
     seed adds 100,000, so two seeds' runs see different matches) [-].
@@ -76,7 +77,7 @@ class ImitationConfig:
     epochs: int = 30
     learning_rate: float = 1e-3
     batch_size: int = 256
-    value_coef: float = 0.002
+    value_coef: float = 0.5
     workers: int = 2
     data_seed: int = 200_000
 

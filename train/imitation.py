@@ -8,7 +8,8 @@ The recipe's first stage (``imitation:`` in a TrainConfig; :class:`train.config.
 2. Behaviour cloning: the MaskablePPO policy's actor is trained by
    cross-entropy on the teacher's actions (invalid actions masked out of the
    softmax, as the policy masks them when it plays), and its critic by
-   least squares on the discounted return of each decision, so that PPO
+   least squares on the discounted return of each decision (in units of
+   the largest return, so both losses weigh alike), so that PPO
    fine-tuning starts from a value function that fits the cloned policy.
 3. Rounds 1..: DAgger. The student of the round before plays, with the
    teacher taking over each decision with probability ``beta``; the teacher
@@ -167,7 +168,9 @@ def clone(policy: Any, datasets: list[dict[str, np.ndarray]], cfg: ImitationConf
     is_val = np.array([m in held for m in match])
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     o, m, a = torch.as_tensor(obs), torch.as_tensor(mask), torch.as_tensor(action)
-    ret = torch.as_tensor(returns, dtype=torch.float32)
+    # the critic's targets in units of the largest return, so its loss weighs like the actor's whatever the scores
+    scale = float(max(np.abs(returns).max(), 1.0))
+    ret = torch.as_tensor(returns / scale, dtype=torch.float32)
     torch.manual_seed(seed)
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
     very_negative = torch.tensor(-1e8)
@@ -192,7 +195,7 @@ def clone(policy: Any, datasets: list[dict[str, np.ndarray]], cfg: ImitationConf
         for k in range(0, len(order), cfg.batch_size):
             idx = order[k:k + cfg.batch_size]
             logits, values = forward(idx)
-            loss = torch.nn.functional.cross_entropy(logits, a[idx]) + cfg.value_coef * torch.mean((values - ret[idx]) ** 2)
+            loss = torch.nn.functional.cross_entropy(logits, a[idx]) + cfg.value_coef * torch.mean((values / scale - ret[idx]) ** 2)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -205,11 +208,13 @@ def clone(policy: Any, datasets: list[dict[str, np.ndarray]], cfg: ImitationConf
 
 
 def run_imitation(cfg: ImitationConfig, model: Any, env_id: str, env_config: dict[str, Any], out: Path,
-                  gamma: float, seed: int, save: Any) -> list[dict[str, Any]]:
-    """Every round (resuming after the last complete one); leaves ``model``'s policy the last round's student.
+                  gamma: float, seed: int, save: Any, resume: bool = False) -> list[dict[str, Any]]:
+    """Every round; leaves ``model``'s policy the last round's student.
 
     ``save(path)`` writes the model's policy as a safe model file (the
-    student that the next round's workers load).
+    student that the next round's workers load). With ``resume`` (the run's
+    config checked unchanged), the rounds whose data and student are complete
+    are kept; without it every round is played again and its files replaced.
     """
     from policies.model_format import PolicyLoadError, read_model_file
 
@@ -220,7 +225,7 @@ def run_imitation(cfg: ImitationConfig, model: Any, env_id: str, env_config: dic
     student: Path | None = None
     for k in range(cfg.rounds):
         data_path, student_path = folder / f"round_{k}.npz", folder / f"student_round_{k}.safetensors"
-        data = read_round(data_path)
+        data = read_round(data_path) if resume else None
         if data is not None and student_path.is_file():
             try:
                 content = read_model_file(student_path)

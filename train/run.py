@@ -320,7 +320,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
 
         record["imitation"] = run_imitation(
             cfg.imitation, model, cfg.env_id, cfg.env_config, out, p.gamma, cfg.seed,
-            save=lambda path: save_maskable_ppo(path, model, training=record))
+            save=lambda path: save_maskable_ppo(path, model, training=record), resume=resume)
         if cfg.eval_episodes > 0:  # the curve's first point: the student before PPO
             student = evaluate_model(model, cfg.eval_env_id, cfg.env_config, cfg.eval_episodes, cfg.eval_seed)
             append_curve(out / "eval" / "curve.csv", 0, time.time() - t0, student["mean_score"], "imitation")

@@ -24,7 +24,7 @@ imitation:
   epochs: 15
   learning_rate: 0.001
   batch_size: 256
-  value_coef: 0.002
+  value_coef: 0.5
   workers: 2
 ppo:
   policy: slot
