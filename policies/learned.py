@@ -57,14 +57,19 @@ class MaskablePPOPolicy:
 
         The features extractor of a 1-D Box observation is a Flatten (a
         no-op on a batch); any other one is refused rather than left out.
+        A SlotPolicy's actor is its SlotNetwork, then the identity.
         """
         from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        from .slot_policy import SlotNetwork
 
         net = self.network
         extractor = net.features_extractor if net.share_features_extractor else net.pi_features_extractor
         if type(extractor) is not FlattenExtractor or len(net.observation_space.shape) != 1:
             raise TypeError(f"model {str(self.path)!r}: only a flat observation with a FlattenExtractor can be "
                             f"exported (got {type(extractor).__name__}, shape {net.observation_space.shape})")
+        if type(net.mlp_extractor) is SlotNetwork:
+            return [net.mlp_extractor, net.action_net]
         return [*net.mlp_extractor.policy_net, net.action_net]
 
 

@@ -1,10 +1,13 @@
 """Exporting a learned policy's actor as an ONNX selector: its layers translated op by op, the env's layout as metadata.
 
-The actor of every learned policy here is a chain of ``nn.Linear`` layers
-and elementwise activations (stable-baselines3's ``policy_net`` then
-``action_net``; RLlib's actor encoder then ``pi``). Each policy type says
-which modules make its actor (``actor_layers()``); :func:`actor_graph`
-writes them as ONNX nodes (``Gemm`` and the activation's op) with the
+The actor of a learned policy here is a chain of ``nn.Linear`` layers and
+elementwise activations (stable-baselines3's ``policy_net`` then
+``action_net``; RLlib's actor encoder then ``pi``), or a
+:class:`policies.slot_policy.SlotNetwork` (then the identity). Each policy
+type says which modules make its actor (``actor_layers()``);
+:func:`actor_graph` writes them as ONNX nodes (``Gemm`` and the
+activation's op, :mod:`policies.onnx_graph`; the SlotNetwork's slicing,
+distances, pools and shared encoders, :mod:`policies.onnx_slot`) with the
 weights as initializers. Building the graph from the layers, rather than
 tracing the network with ``torch.onnx.export``, needs only the ``onnx``
 package: torch 2.13's default exporter (``dynamo=True``) needs onnxscript
@@ -20,112 +23,57 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from eurobot_gym.files import write_atomic
 from eurobot_gym.provenance import sha256_file, versions
 
+from .onnx_graph import OPSET, ExportError, GraphBuilder, layer_nodes, require_onnx
 from .onnx_policy import FORMAT, FORMAT_VERSION, INPUT_NAME, OUTPUT_NAME
 
 __all__ = ["OPSET", "ExportError", "actor_graph", "export_selector", "layout_json", "selector_metadata", "source_digest"]
 
-OPSET = 17  # onnxruntime >= 1.14 runs it; every op used here exists in it
 IR_VERSION = 8  # the IR version of opset 17 (onnx's newest would shut out older runtimes)
 DEFAULT_ENV_ID = "EurobotMission-v0"
-
-
-class ExportError(ValueError):
-    """A policy cannot be exported (no network, or a layer the translator does not know); the message says which."""
-
-
-def _require_onnx() -> Any:
-    try:
-        import onnx
-    except ImportError as err:
-        raise ExportError(f"exporting needs the onnx package, which is not installed: pip install "
-                          f"'eurobot-gym[onnx]' ({err})") from None
-    return onnx
 
 
 def actor_graph(layers: list[Any], observation_size: int, action_count: int, name: str = "actor") -> Any:
     """The ONNX graph ``observation (batch, observation_size) -> logits (batch, action_count)`` of ``layers``.
 
     ``layers``: torch modules applied in order. Known: Linear, Tanh, ReLU,
-    ELU, LeakyReLU, Sigmoid, SiLU, GELU (exact), and the no-ops Identity
-    and Flatten (on (batch, features) input). Anything else: ExportError.
+    ELU, LeakyReLU, Sigmoid, SiLU, GELU (exact), the no-ops Identity and
+    Flatten (on (batch, features) input), and a
+    :class:`policies.slot_policy.SlotNetwork` (its ``forward_actor``,
+    written by :mod:`policies.onnx_slot`). Anything else: ExportError.
     """
-    import torch.nn as nn
+    from onnx import TensorProto, helper
 
-    _require_onnx()
-    from onnx import TensorProto, helper, numpy_helper
+    from .onnx_slot import slot_network_nodes
+    from .slot_policy import SlotNetwork
 
-    nodes: list[Any] = []
-    initializers: list[Any] = []
+    g = GraphBuilder()
+    g.name(INPUT_NAME)
     x, width = INPUT_NAME, observation_size
-
-    def const(value: float, tag: str) -> str:
-        initializers.append(numpy_helper.from_array(np.array(value, dtype=np.float32), tag))
-        return tag
-
     for i, layer in enumerate(layers):
-        out = f"h{i}"
-        kind = type(layer)
-        if kind is nn.Linear:
-            w = layer.weight.detach().cpu().numpy().astype(np.float32)
-            if w.shape[1] != width:
-                raise ExportError(f"layer {i} ({layer}) takes {w.shape[1]} features, the one before gives {width}")
-            initializers.append(numpy_helper.from_array(w, f"w{i}"))
-            inputs = [x, f"w{i}"]
-            if layer.bias is not None:
-                initializers.append(numpy_helper.from_array(layer.bias.detach().cpu().numpy().astype(np.float32), f"b{i}"))
-                inputs.append(f"b{i}")
-            nodes.append(helper.make_node("Gemm", inputs, [out], name=f"linear{i}", transB=1))
-            width = w.shape[0]
-        elif kind in (nn.Identity, nn.Flatten):
-            continue  # on (batch, features) both give their input
-        elif kind is nn.Tanh:
-            nodes.append(helper.make_node("Tanh", [x], [out], name=f"tanh{i}"))
-        elif kind is nn.ReLU:
-            nodes.append(helper.make_node("Relu", [x], [out], name=f"relu{i}"))
-        elif kind is nn.Sigmoid:
-            nodes.append(helper.make_node("Sigmoid", [x], [out], name=f"sigmoid{i}"))
-        elif kind is nn.ELU:
-            nodes.append(helper.make_node("Elu", [x], [out], name=f"elu{i}", alpha=float(layer.alpha)))
-        elif kind is nn.LeakyReLU:
-            nodes.append(helper.make_node("LeakyRelu", [x], [out], name=f"leaky_relu{i}",
-                                          alpha=float(layer.negative_slope)))
-        elif kind is nn.SiLU:
-            nodes.append(helper.make_node("Sigmoid", [x], [f"{out}_sig"], name=f"silu{i}_sigmoid"))
-            nodes.append(helper.make_node("Mul", [x, f"{out}_sig"], [out], name=f"silu{i}"))
-        elif kind is nn.GELU and layer.approximate == "none":
-            # x * (1 + erf(x / sqrt 2)) / 2: opset 17 has no Gelu op (opset 20 does)
-            nodes += [
-                helper.make_node("Mul", [x, const(1.0 / math.sqrt(2.0), f"c{i}_rsqrt2")], [f"{out}_s"]),
-                helper.make_node("Erf", [f"{out}_s"], [f"{out}_erf"]),
-                helper.make_node("Add", [f"{out}_erf", const(1.0, f"c{i}_one")], [f"{out}_1p"]),
-                helper.make_node("Mul", [x, f"{out}_1p"], [f"{out}_x1p"]),
-                helper.make_node("Mul", [f"{out}_x1p", const(0.5, f"c{i}_half")], [out], name=f"gelu{i}"),
-            ]
+        if type(layer) is SlotNetwork:
+            x, width = slot_network_nodes(g, layer, x, width)
         else:
-            raise ExportError(f"layer {i} ({layer}) is not one the ONNX translator knows (Linear and elementwise "
-                              "activations: Tanh, ReLU, ELU, LeakyReLU, Sigmoid, SiLU, exact GELU)")
-        x = out
+            x, width = layer_nodes(g, layer, x, width, f"layer{i}", label=f"layer {i}")
     if width != action_count:
         raise ExportError(f"the actor's last layer gives {width} outputs, the action space has {action_count}")
-    if not nodes:
+    if not g.nodes:
         raise ExportError("the actor has no layers")
-    nodes[-1].output[0] = OUTPUT_NAME
-    graph = helper.make_graph(
-        nodes, name,
+    if list(g.nodes[-1].output) == [x]:
+        g.nodes[-1].output[0] = OUTPUT_NAME
+    else:  # the last layers were no-ops on a value computed earlier
+        g.nodes.append(helper.make_node("Identity", [x], [OUTPUT_NAME], name=OUTPUT_NAME))
+    return helper.make_graph(
+        g.nodes, name,
         [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, ["batch", observation_size])],
         [helper.make_tensor_value_info(OUTPUT_NAME, TensorProto.FLOAT, ["batch", action_count])],
-        initializers,
+        g.initializers,
     )
-    return graph
 
 
 def _span(s: slice | int) -> list[int]:
@@ -248,7 +196,7 @@ def export_selector(spec: str, out: str | Path, env_id: str | None = None) -> Pa
     import eurobot_gym  # noqa: F401  (registers the env ids)
     import policies
 
-    onnx = _require_onnx()
+    onnx = require_onnx()
     if not (spec.startswith("ppo:") or spec.startswith("rllib:")):
         raise ExportError(f"only learned policies can be exported (ppo:PATH or rllib:PATH), not {spec!r}")
     policy = policies.make(spec)

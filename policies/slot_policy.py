@@ -20,8 +20,10 @@ unchanged, and computes from it, in the network:
 Crate and pantry logits come from one head each, applied to every slot with
 the context; nest, park and scan from the context alone; the value from the
 context. Invalid actions are masked by the policy as in any
-MaskableActorCriticPolicy. Only torch operations: the network exports to
-ONNX as the MLP does.
+MaskableActorCriticPolicy. Only torch operations: :mod:`policies.onnx_slot`
+writes the same computation as ONNX ops (``python -m policies.export``), so
+a change to :meth:`SlotNetwork._encode` or ``_logits`` must be made there
+too (tests/policies/test_onnx.py fails until it is).
 """
 
 from __future__ import annotations
@@ -70,12 +72,14 @@ class SlotNetwork(nn.Module):
         self.crate_slots = crate_slots
         self.hidden = hidden
         self.batch_radius = batch_radius
+        self.table_scale = _SCALE  # [m] per observation unit of x, y (read by policies.onnx_slot)
+        self.pantry_slots = N_PANTRIES
         layout = ObservationLayout(crate_slots, 1)
         self.obs_size = layout.size
-        self._crates = (layout.crates.start, layout.crates.stop)
-        self._pantries = (layout.pantries.start, layout.pantries.stop)
-        self._own = [*range(0, 8), layout.nest, *range(layout.opponent.start, layout.opponent.stop)]
-        own = len(self._own)
+        self.crate_span = (layout.crates.start, layout.crates.stop)
+        self.pantry_span = (layout.pantries.start, layout.pantries.stop)
+        self.own_fields = [*range(0, 8), layout.nest, *range(layout.opponent.start, layout.opponent.stop)]
+        own = len(self.own_fields)
         self.crate_encoder = _mlp([5 + 5 + own, hidden, hidden])
         self.pantry_encoder = _mlp([5 + 3 + own, hidden, hidden])
         self.context = _mlp([own + 4 * hidden, hidden, hidden])
@@ -88,11 +92,11 @@ class SlotNetwork(nn.Module):
     def _encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Crate encodings (B, S, H), pantry encodings (B, P, H), context (B, H)."""
         b = obs.shape[0]
-        scale = obs.new_tensor(_SCALE)
-        own = obs[:, self._own]
+        scale = obs.new_tensor(self.table_scale)
+        own = obs[:, self.own_fields]
         robot = obs[:, 0:2] * scale  # [m]
-        crates = obs[:, self._crates[0]:self._crates[1]].reshape(b, self.crate_slots, 5)
-        pantries = obs[:, self._pantries[0]:self._pantries[1]].reshape(b, N_PANTRIES, 5)
+        crates = obs[:, self.crate_span[0]:self.crate_span[1]].reshape(b, self.crate_slots, 5)
+        pantries = obs[:, self.pantry_span[0]:self.pantry_span[1]].reshape(b, self.pantry_slots, 5)
         crate_xy = crates[..., 1:3] * scale
         pantry_xy = pantries[..., 1:3] * scale
         live = crates[..., 0] * (1.0 - crates[..., 4])  # known and not collected
@@ -107,7 +111,7 @@ class SlotNetwork(nn.Module):
         p_off = pantry_xy - robot[:, None, :]
         p_dist = torch.sqrt((p_off ** 2).sum(-1) + 1e-9)
         own_c = own[:, None, :].expand(b, self.crate_slots, own.shape[1])
-        own_p = own[:, None, :].expand(b, N_PANTRIES, own.shape[1])
+        own_p = own[:, None, :].expand(b, self.pantry_slots, own.shape[1])
         c_in = torch.cat([crates, c_off / 3.0, c_dist[..., None] / 3.0, near[..., None] / 4.0,
                           nearest_pantry[..., None] / 3.0, own_c], -1)
         p_in = torch.cat([pantries, p_off / 3.0, p_dist[..., None] / 3.0, own_p], -1)

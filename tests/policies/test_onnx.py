@@ -39,6 +39,25 @@ def env():
     e.close()
 
 
+@pytest.fixture(scope="module")
+def slot_model(tmp_path_factory, env):
+    """A small SlotPolicy model file (hidden 16, untrained, torch seed 0) in the safe format."""
+    from sb3_contrib import MaskablePPO
+
+    from policies.model_format import save_maskable_ppo
+    from policies.slot_policy import SlotPolicy
+
+    model = MaskablePPO(SlotPolicy, env, policy_kwargs={"hidden": 16}, seed=0, device="cpu")
+    return save_maskable_ppo(tmp_path_factory.mktemp("slot") / "slot16.safetensors", model)
+
+
+@pytest.fixture(scope="module")
+def slot_selector(slot_model):
+    out = slot_model.with_suffix(".onnx")
+    assert export_main([f"ppo:{slot_model}", "--out", str(out), "--env", ENV_ID]) == 0
+    return out
+
+
 def torch_logits(ppo, obs: np.ndarray) -> np.ndarray:
     """The PPO network's action logits before masking, by stable-baselines3's own calls."""
     net = ppo.network
@@ -63,9 +82,8 @@ def real_observations(env, ppo, episodes: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(obs_list, dtype=np.float32), np.array(masks, dtype=bool)
 
 
-def test_onnx_logits_match_pytorch_and_masked_choices_agree(selector, env):
-    ppo = policies.make("ppo:ppo_fast", env)
-    onnx_policy = policies.make(f"onnx:{selector}", env)
+def parity_set(env, ppo) -> tuple[np.ndarray, np.ndarray]:
+    """N_PARITY observations and masks: those of REAL_EPISODES matches ``ppo`` plays, then random ones in the space."""
     real_obs, real_masks = real_observations(env, ppo, REAL_EPISODES)
     assert 100 <= len(real_obs) < N_PARITY
     rng = np.random.default_rng(19)
@@ -77,9 +95,13 @@ def test_onnx_logits_match_pytorch_and_masked_choices_agree(selector, env):
     obs = np.concatenate([real_obs, random_obs])
     masks = np.concatenate([real_masks, random_masks])
     assert len(obs) == N_PARITY
+    return obs, masks
 
+
+def assert_parity(onnx_policy, ppo, obs: np.ndarray, masks: np.ndarray, n_actions: int) -> None:
+    """Logits within 1e-5 of PyTorch's; one at a time and as a batch, the PPO policy's masked choices."""
     ours, theirs = onnx_policy.logits(obs), torch_logits(ppo, obs)
-    assert ours.shape == theirs.shape == (N_PARITY, env.action_space.n)
+    assert ours.shape == theirs.shape == (len(obs), n_actions)
     assert np.abs(ours - theirs).max() < 1e-5
 
     # one at a time, as a robot decides, and as a batch: the same choices as the PPO policy's deterministic predict
@@ -88,9 +110,56 @@ def test_onnx_logits_match_pytorch_and_masked_choices_agree(selector, env):
     expected, _ = ppo.predict(obs, action_masks=masks)
     np.testing.assert_array_equal(single, expected)
     np.testing.assert_array_equal(batch, expected)
-    assert masks[np.arange(N_PARITY), single].all()
+    assert masks[np.arange(len(obs)), single].all()
     # unmasked: the plain argmax of the logits
     np.testing.assert_array_equal(onnx_policy.predict(obs)[0], np.argmax(theirs, axis=1))
+
+
+def test_onnx_logits_match_pytorch_and_masked_choices_agree(selector, env):
+    ppo = policies.make("ppo:ppo_fast", env)
+    onnx_policy = policies.make(f"onnx:{selector}", env)
+    obs, masks = parity_set(env, ppo)
+    assert_parity(onnx_policy, ppo, obs, masks, env.action_space.n)
+
+
+def test_slot_policy_exports_with_pytorchs_logits_and_masked_choices(slot_model, slot_selector, env):
+    """The SlotNetwork written as ONNX ops: on the shipped agent's match observations and random ones, as the MLP."""
+    slot = policies.make(f"ppo:{slot_model}", env)
+    assert type(slot.network.mlp_extractor).__name__ == "SlotNetwork"
+    onnx_policy = policies.make(f"onnx:{slot_selector}", env)
+    assert onnx_policy.metadata["source_model"] == f"ppo:{slot_model}"
+    obs, masks = parity_set(env, policies.make("ppo:ppo_fast", env))
+    assert_parity(onnx_policy, slot, obs, masks, env.action_space.n)
+    import onnx
+
+    ops = {node.op_type for node in onnx.load(slot_selector).graph.node}
+    assert {"Gather", "Slice", "Sqrt", "LessOrEqual", "ReduceMax", "MatMul"} <= ops and "Gemm" in ops
+
+
+def test_slot_translation_refuses_what_it_does_not_know(slot_model, env):
+    import copy
+
+    from policies.slot_policy import SlotNetwork
+
+    net = policies.make(f"ppo:{slot_model}", env).network.mlp_extractor
+    size, n = net.obs_size, net.latent_dim_pi
+    odd = copy.deepcopy(net)
+    odd.crate_encoder[1] = torch.nn.LayerNorm(16)
+    with pytest.raises(ExportError, match=r"SlotNetwork\.crate_encoder\[1\] .*LayerNorm.*not one the ONNX translator"):
+        actor_graph([odd, torch.nn.Identity()], size, n)
+    extra = copy.deepcopy(net)
+    extra.value_head = torch.nn.Linear(16, 1)
+    with pytest.raises(ExportError, match="sub-networks .*value_head"):
+        actor_graph([extra], size, n)
+
+    class Subclass(SlotNetwork):
+        pass
+
+    sub = Subclass(net.crate_slots, 16)
+    with pytest.raises(ExportError, match="not one the ONNX translator knows"):
+        actor_graph([sub], size, n)
+    with pytest.raises(ExportError, match="reads observations of 223 entries, the input has 222"):
+        actor_graph([net], 222, n)
 
 
 def test_exported_selector_plays_the_ppo_agents_episode(tmp_path, env):
