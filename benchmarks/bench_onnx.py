@@ -1,18 +1,25 @@
 """ONNX selector benchmark: one decision's latency with onnxruntime and with the PyTorch policy, and their agreement.
 
 Run: ``python -m benchmarks.bench_onnx [--decisions N]`` (needs the ``onnx``
-extra). Exports the shipped agent (``ppo:ppo_fast``) to a temporary ONNX
-selector (``policies.export``), collects N observations (default 2000) with
-their action masks from EurobotMissionFast-v0 matches that agent plays
-(seeds from :data:`FIRST_SEED`), and times ``predict(obs,
-action_masks=mask)`` one observation at a time for both policies, each
-decision timed alone, the two policies alternating which goes first, after a
-warm-up of 100 decisions; both on one thread (``torch.set_num_threads(1)``
-as ``python -m evaluate`` sets it; the ONNX session's own setting). Prints
-the mean and the 99th percentile of a decision [us] for each, the speed-up,
-and the parity over those observations plus as many random ones in the
-observation space: the largest absolute difference of a logit (target
-1e-5) and the share of identical masked choices (target 1).
+extra). Exports the shipped agent (``ppo:ppo_fast``, an MLP) to a temporary
+ONNX selector (``policies.export``), and a SlotPolicy of :data:`SLOT_HIDDEN`
+hidden units (untrained, torch seed 0: latency depends on the shape, not on
+the weights) saved in the safe format and exported the same way. Collects N
+observations (default 2000) with their action masks from
+EurobotMissionFast-v0 matches the shipped agent plays (seeds from
+:data:`FIRST_SEED`), and times ``predict(obs, action_masks=mask)`` one
+observation at a time for the four policies (MLP and slot, each through
+PyTorch's ``policies.make("ppo:PATH")`` and through onnxruntime), each
+decision timed alone, the order of the four reversed on every other
+observation, after a warm-up of 100 decisions each; all on one thread
+(``torch.set_num_threads(1)`` as ``python -m evaluate`` sets it; the ONNX
+session's own setting). Prints the mean, median and 99th percentile of a
+decision [us] for each, the speed-ups, and for each network the parity over
+those observations plus as many random ones in the observation space: the
+largest absolute difference of a logit on each (target 1e-5), the largest
+difference relative to max(1, |logit|) (random observations drive an
+untrained SlotPolicy's logits to hundreds, where one float32 ulp is above
+1e-5), and the share of identical masked choices (target 1).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from benchmarks.support.report import Figure, format_table
 
 ENV_ID = "EurobotMissionFast-v0"
 MODEL = "ppo:ppo_fast"
+SLOT_HIDDEN = 64
 FIRST_SEED = 70_000
 WARMUP = 100
 
@@ -77,6 +85,54 @@ def torch_logits(ppo, obs: np.ndarray) -> np.ndarray:
         return net.action_net(net.mlp_extractor.forward_actor(features)).numpy()
 
 
+def slot_model(env, path: Path, hidden: int = SLOT_HIDDEN) -> Path:
+    """An untrained SlotPolicy of ``hidden`` units (torch seed 0) written in the safe model format at ``path``."""
+    from sb3_contrib import MaskablePPO
+
+    from policies.model_format import save_maskable_ppo
+    from policies.slot_policy import SlotPolicy
+
+    model = MaskablePPO(SlotPolicy, env, policy_kwargs={"hidden": hidden}, seed=0, device="cpu")
+    return save_maskable_ppo(path, model)
+
+
+def parity(selector, ppo, obs: np.ndarray, masks: np.ndarray, real: int) -> dict[str, float]:
+    """``selector`` against ``ppo``: the largest absolute logit difference on the first ``real`` observations and on
+    the rest, the largest absolute PyTorch logit of the rest, the largest difference relative to max(1, |logit|), and
+    the share of identical masked choices."""
+    ours, theirs = selector.logits(obs), torch_logits(ppo, obs)
+    diff = np.abs(ours - theirs)
+    choices = np.array([int(selector.predict(o, action_masks=m)[0]) for o, m in zip(obs, masks)])
+    expected, _ = ppo.predict(obs, action_masks=masks)
+    return {"real": float(diff[:real].max()), "random": float(diff[real:].max()),
+            "random_logit": float(np.abs(theirs[real:]).max()),
+            "relative": float((diff / np.maximum(1.0, np.abs(theirs))).max()),
+            "agreement": float(np.mean(choices == expected))}
+
+
+def parity_figures(label: str, found: dict[str, float], real: int, total: int) -> list[Figure]:
+    """The parity of one network as figures (the absolute target 1e-5 on each half)."""
+    return [
+        Figure(f"{label} largest absolute logit difference, real observations", found["real"], "", 1e-5,
+               note=f"{real} observations of the matches"),
+        Figure(f"{label} largest absolute logit difference, random observations", found["random"], "", 1e-5,
+               note=f"{total - real} random in the observation space; logits up to {found['random_logit']:.3g}"),
+        Figure(f"{label} largest logit difference relative to max(1, |logit|)", found["relative"], "",
+               note=f"all {total}"),
+        Figure(f"{label} identical masked choices", found["agreement"], "", 1.0, higher_is_better=True,
+               note=f"{int(round(found['agreement'] * total))} of {total}"),
+    ]
+
+
+def latency_figures(label: str, us: np.ndarray, note: str) -> list[Figure]:
+    """Mean, median and p99 [us] of one policy's decisions."""
+    return [
+        Figure(f"{label} decision, mean", statistics.fmean(us), "us", note=note),
+        Figure(f"{label} decision, median", float(np.median(us)), "us"),
+        Figure(f"{label} decision, p99", float(np.percentile(us, 99)), "us"),
+    ]
+
+
 def run(decisions: int = 2000) -> list[Figure]:
     import gymnasium as gym
     import torch
@@ -92,8 +148,14 @@ def run(decisions: int = 2000) -> list[Figure]:
         path = export_selector(MODEL, Path(tmp) / "selector.onnx")
         size_kb = path.stat().st_size / 1024
         selector = policies.make(f"onnx:{path}", env)
+        slot_spec = f"ppo:{slot_model(env, Path(tmp) / 'slot.safetensors')}"
+        slot_path = export_selector(slot_spec, Path(tmp) / "slot.onnx", env_id=ENV_ID)
+        slot_kb = slot_path.stat().st_size / 1024
+        slot_ppo = policies.make(slot_spec, env)
+        slot_selector = policies.make(f"onnx:{slot_path}", env)
         obs, masks, matches = collect(env, ppo, decisions)
-        times = time_decisions({"torch": ppo, "onnx": selector}, obs, masks)
+        times = time_decisions({"torch": ppo, "onnx": selector, "slot torch": slot_ppo, "slot onnx": slot_selector},
+                               obs, masks)
 
         space = env.observation_space
         space.seed(0)
@@ -102,10 +164,8 @@ def run(decisions: int = 2000) -> list[Figure]:
         random_masks = rng.random((len(obs), env.action_space.n)) < 0.3
         random_masks[:, env.unwrapped.actions.scan] = True
         all_obs, all_masks = np.concatenate([obs, random_obs]), np.concatenate([masks, random_masks])
-        diff = float(np.abs(selector.logits(all_obs) - torch_logits(ppo, all_obs)).max())
-        ours = np.array([int(selector.predict(o, action_masks=m)[0]) for o, m in zip(all_obs, all_masks)])
-        theirs, _ = ppo.predict(all_obs, action_masks=all_masks)
-        agreement = float(np.mean(ours == theirs))
+        mlp_parity = parity(selector, ppo, all_obs, all_masks, len(obs))
+        slot_parity = parity(slot_selector, slot_ppo, all_obs, all_masks, len(obs))
     env.close()
 
     us = {name: t * 1e6 for name, t in times.items()}
@@ -113,18 +173,18 @@ def run(decisions: int = 2000) -> list[Figure]:
     p99 = {name: float(np.percentile(t, 99)) for name, t in us.items()}
     n = len(obs)
     where = f"{n} decisions of {matches} {ENV_ID} matches, one observation each"
+    slot_name = f"SlotPolicy hidden {SLOT_HIDDEN}"
     return [
-        Figure("onnxruntime decision, mean", mean["onnx"], "us", note=f"{where}; selector {size_kb:.0f} KiB"),
-        Figure("onnxruntime decision, p99", p99["onnx"], "us", note=f"median {np.median(us['onnx']):.1f} us"),
-        Figure("PyTorch (MaskablePPO predict) decision, mean", mean["torch"], "us", note=f"{MODEL}, 1 thread"),
-        Figure("PyTorch (MaskablePPO predict) decision, p99", p99["torch"], "us",
-               note=f"median {np.median(us['torch']):.1f} us"),
-        Figure("speed-up of onnxruntime (mean)", mean["torch"] / mean["onnx"], "x",
+        *latency_figures("MLP onnxruntime", us["onnx"], f"{MODEL}; {where}; selector {size_kb:.0f} KiB"),
+        *latency_figures("MLP PyTorch (MaskablePPO predict)", us["torch"], f"{MODEL}, 1 thread"),
+        Figure("MLP speed-up of onnxruntime (mean)", mean["torch"] / mean["onnx"], "x",
                note=f"p99: {p99['torch'] / p99['onnx']:.1f}x"),
-        Figure("largest absolute logit difference, ONNX vs PyTorch", diff, "", 1e-5,
-               note=f"{len(all_obs)} observations: {n} real, {n} random in the observation space"),
-        Figure("identical masked choices", agreement, "", 1.0, higher_is_better=True,
-               note=f"{int(round(agreement * len(all_obs)))} of {len(all_obs)}"),
+        *latency_figures("slot onnxruntime", us["slot onnx"], f"{slot_name}; selector {slot_kb:.0f} KiB"),
+        *latency_figures("slot PyTorch (MaskablePPO predict)", us["slot torch"], f"{slot_name}, 1 thread"),
+        Figure("slot speed-up of onnxruntime (mean)", mean["slot torch"] / mean["slot onnx"], "x",
+               note=f"p99: {p99['slot torch'] / p99['slot onnx']:.1f}x"),
+        *parity_figures("MLP", mlp_parity, n, len(all_obs)),
+        *parity_figures("slot", slot_parity, n, len(all_obs)),
     ]
 
 
