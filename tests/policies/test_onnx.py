@@ -321,10 +321,13 @@ def test_evaluate_names_a_selector_by_its_file_and_resolves_its_path(tmp_path, m
     assert _absolute("onnx:sel.onnx") == f"onnx:{tmp_path.resolve() / 'sel.onnx'}"
 
 
-def test_running_a_selector_needs_no_torch(selector):
-    """A robot runs the selector with numpy and onnxruntime: loading and predicting import no torch."""
+@pytest.mark.parametrize("which", ["selector", "slot_selector"])
+def test_running_a_selector_needs_no_torch(which, request):
+    """A robot runs a selector (MLP or SlotPolicy) with numpy and onnxruntime: loading and predicting import no torch."""
     import subprocess
     from pathlib import Path
+
+    selector = request.getfixturevalue(which)
 
     code = (
         "import sys, numpy as np, policies\n"
