@@ -76,6 +76,7 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
     import eurobot_gym  # noqa: F401
     import policies
     from eurobot_gym.navigator import NavStatus
+    from nav_core.geometry import Twist2D
 
     env = gym.make("EurobotMission-v0")
     pol = policies.make(policy, env)
@@ -86,9 +87,11 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
     cruise = sim.config.nav.controller.desired_linear_vel
     phases = dict.fromkeys(PHASES, 0.0)
     driven = [0.0, sim.world.robot_pose(sim.team)]  # this option's path length [m], the last pose
-    tick = sim.tick
+    match = base.match
+    tick = match.tick
 
-    def timed_tick(cmd: Any) -> None:  # observes each control period; the tick itself is unchanged
+    def timed_tick(cmds: Any) -> None:  # observes each control period; the tick itself is unchanged
+        cmd = cmds.get(sim.team, Twist2D(0.0, 0.0))
         if sim.world.is_busy(sim.team):
             phase = "gripper"
         elif sim.navigator.status is NavStatus.RECOVERING:
@@ -98,12 +101,12 @@ def episode(job: tuple[str, int]) -> list[dict[str, Any]]:
         else:
             phase = "cruise" if abs(cmd.v) >= 0.9 * cruise else "slow"
         phases[phase] += dt
-        tick(cmd)
+        tick(cmds)
         p, b = driven[1], sim.world.robot_pose(sim.team)
         driven[0] += math.hypot(b.x - p.x, b.y - p.y)
         driven[1] = b
 
-    sim.tick = timed_tick
+    match.tick = timed_tick
     rows: list[dict[str, Any]] = []
     done = False
     while not done:

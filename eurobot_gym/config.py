@@ -185,8 +185,12 @@ class EnvConfig:
     (online SLAM, no map), or "ground_truth"; obstacles: "lidar" (obstacle
     layer from the scans) or "truth" (the opponent's true footprint);
     opponent: "greedy" (scripted: the seed's decision rules on ground truth)
-    or "none" (parked in its nest); a callable strategy can be passed to the
-    env instead; reward: "score" (change of our
+    or "none" (parked in its nest), or a policy spec ("heuristic",
+    "planner", "random", "ppo:PATH", ...: whatever the factory that
+    ``import policies`` registers builds, see
+    :func:`eurobot_gym.opponent.resolve_opponent`), which then chooses the
+    options of a second full robot stack; a callable strategy or a policy
+    object can be passed to the env instead; reward: "score" (change of our
     score) or "score_difference" (ours minus theirs); max_steps: safety cap
     on decisions per episode (truncation) [-]; render_px_per_m: frame
     resolution [px/m]; render_fps: human-mode frame rate [Hz] (1 to 240: the window waits
@@ -201,7 +205,7 @@ class EnvConfig:
     faults: FaultsConfig = field(default_factory=FaultsConfig)
     localization: Literal["amcl", "slam", "ground_truth"] = "amcl"
     obstacles: Literal["lidar", "truth"] = "lidar"
-    opponent: Literal["greedy", "none"] = "greedy"
+    opponent: str = "greedy"
     reward: Literal["score", "score_difference"] = "score"
     max_steps: int = 400
     render_px_per_m: float = 200.0
@@ -209,6 +213,9 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         require_range("max_steps", self.max_steps, 1, 100_000)
+        if not isinstance(self.opponent, str) or not self.opponent.strip() or self.opponent != self.opponent.strip():
+            raise ConfigError("opponent", f"must be 'greedy', 'none' or a policy spec such as 'heuristic' or "
+                                          f"'ppo:PATH' (got {self.opponent!r})")
         ratio = self.world.physics_rate / self.executor.control_rate
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(

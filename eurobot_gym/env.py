@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import functools
-import math
-import numbers
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -13,9 +11,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from nav_core.config import ConfigError
+
 from .config import EnvConfig, make_config
+from .match import Match
 from .mission import MissionSimulation, OptionOutcome, OptionReport
-from .opponent import Strategy, greedy_strategy
+from .opponent import AgentView, OpponentPolicy, Strategy, greedy_strategy, resolve_opponent
 from .spaces import ActionLayout, ObservationLayout
 
 __all__ = ["EurobotMissionEnv", "PRESETS"]
@@ -178,6 +179,7 @@ class EurobotMissionEnv(gym.Env):
         render_mode: str | None = None,
         opponent_strategy: Strategy | None = None,
         preset: str = "full",
+        opponent_policy: OpponentPolicy | None = None,
     ) -> None:
         if preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)} (got {preset!r})")
@@ -188,16 +190,30 @@ class EurobotMissionEnv(gym.Env):
         self.preset = preset
         self.render_mode = render_mode
         cfg = self.config
-        if opponent_strategy is None and cfg.opponent == "greedy":
+        self.team = cfg.world.team
+        if opponent_strategy is not None and opponent_policy is not None:
+            raise ValueError("give opponent_strategy (a scripted opponent) or opponent_policy (a policy "
+                             "opponent), not both")
+        if opponent_strategy is None and opponent_policy is None:
+            opponent_policy = resolve_opponent(cfg.opponent, AgentView.of(cfg, self.team.opponent))
+        if opponent_policy is not None and not callable(getattr(opponent_policy, "predict", None)):
+            raise TypeError(f"opponent_policy must have a predict() method (got {type(opponent_policy).__name__})")
+        if opponent_policy is not None and cfg.faults.opponent.behaviour != "normal":
+            raise ConfigError("faults.opponent.behaviour",
+                              f"{cfg.faults.opponent.behaviour!r} is a scripted opponent's fault: it needs "
+                              f"opponent 'greedy' or 'none', not a policy opponent")
+        if opponent_strategy is None and opponent_policy is None and cfg.opponent == "greedy":
             opponent_strategy = functools.partial(
                 greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry
             )
         self.opponent_strategy = opponent_strategy
+        self.opponent_policy = opponent_policy
         self.actions = ActionLayout(cfg.task_manager.crate_slots)
         self.layout = ObservationLayout(cfg.task_manager.crate_slots, cfg.world.gripper.carry_capacity)
         self.action_space = spaces.Discrete(self.actions.n)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.layout.size,), dtype=np.float32)
-        self.sim: MissionSimulation | None = None
+        self.match: Match | None = None
+        self.sim: MissionSimulation | None = None  # our robot's stack in the match
         self._renderer = None
         self.option_frames: list[np.ndarray] = []
         self._frame_every = max(1, int(round(cfg.executor.control_rate / self.metadata["render_fps"])))
@@ -208,7 +224,16 @@ class EurobotMissionEnv(gym.Env):
     # --- gymnasium API ---
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        self.sim = MissionSimulation(self.config, self.np_random, self.opponent_strategy)
+        policy = self.opponent_policy
+        if policy is None:
+            self.match = Match(self.config, self.np_random, driver_strategy=self.opponent_strategy)
+        else:
+            opponent = self.team.opponent
+            self.match = Match(self.config, self.np_random, agents=(self.team, opponent), policies={opponent: policy})
+            reseed = getattr(policy, "seed", None)
+            if callable(reseed):  # a random opponent: the same episode for the same seed
+                reseed(int(self.np_random.spawn(1)[0].integers(2**63)))
+        self.sim = self.match.stacks[self.team]
         self.option_frames = []
         if self.render_mode is not None:
             self.sim.frame_hook = self._on_tick
@@ -221,22 +246,17 @@ class EurobotMissionEnv(gym.Env):
         if self.sim is None:
             raise RuntimeError("call reset() before step()")
         a = self._check_action(action)
-        sim = self.sim
+        sim, match = self.sim, self.match
         if sim.over:
             report = OptionReport(OptionOutcome.INVALID, 0.0, "match over")
             valid = False
         else:
             self.option_frames = []
-            mask = self.action_masks()
-            valid = bool(mask[a])
-            if valid:
-                report = sim.run(self.actions.option(a))
-            else:
-                report = sim.waste_time(self.config.executor.invalid_action_time,
-                                        f"action {a} ({self.actions.describe(a)}) is masked out")
+            valid = match.act(self.team, a)
+            report = match.finish(self.team)
         self._steps += 1
-        scores = sim.scores()
-        reward_score = self._reward_score(scores)
+        scores = match.scores()
+        reward_score = match.reward_score(self.team, scores)
         reward = float(reward_score - self._prev_reward_score)
         self._prev_reward_score = reward_score
         terminated = sim.over
@@ -249,12 +269,9 @@ class EurobotMissionEnv(gym.Env):
 
     def action_masks(self) -> np.ndarray:
         """Valid actions now (True = valid); never all False (scan is always valid)."""
-        if self.sim is None:
+        if self.match is None:
             raise RuntimeError("call reset() before action_masks()")
-        sim = self.sim
-        carried = len(sim.world_model.carried())
-        return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left,
-                                 deliverable=sim.can_deliver_to)
+        return self.match.action_mask(self.team)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -273,63 +290,13 @@ class EurobotMissionEnv(gym.Env):
 
     # --- internals ---
     def _check_action(self, action: Any) -> int:
-        a = action
-        if isinstance(a, np.ndarray):
-            if a.size != 1:
-                raise ValueError(f"action must be a single integer in [0, {self.actions.n - 1}] (got an array of shape {a.shape})")
-            a = a.reshape(()).item()
-        if isinstance(a, (bool, np.bool_)):
-            raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got the boolean {a!r})")
-        if isinstance(a, numbers.Integral):
-            a = int(a)
-        elif isinstance(a, numbers.Real):
-            if not math.isfinite(a) or not float(a).is_integer():
-                raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got {action!r})")
-            a = int(a)
-        else:
-            raise ValueError(f"action must be an integer in [0, {self.actions.n - 1}] (got {type(action).__name__} {action!r})")
-        if not 0 <= a < self.actions.n:
-            raise ValueError(f"action {a} is outside the action space: valid actions are 0..{self.actions.n - 1}")
-        return a
-
-    def _reward_score(self, scores: tuple[int, int] | None = None) -> int:
-        ours, theirs = self.sim.scores() if scores is None else scores
-        return ours - theirs if self.config.reward == "score_difference" else ours
+        return self.actions.check(action)
 
     def _observe(self) -> np.ndarray:
-        sim = self.sim
-        est = sim.localizer.estimate
-        p = est.pose
-        return self.layout.encode((p.x, p.y, p.theta), est.covariance, len(sim.world_model.carried()),
-                                  sim.time_left, sim.world_model, sim.time)
+        return self.match.observe(self.team)
 
-    def _info(self, report: OptionReport | None, valid: bool, scores: tuple[int, int] | None = None) -> dict[str, Any]:
-        sim = self.sim
-        ours, theirs = sim.scores() if scores is None else scores
-        return {
-            "score": int(ours),
-            "opponent_score": int(theirs),
-            "crates_delivered": int(sim.stats.crates_delivered),
-            "option_duration_s": float(report.duration) if report else 0.0,
-            "sim_time_s": float(sim.time),
-            "option_outcome": report.outcome.value if report else OptionOutcome.REACHED.value,
-            "action_valid": bool(valid),
-            "collisions": int(sim.collisions()),
-            "localization_error_m": float(sim.localization_error()),
-            "action_mask": self.action_masks(),
-            "is_success": bool(ours > theirs),
-            "option": "reset" if report is None else "",
-            "option_reason": report.reason if report else "",
-            "recoveries": list(report.recoveries) if report else [],
-            "recoveries_total": self._recoveries_total(),
-        }
-
-    def _recoveries_total(self) -> dict[str, int]:
-        """Runs of each recovery behaviour over the match so far, every configured name present."""
-        rec = self.config.executor.recovery
-        names = dict.fromkeys(rec.behaviours if rec.enabled else ("backup_turn",))
-        counts = self.sim.stats.recoveries
-        return {name: int(counts.get(name, 0)) for name in names}
+    def _info(self, report: OptionReport | None, valid: bool, scores: Mapping | None = None) -> dict[str, Any]:
+        return self.match.info(self.team, report, valid, scores)
 
     def _renderer_obj(self):
         if self._renderer is None:
@@ -342,7 +309,7 @@ class EurobotMissionEnv(gym.Env):
         from .overlays import belief_overlays
 
         sim = self.sim
-        scans = {sim.team: sim.last_scan} if sim.last_scan is not None else None
+        scans = {t: s.last_scan for t, s in self.match.stacks.items() if s.last_scan is not None} or None
         return self._renderer_obj().render(sim.world, scans=scans, overlays=belief_overlays(sim))
 
     def _on_tick(self) -> None:

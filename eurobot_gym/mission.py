@@ -1,16 +1,24 @@
-"""The mission simulation: world, sensors, localizer, world model, navigator, opponent, and options.
+"""One robot's mission stack: sensors, localizer, world model, navigator, and its option executor.
 
 This is the seed's task manager's execution half (send_goal,
 check_goal_reached, trigger_manipulation) over the whole stack. It knows
 nothing of Gymnasium: the env turns actions into :class:`Option` s and
-reads the results. One control period (:meth:`MissionSimulation.tick`):
+reads the results. A :class:`MissionSimulation` is one team's robot on a
+:class:`~eurobot_gym.world.physics.TableWorld` that a
+:class:`~eurobot_gym.match.Match` owns and ticks (with the other team's
+robot: a second stack, or the scripted opponent driver). An option is a
+generator (:meth:`MissionSimulation.option_steps`) that yields the robot's
+velocity command for each control period and returns its report, so the
+match can run two robots' options side by side. One control period
+(:meth:`eurobot_gym.match.Match.tick`):
 
-1. the navigator turns the estimated pose into a velocity command;
-2. the opponent's driver chooses its command;
-3. the world advances by one control period at its physics rate;
-4. odometry is read every period, the LiDAR and the camera at their rates;
-5. the localizer takes odometry and scan; the obstacle layer takes the scan;
-6. the world model takes the camera's detections at the estimated pose.
+1. each robot's navigator turns its estimated pose into a velocity command
+   (first team first; the scripted opponent driver chooses after them);
+2. the world advances by one control period at its physics rate;
+3. for each robot: odometry is read every period, the LiDAR and the camera
+   at their rates; the localizer takes odometry and scan; the obstacle
+   layer takes the scan; the world model takes the camera's detections at
+   the estimated pose.
 """
 
 from __future__ import annotations
@@ -18,8 +26,9 @@ from __future__ import annotations
 import enum
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -33,14 +42,17 @@ from .localizers import GroundTruthLocalizer, Localizer, ParticleFilterLocalizer
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
 from .navigator import Drive, NavGoal, Navigator, NavStatus, approach_direction, approach_pose
 from .faults import FaultInjector
+from .rules import Team
 from .scoring import crate_pantry
-from .opponent import OpponentDriver, Strategy, blocking_strategy, ramming_strategy
 from .table_map import table_occupancy_grid
 from .world.physics import ContactKind, TableWorld
 from .world.sensors import Camera, Lidar, WheelOdometry
 from .world_model import WorldModel, in_scoring_zone
 
-__all__ = ["OptionKind", "Option", "OptionOutcome", "OptionReport", "MissionSimulation"]
+if TYPE_CHECKING:
+    from .match import Match
+
+__all__ = ["OptionKind", "Option", "OptionOutcome", "OptionReport", "OptionSteps", "MissionSimulation"]
 
 
 class OptionKind(enum.Enum):
@@ -82,6 +94,10 @@ class OptionReport:
     recoveries: tuple[str, ...] = ()
 
 
+# an option being executed: yields a velocity command per control period, returns the report
+OptionSteps = Generator[Twist2D, None, OptionReport]
+
+
 @dataclass
 class MissionStats:
     """Counters over a match, for info and evaluation."""
@@ -117,18 +133,22 @@ def _static_field() -> LikelihoodField:
 
 
 class MissionSimulation:
-    """One match: build with a config and a Generator, then run options until the clock ends.
+    """One team's robot in a match: its sensors, localizer, world model, navigator and option executor.
 
-    rng: the env's np_random; child Generators are spawned from it for the
-    world, each sensor and the localizer, so each draws an independent stream.
-    opponent_strategy: the opponent's strategy (None: parked in its nest).
+    Built by a :class:`~eurobot_gym.match.Match`, which owns ``world`` and
+    ticks it. ``rngs``: five Generators spawned from the env's np_random,
+    for the LiDAR, the camera, the odometry, the localizer and the fault
+    injector, so each draws an independent stream. The robot looks around
+    its nest once when built (before the first decision).
     """
 
-    def __init__(self, config: EnvConfig, rng: np.random.Generator, opponent_strategy: Strategy | None) -> None:
+    def __init__(self, config: EnvConfig, team: Team, world: TableWorld, rngs: Sequence[np.random.Generator],
+                 match: Match) -> None:
         self.config = config
-        self.team = config.world.team
-        world_rng, lidar_rng, camera_rng, odom_rng, loc_rng, fault_rng = rng.spawn(6)
-        self.world = TableWorld(config.world, world_rng)
+        self.team = team
+        self.match = match
+        lidar_rng, camera_rng, odom_rng, loc_rng, fault_rng = rngs
+        self.world = world
         s = config.sensors
         self.lidar = Lidar(s.lidar, lidar_rng)
         self.camera = Camera(s.camera, camera_rng)
@@ -143,13 +163,6 @@ class MissionSimulation:
         self.navigator = Navigator(config.nav, config.executor, lidar_obstacles=config.obstacles == "lidar",
                                    recovery=config.executor.recovery)
         self.faults = FaultInjector(config.faults, fault_rng)
-        behaviour = config.faults.opponent.behaviour
-        if behaviour != "normal":  # a faulty opponent replaces the configured strategy
-            refresh = config.faults.opponent.refresh
-            opponent_strategy = functools.partial(
-                blocking_strategy if behaviour == "block" else ramming_strategy, refresh=refresh)
-        self.opponent = OpponentDriver(self.world, self.team.opponent, opponent_strategy, config.nav, config.executor)
-        self.opponent.other_path = self.planned_path
         self.stats = MissionStats()
         self._option_recoveries: list[str] = []  # the recovery behaviours run during the current option
         self._dt = config.executor.control_period
@@ -161,6 +174,7 @@ class MissionSimulation:
         # the LiDAR matters only to a localizer or the obstacle layer (and to pictures)
         self._known_opponent: np.ndarray | None = None  # the footprint last marked
         self._needs_scans = config.localization != "ground_truth" or config.obstacles == "lidar"
+        # called after every control period (the match calls it); with a hook, the LiDAR always scans
         self.frame_hook: Callable[[], None] | None = None
         self._estimate_of: Localizer | None = None  # the localizer _estimate came from, after its last update
         self._deliverable_key: tuple | None = None  # can_deliver_to's answers, for the state of this key
@@ -171,7 +185,7 @@ class MissionSimulation:
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
         # pantry id -> approach directions from which a PLACE found no free spot: not tried again
         self.failed_approaches: dict[int, set[int]] = {}
-        self._sense()  # the robot looks around its nest before the first decision
+        self.sense()  # the robot looks around its nest before the first decision
 
     def _make_localizer(self, start: Pose2D, rng: np.random.Generator) -> Localizer:
         kind = self.config.localization
@@ -204,15 +218,13 @@ class MissionSimulation:
         return self.localizer.estimate.pose
 
     def tick(self, cmd: Twist2D) -> None:
-        """One control period with our base commanded ``cmd``."""
-        self.world.set_command(self.team, cmd)
-        self.opponent.tick(self._dt)
-        self.world.step(self._dt)
-        self._sense()
-        if self.frame_hook is not None:
-            self.frame_hook()
+        """One control period of the match with this robot's base commanded ``cmd`` (see
+        :meth:`eurobot_gym.match.Match.tick`; another robot keeps its command)."""
+        self.match.tick({self.team: cmd})
 
-    def _sense(self) -> None:
+    def sense(self) -> None:
+        """Read this robot's sensors after a control period (the match calls it) and update its
+        localizer, obstacle layer and world model."""
         w = self.world
         now = w.time
         if self.faults.kidnap_due(now):
@@ -296,7 +308,24 @@ class MissionSimulation:
 
     # --- options ---
     def run(self, option: Option) -> OptionReport:
-        """Execute one option until it ends (done, failed, timeout or match over)."""
+        """Execute one option until it ends (done, failed, timeout or match over).
+
+        The other robot goes on meanwhile as its match drives it (see
+        :meth:`eurobot_gym.match.Match.finish`).
+        """
+        match = self.match
+        match.start(self.team, self.option_steps(option))
+        return match.finish(self.team)
+
+    def waste_time(self, seconds: float, reason: str) -> OptionReport:
+        """An invalid action: stand still for ``seconds`` of sim time."""
+        match = self.match
+        match.start(self.team, self.invalid_steps(seconds, reason))
+        return match.finish(self.team)
+
+    def option_steps(self, option: Option) -> OptionSteps:
+        """The option as a generator: it yields this robot's velocity command for each control
+        period (the match ticks the world between two yields) and returns its report."""
         t0 = self.world.time
         self.stats.options += 1
         self._option_recoveries = []
@@ -313,11 +342,11 @@ class MissionSimulation:
             except_pantry=option.target if option.kind is OptionKind.DELIVER else None,
             except_nest=option.kind in (OptionKind.DELIVER_NEST, OptionKind.PARK),
         )
-        report = handler(option)
+        report = yield from handler(option)
         if report.outcome is OptionOutcome.FAILED:
             # deciding that a goal cannot be reached takes a moment too (and keeps a
             # policy that retries the impossible from spinning through its decisions)
-            self._hold(t0 + self.config.executor.failure_time)
+            yield from self._hold(t0 + self.config.executor.failure_time)
         report.duration = self.world.time - t0
         report.recoveries = tuple(self._option_recoveries)
         for name in report.recoveries:
@@ -326,27 +355,27 @@ class MissionSimulation:
             self.stats.options_failed += 1
         return report
 
-    def waste_time(self, seconds: float, reason: str) -> OptionReport:
-        """An invalid action: stand still for ``seconds`` of sim time."""
+    def invalid_steps(self, seconds: float, reason: str) -> OptionSteps:
+        """An invalid action as a generator (as :meth:`option_steps`): stand still for ``seconds`` of sim time."""
         t0 = self.world.time
         self.stats.invalid_actions += 1
-        self._hold(t0 + seconds)
+        yield from self._hold(t0 + seconds)
         return OptionReport(OptionOutcome.INVALID, self.world.time - t0, reason)
 
-    def _hold(self, until: float, cmd: Twist2D = Twist2D(0.0, 0.0)) -> None:
+    def _hold(self, until: float, cmd: Twist2D = Twist2D(0.0, 0.0)) -> Generator[Twist2D, None, None]:
         """Keep commanding ``cmd`` until ``until`` [s] of match time (never past the match's end)."""
         end = min(rules.MATCH_DURATION, until)
         while self.world.time < end - 1e-9:
-            self.tick(cmd)
+            yield cmd
 
-    def _drive(self, goal: NavGoal) -> OptionReport | None:
+    def _drive(self, goal: NavGoal) -> Generator[Twist2D, None, OptionReport | None]:
         """Navigate to ``goal``; None on arrival, else the failure/timeout report."""
         try:
-            return self._navigate(goal)
+            return (yield from self._navigate(goal))
         finally:  # the recoveries the navigator ran for this goal, however it ended
             self._option_recoveries.extend(self.navigator.recoveries)
 
-    def _navigate(self, goal: NavGoal) -> OptionReport | None:
+    def _navigate(self, goal: NavGoal) -> Generator[Twist2D, None, OptionReport | None]:
         nav = self.navigator
         nav.start(goal, self.estimate(), self.world.time)
         deadline = self.world.time + self.config.executor.option_timeout
@@ -360,11 +389,11 @@ class MissionSimulation:
             cmd = nav.tick(self.estimate(), self.odometry_twist(), self.world.time)
             if nav.status is NavStatus.ARRIVED:
                 break
-            self.tick(cmd)
+            yield cmd
         if nav.status is NavStatus.FAILED:
             reason = nav.failure or "navigation failed"
             nav.cancel()
-            self.tick(Twist2D(0.0, 0.0))  # a failed plan still costs a control period
+            yield Twist2D(0.0, 0.0)  # a failed plan still costs a control period
             return OptionReport(OptionOutcome.FAILED, 0.0, reason)
         nav.cancel()
         return None
@@ -373,11 +402,11 @@ class MissionSimulation:
         """The latest odometry twist (body frame)."""
         return self.odometry.twist
 
-    def _wait_gripper(self) -> None:
+    def _wait_gripper(self) -> Generator[Twist2D, None, None]:
         while self.world.is_busy(self.team) and not self.over:
-            self.tick(Twist2D(0.0, 0.0))
+            yield Twist2D(0.0, 0.0)
 
-    def _fetch(self, option: Option) -> OptionReport:
+    def _fetch(self, option: Option) -> OptionSteps:
         crate = self.world_model.crate(option.target)
         if crate is None:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"crate {option.target} unknown")
@@ -388,7 +417,7 @@ class MissionSimulation:
         # brakes; 0.215 m (less the braking) touches few, and leaves the camera's position error room
         tolerance = min(tm.goal_threshold, 0.86 * reach)
         goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
-        failed = self._drive(goal)
+        failed = yield from self._drive(goal)
         if failed is not None:
             if failed.reason != "match over":  # unreachable or too slow: do not offer it again for a while
                 self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
@@ -397,15 +426,15 @@ class MissionSimulation:
         target = self._crate_to_grab(crate.x, crate.y)
         if target is None:
             self.world_model.forget(crate.id, self.world.time, self.config.executor.unreachable_memory)
-            self.tick(Twist2D(0.0, 0.0))
+            yield Twist2D(0.0, 0.0)
             return OptionReport(OptionOutcome.FAILED, 0.0, "no crate within reach", request)
         result = self.world.manipulate(self.team, CrateManipulation(target, ManipulationCommand.PICK))
         if not result.accepted:
-            self.tick(Twist2D(0.0, 0.0))
+            yield Twist2D(0.0, 0.0)
             return OptionReport(OptionOutcome.FAILED, 0.0, result.reason, request)
         self.world_model.mark_picked(crate.id)
         self._carried_map[crate.id] = target
-        self._wait_gripper()
+        yield from self._wait_gripper()
         return OptionReport(OptionOutcome.REACHED, 0.0, "picked", request)
 
     def _crate_to_grab(self, x: float, y: float, tolerance: float = 0.12) -> int | None:
@@ -484,12 +513,12 @@ class MissionSimulation:
             known = self._deliverable[pantry_id] = approach is not None
         return known
 
-    def _place(self, approach: Pose2D, pantry_id: int | None) -> OptionReport:
+    def _place(self, approach: Pose2D, pantry_id: int | None) -> OptionSteps:
         carried = self.world_model.carried()
         if not carried:
             return OptionReport(OptionOutcome.FAILED, 0.0, "carrying no crate")
         goal = NavGoal(PoseStamped(approach, self.world.time), 0.04, face=True, yaw_tolerance=0.12)
-        failed = self._drive(goal)
+        failed = yield from self._drive(goal)
         if failed is not None:
             return failed
         belief = carried[0]
@@ -500,7 +529,7 @@ class MissionSimulation:
             if pantry_id is not None and result.reason.startswith("no free spot"):
                 # that side of the pantry is full: the next delivery there comes from another side
                 self.failed_approaches.setdefault(pantry_id, set()).add(approach_direction(approach))
-            self.tick(Twist2D(0.0, 0.0))
+            yield Twist2D(0.0, 0.0)
             return OptionReport(OptionOutcome.FAILED, 0.0, result.reason, request)
         self._carried_map.pop(belief.id, None)
         est = self.estimate()
@@ -508,11 +537,11 @@ class MissionSimulation:
         self.world_model.mark_placed(belief.id, pantry_id, est.x + offset * math.cos(est.theta),
                                      est.y + offset * math.sin(est.theta))
         self.stats.crates_delivered += 1
-        self._wait_gripper()
-        self._back_off()
+        yield from self._wait_gripper()
+        yield from self._back_off()
         return OptionReport(OptionOutcome.REACHED, 0.0, "placed", request)
 
-    def _back_off(self) -> None:
+    def _back_off(self) -> Generator[Twist2D, None, None]:
         """Back away from the crate just placed by ``executor.place_backoff`` (where the costmap shows
         the way behind free; the move stops early when something turns up or the robot stalls)."""
         cfg = self.config.executor
@@ -523,9 +552,9 @@ class MissionSimulation:
             cmd = move.command(self.navigator, self.estimate(), self.world.time)
             if cmd is None:
                 break
-            self.tick(cmd)
+            yield cmd
 
-    def _deliver(self, option: Option) -> OptionReport:
+    def _deliver(self, option: Option) -> OptionSteps:
         pantry = self.world_model.pantries.get(option.target)
         if pantry is None:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"pantry {option.target} unknown")
@@ -534,30 +563,30 @@ class MissionSimulation:
                                  skip=self.failed_approaches.get(pantry.id, ()))
         if approach is None:
             return OptionReport(OptionOutcome.FAILED, 0.0, f"no free approach to pantry {pantry.id}")
-        return self._place(approach, pantry.id)
+        return (yield from self._place(approach, pantry.id))
 
-    def _deliver_nest(self, option: Option) -> OptionReport:
+    def _deliver_nest(self, option: Option) -> OptionSteps:
         nest = rules.NESTS[self.team]
         cx, _ = nest.centre
         offsets = (0.0, -0.16, 0.16)
         x = cx + offsets[(self.world_model.nest_crates // 4) % 3]
         y = nest.y_max - 0.05 - self.config.world.gripper.place_offset
-        return self._place(Pose2D(x, y, math.pi / 2), None)
+        return (yield from self._place(Pose2D(x, y, math.pi / 2), None))
 
-    def _park(self, option: Option) -> OptionReport:
+    def _park(self, option: Option) -> OptionSteps:
         nest = rules.NESTS[self.team]
         goal = NavGoal(PoseStamped(Pose2D(*nest.centre, -math.pi / 2), self.world.time), 0.04, face=True)
         if not self.parked:
-            failed = self._drive(goal)
+            failed = yield from self._drive(goal)
             if failed is not None:
                 return failed
             self.parked = True
-        self._hold(rules.MATCH_DURATION)
+        yield from self._hold(rules.MATCH_DURATION)
         return OptionReport(OptionOutcome.REACHED, 0.0, "parked")
 
-    def _scan(self, option: Option) -> OptionReport:
+    def _scan(self, option: Option) -> OptionSteps:
         cfg = self.config.executor
-        self._hold(self.world.time + cfg.scan_angle / cfg.scan_rate, Twist2D(0.0, cfg.scan_rate))
+        yield from self._hold(self.world.time + cfg.scan_angle / cfg.scan_rate, Twist2D(0.0, cfg.scan_rate))
         return OptionReport(OptionOutcome.REACHED, 0.0, "scanned")
 
     # --- reporting ---

@@ -1,29 +1,45 @@
-"""The opponent robot: its own navigator on ground truth, driven by a strategy from outside.
+"""The opponent: a scripted driver on ground truth, or a policy choosing options for a full robot stack.
 
-A strategy is any callable ``strategy(view) -> DriveTask | None``: given what
-the opponent knows (an :class:`OpponentView`, ground truth is fine for it), it
-names where to drive and what to do there. :class:`OpponentDriver` plans
-with A* on the table costmap (with our robot's footprint as an obstacle),
-follows with regulated pure pursuit and, on arrival, asks the world's gripper
-for the task's manipulation. ``None`` as the strategy leaves it parked.
+Two kinds of opponent exist (``config.opponent``, see
+:func:`resolve_opponent`):
+
+* scripted ("greedy", "none"): a strategy is any callable
+  ``strategy(view) -> DriveTask | None``: given what the opponent knows (an
+  :class:`OpponentView`, ground truth is fine for it), it names where to
+  drive and what to do there. :class:`OpponentDriver` plans with A* on the
+  table costmap (with our robot's footprint as an obstacle), follows with
+  regulated pure pursuit and, on arrival, asks the world's gripper for the
+  task's manipulation. ``None`` as the strategy leaves it parked.
+* a policy (:class:`OpponentPolicy`, anything with an SB3-style
+  ``predict``): the opponent is then a second full robot stack of the same
+  env variant (its own sensors, localizer, world model, navigator and option
+  executor), whose options the policy chooses from its own observation and
+  action mask (:class:`eurobot_gym.match.Match`). eurobot_gym does not
+  build policies itself: a policy spec ("heuristic", "ppo:PATH", ...) is
+  turned into one by the factory that :func:`register_policy_factory`
+  installed (``import policies`` installs ``policies.make``).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from gymnasium import spaces
 
+from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.params import NavConfig
 
 from . import rules
-from .config import ExecutorConfig
+from .config import EnvConfig, ExecutorConfig
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
 from .navigator import NavGoal, Navigator, NavStatus, approach_pose
 from .rules import Team
+from .spaces import ActionLayout, ObservationLayout
 from .world.physics import CrateState, TableWorld
 
 __all__ = [
@@ -34,6 +50,12 @@ __all__ = [
     "greedy_strategy",
     "blocking_strategy",
     "ramming_strategy",
+    "OpponentPolicy",
+    "PolicyFactory",
+    "AgentView",
+    "SCRIPTED_OPPONENTS",
+    "register_policy_factory",
+    "resolve_opponent",
 ]
 
 
@@ -229,3 +251,98 @@ class OpponentDriver:
             self.tasks_done += 1
         self.task = None
         self.navigator.cancel()
+
+
+# --- a policy as the opponent ---
+
+SCRIPTED_OPPONENTS = ("greedy", "none")  # config.opponent values that mean the scripted driver
+
+
+@runtime_checkable
+class OpponentPolicy(Protocol):
+    """What plays a robot stack's options: an SB3-style ``predict`` (``policies.Policy`` has this shape).
+
+    ``predict(observation, state=None, episode_start=None, deterministic=True,
+    action_masks=None) -> (action, state)``, called with one observation (the
+    env's observation of that team) and its action mask. Optionally
+    ``seed(seed: int)``: the single-agent env calls it at every reset with a
+    seed drawn from its np_random's spawned Generator, so a random opponent
+    plays the same episode for the same seed.
+    """
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
+                deterministic: bool = True, action_masks: np.ndarray | None = None) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass(frozen=True)
+class AgentView:
+    """One team's seat at the table, shaped like the env for policy builders (``unwrapped`` is itself).
+
+    config: the env's config with ``world.team`` set to this team; layout and
+    actions: the observation and action layouts; observation_space and
+    action_space: the spaces (the same for both teams).
+    """
+
+    config: EnvConfig
+    layout: ObservationLayout
+    actions: ActionLayout
+    observation_space: spaces.Box
+    action_space: spaces.Discrete
+
+    @classmethod
+    def of(cls, config: EnvConfig, team: Team) -> AgentView:
+        """The seat of ``team`` in a match configured by ``config``."""
+        layout = ObservationLayout(config.task_manager.crate_slots, config.world.gripper.carry_capacity)
+        actions = ActionLayout(config.task_manager.crate_slots)
+        seat = replace(config, world=replace(config.world, team=team))
+        return cls(seat, layout, actions, spaces.Box(-1.0, 1.0, shape=(layout.size,), dtype=np.float32),
+                   spaces.Discrete(actions.n))
+
+    @property
+    def team(self) -> Team:
+        return self.config.world.team
+
+    @property
+    def unwrapped(self) -> AgentView:
+        return self
+
+
+# spec, seat -> policy; raises ValueError (or OSError, ImportError) for a spec it cannot build
+PolicyFactory = Callable[[str, AgentView], OpponentPolicy]
+_factory: list[PolicyFactory] = []  # the one registered factory, if any
+
+
+def register_policy_factory(factory: PolicyFactory) -> None:
+    """Install the function that turns a policy spec into an :class:`OpponentPolicy` (the last one wins).
+
+    The ``policies`` package installs ``policies.make`` when imported, so
+    ``config={"opponent": "heuristic"}`` works once it is imported; eurobot_gym
+    never imports it (the layering: policies -> eurobot_gym).
+    """
+    if not callable(factory):
+        raise TypeError(f"a policy factory must be callable (got {type(factory).__name__})")
+    _factory[:] = [factory]
+
+
+def resolve_opponent(spec: str, seat: AgentView) -> OpponentPolicy | None:
+    """The opponent policy ``config.opponent`` names, or None for a scripted opponent ("greedy", "none").
+
+    Anything else is a policy spec for the registered factory
+    (:func:`register_policy_factory`), built for ``seat`` (the opponent's
+    team). An unknown or unloadable spec, or a policy spec with no factory
+    installed, is a ``ConfigError`` naming the key ``opponent``.
+    """
+    if spec in SCRIPTED_OPPONENTS:
+        return None
+    if not _factory:
+        raise ConfigError("opponent", f"{spec!r} is neither {' nor '.join(map(repr, SCRIPTED_OPPONENTS))} nor a "
+                                      f"policy that can be built here: policy opponents ('heuristic', 'planner', "
+                                      f"'random', 'ppo:PATH', ...) are built by the policies package; import "
+                                      f"policies first, or pass opponent_policy= to the env")
+    try:
+        policy = _factory[0](spec, seat)
+    except (ValueError, OSError, ImportError) as err:
+        raise ConfigError("opponent", f"{spec!r}: {err}") from None
+    if not isinstance(policy, OpponentPolicy):
+        raise ConfigError("opponent", f"{spec!r} built a {type(policy).__name__}, which has no predict()")
+    return policy

@@ -22,7 +22,9 @@ its uncertainty, the world model, the clock.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +50,29 @@ class ActionLayout:
         self.park = self.deliver_nest + 1
         self.scan = self.park + 1
         self.n = self.scan + 1
+
+    def check(self, action: Any) -> int:
+        """``action`` as an index of this layout: an integer (a Python or numpy integer, a whole float, a
+        one-element array) in ``0..n-1``; anything else (out of range, non-integer, NaN, a boolean) is a
+        ``ValueError`` saying what was given."""
+        a = action
+        if isinstance(a, np.ndarray):
+            if a.size != 1:
+                raise ValueError(f"action must be a single integer in [0, {self.n - 1}] (got an array of shape {a.shape})")
+            a = a.reshape(()).item()
+        if isinstance(a, (bool, np.bool_)):
+            raise ValueError(f"action must be an integer in [0, {self.n - 1}] (got the boolean {a!r})")
+        if isinstance(a, numbers.Integral):
+            a = int(a)
+        elif isinstance(a, numbers.Real):
+            if not math.isfinite(a) or not float(a).is_integer():
+                raise ValueError(f"action must be an integer in [0, {self.n - 1}] (got {action!r})")
+            a = int(a)
+        else:
+            raise ValueError(f"action must be an integer in [0, {self.n - 1}] (got {type(action).__name__} {action!r})")
+        if not 0 <= a < self.n:
+            raise ValueError(f"action {a} is outside the action space: valid actions are 0..{self.n - 1}")
+        return a
 
     def option(self, action: int) -> Option:
         """The option an action index stands for (world-model crate id = slot + 1)."""

@@ -1,0 +1,294 @@
+"""The two-team match core: one table world, each team's robot, the clock, and how options interleave.
+
+A :class:`Match` owns the :class:`~eurobot_gym.world.physics.TableWorld`
+and, per team, either a full robot stack (a
+:class:`~eurobot_gym.mission.MissionSimulation`: sensors, localizer, world
+model, navigator, option executor) or, for the team that is not an agent,
+the scripted :class:`~eurobot_gym.opponent.OpponentDriver`. Both Gymnasium
+faces sit on it: :class:`~eurobot_gym.env.EurobotMissionEnv` (one agent; the
+other team is the scripted driver or a fixed policy's stack) and
+:class:`~eurobot_gym.parallel.EurobotParallelEnv` (both teams are agents).
+
+How options interleave (:meth:`Match.advance`): each agent has at most one
+running option, a generator that yields one velocity command per control
+period (:meth:`~eurobot_gym.mission.MissionSimulation.option_steps`). At
+each period the running options are stepped in agent order (the first team,
+``config.world.team``, first): each computes its command from its own
+belief, or ends. As soon as at least one option has ended, the match stops
+before ticking, at that instant, and reports the options that ended; the
+others keep the command they computed for the coming period and go on with
+it when the match advances again, once every agent whose option ended has
+been given a new one (:meth:`Match.act`). So an agent whose option ends
+starts its next one at the same sim time, and only agents whose option
+ended ever choose. An agent with a fixed policy (``policies``) is given its
+next option by that policy at the start of :meth:`Match.advance`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from nav_core.config import ConfigError
+from nav_core.geometry import Twist2D
+
+from . import rules
+from .config import EnvConfig
+from .mission import MissionSimulation, OptionOutcome, OptionReport, OptionSteps
+from .opponent import OpponentDriver, OpponentPolicy, Strategy, blocking_strategy, ramming_strategy
+from .rules import Team
+from .spaces import ActionLayout, ObservationLayout
+from .world.physics import TableWorld
+
+__all__ = ["Match"]
+
+
+class Match:
+    """One match of two teams on one table world; the match logic shared by every env face.
+
+    config: the env's config (``config.world.team`` is the first team, whose
+    robot's Generators are spawned first). rng: the env's np_random: the
+    world and the first agent's robot draw from ``rng.spawn(6)`` (the world,
+    LiDAR, camera, odometry, localizer, faults), a second agent's robot from
+    a later ``rng.spawn(5)``. agents: the teams whose robots run the full
+    stack and choose options, the first team first; with one agent the other
+    team is the :class:`~eurobot_gym.opponent.OpponentDriver` following
+    ``driver_strategy`` (None: parked; a faulty ``faults.opponent.behaviour``
+    replaces it), whose view of the other robot's plan is the first agent's.
+    policies: fixed policies for some agents (team -> anything with an
+    SB3-style ``predict``): the match asks such an agent's policy for its next
+    action whenever its option has ended (``episode_start`` True on its first
+    decision, ``deterministic=True``, the agent's action mask passed).
+    """
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        rng: np.random.Generator,
+        agents: tuple[Team, ...] | None = None,
+        driver_strategy: Strategy | None = None,
+        policies: Mapping[Team, OpponentPolicy] | None = None,
+    ) -> None:
+        first = config.world.team
+        agents = (first,) if agents is None else tuple(agents)
+        if not agents or agents[0] is not first or len(set(agents)) != len(agents) or len(agents) > 2:
+            raise ValueError(f"agents must be ({first.value},) or ({first.value}, {first.opponent.value}) "
+                             f"(got {tuple(getattr(t, 'value', t) for t in agents)})")
+        policies = dict(policies or {})
+        for team in policies:
+            if team not in agents:
+                raise ValueError(f"a fixed policy for {getattr(team, 'value', team)}, which is not an agent")
+        behaviour = config.faults.opponent.behaviour
+        if len(agents) == 2 and behaviour != "normal":
+            raise ConfigError("faults.opponent.behaviour",
+                              f"{behaviour!r} is a scripted opponent's fault: it needs the scripted opponent "
+                              f"(opponent 'greedy' or 'none'), and the other team is an agent here")
+        self.config = config
+        self.agents = agents
+        self.policies = policies
+        self.actions = ActionLayout(config.task_manager.crate_slots)
+        self.layout = ObservationLayout(config.task_manager.crate_slots, config.world.gripper.carry_capacity)
+        world_rng, *robot_rngs = rng.spawn(6)
+        self.world = TableWorld(config.world, world_rng)
+        self.stacks: dict[Team, MissionSimulation] = {}
+        for k, team in enumerate(agents):
+            rngs = robot_rngs if k == 0 else rng.spawn(5)
+            self.stacks[team] = MissionSimulation(config, team, self.world, rngs, self)
+        self._stack_list = tuple(self.stacks[t] for t in agents)  # agent order, on the hot path
+        self.driver: OpponentDriver | None = None
+        if len(agents) == 1:
+            if behaviour != "normal":  # a faulty opponent replaces the configured strategy
+                driver_strategy = functools.partial(
+                    blocking_strategy if behaviour == "block" else ramming_strategy,
+                    refresh=config.faults.opponent.refresh)
+            self.driver = OpponentDriver(self.world, first.opponent, driver_strategy, config.nav, config.executor)
+            self.driver.other_path = self.stacks[first].planned_path
+        self._dt = config.executor.control_period
+        self._running: dict[Team, OptionSteps | None] = dict.fromkeys(agents)
+        self._pending: dict[Team, Twist2D] = {}  # commands computed for the coming period
+        self._started_at: dict[Team, float] = {}  # when each agent's current option began [s]
+        self._decided: set[Team] = set()  # fixed-policy agents that decided once this match
+
+    # --- the clock ---
+    @property
+    def time(self) -> float:
+        """The match clock [s]."""
+        return self.world.time
+
+    @property
+    def over(self) -> bool:
+        """Whether the match clock has run out."""
+        return self.world.time >= rules.MATCH_DURATION - 1e-9
+
+    # --- one control period ---
+    def tick(self, cmds: Mapping[Team, Twist2D]) -> None:
+        """One control period: the agents' base commands ``cmds`` (an agent left out keeps its
+        command), the scripted driver's choice, the world's step, then each robot senses, then
+        each robot's ``frame_hook`` runs."""
+        w = self.world
+        for team in self.agents:
+            cmd = cmds.get(team)
+            if cmd is not None:
+                w.set_command(team, cmd)
+        if self.driver is not None:
+            self.driver.tick(self._dt)
+        w.step(self._dt)
+        stacks = self._stack_list
+        for stack in stacks:
+            stack.sense()
+        for stack in stacks:
+            if stack.frame_hook is not None:
+                stack.frame_hook()
+
+    # --- options ---
+    def needs_action(self, team: Team) -> bool:
+        """Whether ``team`` is an agent whose option has ended (or not begun): it must act next."""
+        return team in self.stacks and self._running[team] is None
+
+    def running_since(self, team: Team) -> float | None:
+        """When ``team``'s running option began [s], or None when it has none."""
+        return self._started_at.get(team) if self._running.get(team) is not None else None
+
+    def start(self, team: Team, steps: OptionSteps) -> None:
+        """Make ``steps`` (an option generator of ``team``'s robot) the agent's running option."""
+        if team not in self.stacks:
+            raise ValueError(f"{getattr(team, 'value', team)} is not an agent of this match")
+        if self._running[team] is not None:
+            raise RuntimeError(f"{team.value}'s option is still running: only an agent whose option ended acts")
+        self._running[team] = steps
+        self._started_at[team] = self.world.time
+
+    def act(self, team: Team, action: int) -> bool:
+        """Start the option of action index ``action`` for ``team``; whether the action was valid.
+
+        The action mask is taken now: a masked-out action starts a no-op of
+        ``executor.invalid_action_time`` instead (reported INVALID).
+        """
+        stack = self.stacks[team]
+        valid = bool(self.action_mask(team)[action])
+        if valid:
+            steps = stack.option_steps(self.actions.option(action))
+        else:
+            steps = stack.invalid_steps(self.config.executor.invalid_action_time,
+                                        f"action {action} ({self.actions.describe(action)}) is masked out")
+        self.start(team, steps)
+        return valid
+
+    def advance(self) -> dict[Team, OptionReport]:
+        """Tick until at least one agent's option ends; the reports of those that ended (agent order).
+
+        First, each agent with a fixed policy and no option gets its next one
+        from its policy (not once the match is over). Every other agent must
+        have a running option (else RuntimeError). See the module docstring
+        for the order of events within a control period.
+        """
+        for team in self.agents:
+            if self._running[team] is None and team in self.policies and not self.over:
+                self._decide(team)
+        for team in self.agents:
+            if self._running[team] is None and team not in self.policies:
+                raise RuntimeError(f"{team.value} must act before the match advances (its option has ended)")
+        running = [(t, self._running[t]) for t in self.agents if self._running[t] is not None]
+        if not running:
+            return {}
+        pending = self._pending
+        while True:
+            ended: dict[Team, OptionReport] = {}
+            for team, steps in running:
+                if team in pending:
+                    continue
+                try:
+                    pending[team] = next(steps)
+                except StopIteration as stop:
+                    ended[team] = stop.value
+                    self._running[team] = None
+            if ended:
+                return ended
+            self._pending = {}
+            self.tick(pending)
+            pending = self._pending
+
+    def finish(self, team: Team) -> OptionReport:
+        """Advance until ``team``'s running option ends (fixed-policy agents choosing meanwhile); its report."""
+        if self._running.get(team) is None:
+            raise RuntimeError(f"{getattr(team, 'value', team)} has no running option")
+        while True:
+            ended = self.advance()
+            if team in ended:
+                return ended[team]
+
+    def _decide(self, team: Team) -> None:
+        policy = self.policies[team]
+        start = team not in self._decided
+        self._decided.add(team)
+        action, _ = policy.predict(self.observe(team), episode_start=np.array([start]), deterministic=True,
+                                   action_masks=self.action_mask(team))
+        self.act(team, self.actions.check(action))
+
+    # --- what each agent knows ---
+    def observe(self, team: Team) -> np.ndarray:
+        """``team``'s observation now (its robot's belief, as :class:`ObservationLayout` encodes it)."""
+        sim = self.stacks[team]
+        est = sim.localizer.estimate
+        p = est.pose
+        return self.layout.encode((p.x, p.y, p.theta), est.covariance, len(sim.world_model.carried()),
+                                  sim.time_left, sim.world_model, sim.time)
+
+    def action_mask(self, team: Team) -> np.ndarray:
+        """``team``'s valid actions now (True = valid); never all False (scan is always valid)."""
+        sim = self.stacks[team]
+        carried = len(sim.world_model.carried())
+        return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left,
+                                 deliverable=sim.can_deliver_to)
+
+    def scores(self) -> dict[Team, int]:
+        """Both teams' scores if the match ended now."""
+        s = self.world.score()
+        return {team: s[team].total for team in (Team.BLUE, Team.YELLOW)}
+
+    def reward_score(self, team: Team, scores: Mapping[Team, int] | None = None) -> int:
+        """What ``team``'s reward is the change of (``config.reward``): its score, or its lead."""
+        scores = self.scores() if scores is None else scores
+        ours, theirs = scores[team], scores[team.opponent]
+        return ours - theirs if self.config.reward == "score_difference" else ours
+
+    def info(self, team: Team, report: OptionReport | None, valid: bool,
+             scores: Mapping[Team, int] | None = None) -> dict[str, Any]:
+        """``team``'s info dict (the keys :class:`~eurobot_gym.env.EurobotMissionEnv` documents)."""
+        sim = self.stacks[team]
+        scores = self.scores() if scores is None else scores
+        ours, theirs = scores[team], scores[team.opponent]
+        return {
+            "score": int(ours),
+            "opponent_score": int(theirs),
+            "crates_delivered": int(sim.stats.crates_delivered),
+            "option_duration_s": float(report.duration) if report else 0.0,
+            "sim_time_s": float(sim.time),
+            "option_outcome": report.outcome.value if report else OptionOutcome.REACHED.value,
+            "action_valid": bool(valid),
+            "collisions": int(sim.collisions()),
+            "localization_error_m": float(sim.localization_error()),
+            "action_mask": self.action_mask(team),
+            "is_success": bool(ours > theirs),
+            "option": "reset" if report is None else "",
+            "option_reason": report.reason if report else "",
+            "recoveries": list(report.recoveries) if report else [],
+            "recoveries_total": self.recoveries_total(team),
+        }
+
+    def recoveries_total(self, team: Team) -> dict[str, int]:
+        """Runs of each recovery behaviour of ``team``'s robot over the match so far, every configured name present."""
+        rec = self.config.executor.recovery
+        names = dict.fromkeys(rec.behaviours if rec.enabled else ("backup_turn",))
+        counts = self.stacks[team].stats.recoveries
+        return {name: int(counts.get(name, 0)) for name in names}
+
+    def __getstate__(self) -> dict:
+        if any(steps is not None for steps in self._running.values()):
+            running = ", ".join(t.value for t, s in self._running.items() if s is not None)
+            raise TypeError(f"a match cannot be copied while an option is running ({running}'s): copy it "
+                            f"when no option runs (a single-agent env with the scripted opponent between steps)")
+        return self.__dict__.copy()
