@@ -329,18 +329,22 @@ def resolve_opponent(spec: str, seat: AgentView) -> OpponentPolicy | None:
 
     Anything else is a policy spec for the registered factory
     (:func:`register_policy_factory`), built for ``seat`` (the opponent's
-    team). An unknown or unloadable spec, or a policy spec with no factory
+    team); a ``policy:`` prefix is dropped, so "policy:greedy" is the
+    factory's "greedy" (the seed's task manager deciding on the second
+    stack's belief) where plain "greedy" is the scripted driver. An unknown or unloadable spec, or a policy spec with no factory
     installed, is a ``ConfigError`` naming the key ``opponent``.
     """
     if spec in SCRIPTED_OPPONENTS:
         return None
+    # "policy:greedy" is the seed's task manager as a policy on the second stack (plain "greedy" is the driver)
+    name = spec.removeprefix("policy:")
     if not _factory:
         raise ConfigError("opponent", f"{spec!r} is neither {' nor '.join(map(repr, SCRIPTED_OPPONENTS))} nor a "
                                       f"policy that can be built here: policy opponents ('heuristic', 'planner', "
                                       f"'random', 'ppo:PATH', ...) are built by the policies package; import "
                                       f"policies first, or pass opponent_policy= to the env")
     try:
-        policy = _factory[0](spec, seat)
+        policy = _factory[0](name, seat)
     except (ValueError, OSError, ImportError) as err:
         raise ConfigError("opponent", f"{spec!r}: {err}") from None
     if not isinstance(policy, OpponentPolicy):

@@ -5,12 +5,19 @@ builds one; ``policies.load(PATH)`` loads a trained MaskablePPO agent;
 ``rllib:PATH`` a policy trained with ``python -m train --backend rllib``
 (needs the ``scale`` extra); ``onnx:PATH`` an ONNX selector written by
 ``python -m policies.export`` (needs the ``onnx`` extra).
+
+Importing the package registers :func:`make` with eurobot_gym as the factory
+of policy opponents (:func:`eurobot_gym.opponent.register_policy_factory`), so
+an env's ``config={"opponent": "heuristic"}`` (or any spec :func:`make`
+accepts) plays against that policy on a second robot stack.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+
+from eurobot_gym.opponent import register_policy_factory
 
 from .base import Policy, ScriptedPolicy, layouts_for, mask_from_observation
 from .greedy import GreedyTaskManager
@@ -32,6 +39,7 @@ __all__ = [
     "layouts_for",
     "load",
     "make",
+    "make_opponent",
     "mask_from_observation",
     "model_files",
     "resolve_model_path",
@@ -85,3 +93,12 @@ def model_files(spec: str) -> list[Path]:
         root = Path(spec[6:])
         return sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
     return []
+
+
+def make_opponent(spec: str, seat: Any) -> Policy:
+    """The policy an env's ``config.opponent`` spec names, built for the opponent's seat
+    (an :class:`eurobot_gym.opponent.AgentView`: its team, layouts and spaces)."""
+    return make(spec, seat)
+
+
+register_policy_factory(make_opponent)

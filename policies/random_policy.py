@@ -20,5 +20,10 @@ class RandomPolicy(ScriptedPolicy):
         super().__init__(env, **layout)
         self.rng = np.random.default_rng(seed)
 
+    def seed(self, seed: int | None) -> None:
+        """Start the draws again from ``seed`` (an env playing this policy as its opponent calls it
+        at every reset, so the same env seed gives the same episode)."""
+        self.rng = np.random.default_rng(seed)
+
     def choose(self, obs: DecodedObservation, mask: np.ndarray) -> int:
         return int(self.rng.choice(np.flatnonzero(mask)))
