@@ -17,7 +17,7 @@ setup: $(STAMP)
 $(STAMP): setup.cfg pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev,onnx]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[dev,onnx,multi]"
 	touch $(STAMP)
 
 test: $(STAMP)

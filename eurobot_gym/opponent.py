@@ -346,7 +346,8 @@ def resolve_opponent(spec: str, seat: AgentView) -> OpponentPolicy | None:
     try:
         policy = _factory[0](name, seat)
     except (ValueError, OSError, ImportError) as err:
-        raise ConfigError("opponent", f"{spec!r}: {err}") from None
+        raise ConfigError("opponent", f"{spec!r} is neither a scripted opponent ('greedy', 'none') nor a policy "
+                                      f"the factory builds: {err}") from None
     if not isinstance(policy, OpponentPolicy):
         raise ConfigError("opponent", f"{spec!r} built a {type(policy).__name__}, which has no predict()")
     return policy

@@ -137,8 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(env_ids)}")
     p.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per policy")
     p.add_argument("--seed", type=int, default=1000, help="first seed")
-    p.add_argument("--opponent", choices=["greedy", "none"], default="greedy",
-                   help="the opponent's strategy (replaces the --config file's opponent)")
+    p.add_argument("--opponent", default="greedy", metavar="OPPONENT",
+                   help="the opponent (replaces the --config file's opponent): greedy (the scripted seed task "
+                        "manager on ground truth), none (parked in its nest), or a policy choosing the options "
+                        "of a second full robot stack: heuristic, planner, random, policy:greedy, ppo:PATH, "
+                        "rllib:PATH")
     p.add_argument("--config", default=None, metavar="YAML",
                    help="YAML file of env config overrides (default: none, the env's defaults)")
     p.add_argument("--out", type=Path, default=Path("reports/evaluate"), help="output folder")
@@ -203,6 +206,8 @@ def check_inputs(args: argparse.Namespace) -> dict[str, Any]:
     try:
         env = gym.make(args.env, config=env_config)
     except ConfigError as err:
+        if err.key == "opponent":
+            raise InputError(f"--opponent {args.opponent}: {err.reason}") from None
         raise InputError(f"--config {args.config}: {err}" if args.config else f"env config: {err}") from None
     try:
         for spec in args.policies:
@@ -551,6 +556,8 @@ def run(args: argparse.Namespace) -> int:
     labels = [p["label"] for p in manifest["policies"]]
     seeds = seed_range(manifest)
     specs = []
+    # the opponent's model path made absolute for the workers (the manifest keeps the spec as given)
+    worker_config = {**env_config["overrides"], "opponent": _absolute(args.opponent)}
     for spec in args.policies:
         label = policy_label(spec)
         worker_spec = _absolute(spec)
@@ -560,7 +567,7 @@ def run(args: argparse.Namespace) -> int:
             video = None
             if k < args.video:
                 video = str((out / VIDEO_DIR / f"{label.replace(':', '_')}_seed{seed}.gif").resolve())
-            specs.append(EpisodeSpec(worker_spec, seed, args.env, env_config["overrides"], video, label=label))
+            specs.append(EpisodeSpec(worker_spec, seed, args.env, worker_config, video, label=label))
     if args.resume and done:
         _say(f"--resume: {len(done)} of {len(labels) * len(seeds)} episodes already in {csv_path}; "
              f"running {len(specs)}")

@@ -12,7 +12,10 @@ field                   value
 ``created``             when the run was started (UTC, ISO 8601); ``updated`` when
                         ``--resume`` last grew the seeds
 ``env_id``              the env id (``--env``)
-``opponent``            the opponent's strategy (``--opponent``)
+``opponent``            the opponent (``--opponent``): greedy, none or a policy spec as given
+``opponent_model_files`` the opponent policy's model files (``ppo:``, ``rllib:``) with their
+                        ``path`` and ``sha256``, as for ``policies``; empty for the scripted
+                        opponents and the scripted policies (absent in older manifests)
 ``config_file``         the ``--config`` file as given, or null (not compared: its content is)
 ``env_config``          ``overrides``: the config overrides passed to the env (the
                         ``--config`` file's mapping with ``opponent`` set);
@@ -30,7 +33,7 @@ field                   value
 ======================  ====================================================================
 
 Resume rules (:func:`check_resume`). A resumed run must match the manifest
-in every field that changes an episode: env id, opponent, env config
+in every field that changes an episode: env id, opponent (and its model files' hashes), env config
 (overrides and resolved), the policies (labels, in order) and their model
 files' hashes, the first seed, the package versions and the code
 fingerprint; the first field that differs is refused in one line naming the
@@ -133,6 +136,7 @@ def build_manifest(
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "env_id": env_id,
         "opponent": opponent,
+        "opponent_model_files": [] if opponent in ("greedy", "none") else policy_entry(opponent)["model_files"],
         "config_file": config_file,
         "env_config": {
             "overrides": to_jsonable(dict(overrides)),
@@ -238,6 +242,11 @@ def _mismatches(old: Mapping[str, Any], new: Mapping[str, Any]):
         yield "env_id", "env", old["env_id"], new["env_id"]
     if old["opponent"] != new["opponent"]:
         yield "opponent", "opponent", old["opponent"], new["opponent"]
+    elif [f["sha256"] for f in old.get("opponent_model_files", [])] != [f["sha256"] for f in
+                                                                       new.get("opponent_model_files", [])]:
+        yield ("opponent_model_files", f"opponent {old['opponent']} from",
+               _describe_hashes({"model_files": old.get("opponent_model_files", [])}),
+               _describe_hashes({"model_files": new.get("opponent_model_files", [])}))
     oc, nc = old["env_config"], new["env_config"]
     if oc["overrides_sha256"] != nc["overrides_sha256"]:
         yield ("env_config.overrides", "env config", _short(canonical_json(oc["overrides"])),

@@ -102,6 +102,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
     import gymnasium as gym
 
     import eurobot_gym  # noqa: F401
+    import policies  # noqa: F401  (registers the policy opponents: --opponent heuristic, ppo:PATH, ...)
 
     t0 = time.perf_counter()
     config = dict(spec.env_config)

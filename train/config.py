@@ -88,7 +88,12 @@ class TrainConfig:
     the model at the end; out_dir: where the run is written; backend:
     "sb3" (stable-baselines3 MaskablePPO, local processes) or "rllib" (Ray
     RLlib PPO with action masking; the ``scale`` extra), also set by
-    ``--backend``; rllib: the RLlib backend's own settings.
+    ``--backend``; rllib: the RLlib backend's own settings; opponent: what
+    the agent trains and is evaluated against, the env's ``opponent`` key
+    ("greedy": the scripted seed task manager, "none", or a policy spec such
+    as "heuristic", "planner", "random" or "ppo:PATH" playing a second full
+    robot stack), set in ``env_config`` (giving both ``opponent`` and
+    ``env_config.opponent``, different, is an error).
     """
 
     env_id: str = "EurobotMissionFast-v0"
@@ -108,8 +113,19 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     backend: Literal["sb3", "rllib"] = "sb3"
     rllib: RLlibConfig = field(default_factory=RLlibConfig)
+    opponent: str = "greedy"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.opponent, str) or not self.opponent.strip():
+            raise ConfigError("opponent", f"must be 'greedy', 'none' or a policy spec (got {self.opponent!r})")
+        in_env = self.env_config.get("opponent")
+        if self.opponent != "greedy":
+            if in_env is not None and in_env != self.opponent:
+                raise ConfigError("opponent", f"{self.opponent!r} disagrees with env_config.opponent {in_env!r}: "
+                                              f"give one of them")
+            object.__setattr__(self, "env_config", {**self.env_config, "opponent": self.opponent})
+        elif isinstance(in_env, str):  # the env_config's opponent is the run's
+            object.__setattr__(self, "opponent", in_env)
         require_range("total_timesteps", self.total_timesteps, 1, 10**9)
         require_range("n_envs", self.n_envs, 1, 64)
         require_range("eval_freq", self.eval_freq, 1, 10**9)

@@ -17,6 +17,7 @@ def evaluate_model(model: Any, env_id: str, env_config: dict[str, Any], episodes
     import gymnasium as gym
 
     import eurobot_gym  # noqa: F401
+    import policies  # noqa: F401  (registers the policy opponents)
 
     env = gym.make(env_id, config=env_config or None)
     scores, opp, wins = [], [], 0

@@ -55,6 +55,7 @@ def make_env_fn(env_id: str, env_config: dict[str, Any], seed: int):
         import gymnasium as gym
 
         import eurobot_gym  # noqa: F401  (registers the ids in the worker)
+        import policies  # noqa: F401  (registers the policy opponents: opponent "heuristic", "ppo:PATH", ...)
         from stable_baselines3.common.monitor import Monitor
 
         env = gym.make(env_id, config=env_config or None)
