@@ -443,3 +443,30 @@ def test_argument_errors_exit_with_code_2(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["--episodes", "0", "--out", str(tmp_path)])
     assert exc.value.code == 2
+
+
+def test_a_policy_opponent_plays_and_is_recorded(tmp_path):
+    out = tmp_path / "opp"
+    argv = ["--policies", "greedy", "--env", "EurobotMissionFast-v0", "--episodes", "1", "--seed", "7",
+            "--workers", "1", "--no-progress", "--bootstrap", "50", "--opponent", "heuristic", "--out", str(out)]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(argv) == 0
+    (row,) = rows(out)
+    assert int(row["opponent_score"]) > 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["opponent"] == "heuristic" and manifest["opponent_model_files"] == []
+    assert manifest["env_config"]["overrides"]["opponent"] == "heuristic"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["opponent"] == "heuristic"
+    # another opponent on --resume is refused
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        assert main(options(argv, ["--opponent", "random", "--resume"])) == 2
+    assert "opponent" in err.getvalue()
+
+
+def test_a_bad_opponent_is_an_input_error(tmp_path):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["--env", "EurobotMissionFast-v0", "--opponent", "bogus", "--out", str(tmp_path / "o")]) == 2
+    assert "--opponent bogus" in err.getvalue() and "scripted opponent" in err.getvalue()

@@ -247,3 +247,15 @@ def test_rllib_backend_without_ray_is_a_clear_error(tmp_path, capsys):
     cfg = write_yaml(tmp_path, smoke_config(tmp_path))
     assert main(["--config", str(cfg), "--backend", "rllib", "--no-progress"]) == 2
     assert "pip install -e '.[scale]'" in capsys.readouterr().err
+
+
+def test_the_opponent_key_sets_the_env_opponent():
+    from train.config import TrainConfig
+
+    assert TrainConfig().opponent == "greedy" and "opponent" not in TrainConfig().env_config
+    cfg = TrainConfig(opponent="heuristic")
+    assert cfg.env_config["opponent"] == "heuristic"
+    assert TrainConfig(env_config={"opponent": "none"}).opponent == "none"
+    with pytest.raises(ConfigError) as err:
+        TrainConfig(opponent="heuristic", env_config={"opponent": "random"})
+    assert err.value.key == "opponent"
