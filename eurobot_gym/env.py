@@ -62,6 +62,33 @@ class EurobotMissionEnv(gym.Env):
     (a semi-MDP; ``info["option_duration_s"]`` says how long). An opponent
     robot plays the other colour.
 
+    ## Opponent
+
+    ``config.opponent`` (or the ``opponent_strategy`` / ``opponent_policy``
+    arguments) chooses it:
+
+    * "greedy" (the default): the scripted seed task manager on ground
+      truth (:class:`eurobot_gym.opponent.OpponentDriver`); "none": parked
+      in its nest; the ``faults.opponent.behaviour`` faults (block, ram)
+      replace either.
+    * a policy spec ("heuristic", "planner", "random", "policy:greedy",
+      "ppo:PATH", "rllib:PATH": whatever ``policies.make`` builds, once
+      ``policies`` is imported; see :func:`eurobot_gym.opponent.resolve_opponent`):
+      the opponent is then a second full robot stack of this same variant
+      (its own sensors, localizer, world model, navigator and option
+      executor), and the policy chooses its options from its own
+      observation and action mask (the same spaces as ours, its colour
+      being "ours" to it). This env is then exactly the two-team
+      :class:`eurobot_gym.parallel.EurobotParallelEnv` (both on
+      :class:`eurobot_gym.match.Match`) with that policy fixed on the other
+      agent. A step still lasts until OUR option ends: the world advances
+      at the control rate with both robots' options running; whenever the
+      opponent's option ends first, its policy chooses the next one at that
+      instant (``deterministic=True``, ``episode_start`` on its first
+      decision; a policy with a ``seed(int)`` method is reseeded at every
+      reset from this env's np_random) and the world goes on. In each
+      control period our robot's executor computes its command first.
+
     ## Action Space
 
     ``Discrete(S + 13)`` with S crate slots (32 by default): ``0..S-1`` fetch
@@ -115,14 +142,19 @@ class EurobotMissionEnv(gym.Env):
     ## Arguments
 
     ``gymnasium.make("EurobotMission-v0", config={...}, render_mode=None,
-    opponent_strategy=None)``. ``config``: a nested mapping, a YAML file path
-    or an :class:`eurobot_gym.config.EnvConfig`; unknown keys and bad values
-    raise ``ConfigError`` naming the key path. ``opponent_strategy``: a
-    callable taking an :class:`eurobot_gym.opponent.OpponentView` and
-    returning a :class:`~eurobot_gym.opponent.DriveTask` or None; it replaces
-    ``config.opponent`` ("greedy": the seed's rules on ground truth; "none":
-    parked). ``render_mode``: "rgb_array" (frames at 10 Hz of sim time during
-    each option are kept in ``option_frames``) or "human".
+    opponent_strategy=None, opponent_policy=None)``. ``config``: a nested
+    mapping, a YAML file path or an :class:`eurobot_gym.config.EnvConfig`;
+    unknown keys and bad values raise ``ConfigError`` naming the key path
+    (an opponent spec that names no opponent or does not load: the key
+    ``opponent``). ``opponent_strategy``: a callable taking an
+    :class:`eurobot_gym.opponent.OpponentView` and returning a
+    :class:`~eurobot_gym.opponent.DriveTask` or None, for the scripted
+    driver; ``opponent_policy``: an object with an SB3-style ``predict``
+    (:class:`eurobot_gym.opponent.OpponentPolicy`; build one for
+    ``AgentView.of(config, team)``) choosing a second robot stack's options;
+    either replaces ``config.opponent`` (giving both is a ``ValueError``).
+    ``render_mode``: "rgb_array" (frames at 10 Hz of sim time during each
+    option are kept in ``option_frames``) or "human".
 
     ``info`` has the same keys every step: score, opponent_score,
     crates_delivered, option_duration_s, sim_time_s, option_outcome
@@ -150,6 +182,8 @@ class EurobotMissionEnv(gym.Env):
     ms before the first step). Changes made to ``env.unwrapped.sim``
     objects by hand are copied as they are, except to the pymunk bodies
     (the copy warns when its replayed bodies differ from the original's).
+    With a policy opponent, a copy is refused (``TypeError``) while the
+    opponent's option runs (an option runs as a generator): copy at reset.
 
     ## Version History
 
@@ -169,6 +203,12 @@ class EurobotMissionEnv(gym.Env):
       gained ``recoveries`` and ``recoveries_total``. The opponent's driver
       keeps the previous recovery, and ``executor.recovery.enabled: false``
       gives our robot the previous behaviour again, episode for episode.
+    * v0, extended (episodes of every existing configuration unchanged, bit
+      for bit): the match runs on the two-team core
+      (:class:`eurobot_gym.match.Match`); ``config.opponent`` also takes a
+      policy spec, and ``opponent_policy=`` a policy, playing a second full
+      robot stack; ``env.unwrapped.match`` is the core and
+      ``env.unwrapped.sim`` our robot's stack in it.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
