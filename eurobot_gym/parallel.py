@@ -35,7 +35,9 @@ class EurobotParallelEnv(ParallelEnv):
     executor) on one physics world, the match logic of
     :class:`eurobot_gym.match.Match` (the same as the single-agent env's,
     whose policy opponent is this env with a fixed policy on the other
-    agent). Agents ``"blue"`` and ``"yellow"``.
+    agent). Agents ``"blue"`` and ``"yellow"``. The config applies to both
+    robots alike (``faults``' sensor, odometry, camera and kidnap faults
+    included, each robot drawing its own).
 
     ## Action and Observation Spaces
 
