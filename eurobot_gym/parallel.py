@@ -9,7 +9,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
-from pettingzoo import ParallelEnv
+try:
+    from pettingzoo import ParallelEnv
+except ImportError as err:  # pragma: no cover - depends on the install
+    raise ImportError(f"eurobot_gym.parallel needs PettingZoo: pip install -e '.[multi]' ({err})") from None
 
 from .config import EnvConfig, make_config
 from .env import PRESETS

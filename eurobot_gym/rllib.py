@@ -19,7 +19,7 @@ RLlib (``reset(seed=...)`` on the first reset of each env runner).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -59,11 +59,16 @@ def make_rllib_env(env_config: Mapping[str, Any] | None = None) -> gym.Env:
     return ActionMaskObservation(env) if mask else env
 
 
-def register_rllib_env(name: str = RLLIB_ENV_NAME) -> str:
-    """Register :func:`make_rllib_env` under ``name`` in RLlib's registry; returns the name."""
+def register_rllib_env(name: str = RLLIB_ENV_NAME,
+                       creator: Callable[[Mapping[str, Any] | None], gym.Env] | None = None) -> str:
+    """Register ``creator`` (default :func:`make_rllib_env`) under ``name`` in RLlib's registry; returns the name.
+
+    A creator that imports ``policies`` before calling :func:`make_rllib_env`
+    lets the env runners build policy opponents (``config.opponent``).
+    """
     try:
         from ray.tune.registry import register_env
     except ImportError as err:  # pragma: no cover - depends on the install
         raise ImportError("Ray RLlib is not installed: pip install -e '.[scale]'") from err
-    register_env(name, make_rllib_env)
+    register_env(name, creator or make_rllib_env)
     return name

@@ -26,6 +26,7 @@ FORBIDDEN = {
 CONFINED = {
     "pymunk": ("eurobot_gym.world",),
     "pygame": ("eurobot_gym.render",),
+    "pettingzoo": ("eurobot_gym.parallel",),
     "ray": ("eurobot_gym.rllib", "policies.rllib", "train.rllib_backend", "eurobot_gym.ray_cluster", "evaluate.ray_backend"),
 }
 

@@ -57,6 +57,15 @@ __all__ = ["build_algorithm_config", "rllib_checkpoints", "train_rllib"]
 _CKPT = re.compile(r"rllib_(\d+)_steps")
 
 
+def make_training_env(env_config: Any):
+    """The env runners' env: :func:`eurobot_gym.rllib.make_rllib_env`, with ``policies`` imported first so
+    that a policy opponent (``opponent: heuristic``, ``ppo:PATH``, ...) can be built in the runner."""
+    import policies  # noqa: F401  (registers the policy opponents)
+    from eurobot_gym.rllib import make_rllib_env
+
+    return make_rllib_env(env_config)
+
+
 def build_algorithm_config(cfg: TrainConfig, seed: int):
     """The RLlib PPOConfig of a TrainConfig (see the module docstring for the mapping)."""
     from ray.rllib.algorithms.ppo import PPOConfig
@@ -65,7 +74,7 @@ def build_algorithm_config(cfg: TrainConfig, seed: int):
     from eurobot_gym.rllib import register_rllib_env
     from policies.rllib import MaskedPPOTorchRLModule
 
-    name = register_rllib_env()
+    name = register_rllib_env(creator=make_training_env)
     p, r = cfg.ppo, cfg.rllib
     batch = p.n_steps * r.total_envs()
     return (
