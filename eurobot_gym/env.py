@@ -182,8 +182,11 @@ class EurobotMissionEnv(gym.Env):
     ms before the first step). Changes made to ``env.unwrapped.sim``
     objects by hand are copied as they are, except to the pymunk bodies
     (the copy warns when its replayed bodies differ from the original's).
-    With a policy opponent, a copy is refused (``TypeError``) while the
-    opponent's option runs (an option runs as a generator): copy at reset.
+    With a policy opponent, the opponent's option is usually under way
+    between two steps, a generator that cannot be copied: the copy is then
+    the match replayed from its seed through the same decisions (the
+    opponent policy copied as it is, not asked again), about as long as
+    playing the match so far; it steps on bit for bit all the same.
 
     ## Version History
 

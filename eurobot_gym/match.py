@@ -26,6 +26,7 @@ next option by that policy at the start of :meth:`Match.advance`.
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Mapping
 from typing import Any
@@ -37,7 +38,7 @@ from nav_core.geometry import Twist2D
 
 from . import rules
 from .config import EnvConfig
-from .mission import MissionSimulation, OptionOutcome, OptionReport, OptionSteps
+from .mission import MissionSimulation, Option, OptionOutcome, OptionReport, OptionSteps
 from .opponent import OpponentDriver, OpponentPolicy, Strategy, blocking_strategy, ramming_strategy
 from .rules import Team
 from .spaces import ActionLayout, ObservationLayout
@@ -89,6 +90,10 @@ class Match:
         self.config = config
         self.agents = agents
         self.policies = policies
+        self._rng0 = copy.deepcopy(rng)  # the Generator before the match's draws: a copy mid-option replays from it
+        self._driver_strategy = driver_strategy
+        # what drove the match since it was built: ("begin", team, how) and ("advance",), replayed by a copy
+        self._log: list[tuple] = []
         self.actions = ActionLayout(config.task_manager.crate_slots)
         self.layout = ObservationLayout(config.task_manager.crate_slots, config.world.gripper.carry_capacity)
         world_rng, *robot_rngs = rng.spawn(6)
@@ -152,29 +157,43 @@ class Match:
         """When ``team``'s running option began [s], or None when it has none."""
         return self._started_at.get(team) if self._running.get(team) is not None else None
 
-    def start(self, team: Team, steps: OptionSteps) -> None:
-        """Make ``steps`` (an option generator of ``team``'s robot) the agent's running option."""
-        if team not in self.stacks:
-            raise ValueError(f"{getattr(team, 'value', team)} is not an agent of this match")
-        if self._running[team] is not None:
-            raise RuntimeError(f"{team.value}'s option is still running: only an agent whose option ended acts")
-        self._running[team] = steps
-        self._started_at[team] = self.world.time
-
     def act(self, team: Team, action: int) -> bool:
         """Start the option of action index ``action`` for ``team``; whether the action was valid.
 
         The action mask is taken now: a masked-out action starts a no-op of
         ``executor.invalid_action_time`` instead (reported INVALID).
         """
+        return self._begin(team, ("act", int(action)))
+
+    def start_option(self, team: Team, option: Option) -> None:
+        """Start ``option`` for ``team`` (no mask asked: the executor reports what it could not do)."""
+        self._begin(team, ("option", option))
+
+    def start_wait(self, team: Team, seconds: float, reason: str) -> None:
+        """Start an invalid action's no-op for ``team``: stand still for ``seconds`` [s] (reported INVALID)."""
+        self._begin(team, ("invalid", float(seconds), reason))
+
+    def _begin(self, team: Team, how: tuple) -> bool:
+        if team not in self.stacks:
+            raise ValueError(f"{getattr(team, 'value', team)} is not an agent of this match")
+        if self._running[team] is not None:
+            raise RuntimeError(f"{team.value}'s option is still running: only an agent whose option ended acts")
         stack = self.stacks[team]
-        valid = bool(self.action_mask(team)[action])
-        if valid:
-            steps = stack.option_steps(self.actions.option(action))
+        if how[0] == "act":
+            action = how[1]
+            valid = bool(self.action_mask(team)[action])
+            if valid:
+                steps = stack.option_steps(self.actions.option(action))
+            else:
+                steps = stack.invalid_steps(self.config.executor.invalid_action_time,
+                                            f"action {action} ({self.actions.describe(action)}) is masked out")
+        elif how[0] == "option":
+            valid, steps = True, stack.option_steps(how[1])
         else:
-            steps = stack.invalid_steps(self.config.executor.invalid_action_time,
-                                        f"action {action} ({self.actions.describe(action)}) is masked out")
-        self.start(team, steps)
+            valid, steps = False, stack.invalid_steps(how[1], how[2])
+        self._log.append(("begin", team, how))
+        self._running[team] = steps
+        self._started_at[team] = self.world.time
         return valid
 
     def advance(self) -> dict[Team, OptionReport]:
@@ -191,6 +210,10 @@ class Match:
         for team in self.agents:
             if self._running[team] is None and team not in self.policies:
                 raise RuntimeError(f"{team.value} must act before the match advances (its option has ended)")
+        self._log.append(("advance",))
+        return self._run_until_an_option_ends()
+
+    def _run_until_an_option_ends(self) -> dict[Team, OptionReport]:
         running = [(t, self._running[t]) for t in self.agents if self._running[t] is not None]
         if not running:
             return {}
@@ -286,9 +309,50 @@ class Match:
         counts = self.stacks[team].stats.recoveries
         return {name: int(counts.get(name, 0)) for name in names}
 
-    def __getstate__(self) -> dict:
-        if any(steps is not None for steps in self._running.values()):
-            running = ", ".join(t.value for t, s in self._running.items() if s is not None)
-            raise TypeError(f"a match cannot be copied while an option is running ({running}'s): copy it "
-                            f"when no option runs (a single-agent env with the scripted opponent between steps)")
-        return self.__dict__.copy()
+    # --- copies ---
+    def option_running(self) -> bool:
+        """Whether some agent's option is under way (a copy then replays the match; see __reduce_ex__)."""
+        return any(steps is not None for steps in self._running.values())
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        """A copy (``copy.deepcopy``, pickle) goes on exactly as the original would.
+
+        With no option running, the match's state is copied as it is (the
+        world rebuilds its physics and replays its inputs). While an option
+        runs, it is a generator suspended mid-way, which cannot be copied:
+        the copy is then a new match built from the same Generator and
+        replayed through the same decisions (``_log``) to the same instant,
+        the fixed policies copied as they are now and not asked again for the
+        decisions they made; each robot's ``frame_hook`` is left out of the
+        replay (its presence is kept, so the sensors draw alike) and set after.
+        Changes made by hand to the match's objects are not replayed.
+        """
+        if not self.option_running():
+            return super().__reduce_ex__(protocol)
+        hooks = {team: stack.frame_hook for team, stack in self.stacks.items()}
+        return (_replayed_match, (self.config, self._rng0, self.agents, self._driver_strategy, self.policies,
+                                  list(self._log), hooks, set(self._decided)))
+
+
+def _no_frame() -> None:
+    """A frame hook that draws nothing (a replay's stand-in for the real one)."""
+
+
+def _replayed_match(config: EnvConfig, rng0: np.random.Generator, agents: tuple[Team, ...],
+                    driver_strategy: Strategy | None, policies: Mapping[Team, OpponentPolicy], log: list[tuple],
+                    hooks: Mapping[Team, Any], decided: set[Team]) -> Match:
+    """A match replayed from its first Generator through ``log`` (see :meth:`Match.__reduce_ex__`)."""
+    match = Match(config, copy.deepcopy(rng0), agents, driver_strategy, policies)
+    for team, hook in hooks.items():
+        if hook is not None:
+            match.stacks[team].frame_hook = _no_frame
+    for event in log:
+        if event[0] == "begin":
+            match._begin(event[1], event[2])
+        else:
+            match._log.append(event)
+            match._run_until_an_option_ends()
+    for team, hook in hooks.items():
+        match.stacks[team].frame_hook = hook
+    match._decided = set(decided)
+    return match

@@ -314,14 +314,20 @@ class MissionSimulation:
         :meth:`eurobot_gym.match.Match.finish`).
         """
         match = self.match
-        match.start(self.team, self.option_steps(option))
+        match.start_option(self.team, option)
         return match.finish(self.team)
 
     def waste_time(self, seconds: float, reason: str) -> OptionReport:
         """An invalid action: stand still for ``seconds`` of sim time."""
         match = self.match
-        match.start(self.team, self.invalid_steps(seconds, reason))
+        match.start_wait(self.team, seconds, reason)
         return match.finish(self.team)
+
+    def __reduce_ex__(self, protocol: object) -> object:
+        # while an option runs, the match is copied by replaying it: this robot is then the replay's
+        if self.match.option_running():
+            return (_stack_of, (self.match, self.team))
+        return super().__reduce_ex__(protocol)
 
     def option_steps(self, option: Option) -> OptionSteps:
         """The option as a generator: it yields this robot's velocity command for each control
@@ -605,3 +611,8 @@ class MissionSimulation:
         """(ours, theirs) if the match ended now."""
         s = self.world.score()
         return s[self.team].total, s[self.team.opponent].total
+
+
+def _stack_of(match: Match, team: Team) -> MissionSimulation:
+    """``team``'s robot in ``match`` (how a robot is copied with a match that is replayed)."""
+    return match.stacks[team]

@@ -99,8 +99,10 @@ class EurobotParallelEnv(ParallelEnv):
 
     ## Notes
 
-    Same seed and same actions give the same episode, bit for bit. A copy
-    mid-episode is refused (an option runs as a generator). The single-agent
+    Same seed and same actions give the same episode, bit for bit, and so
+    does a copy (``copy.deepcopy``, pickle) at any point: the match is
+    replayed from its seed through the same decisions (see
+    :meth:`eurobot_gym.match.Match.__reduce_ex__`). The single-agent
     env with ``opponent="heuristic"`` plays the same episode as this env
     with a HeuristicPolicy on the other agent and the same actions on ours.
     """

@@ -249,11 +249,49 @@ def test_a_scripted_opponent_fault_with_a_policy_opponent_is_an_error():
     assert err.value.key == "faults.opponent.behaviour"
 
 
-def test_a_copy_is_refused_while_the_opponent_policy_has_an_option_running():
-    env = gym.make(FAST, config={"opponent": "heuristic"}).unwrapped
+@pytest.mark.parametrize("env_id", [FAST, pytest.param("EurobotMission-v0", marks=pytest.mark.slow)])
+def test_a_copy_with_the_opponent_policy_mid_option_steps_on_bit_for_bit(env_id):
+    env = gym.make(env_id, config={"opponent": "random"}, render_mode="rgb_array").unwrapped
     env.reset(seed=0)
-    copy.deepcopy(env)  # at reset nothing runs yet
-    env.step(env.action_space.n - 1)  # a scan: the opponent's first option is still under way
-    assert env.match.running_since(Team.YELLOW) is not None
-    with pytest.raises(TypeError, match="cannot be copied"):
-        pickle.dumps(env)
+    while env.sim.time < 40.0:
+        env.step(int(np.flatnonzero(env.action_masks())[-1]))
+    assert env.match.option_running()  # the opponent's option is under way: the copy replays the match
+
+    def play(e):
+        out, done = [], False
+        while not done:
+            obs, reward, term, trunc, info = e.step(int(np.flatnonzero(e.action_masks())[-1]))
+            out.append((obs, reward, term, trunc, info, list(e.option_frames)))
+            done = term or trunc
+        return out
+
+    deep, unpickled = copy.deepcopy(env), pickle.loads(pickle.dumps(env))
+    assert deep.sim is deep.match.stacks[Team.BLUE] and unpickled.sim is unpickled.match.stacks[Team.BLUE]
+    assert deep.sim.frame_hook.__self__ is deep  # the copy's frames go to the copy
+    original = play(env)
+    assert_same(original, play(deep))
+    assert_same(original, play(unpickled))
+
+
+def test_a_two_team_env_copied_mid_episode_steps_on_bit_for_bit():
+    pytest.importorskip("pettingzoo")
+    env = eurobot_gym.parallel_env(FAST)
+    choose = random_chooser(9)
+    obs, infos = env.reset(seed=9)
+    for _ in range(12):
+        obs, rewards, terms, truncs, infos = env.step(
+            {a: choose(a, obs[a], infos[a]) for a in env.agents if infos[a]["must_act"]})
+    assert env.match.option_running()
+    twin = copy.deepcopy(env)
+    for e in (env, twin):
+        e.state_now = (obs, infos)
+    runs = []
+    for e in (env, twin):
+        choose = random_chooser(10)
+        o, inf = e.state_now
+        out = []
+        while e.agents:
+            o, r, t, tr, inf = e.step({a: choose(a, o[a], inf[a]) for a in e.agents if inf[a]["must_act"]})
+            out.append((o, r, t, tr, inf))
+        runs.append(out)
+    assert_same(runs[0], runs[1])
