@@ -282,16 +282,15 @@ def test_a_two_team_env_copied_mid_episode_steps_on_bit_for_bit():
         obs, rewards, terms, truncs, infos = env.step(
             {a: choose(a, obs[a], infos[a]) for a in env.agents if infos[a]["must_act"]})
     assert env.match.option_running()
-    twin = copy.deepcopy(env)
-    for e in (env, twin):
-        e.state_now = (obs, infos)
-    runs = []
-    for e in (env, twin):
-        choose = random_chooser(10)
-        o, inf = e.state_now
-        out = []
+    twin, unpickled = copy.deepcopy(env), pickle.loads(pickle.dumps(env))
+
+    def play_on(e):
+        choose, o, inf, out = random_chooser(10), obs, infos, []
         while e.agents:
             o, r, t, tr, inf = e.step({a: choose(a, o[a], inf[a]) for a in e.agents if inf[a]["must_act"]})
             out.append((o, r, t, tr, inf))
-        runs.append(out)
-    assert_same(runs[0], runs[1])
+        return out
+
+    original = play_on(env)
+    assert_same(original, play_on(twin))
+    assert_same(original, play_on(unpickled))
