@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--opponent", default="greedy", metavar="OPPONENT",
                    help="the opponent (replaces the --config file's opponent): greedy (the scripted seed task "
                         "manager on ground truth), none (parked in its nest), or a policy choosing the options "
-                        "of a second full robot stack: heuristic, planner, random, policy:greedy, ppo:PATH, "
+                        "of a second full robot stack: heuristic, planner, random, policy:greedy, ppo:PATH, onnx:PATH, "
                         "rllib:PATH")
     p.add_argument("--config", default=None, metavar="YAML",
                    help="YAML file of env config overrides (default: none, the env's defaults)")
