@@ -1,6 +1,8 @@
 """The tick-observer seam and the match's ROS 2 bag: observers leave the episode unchanged, and a bag
 written by evaluate.rosbag reads back (with the definitions it carries) as the messages written."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -67,6 +69,78 @@ def test_without_observers_no_record_is_built(monkeypatch):
     env.step(env.unwrapped.actions.scan)  # turning in place: a few dozen control periods
     assert sim.time > 1.0
     env.close()
+
+
+class Recorder:
+    """A tick observer that keeps what it was handed (a plain object: it is copied with the env)."""
+
+    def __init__(self):
+        self.seen: list[TickMessages] = []
+
+    def __call__(self, m: TickMessages) -> None:
+        self.seen.append(m)
+
+
+def digest(seen):
+    return [(m.stamp, m.true_pose, m.odometry.pose, m.estimate.pose, m.scan is None, m.crates, m.pantries,
+             m.manipulation) for m in seen]
+
+
+def test_with_a_policy_opponent_each_robot_has_its_own_observers_and_nothing_changes():
+    config = {**CONFIG, "opponent": "heuristic"}
+
+    def episode(observe):
+        env = gym.make("EurobotMissionFast-v0", config=config)
+        pol = policies.make("heuristic", env)
+        obs, info = env.reset(seed=SEED)
+        stacks = env.unwrapped.match.stacks
+        recorders = {team: Recorder() for team in stacks}
+        if observe:
+            for team, stack in stacks.items():
+                stack.tick_observers.append(recorders[team])
+        steps, done = [(obs, info)], False
+        while not done:
+            obs, _, term, trunc, info = env.step(pol.predict(obs, action_masks=env.unwrapped.action_masks())[0])
+            steps.append((obs, info))
+            done = term or trunc
+        trajectories = {team: list(stack.stats.trajectory) for team, stack in stacks.items()}
+        env.close()
+        return steps, trajectories, recorders
+
+    plain, traj_plain, _ = episode(False)
+    observed, traj_observed, recorders = episode(True)
+    assert len(plain) == len(observed) and traj_plain == traj_observed
+    for (o1, i1), (o2, i2) in zip(plain, observed):
+        assert np.array_equal(o1, o2) and same_info(i1, i2)
+    assert len(recorders) == 2
+    for team, rec in recorders.items():  # every control period, each robot's own topics
+        assert [(m.true_pose.x, m.true_pose.y) for m in rec.seen] == traj_observed[team][1:]
+        assert any(m.manipulation is not None for m in rec.seen)
+
+
+def test_a_copy_mid_option_keeps_its_observers_and_does_not_hand_them_the_replay():
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "random"}).unwrapped
+    env.reset(seed=0)
+    rec = Recorder()
+    env.sim.tick_observers.append(rec)
+    while env.sim.time < 30.0:
+        env.step(int(np.flatnonzero(env.action_masks())[-1]))
+    assert env.match.option_running()  # the copy replays the match from its seed
+    before = len(rec.seen)
+    twin = copy.deepcopy(env)
+    assert len(rec.seen) == before  # the replay's periods went to no observer
+    (twin_rec,) = twin.sim.tick_observers
+    assert twin_rec is not rec and digest(twin_rec.seen) == digest(rec.seen)
+
+    def play_on(e):
+        done = False
+        while not done:
+            _, _, term, trunc, _ = e.step(int(np.flatnonzero(e.action_masks())[-1]))
+            done = term or trunc
+
+    play_on(env)
+    play_on(twin)
+    assert len(rec.seen) > before and digest(twin_rec.seen) == digest(rec.seen)
 
 
 @pytest.fixture(scope="module")
