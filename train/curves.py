@@ -3,8 +3,9 @@
 ``python -m train.curves RUN_DIR [RUN_DIR ...] --out curves.png`` draws several
 runs (training seeds) in one figure; ``train`` draws its own run's
 ``learning_curve.png`` at the end. The data is ``<run>/eval/curve.csv``
-(``decisions,wall_s,mean_score,stage``; stage "imitation" is the cloned
-student before PPO, at 0 PPO decisions).
+(``decisions,wall_s,mean_score,stage``: decisions played so far, imitation
+rounds' data included; stage "imitation round K" is the student cloned
+after round K, "ppo" a PPO evaluation).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def read_curve(run: Path) -> list[tuple[int, float, float, str]]:
                 rows[key] = (key[0], float(row["wall_s"]), float(row["mean_score"]), row["stage"])
             except (KeyError, TypeError, ValueError):
                 raise ValueError(f"{path}, line {line}: expected decisions,wall_s,mean_score,stage") from None
-    return sorted(rows.values(), key=lambda r: (r[3] != "imitation", r[0]))
+    return sorted(rows.values(), key=lambda r: r[0])
 
 
 def _label(run: Path) -> str:
@@ -59,10 +60,10 @@ def plot_curves(runs: list[Path], out: Path, title: str | None = None) -> Path:
         score = [r[2] for r in rows]
         (line,) = ax_steps.plot(decisions, score, marker="o", ms=3, label=_label(Path(run)))
         ax_wall.plot(wall, score, marker="o", ms=3, color=line.get_color())
-        if rows and rows[0][3] == "imitation":
-            ax_steps.plot([decisions[0]], [score[0]], marker="s", ms=7, color=line.get_color())
-            ax_wall.plot([wall[0]], [score[0]], marker="s", ms=7, color=line.get_color())
-    ax_steps.set_xlabel("PPO decisions (square: the cloned student before PPO)")
+        cloned = [k for k, r in enumerate(rows) if r[3].startswith("imitation")]
+        ax_steps.plot([decisions[k] for k in cloned], [score[k] for k in cloned], "s", ms=7, color=line.get_color())
+        ax_wall.plot([wall[k] for k in cloned], [score[k] for k in cloned], "s", ms=7, color=line.get_color())
+    ax_steps.set_xlabel("decisions played (squares: students cloned after each imitation round)")
     ax_wall.set_xlabel("wall time since the run started [min]")
     ax_steps.set_ylabel("mean evaluation score")
     for ax in (ax_steps, ax_wall):

@@ -39,7 +39,7 @@ from .config import ImitationConfig
 
 LOG = logging.getLogger("train.imitation")
 
-__all__ = ["collect_round", "clone", "run_imitation", "discounted_returns"]
+__all__ = ["collect_round", "clone", "run_imitation", "discounted_returns", "imitation_decisions"]
 
 _FIELDS = ("obs", "mask", "action", "reward", "done", "seed")
 
@@ -136,6 +136,15 @@ def read_round(path: Path) -> dict[str, np.ndarray] | None:
     return data
 
 
+def imitation_decisions(out: Path) -> int:
+    """Decisions in a run's complete imitation rounds (0 without any)."""
+    total = 0
+    for path in sorted((Path(out) / "imitation").glob("round_*.npz")):
+        data = read_round(path)
+        total += len(data["action"]) if data is not None else 0
+    return total
+
+
 def discounted_returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
     """The return from each decision to its episode's end, discounted by ``gamma`` per decision."""
     out = np.zeros(len(reward), dtype=np.float64)
@@ -208,13 +217,16 @@ def clone(policy: Any, datasets: list[dict[str, np.ndarray]], cfg: ImitationConf
 
 
 def run_imitation(cfg: ImitationConfig, model: Any, env_id: str, env_config: dict[str, Any], out: Path,
-                  gamma: float, seed: int, save: Any, resume: bool = False) -> list[dict[str, Any]]:
+                  gamma: float, seed: int, save: Any, resume: bool = False,
+                  on_round: Any = None) -> list[dict[str, Any]]:
     """Every round; leaves ``model``'s policy the last round's student.
 
     ``save(path)`` writes the model's policy as a safe model file (the
     student that the next round's workers load). With ``resume`` (the run's
     config checked unchanged), the rounds whose data and student are complete
     are kept; without it every round is played again and its files replaced.
+    ``on_round(k, decisions)``, if given, is called after each newly cloned
+    round with the decisions collected so far (the learning curve's points).
     """
     from policies.model_format import PolicyLoadError, read_model_file
 
@@ -244,4 +256,6 @@ def run_imitation(cfg: ImitationConfig, model: Any, env_id: str, env_config: dic
         save(student_path)
         student = student_path
         log.append({"round": k, **metrics})
+        if on_round is not None:
+            on_round(k, sum(len(d["action"]) for d in datasets))
     return log

@@ -319,12 +319,15 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
     if cfg.imitation is not None and start is None:  # a PPO checkpoint already holds the warm start
         from .imitation import run_imitation
 
+        def on_round(k: int, decisions: int) -> None:  # the curve's points: each round's student
+            if cfg.eval_episodes > 0:
+                student = evaluate_model(model, cfg.eval_env_id, cfg.env_config, cfg.eval_episodes, cfg.eval_seed)
+                append_curve(out / "eval" / "curve.csv", decisions, time.time() - t0, student["mean_score"],
+                             f"imitation round {k}")
+
         record["imitation"] = run_imitation(
             cfg.imitation, model, cfg.env_id, cfg.env_config, out, p.gamma, cfg.seed,
-            save=lambda path: save_maskable_ppo(path, model, training=record), resume=resume)
-        if cfg.eval_episodes > 0:  # the curve's first point: the student before PPO
-            student = evaluate_model(model, cfg.eval_env_id, cfg.env_config, cfg.eval_episodes, cfg.eval_seed)
-            append_curve(out / "eval" / "curve.csv", 0, time.time() - t0, student["mean_score"], "imitation")
+            save=lambda path: save_maskable_ppo(path, model, training=record), resume=resume, on_round=on_round)
     # SB3 seeds the vec env with cfg.seed + i when it sets up a model; put our seeds back,
     # shifted by the steps done, so a resumed run does not replay the opening episodes
     vec.seed(base_seed)
@@ -356,11 +359,15 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
                               best_mean_score=float(self.parent.best_mean_reward))
             return True
 
+    from .imitation import imitation_decisions
+
+    offset = imitation_decisions(out) if cfg.imitation is not None else 0  # the curve counts every decision played
+
     class CurveLog(BaseCallback):
         """One row of eval/curve.csv per periodic evaluation: decisions, wall time [s], mean score."""
 
         def _on_step(self) -> bool:
-            append_curve(out / "eval" / "curve.csv", int(model.num_timesteps), wall_before + time.time() - t0,
+            append_curve(out / "eval" / "curve.csv", offset + int(model.num_timesteps), wall_before + time.time() - t0,
                          float(self.parent.last_mean_reward), "ppo")
             return True
 

@@ -54,7 +54,8 @@ def test_a_cloned_slot_student_plays_like_its_teacher_and_a_rerun_resumes_the_ro
     chance = np.mean([1.0 / m.sum() for m in data["mask"]])  # a uniform choice among the valid actions
     assert agree >= 0.7 and agree >= 4 * chance, (agree, chance)
     curve = read_curve(out)
-    assert curve[0][3] == "imitation" and curve[0][0] == 0
+    assert [r[3] for r in curve] == ["imitation round 0", "imitation round 1"]
+    assert curve[1][0] == sum(len(r["action"]) for r in rounds)
     assert (out / "learning_curve.png").stat().st_size > 0
     # killed before PPO's first checkpoint: --resume finds both rounds complete, nothing is collected or cloned
     import shutil

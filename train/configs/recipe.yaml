@@ -1,12 +1,16 @@
 # The shipped agent's recipe, one command from nothing: python -m train --config train/configs/recipe.yaml
-# 1. imitation (train.imitation): the planner plays 300 matches of the fast variant; the slot network
-#    (policies.slot_policy) is cloned on its decisions; three DAgger rounds follow (the student plays, the
-#    planner takes over half its decisions and labels all of them), cloning again on all data each time;
-# 2. PPO (MaskablePPO) fine-tunes the student against the greedy opponent, with a small step size;
-# 3. the final evaluation on the full stack. Run it for --seed 1 and --seed 2 (out_dir from --out-dir).
+# (--seed N --out-dir DIR for another training seed).
+# 1. imitation (train.imitation): the planner plays 300 matches of the fast variant against the greedy
+#    opponent; the slot network (policies.slot_policy) is cloned on its decisions; three DAgger rounds
+#    follow (the student plays, the planner takes over half its decisions and labels all of them), and the
+#    student is cloned again on all rounds' data each time; each round's student is evaluated (the curve);
+# 2. no PPO after it (total_timesteps 0): fine-tuning the student with the PPO settings below lowered the
+#    fast variant's periodic evaluation from 94.7 to 92.3 and 90.8 (4,000 and 8,000 decisions, seed 1); set
+#    total_timesteps to try it again;
+# 3. the final evaluation on the full stack (20 held-out seeds).
 env_id: EurobotMissionFast-v0
 eval_env_id: EurobotMissionFast-v0
-total_timesteps: 20000
+total_timesteps: 0
 n_envs: 2
 seed: 1
 eval_freq: 4000
