@@ -37,9 +37,10 @@ test-scale: $(SCALE_STAMP)
 	EUROBOT_REQUIRE_RAY=1 $(SCALE_PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup
 
 # The main job: the seed's greedy task manager, the rules-aware heuristic, the option-search planner and the shipped
-# PPO agent on the full stack, 20 paired seeds, against the greedy opponent.
+# learned selector (ppo_slot: the planner imitated by the slot network) on the full stack, 20 paired seeds, against
+# the greedy opponent.
 evaluate: $(STAMP)
-	$(PY) -m evaluate --policies greedy heuristic planner ppo:ppo_fast --env EurobotMission-v0 \
+	$(PY) -m evaluate --policies greedy heuristic planner ppo:ppo_slot --env EurobotMission-v0 \
 		--episodes 20 --seed 1000 --opponent greedy --out reports/main --overwrite
 
 # Every benchmark of the project, one table (add --update-readme to refresh the README).

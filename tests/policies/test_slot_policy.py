@@ -101,3 +101,15 @@ def test_a_slot_policy_file_round_trips_and_bad_kwargs_are_refused(env, slot_fil
             build_policy({**content.metadata, "policy_kwargs": bad})
     with pytest.raises((PolicyLoadError, ValueError)):
         policies.make("ppo:/nonexistent/slot.safetensors", env)
+
+
+def test_the_shipped_selector_is_a_slot_policy_that_plays_valid_actions(env):
+    policy = policies.make("ppo:ppo_slot", env)
+    assert policy.path.name == "ppo_slot.safetensors"
+    assert policy.metadata["policy_class"] == "SlotPolicy"
+    obs, _ = env.reset(seed=11)
+    for _ in range(5):
+        mask = env.unwrapped.action_masks()
+        action, _ = policy.predict(obs, action_masks=mask)
+        assert mask[int(action)]
+        obs, *_ = env.step(int(action))
