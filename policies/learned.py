@@ -58,9 +58,9 @@ class MaskablePPOPolicy:
         net = self.network
         with torch.inference_mode():
             x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
-            features = net.extract_features(x, net.pi_features_extractor) if not net.share_features_extractor \
-                else net.extract_features(x)
-            return net.action_net(net.mlp_extractor.forward_actor(features))[0].numpy()
+            if not net.share_features_extractor:  # SB3's own path (the actor's extractor apart)
+                return net.get_distribution(x).distribution.logits[0].numpy()
+            return net.action_net(net.mlp_extractor.forward_actor(net.extract_features(x)))[0].numpy()
 
     def choose(self, observation: np.ndarray, action_masks: np.ndarray | None = None) -> int:
         """The deterministic choice for one observation: the valid action of the highest logit.
