@@ -223,7 +223,9 @@ def test_train_help_shows_defaults(capsys):
 @pytest.mark.parametrize("path", sorted((ROOT / "train" / "configs").glob("*.yaml")), ids=lambda p: p.name)
 def test_shipped_configs_load(path):
     cfg = load_config(str(path), {})
-    assert cfg.total_timesteps > 0
+    assert cfg.total_timesteps > 0 or cfg.imitation is not None  # the recipe's model is its cloned student
+    if cfg.imitation is not None:
+        assert cfg.ppo.policy == "slot" and cfg.imitation.teacher == "planner"
     if cfg.backend == "rllib":
         assert cfg.rllib.total_envs() >= 1
 
