@@ -70,9 +70,9 @@ def bradley_terry(wins: np.ndarray, iterations: int = 2000, tol: float = 1e-10) 
     games = w + w.T
     p = np.ones(n)
     total_wins = w.sum(1)
+    np.fill_diagonal(games, 0.0)
     for _ in range(iterations):
-        denom = np.array([sum(games[i, j] / (p[i] + p[j]) for j in range(n) if j != i and games[i, j] > 0)
-                          for i in range(n)])
+        denom = (games / (p[:, None] + p[None, :])).sum(1)
         new = np.where(denom > 0, total_wins / np.where(denom > 0, denom, 1.0), p)
         new /= math.exp(np.mean(np.log(new)))
         if np.max(np.abs(new - p)) < tol:
