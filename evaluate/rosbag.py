@@ -26,8 +26,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 __all__ = ["record_episode", "main"]
 
 
@@ -41,6 +39,8 @@ def record_episode(policy: str, env_id: str, seed: int, out: str | Path, *, oppo
     import policies
     from eurobot_gym.rosbag import BagRecorder
 
+    from .runner import play
+
     env_config = dict(config or {})
     env_config["opponent"] = opponent
     env = gym.make(env_id, config=env_config)
@@ -53,13 +53,7 @@ def record_episode(policy: str, env_id: str, seed: int, out: str | Path, *, oppo
         decisions = 0
         with recorder:
             recorder.attach(env.unwrapped.sim)
-            done, start = False, True
-            while not done:
-                mask = env.unwrapped.action_masks()
-                action, _ = pol.predict(obs, episode_start=np.array([start]), deterministic=True, action_masks=mask)
-                start = False
-                obs, _, term, trunc, info = env.step(action)
-                done = term or trunc
+            for info in play(env, pol, obs):
                 decisions += 1
         return {"bag": str(out), "policy": policy, "env_id": env_id, "seed": seed, "storage": storage,
                 "score": info["score"], "opponent_score": info["opponent_score"], "decisions": decisions,
@@ -77,11 +71,36 @@ def _parser() -> argparse.ArgumentParser:
                    help="greedy, heuristic, planner, random, ppo:PATH, rllib:PATH (default: heuristic)")
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(sorted(ENV_IDS))}")
     p.add_argument("--seed", type=int, default=1000, help="the episode's seed (default: 1000)")
-    p.add_argument("--opponent", choices=["greedy", "none"], default="greedy", help="the opponent (default: greedy)")
+    p.add_argument("--opponent", default="greedy", metavar="OPPONENT",
+                   help="the opponent, as python -m evaluate takes it (replaces the --config file's opponent): "
+                        "greedy (default), none, heuristic, planner, random, ppo:PATH, onnx:PATH, rllib:PATH")
     p.add_argument("--config", default=None, metavar="YAML", help="YAML file of env config overrides")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3", help="bag storage (default: sqlite3)")
     p.add_argument("--out", type=Path, required=True, help="the bag folder to create (must not exist)")
     return p
+
+
+def _check_specs(env_id: str, policy: str, opponent: str, config: dict[str, Any] | None) -> None:
+    """The policy and the opponent, made once before anything is written: a bad spec is a ValueError
+    naming the flag."""
+    import gymnasium as gym
+
+    import eurobot_gym  # noqa: F401  (registers the envs)
+    import policies
+    from nav_core.config import ConfigError
+
+    try:
+        env = gym.make(env_id, config={**(config or {}), "opponent": opponent})
+    except ConfigError as err:
+        if err.key == "opponent":
+            raise ValueError(f"--opponent {opponent}: {err.reason}") from None
+        raise
+    try:
+        policies.make(policy, env)
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        raise ValueError(f"--policy {policy}: {err}") from None
+    finally:
+        env.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         from nav_core.logs.rosbag2 import require_rosbags
 
         require_rosbags()
+        _check_specs(args.env, args.policy, args.opponent, config)
     except (ValueError, ConfigError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

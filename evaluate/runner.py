@@ -12,11 +12,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
-__all__ = ["EpisodeSpec", "RESULT_FIELDS", "RECOVERY_FIELDS", "run_episode", "policy_label"]
+__all__ = ["EpisodeSpec", "RESULT_FIELDS", "RECOVERY_FIELDS", "run_episode", "play", "policy_label"]
 
 RECOVERY_FIELDS = tuple(f"recoveries_{name}" for name in ("escape", "clear", "backup", "spin", "wait"))
 """Per-episode runs of each recovery behaviour of our robot's navigator (the names of
@@ -97,6 +97,20 @@ def _policy_for(spec: str, env: Any, seed: int) -> Any:
     return pol
 
 
+def play(env: Any, pol: Any, obs: Any) -> Iterator[dict[str, Any]]:
+    """Play the episode that ``env.reset`` began with ``obs`` to its end, ``pol`` choosing every option
+    deterministically from the env's action mask; yields each step's info (evaluate's episode, move
+    for move, wherever it is played)."""
+    done, start = False, True
+    while not done:
+        mask = env.unwrapped.action_masks()
+        action, _ = pol.predict(obs, episode_start=np.array([start]), deterministic=True, action_masks=mask)
+        start = False
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        yield info
+
+
 def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
     """Play one episode; returns (result row, detail for plots)."""
     import gymnasium as gym
@@ -119,14 +133,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
         frames.append(env.render())
     times, scores = [0.0], [info["score"]]
     decisions = failed = invalid = 0
-    done = False
-    start = True
-    while not done:
-        mask = env.unwrapped.action_masks()
-        action, _ = pol.predict(obs, episode_start=np.array([start]), deterministic=True, action_masks=mask)
-        start = False
-        obs, _, term, trunc, info = env.step(action)
-        done = term or trunc
+    for info in play(env, pol, obs):
         decisions += 1
         failed += int(info["option_outcome"] in ("failed", "timeout"))
         invalid += int(not info["action_valid"])

@@ -34,3 +34,27 @@ def test_the_fast_variant_has_poses_but_no_scans(tmp_path):
     counts = summary["messages"]
     assert counts["/scan"] == 0 and counts["/tf_static"] == 0  # the fast variant takes no scans
     assert abs(counts["/amcl_pose"] - counts["/odom"] / 2) <= 1  # still at the LiDAR's 10 Hz
+
+
+def test_a_bad_opponent_or_policy_is_refused_before_anything_is_written(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    out = tmp_path / "bag"
+    assert main(["--opponent", "ppo:no_such_model", "--out", str(out)]) == 2
+    assert "--opponent ppo:no_such_model" in capsys.readouterr().err
+    assert main(["--policy", "nope", "--out", str(out)]) == 2
+    assert "--policy nope" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_policy_opponent_plays_the_match_evaluate_plays(tmp_path):
+    """The bag's match is evaluate's episode, move for move, with any opponent spec."""
+    pytest.importorskip("rosbags")
+    from evaluate.runner import EpisodeSpec, run_episode
+
+    config = {"max_steps": 3}
+    summary = record_episode("greedy", "EurobotMissionFast-v0", 11, tmp_path / "bag", opponent="heuristic",
+                             config=config)
+    row, _ = run_episode(EpisodeSpec("greedy", 11, "EurobotMissionFast-v0", {**config, "opponent": "heuristic"}))
+    assert (summary["score"], summary["opponent_score"], summary["decisions"]) == (
+        row["score"], row["opponent_score"], row["decisions"])
+    assert summary["sim_time_s"] == row["sim_time_s"]
