@@ -1,7 +1,8 @@
 """Mission env benchmark: wall time of a 100 s match per registered id, masked random and greedy.
 
-Run: ``python -m benchmarks.bench_env [--episodes N] [--profile ID]``. Plays,
-per env id and policy, ``--episodes`` matches (default 20, seeds from
+Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID]``.
+Plays, per env id (every registered one, or only ``--env``) and policy,
+``--episodes`` matches (default 20, seeds from
 :data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
 the opponent and the whole stack included, after a warm-up of each policy
 (numba's first calls cost once a process, not once a match), and prints
@@ -44,7 +45,7 @@ def play(env, policy, seed: int) -> tuple[float, int, float]:
     return time.perf_counter() - t0, n, info["sim_time_s"]
 
 
-def run(episodes: int = 20) -> list[Figure]:
+def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
     import gymnasium as gym
 
     import eurobot_gym
@@ -53,7 +54,9 @@ def run(episodes: int = 20) -> list[Figure]:
     figures = []
     names = ("random", "greedy")
     seeds = range(FIRST_SEED, FIRST_SEED + episodes)
-    for env_id in eurobot_gym.ENV_IDS:
+    for env_id in env_ids or eurobot_gym.ENV_IDS:
+        if env_id not in eurobot_gym.ENV_IDS:
+            raise SystemExit(f"--env: unknown env id {env_id!r} (one of {', '.join(eurobot_gym.ENV_IDS)})")
         env = gym.make(env_id)
         # warm-up, once a process: numba compiles the physics loop and loads its cached kernels at
         # their first call, which a single match may not reach (a PLACE's keep-out, say)
@@ -111,12 +114,14 @@ def profile(env_id: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20, help="matches per env id and policy")
+    parser.add_argument("--env", action="append", default=None,
+                        help="only this env id (repeatable; default: every registered one)")
     parser.add_argument("--profile", default=None, help="env id to profile")
     args = parser.parse_args()
     if args.profile:
         print(profile(args.profile))
         return
-    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes)))
+    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes, args.env)))
 
 
 if __name__ == "__main__":

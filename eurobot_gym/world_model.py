@@ -62,7 +62,11 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numba
+import numpy as np
+
 from nav_core.geometry import Pose2D, robot_to_map
+from nav_core.kernels import py_hypot
 
 from . import rules
 from .messages import CrateDetection, PantryDetection
@@ -345,22 +349,14 @@ class WorldModel:
         if not usable:
             return created, seen
         floor = [b for b in self.crates if not b.collected]
-        gate = self.gate
-        gate2 = gate * gate
-        # the pairs (belief, squared distance) within the gate of each detection
-        pairs: list[list[tuple[int, float]]] = [[] for _ in usable]
-        for i, (_, mx, my) in enumerate(usable):
-            for j, b in enumerate(floor):
-                dx = b.x - mx
-                if dx > gate or dx < -gate:
-                    continue
-                dy = b.y - my
-                if dy > gate or dy < -gate:
-                    continue
-                d2 = dx * dx + dy * dy
-                if d2 < gate2:
-                    pairs[i].append((j, d2))
-        match = _assign_within_gate(pairs, gate2)
+        if floor:
+            # the pairs within the gate and the frame's least-cost pairing, compiled: the arithmetic of
+            # _gate_pairs and _assign_within_gate, bit for bit (tested)
+            match = _match_in_gate_k(np.array([u[1] for u in usable]), np.array([u[2] for u in usable]),
+                                     np.array([b.x for b in floor]), np.array([b.y for b in floor]),
+                                     self.gate).tolist()
+        else:
+            match = [-1] * len(usable)
         for (det, mx, my), j in zip(usable, match):
             if j >= 0:
                 b = floor[j]
@@ -399,36 +395,22 @@ class WorldModel:
         opp = self.opponent
         occluded = opp.seen
         ex, ey, r2 = opp.x - camx, opp.y - camy, ne.occluder_radius ** 2  # the opponent seen from the camera
-        px, py = pose.x, pose.y
         hl, hw = self._half_body
+        floor = [b for b in self.crates if not b.collected]
+        if not floor:
+            return
+        # which beliefs lie under the robot (1) or in view, unseen and not occluded (2), compiled: the
+        # arithmetic of _missed_python, bit for bit (tested)
+        codes = _missed_k(np.array([b.x for b in floor]), np.array([b.y for b in floor]),
+                          np.array([id(b) in seen for b in floor], dtype=np.bool_), pose.x, pose.y, c, s,
+                          camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw)
         gone = []
-        for b in self.crates:
-            if b.collected:
+        for k in np.flatnonzero(codes).tolist():
+            b = floor[k]
+            if codes[k] == 1:
+                gone.append(b)
+                self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, DropReason.UNDER_ROBOT))
                 continue
-            bx, by = b.x, b.y
-            if hl > 0:  # a crate cannot lie under our robot: it was pushed away (a crate's 2.5 cm half-width
-                # beyond the body's outline leaves room for the belief's and the pose's errors)
-                dx, dy = bx - px, by - py
-                if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
-                    gone.append(b)
-                    self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, DropReason.UNDER_ROBOT))
-                    continue
-            if id(b) in seen:
-                continue
-            # in view: inside the range and the field of view by the margin, in front of the camera
-            dx, dy = bx - camx, by - camy
-            if dx > reach or dx < -reach or dy > reach or dy < -reach:
-                continue
-            cx, cy = c * dx + s * dy, c * dy - s * dx
-            r = math.hypot(cx, cy)
-            if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
-                continue
-            if occluded:  # and the line of sight clear of the opponent's disc
-                t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
-                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-                qx, qy = ex - t * dx, ey - t * dy
-                if qx * qx + qy * qy <= r2:
-                    continue
             b.misses += 1
             after_opponent = b.opponent_near > b.last_seen
             if b.misses >= (ne.opponent_misses if after_opponent else ne.misses):
@@ -690,3 +672,235 @@ def _in_pantry(x: float, y: float) -> int | None:
         if rect.contains(x, y):
             return pid
     return None
+
+
+def _gate_pairs(mx: list[float], my: list[float], bx: list[float], by: list[float],
+                gate: float) -> list[list[tuple[int, float]]]:
+    """For each detection at map (mx[i], my[i]), the (belief, squared distance) of the beliefs at
+    (bx[j], by[j]) within ``gate`` (Euclidean, strictly), in belief order (the plain-Python
+    reference of :func:`_match_in_gate_k`)."""
+    gate2 = gate * gate
+    pairs: list[list[tuple[int, float]]] = [[] for _ in mx]
+    for i in range(len(mx)):
+        for j in range(len(bx)):
+            dx = bx[j] - mx[i]
+            if dx > gate or dx < -gate:
+                continue
+            dy = by[j] - my[i]
+            if dy > gate or dy < -gate:
+                continue
+            d2 = dx * dx + dy * dy
+            if d2 < gate2:
+                pairs[i].append((j, d2))
+    return pairs
+
+
+@numba.njit(cache=True)
+def _min_cost_assignment_k(cost):
+    """:func:`min_cost_assignment` on an (n, m) float64 array, n <= m: the same steps, the same answers."""
+    n, m = cost.shape
+    out = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return out
+    inf = np.inf
+    u = np.zeros(n + 1)
+    v = np.zeros(m + 1)
+    row_of = np.zeros(m + 1, dtype=np.int64)
+    way = np.zeros(m + 1, dtype=np.int64)
+    minv = np.empty(m + 1)
+    used = np.empty(m + 1, dtype=np.bool_)
+    for i in range(1, n + 1):
+        row_of[0] = i
+        j0 = 0
+        minv[:] = inf
+        used[:] = False
+        while True:
+            used[j0] = True
+            i0 = row_of[j0]
+            delta = inf
+            j1 = 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = cost[i0 - 1, j - 1] - u[i0] - v[j]
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta = minv[j]
+                        j1 = j
+            for j in range(m + 1):
+                if used[j]:
+                    u[row_of[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if row_of[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            row_of[j0] = row_of[j1]
+            j0 = j1
+    for j in range(1, m + 1):
+        if row_of[j]:
+            out[row_of[j] - 1] = j - 1
+    return out
+
+
+@numba.njit(cache=True)
+def _match_in_gate_k(mx, my, bx, by, gate):
+    """The belief index of each detection (-1: none): :func:`_gate_pairs` then
+    :func:`_assign_within_gate` with an unpaired detection costing gate squared, compiled (the
+    same comparisons and float operations in the same order; the groups of detections that share
+    a candidate are the same partition, so the same pairing)."""
+    n = mx.shape[0]
+    f = bx.shape[0]
+    gate2 = gate * gate
+    cand = np.empty((n, max(f, 1)), dtype=np.int64)
+    dist = np.empty((n, max(f, 1)))
+    count = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for j in range(f):
+            dx = bx[j] - mx[i]
+            if dx > gate or dx < -gate:
+                continue
+            dy = by[j] - my[i]
+            if dy > gate or dy < -gate:
+                continue
+            d2 = dx * dx + dy * dy
+            if d2 < gate2:
+                cand[i, count[i]] = j
+                dist[i, count[i]] = d2
+                count[i] += 1
+    match = np.full(n, -1, dtype=np.int64)
+    # connected groups: detections sharing a candidate belief (union-find)
+    parent = np.arange(n)
+    owner = np.full(max(f, 1), -1, dtype=np.int64)
+    for i in range(n):
+        for q in range(count[i]):
+            j = cand[i, q]
+            k = owner[j]
+            if k < 0:
+                owner[j] = i
+            elif k != i:
+                a = i
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                b = k
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                parent[a] = b
+    root = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        root[i] = a
+    done = np.zeros(n, dtype=np.bool_)
+    rows = np.empty(n, dtype=np.int64)
+    col_of = np.full(max(f, 1), -1, dtype=np.int64)
+    cols = np.empty(max(f, 1), dtype=np.int64)
+    for i in range(n):
+        if done[i] or count[i] == 0:
+            continue
+        nr = 0
+        for i2 in range(i, n):
+            if count[i2] > 0 and root[i2] == root[i]:
+                rows[nr] = i2
+                nr += 1
+                done[i2] = True
+        if nr == 1 and count[i] == 1:  # one detection, one candidate: inside its gate
+            match[i] = cand[i, 0]
+            continue
+        for r in range(nr):
+            for q in range(count[rows[r]]):
+                col_of[cand[rows[r], q]] = 0
+        nc = 0
+        for j in range(f):  # the candidates in belief order
+            if col_of[j] == 0:
+                col_of[j] = nc + 1  # 1-based while marking
+                cols[nc] = j
+                nc += 1
+        big = gate2 * (nr + 1)  # dearer than leaving every detection alone: never chosen
+        cost = np.full((nr, nc + nr), big)
+        for r in range(nr):
+            i2 = rows[r]
+            for q in range(count[i2]):
+                cost[r, col_of[cand[i2, q]] - 1] = dist[i2, q]
+            cost[r, nc + r] = gate2
+        got = _min_cost_assignment_k(cost)
+        for r in range(nr):
+            if got[r] < nc:
+                match[rows[r]] = cols[got[r]]
+        for q in range(nc):
+            col_of[cols[q]] = -1
+    return match
+
+
+def _missed_python(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
+    """The plain-Python reference of :func:`_missed_k`."""
+    codes = [0] * len(bx)
+    for k in range(len(bx)):
+        if hl > 0:
+            dx, dy = bx[k] - px, by[k] - py
+            if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
+                codes[k] = 1
+                continue
+        if seen[k]:
+            continue
+        dx, dy = bx[k] - camx, by[k] - camy
+        if dx > reach or dx < -reach or dy > reach or dy < -reach:
+            continue
+        cx, cy = c * dx + s * dy, c * dy - s * dx
+        r = math.hypot(cx, cy)
+        if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
+            continue
+        if occluded:
+            t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            qx, qy = ex - t * dx, ey - t * dy
+            if qx * qx + qy * qy <= r2:
+                continue
+        codes[k] = 2
+    return codes
+
+
+@numba.njit(cache=True)
+def _missed_k(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
+    """Negative evidence's geometry for the beliefs on the floor at (bx, by): 1 for one inside our
+    robot's footprint (half length hl, half width hw about (px, py), heading (c, s); hl = 0: none),
+    2 for one not ``seen`` in this frame that lies in the camera's view at (camx, camy) by the
+    margin and whose line of sight clears the opponent's disc (centre (ex, ey) from the camera,
+    radius squared r2, when ``occluded``), 0 otherwise (the arithmetic of the loop it replaced;
+    Python's hypot)."""
+    n = bx.shape[0]
+    codes = np.zeros(n, dtype=np.int8)
+    for k in range(n):
+        if hl > 0:
+            dx = bx[k] - px
+            dy = by[k] - py
+            if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
+                codes[k] = 1
+                continue
+        if seen[k]:
+            continue
+        dx = bx[k] - camx
+        dy = by[k] - camy
+        if dx > reach or dx < -reach or dy > reach or dy < -reach:
+            continue
+        cx = c * dx + s * dy
+        cy = c * dy - s * dx
+        r = py_hypot(cx, cy)
+        if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
+            continue
+        if occluded:
+            t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            qx = ex - t * dx
+            qy = ey - t * dy
+            if qx * qx + qy * qy <= r2:
+                continue
+        codes[k] = 2
+    return codes

@@ -428,3 +428,59 @@ def test_crates_of_theirs_in_a_pantry_are_fetchable_only_when_stealing(steal):
     wm.mark_picked(loose.id)
     wm.mark_placed(loose.id, 5, 1.45, 0.8)
     assert loose.id not in [c.id for c in wm.fetchable()]
+
+
+def _clustered_points(rng, n, spacing):
+    """n points in a few tight clusters (crates 5 cm apart), so that gates overlap."""
+    centres = rng.uniform(0.2, 1.8, (max(1, n // 4), 2))
+    pts = centres[rng.integers(len(centres), size=n)] + rng.normal(0.0, spacing, (n, 2))
+    return pts
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_gated_pairing_is_the_python_pairing(seed):
+    from eurobot_gym.world_model import _assign_within_gate, _gate_pairs, _match_in_gate_k
+
+    rng = np.random.default_rng(seed)
+    gate = float(rng.choice([0.045, 0.06, 0.1]))
+    beliefs = _clustered_points(rng, int(rng.integers(1, 33)), 0.04)
+    # detections near some of the beliefs (each moved a little), and a few elsewhere
+    near = beliefs[rng.permutation(len(beliefs))[: int(rng.integers(0, len(beliefs) + 1))]]
+    dets = np.vstack((near + rng.normal(0.0, 0.025, near.shape), _clustered_points(rng, int(rng.integers(1, 8)), 0.03)))
+    mx, my, bx, by = dets[:, 0].tolist(), dets[:, 1].tolist(), beliefs[:, 0].tolist(), beliefs[:, 1].tolist()
+    expected = _assign_within_gate(_gate_pairs(mx, my, bx, by, gate), gate * gate)
+    got = _match_in_gate_k(np.array(mx), np.array(my), np.array(bx), np.array(by), gate).tolist()
+    assert got == expected
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6).flatmap(lambda n: st.tuples(
+    st.just(n), st.integers(n, 9).flatmap(lambda m: st.lists(
+        st.lists(st.floats(0.0, 10.0), min_size=m, max_size=m), min_size=n, max_size=n)))))
+def test_compiled_min_cost_assignment_is_the_python_one(case):
+    from eurobot_gym.world_model import _min_cost_assignment_k
+
+    _, cost = case
+    assert _min_cost_assignment_k(np.array(cost)).tolist() == min_cost_assignment(cost)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_negative_evidence_geometry_is_the_python_one(seed):
+    from eurobot_gym.world_model import _missed_k, _missed_python
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 40))
+    bx, by = rng.uniform(0.0, 3.0, n), rng.uniform(0.0, 2.0, n)
+    px, py, th = float(rng.uniform(0.3, 2.7)), float(rng.uniform(0.3, 1.7)), float(rng.uniform(-math.pi, math.pi))
+    # a few beliefs under the robot and some right in front of the camera
+    bx[: n // 5] = px + rng.normal(0.0, 0.1, n // 5)
+    by[: n // 5] = py + rng.normal(0.0, 0.1, n // 5)
+    seen = rng.random(n) < 0.3
+    c, s = math.cos(th), math.sin(th)
+    camx, camy = px + 0.1 * c, py + 0.1 * s
+    occluded = bool(rng.random() < 0.7)
+    ex, ey = float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1))
+    hl, hw = (0.15, 0.15) if seed % 3 else (0.0, 0.0)
+    args = (px, py, c, s, camx, camy, 1.47, 0.5 * math.radians(70), 0.03, occluded, ex, ey, 0.09, hl, hw)
+    expected = _missed_python(bx.tolist(), by.tolist(), seen.tolist(), *args)
+    assert _missed_k(bx, by, seen, *args).tolist() == expected
