@@ -286,17 +286,22 @@ class WorldModel:
         """Integrate one camera frame (the seed's crate_cb); returns ids of crates created."""
         if self._ignored:
             self._ignored = [spot for spot in self._ignored if spot[2] > stamp]
-        # robot_to_map of each detection, its sine and cosine taken once for the frame
+        # robot_to_map of each detection, its sine and cosine taken once for the frame (compiled: the
+        # same two products and two sums per coordinate as the scalar expression, in the same order),
+        # and which of them lie on the playing area, off the granary
         c, s = math.cos(pose.theta), math.sin(pose.theta)
-        px, py = pose.x, pose.y
-        in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
-        if self.association == "seed":
-            created, seen = self._associate_seed(detections, in_map, stamp)
+        if detections:
+            mx, my, on_table = _to_map_k(np.array([(det.x, det.y) for det in detections]), pose.x, pose.y, c, s,
+                                         *_PLAYABLE)
         else:
-            created, seen = self._associate_gated(detections, in_map, stamp)
+            mx = my = on_table = _NO_POINTS
+        if self.association == "seed":
+            created, seen = self._associate_seed(detections, list(zip(mx.tolist(), my.tolist())), stamp)
+        else:
+            created, seen = self._associate_gated(detections, mx, my, on_table, stamp)
         if self.negative_evidence is not None:
             self._count_misses(seen, pose, stamp)
-        self._count_pantry_contents(detections, in_map, stamp)
+        self._count_pantry_contents(detections, mx, my, stamp)
         return created
 
     def _associate_seed(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
@@ -334,30 +339,37 @@ class WorldModel:
                     crate.color = det.color
         return created, seen
 
-    def _associate_gated(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
-                         stamp: float) -> tuple[list[int], set[int]]:
-        """gated_nn: the frame's detections paired with the crates on the floor by one global nearest
-        neighbour assignment within the gate (see the module docstring); an unpaired detection is a
-        placed crate seen again, or a new crate."""
+    def _associate_gated(self, detections: list[CrateDetection], mxs: np.ndarray, mys: np.ndarray,
+                         on_table: np.ndarray, stamp: float) -> tuple[list[int], set[int]]:
+        """gated_nn: the frame's detections (at map (mxs, mys); the rows ``on_table``: those on the
+        playing area, off the granary) paired with the crates on the floor by one
+        global nearest neighbour assignment within the gate (see the module docstring); an unpaired
+        detection is a placed crate seen again, or a new crate."""
         created: list[int] = []
         seen: set[int] = set()
-        dedup, ignored = self.dedup, self._ignored
-        length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
-        usable = [(det, mx, my) for det, (mx, my) in zip(detections, in_map)
-                  if not (ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored))
-                  and 0.0 < mx < length and 0.0 < my < width and not rules.GRANARY.contains(mx, my)]
-        if not usable:
+        if not detections:
             return created, seen
+        # usable: on the playing area, off the granary, and not where a crate given up lies
+        rows = on_table
+        ignored = self._ignored
+        if ignored:
+            dedup = self.dedup
+            rows = np.array([i for i, mx, my in zip(rows.tolist(), mxs[rows].tolist(), mys[rows].tolist())
+                             if not any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored)],
+                            dtype=np.int64)
+        if len(rows) == 0:
+            return created, seen
+        umx, umy = mxs[rows], mys[rows]
         floor = [b for b in self.crates if not b.collected]
         if floor:
             # the pairs within the gate and the frame's least-cost pairing, compiled: the arithmetic of
             # _gate_pairs and _assign_within_gate, bit for bit (tested)
-            match = _match_in_gate_k(np.array([u[1] for u in usable]), np.array([u[2] for u in usable]),
-                                     np.array([b.x for b in floor]), np.array([b.y for b in floor]),
+            match = _match_in_gate_k(umx, umy, np.array([b.x for b in floor]), np.array([b.y for b in floor]),
                                      self.gate).tolist()
         else:
-            match = [-1] * len(usable)
-        for (det, mx, my), j in zip(usable, match):
+            match = [-1] * len(rows)
+        for i, mx, my, j in zip(rows.tolist(), umx.tolist(), umy.tolist(), match):
+            det = detections[i]
             if j >= 0:
                 b = floor[j]
                 seen.add(id(b))
@@ -452,29 +464,28 @@ class WorldModel:
                 self.pantries[det.id] = PantryBelief(det.id, mx, my)
             self.pantries[det.id].last_seen = stamp
 
-    def _count_pantry_contents(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
+    def _count_pantry_contents(self, detections: list[CrateDetection], mx: np.ndarray, my: np.ndarray,
                                stamp: float) -> None:
-        """Crates seen inside a known pantry's square this frame, by colour.
+        """Crates seen inside a known pantry's square this frame, by colour (detections at map (mx, my)).
 
         A pantry the camera saw in this frame (its detection came with the
         same stamp, before the crates') with no crate inside is seen empty:
         its counts go back to zero. A pantry not seen keeps its last counts.
         """
-        counts: dict[int, list[int]] = {}
-        for p in self.pantries.values():
-            if p.last_seen == stamp:
-                counts[p.id] = [0, 0]
-        half = 0.5 * rules.PANTRY_SIZE
-        squares = [(p.id, p.x, p.y) for p in self.pantries.values()]
-        team = self.team
-        for det, (mx, my) in zip(detections, in_map):
-            for pid, px, py in squares:
-                if abs(mx - px) <= half and abs(my - py) <= half:
-                    c = counts.setdefault(pid, [0, 0])
-                    c[0 if det.color is team else 1] += 1
-        for pid, (ours, theirs) in counts.items():
-            self.pantries[pid].seen_ours = ours
-            self.pantries[pid].seen_theirs = theirs
+        pantries = list(self.pantries.values())
+        if not pantries:
+            return
+        if detections:
+            team = self.team
+            counts = _pantry_counts_k(mx, my, np.array([det.color is team for det in detections], dtype=np.bool_),
+                                      np.array([p.x for p in pantries]), np.array([p.y for p in pantries]),
+                                      0.5 * rules.PANTRY_SIZE).tolist()
+        else:
+            counts = [[0, 0, 0]] * len(pantries)
+        for p, (ours, theirs, inside) in zip(pantries, counts):
+            if inside or p.last_seen == stamp:
+                p.seen_ours = ours
+                p.seen_theirs = theirs
 
     def observe_opponent(self, x: float, y: float, stamp: float) -> None:
         """Record a sighting of the opponent at map (x, y) [m]."""
@@ -672,6 +683,48 @@ def _in_pantry(x: float, y: float) -> int | None:
         if rect.contains(x, y):
             return pid
     return None
+
+
+_NO_POINTS = np.empty(0)
+_NO_POINTS.flags.writeable = False
+# the playing area's length and width, and the granary's corners [m]
+_PLAYABLE = (rules.TABLE_LENGTH, rules.TABLE_WIDTH, rules.GRANARY.x_min, rules.GRANARY.y_min, rules.GRANARY.x_max,
+             rules.GRANARY.y_max)
+
+
+@numba.njit(cache=True)
+def _to_map_k(det, px, py, c, s, length, width, gx0, gy0, gx1, gy1):
+    """Robot-frame points det (n, 2) in the map frame of the pose (px, py) with heading cosine c and
+    sine s (robot_to_map's arithmetic: px + c x - s y, py + s x + c y), and the indices of those on
+    the playing area (0 < x < length, 0 < y < width) and off the granary rectangle (edges included)."""
+    n = det.shape[0]
+    mx = np.empty(n)
+    my = np.empty(n)
+    rows = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        x = px + c * det[i, 0] - s * det[i, 1]
+        y = py + s * det[i, 0] + c * det[i, 1]
+        mx[i] = x
+        my[i] = y
+        if 0.0 < x < length and 0.0 < y < width and not (gx0 <= x <= gx1 and gy0 <= y <= gy1):
+            rows[k] = i
+            k += 1
+    return mx, my, rows[:k]
+
+
+@numba.njit(cache=True)
+def _pantry_counts_k(mx, my, ours, sx, sy, half):
+    """For each pantry square of centre (sx[k], sy[k]) and half side ``half``: (detections of our
+    colour inside it, of theirs, any inside), a detection at map (mx[i], my[i]) lying inside when
+    |mx - sx| <= half and |my - sy| <= half (edges included)."""
+    out = np.zeros((sx.shape[0], 3), dtype=np.int64)
+    for i in range(mx.shape[0]):
+        for k in range(sx.shape[0]):
+            if abs(mx[i] - sx[k]) <= half and abs(my[i] - sy[k]) <= half:
+                out[k, 0 if ours[i] else 1] += 1
+                out[k, 2] = 1
+    return out
 
 
 def _gate_pairs(mx: list[float], my: list[float], bx: list[float], by: list[float],

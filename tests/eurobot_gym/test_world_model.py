@@ -484,3 +484,29 @@ def test_compiled_negative_evidence_geometry_is_the_python_one(seed):
     args = (px, py, c, s, camx, camy, 1.47, 0.5 * math.radians(70), 0.03, occluded, ex, ey, 0.09, hl, hw)
     expected = _missed_python(bx.tolist(), by.tolist(), seen.tolist(), *args)
     assert _missed_k(bx, by, seen, *args).tolist() == expected
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_compiled_frame_geometry_is_the_python_one(seed):
+    from eurobot_gym.world_model import _PLAYABLE, _pantry_counts_k, _to_map_k
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 20))
+    det = rng.uniform(-1.5, 1.5, (n, 2))
+    px, py, th = float(rng.uniform(0, 3)), float(rng.uniform(0, 2)), float(rng.uniform(-math.pi, math.pi))
+    c, s = math.cos(th), math.sin(th)
+    mx, my, rows = _to_map_k(det, px, py, c, s, *_PLAYABLE)
+    expected = [(px + c * x - s * y, py + s * x + c * y) for x, y in det.tolist()]
+    assert list(zip(mx.tolist(), my.tolist())) == expected  # the same bits
+    g = rules.GRANARY
+    assert rows.tolist() == [i for i, (x, y) in enumerate(expected)
+                             if 0.0 < x < rules.TABLE_LENGTH and 0.0 < y < rules.TABLE_WIDTH and not g.contains(x, y)]
+    # pantry squares (some overlapping, some points on an edge): counts by colour, and whether any lies inside
+    sx, sy = rng.uniform(0, 3, 6), rng.uniform(0, 2, 6)
+    mx[: n // 3] = sx[0] + 0.075
+    my[: n // 3] = sy[0] - 0.01 * np.arange(n // 3)
+    ours = rng.random(n) < 0.5
+    counts = _pantry_counts_k(mx, my, ours, sx, sy, 0.075).tolist()
+    for k in range(6):
+        inside = [i for i in range(n) if abs(mx[i] - sx[k]) <= 0.075 and abs(my[i] - sy[k]) <= 0.075]
+        assert counts[k] == [sum(ours[i] for i in inside), sum(not ours[i] for i in inside), int(bool(inside))]
