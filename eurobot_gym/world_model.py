@@ -295,12 +295,13 @@ class WorldModel:
                                          *_PLAYABLE)
         else:
             mx = my = on_table = _NO_POINTS
+        floor = None
         if self.association == "seed":
             created, seen = self._associate_seed(detections, list(zip(mx.tolist(), my.tolist())), stamp)
         else:
-            created, seen = self._associate_gated(detections, mx, my, on_table, stamp)
+            created, seen, floor = self._associate_gated(detections, mx, my, on_table, stamp)
         if self.negative_evidence is not None:
-            self._count_misses(seen, pose, stamp)
+            self._count_misses(seen, pose, stamp, floor)
         self._count_pantry_contents(detections, mx, my, stamp)
         return created
 
@@ -340,15 +341,20 @@ class WorldModel:
         return created, seen
 
     def _associate_gated(self, detections: list[CrateDetection], mxs: np.ndarray, mys: np.ndarray,
-                         on_table: np.ndarray, stamp: float) -> tuple[list[int], set[int]]:
+                         on_table: np.ndarray, stamp: float) -> tuple[list[int], set[int], tuple]:
         """gated_nn: the frame's detections (at map (mxs, mys); the rows ``on_table``: those on the
         playing area, off the granary) paired with the crates on the floor by one
         global nearest neighbour assignment within the gate (see the module docstring); an unpaired
-        detection is a placed crate seen again, or a new crate."""
+        detection is a placed crate seen again, or a new crate. Also returns the crates on the floor
+        after the frame, their positions and which were seen (as :meth:`_count_misses` takes them)."""
         created: list[int] = []
         seen: set[int] = set()
+        floor = [b for b in self.crates if not b.collected]
+        bx = np.array([b.x for b in floor], dtype=np.float64)
+        by = np.array([b.y for b in floor], dtype=np.float64)
+        seen_mask = np.zeros(len(floor), dtype=np.bool_)
         if not detections:
-            return created, seen
+            return created, seen, (floor, bx, by, seen_mask)
         # usable: on the playing area, off the granary, and not where a crate given up lies
         rows = on_table
         ignored = self._ignored
@@ -358,14 +364,12 @@ class WorldModel:
                              if not any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored)],
                             dtype=np.int64)
         if len(rows) == 0:
-            return created, seen
+            return created, seen, (floor, bx, by, seen_mask)
         umx, umy = mxs[rows], mys[rows]
-        floor = [b for b in self.crates if not b.collected]
         if floor:
             # the pairs within the gate and the frame's least-cost pairing, compiled: the arithmetic of
             # _gate_pairs and _assign_within_gate, bit for bit (tested)
-            match = _match_in_gate_k(umx, umy, np.array([b.x for b in floor]), np.array([b.y for b in floor]),
-                                     self.gate).tolist()
+            match = _match_in_gate_k(umx, umy, bx, by, self.gate).tolist()
         else:
             match = [-1] * len(rows)
         for i, mx, my, j in zip(rows.tolist(), umx.tolist(), umy.tolist(), match):
@@ -380,6 +384,7 @@ class WorldModel:
                 a = 1.0 / min(b.seen_count, SMOOTHING_SIGHTINGS)
                 b.x += a * (mx - b.x)
                 b.y += a * (my - b.y)
+                bx[j], by[j], seen_mask[j] = b.x, b.y, True
                 continue
             placed = self._placed_here(mx, my)
             if placed is not None:
@@ -391,11 +396,19 @@ class WorldModel:
             self.crates.append(fresh)
             created.append(fresh.id)
             seen.add(id(fresh))
-        return created, seen
+        if created:  # new crates come last in the list, on the floor and seen
+            fresh_ones = self.crates[len(self.crates) - len(created):]
+            floor = floor + fresh_ones
+            bx = np.concatenate((bx, [b.x for b in fresh_ones]))
+            by = np.concatenate((by, [b.y for b in fresh_ones]))
+            seen_mask = np.concatenate((seen_mask, np.ones(len(fresh_ones), dtype=np.bool_)))
+        return created, seen, (floor, bx, by, seen_mask)
 
-    def _count_misses(self, seen: set[int], pose: Pose2D, stamp: float) -> None:
+    def _count_misses(self, seen: set[int], pose: Pose2D, stamp: float, floor: tuple | None = None) -> None:
         """Negative evidence: a crate on the floor under our robot is dropped; one the camera should have
-        seen (``seen``: the ids of the beliefs detected in this frame) and did not counts a miss."""
+        seen (``seen``: the ids of the beliefs detected in this frame) and did not counts a miss.
+        ``floor``: (the crates on the floor in list order, their x and y, whether each was seen), as
+        :meth:`_associate_gated` leaves them (None: worked out here)."""
         ne = self.negative_evidence
         cam = self.camera
         assert ne is not None and cam is not None
@@ -408,14 +421,18 @@ class WorldModel:
         occluded = opp.seen
         ex, ey, r2 = opp.x - camx, opp.y - camy, ne.occluder_radius ** 2  # the opponent seen from the camera
         hl, hw = self._half_body
-        floor = [b for b in self.crates if not b.collected]
+        if floor is None:
+            crates = [b for b in self.crates if not b.collected]
+            floor = (crates, np.array([b.x for b in crates], dtype=np.float64),
+                     np.array([b.y for b in crates], dtype=np.float64),
+                     np.array([id(b) in seen for b in crates], dtype=np.bool_))
+        floor, bx, by, seen_mask = floor
         if not floor:
             return
         # which beliefs lie under the robot (1) or in view, unseen and not occluded (2), compiled: the
         # arithmetic of _missed_python, bit for bit (tested)
-        codes = _missed_k(np.array([b.x for b in floor]), np.array([b.y for b in floor]),
-                          np.array([id(b) in seen for b in floor], dtype=np.bool_), pose.x, pose.y, c, s,
-                          camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw)
+        codes = _missed_k(bx, by, seen_mask, pose.x, pose.y, c, s, camx, camy, reach, half_fov, margin, occluded,
+                          ex, ey, r2, hl, hw)
         gone = []
         for k in np.flatnonzero(codes).tolist():
             b = floor[k]

@@ -509,7 +509,9 @@ class TableWorld:
         v, w = cmd
         if not (math.isfinite(v) and math.isfinite(w)):
             raise ValueError(f"velocity command for {team.value} must be finite (got {tuple(cmd)})")
-        self._inputs.append(("set_command", team, cmd))
+        # recorded with the team's name and a plain tuple: a record of atoms only, which the garbage
+        # collector stops tracking (a match records thousands, kept until the next reset)
+        self._inputs.append(("set_command", team.value, (v, w)))
         v_max, w_max = self._speed_limits
         base = self._base
         base[r.row, 0] = min(max(v, -v_max), v_max)
@@ -706,6 +708,8 @@ class TableWorld:
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["config"], copy.deepcopy(state["rng"]))
         for name, *args in state["inputs"]:
+            if name == "set_command" and isinstance(args[0], str):  # as set_command records it
+                args = (Team(args[0]), Twist2D(*args[1]))
             getattr(self, name)(*args)
         if self._fingerprint() != state["fingerprint"]:
             warnings.warn("this copy of a TableWorld differs from the original: the world was changed other "

@@ -273,3 +273,27 @@ def test_overlapping_crates_are_pushed_apart():
 
     assert overlap_after_a_second(WorldConfig()) < 0.005
     assert overlap_after_a_second(WorldConfig(contact_slop=0.1)) > 0.01
+
+
+def test_recorded_commands_are_atoms_the_garbage_collector_drops_and_copies_replay_them():
+    import copy
+    import gc
+    import pickle
+
+    w = TableWorld()
+    for k in range(30):
+        w.set_command(Team.BLUE, Twist2D(0.01 * k, 0.1))
+        w.set_command(Team.YELLOW, Twist2D(-0.01 * (k + 1), 0.0))
+        w.step(0.05)
+    gc.collect()  # a collection untracks a tuple of untracked items: the inner ones first, then the records
+    gc.collect()
+    records = [r for r in w._inputs if r[0] == "set_command"]
+    assert len(records) == 60 and not any(gc.is_tracked(r) for r in records)
+    twin = copy.deepcopy(w)
+    assert twin.robot_pose(Team.BLUE) == w.robot_pose(Team.BLUE)
+    # a world pickled when the records held the Team and the Twist2D replays as well
+    state = w.__getstate__()
+    state["inputs"] = [(r[0], Team(r[1]), Twist2D(*r[2])) if r[0] == "set_command" else r for r in state["inputs"]]
+    old = TableWorld.__new__(TableWorld)
+    old.__setstate__(pickle.loads(pickle.dumps(state)))
+    assert old.robot_pose(Team.YELLOW) == w.robot_pose(Team.YELLOW) and old._base.tobytes() == w._base.tobytes()
