@@ -34,6 +34,7 @@ from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from nav_core.control import ControlStatus, RegulatedPurePursuit
@@ -107,6 +108,32 @@ def _lethal_at(costmap: Costmap, points_map: np.ndarray) -> np.ndarray:
     return np.unique(flat[lethal])
 
 
+def _any_lethal(costmap: Costmap, pose: Pose2D, points_robot: np.ndarray) -> bool:
+    """Whether a robot-frame point [m] ((N, 2)) placed at ``pose`` lies on a lethal (or unknown)
+    cell or off the grid: ``len(_lethal_at(costmap, _to_map(pose, points_robot))) > 0``, compiled
+    (the same arithmetic per point, stopping at the first)."""
+    info = costmap.info
+    return _any_lethal_k(costmap.costs, points_robot, pose.x, pose.y, math.cos(pose.theta), math.sin(pose.theta),
+                         info.origin.x, info.origin.y, info.resolution, LETHAL_OBSTACLE)
+
+
+@numba.njit(cache=True)
+def _any_lethal_k(costs, pts, px, py, c, s, ox, oy, res, lethal):
+    """:func:`_any_lethal` on the costs (H, W): each point to the map frame as :func:`_to_map` moves it,
+    to its cell as ``world_to_grid_array`` (floor of the offset over the resolution)."""
+    h, w = costs.shape
+    for k in range(pts.shape[0]):
+        x = px + c * pts[k, 0] - s * pts[k, 1]
+        y = py + s * pts[k, 0] + c * pts[k, 1]
+        fx = math.floor((x - ox) / res)
+        fy = math.floor((y - oy) / res)
+        if not (0 <= fx < w and 0 <= fy < h):
+            return True
+        if costs[int(fy), int(fx)] >= lethal:
+            return True
+    return False
+
+
 def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
     c, s = math.cos(pose.theta), math.sin(pose.theta)
     x, y = points_robot[:, 0], points_robot[:, 1]
@@ -125,12 +152,26 @@ already: a move that slides along it is free (the costmap's border ring lies ins
 border, and a pressed robot touches what presses it)."""
 
 
+_STRIPS: dict[tuple, np.ndarray] = {}  # _strip's answers (read-only), by resolution, half extents and distance
+
+
 def _strip(costmap: Costmap, distance: float) -> np.ndarray:
     """Robot-frame points [m] covering what the footprint's leading face sweeps over a straight move
     of ``distance`` (negative: backwards), from one cell inside the face, :data:`_TOUCH_CELLS` in
-    from the sides."""
+    from the sides (read-only: kept for the next ask)."""
     res = costmap.resolution
     hl, hw = _half_extent(costmap)
+    key = (res, hl, hw, distance)
+    pts = _STRIPS.get(key)
+    if pts is None:
+        if len(_STRIPS) > 256:  # a few distances recur; others are not kept for ever
+            _STRIPS.clear()
+        pts = _STRIPS[key] = _make_strip(res, hl, hw, distance)
+        pts.flags.writeable = False
+    return pts
+
+
+def _make_strip(res: float, hl: float, hw: float, distance: float) -> np.ndarray:
     side = _TOUCH_CELLS * res
     xs = np.arange(hl - res, hl + abs(distance) + 0.5 * res, 0.5 * res)
     ys = np.arange(-hw + side, hw - side + 1e-9, 0.5 * res)
@@ -144,7 +185,7 @@ def _strip(costmap: Costmap, distance: float) -> np.ndarray:
 def straight_move_free(costmap: Costmap, pose: Pose2D, distance: float) -> bool:
     """Whether the robot at ``pose`` can drive ``distance`` [m] straight ahead (negative: back)
     without its leading face meeting a lethal cell of the costmap."""
-    return len(_lethal_at(costmap, _to_map(pose, _strip(costmap, distance)))) == 0
+    return not _any_lethal(costmap, pose, _strip(costmap, distance))
 
 
 def turn_free(costmap: Costmap, pose: Pose2D, angle: float, step: float = 0.1) -> bool:
@@ -163,7 +204,7 @@ def turn_free(costmap: Costmap, pose: Pose2D, angle: float, step: float = 0.1) -
     outside = ~points_in_polygon(np.column_stack((x, y)), grown)
     if not outside.any():
         return True
-    return len(_lethal_at(costmap, _to_map(pose, np.column_stack((x[outside], y[outside]))))) == 0
+    return not _any_lethal(costmap, pose, np.column_stack((x[outside], y[outside])))
 
 
 def touching(costmap: Costmap, pose: Pose2D) -> bool:
@@ -173,7 +214,7 @@ def touching(costmap: Costmap, pose: Pose2D) -> bool:
     samples = costmap.footprint_samples
     hl, _ = _half_extent(costmap)
     grown = samples * ((hl + _TOUCH_CELLS * costmap.resolution) / hl)
-    return len(_lethal_at(costmap, _to_map(pose, np.vstack((samples, grown))))) > 0
+    return _any_lethal(costmap, pose, np.vstack((samples, grown)))
 
 
 def _nearest_lethal_bearing(costmap: Costmap, pose: Pose2D, radius: float) -> float | None:

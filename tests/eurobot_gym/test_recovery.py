@@ -232,3 +232,23 @@ def test_the_evaluate_csv_counts_each_behaviour():
     assert set(RESULT_FIELDS) == set(row)
     assert row["recoveries"] == sum(row[f] for f in RECOVERY_FIELDS)
     assert row["recoveries"] > 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_lethal_check_is_the_numpy_one(seed):
+    from eurobot_gym.navigator import _any_lethal, _lethal_at, _strip, _to_map
+
+    costmap = _table_costmap()
+    # an obstacle in the middle too, and robots near it and the borders, some off the table
+    costmap.set_obstacle_polygon(np.array([[1.4, 0.9], [1.6, 0.9], [1.6, 1.1], [1.4, 1.1]]))
+    rng = np.random.default_rng(seed)
+    answers = set()
+    for _ in range(200):
+        pose = Pose2D(float(rng.uniform(-0.1, 3.1)), float(rng.uniform(-0.1, 2.1)), float(rng.uniform(-4, 4)))
+        pts = _strip(costmap, float(rng.choice([-0.3, -0.05, 0.03, 0.1, 0.4])))
+        if seed % 2:
+            pts = costmap.footprint_samples * float(rng.uniform(0.5, 1.5))
+        expected = len(_lethal_at(costmap, _to_map(pose, pts))) > 0
+        assert _any_lethal(costmap, pose, pts) is expected
+        answers.add(expected)
+    assert answers == {True, False}
