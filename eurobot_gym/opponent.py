@@ -141,8 +141,16 @@ def _no_path() -> None:
 _PANTRY_RECTS = tuple((p, p.rect) for p in rules.PANTRIES)
 
 
+_PANTRY_BOUNDS = tuple((r.x_min, r.y_min, r.x_max, r.y_max) for _, r in _PANTRY_RECTS)
+
+
 def _in_any_pantry(crate: CrateState) -> bool:
-    return any(rect.contains(crate.x, crate.y) for _, rect in _PANTRY_RECTS)
+    """Whether the crate lies in a pantry (edges included, Rect.contains written out)."""
+    x, y = crate.x, crate.y
+    for x0, y0, x1, y1 in _PANTRY_BOUNDS:
+        if x0 <= x <= x1 and y0 <= y <= y1:
+            return True
+    return False
 
 
 class OpponentDriver:

@@ -51,11 +51,15 @@ class ScoreBreakdown:
         return self.pantry_crates + self.pantry_majorities + self.nest_crates + self.robot_in_nest
 
 
+# (id, x_min, y_min, x_max, y_max) of each pantry: Rect.contains written out in crate_pantry
+_PANTRY_BOUNDS = tuple((p.id, p.rect.x_min, p.rect.y_min, p.rect.x_max, p.rect.y_max) for p in rules.PANTRIES)
+
+
 def crate_pantry(x: float, y: float) -> int | None:
-    """Id of the pantry containing the point (x, y) [m], or None."""
-    for pantry in rules.PANTRIES:
-        if pantry.rect.contains(x, y):
-            return pantry.id
+    """Id of the pantry containing the point (x, y) [m] (edges included), or None."""
+    for pid, x0, y0, x1, y1 in _PANTRY_BOUNDS:
+        if x0 <= x <= x1 and y0 <= y <= y1:
+            return pid
     return None
 
 

@@ -691,13 +691,15 @@ def in_scoring_zone(x: float, y: float, team: Team) -> bool:
     return _in_pantry(x, y) is not None or rules.NESTS[team].contains(x, y)
 
 
-_PANTRY_RECTS = tuple((p.id, p.rect) for p in rules.PANTRIES)
+# (id, x_min, y_min, x_max, y_max) of each pantry, the comparisons of Rect.contains written out (a
+# call per pantry and point cost ~2 % of a fast match)
+_PANTRY_BOUNDS = tuple((p.id, p.rect.x_min, p.rect.y_min, p.rect.x_max, p.rect.y_max) for p in rules.PANTRIES)
 
 
 def _in_pantry(x: float, y: float) -> int | None:
-    """The id of the pantry holding map point (x, y), if any."""
-    for pid, rect in _PANTRY_RECTS:
-        if rect.contains(x, y):
+    """The id of the pantry holding map point (x, y), if any (edges included, as Rect.contains)."""
+    for pid, x0, y0, x1, y1 in _PANTRY_BOUNDS:
+        if x0 <= x <= x1 and y0 <= y <= y1:
             return pid
     return None
 

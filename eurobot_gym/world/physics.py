@@ -59,6 +59,15 @@ __all__ = ["ContactKind", "CrateState", "RobotState", "ManipulationResult", "Tab
 _WALL, _CRATE, _ROBOT = 1, 2, 3
 _BLUE, _YELLOW = Team.BLUE, Team.YELLOW
 _SCORING_ZONES = tuple(p.rect for p in rules.PANTRIES) + tuple(rules.NESTS.values())
+_SCORING_BOUNDS = tuple((z.x_min, z.y_min, z.x_max, z.y_max) for z in _SCORING_ZONES)
+
+
+def _in_scoring_zone(x: float, y: float) -> bool:
+    """Whether (x, y) [m] lies in a pantry or a nest (edges included, Rect.contains written out)."""
+    for x0, y0, x1, y1 in _SCORING_BOUNDS:
+        if x0 <= x <= x1 and y0 <= y <= y1:
+            return True
+    return False
 
 
 def _build_compiled_drive():
@@ -482,7 +491,7 @@ class TableWorld:
         # only crates on the table inside a pantry or a nest can score: the others are left out
         _, xy, colours = self.crate_positions()
         crates = [CrateOnTable(x, y, colour) for (x, y), colour in zip(xy.tolist(), colours)
-                  if any(zone.contains(x, y) for zone in _SCORING_ZONES)]
+                  if _in_scoring_zone(x, y)]
         return score_table(crates, {t: self.robot_footprint(t) for t in (Team.BLUE, Team.YELLOW)})
 
     def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, kind: ContactKind) -> None:

@@ -54,3 +54,26 @@ def test_total_adds_every_rule():
     nx, ny = rules.NESTS[Y].centre
     s = score_table([at_pantry(4, Y), CrateOnTable(nx, ny - 0.1, B)], {Y: square(nx, ny)})
     assert s[Y].total == 3 + 5 + 2 + 10
+
+
+def test_written_out_zone_tests_are_rect_contains_edges_included():
+    from types import SimpleNamespace
+
+    from eurobot_gym import rules
+    from eurobot_gym.opponent import _in_any_pantry
+    from eurobot_gym.scoring import crate_pantry
+    from eurobot_gym.world.physics import _in_scoring_zone
+    from eurobot_gym.world_model import _in_pantry
+
+    xs = sorted({v for p in rules.PANTRIES for v in (p.rect.x_min, p.rect.x_max)} | {0.0, 0.3, 1.5, 2.9})
+    ys = sorted({v for p in rules.PANTRIES for v in (p.rect.y_min, p.rect.y_max)} | {0.1, 1.0, 1.8})
+    pts = [(x + d, y + e) for x in xs for y in ys for d in (-1e-9, 0.0, 1e-9) for e in (-1e-9, 0.0, 1e-9)]
+    inside = 0
+    for x, y in pts:
+        expected = next((p.id for p in rules.PANTRIES if p.rect.contains(x, y)), None)
+        assert crate_pantry(x, y) == expected and _in_pantry(x, y) == expected
+        assert _in_any_pantry(SimpleNamespace(x=x, y=y)) is (expected is not None)
+        zone = expected is not None or any(n.contains(x, y) for n in rules.NESTS.values())
+        assert _in_scoring_zone(x, y) is zone
+        inside += expected is not None
+    assert 0 < inside < len(pts)
