@@ -11,7 +11,8 @@ real-time factor (sim seconds per wall second over all matches). Targets:
 EurobotMission-v0 at most 2 s for every match and 1.2 s on average;
 EurobotMissionFast-v0 at most 0.2 s on average, and for uniform random masked
 actions at least 1000x real time. ``--profile ID`` prints where the time of
-a greedy match on that id goes (cProfile, by own time).
+a greedy match (``--profile-policy random``: a random one) on that id goes
+(cProfile, by own time).
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
     return figures
 
 
-def profile(env_id: str) -> str:
+def profile(env_id: str, policy: str = "greedy") -> str:
     import cProfile
     import io
     import pstats
@@ -100,7 +101,7 @@ def profile(env_id: str) -> str:
     import policies
 
     env = gym.make(env_id)
-    pol = policies.make("greedy", env)
+    pol = policies.make(policy, env)
     play(env, pol, 999)
     prof = cProfile.Profile()
     prof.enable()
@@ -117,9 +118,11 @@ def main() -> None:
     parser.add_argument("--env", action="append", default=None,
                         help="only this env id (repeatable; default: every registered one)")
     parser.add_argument("--profile", default=None, help="env id to profile")
+    parser.add_argument("--profile-policy", default="greedy", choices=("greedy", "random"),
+                        help="the policy of the profiled match (default greedy)")
     args = parser.parse_args()
     if args.profile:
-        print(profile(args.profile))
+        print(profile(args.profile, args.profile_policy))
         return
     print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes, args.env)))
 
