@@ -254,6 +254,64 @@ def _body_readers():
 
 
 _POSITION, _VELOCITY, _ANGLE, _ANGULAR_VELOCITY = _body_readers()
+
+
+def _build_position_reader():
+    """A compiled reader of many bodies' positions straight from Chipmunk's memory: (kernel,
+    address of a pymunk Body's cpBody) where kernel(addresses, out) fills out[k] with the position
+    of the body at addresses[k]; None when this Chipmunk's cpBody does not hold its position where
+    Chipmunk 7's does (after two function pointers, mass, moment and their inverses, and the centre
+    of gravity: 64 bytes in), checked here against cpBodyGetPosition on bodies that moved."""
+    try:
+        from llvmlite import ir
+        from numba.core import types
+        from numba.extending import intrinsic
+        from pymunk._chipmunk_cffi import ffi, lib
+
+        @intrinsic
+        def load_f64(typingctx, address):
+            def codegen(context, builder, signature, args):
+                return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+            return types.float64(types.uintp), codegen
+
+        @numba.njit
+        def read(addresses, out):
+            for k in range(addresses.shape[0]):
+                out[k, 0] = load_f64(addresses[k] + 64)
+                out[k, 1] = load_f64(addresses[k] + 72)
+
+        def address(body) -> int:
+            return int(ffi.cast("uintptr_t", body._body))
+
+        space = pymunk.Space()
+        bodies = []
+        for k in range(3):
+            b = pymunk.Body(1.0 + k, 0.5)
+            b.position = (0.125 + k, -4.5 * k)
+            b.velocity = (1.0 - k, 0.25)
+            b.angular_velocity = 0.5
+            space.add(b, pymunk.Circle(b, 0.1))
+            bodies.append(b)
+        space.step(0.01)
+        out = np.empty((3, 2))
+        read(np.array([address(b) for b in bodies], dtype=np.uintp), out)
+        expected = [(lib.cpBodyGetPosition(b._body).x, lib.cpBodyGetPosition(b._body).y) for b in bodies]
+        if [tuple(row) for row in out.tolist()] != expected:
+            return None
+        return read, address
+    except Exception:  # pragma: no cover - another pymunk or numba
+        return None
+
+
+_POSITION_READER: tuple | None | bool = False  # built on first use
+USE_POSITION_READER = True  # False: pymunk's batch API (the tests compare the two)
+
+
+def _position_reader():
+    global _POSITION_READER
+    if _POSITION_READER is False:
+        _POSITION_READER = _build_position_reader()
+    return _POSITION_READER if USE_POSITION_READER else None
 _BODY_ID_POSITION = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION if _batch is not None else None
 
 
@@ -363,6 +421,7 @@ class TableWorld:
         self._crate_index: tuple[np.ndarray, np.ndarray] | None = None  # see _crate_xy
         self._crate_list: tuple[list[int], np.ndarray, list[Team]] | None = None  # ids and colours on the table
         self._batch_buffer = None
+        self._crate_addresses: tuple | None = None  # (space, crate version, addresses in id order): see _crate_xy
         self._build_crates()
         self._robots: dict[Team, _Robot] = {}
         hl, hw = 0.5 * self.config.robot.length, 0.5 * self.config.robot.width
@@ -687,6 +746,17 @@ class TableWorld:
         """Positions (K, 2) [m] of the crates ``ids`` (sorted), all in one read of the space when
         pymunk's batch API is there, else body by body (the same numbers either way)."""
         bodies = self._crate_bodies
+        reader = _position_reader()
+        if reader is not None and ids:
+            read, address = reader
+            cached = self._crate_addresses
+            if cached is None or cached[0] is not self._space._space or cached[1] != self._crate_version:
+                cached = self._crate_addresses = (self._space._space, self._crate_version,
+                                                  np.array([address(bodies[i]) for i in ids], dtype=np.uintp))
+            if len(cached[2]) == len(ids):
+                xy = np.empty((len(ids), 2), dtype=np.float64)
+                read(cached[2], xy)
+                return xy
         if _batch is not None and ids:
             for _ in range(2):
                 if self._crate_index is None:  # body ids sorted, with the row of each in ``ids``

@@ -297,3 +297,39 @@ def test_recorded_commands_are_atoms_the_garbage_collector_drops_and_copies_repl
     old = TableWorld.__new__(TableWorld)
     old.__setstate__(pickle.loads(pickle.dumps(state)))
     assert old.robot_pose(Team.YELLOW) == w.robot_pose(Team.YELLOW) and old._base.tobytes() == w._base.tobytes()
+
+
+def test_crate_positions_read_from_chipmunk_memory_are_pymunks(monkeypatch):
+    """The compiled reader of the crates' positions gives pymunk's numbers, through pushes, a pick,
+    a place and a copy (the crates' addresses are taken again when they change)."""
+    import copy
+
+    from eurobot_gym.messages import ManipulationCommand
+    from eurobot_gym.world import physics
+
+    def run():
+        w = TableWorld()
+        out = []
+        for k in range(40):
+            w.set_command(Team.BLUE, Twist2D(0.6 if k < 25 else -0.3, 0.8 * math.sin(0.3 * k)))
+            w.step(0.05)
+            if k == 20:
+                ids, xy, _ = w.crate_positions()
+                p = w.robot_pose(Team.BLUE)
+                near = int(ids[np.argmin(np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y))])
+                w.manipulate(Team.BLUE, CrateManipulation(near, ManipulationCommand.PICK))
+            if k == 35:
+                w.manipulate(Team.BLUE, CrateManipulation(-1, ManipulationCommand.PLACE))
+            ids, xy, _ = w.crate_positions()
+            out.append((ids.tobytes(), xy.tobytes()))
+        twin = copy.deepcopy(w)
+        twin.step(0.05)
+        out.append(twin.crate_positions()[1].tobytes())
+        return out
+
+    assert physics._position_reader() is not None  # pymunk 7 as pinned: the reader is the one in use
+    read = run()
+    monkeypatch.setattr(physics, "USE_POSITION_READER", False)
+    assert run() == read
+    w = TableWorld()
+    assert np.array_equal(w.crate_positions()[1], [tuple(w._crate_bodies[i].position) for i in sorted(w._crate_bodies)])
