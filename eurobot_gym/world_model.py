@@ -62,7 +62,11 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numba
+import numpy as np
+
 from nav_core.geometry import Pose2D, robot_to_map
+from nav_core.kernels import py_hypot
 
 from . import rules
 from .messages import CrateDetection, PantryDetection
@@ -282,17 +286,23 @@ class WorldModel:
         """Integrate one camera frame (the seed's crate_cb); returns ids of crates created."""
         if self._ignored:
             self._ignored = [spot for spot in self._ignored if spot[2] > stamp]
-        # robot_to_map of each detection, its sine and cosine taken once for the frame
+        # robot_to_map of each detection, its sine and cosine taken once for the frame (compiled: the
+        # same two products and two sums per coordinate as the scalar expression, in the same order),
+        # and which of them lie on the playing area, off the granary
         c, s = math.cos(pose.theta), math.sin(pose.theta)
-        px, py = pose.x, pose.y
-        in_map = [(px + c * det.x - s * det.y, py + s * det.x + c * det.y) for det in detections]
-        if self.association == "seed":
-            created, seen = self._associate_seed(detections, in_map, stamp)
+        if detections:
+            mx, my, on_table = _to_map_k(np.array([(det.x, det.y) for det in detections]), pose.x, pose.y, c, s,
+                                         *_PLAYABLE)
         else:
-            created, seen = self._associate_gated(detections, in_map, stamp)
+            mx = my = on_table = _NO_POINTS
+        floor = None
+        if self.association == "seed":
+            created, seen = self._associate_seed(detections, list(zip(mx.tolist(), my.tolist())), stamp)
+        else:
+            created, seen, floor = self._associate_gated(detections, mx, my, on_table, stamp)
         if self.negative_evidence is not None:
-            self._count_misses(seen, pose, stamp)
-        self._count_pantry_contents(detections, in_map, stamp)
+            self._count_misses(seen, pose, stamp, floor)
+        self._count_pantry_contents(detections, mx, my, stamp)
         return created
 
     def _associate_seed(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
@@ -330,38 +340,40 @@ class WorldModel:
                     crate.color = det.color
         return created, seen
 
-    def _associate_gated(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
-                         stamp: float) -> tuple[list[int], set[int]]:
-        """gated_nn: the frame's detections paired with the crates on the floor by one global nearest
-        neighbour assignment within the gate (see the module docstring); an unpaired detection is a
-        placed crate seen again, or a new crate."""
+    def _associate_gated(self, detections: list[CrateDetection], mxs: np.ndarray, mys: np.ndarray,
+                         on_table: np.ndarray, stamp: float) -> tuple[list[int], set[int], tuple]:
+        """gated_nn: the frame's detections (at map (mxs, mys); the rows ``on_table``: those on the
+        playing area, off the granary) paired with the crates on the floor by one
+        global nearest neighbour assignment within the gate (see the module docstring); an unpaired
+        detection is a placed crate seen again, or a new crate. Also returns the crates on the floor
+        after the frame, their positions and which were seen (as :meth:`_count_misses` takes them)."""
         created: list[int] = []
         seen: set[int] = set()
-        dedup, ignored = self.dedup, self._ignored
-        length, width = rules.TABLE_LENGTH, rules.TABLE_WIDTH
-        usable = [(det, mx, my) for det, (mx, my) in zip(detections, in_map)
-                  if not (ignored and any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored))
-                  and 0.0 < mx < length and 0.0 < my < width and not rules.GRANARY.contains(mx, my)]
-        if not usable:
-            return created, seen
         floor = [b for b in self.crates if not b.collected]
-        gate = self.gate
-        gate2 = gate * gate
-        # the pairs (belief, squared distance) within the gate of each detection
-        pairs: list[list[tuple[int, float]]] = [[] for _ in usable]
-        for i, (_, mx, my) in enumerate(usable):
-            for j, b in enumerate(floor):
-                dx = b.x - mx
-                if dx > gate or dx < -gate:
-                    continue
-                dy = b.y - my
-                if dy > gate or dy < -gate:
-                    continue
-                d2 = dx * dx + dy * dy
-                if d2 < gate2:
-                    pairs[i].append((j, d2))
-        match = _assign_within_gate(pairs, gate2)
-        for (det, mx, my), j in zip(usable, match):
+        bx = np.array([b.x for b in floor], dtype=np.float64)
+        by = np.array([b.y for b in floor], dtype=np.float64)
+        seen_mask = np.zeros(len(floor), dtype=np.bool_)
+        if not detections:
+            return created, seen, (floor, bx, by, seen_mask)
+        # usable: on the playing area, off the granary, and not where a crate given up lies
+        rows = on_table
+        ignored = self._ignored
+        if ignored:
+            dedup = self.dedup
+            rows = np.array([i for i, mx, my in zip(rows.tolist(), mxs[rows].tolist(), mys[rows].tolist())
+                             if not any(abs(mx - x) < dedup and abs(my - y) < dedup for x, y, _ in ignored)],
+                            dtype=np.int64)
+        if len(rows) == 0:
+            return created, seen, (floor, bx, by, seen_mask)
+        umx, umy = mxs[rows], mys[rows]
+        if floor:
+            # the pairs within the gate and the frame's least-cost pairing, compiled: the arithmetic of
+            # _gate_pairs and _assign_within_gate, bit for bit (tested)
+            match = _match_in_gate_k(umx, umy, bx, by, self.gate).tolist()
+        else:
+            match = [-1] * len(rows)
+        for i, mx, my, j in zip(rows.tolist(), umx.tolist(), umy.tolist(), match):
+            det = detections[i]
             if j >= 0:
                 b = floor[j]
                 seen.add(id(b))
@@ -372,6 +384,7 @@ class WorldModel:
                 a = 1.0 / min(b.seen_count, SMOOTHING_SIGHTINGS)
                 b.x += a * (mx - b.x)
                 b.y += a * (my - b.y)
+                bx[j], by[j], seen_mask[j] = b.x, b.y, True
                 continue
             placed = self._placed_here(mx, my)
             if placed is not None:
@@ -383,11 +396,19 @@ class WorldModel:
             self.crates.append(fresh)
             created.append(fresh.id)
             seen.add(id(fresh))
-        return created, seen
+        if created:  # new crates come last in the list, on the floor and seen
+            fresh_ones = self.crates[len(self.crates) - len(created):]
+            floor = floor + fresh_ones
+            bx = np.concatenate((bx, [b.x for b in fresh_ones]))
+            by = np.concatenate((by, [b.y for b in fresh_ones]))
+            seen_mask = np.concatenate((seen_mask, np.ones(len(fresh_ones), dtype=np.bool_)))
+        return created, seen, (floor, bx, by, seen_mask)
 
-    def _count_misses(self, seen: set[int], pose: Pose2D, stamp: float) -> None:
+    def _count_misses(self, seen: set[int], pose: Pose2D, stamp: float, floor: tuple | None = None) -> None:
         """Negative evidence: a crate on the floor under our robot is dropped; one the camera should have
-        seen (``seen``: the ids of the beliefs detected in this frame) and did not counts a miss."""
+        seen (``seen``: the ids of the beliefs detected in this frame) and did not counts a miss.
+        ``floor``: (the crates on the floor in list order, their x and y, whether each was seen), as
+        :meth:`_associate_gated` leaves them (None: worked out here)."""
         ne = self.negative_evidence
         cam = self.camera
         assert ne is not None and cam is not None
@@ -399,36 +420,26 @@ class WorldModel:
         opp = self.opponent
         occluded = opp.seen
         ex, ey, r2 = opp.x - camx, opp.y - camy, ne.occluder_radius ** 2  # the opponent seen from the camera
-        px, py = pose.x, pose.y
         hl, hw = self._half_body
+        if floor is None:
+            crates = [b for b in self.crates if not b.collected]
+            floor = (crates, np.array([b.x for b in crates], dtype=np.float64),
+                     np.array([b.y for b in crates], dtype=np.float64),
+                     np.array([id(b) in seen for b in crates], dtype=np.bool_))
+        floor, bx, by, seen_mask = floor
+        if not floor:
+            return
+        # which beliefs lie under the robot (1) or in view, unseen and not occluded (2), compiled: the
+        # arithmetic of _missed_python, bit for bit (tested)
+        codes = _missed_k(bx, by, seen_mask, pose.x, pose.y, c, s, camx, camy, reach, half_fov, margin, occluded,
+                          ex, ey, r2, hl, hw)
         gone = []
-        for b in self.crates:
-            if b.collected:
+        for k in np.flatnonzero(codes).tolist():
+            b = floor[k]
+            if codes[k] == 1:
+                gone.append(b)
+                self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, DropReason.UNDER_ROBOT))
                 continue
-            bx, by = b.x, b.y
-            if hl > 0:  # a crate cannot lie under our robot: it was pushed away (a crate's 2.5 cm half-width
-                # beyond the body's outline leaves room for the belief's and the pose's errors)
-                dx, dy = bx - px, by - py
-                if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
-                    gone.append(b)
-                    self.dropped.append(DroppedCrate(dataclasses.replace(b), stamp, DropReason.UNDER_ROBOT))
-                    continue
-            if id(b) in seen:
-                continue
-            # in view: inside the range and the field of view by the margin, in front of the camera
-            dx, dy = bx - camx, by - camy
-            if dx > reach or dx < -reach or dy > reach or dy < -reach:
-                continue
-            cx, cy = c * dx + s * dy, c * dy - s * dx
-            r = math.hypot(cx, cy)
-            if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
-                continue
-            if occluded:  # and the line of sight clear of the opponent's disc
-                t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
-                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-                qx, qy = ex - t * dx, ey - t * dy
-                if qx * qx + qy * qy <= r2:
-                    continue
             b.misses += 1
             after_opponent = b.opponent_near > b.last_seen
             if b.misses >= (ne.opponent_misses if after_opponent else ne.misses):
@@ -470,29 +481,28 @@ class WorldModel:
                 self.pantries[det.id] = PantryBelief(det.id, mx, my)
             self.pantries[det.id].last_seen = stamp
 
-    def _count_pantry_contents(self, detections: list[CrateDetection], in_map: list[tuple[float, float]],
+    def _count_pantry_contents(self, detections: list[CrateDetection], mx: np.ndarray, my: np.ndarray,
                                stamp: float) -> None:
-        """Crates seen inside a known pantry's square this frame, by colour.
+        """Crates seen inside a known pantry's square this frame, by colour (detections at map (mx, my)).
 
         A pantry the camera saw in this frame (its detection came with the
         same stamp, before the crates') with no crate inside is seen empty:
         its counts go back to zero. A pantry not seen keeps its last counts.
         """
-        counts: dict[int, list[int]] = {}
-        for p in self.pantries.values():
-            if p.last_seen == stamp:
-                counts[p.id] = [0, 0]
-        half = 0.5 * rules.PANTRY_SIZE
-        squares = [(p.id, p.x, p.y) for p in self.pantries.values()]
-        team = self.team
-        for det, (mx, my) in zip(detections, in_map):
-            for pid, px, py in squares:
-                if abs(mx - px) <= half and abs(my - py) <= half:
-                    c = counts.setdefault(pid, [0, 0])
-                    c[0 if det.color is team else 1] += 1
-        for pid, (ours, theirs) in counts.items():
-            self.pantries[pid].seen_ours = ours
-            self.pantries[pid].seen_theirs = theirs
+        pantries = list(self.pantries.values())
+        if not pantries:
+            return
+        if detections:
+            team = self.team
+            counts = _pantry_counts_k(mx, my, np.array([det.color is team for det in detections], dtype=np.bool_),
+                                      np.array([p.x for p in pantries]), np.array([p.y for p in pantries]),
+                                      0.5 * rules.PANTRY_SIZE).tolist()
+        else:
+            counts = [[0, 0, 0]] * len(pantries)
+        for p, (ours, theirs, inside) in zip(pantries, counts):
+            if inside or p.last_seen == stamp:
+                p.seen_ours = ours
+                p.seen_theirs = theirs
 
     def observe_opponent(self, x: float, y: float, stamp: float) -> None:
         """Record a sighting of the opponent at map (x, y) [m]."""
@@ -681,12 +691,288 @@ def in_scoring_zone(x: float, y: float, team: Team) -> bool:
     return _in_pantry(x, y) is not None or rules.NESTS[team].contains(x, y)
 
 
-_PANTRY_RECTS = tuple((p.id, p.rect) for p in rules.PANTRIES)
+# (id, x_min, y_min, x_max, y_max) of each pantry, the comparisons of Rect.contains written out (a
+# call per pantry and point cost ~2 % of a fast match)
+_PANTRY_BOUNDS = tuple((p.id, p.rect.x_min, p.rect.y_min, p.rect.x_max, p.rect.y_max) for p in rules.PANTRIES)
 
 
 def _in_pantry(x: float, y: float) -> int | None:
-    """The id of the pantry holding map point (x, y), if any."""
-    for pid, rect in _PANTRY_RECTS:
-        if rect.contains(x, y):
+    """The id of the pantry holding map point (x, y), if any (edges included, as Rect.contains)."""
+    for pid, x0, y0, x1, y1 in _PANTRY_BOUNDS:
+        if x0 <= x <= x1 and y0 <= y <= y1:
             return pid
     return None
+
+
+_NO_POINTS = np.empty(0)
+_NO_POINTS.flags.writeable = False
+# the playing area's length and width, and the granary's corners [m]
+_PLAYABLE = (rules.TABLE_LENGTH, rules.TABLE_WIDTH, rules.GRANARY.x_min, rules.GRANARY.y_min, rules.GRANARY.x_max,
+             rules.GRANARY.y_max)
+
+
+@numba.njit(cache=True)
+def _to_map_k(det, px, py, c, s, length, width, gx0, gy0, gx1, gy1):
+    """Robot-frame points det (n, 2) in the map frame of the pose (px, py) with heading cosine c and
+    sine s (robot_to_map's arithmetic: px + c x - s y, py + s x + c y), and the indices of those on
+    the playing area (0 < x < length, 0 < y < width) and off the granary rectangle (edges included)."""
+    n = det.shape[0]
+    mx = np.empty(n)
+    my = np.empty(n)
+    rows = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        x = px + c * det[i, 0] - s * det[i, 1]
+        y = py + s * det[i, 0] + c * det[i, 1]
+        mx[i] = x
+        my[i] = y
+        if 0.0 < x < length and 0.0 < y < width and not (gx0 <= x <= gx1 and gy0 <= y <= gy1):
+            rows[k] = i
+            k += 1
+    return mx, my, rows[:k]
+
+
+@numba.njit(cache=True)
+def _pantry_counts_k(mx, my, ours, sx, sy, half):
+    """For each pantry square of centre (sx[k], sy[k]) and half side ``half``: (detections of our
+    colour inside it, of theirs, any inside), a detection at map (mx[i], my[i]) lying inside when
+    |mx - sx| <= half and |my - sy| <= half (edges included)."""
+    out = np.zeros((sx.shape[0], 3), dtype=np.int64)
+    for i in range(mx.shape[0]):
+        for k in range(sx.shape[0]):
+            if abs(mx[i] - sx[k]) <= half and abs(my[i] - sy[k]) <= half:
+                out[k, 0 if ours[i] else 1] += 1
+                out[k, 2] = 1
+    return out
+
+
+def _gate_pairs(mx: list[float], my: list[float], bx: list[float], by: list[float],
+                gate: float) -> list[list[tuple[int, float]]]:
+    """For each detection at map (mx[i], my[i]), the (belief, squared distance) of the beliefs at
+    (bx[j], by[j]) within ``gate`` (Euclidean, strictly), in belief order (the plain-Python
+    reference of :func:`_match_in_gate_k`)."""
+    gate2 = gate * gate
+    pairs: list[list[tuple[int, float]]] = [[] for _ in mx]
+    for i in range(len(mx)):
+        for j in range(len(bx)):
+            dx = bx[j] - mx[i]
+            if dx > gate or dx < -gate:
+                continue
+            dy = by[j] - my[i]
+            if dy > gate or dy < -gate:
+                continue
+            d2 = dx * dx + dy * dy
+            if d2 < gate2:
+                pairs[i].append((j, d2))
+    return pairs
+
+
+@numba.njit(cache=True)
+def _min_cost_assignment_k(cost):
+    """:func:`min_cost_assignment` on an (n, m) float64 array, n <= m: the same steps, the same answers."""
+    n, m = cost.shape
+    out = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return out
+    inf = np.inf
+    u = np.zeros(n + 1)
+    v = np.zeros(m + 1)
+    row_of = np.zeros(m + 1, dtype=np.int64)
+    way = np.zeros(m + 1, dtype=np.int64)
+    minv = np.empty(m + 1)
+    used = np.empty(m + 1, dtype=np.bool_)
+    for i in range(1, n + 1):
+        row_of[0] = i
+        j0 = 0
+        minv[:] = inf
+        used[:] = False
+        while True:
+            used[j0] = True
+            i0 = row_of[j0]
+            delta = inf
+            j1 = 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = cost[i0 - 1, j - 1] - u[i0] - v[j]
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta = minv[j]
+                        j1 = j
+            for j in range(m + 1):
+                if used[j]:
+                    u[row_of[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if row_of[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            row_of[j0] = row_of[j1]
+            j0 = j1
+    for j in range(1, m + 1):
+        if row_of[j]:
+            out[row_of[j] - 1] = j - 1
+    return out
+
+
+@numba.njit(cache=True)
+def _match_in_gate_k(mx, my, bx, by, gate):
+    """The belief index of each detection (-1: none): :func:`_gate_pairs` then
+    :func:`_assign_within_gate` with an unpaired detection costing gate squared, compiled (the
+    same comparisons and float operations in the same order; the groups of detections that share
+    a candidate are the same partition, so the same pairing)."""
+    n = mx.shape[0]
+    f = bx.shape[0]
+    gate2 = gate * gate
+    cand = np.empty((n, max(f, 1)), dtype=np.int64)
+    dist = np.empty((n, max(f, 1)))
+    count = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for j in range(f):
+            dx = bx[j] - mx[i]
+            if dx > gate or dx < -gate:
+                continue
+            dy = by[j] - my[i]
+            if dy > gate or dy < -gate:
+                continue
+            d2 = dx * dx + dy * dy
+            if d2 < gate2:
+                cand[i, count[i]] = j
+                dist[i, count[i]] = d2
+                count[i] += 1
+    match = np.full(n, -1, dtype=np.int64)
+    # connected groups: detections sharing a candidate belief (union-find)
+    parent = np.arange(n)
+    owner = np.full(max(f, 1), -1, dtype=np.int64)
+    for i in range(n):
+        for q in range(count[i]):
+            j = cand[i, q]
+            k = owner[j]
+            if k < 0:
+                owner[j] = i
+            elif k != i:
+                a = i
+                while parent[a] != a:
+                    parent[a] = parent[parent[a]]
+                    a = parent[a]
+                b = k
+                while parent[b] != b:
+                    parent[b] = parent[parent[b]]
+                    b = parent[b]
+                parent[a] = b
+    root = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        a = i
+        while parent[a] != a:
+            a = parent[a]
+        root[i] = a
+    done = np.zeros(n, dtype=np.bool_)
+    rows = np.empty(n, dtype=np.int64)
+    col_of = np.full(max(f, 1), -1, dtype=np.int64)
+    cols = np.empty(max(f, 1), dtype=np.int64)
+    for i in range(n):
+        if done[i] or count[i] == 0:
+            continue
+        nr = 0
+        for i2 in range(i, n):
+            if count[i2] > 0 and root[i2] == root[i]:
+                rows[nr] = i2
+                nr += 1
+                done[i2] = True
+        if nr == 1 and count[i] == 1:  # one detection, one candidate: inside its gate
+            match[i] = cand[i, 0]
+            continue
+        for r in range(nr):
+            for q in range(count[rows[r]]):
+                col_of[cand[rows[r], q]] = 0
+        nc = 0
+        for j in range(f):  # the candidates in belief order
+            if col_of[j] == 0:
+                col_of[j] = nc + 1  # 1-based while marking
+                cols[nc] = j
+                nc += 1
+        big = gate2 * (nr + 1)  # dearer than leaving every detection alone: never chosen
+        cost = np.full((nr, nc + nr), big)
+        for r in range(nr):
+            i2 = rows[r]
+            for q in range(count[i2]):
+                cost[r, col_of[cand[i2, q]] - 1] = dist[i2, q]
+            cost[r, nc + r] = gate2
+        got = _min_cost_assignment_k(cost)
+        for r in range(nr):
+            if got[r] < nc:
+                match[rows[r]] = cols[got[r]]
+        for q in range(nc):
+            col_of[cols[q]] = -1
+    return match
+
+
+def _missed_python(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
+    """The plain-Python reference of :func:`_missed_k`."""
+    codes = [0] * len(bx)
+    for k in range(len(bx)):
+        if hl > 0:
+            dx, dy = bx[k] - px, by[k] - py
+            if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
+                codes[k] = 1
+                continue
+        if seen[k]:
+            continue
+        dx, dy = bx[k] - camx, by[k] - camy
+        if dx > reach or dx < -reach or dy > reach or dy < -reach:
+            continue
+        cx, cy = c * dx + s * dy, c * dy - s * dx
+        r = math.hypot(cx, cy)
+        if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
+            continue
+        if occluded:
+            t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            qx, qy = ex - t * dx, ey - t * dy
+            if qx * qx + qy * qy <= r2:
+                continue
+        codes[k] = 2
+    return codes
+
+
+@numba.njit(cache=True)
+def _missed_k(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
+    """Negative evidence's geometry for the beliefs on the floor at (bx, by): 1 for one inside our
+    robot's footprint (half length hl, half width hw about (px, py), heading (c, s); hl = 0: none),
+    2 for one not ``seen`` in this frame that lies in the camera's view at (camx, camy) by the
+    margin and whose line of sight clears the opponent's disc (centre (ex, ey) from the camera,
+    radius squared r2, when ``occluded``), 0 otherwise (the arithmetic of the loop it replaced;
+    Python's hypot)."""
+    n = bx.shape[0]
+    codes = np.zeros(n, dtype=np.int8)
+    for k in range(n):
+        if hl > 0:
+            dx = bx[k] - px
+            dy = by[k] - py
+            if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
+                codes[k] = 1
+                continue
+        if seen[k]:
+            continue
+        dx = bx[k] - camx
+        dy = by[k] - camy
+        if dx > reach or dx < -reach or dy > reach or dy < -reach:
+            continue
+        cx = c * dx + s * dy
+        cy = c * dy - s * dx
+        r = py_hypot(cx, cy)
+        if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
+            continue
+        if occluded:
+            t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            qx = ex - t * dx
+            qy = ey - t * dy
+            if qx * qx + qy * qy <= r2:
+                continue
+        codes[k] = 2
+    return codes
