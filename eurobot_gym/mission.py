@@ -631,9 +631,9 @@ class MissionSimulation:
 
     # --- reporting ---
     def collisions(self) -> int:
-        """Contacts of our robot with the other robot and the walls so far."""
-        c = self.world.contacts
-        return c[ContactKind.ROBOT_ROBOT] + c[ContactKind.ROBOT_WALL]
+        """Contacts of our robot with the other robot and with the walls so far (the other robot's
+        wall contacts are its own)."""
+        return self.world.contacts[ContactKind.ROBOT_ROBOT] + self.world.wall_contacts[self.team]
 
     def localization_error(self) -> float:
         """Distance between the true and the estimated position now [m]."""

@@ -399,6 +399,8 @@ class TableWorld:
         self._steps = 0
         self.contacts = {kind: 0 for kind in ContactKind}
         self.contact_log: list[tuple[float, ContactKind]] = []
+        # ROBOT_WALL contacts of each robot (``contacts`` counts both robots' together)
+        self.wall_contacts = {team: 0 for team in Team}
         self._space = pymunk.Space()
         self._space.iterations = 10
         self._space.collision_slop = self.config.contact_slop
@@ -437,7 +439,7 @@ class TableWorld:
         self._robot_list = tuple(self._robots.values())
         self._blue, self._yellow = self._robots[Team.BLUE], self._robots[Team.YELLOW]
         self._space.on_collision(_ROBOT, _ROBOT, begin=self._on_contact, data=ContactKind.ROBOT_ROBOT)
-        self._space.on_collision(_ROBOT, _WALL, begin=self._on_contact, data=ContactKind.ROBOT_WALL)
+        self._space.on_collision(_ROBOT, _WALL, begin=self._on_wall_contact, data=ContactKind.ROBOT_WALL)
         self._space.on_collision(_ROBOT, _CRATE, begin=self._on_contact, data=ContactKind.ROBOT_CRATE)
 
     # --- building ---
@@ -557,6 +559,11 @@ class TableWorld:
         self.contacts[kind] += 1
         self.contact_log.append((int(self._clock[0]) * self.physics_dt, kind))  # the time before this step
 
+    def _on_wall_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, kind: ContactKind) -> None:
+        self._on_contact(arbiter, space, kind)
+        robot = arbiter.shapes[0]  # the handler's first collision type, _ROBOT
+        self.wall_contacts[Team.BLUE if robot is self._blue.shape else Team.YELLOW] += 1
+
     # --- commands and time ---
     @property
     def steps(self) -> int:
@@ -628,9 +635,9 @@ class TableWorld:
             crates_moved = n < total or clock[1] != 0
             if space._add_later or space._remove_later or space._post_step_callbacks:
                 # Chipmunk does nothing for dt = 0; pymunk then handles what callbacks queued. That is
-                # after all n steps, where Space.step would after each: the world's only callback
-                # (_on_contact) counts and logs and queues nothing, and one that added or removed
-                # bodies would have to step through _drive_python instead.
+                # after all n steps, where Space.step would after each: the world's only callbacks
+                # (_on_contact, _on_wall_contact) count and log and queue nothing, and one that added
+                # or removed bodies would have to step through _drive_python instead.
                 space.step(0.0)
                 crates_moved = True
         self._steps = steps
