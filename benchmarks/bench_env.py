@@ -1,7 +1,7 @@
 """Mission env benchmark: wall time of a 100 s match per registered id, masked random and greedy.
 
-Run: ``python -m benchmarks.bench_env [--episodes N] [--profile ID]``. Plays,
-per env id and policy, ``--episodes`` matches (default 20, seeds from
+Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID
+[--policy NAME] [--seed S]]``. Plays, per env id (or only ``--env``) and policy, ``--episodes`` matches (default 20, seeds from
 :data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
 the opponent and the whole stack included, after a warm-up of each policy
 (numba's first calls cost once a process, not once a match), and prints
@@ -10,7 +10,8 @@ real-time factor (sim seconds per wall second over all matches). Targets:
 EurobotMission-v0 at most 2 s for every match and 1.2 s on average;
 EurobotMissionFast-v0 at most 0.2 s on average, and for uniform random masked
 actions at least 1000x real time. ``--profile ID`` prints where the time of
-a greedy match on that id goes (cProfile, by own time).
+one match on that id goes (cProfile, by own time; greedy on seed 0 unless
+``--policy`` and ``--seed`` say otherwise).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def play(env, policy, seed: int) -> tuple[float, int, float]:
     return time.perf_counter() - t0, n, info["sim_time_s"]
 
 
-def run(episodes: int = 20) -> list[Figure]:
+def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None) -> list[Figure]:
     import gymnasium as gym
 
     import eurobot_gym
@@ -53,7 +54,9 @@ def run(episodes: int = 20) -> list[Figure]:
     figures = []
     names = ("random", "greedy")
     seeds = range(FIRST_SEED, FIRST_SEED + episodes)
-    for env_id in eurobot_gym.ENV_IDS:
+    for env_id in env_ids or eurobot_gym.ENV_IDS:
+        if env_id not in eurobot_gym.ENV_IDS:
+            raise ValueError(f"--env: unknown env id {env_id!r} (one of {', '.join(eurobot_gym.ENV_IDS)})")
         env = gym.make(env_id)
         # warm-up, once a process: numba compiles the physics loop and loads its cached kernels at
         # their first call, which a single match may not reach (a PLACE's keep-out, say)
@@ -86,7 +89,7 @@ def run(episodes: int = 20) -> list[Figure]:
     return figures
 
 
-def profile(env_id: str) -> str:
+def profile(env_id: str, policy: str = "greedy", seed: int = 0) -> str:
     import cProfile
     import io
     import pstats
@@ -97,11 +100,11 @@ def profile(env_id: str) -> str:
     import policies
 
     env = gym.make(env_id)
-    pol = policies.make("greedy", env)
-    play(env, pol, 999)
+    play(env, policies.make(policy, env, seed=1), 999)
+    pol = policies.make(policy, env, seed=seed)
     prof = cProfile.Profile()
     prof.enable()
-    play(env, pol, 0)
+    play(env, pol, seed)
     prof.disable()
     out = io.StringIO()
     pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(20)
@@ -111,12 +114,16 @@ def profile(env_id: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20, help="matches per env id and policy")
+    parser.add_argument("--env", action="append", default=None, help="env id to run (repeatable; default: all)")
     parser.add_argument("--profile", default=None, help="env id to profile")
+    parser.add_argument("--policy", default="greedy", help="policy of the profiled match (random or greedy)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the profiled match")
     args = parser.parse_args()
     if args.profile:
-        print(profile(args.profile))
+        print(profile(args.profile, args.policy, args.seed))
         return
-    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes)))
+    env_ids = tuple(args.env) if args.env else None
+    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes, env_ids)))
 
 
 if __name__ == "__main__":

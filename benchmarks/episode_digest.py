@@ -1,0 +1,93 @@
+"""Digest of whole episodes, to show that a speed-up leaves them bit-identical.
+
+Run: ``python -m benchmarks.episode_digest [--env ID] [--seeds N] [--first S]
+[--policy NAME ...]``. Plays, per policy (default uniform random masked and
+greedy) and seed, one match and prints a SHA-256 over every step's
+observation, reward, termination flags and info, plus the particle filter's
+state at the end (its estimate and particle set) when the env localizes with
+one. Compare the output of two checkouts: equal digests, the same episodes
+bit for bit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+from typing import Any
+
+import numpy as np
+
+FIRST_SEED = 40_000
+
+
+def _feed(h: Any, value: Any) -> None:
+    """Hash ``value`` exactly (arrays by dtype, shape and bytes; floats by their repr)."""
+    if isinstance(value, np.ndarray):
+        h.update(f"nd{value.dtype}{value.shape}".encode())
+        h.update(np.ascontiguousarray(value).tobytes())
+    elif isinstance(value, dict):
+        h.update(b"{")
+        for k in sorted(value, key=str):
+            h.update(repr(k).encode())
+            _feed(h, value[k])
+        h.update(b"}")
+    elif isinstance(value, (list, tuple)):
+        h.update(b"[")
+        for v in value:
+            _feed(h, v)
+        h.update(b"]")
+    elif isinstance(value, (float, np.floating)):
+        h.update(float(value).hex().encode())
+    elif isinstance(value, (bool, int, str, np.integer, np.bool_)) or value is None:
+        h.update(repr(value).encode())
+    else:
+        h.update(repr(value).encode())
+
+
+def episode_digest(env: Any, policy: Any, seed: int) -> tuple[str, int]:
+    """(SHA-256 hex digest of one match, steps)."""
+    h = hashlib.sha256()
+    obs, info = env.reset(seed=seed)
+    _feed(h, obs)
+    _feed(h, info)
+    done = False
+    steps = 0
+    while not done:
+        action, _ = policy.predict(obs, action_masks=env.unwrapped.action_masks())
+        obs, reward, term, trunc, info = env.step(action)
+        for v in (action, obs, reward, term, trunc, info):
+            _feed(h, v)
+        done = term or trunc
+        steps += 1
+    sim = getattr(env.unwrapped, "sim", None)
+    localizer = getattr(sim, "localizer", None)
+    pf = getattr(localizer, "filter", None)
+    if pf is not None:
+        est = pf.estimate
+        _feed(h, (est.pose.as_array(), est.covariance, est.converged, est.cluster_weight))
+        _feed(h, (pf.particles.poses, pf.particles.weights, pf.w_slow, pf.w_fast))
+    return h.hexdigest(), steps
+
+
+def main() -> None:
+    import gymnasium as gym
+
+    import eurobot_gym  # noqa: F401
+    import policies
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="EurobotMission-v0", help="env id")
+    parser.add_argument("--seeds", type=int, default=6, help="matches per policy")
+    parser.add_argument("--first", type=int, default=FIRST_SEED, help="first seed")
+    parser.add_argument("--policy", nargs="+", default=["random", "greedy"], help="policies")
+    args = parser.parse_args()
+    env = gym.make(args.env)
+    for name in args.policy:
+        for seed in range(args.first, args.first + args.seeds):
+            digest, steps = episode_digest(env, policies.make(name, env, seed=seed), seed)
+            print(f"{args.env} {name} seed {seed}: {steps} steps {digest}", flush=True)
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
