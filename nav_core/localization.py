@@ -702,54 +702,87 @@ def _window_moments(poses, weights, cx, cy, ct, half_x, half_y, half_t):
     return total, inside, sx, sy, ss, sc
 
 
-@numba.njit(cache=True)
-def _cluster_kernel(ix: np.ndarray, iy: np.ndarray, it: np.ndarray, ny: int, nt: int, wrap: bool,
-                    weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Labels of 26-connected occupied bins (union-find over the occupied ones) and their weights.
+# bins of the dense array the clustering may use (a wider cloud is one cluster)
+_MAX_CLUSTER_BINS = 4_000_000
 
-    Bins are (ix, iy, it) in a box of ``(max(ix) + 1, ny, nt)``; with
-    ``wrap`` the yaw axis is circular. Clusters are numbered in the C order
-    of their first bin, which is the order of the labels ``ndimage.label``
-    gives (a cluster merged across the yaw seam by its lowest label), so
-    ties between clusters of equal weight go the same way.
+
+@numba.njit(cache=True)
+def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
+    """Labels of 26-connected occupied (x, y, yaw) bins (union-find over the occupied ones) and their weights.
+
+    Bins are ``floor(x / bx)``, ``floor(y / by)``, ``floor((yaw + pi) / bt) mod nt``
+    in the bounding box of the occupied ones; with ``wrap`` the yaw axis is
+    circular. Clusters are numbered in the C order of their first bin, which
+    is the order of the labels ``ndimage.label`` gives (a cluster merged
+    across the yaw seam by its lowest label), so ties between clusters of
+    equal weight go the same way. Returns two empty arrays when the box
+    has more than ``max_cells`` bins.
     """
-    n = ix.shape[0]
-    nx = 0
+    n = poses.shape[0]
+    ix = np.empty(n, dtype=np.int64)
+    iy = np.empty(n, dtype=np.int64)
+    it = np.empty(n, dtype=np.int64)
     for i in range(n):
-        nx = max(nx, ix[i] + 1)
-    node = np.full(nx * ny * nt, -1, dtype=np.int64)
+        ix[i] = int(math.floor(poses[i, 0] / bx))
+        iy[i] = int(math.floor(poses[i, 1] / by))
+        it[i] = int(math.floor((poses[i, 2] + math.pi) / bt)) % nt
+    x0 = ix.min()
+    y0 = iy.min()
+    nx = ix.max() - x0 + 1
+    ny = iy.max() - y0 + 1
+    if nx * ny * nt > max_cells:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    stride_x = ny * nt
+    node = np.full(nx * stride_x, -1, dtype=np.int32)
     parent = np.empty(n, dtype=np.int64)
     cells = np.empty(n, dtype=np.int64)
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    ct = np.empty(n, dtype=np.int64)
     node_of = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
-        c = (ix[i] * ny + iy[i]) * nt + it[i]
+        x = ix[i] - x0
+        y = iy[i] - y0
+        c = x * stride_x + y * nt + it[i]
         if node[c] < 0:
             node[c] = m
             parent[m] = m
             cells[m] = c
+            cx[m] = x
+            cy[m] = y
+            ct[m] = it[i]
             m += 1
         node_of[i] = node[c]
+    # union with the 13 neighbours after each bin in C order (the other 13 see it from their side)
     for k in range(m):
-        c = cells[k]
-        t = c % nt
-        y = (c // nt) % ny
-        x = c // (nt * ny)
-        for dx in range(-1, 2):
+        x = cx[k]
+        y = cy[k]
+        t = ct[k]
+        for dx in range(0, 2):
             xx = x + dx
-            if xx < 0 or xx >= nx:
+            if xx >= nx:
                 continue
             for dy in range(-1, 2):
+                if dx == 0 and dy < 0:
+                    continue
                 yy = y + dy
                 if yy < 0 or yy >= ny:
                     continue
+                base = xx * stride_x + yy * nt
                 for dt in range(-1, 2):
-                    tt = t + dt
-                    if wrap:
-                        tt %= nt
-                    elif tt < 0 or tt >= nt:
+                    if dx == 0 and dy == 0 and dt <= 0:
                         continue
-                    j = node[(xx * ny + yy) * nt + tt]
+                    tt = t + dt
+                    if tt < 0:
+                        if not wrap:
+                            continue
+                        tt += nt
+                    elif tt >= nt:
+                        if not wrap:
+                            continue
+                        tt -= nt
+                    j = node[base + tt]
                     if j < 0 or j == k:
                         continue
                     a = k
@@ -794,15 +827,12 @@ def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
-    ix = np.floor(poses[:, 0] / bx).astype(np.int64)
-    iy = np.floor(poses[:, 1] / by).astype(np.int64)
-    it = np.floor((poses[:, 2] + math.pi) / bt).astype(np.int64) % n_theta
-    ix -= ix.min()
-    iy -= iy.min()
-    shape = (int(ix.max()) + 1, int(iy.max()) + 1, n_theta)
-    if shape[0] * shape[1] * shape[2] > 4_000_000:
+    labels, cluster_weight = _cluster_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
+        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS)
+    if len(cluster_weight) == 0:
         return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
-    return _cluster_kernel(ix, iy, it, shape[1], n_theta, n_theta > 2, np.ascontiguousarray(weights, dtype=np.float64))
+    return labels, cluster_weight
 
 
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
