@@ -5,8 +5,9 @@ Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID
 :data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
 the opponent and the whole stack included, after a warm-up of each policy
 (numba's first calls cost once a process, not once a match), and prints
-the mean and the worst wall time of a match, with the slowest seed, and the
-real-time factor (sim seconds per wall second over all matches). Targets:
+the mean and the worst wall time of a match, with the slowest seed, the
+process's CPU time (less sensitive than wall time to other loads on the
+machine), and the real-time factor (sim seconds per wall second over all matches). Targets:
 EurobotMission-v0 at most 2 s for every match and 1.2 s on average;
 EurobotMissionFast-v0 at most 0.2 s on average, and for uniform random masked
 actions at least 1000x real time. ``--profile ID`` prints where the time of
@@ -31,9 +32,10 @@ TARGET_S = {"EurobotMission-v0": (1.2, 2.0), "EurobotMissionFast-v0": (0.2, None
 TARGET_RTF = {"EurobotMissionFast-v0": 1000.0}
 
 
-def play(env, policy, seed: int) -> tuple[float, int, float]:
-    """One match: (wall time [s], decisions, sim time [s])."""
+def play(env, policy, seed: int) -> tuple[float, int, float, float]:
+    """One match: (wall time [s], decisions, sim time [s], CPU time of this process [s])."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     obs, info = env.reset(seed=seed)
     n = 0
     done = False
@@ -42,7 +44,7 @@ def play(env, policy, seed: int) -> tuple[float, int, float]:
         obs, _, term, trunc, info = env.step(action)
         done = term or trunc
         n += 1
-    return time.perf_counter() - t0, n, info["sim_time_s"]
+    return time.perf_counter() - t0, n, info["sim_time_s"], time.process_time() - c0
 
 
 def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None) -> list[Figure]:
@@ -66,22 +68,24 @@ def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None) -> list[Figu
                 play(env, pol, seed)
         mean_target, worst_target = TARGET_S.get(env_id, (None, None))
         for name in names:
-            walls, decisions, sims = [], [], []
+            walls, decisions, sims, cpus = [], [], [], []
             for seed in seeds:
                 # random draws its actions from its own generator, seeded per match: the same matches every run
                 pol = policies.make(name, env, seed=seed)
-                w, n, sim = play(env, pol, seed)
+                w, n, sim, cpu = play(env, pol, seed)
                 walls.append(w)
+                cpus.append(cpu)
                 decisions.append(n)
                 sims.append(sim)
             slowest = int(np.argmax(walls))
             rtf = sum(sims) / sum(walls)
             note = (f"{episodes} seeds from {FIRST_SEED}; {sum(decisions) / sum(walls):.1f} decisions/s, "
-                    f"{np.mean(decisions):.0f} decisions/match")
+                    f"{np.mean(decisions):.0f} decisions/match; CPU time mean {np.mean(cpus):.3f} s")
             figures.append(Figure(f"{env_id}, {name}: mean wall time of a 100 s match", float(np.mean(walls)), "s",
                                   mean_target, note=note))
             figures.append(Figure(f"{env_id}, {name}: worst wall time of a 100 s match", float(walls[slowest]), "s",
-                                  worst_target, note=f"seed {seeds[slowest]}; fastest {min(walls):.3f} s"))
+                                  worst_target, note=f"seed {seeds[slowest]} (CPU {cpus[slowest]:.3f} s); fastest "
+                                  f"{min(walls):.3f} s; most CPU {max(cpus):.3f} s (seed {seeds[int(np.argmax(cpus))]})"))
             target_rtf = TARGET_RTF.get(env_id) if name == "random" else None
             figures.append(Figure(f"{env_id}, {name}: real-time factor", rtf, "x", target_rtf,
                                   higher_is_better=True, note="sim s per wall s over all matches"))

@@ -673,9 +673,14 @@ def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndar
     """
     cdf = np.cumsum(weights)
     cdf /= cdf[-1]
+    return _systematic_indices(cdf, count, u0)
+
+
+def _systematic_indices(cdf: np.ndarray, count: int, u0: float) -> np.ndarray:
+    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``."""
     positions = (u0 + np.arange(count)) / count
     idx = np.searchsorted(cdf, positions, side="right")
-    return np.minimum(idx, len(weights) - 1)
+    return np.minimum(idx, len(cdf) - 1)
 
 
 # --- clustering for the estimate -----------------------------------------------
@@ -814,6 +819,26 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
         labels[i] = group[r]
         cluster_weight[labels[i]] += weights[i]
     return labels, cluster_weight
+
+
+@numba.njit(cache=True)
+def _anchor_cluster(poses, weights, labels, n_clusters, default, cx, cy, ct, half_x, half_y, half_t):
+    """The cluster holding the most weight among the poses within (half_x, half_y, half_t) of
+    (cx, cy, ct) (the first of equal ones); ``default`` when no pose is that close."""
+    inside = np.zeros(n_clusters)
+    found = False
+    for i in range(poses.shape[0]):
+        if (abs(poses[i, 0] - cx) <= half_x and abs(poses[i, 1] - cy) <= half_y
+                and abs((poses[i, 2] - ct + math.pi) % (2.0 * math.pi) - math.pi) <= half_t):
+            inside[labels[i]] += weights[i]
+            found = True
+    if not found:
+        return default
+    best = 0
+    for c in range(1, n_clusters):
+        if inside[c] > inside[best]:
+            best = c
+    return best
 
 
 def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
@@ -1133,7 +1158,7 @@ class ParticleFilter:
             self._hash_keys, self._hash_used,
         )
         n_kept = n - n_random
-        idx = low_variance_resample(self._weights, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
+        idx = _systematic_indices(cdf, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
         poses = self._poses[idx]
         if n_random:
             poses = np.vstack((poses, random_poses[:n_random]))
@@ -1150,15 +1175,6 @@ class ParticleFilter:
     def particles(self) -> ParticleCloud:
         """A copy of the current particle set (after any resampling)."""
         return ParticleCloud(self._poses.copy(), self._weights.copy())
-
-    def _anchor_window(self, poses: np.ndarray) -> np.ndarray:
-        """Mask of the poses within two KLD bins of the anchor in x, y and yaw."""
-        cfg = self.config
-        a = self._anchor
-        return ((np.abs(poses[:, 0] - a.x) <= 2.0 * cfg.kld_bin_x)
-                & (np.abs(poses[:, 1] - a.y) <= 2.0 * cfg.kld_bin_y)
-                & (np.abs(np.mod(poses[:, 2] - a.theta + math.pi, 2.0 * math.pi) - math.pi)
-                   <= 2.0 * cfg.kld_bin_theta))
 
     def _track_anchor(self) -> None:
         """After a measurement: follow the locked-on hypothesis, release or acquire it.
@@ -1212,10 +1228,9 @@ class ParticleFilter:
             labels, cluster_weight = _particle_clusters(poses, weights, bins)
             chosen = int(np.argmax(cluster_weight))
             if self._anchor is not None:
-                near = self._anchor_window(poses)
-                if near.any():
-                    chosen = int(np.argmax(np.bincount(labels[near], weights=weights[near],
-                                                       minlength=len(cluster_weight))))
+                a = self._anchor
+                chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen, a.x, a.y, a.theta,
+                                             2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y, 2.0 * cfg.kld_bin_theta))
             members = labels == chosen
             share = float(weights[members].sum() / weights.sum())
             pose, cov = _weighted_pose_stats(poses[members], weights[members])
