@@ -54,6 +54,7 @@ Every random draw comes from the ``np.random.Generator`` given to
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -398,15 +399,24 @@ def sample_odometry_motion(
     sd_trans = math.sqrt(a3 * trans2 + a4 * (inc.rot1_noise**2 + inc.rot2_noise**2))
     sd_rot2 = math.sqrt(a1 * inc.rot2_noise**2 + a2 * trans2)
     noise = rng.standard_normal((3, n))
-    rot1 = inc.rot1 + sd_rot1 * noise[0]
-    trans = inc.trans + sd_trans * noise[1]
-    rot2 = inc.rot2 + sd_rot2 * noise[2]
-    out = np.empty_like(poses)
-    heading = poses[:, 2] + rot1
-    out[:, 0] = poses[:, 0] + trans * np.cos(heading)
-    out[:, 1] = poses[:, 1] + trans * np.sin(heading)
-    out[:, 2] = np.mod(heading + rot2 + math.pi, 2.0 * math.pi) - math.pi
+    out = np.empty((n, 3))
+    _odometry_motion(np.ascontiguousarray(poses, dtype=np.float64), noise, inc.rot1, inc.trans, inc.rot2,
+                     sd_rot1, sd_trans, sd_rot2, out)
     return out
+
+
+@numba.njit(cache=True)
+def _odometry_motion(poses, noise, rot1, trans, rot2, sd_rot1, sd_trans, sd_rot2, out):
+    """The loop of :func:`sample_odometry_motion`: pose i moved by the increment perturbed with
+    ``noise[:, i]`` (rot1, trans, rot2), yaw wrapped to [-pi, pi)."""
+    for i in range(poses.shape[0]):
+        r1 = rot1 + sd_rot1 * noise[0, i]
+        t = trans + sd_trans * noise[1, i]
+        r2 = rot2 + sd_rot2 * noise[2, i]
+        heading = poses[i, 2] + r1
+        out[i, 0] = poses[i, 0] + t * math.cos(heading)
+        out[i, 1] = poses[i, 1] + t * math.sin(heading)
+        out[i, 2] = (heading + r2 + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # --- measurement model ---------------------------------------------------------
@@ -530,6 +540,14 @@ def beam_log_likelihood(distance: np.ndarray, z_hit: float, z_rand: float, sigma
 _TABLE_SIZE = 2049
 
 
+@functools.lru_cache(maxsize=64)
+def _spread(count: int, picks: int) -> np.ndarray:
+    """Indices of ``picks`` of ``count`` items, evenly spread, first and last included (read-only)."""
+    out = np.round(np.linspace(0, count - 1, picks)).astype(np.int64)
+    out.flags.writeable = False
+    return out
+
+
 def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     """(M, 2) robot-frame end points [m] of at most ``max_beams`` valid beams, evenly spread.
 
@@ -539,7 +557,7 @@ def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     mask = scan.valid_mask()
     idx = np.flatnonzero(mask)
     if len(idx) > max_beams:
-        idx = idx[np.round(np.linspace(0, len(idx) - 1, max_beams)).astype(np.int64)]
+        idx = idx[_spread(len(idx), max_beams)]
     r = scan.ranges[idx]
     a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
     sp = scan.sensor_pose
