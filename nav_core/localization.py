@@ -101,7 +101,7 @@ MAX_BEAMS = 100_000
 
 MAX_UPDATE_COUNT = 100_000
 """Largest count of measurement updates (resample_interval, recovery_local_updates,
-cluster_switch_updates) [-]: close to 3 hours of scans at 10 Hz."""
+recovery_fruitless_updates, cluster_switch_updates) [-]: close to 3 hours of scans at 10 Hz."""
 
 
 @dataclass(frozen=True)
@@ -197,6 +197,22 @@ class AmclConfig:
         recovery_local_sigma_theta: std of the local draws in yaw [rad].
         recovery_local_updates: resamplings with injection, in a row, that
             draw local particles [-] (10: one second of scans at 10 Hz).
+        recovery_fruitless_updates: resamplings with injection, in a row,
+            after each of which the cluster the estimate is locked on still
+            held at least convergence_weight of the weight, after which the
+            particle count is held to recovery_fruitless_particles [-]
+            (0: never, as AMCL). The fit also drops, for as long as they
+            stay, when crates or the opponent hide the walls from many
+            beams; the random particles then never beat the cluster,
+            and a KLD count driven up by them (each lands in a bin of its
+            own) would run max_particles for tens of seconds to no use.
+            30 (3 s of scans) is above the slowest kidnap recovery of the
+            benchmark; injection goes on, at the smaller count, and any
+            measurement at which the locked cluster holds less restores
+            max_particles. A milder form of Nav2's reset of both averages
+            after an injection, which stops injecting altogether.
+        recovery_fruitless_particles: that bound [-] (at least
+            min_particles, at most max_particles).
 
     Estimate
         cluster_switch_updates: the estimate stays on the cluster the filter
@@ -244,6 +260,8 @@ class AmclConfig:
     recovery_local_sigma_xy: float = 0.1
     recovery_local_sigma_theta: float = 0.1
     recovery_local_updates: int = 10
+    recovery_fruitless_updates: int = 30
+    recovery_fruitless_particles: int = 1000
     cluster_switch_updates: int = 3
     convergence_xy: float = 0.05
     convergence_theta: float = 0.1
@@ -298,6 +316,8 @@ class AmclConfig:
         require_positive("recovery_local_sigma_xy", self.recovery_local_sigma_xy)
         require_positive("recovery_local_sigma_theta", self.recovery_local_sigma_theta)
         require_range("recovery_local_updates", self.recovery_local_updates, 0, MAX_UPDATE_COUNT)
+        require_range("recovery_fruitless_updates", self.recovery_fruitless_updates, 0, MAX_UPDATE_COUNT)
+        require_range("recovery_fruitless_particles", self.recovery_fruitless_particles, 1, MAX_PARTICLES)
         require_range("cluster_switch_updates", self.cluster_switch_updates, 1, MAX_UPDATE_COUNT)
         require_positive("convergence_xy", self.convergence_xy)
         require_positive("convergence_theta", self.convergence_theta)
@@ -944,6 +964,7 @@ class ParticleFilter:
         self._last_scan_update = -math.inf  # stamp of the last update's scan [s]
         self._updates_since_resample = 0
         self._injection_streak = 0  # resamplings in a row that injected random particles
+        self._fruitless_streak = 0  # of those, in a row, after which the locked cluster kept the weight
         # the hypothesis the estimate is locked on (map pose), carried with odometry
         self._anchor: Pose2D | None = None
         self._anchor_outvoted = 0  # measurement updates in a row it held < half the weight
@@ -1164,15 +1185,20 @@ class ParticleFilter:
         cfg = self.config
         w_diff = self.random_particle_probability
         self._injection_streak = self._injection_streak + 1 if w_diff > 0 else 0
+        kept = w_diff > 0 and self._anchor is not None and self._anchor_support >= cfg.convergence_weight
+        self._fruitless_streak = self._fruitless_streak + 1 if kept else 0
+        max_n = cfg.max_particles
+        if cfg.recovery_fruitless_updates and self._fruitless_streak > cfg.recovery_fruitless_updates:
+            max_n = min(max_n, max(cfg.min_particles, cfg.recovery_fruitless_particles))
         u_random = self.rng.random(cfg.max_particles)
-        n_random_max = int(np.count_nonzero(u_random < w_diff)) if w_diff > 0 else 0
+        n_random_max = int(np.count_nonzero(u_random[:max_n] < w_diff)) if w_diff > 0 else 0
         random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
         u_pick = self.rng.random(cfg.max_particles)
         cdf = np.cumsum(self._weights)
         cdf /= cdf[-1]
         n, n_random = _kld_draw(
             cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
-            cfg.min_particles, cfg.max_particles, cfg.pf_err, cfg.pf_z,
+            cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
             self._hash_keys, self._hash_used,
         )
         n_kept = n - n_random

@@ -176,6 +176,8 @@ def test_require_helpers_name_the_unit():
     ("amcl", "max_beams", 10**6, "100000"),
     ("amcl", "resample_interval", 10**9, "100000"),
     ("amcl", "recovery_local_updates", 10**9, "100000"),
+    ("amcl", "recovery_fruitless_updates", 10**9, "100000"),
+    ("amcl", "recovery_fruitless_particles", 2_000_000, "1000000"),
     ("amcl", "cluster_switch_updates", 10**9, "100000"),
     ("amcl", "kld_bin_x", 1e-9, "m"),
     ("amcl", "kld_bin_y", 1e3, "m"),

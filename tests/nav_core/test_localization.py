@@ -417,6 +417,39 @@ def test_the_estimate_stays_on_its_cluster_for_cluster_switch_updates(grid):
     assert [est for est, _ in held] == ["A"] * (first_b + 2) + ["B"] * (4 - first_b)
 
 
+def test_fruitless_injection_is_held_to_recovery_fruitless_particles(grid):
+    # from t = 2 s a crate pushed in front of the robot hides a quarter of the scan: the fit
+    # drops and random particles are injected, but the tracked cluster keeps the weight
+    samples = scripted_tour(_rng(3), duration=9.0)
+
+    def run(cfg):
+        pf = ParticleFilter(grid, cfg, _rng(3))
+        pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
+        rows = []
+        for s in samples:
+            scan = s.scan
+            if s.t >= 2.0:
+                ranges = scan.ranges.copy()
+                ranges[: len(ranges) // 4] = 0.25
+                scan = dataclasses.replace(scan, ranges=ranges)
+            pf.update(s.odom_pose, scan)
+            rows.append((s.t, pf.particle_count, pf.random_particle_probability,
+                         pf.pose_in_map(s.odom_pose).distance_to(s.true_pose)))
+        return np.array(rows)
+
+    cfg = AmclConfig()
+    held, plain = run(cfg), run(dataclasses.replace(cfg, recovery_fruitless_updates=0))
+    for rows in (held, plain):
+        assert rows[-1, 2] > 0.5  # injecting throughout
+        assert rows[:, 3].max() < 0.01  # and never lost
+    assert plain[-1, 1] == cfg.max_particles
+    late = held[:, 0] >= 2.0 + (cfg.recovery_fruitless_updates + 10) * 0.1
+    assert late.any() and held[late, 1].max() <= cfg.recovery_fruitless_particles
+    # before the streak is long enough, the count is the same as without the bound
+    early = held[:, 0] < 2.0 + (cfg.recovery_fruitless_updates - 5) * 0.1
+    assert np.array_equal(held[early], plain[early])
+
+
 def test_without_recovery_no_random_particles_are_drawn(grid, tour):
     cfg = AmclConfig(recovery_alpha_slow=0.0, recovery_alpha_fast=0.0)
     pf = ParticleFilter(grid, cfg, _rng())
