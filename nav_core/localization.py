@@ -47,6 +47,12 @@ Deliberate differences from Nav2, each for a reason given where it is coded:
   free space (``recovery_local_fraction``) when the fit has just dropped or
   the estimate's cluster is losing weight: a slip or a push by a crate or
   the opponent is then followed instead of being taken for a kidnapping.
+* an injection whose random particles keep losing to the locked-on cluster
+  (``recovery_fruitless_updates`` resamplings in a row) runs with at most
+  ``recovery_fruitless_particles``, not max_particles: crates or the opponent
+  hiding the walls lower the fit for as long as they stay, and the KLD count,
+  driven up by random particles in bins of their own, would otherwise hold
+  max_particles all that time.
 
 Every random draw comes from the ``np.random.Generator`` given to
 :class:`ParticleFilter`; the numba kernels only consume pre-drawn numbers.
