@@ -1,18 +1,18 @@
 """Mission env benchmark: wall time of a 100 s match per registered id, masked random and greedy.
 
-Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID]``.
-Plays, per env id (every registered one, or only ``--env``) and policy,
-``--episodes`` matches (default 20, seeds from
+Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID
+[--policy NAME] [--seed S]]``. Plays, per env id (or only ``--env``) and policy, ``--episodes`` matches (default 20, seeds from
 :data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
 the opponent and the whole stack included, after a warm-up of each policy
 (numba's first calls cost once a process, not once a match), and prints
-the mean and the worst wall time of a match, with the slowest seed, and the
-real-time factor (sim seconds per wall second over all matches). Targets:
+the mean and the worst wall time of a match, with the slowest seed, the
+process's CPU time (less sensitive than wall time to other loads on the
+machine), and the real-time factor (sim seconds per wall second over all matches). Targets:
 EurobotMission-v0 at most 2 s for every match and 1.2 s on average;
 EurobotMissionFast-v0 at most 0.2 s on average, and for uniform random masked
 actions at least 1000x real time. ``--profile ID`` prints where the time of
-a greedy match (``--profile-policy random``: a random one) on that id goes
-(cProfile, by own time).
+one match on that id goes (cProfile, by own time; greedy on seed 0 unless
+``--policy`` and ``--seed`` say otherwise).
 """
 
 from __future__ import annotations
@@ -32,9 +32,10 @@ TARGET_S = {"EurobotMission-v0": (1.2, 2.0), "EurobotMissionFast-v0": (0.2, None
 TARGET_RTF = {"EurobotMissionFast-v0": 1000.0}
 
 
-def play(env, policy, seed: int) -> tuple[float, int, float]:
-    """One match: (wall time [s], decisions, sim time [s])."""
+def play(env, policy, seed: int) -> tuple[float, int, float, float]:
+    """One match: (wall time [s], decisions, sim time [s], CPU time of this process [s])."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     obs, info = env.reset(seed=seed)
     n = 0
     done = False
@@ -43,10 +44,10 @@ def play(env, policy, seed: int) -> tuple[float, int, float]:
         obs, _, term, trunc, info = env.step(action)
         done = term or trunc
         n += 1
-    return time.perf_counter() - t0, n, info["sim_time_s"]
+    return time.perf_counter() - t0, n, info["sim_time_s"], time.process_time() - c0
 
 
-def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
+def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None) -> list[Figure]:
     import gymnasium as gym
 
     import eurobot_gym
@@ -57,7 +58,7 @@ def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
     seeds = range(FIRST_SEED, FIRST_SEED + episodes)
     for env_id in env_ids or eurobot_gym.ENV_IDS:
         if env_id not in eurobot_gym.ENV_IDS:
-            raise SystemExit(f"--env: unknown env id {env_id!r} (one of {', '.join(eurobot_gym.ENV_IDS)})")
+            raise ValueError(f"--env: unknown env id {env_id!r} (one of {', '.join(eurobot_gym.ENV_IDS)})")
         env = gym.make(env_id)
         # warm-up, once a process: numba compiles the physics loop and loads its cached kernels at
         # their first call, which a single match may not reach (a PLACE's keep-out, say)
@@ -67,22 +68,24 @@ def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
                 play(env, pol, seed)
         mean_target, worst_target = TARGET_S.get(env_id, (None, None))
         for name in names:
-            walls, decisions, sims = [], [], []
+            walls, decisions, sims, cpus = [], [], [], []
             for seed in seeds:
                 # random draws its actions from its own generator, seeded per match: the same matches every run
                 pol = policies.make(name, env, seed=seed)
-                w, n, sim = play(env, pol, seed)
+                w, n, sim, cpu = play(env, pol, seed)
                 walls.append(w)
+                cpus.append(cpu)
                 decisions.append(n)
                 sims.append(sim)
             slowest = int(np.argmax(walls))
             rtf = sum(sims) / sum(walls)
             note = (f"{episodes} seeds from {FIRST_SEED}; {sum(decisions) / sum(walls):.1f} decisions/s, "
-                    f"{np.mean(decisions):.0f} decisions/match")
+                    f"{np.mean(decisions):.0f} decisions/match; CPU time mean {np.mean(cpus):.3f} s")
             figures.append(Figure(f"{env_id}, {name}: mean wall time of a 100 s match", float(np.mean(walls)), "s",
                                   mean_target, note=note))
             figures.append(Figure(f"{env_id}, {name}: worst wall time of a 100 s match", float(walls[slowest]), "s",
-                                  worst_target, note=f"seed {seeds[slowest]}; fastest {min(walls):.3f} s"))
+                                  worst_target, note=f"seed {seeds[slowest]} (CPU {cpus[slowest]:.3f} s); fastest "
+                                  f"{min(walls):.3f} s; most CPU {max(cpus):.3f} s (seed {seeds[int(np.argmax(cpus))]})"))
             target_rtf = TARGET_RTF.get(env_id) if name == "random" else None
             figures.append(Figure(f"{env_id}, {name}: real-time factor", rtf, "x", target_rtf,
                                   higher_is_better=True, note="sim s per wall s over all matches"))
@@ -90,7 +93,7 @@ def run(episodes: int = 20, env_ids: list[str] | None = None) -> list[Figure]:
     return figures
 
 
-def profile(env_id: str, policy: str = "greedy") -> str:
+def profile(env_id: str, policy: str = "greedy", seed: int = 0) -> str:
     import cProfile
     import io
     import pstats
@@ -101,11 +104,11 @@ def profile(env_id: str, policy: str = "greedy") -> str:
     import policies
 
     env = gym.make(env_id)
-    pol = policies.make(policy, env)
-    play(env, pol, 999)
+    play(env, policies.make(policy, env, seed=1), 999)
+    pol = policies.make(policy, env, seed=seed)
     prof = cProfile.Profile()
     prof.enable()
-    play(env, pol, 0)
+    play(env, pol, seed)
     prof.disable()
     out = io.StringIO()
     pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(20)
@@ -115,16 +118,16 @@ def profile(env_id: str, policy: str = "greedy") -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20, help="matches per env id and policy")
-    parser.add_argument("--env", action="append", default=None,
-                        help="only this env id (repeatable; default: every registered one)")
+    parser.add_argument("--env", action="append", default=None, help="env id to run (repeatable; default: all)")
     parser.add_argument("--profile", default=None, help="env id to profile")
-    parser.add_argument("--profile-policy", default="greedy", choices=("greedy", "random"),
-                        help="the policy of the profiled match (default greedy)")
+    parser.add_argument("--policy", default="greedy", help="policy of the profiled match (random or greedy)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the profiled match")
     args = parser.parse_args()
     if args.profile:
-        print(profile(args.profile, args.profile_policy))
+        print(profile(args.profile, args.policy, args.seed))
         return
-    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes, args.env)))
+    env_ids = tuple(args.env) if args.env else None
+    print(format_table("Mission env (one process, whole stack and opponent included)", run(args.episodes, env_ids)))
 
 
 if __name__ == "__main__":

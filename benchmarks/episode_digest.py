@@ -1,13 +1,14 @@
-"""Episode digests: a hash of every step (obs, reward, terminated, truncated, info) of chosen matches.
+"""Digest of whole episodes, to show that a speed-up leaves them bit-identical.
 
-Run: ``python -m benchmarks.episode_digest [--fast-seeds 8] [--full-seeds 2] [--save FILE | --check FILE]``.
-Plays, for EurobotMissionFast-v0 and EurobotMission-v0, uniform random
-masked actions and the greedy policy on seeds from 40000, and prints one
-SHA-256 per match over the exact bits of every step's outputs (floats by
-their IEEE bits, arrays with dtype and shape, dicts by sorted key). ``--save``
-writes them to a JSON file; ``--check`` compares against such a file and
-exits non-zero on any difference, naming the matches that changed. A speed-up
-that keeps every digest keeps the episodes bit for bit.
+Run: ``python -m benchmarks.episode_digest [--env ID] [--seeds N] [--first S]
+[--policy NAME ...] [--save FILE | --check FILE]``. Plays, per policy (default uniform random masked and
+greedy) and seed, one match and prints a SHA-256 over every step's
+observation, reward, termination flags and info, plus the particle filter's
+state at the end (its estimate and particle set) when the env localizes with
+one. Compare the output of two checkouts: equal digests, the same episodes
+bit for bit. ``--save`` writes the digests to a JSON file; ``--check`` plays
+the same matches and exits with status 1 naming every match whose digest
+differs from that file's.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import struct
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,104 +26,87 @@ FIRST_SEED = 40_000
 
 
 def _feed(h: Any, value: Any) -> None:
-    """Feed ``value`` into the hash ``h`` with its type, exactly (no rounding of floats)."""
-    if value is None:
-        h.update(b"N")
-    elif isinstance(value, (bool, np.bool_)):
-        h.update(b"B1" if value else b"B0")
-    elif isinstance(value, (int, np.integer)):
-        h.update(b"I" + str(int(value)).encode() + b";")
-    elif isinstance(value, (float, np.floating)):
-        h.update(b"F" + struct.pack("<d", float(value)))
-    elif isinstance(value, str):
-        h.update(b"S" + str(len(value)).encode() + b":" + value.encode())
-    elif isinstance(value, np.ndarray):
-        arr = np.ascontiguousarray(value)
-        h.update(b"A" + arr.dtype.str.encode() + str(arr.shape).encode())
-        h.update(arr.tobytes())
+    """Hash ``value`` exactly (arrays by dtype, shape and bytes; floats by their repr)."""
+    if isinstance(value, np.ndarray):
+        h.update(f"nd{value.dtype}{value.shape}".encode())
+        h.update(np.ascontiguousarray(value).tobytes())
     elif isinstance(value, dict):
-        h.update(b"D" + str(len(value)).encode() + b"{")
+        h.update(b"{")
         for k in sorted(value, key=str):
-            _feed(h, str(k))
+            h.update(repr(k).encode())
             _feed(h, value[k])
         h.update(b"}")
     elif isinstance(value, (list, tuple)):
-        h.update(b"L" + str(len(value)).encode() + b"[")
+        h.update(b"[")
         for v in value:
             _feed(h, v)
         h.update(b"]")
-    elif hasattr(value, "value") and hasattr(value, "name"):  # an enum
-        h.update(b"E" + type(value).__name__.encode() + b"." + value.name.encode())
+    elif isinstance(value, (float, np.floating)):
+        h.update(float(value).hex().encode())
+    elif isinstance(value, (bool, int, str, np.integer, np.bool_)) or value is None:
+        h.update(repr(value).encode())
     else:
-        raise TypeError(f"cannot digest a {type(value).__name__}: {value!r}")
+        h.update(repr(value).encode())
 
 
-def digest_match(env: Any, policy: Any, seed: int) -> tuple[str, int]:
-    """(hex digest, steps) of one match of ``policy`` on ``env`` from ``seed``."""
+def episode_digest(env: Any, policy: Any, seed: int) -> tuple[str, int]:
+    """(SHA-256 hex digest of one match, steps)."""
     h = hashlib.sha256()
     obs, info = env.reset(seed=seed)
     _feed(h, obs)
     _feed(h, info)
     done = False
-    n = 0
+    steps = 0
     while not done:
         action, _ = policy.predict(obs, action_masks=env.unwrapped.action_masks())
         obs, reward, term, trunc, info = env.step(action)
-        for v in (obs, reward, term, trunc, info):
+        for v in (action, obs, reward, term, trunc, info):
             _feed(h, v)
         done = term or trunc
-        n += 1
-    return h.hexdigest(), n
+        steps += 1
+    sim = getattr(env.unwrapped, "sim", None)
+    localizer = getattr(sim, "localizer", None)
+    pf = getattr(localizer, "filter", None)
+    if pf is not None:
+        est = pf.estimate
+        _feed(h, (est.pose.as_array(), est.covariance, est.converged, est.cluster_weight))
+        _feed(h, (pf.particles.poses, pf.particles.weights, pf.w_slow, pf.w_fast))
+    return h.hexdigest(), steps
 
 
-def run(fast_seeds: int, full_seeds: int, envs: list[str] | None = None) -> dict[str, str]:
+def main() -> None:
     import gymnasium as gym
 
     import eurobot_gym  # noqa: F401
     import policies
 
-    plan = {"EurobotMissionFast-v0": fast_seeds, "EurobotMission-v0": full_seeds}
-    out: dict[str, str] = {}
-    for env_id, count in plan.items():
-        if envs and env_id not in envs:
-            continue
-        env = gym.make(env_id)
-        for name in ("random", "greedy"):
-            for seed in range(FIRST_SEED, FIRST_SEED + count):
-                pol = policies.make(name, env, seed=seed)
-                d, n = digest_match(env, pol, seed)
-                key = f"{env_id}/{name}/{seed}"
-                out[key] = d
-                print(f"{key}: {d[:16]} ({n} steps)", flush=True)
-        env.close()
-    return out
-
-
-def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fast-seeds", type=int, default=8)
-    parser.add_argument("--full-seeds", type=int, default=2)
-    parser.add_argument("--env", action="append", default=None, help="only this env id (repeatable)")
+    parser.add_argument("--env", default="EurobotMission-v0", help="env id")
+    parser.add_argument("--seeds", type=int, default=6, help="matches per policy")
+    parser.add_argument("--first", type=int, default=FIRST_SEED, help="first seed")
+    parser.add_argument("--policy", nargs="+", default=["random", "greedy"], help="policies")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--save", default=None, help="write the digests to this JSON file")
-    group.add_argument("--check", default=None, help="compare with the digests in this JSON file")
+    group.add_argument("--save", type=Path, default=None, help="write the digests to this JSON file")
+    group.add_argument("--check", type=Path, default=None, help="compare with the digests of this JSON file")
     args = parser.parse_args()
-    digests = run(args.fast_seeds, args.full_seeds, args.env)
+    expected = json.loads(args.check.read_text()) if args.check else None
+    env = gym.make(args.env)
+    digests: dict[str, str] = {}
+    for name in args.policy:
+        for seed in range(args.first, args.first + args.seeds):
+            digest, steps = episode_digest(env, policies.make(name, env, seed=seed), seed)
+            key = f"{args.env} {name} seed {seed}"
+            digests[key] = digest
+            print(f"{key}: {steps} steps {digest}", flush=True)
+    env.close()
     if args.save:
-        with open(args.save, "w") as f:
-            json.dump(digests, f, indent=1, sort_keys=True)
-        print(f"saved {len(digests)} digests to {args.save}")
-    if args.check:
-        with open(args.check) as f:
-            ref = json.load(f)
-        changed = [k for k, v in digests.items() if k in ref and ref[k] != v]
-        missing = [k for k in digests if k not in ref]
-        if missing:
-            print(f"not in {args.check}: {', '.join(missing)}")
+        args.save.write_text(json.dumps(digests, indent=1) + "\n")
+    if expected is not None:
+        changed = [k for k, d in digests.items() if expected.get(k) != d]
         if changed:
-            print(f"CHANGED ({len(changed)}): {', '.join(changed)}")
+            print(f"{len(changed)} of {len(digests)} digests differ from {args.check}: " + "; ".join(changed))
             sys.exit(1)
-        print(f"all {len(digests) - len(missing)} digests identical")
+        print(f"all {len(digests)} digests identical to {args.check}")
 
 
 if __name__ == "__main__":

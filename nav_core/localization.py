@@ -47,6 +47,12 @@ Deliberate differences from Nav2, each for a reason given where it is coded:
   free space (``recovery_local_fraction``) when the fit has just dropped or
   the estimate's cluster is losing weight: a slip or a push by a crate or
   the opponent is then followed instead of being taken for a kidnapping.
+* an injection whose random particles keep losing to the locked-on cluster
+  (``recovery_fruitless_updates`` resamplings in a row) runs with at most
+  ``recovery_fruitless_particles``, not max_particles: crates or the opponent
+  hiding the walls lower the fit for as long as they stay, and the KLD count,
+  driven up by random particles in bins of their own, would otherwise hold
+  max_particles all that time.
 
 Every random draw comes from the ``np.random.Generator`` given to
 :class:`ParticleFilter`; the numba kernels only consume pre-drawn numbers.
@@ -54,6 +60,7 @@ Every random draw comes from the ``np.random.Generator`` given to
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -100,7 +107,7 @@ MAX_BEAMS = 100_000
 
 MAX_UPDATE_COUNT = 100_000
 """Largest count of measurement updates (resample_interval, recovery_local_updates,
-cluster_switch_updates) [-]: close to 3 hours of scans at 10 Hz."""
+recovery_fruitless_updates, cluster_switch_updates) [-]: close to 3 hours of scans at 10 Hz."""
 
 
 @dataclass(frozen=True)
@@ -145,7 +152,10 @@ class AmclConfig:
             table's features; 3 cm is three times the LiDAR's noise, which
             leaves room for map and timing errors.
         laser_likelihood_max_dist: cap on the obstacle distance [m] (Nav2: 2 m).
-        max_beams: valid beams used per update, evenly spread [-] (Nav2 default).
+        max_beams: valid beams used per update, evenly spread [-] (Nav2: 60).
+            30 halves the cost of the likelihood, most of an update's, for
+            0.19 cm of tracking RMSE instead of 0.15 on the benchmark tour
+            (kidnaps recovered in at most 3.2 s instead of 1.8).
         occupied_threshold: map occupancy (0..100) from which a cell is an
             obstacle for the likelihood field [-].
 
@@ -196,6 +206,22 @@ class AmclConfig:
         recovery_local_sigma_theta: std of the local draws in yaw [rad].
         recovery_local_updates: resamplings with injection, in a row, that
             draw local particles [-] (10: one second of scans at 10 Hz).
+        recovery_fruitless_updates: resamplings with injection, in a row,
+            after each of which the cluster the estimate is locked on still
+            held at least convergence_weight of the weight, after which the
+            particle count is held to recovery_fruitless_particles [-]
+            (0: never, as AMCL). The fit also drops, for as long as they
+            stay, when crates or the opponent hide the walls from many
+            beams; the random particles then never beat the cluster,
+            and a KLD count driven up by them (each lands in a bin of its
+            own) would run max_particles for tens of seconds to no use.
+            30 (3 s of scans) is above the slowest kidnap recovery of the
+            benchmark; injection goes on, at the smaller count, and any
+            measurement at which the locked cluster holds less restores
+            max_particles. A milder form of Nav2's reset of both averages
+            after an injection, which stops injecting altogether.
+        recovery_fruitless_particles: that bound [-] (at least
+            min_particles, at most max_particles).
 
     Estimate
         cluster_switch_updates: the estimate stays on the cluster the filter
@@ -228,7 +254,7 @@ class AmclConfig:
     z_rand: float = 0.1
     sigma_hit: float = 0.03
     laser_likelihood_max_dist: float = 0.2
-    max_beams: int = 60
+    max_beams: int = 30
     occupied_threshold: int = 65
     update_min_d: float = 0.02
     update_min_a: float = 0.05
@@ -243,6 +269,8 @@ class AmclConfig:
     recovery_local_sigma_xy: float = 0.1
     recovery_local_sigma_theta: float = 0.1
     recovery_local_updates: int = 10
+    recovery_fruitless_updates: int = 30
+    recovery_fruitless_particles: int = 1000
     cluster_switch_updates: int = 3
     convergence_xy: float = 0.05
     convergence_theta: float = 0.1
@@ -297,6 +325,8 @@ class AmclConfig:
         require_positive("recovery_local_sigma_xy", self.recovery_local_sigma_xy)
         require_positive("recovery_local_sigma_theta", self.recovery_local_sigma_theta)
         require_range("recovery_local_updates", self.recovery_local_updates, 0, MAX_UPDATE_COUNT)
+        require_range("recovery_fruitless_updates", self.recovery_fruitless_updates, 0, MAX_UPDATE_COUNT)
+        require_range("recovery_fruitless_particles", self.recovery_fruitless_particles, 1, MAX_PARTICLES)
         require_range("cluster_switch_updates", self.cluster_switch_updates, 1, MAX_UPDATE_COUNT)
         require_positive("convergence_xy", self.convergence_xy)
         require_positive("convergence_theta", self.convergence_theta)
@@ -398,15 +428,24 @@ def sample_odometry_motion(
     sd_trans = math.sqrt(a3 * trans2 + a4 * (inc.rot1_noise**2 + inc.rot2_noise**2))
     sd_rot2 = math.sqrt(a1 * inc.rot2_noise**2 + a2 * trans2)
     noise = rng.standard_normal((3, n))
-    rot1 = inc.rot1 + sd_rot1 * noise[0]
-    trans = inc.trans + sd_trans * noise[1]
-    rot2 = inc.rot2 + sd_rot2 * noise[2]
-    out = np.empty_like(poses)
-    heading = poses[:, 2] + rot1
-    out[:, 0] = poses[:, 0] + trans * np.cos(heading)
-    out[:, 1] = poses[:, 1] + trans * np.sin(heading)
-    out[:, 2] = np.mod(heading + rot2 + math.pi, 2.0 * math.pi) - math.pi
+    out = np.empty((n, 3))
+    _odometry_motion(np.ascontiguousarray(poses, dtype=np.float64), noise, inc.rot1, inc.trans, inc.rot2,
+                     sd_rot1, sd_trans, sd_rot2, out)
     return out
+
+
+@numba.njit(cache=True)
+def _odometry_motion(poses, noise, rot1, trans, rot2, sd_rot1, sd_trans, sd_rot2, out):
+    """The loop of :func:`sample_odometry_motion`: pose i moved by the increment perturbed with
+    ``noise[:, i]`` (rot1, trans, rot2), yaw wrapped to [-pi, pi)."""
+    for i in range(poses.shape[0]):
+        r1 = rot1 + sd_rot1 * noise[0, i]
+        t = trans + sd_trans * noise[1, i]
+        r2 = rot2 + sd_rot2 * noise[2, i]
+        heading = poses[i, 2] + r1
+        out[i, 0] = poses[i, 0] + t * math.cos(heading)
+        out[i, 1] = poses[i, 1] + t * math.sin(heading)
+        out[i, 2] = (heading + r2 + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # --- measurement model ---------------------------------------------------------
@@ -530,6 +569,14 @@ def beam_log_likelihood(distance: np.ndarray, z_hit: float, z_rand: float, sigma
 _TABLE_SIZE = 2049
 
 
+@functools.lru_cache(maxsize=64)
+def _spread(count: int, picks: int) -> np.ndarray:
+    """Indices of ``picks`` of ``count`` items, evenly spread, first and last included (read-only)."""
+    out = np.round(np.linspace(0, count - 1, picks)).astype(np.int64)
+    out.flags.writeable = False
+    return out
+
+
 def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     """(M, 2) robot-frame end points [m] of at most ``max_beams`` valid beams, evenly spread.
 
@@ -539,7 +586,7 @@ def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     mask = scan.valid_mask()
     idx = np.flatnonzero(mask)
     if len(idx) > max_beams:
-        idx = idx[np.round(np.linspace(0, len(idx) - 1, max_beams)).astype(np.int64)]
+        idx = idx[_spread(len(idx), max_beams)]
     r = scan.ranges[idx]
     a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
     sp = scan.sensor_pose
@@ -673,9 +720,14 @@ def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndar
     """
     cdf = np.cumsum(weights)
     cdf /= cdf[-1]
+    return _systematic_indices(cdf, count, u0)
+
+
+def _systematic_indices(cdf: np.ndarray, count: int, u0: float) -> np.ndarray:
+    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``."""
     positions = (u0 + np.arange(count)) / count
     idx = np.searchsorted(cdf, positions, side="right")
-    return np.minimum(idx, len(weights) - 1)
+    return np.minimum(idx, len(cdf) - 1)
 
 
 # --- clustering for the estimate -----------------------------------------------
@@ -702,54 +754,87 @@ def _window_moments(poses, weights, cx, cy, ct, half_x, half_y, half_t):
     return total, inside, sx, sy, ss, sc
 
 
-@numba.njit(cache=True)
-def _cluster_kernel(ix: np.ndarray, iy: np.ndarray, it: np.ndarray, ny: int, nt: int, wrap: bool,
-                    weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Labels of 26-connected occupied bins (union-find over the occupied ones) and their weights.
+# bins of the dense array the clustering may use (a wider cloud is one cluster)
+_MAX_CLUSTER_BINS = 4_000_000
 
-    Bins are (ix, iy, it) in a box of ``(max(ix) + 1, ny, nt)``; with
-    ``wrap`` the yaw axis is circular. Clusters are numbered in the C order
-    of their first bin, which is the order of the labels ``ndimage.label``
-    gives (a cluster merged across the yaw seam by its lowest label), so
-    ties between clusters of equal weight go the same way.
+
+@numba.njit(cache=True)
+def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
+    """Labels of 26-connected occupied (x, y, yaw) bins (union-find over the occupied ones) and their weights.
+
+    Bins are ``floor(x / bx)``, ``floor(y / by)``, ``floor((yaw + pi) / bt) mod nt``
+    in the bounding box of the occupied ones; with ``wrap`` the yaw axis is
+    circular. Clusters are numbered in the C order of their first bin, which
+    is the order of the labels ``ndimage.label`` gives (a cluster merged
+    across the yaw seam by its lowest label), so ties between clusters of
+    equal weight go the same way. Returns two empty arrays when the box
+    has more than ``max_cells`` bins.
     """
-    n = ix.shape[0]
-    nx = 0
+    n = poses.shape[0]
+    ix = np.empty(n, dtype=np.int64)
+    iy = np.empty(n, dtype=np.int64)
+    it = np.empty(n, dtype=np.int64)
     for i in range(n):
-        nx = max(nx, ix[i] + 1)
-    node = np.full(nx * ny * nt, -1, dtype=np.int64)
+        ix[i] = int(math.floor(poses[i, 0] / bx))
+        iy[i] = int(math.floor(poses[i, 1] / by))
+        it[i] = int(math.floor((poses[i, 2] + math.pi) / bt)) % nt
+    x0 = ix.min()
+    y0 = iy.min()
+    nx = ix.max() - x0 + 1
+    ny = iy.max() - y0 + 1
+    if nx * ny * nt > max_cells:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    stride_x = ny * nt
+    node = np.full(nx * stride_x, -1, dtype=np.int32)
     parent = np.empty(n, dtype=np.int64)
     cells = np.empty(n, dtype=np.int64)
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    ct = np.empty(n, dtype=np.int64)
     node_of = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
-        c = (ix[i] * ny + iy[i]) * nt + it[i]
+        x = ix[i] - x0
+        y = iy[i] - y0
+        c = x * stride_x + y * nt + it[i]
         if node[c] < 0:
             node[c] = m
             parent[m] = m
             cells[m] = c
+            cx[m] = x
+            cy[m] = y
+            ct[m] = it[i]
             m += 1
         node_of[i] = node[c]
+    # union with the 13 neighbours after each bin in C order (the other 13 see it from their side)
     for k in range(m):
-        c = cells[k]
-        t = c % nt
-        y = (c // nt) % ny
-        x = c // (nt * ny)
-        for dx in range(-1, 2):
+        x = cx[k]
+        y = cy[k]
+        t = ct[k]
+        for dx in range(0, 2):
             xx = x + dx
-            if xx < 0 or xx >= nx:
+            if xx >= nx:
                 continue
             for dy in range(-1, 2):
+                if dx == 0 and dy < 0:
+                    continue
                 yy = y + dy
                 if yy < 0 or yy >= ny:
                     continue
+                base = xx * stride_x + yy * nt
                 for dt in range(-1, 2):
-                    tt = t + dt
-                    if wrap:
-                        tt %= nt
-                    elif tt < 0 or tt >= nt:
+                    if dx == 0 and dy == 0 and dt <= 0:
                         continue
-                    j = node[(xx * ny + yy) * nt + tt]
+                    tt = t + dt
+                    if tt < 0:
+                        if not wrap:
+                            continue
+                        tt += nt
+                    elif tt >= nt:
+                        if not wrap:
+                            continue
+                        tt -= nt
+                    j = node[base + tt]
                     if j < 0 or j == k:
                         continue
                     a = k
@@ -783,6 +868,26 @@ def _cluster_kernel(ix: np.ndarray, iy: np.ndarray, it: np.ndarray, ny: int, nt:
     return labels, cluster_weight
 
 
+@numba.njit(cache=True)
+def _anchor_cluster(poses, weights, labels, n_clusters, default, cx, cy, ct, half_x, half_y, half_t):
+    """The cluster holding the most weight among the poses within (half_x, half_y, half_t) of
+    (cx, cy, ct) (the first of equal ones); ``default`` when no pose is that close."""
+    inside = np.zeros(n_clusters)
+    found = False
+    for i in range(poses.shape[0]):
+        if (abs(poses[i, 0] - cx) <= half_x and abs(poses[i, 1] - cy) <= half_y
+                and abs((poses[i, 2] - ct + math.pi) % (2.0 * math.pi) - math.pi) <= half_t):
+            inside[labels[i]] += weights[i]
+            found = True
+    if not found:
+        return default
+    best = 0
+    for c in range(1, n_clusters):
+        if inside[c] > inside[best]:
+            best = c
+    return best
+
+
 def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
                        bins: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
     """Cluster label of each particle and total weight of each label.
@@ -794,15 +899,12 @@ def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
-    ix = np.floor(poses[:, 0] / bx).astype(np.int64)
-    iy = np.floor(poses[:, 1] / by).astype(np.int64)
-    it = np.floor((poses[:, 2] + math.pi) / bt).astype(np.int64) % n_theta
-    ix -= ix.min()
-    iy -= iy.min()
-    shape = (int(ix.max()) + 1, int(iy.max()) + 1, n_theta)
-    if shape[0] * shape[1] * shape[2] > 4_000_000:
+    labels, cluster_weight = _cluster_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
+        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS)
+    if len(cluster_weight) == 0:
         return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
-    return _cluster_kernel(ix, iy, it, shape[1], n_theta, n_theta > 2, np.ascontiguousarray(weights, dtype=np.float64))
+    return labels, cluster_weight
 
 
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
@@ -871,6 +973,7 @@ class ParticleFilter:
         self._last_scan_update = -math.inf  # stamp of the last update's scan [s]
         self._updates_since_resample = 0
         self._injection_streak = 0  # resamplings in a row that injected random particles
+        self._fruitless_streak = 0  # of those, in a row, after which the locked cluster kept the weight
         # the hypothesis the estimate is locked on (map pose), carried with odometry
         self._anchor: Pose2D | None = None
         self._anchor_outvoted = 0  # measurement updates in a row it held < half the weight
@@ -1091,19 +1194,24 @@ class ParticleFilter:
         cfg = self.config
         w_diff = self.random_particle_probability
         self._injection_streak = self._injection_streak + 1 if w_diff > 0 else 0
+        kept = w_diff > 0 and self._anchor is not None and self._anchor_support >= cfg.convergence_weight
+        self._fruitless_streak = self._fruitless_streak + 1 if kept else 0
+        max_n = cfg.max_particles
+        if cfg.recovery_fruitless_updates and self._fruitless_streak > cfg.recovery_fruitless_updates:
+            max_n = min(max_n, max(cfg.min_particles, cfg.recovery_fruitless_particles))
         u_random = self.rng.random(cfg.max_particles)
-        n_random_max = int(np.count_nonzero(u_random < w_diff)) if w_diff > 0 else 0
+        n_random_max = int(np.count_nonzero(u_random[:max_n] < w_diff)) if w_diff > 0 else 0
         random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
         u_pick = self.rng.random(cfg.max_particles)
         cdf = np.cumsum(self._weights)
         cdf /= cdf[-1]
         n, n_random = _kld_draw(
             cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
-            cfg.min_particles, cfg.max_particles, cfg.pf_err, cfg.pf_z,
+            cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
             self._hash_keys, self._hash_used,
         )
         n_kept = n - n_random
-        idx = low_variance_resample(self._weights, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
+        idx = _systematic_indices(cdf, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
         poses = self._poses[idx]
         if n_random:
             poses = np.vstack((poses, random_poses[:n_random]))
@@ -1120,15 +1228,6 @@ class ParticleFilter:
     def particles(self) -> ParticleCloud:
         """A copy of the current particle set (after any resampling)."""
         return ParticleCloud(self._poses.copy(), self._weights.copy())
-
-    def _anchor_window(self, poses: np.ndarray) -> np.ndarray:
-        """Mask of the poses within two KLD bins of the anchor in x, y and yaw."""
-        cfg = self.config
-        a = self._anchor
-        return ((np.abs(poses[:, 0] - a.x) <= 2.0 * cfg.kld_bin_x)
-                & (np.abs(poses[:, 1] - a.y) <= 2.0 * cfg.kld_bin_y)
-                & (np.abs(np.mod(poses[:, 2] - a.theta + math.pi, 2.0 * math.pi) - math.pi)
-                   <= 2.0 * cfg.kld_bin_theta))
 
     def _track_anchor(self) -> None:
         """After a measurement: follow the locked-on hypothesis, release or acquire it.
@@ -1182,10 +1281,9 @@ class ParticleFilter:
             labels, cluster_weight = _particle_clusters(poses, weights, bins)
             chosen = int(np.argmax(cluster_weight))
             if self._anchor is not None:
-                near = self._anchor_window(poses)
-                if near.any():
-                    chosen = int(np.argmax(np.bincount(labels[near], weights=weights[near],
-                                                       minlength=len(cluster_weight))))
+                a = self._anchor
+                chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen, a.x, a.y, a.theta,
+                                             2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y, 2.0 * cfg.kld_bin_theta))
             members = labels == chosen
             share = float(weights[members].sum() / weights.sum())
             pose, cov = _weighted_pose_stats(poses[members], weights[members])
