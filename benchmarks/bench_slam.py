@@ -60,6 +60,8 @@ NOISE_MODELS: dict[str, LidarModel] = {
     "1.5 cm + 1% scale": LidarModel.biased(sigma=0.015, range_scale=1.01),
     "RPLIDAR A2": LidarModel.realistic(range_scale=1.01),
 }
+# the defaults, with the LiDAR's range scale calibrated against the odometry (off by default)
+BENCH_CONFIG = SlamConfig(range_calibration=True)
 IOU_TARGET = 0.90
 RMSE_TARGET = 2.0  # [cm]
 MAX_TARGET = 5.0  # [cm]
@@ -137,13 +139,17 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
         self._occupied_cells = int(occupied.sum())
         k = self._kernel_coarse
         self._lookup_coarse = np.minimum(ndimage.convolve(occupied.astype(np.float64), k, mode="constant"), 1.0)
-        # the fine field: max over occupied cells of a Gaussian about the cell's mean hit
+        # the fine field: max over occupied cells of a Gaussian about the cell's mean hit, its amplitude
+        # the cell's hit count over the largest of the occupied cells in its 3 x 3 neighbourhood
         h, w = occupied.shape
+        counts = np.where(occupied, self._hit_count.reshape(h, w), 0.0)
+        peak = ndimage.maximum_filter(counts, size=3, mode="constant")
         iy, ix = np.nonzero(occupied)
         idx = iy * w + ix
         count = self._hit_count[idx]
         keep = count > 0  # an occupied cell without hits (inside a loaded map's walls) adds nothing
         iy, ix, idx, count = iy[keep], ix[keep], idx[keep], count[keep]
+        amplitude = count / peak[iy, ix]
         mx = self._hit_sum_x[idx] / count
         my = self._hit_sum_y[idx] / count
         r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / res)))
@@ -151,7 +157,8 @@ class NumpyOccupancyGridSlam(OccupancyGridSlam):
         ox, oy = np.meshgrid(off, off)
         cx = ix[:, None] + ox.reshape(1, -1)
         cy = iy[:, None] + oy.reshape(1, -1)
-        v = np.exp(-((cx + 0.5 - mx[:, None]) ** 2 + (cy + 0.5 - my[:, None]) ** 2) * 0.5 * (res / cfg.fine_sigma) ** 2)
+        v = amplitude[:, None] * np.exp(-((cx + 0.5 - mx[:, None]) ** 2 + (cy + 0.5 - my[:, None]) ** 2)
+                                        * 0.5 * (res / cfg.fine_sigma) ** 2)
         on = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
         fine = np.zeros(h * w)
         np.maximum.at(fine, (cy[on] * w + cx[on]), v[on])
@@ -310,7 +317,7 @@ def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: 
     """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed."""
     t_start = time.perf_counter()
     truth = table_occupancy_grid(0.02, 0.5)
-    config = config or SlamConfig()
+    config = config or BENCH_CONFIG
     assert config.map_info() == truth.info  # the truth is on the SLAM map's own grid
     odometry_only = replace(config, use_scan_matching=False)
     tours = benchmark_tours(TOUR_SEED)[:n_tours]

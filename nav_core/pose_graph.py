@@ -95,6 +95,14 @@ class PoseGraph:
         self._robust.append(robust)
         return len(self._z) - 1
 
+    def scale(self, factor: float, x0: float = 0.0, y0: float = 0.0) -> None:
+        """Scale the graph's geometry: node positions about (x0, y0) [m] and every edge's measured
+        translation by ``factor`` (headings unchanged), so a consistent graph stays consistent."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"the scale factor must be positive and finite (got {factor!r})")
+        self._poses = [(x0 + factor * (x - x0), y0 + factor * (y - y0), t) for x, y, t in self._poses]
+        self._z = [(factor * x, factor * y, t) for x, y, t in self._z]
+
     # --- reading ---
     @property
     def n_nodes(self) -> int:

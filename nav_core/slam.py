@@ -123,8 +123,13 @@ class SlamConfig:
         for matching and in the output map.
     hit_depth: a hit is recorded this far behind the measured end point, along
         the beam [m]. The end point lies on an obstacle's face; a face often
-        runs along a cell boundary, and half a cell of depth puts the hit in
-        the obstacle's cell instead of the free cell in front of it.
+        runs along a cell boundary, and some depth puts the hit in the
+        obstacle's cell instead of the free cell in front of it. Three quarters
+        of a cell (the default, 1.5 cm) also keeps the returns that the range
+        noise put short of a face out of the cell in front of it, unless they
+        are short by more than that (7 % of them at 1 cm sigma; half a cell
+        let 16 % through): the free-space margin below keeps the beams that
+        end at the face from clearing that cell again.
 
     Scan matching (slam_toolbox's correlation_search_space_* and
     coarse/fine_search_angle_* roles):
@@ -193,7 +198,27 @@ class SlamConfig:
     loop_sigma_linear, loop_sigma_angular: that of a loop-closure match [m, rad]
         (robust: under a Huber kernel).
     map_rebuild_every: nodes between rebuilds of the map from the nodes' scans
-        at their optimised poses (once loops have closed).
+        at their optimised poses (once loops have closed), and between range
+        calibrations.
+
+    Range scale calibration against the odometry (needs the pose graph): the
+    scans alone cannot tell a LiDAR that reads 1 % long from a world 1 % larger,
+    but the wheels can. Every map_rebuild_every nodes the graph's travel is
+    compared with the odometry's, and the ranges are multiplied by the factor
+    that makes them agree (the map, the graph and the submaps rescaled with it).
+    The map then takes the odometry's scale, calibration errors included; an
+    odometry fault that lasts (a wheel-diameter error) is indistinguishable
+    from a LiDAR scale error, and range_calibration_limit bounds what it can do.
+
+    range_calibration: calibrate; False keeps the ranges as measured.
+    range_calibration_window: odometry travel per comparison window [m].
+    range_calibration_min_windows: windows needed (after the outliers are
+        dropped) before a correction is made.
+    range_calibration_tolerance: a window whose travel ratio is off the median
+        window's by more than this share is dropped (slip, kidnapping) [-].
+    range_calibration_limit: the correction stays within 1 +- this [-].
+    range_calibration_step: the map is rescaled only when the correction moved
+        by more than this share since the last time [-].
     """
 
     resolution: float = 0.02
@@ -206,7 +231,7 @@ class SlamConfig:
     min_log_odds: float = -2.0
     max_log_odds: float = 3.5
     occupied_threshold: int = 65
-    hit_depth: float = 0.01
+    hit_depth: float = 0.015
     free_space_margin: float = 0.01
     free_space_margin_per_m: float = 0.0075
     use_scan_matching: bool = True
@@ -245,6 +270,12 @@ class SlamConfig:
     loop_sigma_linear: float = 0.01
     loop_sigma_angular: float = math.radians(0.5)
     map_rebuild_every: int = 10
+    range_calibration: bool = False
+    range_calibration_window: float = 1.0
+    range_calibration_min_windows: int = 3
+    range_calibration_tolerance: float = 0.03
+    range_calibration_limit: float = 0.02
+    range_calibration_step: float = 0.001
 
     def __post_init__(self) -> None:
         require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
@@ -348,6 +379,11 @@ class SlamConfig:
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
         require_range("map_rebuild_every", self.map_rebuild_every, 1, 100_000)
+        require_positive("range_calibration_window", self.range_calibration_window)
+        require_range("range_calibration_min_windows", self.range_calibration_min_windows, 1, 100_000)
+        require_range("range_calibration_tolerance", self.range_calibration_tolerance, 0.0, 1.0)
+        require_range("range_calibration_limit", self.range_calibration_limit, 0.0, 0.5)
+        require_non_negative("range_calibration_step", self.range_calibration_step)
 
     def map_info(self) -> MapMetaData:
         """The map's geometry, derived from resolution, origin and size."""
@@ -496,12 +532,20 @@ def _build_lookup(log_odds, l_occupied, kernel, out):
 
 @numba.njit(cache=True)
 def _build_centroid_field(log_odds, l_occupied, hit_sum_x, hit_sum_y, hit_count, inv_two_var, r, out):
-    """``out`` = max over occupied cells of exp(-d^2 / 2 sigma^2), d from the cell's mean hit.
+    """``out`` = max over occupied cells of a exp(-d^2 / 2 sigma^2), d from the cell's mean hit.
 
     A likelihood field whose peaks sit where the beams actually ended, to
     within a fraction of a cell, rather than at cell centres; an occupied cell
-    without recorded hits (inside a loaded map's walls) adds nothing. ``inv_two_var`` is
-    1 / (2 sigma^2) in cell units, ``r`` the stencil radius [cells].
+    without recorded hits (inside a loaded map's walls) adds nothing. The
+    amplitude ``a`` is the cell's hit count over the largest hit count of the
+    occupied cells of its 3 x 3 neighbourhood (itself included): range noise
+    spreads a face's hits over the cells in front of and behind it, and at
+    full amplitude the fainter cells beside the face would widen its peak into
+    a plateau reaching towards them (behind the face, where the hit depth puts
+    the long returns), and the matcher would settle in the middle of it,
+    drawing the robot towards the walls and the map larger than it is.
+    ``inv_two_var`` is 1 / (2 sigma^2) in cell units, ``r`` the stencil radius
+    [cells].
     """
     height, width = log_odds.shape
     out[:, :] = 0.0
@@ -510,15 +554,23 @@ def _build_centroid_field(log_odds, l_occupied, hit_sum_x, hit_sum_y, hit_count,
             if log_odds[iy, ix] < l_occupied:
                 continue
             idx = iy * width + ix
-            if hit_count[idx] <= 0:
+            count = hit_count[idx]
+            if count <= 0:
                 continue  # no face recorded (inside a loaded map's walls)
-            mx = hit_sum_x[idx] / hit_count[idx]
-            my = hit_sum_y[idx] / hit_count[idx]
+            peak = count
+            for y in range(max(iy - 1, 0), min(iy + 2, height)):
+                for x in range(max(ix - 1, 0), min(ix + 2, width)):
+                    other = hit_count[y * width + x]
+                    if other > peak and log_odds[y, x] >= l_occupied:
+                        peak = other
+            amplitude = count / peak
+            mx = hit_sum_x[idx] / count
+            my = hit_sum_y[idx] / count
             for y in range(max(iy - r, 0), min(iy + r + 1, height)):
                 dy = y + 0.5 - my
                 for x in range(max(ix - r, 0), min(ix + r + 1, width)):
                     dx = x + 0.5 - mx
-                    v = math.exp(-(dx * dx + dy * dy) * inv_two_var)
+                    v = amplitude * math.exp(-(dx * dx + dy * dy) * inv_two_var)
                     if v > out[y, x]:
                         out[y, x] = v
 
@@ -705,6 +757,8 @@ class OccupancyGridSlam:
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
         self.n_loop_closures = 0
         self.n_map_rebuilds = 0
+        self._range_correction = 1.0
+        self.n_range_calibrations = 0
 
     # --- outputs ---
     @property
@@ -767,8 +821,9 @@ class OccupancyGridSlam:
             raise ValueError(f"the map-frame pose of odometry pose {odom_pose!r} overflows (got {predicted!r})")
         self._map_from_odom = map_from_odom
         self._pose = predicted
-        points = scan.points_robot()
-        n_points = len(points)
+        raw_points = scan.points_robot()
+        n_points = len(raw_points)
+        points = _scale_ranges(raw_points, scan.sensor_pose, self._range_correction)
         skipped = ScanMatch(predicted, math.nan, False, False, n_points)
         if self._last_accepted_odom is not None:
             moved = odom_pose.relative_to(self._last_accepted_odom)
@@ -799,18 +854,21 @@ class OccupancyGridSlam:
             self._since_node += 1
             if not self._nodes or self._since_node >= cfg.node_every:
                 self._since_node = 0
-                pose = self._add_node(points, pose, odom_pose, scan.sensor_pose)
+                pose = self._add_node(raw_points, pose, odom_pose, scan.sensor_pose)
         result = ScanMatch(pose, response, matched, True, n_points)
         self.last_match = result
         return result
 
     # --- the back end: pose graph, frozen submaps, loop closure ---
-    def _add_node(self, points_robot: np.ndarray, pose: Pose2D, odom_pose: Pose2D, sensor_pose: Pose2D) -> Pose2D:
-        """A pose-graph node at ``pose``, its loop closures, the optimisation; returns the corrected pose."""
+    def _add_node(self, raw_points: np.ndarray, pose: Pose2D, odom_pose: Pose2D, sensor_pose: Pose2D) -> Pose2D:
+        """A pose-graph node at ``pose`` (``raw_points``: the scan's end points as measured, before the
+        range correction), its loop closures, the optimisation, the range calibration; returns the
+        corrected pose."""
         cfg = self.config
         graph = self.graph
         n = graph.add_node(pose)
-        self._nodes.append(_Node(np.ascontiguousarray(points_robot), sensor_pose, odom_pose))
+        self._nodes.append(_Node(np.ascontiguousarray(raw_points), sensor_pose, odom_pose))
+        points_robot = self._node_points(n)
         if n > 0:
             graph.add_edge(n - 1, n, pose.relative_to(graph.pose(n - 1)), self._seq_info)
         closed = 0
@@ -833,8 +891,75 @@ class OccupancyGridSlam:
                 and len(self._submaps) < cfg.max_submaps:
             self._submaps.append(self._freeze_submap(range(start, n + 1)))
             self._submap_start = n + 1
-        if self.n_loop_closures and (n + 1) % cfg.map_rebuild_every == 0:
-            self.rebuild_map()
+        if (n + 1) % cfg.map_rebuild_every == 0:
+            correction = self._calibrated_range_correction() if cfg.range_calibration else None
+            if correction is not None and abs(correction / self._range_correction - 1.0) > cfg.range_calibration_step:
+                pose = self._apply_range_correction(correction, odom_pose)
+            elif self.n_loop_closures:
+                self.rebuild_map()
+        return pose
+
+    # --- range scale calibration against the odometry ---
+    @property
+    def range_correction(self) -> float:
+        """The factor every range is multiplied by before matching and mapping [-]: 1 / the LiDAR's range
+        scale as measured against the odometry (1.0 until calibrated, or with range_calibration off)."""
+        return self._range_correction
+
+    def _node_points(self, k: int) -> np.ndarray:
+        """Node ``k``'s end points in the robot frame with the current range correction [m]."""
+        node = self._nodes[k]
+        return _scale_ranges(node.points_robot, node.sensor_pose, self._range_correction)
+
+    def _calibrated_range_correction(self) -> float | None:
+        """The range correction that makes the graph's travel agree with the odometry's, or None while
+        there is too little travel to tell.
+
+        The nodes' steps are grouped into windows of at least range_calibration_window of odometry
+        travel; a window's ratio is the graph's travel over the odometry's. Windows off the median ratio
+        by more than range_calibration_tolerance (wheel slip, a kidnapping, a bad match) are dropped;
+        the kept windows' total graph travel over their total odometry travel is the map's scale in
+        odometry metres, and the correction that undoes it is bounded by range_calibration_limit.
+        """
+        cfg = self.config
+        n = len(self._nodes)
+        if n < 3:
+            return None
+        odo = np.array([(nd.odom_pose.x, nd.odom_pose.y) for nd in self._nodes])
+        xy = self.graph.poses()[:, :2]
+        d_odo = np.hypot(*np.diff(odo, axis=0).T)
+        d_map = np.hypot(*np.diff(xy, axis=0).T)
+        # windows of consecutive steps, each with at least range_calibration_window of odometry travel
+        ends = np.searchsorted(np.cumsum(d_odo), cfg.range_calibration_window * np.arange(1, n))
+        ends = np.unique(ends[ends < len(d_odo)]) + 1
+        if len(ends) < cfg.range_calibration_min_windows:
+            return None
+        starts = np.concatenate(([0], ends[:-1]))
+        c_odo, c_map = np.concatenate(([0.0], np.cumsum(d_odo))), np.concatenate(([0.0], np.cumsum(d_map)))
+        w_odo, w_map = c_odo[ends] - c_odo[starts], c_map[ends] - c_map[starts]
+        ratio = w_map / w_odo
+        keep = np.abs(ratio / np.median(ratio) - 1.0) <= cfg.range_calibration_tolerance
+        if np.count_nonzero(keep) < cfg.range_calibration_min_windows:
+            return None
+        scale = float(w_map[keep].sum() / w_odo[keep].sum())
+        limit = cfg.range_calibration_limit
+        return min(max(self._range_correction / scale, 1.0 - limit), 1.0 + limit)
+
+    def _apply_range_correction(self, correction: float, odom_pose: Pose2D) -> Pose2D:
+        """Scale the whole estimate to a new range correction: the graph (its node positions about the
+        first node, its edges' translations), the frozen submaps (rendered again at the scaled poses)
+        and the map (rebuilt); returns the latest pose, scaled likewise."""
+        factor = correction / self._range_correction
+        self._range_correction = correction
+        anchor = self.graph.pose(0)
+        self.graph.scale(factor, anchor.x, anchor.y)
+        self._submaps = [self._freeze_submap(sm.node_ids) for sm in self._submaps]
+        self.rebuild_map()
+        p = self._pose
+        pose = Pose2D(anchor.x + factor * (p.x - anchor.x), anchor.y + factor * (p.y - anchor.y), p.theta)
+        self._pose = pose
+        self._map_from_odom = pose.compose(odom_pose.inverse())
+        self.n_range_calibrations += 1
         return pose
 
     def _loop_candidates(self, n: int) -> list["_Submap"]:
@@ -869,7 +994,7 @@ class OccupancyGridSlam:
             node = self._nodes[k]
             pose = self.graph.pose(k)
             sensor = pose.compose(node.sensor_pose)
-            ends = _points_to_map(node.points_robot, pose)
+            ends = _points_to_map(self._node_points(k), pose)
             _integrate_scan(
                 log_odds, observed, self._hits, self._misses, self._touched, hit_sum_x, hit_sum_y, hit_count,
                 sensor.x, sensor.y, np.ascontiguousarray(ends[:, 0]), np.ascontiguousarray(ends[:, 1]),
@@ -889,7 +1014,7 @@ class OccupancyGridSlam:
         res = self.info.resolution
         _build_centroid_field(log_odds, self._l_occupied, hx, hy, hc, 0.5 * (res / cfg.fine_sigma) ** 2,
                               max(1, int(math.ceil(3.0 * cfg.fine_sigma / res))), fine)
-        return _Submap(node_ids[0], self.graph.pose(node_ids[0]), coarse, fine)
+        return _Submap(node_ids[0], self.graph.pose(node_ids[0]), coarse, fine, tuple(node_ids))
 
     def rebuild_map(self) -> None:
         """Replace the map by the pose-graph nodes' scans integrated at their optimised poses."""
@@ -969,8 +1094,9 @@ class OccupancyGridSlam:
 
 @dataclass(frozen=True)
 class _Node:
-    """What a pose-graph node keeps of its scan: the (hit-depth pushed) end points in the robot
-    frame [m], the sensor's pose on the robot and the odometry pose it was taken at."""
+    """What a pose-graph node keeps of its scan: the end points in the robot frame as measured
+    (before the range correction) [m], the sensor's pose on the robot and the odometry pose it was
+    taken at."""
 
     points_robot: np.ndarray
     sensor_pose: Pose2D
@@ -986,6 +1112,7 @@ class _Submap:
     anchor_pose: Pose2D
     lookup_coarse: np.ndarray
     lookup_fine: np.ndarray
+    node_ids: tuple[int, ...]
 
 
 def _is_finite_pose(p: Pose2D) -> bool:
@@ -1017,6 +1144,16 @@ def _push_away(points_robot: np.ndarray, sensor_pose: Pose2D, depth: float) -> n
     d = points_robot - (sensor_pose.x, sensor_pose.y)
     norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
     return points_robot + d * (depth / norm)[:, None]
+
+
+def _scale_ranges(points_robot: np.ndarray, sensor_pose: Pose2D, factor: float) -> np.ndarray:
+    """The points with their ranges from the sensor multiplied by ``factor``."""
+    if factor == 1.0 or len(points_robot) == 0:
+        return points_robot
+    out = np.empty_like(points_robot)
+    out[:, 0] = sensor_pose.x + factor * (points_robot[:, 0] - sensor_pose.x)
+    out[:, 1] = sensor_pose.y + factor * (points_robot[:, 1] - sensor_pose.y)
+    return out
 
 
 def _points_to_map(points_robot: np.ndarray, pose: Pose2D) -> np.ndarray:

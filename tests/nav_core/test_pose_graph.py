@@ -118,3 +118,23 @@ def test_fixed_nodes_hold_the_gauge_and_bad_edges_are_refused():
         graph.add_edge(0, 5, Pose2D(), np.eye(3))
     with pytest.raises(ValueError, match="symmetric"):
         graph.add_edge(0, 1, Pose2D(), np.ones((2, 2)))
+
+
+def test_scaling_a_consistent_graph_keeps_it_consistent():
+    rng = np.random.default_rng(4)
+    g = PoseGraph()
+    poses = [Pose2D(*rng.normal(size=3)) for _ in range(5)]
+    for p in poses:
+        g.add_node(p)
+    for i, j in ((0, 1), (1, 2), (2, 3), (3, 4), (0, 3)):
+        g.add_edge(i, j, poses[j].relative_to(poses[i]), information_matrix(0.01, 0.01), robust=(i == 0))
+    x0, y0 = poses[0].x, poses[0].y
+    g.scale(1.05, x0, y0)
+    assert np.abs(g.edge_errors()).max() < 1e-12
+    assert g.pose(0).x == pytest.approx(x0) and g.pose(0).y == pytest.approx(y0)
+    assert g.pose(3).x == pytest.approx(x0 + 1.05 * (poses[3].x - x0))
+    assert g.pose(3).theta == pytest.approx(poses[3].theta)
+    assert g.optimize().final_cost < 1e-18
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="scale factor"):
+            g.scale(bad)

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from benchmarks.support.table_sim import LidarModel, reverse_loop_tour, scripted_tour
+from benchmarks.support.table_sim import LidarModel, OdometryNoise, TourSample, reverse_loop_tour, scripted_tour
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D
@@ -25,6 +25,7 @@ from nav_core.map_io import load_map
 from nav_core.raycast import raycast_segments, rectangle_segments
 from nav_core.slam import (
     OccupancyGridSlam,
+    _build_centroid_field,
     SlamConfig,
     grid_ray_cells,
     occupancy_iou,
@@ -710,6 +711,11 @@ def test_visible_obstacle_mask_by_hand():
         # farther than 2^32 cells from the frame's origin float64 no longer resolves the cells
         ("origin_x", 1e12),
         ("origin_y", -9e7),
+        ("range_calibration_window", 0.0),
+        ("range_calibration_min_windows", 0),
+        ("range_calibration_tolerance", -0.1),
+        ("range_calibration_limit", 0.7),
+        ("range_calibration_step", -1e-3),
     ],
 )
 def test_config_errors_name_the_key(key, value):
@@ -743,6 +749,9 @@ def biased_tour():
                          waypoints=tour.waypoints, lidar=LidarModel.biased())
 
 
+CALIBRATED = SlamConfig(range_calibration=True)  # as benchmarks.bench_slam runs it
+
+
 def run_tour(samples, config: SlamConfig) -> tuple[OccupancyGridSlam, list[Pose2D]]:
     slam = OccupancyGridSlam(config, initial_pose=samples[0].true_pose)
     return slam, [slam.update(s.odom_pose, s.scan) for s in samples]
@@ -751,17 +760,21 @@ def run_tour(samples, config: SlamConfig) -> tuple[OccupancyGridSlam, list[Pose2
 def test_slam_on_a_noisy_tour_keeps_its_map_aligned(biased_tour):
     samples = biased_tour
     truth_poses = [s.true_pose for s in samples]
-    slam, poses = run_tour(samples, SlamConfig())
+    slam, poses = run_tour(samples, CALIBRATED)
     assert slam.n_loop_closures > 50
     rotation = trajectory_rotation_deg(poses, truth_poses)
     errors = np.array([p.distance_to(t) for p, t in zip(poses, truth_poses)])
     truth = table_occupancy_grid(0.02, 0.5)
     assert abs(rotation) < 0.3
-    assert np.sqrt(np.mean(errors**2)) < 0.025
-    assert occupancy_iou(slam.occupancy_grid(), truth) > 0.85
-    # the scan-to-map front end alone lets the map turn on the same samples
+    rmse = np.sqrt(np.mean(errors**2))
+    assert rmse < 0.015
+    assert occupancy_iou(slam.occupancy_grid(), truth) > 0.9
+    # the scan-to-map front end alone (no loop closure, hence no range calibration) tracks worse on the
+    # same samples (it no longer lets this map turn: 0.1 degrees, it was 0.7 before the fine field
+    # stopped drawing the robot towards the walls)
     _, alone = run_tour(samples, SlamConfig(use_loop_closure=False))
-    assert abs(trajectory_rotation_deg(alone, truth_poses)) > abs(rotation) + 0.2
+    alone_errors = np.array([p.distance_to(t) for p, t in zip(alone, truth_poses)])
+    assert np.sqrt(np.mean(alone_errors**2)) > 1.5 * rmse
 
 
 def shift_map(slam: OccupancyGridSlam, cells: int) -> None:
@@ -795,3 +808,97 @@ def test_loop_closure_fixes_a_drift_injected_into_the_map(loop_closure):
         assert slam.n_map_rebuilds > 0
     else:
         assert errors[-50:].min() > 0.04
+
+
+# --- the fine likelihood field and the range calibration --------------------------------------------
+
+
+def test_the_fine_field_peaks_at_the_cell_with_the_most_hits_its_fainter_neighbours_scaled_down():
+    # a wall face in cell column 5 (mean hit x = 5.9 cells) hit 40 times, the cell behind it
+    # (column 4, mean hit 4.2) 10 times: both occupied
+    h, w = 10, 12
+    log_odds = np.zeros((h, w))
+    sx, sy, count = np.zeros(h * w), np.zeros(h * w), np.zeros(h * w)
+    for ix, n, mx in ((5, 40, 5.9), (4, 10, 4.2)):
+        log_odds[5, ix] = 3.0
+        count[5 * w + ix] = n
+        sx[5 * w + ix] = n * mx
+        sy[5 * w + ix] = n * 5.5
+    out = np.zeros((h, w))
+    _build_centroid_field(log_odds, 1.0, sx, sy, count, 0.5, 3, out)
+    row = out[5]
+    assert int(np.argmax(row)) == 5
+    assert row[5] == pytest.approx(math.exp(-0.5 * 0.4**2))  # the strong cell at full amplitude
+    # the faint cell's Gaussian at a quarter amplitude: its own centre scores the strong cell's tail
+    assert row[4] == pytest.approx(max(0.25 * math.exp(-0.5 * 0.3**2), math.exp(-0.5 * 1.4**2)))
+    assert row[3] == pytest.approx(max(0.25 * math.exp(-0.5 * 0.7**2), math.exp(-0.5 * 2.4**2)))
+
+
+def similarity_scale(estimates: list[Pose2D], truth: list[Pose2D]) -> float:
+    """The scale of the least-squares similarity fit of the estimated positions onto the true ones."""
+    a = np.array([[p.x, p.y] for p in truth])
+    b = np.array([[p.x, p.y] for p in estimates])
+    a, b = a - a.mean(0), b - b.mean(0)
+    return float(np.linalg.svd(b.T @ a, compute_uv=False).sum() / (a**2).sum())
+
+
+@pytest.fixture(scope="module")
+def long_lidar_tour():
+    """40 s of the reverse loop, ideal odometry, a LiDAR with 1.5 cm sigma reading every range 1 % long."""
+    tour = reverse_loop_tour()
+    return scripted_tour(np.random.default_rng(5), duration=40.0, speed=tour.speed, waypoints=tour.waypoints,
+                         lidar=LidarModel.biased(), odometry=OdometryNoise.ideal())
+
+
+def test_an_unbiased_noisy_lidar_gives_a_map_of_the_right_size():
+    # range noise spreads the hits over the cells in front of and behind a face; a field that peaked
+    # in the middle of them drew the robot towards the walls (the trajectory 0.6 % too large at 1.5 cm)
+    tour = reverse_loop_tour()
+    samples = scripted_tour(np.random.default_rng(6), duration=40.0, speed=tour.speed, waypoints=tour.waypoints,
+                            lidar=LidarModel.biased(range_scale=1.0), odometry=OdometryNoise.ideal())
+    slam, poses = run_tour(samples, SlamConfig(range_calibration=False))
+    assert abs(similarity_scale(poses, [s.true_pose for s in samples]) - 1.0) < 0.002
+
+
+def test_the_range_calibration_takes_the_odometry_scale(long_lidar_tour):
+    samples = long_lidar_tour
+    truth = [s.true_pose for s in samples]
+    slam, poses = run_tour(samples, CALIBRATED)
+    assert slam.n_range_calibrations >= 1
+    assert slam.range_correction == pytest.approx(1.0 / 1.01, abs=0.002)
+    # the latest poses (after the calibration has settled) on a map of the right size
+    late = slice(len(samples) // 2, None)
+    assert abs(similarity_scale(poses[late], truth[late]) - 1.0) < 0.003
+    off, off_poses = run_tour(samples, SlamConfig())  # off by default
+    assert off.range_correction == 1.0 and off.n_range_calibrations == 0
+    assert similarity_scale(off_poses[late], truth[late]) > 1.007
+    errors = np.array([p.distance_to(t) for p, t in zip(poses[late], truth[late])])
+    off_errors = np.array([p.distance_to(t) for p, t in zip(off_poses[late], truth[late])])
+    assert np.sqrt(np.mean(errors**2)) < 0.7 * np.sqrt(np.mean(off_errors**2))
+
+
+def with_odometry(samples, odom_poses) -> list:
+    return [TourSample(s.t, s.true_pose, o, s.scan) for s, o in zip(samples, odom_poses)]
+
+
+def test_the_range_calibration_ignores_an_odometry_jump(long_lidar_tour):
+    # the wheels slip: from scan 200 on, the odometry is 12 cm further along x than it should be
+    samples = long_lidar_tour
+    jumped = with_odometry(samples, [s.odom_pose if k < 200 else s.odom_pose.compose(Pose2D(0.12, 0.0, 0.0))
+                                     for k, s in enumerate(samples)])
+    slam, _ = run_tour(jumped, CALIBRATED)
+    assert slam.range_correction == pytest.approx(1.0 / 1.01, abs=0.004)  # measured 0.9934 (0.9903 without the jump)
+    # the window with the jump is dropped: kept, it drives the correction to its limit
+    trusting, _ = run_tour(jumped, SlamConfig(range_calibration=True, range_calibration_tolerance=1.0))
+    assert trusting.range_correction > 1.0 / 1.01 + 0.01
+
+
+def test_a_lasting_odometry_scale_error_moves_the_correction_only_to_its_limit(long_lidar_tour):
+    # wheels that read 10 % long: the LiDAR looks 8 % short against them, the correction stops at the limit
+    samples = long_lidar_tour
+    start = samples[0].odom_pose
+    stretched = with_odometry(samples, [Pose2D(start.x + 1.1 * (s.odom_pose.x - start.x),
+                                               start.y + 1.1 * (s.odom_pose.y - start.y), s.odom_pose.theta)
+                                        for s in samples])
+    slam, _ = run_tour(stretched, SlamConfig(range_calibration=True, range_calibration_limit=0.02))
+    assert slam.range_correction == pytest.approx(1.02)
