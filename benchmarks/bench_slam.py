@@ -29,7 +29,11 @@ Printed, not asserted, for every (tour, noise model):
   the first update (numba JIT or cache load) is printed on its own.
 
 and, per noise model, the worst over the tours, which carries the targets
-(IoU >= 0.90, RMSE <= 2 cm, max <= 5 cm). References computed in the same
+(IoU >= 0.90, RMSE <= 2 cm, max <= 5 cm). SLAM runs with SlamConfig's
+defaults and the range scale calibration against the odometry on
+(BENCH_CONFIG; off by default). Five more random-waypoint tours
+(HELD_OUT_SEEDS, their own LiDAR and odometry draws), not tuned on, are run
+through SLAM and their worst reported apart. References computed in the same
 run: odometry-only mapping (no scan matching) on every tour, and a
 plain-numpy implementation of the scan-to-map steps (vectorised numpy, dense
 ray sampling instead of the exact cell walk) for the update time, timed on
@@ -47,13 +51,18 @@ import numpy as np
 from scipy import ndimage
 
 from benchmarks.support.report import Figure
-from benchmarks.support.table_sim import LidarModel, OdometryNoise, Tour, benchmark_tours, scripted_tour
+from benchmarks.support.table_sim import (LidarModel, OdometryNoise, Tour, benchmark_tours, random_waypoint_tour,
+                                          scripted_tour)
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, wrap_angle
 from nav_core.slam import OccupancyGridSlam, SlamConfig, occupancy_iou, visible_obstacle_mask
 
 SEED = 2026
 TOUR_SEED = 7  # the random-waypoint tour's draw
+# random-waypoint tours reported on their own: 11-13 were looked at once when the hit depth was chosen
+# (1.5 cm lost faces on 11), 14-15 only after every default was fixed
+HELD_OUT_SEEDS = (11, 12, 13, 14, 15)
+HELD_OUT_SEED = 5000  # their LiDAR and odometry draws
 NUMPY_SCANS = 150  # the numpy reference is timed on this many scans of the first tour
 NOISE_MODELS: dict[str, LidarModel] = {
     "1 cm": LidarModel(),
@@ -293,7 +302,7 @@ class Case:
     odo_drift: float  # [m] largest odometry error over the tour
     n_scans: int
     slam: RunResult
-    odometry_only: RunResult
+    odometry_only: RunResult | None
 
 
 @dataclass
@@ -301,6 +310,7 @@ class Measurements:
     """Everything the benchmark measures, printed by main() and turned into Figures by run()."""
 
     cases: list[Case]
+    held_out: list[Case]  # random-waypoint tours of HELD_OUT_SEEDS, SLAM only (odometry_only is None)
     numba_short: RunResult  # SLAM on the first NUMPY_SCANS scans of the first tour, 1 cm noise
     numpy_short: RunResult  # the plain-numpy reference on the same scans
     first_ms: float  # the very first update of the run (numba compile or cache load)
@@ -313,8 +323,10 @@ def tour_samples(tour: Tour, lidar: LidarModel, seed: int, duration: float = 100
                          odometry=OdometryNoise(), waypoints=tour.waypoints)
 
 
-def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: int | None = None) -> Measurements:
-    """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed."""
+def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: int | None = None,
+            held_out: bool = True) -> Measurements:
+    """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed; then
+    (``held_out``) the held-out random tours under every noise model through SLAM."""
     t_start = time.perf_counter()
     truth = table_occupancy_grid(0.02, 0.5)
     config = config or BENCH_CONFIG
@@ -336,6 +348,14 @@ def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: 
             odo = run_slam("odometry only", OccupancyGridSlam(odometry_only, start), samples, truth)
             drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
             cases.append(Case(tour.name, noise, drift, len(samples), slam, odo))
+    held = []
+    for ti, seed in enumerate(HELD_OUT_SEEDS if held_out else ()):
+        tour = random_waypoint_tour(np.random.default_rng(seed))
+        for ni, (noise, lidar) in enumerate(NOISE_MODELS.items()):
+            samples = tour_samples(tour, lidar, HELD_OUT_SEED + 100 * ti + ni, duration)
+            slam = run_slam("SLAM", OccupancyGridSlam(config, samples[0].true_pose), samples, truth)
+            drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
+            held.append(Case(f"random-{seed}", noise, drift, len(samples), slam, None))
     start = short[0].true_pose
     # the reference covers the scan-to-map steps only: both run without the pose-graph back end
     front_end = replace(config, use_loop_closure=False)
@@ -343,7 +363,7 @@ def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: 
                            short, truth)
     numpy_short = run_slam(f"SLAM (plain numpy), first {NUMPY_SCANS} scans",
                            NumpyOccupancyGridSlam(front_end, start), short, truth)
-    return Measurements(cases, numba_short, numpy_short, first_ms, time.perf_counter() - t_start)
+    return Measurements(cases, held, numba_short, numpy_short, first_ms, time.perf_counter() - t_start)
 
 
 def worst_by_noise(cases: list[Case]) -> dict[str, dict[str, tuple[float, str]]]:
@@ -354,8 +374,9 @@ def worst_by_noise(cases: list[Case]) -> dict[str, dict[str, tuple[float, str]]]
         iou = min(group, key=lambda c: c.slam.iou)
         rmse = max(group, key=lambda c: c.slam.rmse_xy)
         mx = max(group, key=lambda c: c.slam.max_xy)
-        odo_iou = max(c.odometry_only.iou for c in group)
-        odo_rmse = min(c.odometry_only.rmse_xy for c in group)
+        odo = [c.odometry_only for c in group if c.odometry_only is not None]
+        odo_iou = max((o.iou for o in odo), default=math.nan)
+        odo_rmse = min((o.rmse_xy for o in odo), default=math.nan)
         out[noise] = {
             "iou": (iou.slam.iou, iou.tour),
             "rmse": (rmse.slam.rmse_xy * 100, rmse.tour),
@@ -386,6 +407,10 @@ def run() -> list[Figure]:
             Figure(f"SLAM trajectory max error, worst tour, {noise}", w["max"][0], "cm", MAX_TARGET,
                    note=w["max"][1]),
         ]
+    for noise, w in worst_by_noise(m.held_out).items():
+        figures.append(Figure(f"SLAM map IoU, worst of {len(HELD_OUT_SEEDS)} held-out tours, {noise}", w["iou"][0], "",
+                              IOU_TARGET, higher_is_better=True,
+                              note=f"{w['iou'][1]}; RMSE {w['rmse'][0]:.2f} cm, max {w['max'][0]:.2f} cm at worst"))
     median, p95 = update_times(m.cases)
     figures += [
         Figure("SLAM update, median", median, "ms", UPDATE_TARGET,
@@ -404,11 +429,12 @@ def print_report(m: Measurements) -> None:
               f"{'median':>8} {'p95':>8} {'| odo-only IoU':>14} {'RMSE':>8}")
     print(header)
     print("-" * len(header))
-    for c in m.cases:
+    for c in m.cases + m.held_out:
         r, o = c.slam, c.odometry_only
+        odo = f"| {o.iou:12.3f} {o.rmse_xy * 100:6.2f}cm" if o is not None else "|"
         print(f"{c.tour:<15} {c.noise:<18} {c.odo_drift * 100:7.1f}cm {r.iou:6.3f} {r.rmse_xy * 100:6.2f}cm "
               f"{r.max_xy * 100:6.2f}cm {math.degrees(r.rmse_yaw):7.2f}deg {r.median_ms:6.2f}ms {r.p95_ms:6.2f}ms "
-              f"| {o.iou:12.3f} {o.rmse_xy * 100:6.2f}cm")
+              f"{odo}")
     print()
     print(f"worst over the tours (targets: IoU >= {IOU_TARGET}, RMSE <= {RMSE_TARGET} cm, max <= {MAX_TARGET} cm):")
     for noise, w in worst_by_noise(m.cases).items():
@@ -417,6 +443,13 @@ def print_report(m: Measurements) -> None:
         print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
               f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3; "
               f"odometry-only: IoU at best {w['odo_iou'][0]:.3f}, RMSE at best {w['odo_rmse'][0]:.2f} cm")
+    if m.held_out:
+        print(f"worst over the {len(HELD_OUT_SEEDS)} held-out random tours (seeds {HELD_OUT_SEEDS}):")
+        for noise, w in worst_by_noise(m.held_out).items():
+            iou, rmse, mx = w["iou"], w["rmse"], w["max"]
+            met = [iou[0] >= IOU_TARGET, rmse[0] <= RMSE_TARGET, mx[0] <= MAX_TARGET]
+            print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
+                  f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3")
     median, p95 = update_times(m.cases)
     print(f"update: median of the runs' medians {median:.2f} ms (target <= {UPDATE_TARGET} ms), "
           f"worst run's p95 {p95:.2f} ms")
@@ -433,7 +466,8 @@ def main() -> None:
     args = parser.parse_args()
     duration = 40.0 if args.quick else 100.0
     print(f"SLAM benchmark: seed {SEED}, {len(benchmark_tours(TOUR_SEED))} tours of {duration:.0f} s "
-          f"x {len(NOISE_MODELS)} LiDAR models ({', '.join(NOISE_MODELS)}), a scan every 0.1 s")
+          f"x {len(NOISE_MODELS)} LiDAR models ({', '.join(NOISE_MODELS)}), a scan every 0.1 s, "
+          f"+ {len(HELD_OUT_SEEDS)} held-out random tours; SlamConfig defaults with range_calibration=True")
     print("truth: table_occupancy_grid(0.02, margin=0.5), the SLAM map's grid (2 cm, origin (-0.5, -0.5), 200 x 150); "
           "IoU counts visible faces + observed deeper obstacle cells")
     print()

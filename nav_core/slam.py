@@ -124,12 +124,13 @@ class SlamConfig:
     hit_depth: a hit is recorded this far behind the measured end point, along
         the beam [m]. The end point lies on an obstacle's face; a face often
         runs along a cell boundary, and some depth puts the hit in the
-        obstacle's cell instead of the free cell in front of it. Three quarters
-        of a cell (the default, 1.5 cm) also keeps the returns that the range
+        obstacle's cell instead of the free cell in front of it. More than half
+        a cell (the default, 1.25 cm) also keeps the returns that the range
         noise put short of a face out of the cell in front of it, unless they
-        are short by more than that (7 % of them at 1 cm sigma; half a cell
-        let 16 % through): the free-space margin below keeps the beams that
-        end at the face from clearing that cell again.
+        are short by more than that (11 % of them at 1 cm sigma; 1 cm let 16 %
+        through), which the free-space margin below keeps the beams that end
+        at the face from clearing again; too deep (1.5 cm) and a map a little
+        too large (a LiDAR reading long) loses faces to the cells behind them.
 
     Scan matching (slam_toolbox's correlation_search_space_* and
     coarse/fine_search_angle_* roles):
@@ -231,7 +232,7 @@ class SlamConfig:
     min_log_odds: float = -2.0
     max_log_odds: float = 3.5
     occupied_threshold: int = 65
-    hit_depth: float = 0.015
+    hit_depth: float = 0.0125
     free_space_margin: float = 0.01
     free_space_margin_per_m: float = 0.0075
     use_scan_matching: bool = True
