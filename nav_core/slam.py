@@ -42,6 +42,12 @@ integrated into it at the matched pose:
   ``map_rebuild_every`` nodes the map is rebuilt from the nodes' scans at
   their optimised poses. A map that slowly crept (turned, stretched) under
   scan-to-map matching alone is pulled back to the frozen submaps.
+* **Range scale calibration** (optional, ``range_calibration``): a LiDAR
+  that reads every range 1 % long builds a consistent map 1 % too large,
+  which scans alone cannot tell; every ``map_rebuild_every`` nodes the
+  graph's travel is compared with the odometry's (windows of about a metre,
+  outlying windows dropped) and the ranges are rescaled to agree, the graph,
+  submaps and map with them. The map then takes the odometry's scale.
 
 The pose estimate is kept as slam_toolbox's map -> odom correction: between
 two accepted scans the pose follows the odometry; each match updates the
@@ -938,8 +944,12 @@ class OccupancyGridSlam:
         starts = np.concatenate(([0], ends[:-1]))
         c_odo, c_map = np.concatenate(([0.0], np.cumsum(d_odo))), np.concatenate(([0.0], np.cumsum(d_map)))
         w_odo, w_map = c_odo[ends] - c_odo[starts], c_map[ends] - c_map[starts]
-        ratio = w_map / w_odo
-        keep = np.abs(ratio / np.median(ratio) - 1.0) <= cfg.range_calibration_tolerance
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = w_map / w_odo
+        finite = np.isfinite(ratio) & (ratio > 0)
+        if np.count_nonzero(finite) < cfg.range_calibration_min_windows:
+            return None
+        keep = finite & (np.abs(ratio / np.median(ratio[finite]) - 1.0) <= cfg.range_calibration_tolerance)
         if np.count_nonzero(keep) < cfg.range_calibration_min_windows:
             return None
         scale = float(w_map[keep].sum() / w_odo[keep].sum())
