@@ -64,7 +64,9 @@ class ReplayResult:
         estimate, as the robot had it then);
     times: (N,) wall time of each scan's update [s]; grid: the map (SLAM), else None;
     integrated: scans added to the map (SLAM); matched: scans whose match was accepted (SLAM);
-    loop_closures: loop-closure edges (SLAM).
+    loop_closures: loop-closure edges (SLAM);
+    final_trajectory: (N, 4) the same scans' poses after the last pose-graph optimisation (SLAM: every
+        scan follows the graph node it was last tied to; None where there is no graph).
     """
 
     trajectory: np.ndarray
@@ -73,6 +75,7 @@ class ReplayResult:
     integrated: int = 0
     matched: int = 0
     loop_closures: int = 0
+    final_trajectory: np.ndarray | None = None
 
 
 def _reach(log: SensorLog) -> float:
@@ -138,6 +141,9 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
     scans = log.scans[:max_scans] if max_scans else log.scans
     traj = np.zeros((len(scans), 4))
     times = np.zeros(len(scans))
+    # each scan's pose relative to the newest graph node when it was processed, to follow the node
+    node_of = np.full(len(scans), -1, dtype=np.int64)
+    offsets: list[Pose2D] = []
     matched = 0
     for k, item in enumerate(scans):
         t0 = time.perf_counter()
@@ -147,9 +153,18 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
         # the pose after any loop closure of this scan: the odometry through the map -> odom correction
         p = slam.map_to_odom.compose(item.odom)
         traj[k] = (item.stamp, p.x, p.y, p.theta)
+        n = slam.graph.n_nodes - 1
+        node_of[k] = n
+        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
     if slam.n_loop_closures:
         slam.rebuild_map()
-    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, matched, slam.n_loop_closures)
+    final = traj.copy()
+    for k, n in enumerate(node_of):
+        if n >= 0:
+            q = slam.graph.pose(int(n)).compose(offsets[k])
+            final[k, 1:] = (q.x, q.y, q.theta)
+    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, matched, slam.n_loop_closures,
+                        final)
 
 
 def replay_amcl(log: SensorLog, grid: OccupancyGrid, config: AmclConfig, initial_pose: Pose2D | None = None,

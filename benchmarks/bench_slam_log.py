@@ -1,0 +1,223 @@
+"""SLAM on building-scale LiDAR logs: relation error and time per scan, seeded odometry noise.
+
+Run from the project root:  .venv/bin/python -m benchmarks.bench_slam_log
+
+Logs (shipped under tests/nav_core/data/, sources in its README): the Intel
+Research Lab (910 scans, about 500 m of driving) and the ACES building of
+the University of Texas at Austin (440 scans, about 320 m), both 180-beam
+SICK scans in their "corrected" CARMEN versions.
+
+What the figures are measured against, and what they are not. Kümmerle et
+al. (2009) published ground-truth *relations* for these buildings (relative
+poses between pairs of scans, checked by hand) and the figures the issue
+quotes (ACES: scan matching 0.173 m, a particle-filter SLAM 0.060 m, graph
+mapping 0.044 m of mean translational relation error) are on those
+relations and on the raw logs. Neither the relation files nor the raw logs
+are shipped here. The evaluation instead takes:
+
+* **reference**: the corrected log's poses (every scan's pose is an earlier
+  SLAM's estimate, GMapping's for the Intel log): good to a few centimetres,
+  not ground truth;
+* **odometry**: the reference's increments corrupted by a seeded noise model
+  (:class:`OdometryNoise`: per step 3 % translational and 3 % rotational
+  noise, 0.5 degree of heading noise per metre, 1 % too long and 0.2 degree
+  of heading bias per metre), one odometry per noise seed;
+* **relations**: drawn as Kümmerle et al. did, from the reference
+  (:func:`nav_core.relations.sample_relations`): for every scan one scan 1 to
+  9 scans later (local), and up to 1000 pairs of scans within 1 m and 45
+  degrees of each other with 10 m or more of driving between them (revisits);
+* **metric**: mean translational [m] and rotational [deg] relation error, of
+  every SLAM's final trajectory (after its last pose-graph optimisation).
+
+So the figures say how far each method's trajectory bends away from the
+corrected one; 0.044 m is printed only as context, it is not the same
+reference. Plain odometry and nav_core.slam (the table SLAM with the replay's
+building-scale configuration) are measured on the same relations, so the
+figures' meaning is clear. Time per scan is the wall time of each scan's
+update (median and 95th percentile over all scans, the first one (numba JIT
+or cache load) left out), on this machine, shared with other work: compare
+the methods of one run, not runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nav_core.config import ConfigError
+from nav_core.geometry import Pose2D
+from nav_core.logs import LogScan, SensorLog, read_log
+from nav_core.relations import Relations, relation_errors, sample_relations
+from nav_core.replay import replay_slam, slam_config_for
+
+DATA = Path(__file__).resolve().parent.parent / "tests" / "nav_core" / "data"
+LOGS = {
+    "intel": DATA / "intel-lab-corrected-flaser.log.gz",
+    "aces": DATA / "aces-corrected-flaser.log.gz",
+}
+RELATION_SEED = 2009
+PUBLISHED_GRAPH_MAPPING_M = 0.044  # Kümmerle et al. 2009, ACES, graph mapping, on their own relations
+RELATION_TARGET_M = PUBLISHED_GRAPH_MAPPING_M
+TIME_TARGET_MS = 10.0
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Seeded wheel-odometry noise on a trajectory's increments.
+
+    Per step of length d [m] and turn a [rad] (in the previous pose's frame):
+    the translation scaled by (1 + scale_bias + N(0, trans_sigma)) and moved
+    sideways by N(0, lateral_sigma) x d, the turn by (1 + N(0, rot_sigma))
+    plus N(0, rot_sigma_per_m x d) plus rot_bias_per_m x d.
+    """
+
+    trans_sigma: float = 0.03
+    lateral_sigma: float = 0.01
+    scale_bias: float = 0.01
+    rot_sigma: float = 0.03
+    rot_sigma_per_m: float = math.radians(0.5)
+    rot_bias_per_m: float = math.radians(0.2)
+
+    def corrupt(self, poses: np.ndarray, seed: int) -> np.ndarray:
+        """(N, 3) odometry poses from (N, 3) reference poses, starting at the first reference pose."""
+        rng = np.random.default_rng(seed)
+        out = np.empty_like(poses)
+        out[0] = poses[0]
+        cur = Pose2D(*poses[0])
+        for k in range(1, len(poses)):
+            inc = Pose2D(*poses[k]).relative_to(Pose2D(*poses[k - 1]))
+            d = math.hypot(inc.x, inc.y)
+            scale = 1.0 + self.scale_bias + self.trans_sigma * rng.standard_normal()
+            side = self.lateral_sigma * d * rng.standard_normal()
+            # sideways: perpendicular to the step's own direction
+            ux, uy = (inc.x / d, inc.y / d) if d > 1e-9 else (1.0, 0.0)
+            turn = inc.theta * (1.0 + self.rot_sigma * rng.standard_normal()) \
+                + self.rot_sigma_per_m * d * rng.standard_normal() + self.rot_bias_per_m * d
+            cur = cur.compose(Pose2D(inc.x * scale - uy * side, inc.y * scale + ux * side, turn))
+            out[k] = (cur.x, cur.y, cur.theta)
+        return out
+
+
+def with_odometry(log: SensorLog, odometry: np.ndarray) -> SensorLog:
+    """The log with every scan's odometry pose replaced (rows of (x, y, theta))."""
+    scans = [LogScan(s.stamp, Pose2D(*odometry[k]), s.scan) for k, s in enumerate(log.scans)]
+    return SensorLog(scans, log.source, log.format, list(log.notes))
+
+
+def log_poses(log: SensorLog) -> np.ndarray:
+    return np.array([(s.odom.x, s.odom.y, s.odom.theta) for s in log.scans], dtype=np.float64)
+
+
+@dataclass
+class Run:
+    """One method on one noisy odometry: the final trajectory (N, 3), the time of every scan [s]."""
+
+    trajectory: np.ndarray
+    times: np.ndarray
+    note: str = ""
+
+
+def run_odometry(log: SensorLog) -> Run:
+    return Run(log_poses(log), np.zeros(len(log)))
+
+
+def run_nav_core_slam(log: SensorLog) -> Run:
+    """nav_core.slam with the replay's building-scale configuration, at the finest resolution whose
+    map (the odometry's extent plus the LiDAR's reach) fits its cell limit."""
+    for res in (0.05, 0.06, 0.08, 0.1):
+        try:
+            config = slam_config_for(log, resolution=res)
+            break
+        except ConfigError:
+            continue
+    else:
+        raise ConfigError("resolution", "no resolution up to 0.1 m fits the map")
+    result = replay_slam(log, config)
+    return Run(result.final_trajectory[:, 1:], result.times,
+               f"{res} m, {config.size_x:.0f} x {config.size_y:.0f} m map, {result.loop_closures} loop edges")
+
+
+METHODS = {
+    "odometry": run_odometry,
+    "nav_core.slam": run_nav_core_slam,
+}
+
+
+@dataclass
+class Row:
+    method: str
+    log: str
+    errors: list[tuple[float, float, float, float]]  # per seed: all, local, revisit [m], all rotation [rad]
+    median_ms: list[float]
+    p95_ms: list[float]
+    note: str
+
+
+def measure(log_name: str, methods: list[str], seeds: list[int], noise: OdometryNoise,
+            max_scans: int | None = None) -> tuple[list[Row], Relations]:
+    log = read_log(LOGS[log_name])
+    if max_scans:
+        log.scans = log.scans[:max_scans]
+    reference = log_poses(log)
+    relations = sample_relations(reference, seed=RELATION_SEED)
+    rows = []
+    for method in methods:
+        errors, medians, p95s, note = [], [], [], ""
+        for seed in seeds:
+            noisy = with_odometry(log, noise.corrupt(reference, seed))
+            run = METHODS[method](noisy)
+            e = relation_errors(run.trajectory, reference, relations)
+            errors.append((e.mean()[0], e.mean("local")[0], e.mean("revisit")[0], e.mean()[1]))
+            t = run.times[1:] * 1e3
+            medians.append(float(np.median(t)) if len(t) else 0.0)
+            p95s.append(float(np.quantile(t, 0.95)) if len(t) else 0.0)
+            note = run.note
+        rows.append(Row(method, log_name, errors, medians, p95s, note))
+    return rows, relations
+
+
+def print_rows(rows: list[Row]) -> None:
+    header = (f"{'log':<6} {'method':<16} {'rel. err mean':>13} {'worst seed':>10} {'local':>8} {'revisit':>8} "
+              f"{'rot mean':>9} {'ms/scan med':>11} {'p95':>8}  note")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        e = np.array(r.errors)
+        print(f"{r.log:<6} {r.method:<16} {e[:, 0].mean():11.3f} m {e[:, 0].max():8.3f} m {e[:, 1].mean():6.3f} m "
+              f"{e[:, 2].mean():6.3f} m {math.degrees(e[:, 3].mean()):6.2f}deg {np.median(r.median_ms):9.2f}ms "
+              f"{max(r.p95_ms):6.2f}ms  {r.note}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--logs", nargs="+", choices=sorted(LOGS), default=["intel", "aces"])
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
+    parser.add_argument("--seeds", type=int, default=3, help="noise seeds 0 .. N-1 (default: 3)")
+    parser.add_argument("--max-scans", type=int, default=None, help="only the first N scans of each log")
+    args = parser.parse_args(argv)
+    noise = OdometryNoise()
+    seeds = list(range(args.seeds))
+    print(f"SLAM on building-scale logs: noise seeds {seeds}, relations seed {RELATION_SEED}; reference = the "
+          f"corrected logs' poses (not Kümmerle et al.'s relations); {noise}")
+    t0 = time.perf_counter()
+    rows = []
+    for name in args.logs:
+        log_rows, relations = measure(name, args.methods, seeds, noise, args.max_scans)
+        print(f"{name}: {len(relations)} relations ({int((~relations.revisit).sum())} local, "
+              f"{int(relations.revisit.sum())} revisits)")
+        rows += log_rows
+    print()
+    print_rows(rows)
+    print()
+    print(f"relation error: mean over all relations, averaged over the seeds; worst seed: the largest seed's mean. "
+          f"Context only: graph mapping's published {PUBLISHED_GRAPH_MAPPING_M} m (ACES, on Kümmerle et al.'s "
+          f"relations); time target <= {TIME_TARGET_MS} ms per scan. Total run {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
