@@ -53,7 +53,7 @@ from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import Relations, relation_errors, sample_relations
-from nav_core.replay import replay_slam, slam_config_for
+from nav_core.replay import replay_slam, replay_submap_slam, slam_config_for, submap_config_for
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "nav_core" / "data"
 LOGS = {
@@ -142,9 +142,19 @@ def run_nav_core_slam(log: SensorLog) -> Run:
                f"{res} m, {config.size_x:.0f} x {config.size_y:.0f} m map, {result.loop_closures} loop edges")
 
 
+def run_submap_slam(log: SensorLog) -> Run:
+    """nav_core.submap_slam with the replay's configuration for the log (:func:`submap_config_for`)."""
+    config = submap_config_for(log)
+    result = replay_submap_slam(log, config)
+    w, h = result.grid.info.size_m
+    return Run(result.final_trajectory[:, 1:], result.times,
+               f"{config.resolution} m, map grown to {w:.0f} x {h:.0f} m, {result.loop_closures} loop edges")
+
+
 METHODS = {
     "odometry": run_odometry,
     "nav_core.slam": run_nav_core_slam,
+    "submap_slam": run_submap_slam,
 }
 
 

@@ -40,10 +40,13 @@ from .grid import OccupancyGrid
 from .localization import AmclConfig, ParticleFilter
 from .logs import LogFormatError, SensorLog, read_log
 from .slam import MAX_MAP_CELLS, OccupancyGridSlam, SlamConfig
+from .submap_slam import SubmapSlam, SubmapSlamConfig
 
 __all__ = [
     "ReplayResult",
     "slam_config_for",
+    "submap_config_for",
+    "replay_submap_slam",
     "amcl_config_for",
     "replay_slam",
     "replay_amcl",
@@ -118,6 +121,50 @@ def slam_config_for(log: SensorLog, resolution: float = 0.05, margin: float = 1.
     )
     fields.update(overrides)
     return SlamConfig(**fields)
+
+
+def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
+    """A :class:`SubmapSlamConfig` for a log: no map rectangle (the submaps and the map grow with what is
+    seen), returns used up to the LiDAR's reach in this log (:func:`_reach`, at most 30 m), no-return
+    beams traced free for 5 m (at most the reach), at ``resolution`` [m/cell]; ``overrides`` replace any
+    field."""
+    if not len(log):
+        raise ConfigError("log", "holds no scan")
+    reach = min(max(_reach(log), 1.0), 30.0)
+    fields = dict(resolution=resolution, max_range=reach, no_return_range=min(5.0, reach),
+                  hit_depth=min(0.01, 0.5 * resolution), coarse_sigma=max(0.05, resolution),
+                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution))
+    fields.update(overrides)
+    return SubmapSlamConfig(**fields)
+
+
+def replay_submap_slam(log: SensorLog, config: SubmapSlamConfig, max_scans: int | None = None) -> ReplayResult:
+    """Map ``log`` with :class:`~nav_core.submap_slam.SubmapSlam` from its first odometry pose: the online
+    pose after every scan, and every scan's pose after the last optimisation (it follows the node it was
+    last tied to)."""
+    slam = SubmapSlam(config)
+    scans = log.scans[:max_scans] if max_scans else log.scans
+    traj = np.zeros((len(scans), 4))
+    times = np.zeros(len(scans))
+    node_of = np.full(len(scans), -1, dtype=np.int64)
+    offsets: list[Pose2D] = []
+    for k, item in enumerate(scans):
+        t0 = time.perf_counter()
+        slam.process(item.odom, item.scan)
+        times[k] = time.perf_counter() - t0
+        p = slam.map_to_odom.compose(item.odom)
+        traj[k] = (item.stamp, p.x, p.y, p.theta)
+        n = slam.graph.n_nodes - 1
+        node_of[k] = n
+        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
+    slam.finish()
+    final = traj.copy()
+    for k, n in enumerate(node_of):
+        if n >= 0:
+            q = slam.graph.pose(int(n)).compose(offsets[k])
+            final[k, 1:] = (q.x, q.y, q.theta)
+    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched, slam.n_loop_closures,
+                        final)
 
 
 def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:

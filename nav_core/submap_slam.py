@@ -1,0 +1,1052 @@
+"""Building-scale 2D SLAM: a map that grows with the robot, per-scan cost bounded by the LiDAR's reach.
+
+:class:`nav_core.slam.OccupancyGridSlam` keeps one grid of a fixed rectangle
+and rebuilds its matching lookups over the whole of it at every scan: right
+for the 3 x 2 m table, slow and awkward for a building (the rectangle must be
+guessed beforehand, and the cost grows with its area). :class:`SubmapSlam`
+is organised the way Cartographer and slam_toolbox are:
+
+* **Submaps.** Scans are inserted into local submaps, each a log-odds grid
+  in the frame of its first scan's pose graph node, which grows (in chunks)
+  to hold whatever its scans see. Two submaps are active at a time: every
+  ``scans_per_submap`` scans a new one starts, every scan goes into both, and
+  a submap is finished once it holds ``2 x scans_per_submap`` scans, so the
+  older active one always holds at least ``scans_per_submap`` scans to match
+  against.
+* **Lookups kept up to date locally.** A scan changes the occupancy of a few
+  hundred cells; the matching lookups (a blurred hit map for the coarse
+  search, a likelihood field about each occupied cell's mean hit for the
+  refinement, as in :mod:`nav_core.slam`) are updated about those cells only,
+  so a scan costs the same in a corridor as in a hall, whatever the building's
+  size.
+* **No-return beams.** A beam with no return (at or beyond the LiDAR's range
+  limit, or +inf) says that the space in front of the sensor is free, up to
+  the range; it is traced free for ``no_return_range`` [m] and marks no hit.
+  Returns beyond ``max_range`` are traced free up to ``max_range``.
+* **Scan matching** of each scan against the older active submap: an
+  exhaustive correlative search about the odometry's prediction, then a
+  hill-climbing refinement on the likelihood field (bilinear lookups), an
+  odometry prior subtracted from the score.
+* **Pose graph and loop closure.** Every accepted scan is a node of a
+  :class:`~nav_core.pose_graph.PoseGraph`, tied to the previous one by the
+  front end's relative pose. Every ``loop_every`` nodes, the newest node's
+  scan is matched against finished submaps near it (their centre within
+  ``loop_search_distance`` of the node's pose): a branch-and-bound search
+  (Cartographer's fast correlative matcher: max-pooled lookup pyramids give
+  an upper bound of the score of every pose in a block of the window, so
+  most of the window is never scored) finds the best pose within
+  ``loop_linear_window`` and ``loop_angular_window`` of the graph's
+  prediction, exactly as an exhaustive search at one cell and
+  :func:`loop_angular_step` would. A match scoring at least
+  ``loop_min_score`` is refined and becomes an edge from the submap's anchor
+  node, under a Huber kernel. The graph is optimised once loops have been
+  added and ``optimize_every`` nodes have passed; submaps move with their
+  anchors, so the front end carries on in the corrected frame.
+* **The map** (:meth:`SubmapSlam.occupancy_grid`) is rendered from every
+  node's scan at its optimised pose into a grid spanning what was seen.
+
+Deterministic: no randomness; numba kernels (``cache=True``) for the hot loops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .config import ConfigError, require_non_negative, require_positive, require_range
+from .geometry import Pose2D, wrap_angle
+from .grid import UNKNOWN, MapMetaData, OccupancyGrid
+from .laser import LaserScan
+from .pose_graph import PoseGraph, information_matrix
+from .traversal import ray_buffer_size, walk_ray_clipped
+
+__all__ = ["SubmapSlamConfig", "SubmapSlam", "SubmapScanResult", "loop_angular_step"]
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+MAX_SUBMAP_CELLS = 16_000_000
+"""Most cells of one submap (or of the rendered map) [-]: about 40 bytes a cell while active."""
+
+PYRAMID_CACHE = 6
+"""Finished submaps whose branch-and-bound pyramids are kept at once [-]."""
+
+
+@dataclass(frozen=True)
+class SubmapSlamConfig:
+    """Parameters of :class:`SubmapSlam`.
+
+    resolution: cell edge of the submaps and of the rendered map [m/cell].
+    hit_log_odds, miss_log_odds, min_log_odds, max_log_odds, occupied_threshold, hit_depth,
+    free_space_margin, free_space_margin_per_m: the log-odds mapping, as in
+        :class:`nav_core.slam.SlamConfig` (one update per cell per scan: a hit if at least as
+        many beams ended in it as crossed it).
+    max_range: returns beyond this are not hits; they clear space up to it [m].
+    no_return_range: a beam without a return clears space this far [m] (0: not traced).
+    scans_per_submap: a new submap starts every this many accepted scans; each takes twice as many.
+    minimum_travel_distance, minimum_travel_heading: travel since the last accepted scan before
+        the next one is processed [m, rad].
+    min_scan_points: scans with fewer valid returns are not processed.
+    coarse_linear_window, coarse_linear_step, coarse_angular_window, coarse_angular_step:
+        the front end's exhaustive search about the odometry's prediction [m, rad].
+    fine_linear_resolution, fine_angular_resolution: the refinement halves its steps down to these.
+    coarse_sigma, fine_sigma: blur of the coarse lookup and of the likelihood field [m].
+    prior_linear_sigma, prior_angular_sigma, odometry_prior_weight: the odometry prior, as in
+        :class:`nav_core.slam.SlamConfig`.
+    minimum_match_response: a front-end match scoring below this keeps the prediction [-].
+    max_match_beams, max_refine_beams: beams of the coarse search and of the refinement.
+    min_map_cells: fewer occupied cells in the submap matched against and the scan is not matched.
+    loop_every: nodes between loop-closure searches (1: every node).
+    loop_search_distance: finished submaps whose centre lies within this of the node are searched [m].
+    loop_submaps_per_search: at most this many of them (the nearest) per search.
+    loop_linear_window, loop_angular_window: half-widths of the branch-and-bound search [m, rad].
+    loop_min_score: a loop match's coarse score (mean blurred-hit value of its beams) must reach this.
+    loop_match_beams: beams of the loop search.
+    loop_skip_newest: the newest finished submaps left out of the loop search (they share the
+        node's own drift and are tied to it already).
+    loop_ambiguity_ratio, loop_ambiguity_radius: a loop match is dropped when a pose farther than the
+        radius from it [m] scores at least this share of its score (1: no check).
+    sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
+        the edges' uncertainties [m, rad]; loop edges are under a Huber kernel.
+    optimize_every: nodes between graph optimisations (once new loop edges are in).
+    """
+
+    resolution: float = 0.05
+    hit_log_odds: float = 0.85
+    miss_log_odds: float = -0.4
+    min_log_odds: float = -2.0
+    max_log_odds: float = 3.5
+    occupied_threshold: int = 65
+    hit_depth: float = 0.01
+    free_space_margin: float = 0.01
+    free_space_margin_per_m: float = 0.0075
+    max_range: float = 25.0
+    no_return_range: float = 5.0
+    scans_per_submap: int = 5
+    minimum_travel_distance: float = 0.05
+    minimum_travel_heading: float = math.radians(3.0)
+    min_scan_points: int = 20
+    coarse_linear_window: float = 0.3
+    coarse_linear_step: float = 0.05
+    coarse_angular_window: float = math.radians(20.0)
+    coarse_angular_step: float = math.radians(2.0)
+    fine_linear_resolution: float = 0.0025
+    fine_angular_resolution: float = math.radians(0.1)
+    coarse_sigma: float = 0.05
+    fine_sigma: float = 0.025
+    prior_linear_sigma: float = 0.2
+    prior_angular_sigma: float = math.radians(10.0)
+    odometry_prior_weight: float = 0.05
+    minimum_match_response: float = 0.25
+    max_match_beams: int = 120
+    max_refine_beams: int = 400
+    min_map_cells: int = 20
+    loop_every: int = 2
+    loop_search_distance: float = 10.0
+    loop_submaps_per_search: int = 2
+    loop_linear_window: float = 3.0
+    loop_angular_window: float = math.radians(20.0)
+    loop_min_score: float = 0.65
+    loop_match_beams: int = 90
+    loop_skip_newest: int = 1
+    loop_ambiguity_ratio: float = 0.9
+    loop_ambiguity_radius: float = 0.5
+    sequential_sigma_linear: float = 0.02
+    sequential_sigma_angular: float = math.radians(0.5)
+    loop_sigma_linear: float = 0.1
+    loop_sigma_angular: float = math.radians(2.0)
+    optimize_every: int = 50
+
+    def __post_init__(self) -> None:
+        require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
+        require_positive("hit_log_odds", self.hit_log_odds)
+        if not (math.isfinite(self.miss_log_odds) and self.miss_log_odds < 0):
+            raise ConfigError("miss_log_odds", f"must be a finite number < 0 (got {self.miss_log_odds!r})")
+        if not (math.isfinite(self.min_log_odds) and self.min_log_odds < 0):
+            raise ConfigError("min_log_odds", f"must be a finite number < 0 (got {self.min_log_odds!r})")
+        require_positive("max_log_odds", self.max_log_odds)
+        require_range("occupied_threshold", self.occupied_threshold, 51, 100)
+        if _logit(self.occupied_threshold / 100.0 - 1e-9) > self.max_log_odds:
+            raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
+        require_non_negative("hit_depth", self.hit_depth)
+        if self.hit_depth >= self.resolution:
+            raise ConfigError("hit_depth", f"must be below one cell ({self.resolution} m)")
+        require_non_negative("free_space_margin", self.free_space_margin)
+        require_range("free_space_margin_per_m", self.free_space_margin_per_m, 0.0, 0.5)
+        require_positive("max_range", self.max_range, 1000.0, "m")
+        require_range("no_return_range", self.no_return_range, 0.0, self.max_range, "m")
+        require_range("scans_per_submap", self.scans_per_submap, 1, 100_000)
+        require_non_negative("minimum_travel_distance", self.minimum_travel_distance)
+        require_non_negative("minimum_travel_heading", self.minimum_travel_heading)
+        require_range("min_scan_points", self.min_scan_points, 3, 100_000)
+        require_non_negative("coarse_linear_window", self.coarse_linear_window, 5.0, "m")
+        require_positive("coarse_linear_step", self.coarse_linear_step)
+        require_range("coarse_angular_window", self.coarse_angular_window, 0.0, math.pi)
+        require_positive("coarse_angular_step", self.coarse_angular_step)
+        n_lin = round(self.coarse_linear_window / self.coarse_linear_step)
+        n_ang = round(self.coarse_angular_window / self.coarse_angular_step)
+        if (2 * n_lin + 1) ** 2 * (2 * n_ang + 1) > 100_000:
+            raise ConfigError("coarse_linear_window", "the coarse search holds more than 100000 poses: "
+                                                      "narrow the windows or widen the steps")
+        for key, coarse in (("fine_linear_resolution", self.coarse_linear_step),
+                            ("fine_angular_resolution", self.coarse_angular_step)):
+            value = getattr(self, key)
+            require_positive(key, value)
+            if not 1e-5 <= value <= coarse:
+                raise ConfigError(key, f"must be in [1e-05, {coarse}] (got {value!r})")
+        for key in ("coarse_sigma", "fine_sigma"):
+            value = getattr(self, key)
+            require_positive(key, value)
+            if not 0.1 * self.resolution <= value <= 10 * self.resolution:
+                raise ConfigError(key, f"must be within 0.1 and 10 cells of {self.resolution} m (got {value!r})")
+        require_positive("prior_linear_sigma", self.prior_linear_sigma)
+        require_positive("prior_angular_sigma", self.prior_angular_sigma)
+        require_non_negative("odometry_prior_weight", self.odometry_prior_weight)
+        require_range("minimum_match_response", self.minimum_match_response, 0.0, 1.0)
+        require_range("max_match_beams", self.max_match_beams, 3, 100_000)
+        require_range("max_refine_beams", self.max_refine_beams, 3, 100_000)
+        require_range("min_map_cells", self.min_map_cells, 1, 10_000_000)
+        require_range("loop_every", self.loop_every, 1, 100_000)
+        require_non_negative("loop_search_distance", self.loop_search_distance)
+        require_range("loop_submaps_per_search", self.loop_submaps_per_search, 0, 1000)
+        require_range("loop_linear_window", self.loop_linear_window, 0.0, 50.0, "m")
+        require_range("loop_angular_window", self.loop_angular_window, 0.0, math.pi)
+        if self.loop_linear_window / self.resolution > 4096:
+            raise ConfigError("loop_linear_window", "must span at most 4096 cells")
+        require_range("loop_min_score", self.loop_min_score, 0.0, 1.0)
+        require_range("loop_match_beams", self.loop_match_beams, 3, 100_000)
+        require_range("loop_skip_newest", self.loop_skip_newest, 0, 100_000)
+        require_range("loop_ambiguity_ratio", self.loop_ambiguity_ratio, 0.0, 1.0)
+        require_non_negative("loop_ambiguity_radius", self.loop_ambiguity_radius, 50.0, "m")
+        for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
+            require_positive(key, getattr(self, key))
+        require_range("optimize_every", self.optimize_every, 1, 100_000)
+
+
+def loop_angular_step(resolution: float, reach: float) -> float:
+    """The angle step [rad] at which a point ``reach`` [m] from the sensor moves one cell (Cartographer's
+    rule ``acos(1 - r^2 / 2 d^2)``), for the loop search; at least 0.05 degree."""
+    reach = max(reach, resolution)
+    return max(math.acos(max(-1.0, 1.0 - resolution**2 / (2.0 * reach**2))), math.radians(0.05))
+
+
+@dataclass(frozen=True)
+class SubmapScanResult:
+    """Outcome of one scan: the pose estimate (map frame) [m, rad]; the match's response (NaN if not
+    matched); whether it was matched; whether it became a node and was inserted; its valid returns;
+    the loop-closure edges it added."""
+
+    pose: Pose2D
+    response: float
+    matched: bool
+    integrated: bool
+    n_points: int
+    loop_closures: int = 0
+
+
+# --- numba kernels -------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
+                 gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m,
+                 l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups):
+    """Trace one scan into a grid [cell units of the arrays]; keep the lookups current about the changes.
+
+    Beams run from (gx0, gy0) to (ex[b], ey[b]); a beam with ``has_hit`` marks a hit ``depth`` cells
+    behind its end and clears up to ``free_margin`` (plus ``free_margin_per_m`` of its length) short of
+    it, one without clears all the way. Per cell one update: a hit if at least as many beams ended in it
+    as crossed it, and the cell is marked in ``seen``. With ``lookups``, the coarse lookup (an unclipped sum of ``kernel`` over occupied
+    cells) gains or loses a kernel where a cell's occupancy changed, and the likelihood field (max of
+    exp(-d^2 inv_two_var) over occupied cells within ``fine_r``, d from a cell's mean hit) is recomputed
+    about every changed cell. Returns the change in the number of occupied cells.
+    """
+    height, width = lo.shape
+    flat = lo.reshape(-1)
+    n_touched = 0
+    for b in range(ex.shape[0]):
+        rx = ex[b]
+        ry = ey[b]
+        length = math.hypot(rx - gx0, ry - gy0)
+        if length <= 0.0:
+            continue
+        if has_hit[b]:
+            reach = length + depth - free_margin - free_margin_per_m * length
+        else:
+            reach = length
+        n = 0
+        if reach > 0.0:
+            f = reach / length
+            n = walk_ray_clipped(gx0, gy0, gx0 + f * (rx - gx0), gy0 + f * (ry - gy0), width, height, buf_x, buf_y)
+        for k in range(n):
+            cx = buf_x[k]
+            cy = buf_y[k]
+            if 0 <= cx < width and 0 <= cy < height:
+                idx = cy * width + cx
+                if hits[idx] == 0 and misses[idx] == 0:
+                    touched[n_touched] = idx
+                    n_touched += 1
+                misses[idx] += 1
+        if has_hit[b]:
+            f_hit = 1.0 + depth / length
+            hx1 = gx0 + f_hit * (rx - gx0)
+            hy1 = gy0 + f_hit * (ry - gy0)
+            if 0.0 <= hx1 < width and 0.0 <= hy1 < height:
+                idx = int(hy1) * width + int(hx1)
+                if hits[idx] == 0 and misses[idx] == 0:
+                    touched[n_touched] = idx
+                    n_touched += 1
+                hits[idx] += 1
+                hx[idx] += rx
+                hy[idx] += ry
+                hc[idx] += 1.0
+    kr = kernel.shape[0] // 2
+    n_dirty = 0
+    d_occ = 0
+    for k in range(n_touched):
+        idx = touched[k]
+        was = flat[idx] >= l_occ
+        hit = hits[idx] > 0 and hits[idx] >= misses[idx]
+        v = flat[idx] + (l_hit if hit else l_miss)
+        flat[idx] = min(max(v, l_min), l_max)
+        seen[idx] = 1
+        now = flat[idx] >= l_occ
+        moved = hits[idx] > 0
+        hits[idx] = 0
+        misses[idx] = 0
+        if was != now:
+            d_occ += 1 if now else -1
+        if not lookups:
+            continue
+        if was != now:
+            sign = 1.0 if now else -1.0
+            iy = idx // width
+            ix = idx - iy * width
+            for ky in range(-kr, kr + 1):
+                y = iy + ky
+                if y < 0 or y >= height:
+                    continue
+                for kx in range(-kr, kr + 1):
+                    x = ix + kx
+                    if 0 <= x < width:
+                        coarse[y, x] += sign * kernel[ky + kr, kx + kr]
+        if was != now or (now and moved):
+            touched[n_dirty] = idx  # reuse the buffer: n_dirty <= k
+            n_dirty += 1
+    if lookups:
+        for k in range(n_dirty):
+            idx = touched[k]
+            iy = idx // width
+            ix = idx - iy * width
+            for y in range(max(iy - fine_r, 0), min(iy + fine_r + 1, height)):
+                for x in range(max(ix - fine_r, 0), min(ix + fine_r + 1, width)):
+                    j = y * width + x
+                    if mark[j] == mark_id:
+                        continue
+                    mark[j] = mark_id
+                    best = 0.0
+                    for yy in range(max(y - fine_r, 0), min(y + fine_r + 1, height)):
+                        for xx in range(max(x - fine_r, 0), min(x + fine_r + 1, width)):
+                            q = yy * width + xx
+                            if flat[q] < l_occ or hc[q] <= 0.0:
+                                continue
+                            dx = x + 0.5 - hx[q] / hc[q]
+                            dy = y + 0.5 - hy[q] / hc[q]
+                            val = math.exp(-(dx * dx + dy * dy) * inv_two_var)
+                            if val > best:
+                                best = val
+                    fine[y, x] = best
+    return d_occ
+
+
+@numba.njit(cache=True)
+def _prior(dx, dy, dth, inv_var_lin, inv_var_ang, weight):
+    return 0.5 * weight * ((dx * dx + dy * dy) * inv_var_lin + dth * dth * inv_var_ang)
+
+
+@numba.njit(cache=True)
+def _coarse_search(coarse, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step, inv_var_lin, inv_var_ang, weight):
+    """Exhaustive search about (x0, y0, th0) [cells, rad] on the clipped coarse lookup, nearest cells.
+    px, py: the points in the robot frame [cells]. Returns (x, y, theta, response)."""
+    height, width = coarse.shape
+    n = px.shape[0]
+    gx = np.empty(n)
+    gy = np.empty(n)
+    best = -np.inf
+    bx, by, bth, bresp = x0, y0, th0, 0.0
+    for a in range(-n_ang, n_ang + 1):
+        th = th0 + a * ang_step
+        c = math.cos(th)
+        s = math.sin(th)
+        for k in range(n):
+            gx[k] = x0 + c * px[k] - s * py[k]
+            gy[k] = y0 + s * px[k] + c * py[k]
+        for i in range(-n_lin, n_lin + 1):
+            ox = i * lin_step
+            for j in range(-n_lin, n_lin + 1):
+                oy = j * lin_step
+                total = 0.0
+                for k in range(n):
+                    u = gx[k] + ox
+                    v = gy[k] + oy
+                    if 0.0 <= u < width and 0.0 <= v < height:
+                        total += min(coarse[int(v), int(u)], 1.0)
+                resp = total / n
+                score = resp - _prior(ox, oy, a * ang_step, inv_var_lin, inv_var_ang, weight)
+                if score > best:
+                    best = score
+                    bx, by, bth, bresp = x0 + ox, y0 + oy, th, resp
+    return bx, by, bth, bresp
+
+
+@numba.njit(cache=True)
+def _bilinear(field, px, py, x, y, th):
+    """Mean bilinear value of ``field`` at the points (robot frame, cells) placed at (x, y, th) [cells]."""
+    height, width = field.shape
+    c = math.cos(th)
+    s = math.sin(th)
+    total = 0.0
+    n = px.shape[0]
+    for k in range(n):
+        u = x + c * px[k] - s * py[k] - 0.5
+        v = y + s * px[k] + c * py[k] - 0.5
+        if not (-1.0 <= u < width and -1.0 <= v < height):
+            continue
+        i0 = int(math.floor(u))
+        j0 = int(math.floor(v))
+        fu = u - i0
+        fv = v - j0
+        acc = 0.0
+        if 0 <= j0 < height:
+            if 0 <= i0 < width:
+                acc += (1.0 - fu) * (1.0 - fv) * field[j0, i0]
+            if i0 + 1 < width:
+                acc += fu * (1.0 - fv) * field[j0, i0 + 1]
+        if j0 + 1 < height:
+            if 0 <= i0 < width:
+                acc += (1.0 - fu) * fv * field[j0 + 1, i0]
+            if i0 + 1 < width:
+                acc += fu * fv * field[j0 + 1, i0 + 1]
+        total += acc
+    return total / n
+
+
+@numba.njit(cache=True)
+def _refine(field, px, py, x, y, th, xp, yp, thp, lin_step, ang_step, lin_min, ang_min,
+            inv_var_lin, inv_var_ang, weight, max_iter):
+    """Hill-climb over the 26 neighbours of the pose, halving the steps down to the minimum [cells, rad];
+    the prior is centred on (xp, yp, thp). Returns (x, y, theta, response)."""
+    resp = _bilinear(field, px, py, x, y, th)
+    best = resp - _prior(x - xp, y - yp, th - thp, inv_var_lin, inv_var_ang, weight)
+    while True:
+        lin_step = max(0.5 * lin_step, lin_min)
+        ang_step = max(0.5 * ang_step, ang_min)
+        for _ in range(max_iter):
+            cx, cy, cth = x, y, th
+            moved = False
+            for a in range(-1, 2):
+                t = cth + a * ang_step
+                for i in range(-1, 2):
+                    for j in range(-1, 2):
+                        if a == 0 and i == 0 and j == 0:
+                            continue
+                        u = cx + i * lin_step
+                        v = cy + j * lin_step
+                        r = _bilinear(field, px, py, u, v, t)
+                        sc = r - _prior(u - xp, v - yp, t - thp, inv_var_lin, inv_var_ang, weight)
+                        if sc > best:
+                            best = sc
+                            resp = r
+                            x, y, th = u, v, t
+                            moved = True
+            if not moved:
+                break
+        if lin_step <= lin_min and ang_step <= ang_min:
+            break
+    return x, y, th, resp
+
+
+@numba.njit(cache=True)
+def _level_score(level, size, gx, gy, a, ix, iy):
+    """Sum over the points of angle ``a`` of pyramid ``level`` at offset (ix, iy) [cells]: an upper bound
+    of every level-0 score of offsets ix .. ix + size - 1, iy .. iy + size - 1."""
+    height, width = level.shape
+    total = 0
+    for k in range(gx.shape[1]):
+        u = gx[a, k] + ix
+        v = gy[a, k] + iy
+        if u < 0:
+            if u + size <= 0:
+                continue
+            u = 0
+        if v < 0:
+            if v + size <= 0:
+                continue
+            v = 0
+        if u < width and v < height:
+            total += level[v, u]
+    return total
+
+
+@numba.njit(cache=True)
+def _branch_and_bound(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r):
+    """Best (angle, ix, iy) over angles x offsets [-w, w]^2 [cells] of the level-0 score (sum of the
+    points' uint8 lookups), depth-first from the coarsest level, best child first, pruning blocks whose
+    bound is not above the best found; only totals above ``min_total`` count, and offsets within ``ex_r``
+    cells (Chebyshev) of (ex_x, ex_y) are left out (ex_r < 0: none). Returns (a, ix, iy, total), total -1
+    when nothing beats ``min_total``."""
+    n_levels = pyramid.shape[0]
+    top = n_levels - 1
+    step = 1 << top
+    n_ang = gx.shape[0]
+    per_axis = (2 * w) // step + 1
+    n_top = n_ang * per_axis * per_axis
+    cap = n_top + 4 * n_levels + 8
+    st_a = np.empty(cap, dtype=np.int64)
+    st_x = np.empty(cap, dtype=np.int64)
+    st_y = np.empty(cap, dtype=np.int64)
+    st_l = np.empty(cap, dtype=np.int64)
+    st_s = np.empty(cap, dtype=np.int64)
+    scores = np.empty(n_top, dtype=np.int64)
+    ca = np.empty(n_top, dtype=np.int64)
+    cx = np.empty(n_top, dtype=np.int64)
+    cy = np.empty(n_top, dtype=np.int64)
+    m = 0
+    for a in range(n_ang):
+        for i in range(per_axis):
+            for j in range(per_axis):
+                ix = -w + i * step
+                iy = -w + j * step
+                ca[m] = a
+                cx[m] = ix
+                cy[m] = iy
+                scores[m] = _level_score(pyramid[top], step, gx, gy, a, ix, iy)
+                m += 1
+    order = np.argsort(scores[:m], kind="mergesort")  # ascending: the best ends on top of the stack
+    sp = 0
+    for q in range(m):
+        k = order[q]
+        if scores[k] > min_total:
+            st_a[sp] = ca[k]
+            st_x[sp] = cx[k]
+            st_y[sp] = cy[k]
+            st_l[sp] = top
+            st_s[sp] = scores[k]
+            sp += 1
+    best = min_total
+    ba, bx, by = -1, 0, 0
+    ch_s = np.empty(4, dtype=np.int64)
+    ch_x = np.empty(4, dtype=np.int64)
+    ch_y = np.empty(4, dtype=np.int64)
+    while sp > 0:
+        sp -= 1
+        if st_s[sp] <= best:
+            continue
+        a, ix, iy, lev, sc = st_a[sp], st_x[sp], st_y[sp], st_l[sp], st_s[sp]
+        if lev == 0:
+            if ex_r >= 0 and abs(ix - ex_x) <= ex_r and abs(iy - ex_y) <= ex_r:
+                continue
+            best = sc
+            ba, bx, by = a, ix, iy
+            continue
+        half = 1 << (lev - 1)
+        nc = 0
+        for di in range(2):
+            for dj in range(2):
+                x = ix + di * half
+                y = iy + dj * half
+                if x > w or y > w:
+                    continue
+                s = _level_score(pyramid[lev - 1], half, gx, gy, a, x, y)
+                if s > best:
+                    ch_s[nc] = s
+                    ch_x[nc] = x
+                    ch_y[nc] = y
+                    nc += 1
+        # push the children in ascending order of score, so the best is explored first
+        for p in range(nc):
+            lo_i = p
+            for q in range(p + 1, nc):
+                if ch_s[q] < ch_s[lo_i]:
+                    lo_i = q
+            ch_s[p], ch_s[lo_i] = ch_s[lo_i], ch_s[p]
+            ch_x[p], ch_x[lo_i] = ch_x[lo_i], ch_x[p]
+            ch_y[p], ch_y[lo_i] = ch_y[lo_i], ch_y[p]
+            st_a[sp] = a
+            st_x[sp] = ch_x[p]
+            st_y[sp] = ch_y[p]
+            st_l[sp] = lev - 1
+            st_s[sp] = ch_s[p]
+            sp += 1
+    return ba, bx, by, (best if ba >= 0 else -1)
+
+
+# --- grids and submaps -----------------------------------------------------------
+
+
+def _kernel(sigma: float, resolution: float) -> np.ndarray:
+    r = max(1, int(math.ceil(3.0 * sigma / resolution)))
+    k = np.arange(-r, r + 1) * resolution
+    g = np.exp(-0.5 * k**2 / sigma**2)
+    return np.outer(g, g) / g.sum()  # a straight wall one cell thick peaks at 1 along its centre line
+
+
+class _Grid:
+    """A log-odds grid in a local frame that grows to hold what is inserted; cell (0, 0) of the arrays
+    is cell (off_x, off_y) of the frame's lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...))."""
+
+    PAD_CELLS = 100
+
+    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, first_pad: float = 0.0) -> None:
+        self.cfg = cfg
+        self.res = cfg.resolution
+        self.lookups = lookups
+        self.off_x = self.off_y = 0
+        self.kernel = _kernel(cfg.coarse_sigma, self.res)
+        self.fine_r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / self.res)))
+        self.inv_two_var = 0.5 * (self.res / cfg.fine_sigma) ** 2
+        self.l_occ = _logit(cfg.occupied_threshold / 100.0)
+        self.n_occupied = 0
+        self.n_scans = 0
+        self._mark_id = 0
+        self.first_pad = first_pad  # room [m] about the first scan's box, so that growing is rare
+        self._alloc(1, 1)
+
+    def _alloc(self, h: int, w: int) -> None:
+        self.lo = np.zeros((h, w), dtype=np.float32)
+        self.seen = np.zeros(h * w, dtype=np.uint8)
+        self.hx = np.zeros(h * w)
+        self.hy = np.zeros(h * w)
+        self.hc = np.zeros(h * w, dtype=np.float32)
+        self.hits = np.zeros(h * w, dtype=np.int16)
+        self.misses = np.zeros(h * w, dtype=np.int16)
+        if self.lookups:
+            self.coarse = np.zeros((h, w), dtype=np.float32)
+            self.fine = np.zeros((h, w), dtype=np.float32)
+            self.mark = np.zeros(h * w, dtype=np.int32)
+        else:
+            self.coarse = self.fine = np.zeros((1, 1), dtype=np.float32)
+            self.mark = np.zeros(1, dtype=np.int32)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.lo.shape
+
+    def ensure(self, x_min: float, y_min: float, x_max: float, y_max: float) -> None:
+        """Grow the arrays (in chunks) so that the box [m, local frame] lies on them with a margin."""
+        margin = self.kernel.shape[0] + self.fine_r + 3
+        if not self.n_scans:
+            margin += int(self.first_pad / self.res)
+        i0 = math.floor(x_min / self.res) - margin
+        j0 = math.floor(y_min / self.res) - margin
+        i1 = math.floor(x_max / self.res) + margin
+        j1 = math.floor(y_max / self.res) + margin
+        h, w = self.lo.shape
+        if self.n_scans and i0 >= self.off_x and j0 >= self.off_y and i1 < self.off_x + w and j1 < self.off_y + h:
+            return
+        if self.n_scans:
+            i0, j0 = min(i0, self.off_x), min(j0, self.off_y)
+            i1, j1 = max(i1, self.off_x + w - 1), max(j1, self.off_y + h - 1)
+        # grown by half its size (at least PAD_CELLS) where it grows, so that growing is rare
+        px = max(self.PAD_CELLS, w // 2) if self.n_scans else self.PAD_CELLS
+        py = max(self.PAD_CELLS, h // 2) if self.n_scans else self.PAD_CELLS
+        ni0 = i0 - px if i0 < self.off_x or not self.n_scans else i0
+        nj0 = j0 - py if j0 < self.off_y or not self.n_scans else j0
+        ni1 = i1 + px if i1 >= self.off_x + w or not self.n_scans else i1
+        nj1 = j1 + py if j1 >= self.off_y + h or not self.n_scans else j1
+        nw, nh = ni1 - ni0 + 1, nj1 - nj0 + 1
+        if nw * nh > MAX_SUBMAP_CELLS:
+            raise ConfigError("resolution", f"a submap of {nw} x {nh} cells at {self.res} m exceeds "
+                                            f"{MAX_SUBMAP_CELLS} cells: lower max_range or coarsen the resolution")
+        old = (self.lo, self.seen, self.hx, self.hy, self.hc, self.coarse, self.fine)
+        ox, oy = self.off_x, self.off_y
+        self._alloc(nh, nw)
+        self.off_x, self.off_y = ni0, nj0
+        if self.n_scans:
+            dx, dy = ox - ni0, oy - nj0  # where the old arrays' cell (0, 0) lies in the new ones
+            lo, seen, hx, hy, hc, coarse, fine = old
+            sl = np.s_[dy:dy + h, dx:dx + w]
+            self.lo[sl] = lo
+            self.seen.reshape(nh, nw)[sl] = seen.reshape(h, w)
+            hc2 = hc.reshape(h, w)
+            # the hit sums are in array cells: they move with the arrays' origin
+            self.hx.reshape(nh, nw)[sl] = hx.reshape(h, w) + dx * hc2
+            self.hy.reshape(nh, nw)[sl] = hy.reshape(h, w) + dy * hc2
+            self.hc.reshape(nh, nw)[sl] = hc2
+            if self.lookups:
+                self.coarse[sl] = coarse
+                self.fine[sl] = fine
+
+    def insert(self, sensor: Pose2D, ends_local: np.ndarray, has_hit: np.ndarray) -> None:
+        """Trace beams from ``sensor`` (local frame) to ``ends_local`` (M, 2) [m]; hits where ``has_hit``."""
+        cfg = self.cfg
+        xs = np.concatenate((ends_local[:, 0], [sensor.x]))
+        ys = np.concatenate((ends_local[:, 1], [sensor.y]))
+        self.ensure(float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+        h, w = self.lo.shape
+        inv = 1.0 / self.res
+        gx0 = sensor.x * inv - self.off_x
+        gy0 = sensor.y * inv - self.off_y
+        ex = np.ascontiguousarray(ends_local[:, 0] * inv - self.off_x)
+        ey = np.ascontiguousarray(ends_local[:, 1] * inv - self.off_y)
+        walk = int(np.sum(np.abs(ex - gx0) + np.abs(ey - gy0))) + 4 * len(ex) + 8
+        cap = ray_buffer_size(w, h)
+        touched = np.empty(walk + len(ex) + 8, dtype=np.int64)
+        buf_x = np.empty(cap, dtype=np.int64)
+        buf_y = np.empty(cap, dtype=np.int64)
+        self._mark_id += 1
+        self.n_occupied += _insert_scan(
+            self.lo, self.seen, self.hx, self.hy, self.hc, self.coarse, self.fine, self.mark, self._mark_id,
+            self.hits, self.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, np.ascontiguousarray(has_hit),
+            cfg.hit_depth * inv, cfg.free_space_margin * inv, cfg.free_space_margin_per_m,
+            cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds, self.l_occ,
+            self.kernel, self.fine_r, self.inv_two_var, self.lookups)
+        self.n_scans += 1
+
+    def to_cells(self, pose: Pose2D) -> tuple[float, float]:
+        """A local position [m] in the arrays' cell units."""
+        return pose.x / self.res - self.off_x, pose.y / self.res - self.off_y
+
+
+@dataclass
+class _Submap:
+    """A submap: its anchor node (whose frame it is in), its grid while active, and once finished the
+    lookups the loop search needs (the clipped coarse lookup and the likelihood field, as uint8,
+    cropped to the cells it saw)."""
+
+    anchor: int
+    grid: _Grid | None
+    nodes: list[int]
+    off_x: int = 0
+    off_y: int = 0
+    coarse_u8: np.ndarray | None = None
+    fine_u8: np.ndarray | None = None
+    centre: tuple[float, float] = (0.0, 0.0)  # mean position of its nodes, local frame [m]
+
+    def finish(self, node_local: list[Pose2D]) -> None:
+        g = self.grid
+        h, w = g.shape
+        rows = np.nonzero(g.seen.reshape(h, w).any(axis=1))[0]
+        cols = np.nonzero(g.seen.reshape(h, w).any(axis=0))[0]
+        m = g.kernel.shape[0]
+        j0, j1 = (max(0, rows[0] - m), min(h, rows[-1] + m + 1)) if len(rows) else (0, 1)
+        i0, i1 = (max(0, cols[0] - m), min(w, cols[-1] + m + 1)) if len(cols) else (0, 1)
+        self.off_x, self.off_y = g.off_x + i0, g.off_y + j0
+        self.coarse_u8 = np.round(np.clip(g.coarse[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
+        self.fine_u8 = np.round(np.clip(g.fine[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
+        self.centre = (float(np.mean([p.x for p in node_local])), float(np.mean([p.y for p in node_local])))
+        self.grid = None
+
+
+def _pyramid(level0: np.ndarray, n_levels: int) -> np.ndarray:
+    """(n_levels, H, W) uint8: level h at (y, x) is the max of level 0 over [y, y + 2^h) x [x, x + 2^h)."""
+    h, w = level0.shape
+    out = np.zeros((n_levels, h, w), dtype=np.uint8)
+    out[0] = level0
+    for lev in range(1, n_levels):
+        s = 1 << (lev - 1)
+        prev = out[lev - 1]
+        cur = prev.copy()
+        if s < w:
+            np.maximum(cur[:, :w - s], prev[:, s:], out=cur[:, :w - s])
+        tmp = cur.copy()
+        if s < h:
+            np.maximum(tmp[:h - s, :], cur[s:, :], out=tmp[:h - s, :])
+        out[lev] = tmp
+    return out
+
+
+# --- the SLAM ------------------------------------------------------------------
+
+
+class SubmapSlam:
+    """Online 2D SLAM over growing submaps with a pose graph (see the module's docstring).
+
+    ``process(odom_pose, scan)`` takes each scan with the odometry pose it was taken at; the map frame
+    is the first scan's odometry frame (or ``initial_pose``).
+    """
+
+    def __init__(self, config: SubmapSlamConfig | None = None, initial_pose: Pose2D | None = None) -> None:
+        self.config = config or SubmapSlamConfig()
+        cfg = self.config
+        self.graph = PoseGraph()
+        self._initial_pose = initial_pose
+        self._map_from_odom: Pose2D | None = None
+        self._pose = initial_pose or Pose2D()
+        self._last_odom: Pose2D | None = None
+        self._scans: list[tuple[np.ndarray, np.ndarray, Pose2D]] = []  # per node: ends, has_hit (robot frame), sensor
+        self._submaps: list[_Submap] = []
+        self._active: list[_Submap] = []
+        self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
+        self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
+        self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._pending_loops = 0
+        self._since_optimize = 0
+        self.n_integrated = 0
+        self.n_matched = 0
+        self.n_loop_closures = 0
+        self.n_loop_searches = 0
+        self.n_loop_ambiguous = 0
+        self.n_optimizations = 0
+        self._n_levels = max(1, int(math.ceil(math.log2(max(2.0, cfg.loop_linear_window / cfg.resolution)))) - 1)
+
+    # --- outputs ---
+    @property
+    def pose(self) -> Pose2D:
+        """The latest pose estimate in the map frame [m, rad]."""
+        return self._pose
+
+    @property
+    def map_to_odom(self) -> Pose2D:
+        """The odom frame's pose in the map frame [m, rad]."""
+        return self._map_from_odom or Pose2D()
+
+    @property
+    def n_submaps(self) -> int:
+        return len(self._submaps)
+
+    def node_poses(self) -> np.ndarray:
+        """(N, 3) optimised poses of the nodes (the accepted scans) [m, rad]."""
+        return self.graph.poses()
+
+    def finish(self, iterations: int = 30) -> None:
+        """A last optimisation of the graph with every loop edge found (call once the log is over)."""
+        if self._pending_loops or self.n_optimizations:
+            self.graph.optimize(max_iterations=iterations)
+            self.n_optimizations += 1
+            self._pending_loops = 0
+            self._after_optimize()
+
+    def occupancy_grid(self) -> OccupancyGrid:
+        """The map: every node's scan at its optimised pose, on a grid spanning what they saw
+        (-1 never observed, else round(100 p))."""
+        cfg = self.config
+        if not self._scans:
+            return OccupancyGrid(MapMetaData(cfg.resolution, 1, 1, Pose2D()), np.full((1, 1), UNKNOWN, np.int8))
+        grid = _Grid(cfg, lookups=False)
+        poses = self.graph.poses()
+        ends_all = []
+        for k, (ends, _, sensor) in enumerate(self._scans):
+            p = Pose2D(*poses[k])
+            ends_all.append(_transform(ends, p))
+            s = p.compose(sensor)
+            ends_all.append(np.array([[s.x, s.y]]))
+        xy = np.concatenate(ends_all)
+        grid.ensure(float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
+        for k, (ends, has_hit, sensor) in enumerate(self._scans):
+            p = Pose2D(*poses[k])
+            grid.insert(p.compose(sensor), _transform(ends, p), has_hit)
+        observed = grid.seen.reshape(grid.shape) > 0
+        with np.errstate(over="ignore"):
+            prob = 1.0 / (1.0 + np.exp(-grid.lo.astype(np.float64)))
+        data = np.round(100.0 * prob).astype(np.int8)
+        data[~observed] = UNKNOWN
+        info = MapMetaData(cfg.resolution, grid.shape[1], grid.shape[0],
+                           Pose2D(grid.off_x * cfg.resolution, grid.off_y * cfg.resolution, 0.0))
+        return OccupancyGrid(info, data)
+
+    # --- processing ---
+    def update(self, odom_pose: Pose2D, scan: LaserScan) -> Pose2D:
+        return self.process(odom_pose, scan).pose
+
+    def process(self, odom_pose: Pose2D, scan: LaserScan) -> SubmapScanResult:
+        """One scan taken at ``odom_pose`` (odom frame)."""
+        if not all(math.isfinite(v) for v in (odom_pose.x, odom_pose.y, odom_pose.theta)):
+            raise ValueError(f"odometry pose must be finite (got {odom_pose!r})")
+        cfg = self.config
+        if self._map_from_odom is None:
+            start = self._initial_pose or odom_pose
+            self._map_from_odom = start.compose(odom_pose.inverse())
+        predicted = self._map_from_odom.compose(odom_pose)
+        self._pose = predicted
+        ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
+        n_points = int(has_hit.sum())
+        skipped = SubmapScanResult(predicted, math.nan, False, False, n_points)
+        if self._last_odom is not None:
+            moved = odom_pose.relative_to(self._last_odom)
+            if math.hypot(moved.x, moved.y) < cfg.minimum_travel_distance \
+                    and abs(moved.theta) < cfg.minimum_travel_heading:
+                return skipped
+        if n_points < cfg.min_scan_points:
+            return skipped
+        pose, response, matched = predicted, math.nan, False
+        target = self._active[0] if self._active else None
+        if target is not None and target.grid.n_occupied >= cfg.min_map_cells:
+            frame = self.graph.pose(target.anchor)
+            local, response = self._match(target.grid, ends[has_hit], predicted.relative_to(frame))
+            if response >= cfg.minimum_match_response:
+                pose, matched = frame.compose(local), True
+                self.n_matched += 1
+        n = self.graph.add_node(pose)
+        if n > 0:
+            self.graph.add_edge(n - 1, n, pose.relative_to(self.graph.pose(n - 1)), self._seq_info)
+        self._scans.append((ends, has_hit, scan.sensor_pose))
+        self._insert(n, pose, ends, has_hit, scan.sensor_pose)
+        self._last_odom = odom_pose
+        self.n_integrated += 1
+        closed = 0
+        if n % cfg.loop_every == 0:
+            closed = self._close_loops(n, ends[has_hit])
+        self._since_optimize += 1
+        if self._pending_loops and self._since_optimize >= cfg.optimize_every:
+            self.graph.optimize(max_iterations=5)
+            self.n_optimizations += 1
+            self._pending_loops = 0
+            self._after_optimize()
+        pose = self.graph.pose(n)
+        self._map_from_odom = pose.compose(odom_pose.inverse())
+        self._pose = pose
+        return SubmapScanResult(pose, response, matched, True, n_points, closed)
+
+    def _after_optimize(self) -> None:
+        self._since_optimize = 0
+
+    def _match(self, grid: _Grid, points: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
+        """Coarse-to-fine match of the points (robot frame) in ``grid`` about ``predicted`` (its frame)."""
+        cfg = self.config
+        inv = 1.0 / grid.res
+        x0, y0 = grid.to_cells(predicted)
+        pts = _subsample(points, cfg.max_match_beams) * inv
+        lin_step = cfg.coarse_linear_step * inv
+        inv_var_lin = 1.0 / (cfg.prior_linear_sigma * inv) ** 2
+        inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
+        x, y, th, _ = _coarse_search(
+            grid.coarse, np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), x0, y0, predicted.theta,
+            int(round(cfg.coarse_linear_window / cfg.coarse_linear_step)), lin_step,
+            int(round(cfg.coarse_angular_window / cfg.coarse_angular_step)), cfg.coarse_angular_step,
+            inv_var_lin, inv_var_ang, cfg.odometry_prior_weight)
+        fine_pts = _subsample(points, cfg.max_refine_beams) * inv
+        x, y, th, resp = _refine(
+            grid.fine, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]), x, y, th,
+            x0, y0, predicted.theta, lin_step, cfg.coarse_angular_step, cfg.fine_linear_resolution * inv,
+            cfg.fine_angular_resolution, inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8)
+        return Pose2D((x + grid.off_x) * grid.res, (y + grid.off_y) * grid.res, wrap_angle(th)), float(resp)
+
+    def _insert(self, n: int, pose: Pose2D, ends: np.ndarray, has_hit: np.ndarray, sensor_pose: Pose2D) -> None:
+        cfg = self.config
+        if not self._active or self._active[-1].grid.n_scans >= cfg.scans_per_submap:
+            sub = _Submap(n, _Grid(cfg, lookups=True, first_pad=0.25 * cfg.max_range), [])
+            self._submaps.append(sub)
+            self._active.append(sub)
+        for sub in self._active:
+            frame = self.graph.pose(sub.anchor)
+            local = pose.relative_to(frame)
+            sub.grid.insert(local.compose(sensor_pose), _transform(ends, local), has_hit)
+            sub.nodes.append(n)
+        if self._active[0].grid.n_scans >= 2 * cfg.scans_per_submap:
+            done = self._active.pop(0)
+            frame = self.graph.pose(done.anchor)
+            done.finish([self.graph.pose(k).relative_to(frame) for k in done.nodes])
+
+    # --- loop closure ---
+    def _close_loops(self, n: int, points: np.ndarray) -> int:
+        cfg = self.config
+        finished = [s for s in self._submaps if s.grid is None]
+        finished = finished[: max(0, len(finished) - cfg.loop_skip_newest)]
+        if not finished or cfg.loop_submaps_per_search == 0:
+            return 0
+        pose = self.graph.pose(n)
+        cands = []
+        for s in finished:
+            c = self.graph.pose(s.anchor).compose(Pose2D(s.centre[0], s.centre[1], 0.0))
+            d = math.hypot(c.x - pose.x, c.y - pose.y)
+            if d <= cfg.loop_search_distance:
+                cands.append((d, s.anchor, s))
+        cands.sort(key=lambda t: (t[0], t[1]))
+        closed = 0
+        for _, _, s in cands[: cfg.loop_submaps_per_search]:
+            frame = self.graph.pose(s.anchor)
+            found = self._loop_match(s, points, pose.relative_to(frame))
+            self.n_loop_searches += 1
+            if found is not None:
+                self.graph.add_edge(s.anchor, n, found, self._loop_info, robust=True)
+                closed += 1
+        self.n_loop_closures += closed
+        self._pending_loops += closed
+        return closed
+
+    def _loop_match(self, s: _Submap, points: np.ndarray, predicted: Pose2D) -> Pose2D | None:
+        """Branch-and-bound match of the points in a finished submap about ``predicted`` (its frame), then a
+        refinement on its likelihood field; None when the best score is below ``loop_min_score``."""
+        cfg = self.config
+        res = cfg.resolution
+        pyr = self._pyramids.get(s.anchor)
+        if pyr is None:
+            pyr = _pyramid(s.coarse_u8, self._n_levels)
+            self._pyramids[s.anchor] = pyr
+            if len(self._pyramids) > PYRAMID_CACHE:
+                self._pyramids.popitem(last=False)
+        else:
+            self._pyramids.move_to_end(s.anchor)
+        pts = _subsample(points, cfg.loop_match_beams)
+        reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
+        dth = loop_angular_step(res, reach)
+        n_ang = int(math.ceil(cfg.loop_angular_window / dth))
+        angles = predicted.theta + dth * np.arange(-n_ang, n_ang + 1)
+        c, si = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        x0 = predicted.x / res - s.off_x
+        y0 = predicted.y / res - s.off_y
+        gx = np.floor(x0 + (c * pts[None, :, 0] - si * pts[None, :, 1]) / res).astype(np.int64)
+        gy = np.floor(y0 + (si * pts[None, :, 0] + c * pts[None, :, 1]) / res).astype(np.int64)
+        w = int(round(cfg.loop_linear_window / res))
+        min_total = int(cfg.loop_min_score * 255 * len(pts))
+        a, ix, iy, total = _branch_and_bound(pyr, gx, gy, w, min_total, 0, 0, -1)
+        if total < 0:
+            return None
+        if cfg.loop_ambiguity_ratio < 1.0:
+            # a place that looks as good elsewhere in the window (a corridor, a row of doors) is no match
+            r = int(round(cfg.loop_ambiguity_radius / res))
+            _, _, _, other = _branch_and_bound(pyr, gx, gy, w, int(cfg.loop_ambiguity_ratio * total), ix, iy, r)
+            if other >= 0:
+                self.n_loop_ambiguous += 1
+                return None
+        th = float(angles[a])
+        fine_pts = _subsample(points, cfg.max_refine_beams) / res
+        x, y, th, _ = _refine(s.fine_u8, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]),
+                              x0 + ix, y0 + iy, th, x0 + ix, y0 + iy, th, 1.0, dth,
+                              cfg.fine_linear_resolution / res, cfg.fine_angular_resolution,
+                              1.0, 1.0, 0.0, 8)
+        return Pose2D((x + s.off_x) * res, (y + s.off_y) * res, wrap_angle(th))
+
+
+# --- helpers ---------------------------------------------------------------------
+
+
+def _beams(scan: LaserScan, max_range: float, no_return_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """End points (M, 2) in the robot frame and whether each is a hit: the valid returns within
+    ``max_range``; returns beyond it cut at ``max_range``; no-return beams (at or beyond the range
+    limit, or +inf) cut at ``no_return_range`` (left out when that is 0). NaN and short readings are left out."""
+    r = scan.ranges
+    a = scan.angles + scan.sensor_pose.theta
+    with np.errstate(invalid="ignore"):
+        valid = scan.valid_mask()
+        no_return = (np.isposinf(r) | (r >= scan.range_max)) & ~np.isnan(r)
+        hit = valid & (r <= max_range)
+        far = valid & (r > max_range)
+    length = np.where(hit, r, np.where(far, max_range, no_return_range))
+    keep = hit | far | (no_return & (no_return_range > 0))
+    sp = scan.sensor_pose
+    ends = np.column_stack((sp.x + length[keep] * np.cos(a[keep]), sp.y + length[keep] * np.sin(a[keep])))
+    return ends, hit[keep]
+
+
+def _transform(points: np.ndarray, pose: Pose2D) -> np.ndarray:
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    out = np.empty_like(points)
+    out[:, 0] = pose.x + c * points[:, 0] - s * points[:, 1]
+    out[:, 1] = pose.y + s * points[:, 0] + c * points[:, 1]
+    return out
+
+
+def _subsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    n = len(points)
+    if n <= max_points:
+        return points
+    idx = np.floor(np.arange(max_points) * (n / max_points)).astype(np.int64)
+    return points[idx]
