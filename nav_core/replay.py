@@ -5,6 +5,9 @@ a ROS 2 bag, see :mod:`nav_core.logs`) with :class:`~nav_core.slam.OccupancyGrid
 and writes ``DIR/map.yaml`` + ``DIR/map.pgm`` (map_server format), the
 trajectory (``DIR/trajectory.tum``, or ``.csv`` with ``--format csv``) and
 ``DIR/replay.json`` (scans, time per scan, map size, what the readers noted).
+``--backend submap`` maps with :class:`~nav_core.submap_slam.SubmapSlam` instead
+(growing submaps, no map rectangle, per-scan cost bounded by the LiDAR's reach,
+branch-and-bound loop closure): for building-scale logs.
 ``--amcl MAP.yaml`` localizes the same log on a map instead (a map written
 by ``--slam`` from the same log shares its frame: the first scan's odometry
 pose), and writes the trajectory and the summary.
@@ -303,6 +306,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=0.05, help="SLAM map cell size [m] (default: 0.05)")
     p.add_argument("--margin", type=float, default=1.0,
                    help="SLAM map: extra room beyond the odometry extent plus the LiDAR's reach [m] (default: 1)")
+    p.add_argument("--backend", choices=["grid", "submap"], default="grid",
+                   help="--slam: 'grid', nav_core.slam on one map rectangle sized from the log (the default), or "
+                        "'submap', nav_core.submap_slam: growing submaps, per-scan cost bounded by the LiDAR's "
+                        "reach, loop closure by branch and bound (--margin does not apply)")
     p.add_argument("--max-scans", type=int, default=None, help="replay only the first N scans")
     p.add_argument("--format", choices=["tum", "csv"], default="tum", help="trajectory file format (default: tum)")
     p.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
@@ -325,11 +332,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.max_scans:  # the map spans the scans replayed, not the whole log
             log.scans = log.scans[:args.max_scans]
         if args.slam:
-            config = slam_config_for(log, args.resolution, args.margin)
-            result = replay_slam(log, config)
+            if args.backend == "submap":
+                config = submap_config_for(log, args.resolution)
+                result = replay_submap_slam(log, config)
+            else:
+                config = slam_config_for(log, args.resolution, args.margin)
+                result = replay_slam(log, config)
             grid = result.grid
             yaml_path = map_io.save_map(grid, args.out / "map.yaml", occupied_thresh=config.occupied_threshold / 100.0)
-            summary.update(mode="slam", map=str(yaml_path), map_cells=[grid.info.width, grid.info.height],
+            summary.update(mode="slam", backend=args.backend, map=str(yaml_path), map_cells=[grid.info.width, grid.info.height],
                            map_size_m=[round(v, 3) for v in grid.info.size_m], resolution_m=grid.info.resolution,
                            map_origin_m=[grid.info.origin.x, grid.info.origin.y],
                            map_fractions={k: round(v, 4) for k, v in map_fractions(grid).items()},

@@ -56,6 +56,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy import ndimage
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .geometry import Pose2D, wrap_angle
@@ -108,8 +109,11 @@ class SubmapSlamConfig:
     loop_linear_window, loop_angular_window: half-widths of the branch-and-bound search [m, rad].
     loop_min_score: a loop match's coarse score (mean blurred-hit value of its beams) must reach this.
     loop_match_beams: beams of the loop search.
-    loop_skip_newest: the newest finished submaps left out of the loop search (they share the
-        node's own drift and are tied to it already).
+    loop_min_travel: finished submaps whose newest node lies less than this far back along the
+        front end's path [m] are left out of the loop search (they share the node's drift and are
+        tied to it by the sequential edges already).
+    loop_blur: the blur of the loop search's lookup [m].
+    loop_unknown_value: what a point scores in the loop search where the submap saw nothing [-].
     loop_ambiguity_ratio, loop_ambiguity_radius: a loop match is dropped when a pose farther than the
         radius from it [m] scores at least this share of its score (1: no check).
     sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
@@ -143,7 +147,7 @@ class SubmapSlamConfig:
     prior_linear_sigma: float = 0.2
     prior_angular_sigma: float = math.radians(10.0)
     odometry_prior_weight: float = 0.05
-    minimum_match_response: float = 0.25
+    minimum_match_response: float = 0.1
     max_match_beams: int = 120
     max_refine_beams: int = 400
     min_map_cells: int = 20
@@ -154,8 +158,10 @@ class SubmapSlamConfig:
     loop_angular_window: float = math.radians(20.0)
     loop_min_score: float = 0.65
     loop_match_beams: int = 90
-    loop_skip_newest: int = 1
+    loop_min_travel: float = 10.0
     loop_ambiguity_ratio: float = 0.9
+    loop_unknown_value: float = 0.5
+    loop_blur: float = 0.05
     loop_ambiguity_radius: float = 0.5
     sequential_sigma_linear: float = 0.02
     sequential_sigma_angular: float = math.radians(0.5)
@@ -221,8 +227,13 @@ class SubmapSlamConfig:
             raise ConfigError("loop_linear_window", "must span at most 4096 cells")
         require_range("loop_min_score", self.loop_min_score, 0.0, 1.0)
         require_range("loop_match_beams", self.loop_match_beams, 3, 100_000)
-        require_range("loop_skip_newest", self.loop_skip_newest, 0, 100_000)
+        require_non_negative("loop_min_travel", self.loop_min_travel)
         require_range("loop_ambiguity_ratio", self.loop_ambiguity_ratio, 0.0, 1.0)
+        require_range("loop_unknown_value", self.loop_unknown_value, 0.0, 1.0)
+        require_range("loop_blur", self.loop_blur, 0.1 * self.resolution, 10 * self.resolution, "m")
+        if self.loop_unknown_value >= self.loop_min_score:
+            raise ConfigError("loop_unknown_value", "must be below loop_min_score (a scan in unseen space "
+                                                    "would close a loop)")
         require_non_negative("loop_ambiguity_radius", self.loop_ambiguity_radius, 50.0, "m")
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
@@ -597,13 +608,15 @@ def _kernel(sigma: float, resolution: float) -> np.ndarray:
     return np.outer(g, g) / g.sum()  # a straight wall one cell thick peaks at 1 along its centre line
 
 
+PAD_CELLS = 100
+"""Cells a submap grows by at least, where it grows [-]."""
+
+
 class _Grid:
     """A log-odds grid in a local frame that grows to hold what is inserted; cell (0, 0) of the arrays
     is cell (off_x, off_y) of the frame's lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...))."""
 
-    PAD_CELLS = 100
-
-    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, first_pad: float = 0.0) -> None:
+    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, first_pad: float = 0.0, pad_cells: int = PAD_CELLS) -> None:
         self.cfg = cfg
         self.res = cfg.resolution
         self.lookups = lookups
@@ -616,6 +629,7 @@ class _Grid:
         self.n_scans = 0
         self._mark_id = 0
         self.first_pad = first_pad  # room [m] about the first scan's box, so that growing is rare
+        self.pad_cells = pad_cells
         self._alloc(1, 1)
 
     def _alloc(self, h: int, w: int) -> None:
@@ -654,8 +668,8 @@ class _Grid:
             i0, j0 = min(i0, self.off_x), min(j0, self.off_y)
             i1, j1 = max(i1, self.off_x + w - 1), max(j1, self.off_y + h - 1)
         # grown by half its size (at least PAD_CELLS) where it grows, so that growing is rare
-        px = max(self.PAD_CELLS, w // 2) if self.n_scans else self.PAD_CELLS
-        py = max(self.PAD_CELLS, h // 2) if self.n_scans else self.PAD_CELLS
+        px = max(self.pad_cells, w // 2) if self.n_scans else self.pad_cells
+        py = max(self.pad_cells, h // 2) if self.n_scans else self.pad_cells
         ni0 = i0 - px if i0 < self.off_x or not self.n_scans else i0
         nj0 = j0 - py if j0 < self.off_y or not self.n_scans else j0
         ni1 = i1 + px if i1 >= self.off_x + w or not self.n_scans else i1
@@ -729,17 +743,28 @@ class _Submap:
     fine_u8: np.ndarray | None = None
     centre: tuple[float, float] = (0.0, 0.0)  # mean position of its nodes, local frame [m]
 
-    def finish(self, node_local: list[Pose2D]) -> None:
+    def finish(self, node_local: list[Pose2D], unknown_value: float, loop_kernel: np.ndarray) -> None:
         g = self.grid
         h, w = g.shape
         rows = np.nonzero(g.seen.reshape(h, w).any(axis=1))[0]
         cols = np.nonzero(g.seen.reshape(h, w).any(axis=0))[0]
-        m = g.kernel.shape[0]
+        m = max(g.kernel.shape[0], loop_kernel.shape[0])
         j0, j1 = (max(0, rows[0] - m), min(h, rows[-1] + m + 1)) if len(rows) else (0, 1)
         i0, i1 = (max(0, cols[0] - m), min(w, cols[-1] + m + 1)) if len(cols) else (0, 1)
         self.off_x, self.off_y = g.off_x + i0, g.off_y + j0
-        self.coarse_u8 = np.round(np.clip(g.coarse[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
+        # the loop search's lookup: the occupied cells blurred by loop_blur (wider than the front end's,
+        # as a loop is closed from another view, and far points land less exactly)
+        occupied = (g.lo[j0:j1, i0:i1] >= g.l_occ).astype(np.float64)
+        blurred = ndimage.convolve(occupied, loop_kernel, mode="constant")
+        self.coarse_u8 = np.round(np.clip(blurred, 0.0, 1.0) * 255.0).astype(np.uint8)
         self.fine_u8 = np.round(np.clip(g.fine[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
+        # a point where the submap saw nothing is neither for nor against a pose: such cells score
+        # unknown_value, so that a match is not drawn towards the submap's middle, where more of the scan
+        # falls on what it saw
+        unseen = g.seen.reshape(h, w)[j0:j1, i0:i1] == 0
+        u = np.uint8(round(unknown_value * 255.0))
+        for lookup in (self.coarse_u8, self.fine_u8):
+            lookup[unseen] = np.maximum(lookup[unseen], u)
         self.centre = (float(np.mean([p.x for p in node_local])), float(np.mean([p.y for p in node_local])))
         self.grid = None
 
@@ -780,12 +805,15 @@ class SubmapSlam:
         self._map_from_odom: Pose2D | None = None
         self._pose = initial_pose or Pose2D()
         self._last_odom: Pose2D | None = None
+        self._local: list[Pose2D] = []  # the nodes' poses in the front end's local frame
+        self._travel: list[float] = []  # the front end's path length up to each node [m]
         self._scans: list[tuple[np.ndarray, np.ndarray, Pose2D]] = []  # per node: ends, has_hit (robot frame), sensor
         self._submaps: list[_Submap] = []
         self._active: list[_Submap] = []
         self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
         self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._loop_kernel = _kernel(cfg.loop_blur, cfg.resolution)
         self._pending_loops = 0
         self._since_optimize = 0
         self.n_integrated = 0
@@ -829,7 +857,7 @@ class SubmapSlam:
         cfg = self.config
         if not self._scans:
             return OccupancyGrid(MapMetaData(cfg.resolution, 1, 1, Pose2D()), np.full((1, 1), UNKNOWN, np.int8))
-        grid = _Grid(cfg, lookups=False)
+        grid = _Grid(cfg, lookups=False, pad_cells=0)
         poses = self.graph.poses()
         ends_all = []
         for k, (ends, _, sensor) in enumerate(self._scans):
@@ -875,19 +903,34 @@ class SubmapSlam:
                 return skipped
         if n_points < cfg.min_scan_points:
             return skipped
-        pose, response, matched = predicted, math.nan, False
+        # the front end works in its own local frame, which the graph's optimisation never moves: the
+        # submaps' contents stay where their scans were inserted, and consecutive nodes' local poses
+        # give the sequential edges
+        if self._local:
+            local = self._local[-1].compose(odom_pose.relative_to(self._last_odom))
+        else:
+            local = predicted
+        response, matched = math.nan, False
         target = self._active[0] if self._active else None
         if target is not None and target.grid.n_occupied >= cfg.min_map_cells:
-            frame = self.graph.pose(target.anchor)
-            local, response = self._match(target.grid, ends[has_hit], predicted.relative_to(frame))
+            frame = self._local[target.anchor]
+            found, response = self._match(target.grid, ends[has_hit], local.relative_to(frame))
             if response >= cfg.minimum_match_response:
-                pose, matched = frame.compose(local), True
+                local, matched = frame.compose(found), True
                 self.n_matched += 1
-        n = self.graph.add_node(pose)
-        if n > 0:
-            self.graph.add_edge(n - 1, n, pose.relative_to(self.graph.pose(n - 1)), self._seq_info)
+        if self._local:
+            step = local.relative_to(self._local[-1])
+            n = self.graph.add_node(self.graph.pose(self.graph.n_nodes - 1).compose(step))
+            self.graph.add_edge(n - 1, n, step, self._seq_info)
+        else:
+            n = self.graph.add_node(local)
+        if self._local:
+            self._travel.append(self._travel[-1] + math.hypot(step.x, step.y))
+        else:
+            self._travel.append(0.0)
+        self._local.append(local)
         self._scans.append((ends, has_hit, scan.sensor_pose))
-        self._insert(n, pose, ends, has_hit, scan.sensor_pose)
+        self._insert(n, local, ends, has_hit, scan.sensor_pose)
         self._last_odom = odom_pose
         self.n_integrated += 1
         closed = 0
@@ -929,26 +972,28 @@ class SubmapSlam:
         return Pose2D((x + grid.off_x) * grid.res, (y + grid.off_y) * grid.res, wrap_angle(th)), float(resp)
 
     def _insert(self, n: int, pose: Pose2D, ends: np.ndarray, has_hit: np.ndarray, sensor_pose: Pose2D) -> None:
+        """Insert node ``n``'s scan, taken at ``pose`` (the front end's local frame), into the active submaps."""
         cfg = self.config
         if not self._active or self._active[-1].grid.n_scans >= cfg.scans_per_submap:
             sub = _Submap(n, _Grid(cfg, lookups=True, first_pad=0.25 * cfg.max_range), [])
             self._submaps.append(sub)
             self._active.append(sub)
         for sub in self._active:
-            frame = self.graph.pose(sub.anchor)
-            local = pose.relative_to(frame)
+            local = pose.relative_to(self._local[sub.anchor])
             sub.grid.insert(local.compose(sensor_pose), _transform(ends, local), has_hit)
             sub.nodes.append(n)
         if self._active[0].grid.n_scans >= 2 * cfg.scans_per_submap:
             done = self._active.pop(0)
-            frame = self.graph.pose(done.anchor)
-            done.finish([self.graph.pose(k).relative_to(frame) for k in done.nodes])
+            frame = self._local[done.anchor]
+            done.finish([self._local[k].relative_to(frame) for k in done.nodes], cfg.loop_unknown_value,
+                        self._loop_kernel)
 
     # --- loop closure ---
     def _close_loops(self, n: int, points: np.ndarray) -> int:
         cfg = self.config
         finished = [s for s in self._submaps if s.grid is None]
-        finished = finished[: max(0, len(finished) - cfg.loop_skip_newest)]
+        travel = self._travel[n]
+        finished = [s for s in finished if travel - self._travel[s.nodes[-1]] >= cfg.loop_min_travel]
         if not finished or cfg.loop_submaps_per_search == 0:
             return 0
         pose = self.graph.pose(n)
@@ -999,6 +1044,8 @@ class SubmapSlam:
         a, ix, iy, total = _branch_and_bound(pyr, gx, gy, w, min_total, 0, 0, -1)
         if total < 0:
             return None
+        if max(abs(ix), abs(iy)) >= w - 1 or abs(a - n_ang) >= n_ang - 1 > 0:
+            return None  # at the window's edge: the best pose may lie outside it
         if cfg.loop_ambiguity_ratio < 1.0:
             # a place that looks as good elsewhere in the window (a corridor, a row of doors) is no match
             r = int(round(cfg.loop_ambiguity_radius / res))

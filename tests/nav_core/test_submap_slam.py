@@ -1,0 +1,215 @@
+"""Building-scale SLAM over growing submaps: the map grows, the lookups kept up to date about the
+changed cells equal lookups built from scratch, no-return beams clear space, the branch-and-bound
+loop search finds what an exhaustive search finds, loops close on a real log, runs repeat bit for bit."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nav_core.config import ConfigError
+from nav_core.geometry import Pose2D
+from nav_core.laser import LaserScan
+from nav_core.logs import LogScan, SensorLog, read_log
+from nav_core.relations import relation_errors, sample_relations
+from nav_core.replay import main, replay_submap_slam, submap_config_for
+from nav_core.submap_slam import (SubmapSlam, SubmapSlamConfig, _branch_and_bound, _Grid, _kernel, _level_score,
+                                  _pyramid, loop_angular_step)
+
+DATA = Path(__file__).parent / "data"
+INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
+
+
+# --- a synthetic corridor world ---------------------------------------------------------------
+
+WALLS = [  # (x0, y0, x1, y1): a 30 x 4 m corridor with a pillar every 5 m on its north side
+    (-1.0, -2.0, 29.0, -2.0), (-1.0, 2.0, 29.0, 2.0), (-1.0, -2.0, -1.0, 2.0), (29.0, -2.0, 29.0, 2.0),
+] + [(x, 1.5, x + 0.5, 1.5) for x in range(2, 28, 5)] + [(x, 1.5, x, 2.0) for x in range(2, 28, 5)]
+
+
+def ray_cast(pose: Pose2D, angles: np.ndarray, range_max: float) -> np.ndarray:
+    """Ranges from ``pose`` along ``angles`` (robot frame) to the nearest wall; range_max where none."""
+    out = np.full(len(angles), range_max)
+    a = angles + pose.theta
+    dx, dy = np.cos(a), np.sin(a)
+    for x0, y0, x1, y1 in WALLS:
+        ex, ey = x1 - x0, y1 - y0
+        den = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((x0 - pose.x) * ey - (y0 - pose.y) * ex) / den
+            u = ((x0 - pose.x) * dy - (y0 - pose.y) * dx) / den
+        hit = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+        out = np.where(hit & (t < out), t, out)
+    return out
+
+
+def corridor_log(n: int = 60, step: float = 0.4, range_max: float = 8.0) -> list[tuple[Pose2D, LaserScan]]:
+    angles = np.radians(np.arange(-90, 90, 1.0))
+    items = []
+    for k in range(n):
+        pose = Pose2D(k * step, 0.2 * math.sin(0.3 * k), 0.05 * math.sin(0.2 * k))
+        items.append((pose, LaserScan(-0.5 * math.pi, math.radians(1.0), ray_cast(pose, angles, range_max),
+                                      0.05, range_max)))
+    return items
+
+
+def test_bad_config_names_the_key():
+    with pytest.raises(ConfigError, match="no_return_range"):
+        SubmapSlamConfig(max_range=10.0, no_return_range=12.0)
+    with pytest.raises(ConfigError, match="loop_min_score"):
+        SubmapSlamConfig(loop_min_score=1.5)
+    with pytest.raises(ConfigError, match="fine_sigma"):
+        SubmapSlamConfig(fine_sigma=1.0)
+
+
+def test_the_map_grows_with_the_robot_and_holds_the_corridor():
+    slam = SubmapSlam(SubmapSlamConfig(max_range=8.0, no_return_range=2.0))
+    for pose, scan in corridor_log():
+        slam.update(pose, scan)
+    grid = slam.occupancy_grid()
+    w, h = grid.info.size_m
+    # no rectangle was given: the map spans the 24 m driven plus what the LiDAR saw from there
+    assert w > 28 and 4 < h < 12
+    assert slam.n_submaps > 5
+    # the corridor's walls are occupied and its middle free, all along
+    for x in (1.0, 12.0, 24.0):
+        ix, iy_wall = grid.info.world_to_grid(x, -2.02)
+        _, iy_mid = grid.info.world_to_grid(x, 0.0)
+        assert grid.data[iy_mid, ix] < 35
+        assert grid.data[iy_wall - 1:iy_wall + 2, ix].max() >= 65
+    # the pose stays near the true path (no noise; measured 7 cm at worst: 1-degree beams hit a wall
+    # 3-14 cm apart, and the likelihood field about each cell's mean hit is bumpy between them)
+    truth = np.array([p.as_array() for p, _ in corridor_log()])
+    assert np.max(np.abs(slam.node_poses()[:, :2] - truth[:, :2])) < 0.1
+
+
+def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
+    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0)
+    grid = _Grid(cfg, lookups=True)
+    for pose, scan in corridor_log(25):
+        from nav_core.submap_slam import _beams, _transform
+
+        ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
+        grid.insert(pose.compose(scan.sensor_pose), _transform(ends, pose), has_hit)
+    occupied = grid.lo >= grid.l_occ
+    # the coarse lookup: the kernel summed over the occupied cells
+    k = grid.kernel
+    r = k.shape[0] // 2
+    expect = np.zeros(grid.shape)
+    for iy, ix in zip(*np.nonzero(occupied)):
+        y0, y1, x0, x1 = iy - r, iy + r + 1, ix - r, ix + r + 1
+        expect[max(y0, 0):y1, max(x0, 0):x1] += k[max(0, -y0):k.shape[0] - max(0, y1 - grid.shape[0]),
+                                                 max(0, -x0):k.shape[1] - max(0, x1 - grid.shape[1])]
+    assert np.allclose(grid.coarse, expect, atol=1e-4)
+    # the likelihood field: the max over occupied cells of a Gaussian about each one's mean hit
+    hc = grid.hc.reshape(grid.shape)
+    mx = np.where(hc > 0, grid.hx.reshape(grid.shape) / np.maximum(hc, 1), 0)
+    my = np.where(hc > 0, grid.hy.reshape(grid.shape) / np.maximum(hc, 1), 0)
+    fr = grid.fine_r
+    fine = np.zeros(grid.shape)
+    for iy, ix in zip(*np.nonzero(occupied & (hc > 0))):
+        ys = np.arange(max(iy - fr, 0), min(iy + fr + 1, grid.shape[0]))
+        xs = np.arange(max(ix - fr, 0), min(ix + fr + 1, grid.shape[1]))
+        d2 = (xs[None, :] + 0.5 - mx[iy, ix]) ** 2 + (ys[:, None] + 0.5 - my[iy, ix]) ** 2
+        fine[np.ix_(ys, xs)] = np.maximum(fine[np.ix_(ys, xs)], np.exp(-d2 * grid.inv_two_var))
+    assert np.allclose(grid.fine, fine, atol=1e-5)
+    assert grid.n_occupied == int(occupied.sum())
+
+
+def test_no_return_beams_clear_space_up_to_their_length():
+    cfg = SubmapSlamConfig(max_range=20.0, no_return_range=3.0)
+    slam = SubmapSlam(cfg)
+    ranges = np.full(180, 50.0)  # nothing returns ...
+    ranges[80:100] = 2.0  # ... but a wall 2 m ahead, straight on
+    scan = LaserScan(-0.5 * math.pi, math.radians(1.0), ranges, 0.05, 50.0)
+    slam.update(Pose2D(), scan)
+    grid = slam.occupancy_grid()
+
+    def cell(x, y):
+        ix, iy = grid.info.world_to_grid(x, y)
+        return grid.data[iy, ix]
+
+    assert cell(0.0, 2.0) < 50 and cell(0.0, -2.5) < 50  # free to the sides, within 3 m
+    assert cell(0.0, 3.5) == -1  # beyond the no-return length: unknown
+    assert cell(2.02, 0.0) > 50  # the wall
+
+
+def test_branch_and_bound_finds_the_exhaustive_optimum():
+    rng = np.random.default_rng(4)
+    level0 = (rng.random((120, 140)) ** 6 * 255).astype(np.uint8)
+    pyr = _pyramid(level0, 5)
+    # every level bounds the level below over its block
+    for lev in range(1, 5):
+        s = 1 << lev
+        assert np.all(pyr[lev][:-s, :-s] >= level0[:-s, :-s])
+        y, x = 17, 33
+        assert pyr[lev][y, x] == level0[y:y + s, x:x + s].max()
+    gx = rng.integers(20, 110, size=(7, 40))
+    gy = rng.integers(20, 100, size=(7, 40))
+    w = 15
+    a, ix, iy, total = _branch_and_bound(pyr, gx, gy, w, 0, 0, 0, -1)
+    brute = max((_level_score(level0, 1, gx, gy, aa, x, y), aa, x, y)
+                for aa in range(7) for x in range(-w, w + 1) for y in range(-w, w + 1))
+    assert total == brute[0]
+    assert _level_score(level0, 1, gx, gy, a, ix, iy) == total
+    # with the best's neighbourhood left out, the best found lies outside it and is the best there
+    a2, ix2, iy2, total2 = _branch_and_bound(pyr, gx, gy, w, 0, ix, iy, 3)
+    outside = max(_level_score(level0, 1, gx, gy, aa, x, y)
+                  for aa in range(7) for x in range(-w, w + 1) for y in range(-w, w + 1)
+                  if max(abs(x - ix), abs(y - iy)) > 3)
+    assert total2 == outside and max(abs(ix2 - ix), abs(iy2 - iy)) > 3
+
+
+def test_loop_angular_step_moves_the_far_points_one_cell():
+    step = loop_angular_step(0.05, 10.0)
+    assert 10.0 * step == pytest.approx(0.05, rel=1e-3)
+    assert loop_angular_step(0.05, 1e6) == pytest.approx(math.radians(0.05))
+
+
+@pytest.fixture(scope="module")
+def intel_drifted():
+    """The first 400 scans of the Intel log, odometry drifted 1 % long and 0.5 degree a metre."""
+    log = read_log(INTEL)
+    out, pose, prev = [], log.scans[0].odom, log.scans[0].odom
+    for s in log.scans[:400]:
+        inc = s.odom.relative_to(prev)
+        pose = pose.compose(Pose2D(inc.x * 1.01, inc.y * 1.01, inc.theta + math.radians(0.5) * math.hypot(inc.x, inc.y)))
+        prev = s.odom
+        out.append(LogScan(s.stamp, pose, s.scan))
+    truth = np.array([(s.odom.x, s.odom.y, s.odom.theta) for s in log.scans[:400]])
+    return SensorLog(out, log.source, log.format), truth
+
+
+def test_loops_close_on_the_intel_log_and_revisits_agree(intel_drifted):
+    log, truth = intel_drifted
+    result = replay_submap_slam(log, submap_config_for(log))
+    assert result.loop_closures > 20
+    rel = sample_relations(truth, seed=1)
+    odo = relation_errors(np.array([s.odom.as_array() for s in log.scans]), truth, rel)
+    slam = relation_errors(result.final_trajectory[:, 1:], truth, rel)
+    assert odo.mean("revisit")[0] > 2.0  # metres apart without loop closure
+    assert slam.mean("revisit")[0] < 0.1  # measured 0.040 m (odometry: 10.2 m)
+    assert slam.mean("local")[0] < 0.08  # measured 0.048 m
+    grid = result.grid
+    w, h = grid.info.size_m
+    assert 25 < w < 80 and 25 < h < 80
+
+
+def test_two_runs_are_identical(intel_drifted):
+    log, _ = intel_drifted
+    short = SensorLog(log.scans[:120], log.source, log.format)
+    a = replay_submap_slam(short, submap_config_for(short))
+    b = replay_submap_slam(short, submap_config_for(short))
+    assert np.array_equal(a.final_trajectory, b.final_trajectory)
+    assert np.array_equal(a.grid.data, b.grid.data)
+
+
+def test_the_command_line_maps_with_submaps(tmp_path):
+    import json
+
+    out = tmp_path / "submap"
+    assert main([str(INTEL), "--slam", "--backend", "submap", "--max-scans", "80", "--out", str(out)]) == 0
+    summary = json.loads((out / "replay.json").read_text())
+    assert summary["backend"] == "submap" and summary["scans"] == 80
+    assert (out / "map.pgm").is_file()
