@@ -31,9 +31,14 @@ are shipped here. The evaluation instead takes:
 
 So the figures say how far each method's trajectory bends away from the
 corrected one; 0.044 m is printed only as context, it is not the same
-reference. Plain odometry and nav_core.slam (the table SLAM with the replay's
-building-scale configuration) are measured on the same relations, so the
-figures' meaning is clear. Time per scan is the wall time of each scan's
+reference. Three methods run on the same relations: plain odometry,
+nav_core.slam (the table SLAM with the replay's building-scale configuration:
+one map rectangle sized from the odometry, lookups rebuilt over it after
+every scan) and nav_core.submap_slam (growing submaps, lookups updated about
+the changed cells, branch-and-bound loop closure; :func:`submap_config_for`).
+Part of every figure is the disagreement between two scan matchers: the
+reference's own poses came from one, so even a SLAM fed perfect odometry
+scores 5-6 cm on the local relations here. Time per scan is the wall time of each scan's
 update (median and 95th percentile over all scans, the first one (numba JIT
 or cache load) left out), on this machine, shared with other work: compare
 the methods of one run, not runs.

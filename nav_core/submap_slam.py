@@ -26,7 +26,10 @@ is organised the way Cartographer and slam_toolbox are:
 * **Scan matching** of each scan against the older active submap: an
   exhaustive correlative search about the odometry's prediction, then a
   hill-climbing refinement on the likelihood field (bilinear lookups), an
-  odometry prior subtracted from the score.
+  odometry prior subtracted from the score. The front end works in its own
+  local frame, which optimisation never moves (Cartographer's local
+  trajectory): submap contents stay where their scans were inserted, and
+  consecutive nodes' local poses give the sequential edges.
 * **Pose graph and loop closure.** Every accepted scan is a node of a
   :class:`~nav_core.pose_graph.PoseGraph`, tied to the previous one by the
   front end's relative pose. Every ``loop_every`` nodes, the newest node's
@@ -37,9 +40,14 @@ is organised the way Cartographer and slam_toolbox are:
   most of the window is never scored) finds the best pose within
   ``loop_linear_window`` and ``loop_angular_window`` of the graph's
   prediction, exactly as an exhaustive search at one cell and
-  :func:`loop_angular_step` would. A match scoring at least
-  ``loop_min_score`` is refined and becomes an edge from the submap's anchor
-  node, under a Huber kernel. The graph is optimised once loops have been
+  :func:`loop_angular_step` would. Cells the submap never saw score
+  ``loop_unknown_value`` (a scan reaching past a submap's edge must not be
+  drawn towards its middle). A match scoring at least ``loop_min_score``,
+  not at the window's edge, and with no pose farther than
+  ``loop_ambiguity_radius`` scoring ``loop_ambiguity_ratio`` of it (a
+  corridor) is refined and becomes an edge from the submap's anchor node,
+  under a Huber kernel. Submaps driven past within ``loop_min_travel`` are
+  left out (the sequential edges tie them already). The graph is optimised once loops have been
   added and ``optimize_every`` nodes have passed; submaps move with their
   anchors, so the front end carries on in the corrected frame.
 * **The map** (:meth:`SubmapSlam.occupancy_grid`) is rendered from every
@@ -119,6 +127,8 @@ class SubmapSlamConfig:
     sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
         the edges' uncertainties [m, rad]; loop edges are under a Huber kernel.
     optimize_every: nodes between graph optimisations (once new loop edges are in).
+    loop_reject_distance, loop_reject_angle: after an optimisation, loop edges still this far from
+        agreeing with the graph [m, rad] are dropped and the graph optimised again without them.
     """
 
     resolution: float = 0.05
@@ -168,6 +178,8 @@ class SubmapSlamConfig:
     loop_sigma_linear: float = 0.1
     loop_sigma_angular: float = math.radians(2.0)
     optimize_every: int = 50
+    loop_reject_distance: float = 0.3
+    loop_reject_angle: float = math.radians(3.0)
 
     def __post_init__(self) -> None:
         require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
@@ -238,6 +250,8 @@ class SubmapSlamConfig:
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
         require_range("optimize_every", self.optimize_every, 1, 100_000)
+        require_positive("loop_reject_distance", self.loop_reject_distance)
+        require_positive("loop_reject_angle", self.loop_reject_angle)
 
 
 def loop_angular_step(resolution: float, reach: float) -> float:
@@ -821,6 +835,7 @@ class SubmapSlam:
         self.n_loop_closures = 0
         self.n_loop_searches = 0
         self.n_loop_ambiguous = 0
+        self.n_loop_rejected = 0
         self.n_optimizations = 0
         self._n_levels = max(1, int(math.ceil(math.log2(max(2.0, cfg.loop_linear_window / cfg.resolution)))) - 1)
 
@@ -846,10 +861,7 @@ class SubmapSlam:
     def finish(self, iterations: int = 30) -> None:
         """A last optimisation of the graph with every loop edge found (call once the log is over)."""
         if self._pending_loops or self.n_optimizations:
-            self.graph.optimize(max_iterations=iterations)
-            self.n_optimizations += 1
-            self._pending_loops = 0
-            self._after_optimize()
+            self._optimize(iterations)
 
     def occupancy_grid(self) -> OccupancyGrid:
         """The map: every node's scan at its optimised pose, on a grid spanning what they saw
@@ -938,17 +950,40 @@ class SubmapSlam:
             closed = self._close_loops(n, ends[has_hit])
         self._since_optimize += 1
         if self._pending_loops and self._since_optimize >= cfg.optimize_every:
-            self.graph.optimize(max_iterations=5)
-            self.n_optimizations += 1
-            self._pending_loops = 0
-            self._after_optimize()
+            self._optimize(5)
         pose = self.graph.pose(n)
         self._map_from_odom = pose.compose(odom_pose.inverse())
         self._pose = pose
         return SubmapScanResult(pose, response, matched, True, n_points, closed)
 
-    def _after_optimize(self) -> None:
+    def _optimize(self, iterations: int) -> None:
+        """Optimise the graph; then drop the loop edges it could not agree with (a residual beyond
+        loop_reject_distance or loop_reject_angle: a wrong match the Huber kernel only muted) and
+        optimise again without them."""
+        cfg = self.config
+        self.graph.optimize(max_iterations=iterations)
+        self.n_optimizations += 1
+        self._pending_loops = 0
         self._since_optimize = 0
+        graph = self.graph
+        robust = np.array(graph._robust, dtype=bool) if graph.n_edges else np.zeros(0, dtype=bool)
+        if not robust.any():
+            return
+        e = graph.edge_errors()
+        bad = robust & ((np.hypot(e[:, 0], e[:, 1]) > cfg.loop_reject_distance) | (np.abs(e[:, 2]) > cfg.loop_reject_angle))
+        if not bad.any():
+            return
+        rebuilt = PoseGraph()
+        rebuilt.fixed = set(graph.fixed)
+        for p in graph.poses():
+            rebuilt.add_node(Pose2D(*p))
+        for k in np.nonzero(~bad)[0]:
+            i, j, z = graph._edges_i[k], graph._edges_j[k], graph._z[k]
+            rebuilt.add_edge(i, j, Pose2D(*z), graph._info[k], robust=bool(robust[k]))
+        self.graph = rebuilt
+        self.n_loop_rejected += int(bad.sum())
+        self.n_loop_closures -= int(bad.sum())
+        self.graph.optimize(max_iterations=iterations)
 
     def _match(self, grid: _Grid, points: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
         """Coarse-to-fine match of the points (robot frame) in ``grid`` about ``predicted`` (its frame)."""

@@ -213,3 +213,24 @@ def test_the_command_line_maps_with_submaps(tmp_path):
     summary = json.loads((out / "replay.json").read_text())
     assert summary["backend"] == "submap" and summary["scans"] == 80
     assert (out / "map.pgm").is_file()
+
+
+def test_a_loop_edge_the_graph_cannot_agree_with_is_dropped():
+    from nav_core.pose_graph import information_matrix
+
+    slam = SubmapSlam(SubmapSlamConfig())
+    g = slam.graph
+    seq = information_matrix(0.02, math.radians(0.5))
+    loop = information_matrix(0.1, math.radians(2.0))
+    for k in range(20):
+        g.add_node(Pose2D(0.5 * k, 0.0, 0.0))
+        if k:
+            g.add_edge(k - 1, k, Pose2D(0.5, 0.0, 0.0), seq)
+    g.add_edge(0, 19, Pose2D(9.5, 0.0, 0.0), loop, robust=True)  # agrees with the chain
+    g.add_edge(2, 17, Pose2D(5.0, 2.0, 0.0), loop, robust=True)  # 2 m off: a wrong match
+    slam.n_loop_closures = 2
+    slam._optimize(20)
+    assert slam.n_loop_rejected == 1 and slam.n_loop_closures == 1
+    assert slam.graph.n_edges == 20
+    assert np.allclose(slam.node_poses()[:, 0], 0.5 * np.arange(20), atol=1e-3)
+    assert np.abs(slam.node_poses()[:, 1]).max() < 1e-3
