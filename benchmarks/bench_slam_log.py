@@ -39,8 +39,8 @@ the changed cells, branch-and-bound loop closure; :func:`submap_config_for`).
 Part of every figure is the disagreement between two scan matchers: the
 reference's own poses came from one, so even a SLAM fed perfect odometry
 scores 5-6 cm on the local relations here. Time per scan is the wall time of each scan's
-update (median and 95th percentile over all scans, the first one (numba JIT
-or cache load) left out), on this machine, shared with other work: compare
+update (median, 95th percentile and mean over all scans, the first one
+(numba JIT or cache load) left out), on this machine, shared with other work: compare
 the methods of one run, not runs.
 """
 
@@ -170,6 +170,7 @@ class Row:
     errors: list[tuple[float, float, float, float]]  # per seed: all, local, revisit [m], all rotation [rad]
     median_ms: list[float]
     p95_ms: list[float]
+    mean_ms: list[float]
     note: str
 
 
@@ -182,7 +183,7 @@ def measure(log_name: str, methods: list[str], seeds: list[int], noise: Odometry
     relations = sample_relations(reference, seed=RELATION_SEED)
     rows = []
     for method in methods:
-        errors, medians, p95s, note = [], [], [], ""
+        errors, medians, p95s, means, note = [], [], [], [], ""
         for seed in seeds:
             noisy = with_odometry(log, noise.corrupt(reference, seed))
             run = METHODS[method](noisy)
@@ -191,21 +192,22 @@ def measure(log_name: str, methods: list[str], seeds: list[int], noise: Odometry
             t = run.times[1:] * 1e3
             medians.append(float(np.median(t)) if len(t) else 0.0)
             p95s.append(float(np.quantile(t, 0.95)) if len(t) else 0.0)
+            means.append(float(np.mean(t)) if len(t) else 0.0)
             note = run.note
-        rows.append(Row(method, log_name, errors, medians, p95s, note))
+        rows.append(Row(method, log_name, errors, medians, p95s, means, note))
     return rows, relations
 
 
 def print_rows(rows: list[Row]) -> None:
     header = (f"{'log':<6} {'method':<16} {'rel. err mean':>13} {'worst seed':>10} {'local':>8} {'revisit':>8} "
-              f"{'rot mean':>9} {'ms/scan med':>11} {'p95':>8}  note")
+              f"{'rot mean':>9} {'ms/scan med':>11} {'p95':>8} {'mean':>8}  note")
     print(header)
     print("-" * len(header))
     for r in rows:
         e = np.array(r.errors)
         print(f"{r.log:<6} {r.method:<16} {e[:, 0].mean():11.3f} m {e[:, 0].max():8.3f} m {e[:, 1].mean():6.3f} m "
               f"{e[:, 2].mean():6.3f} m {math.degrees(e[:, 3].mean()):6.2f}deg {np.median(r.median_ms):9.2f}ms "
-              f"{max(r.p95_ms):6.2f}ms  {r.note}")
+              f"{max(r.p95_ms):6.2f}ms {np.mean(r.mean_ms):6.2f}ms  {r.note}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -229,7 +231,8 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print_rows(rows)
     print()
-    print(f"relation error: mean over all relations, averaged over the seeds; worst seed: the largest seed's mean. "
+    print(f"relation error: mean over all relations, averaged over the seeds; worst seed: the largest seed's mean; "
+          f"ms/scan: median over the seeds' medians, the worst seed's p95, the mean over all scans. "
           f"Context only: graph mapping's published {PUBLISHED_GRAPH_MAPPING_M} m (ACES, on Kümmerle et al.'s "
           f"relations); time target <= {TIME_TARGET_MS} ms per scan. Total run {time.perf_counter() - t0:.0f} s")
 

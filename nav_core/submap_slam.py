@@ -83,6 +83,9 @@ def _logit(p: float) -> float:
 MAX_SUBMAP_CELLS = 16_000_000
 """Most cells of one submap (or of the rendered map) [-]: about 40 bytes a cell while active."""
 
+MAX_REJECTIONS = 20
+"""Loop edges dropped at most after one optimisation [-] (one at a time, the graph optimised again after each)."""
+
 PYRAMID_CACHE = 6
 """Finished submaps whose branch-and-bound pyramids are kept at once [-]."""
 
@@ -957,33 +960,48 @@ class SubmapSlam:
         return SubmapScanResult(pose, response, matched, True, n_points, closed)
 
     def _optimize(self, iterations: int) -> None:
-        """Optimise the graph; then drop the loop edges it could not agree with (a residual beyond
-        loop_reject_distance or loop_reject_angle: a wrong match the Huber kernel only muted) and
-        optimise again without them."""
+        """Optimise the graph; then, while a loop edge disagrees with it (a residual beyond
+        loop_reject_distance or loop_reject_angle: a wrong match the Huber kernel only muted), drop the
+        one that disagrees most and optimise again (a wrong edge bends the graph, so that true edges
+        near it disagree too until it is gone)."""
         cfg = self.config
         self.graph.optimize(max_iterations=iterations)
         self.n_optimizations += 1
         self._pending_loops = 0
         self._since_optimize = 0
-        graph = self.graph
-        robust = np.array(graph._robust, dtype=bool) if graph.n_edges else np.zeros(0, dtype=bool)
-        if not robust.any():
-            return
-        e = graph.edge_errors()
-        bad = robust & ((np.hypot(e[:, 0], e[:, 1]) > cfg.loop_reject_distance) | (np.abs(e[:, 2]) > cfg.loop_reject_angle))
-        if not bad.any():
-            return
-        rebuilt = PoseGraph()
-        rebuilt.fixed = set(graph.fixed)
-        for p in graph.poses():
-            rebuilt.add_node(Pose2D(*p))
-        for k in np.nonzero(~bad)[0]:
-            i, j, z = graph._edges_i[k], graph._edges_j[k], graph._z[k]
-            rebuilt.add_edge(i, j, Pose2D(*z), graph._info[k], robust=bool(robust[k]))
-        self.graph = rebuilt
-        self.n_loop_rejected += int(bad.sum())
-        self.n_loop_closures -= int(bad.sum())
-        self.graph.optimize(max_iterations=iterations)
+        for _ in range(MAX_REJECTIONS):
+            graph = self.graph
+            if not graph.n_edges:
+                return
+            robust = np.array(graph._robust, dtype=bool)
+            e = graph.edge_errors()
+            excess = np.maximum(np.hypot(e[:, 0], e[:, 1]) / cfg.loop_reject_distance,
+                                np.abs(e[:, 2]) / cfg.loop_reject_angle)
+            excess[~robust] = 0.0
+            if excess.max() <= 1.0:
+                return
+            # a loop that closes for the first time moves the graph a long way: optimise to
+            # convergence before judging its edges, so that a true closure is not taken for a wrong one
+            graph.optimize(max_iterations=100)
+            e = graph.edge_errors()
+            excess = np.maximum(np.hypot(e[:, 0], e[:, 1]) / cfg.loop_reject_distance,
+                                np.abs(e[:, 2]) / cfg.loop_reject_angle)
+            excess[~robust] = 0.0
+            worst = int(np.argmax(excess))
+            if excess[worst] <= 1.0:
+                return
+            rebuilt = PoseGraph()
+            rebuilt.fixed = set(graph.fixed)
+            for p in graph.poses():
+                rebuilt.add_node(Pose2D(*p))
+            for k in range(graph.n_edges):
+                if k != worst:
+                    rebuilt.add_edge(graph._edges_i[k], graph._edges_j[k], Pose2D(*graph._z[k]), graph._info[k],
+                                     robust=bool(robust[k]))
+            self.graph = rebuilt
+            self.n_loop_rejected += 1
+            self.n_loop_closures -= 1
+            self.graph.optimize(max_iterations=iterations)
 
     def _match(self, grid: _Grid, points: np.ndarray, predicted: Pose2D) -> tuple[Pose2D, float]:
         """Coarse-to-fine match of the points (robot frame) in ``grid`` about ``predicted`` (its frame)."""
