@@ -284,7 +284,7 @@ class SubmapScanResult:
 @numba.njit(cache=True)
 def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
                  gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m,
-                 l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups):
+                 l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups, off_x, off_y):
     """Trace one scan into a grid [cell units of the arrays]; keep the lookups current about the changes.
 
     Beams run from (gx0, gy0) to (ex[b], ey[b]); a beam with ``has_hit`` marks a hit ``depth`` cells
@@ -331,8 +331,8 @@ def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses
                     touched[n_touched] = idx
                     n_touched += 1
                 hits[idx] += 1
-                hx[idx] += rx
-                hy[idx] += ry
+                hx[idx] += rx + off_x  # in lattice cells: unchanged when the arrays grow
+                hy[idx] += ry + off_y
                 hc[idx] += 1.0
     kr = kernel.shape[0] // 2
     n_dirty = 0
@@ -384,8 +384,8 @@ def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses
                             q = yy * width + xx
                             if flat[q] < l_occ or hc[q] <= 0.0:
                                 continue
-                            dx = x + 0.5 - hx[q] / hc[q]
-                            dy = y + 0.5 - hy[q] / hc[q]
+                            dx = x + 0.5 + off_x - hx[q] / hc[q]
+                            dy = y + 0.5 + off_y - hy[q] / hc[q]
                             val = math.exp(-(dx * dx + dy * dy) * inv_two_var)
                             if val > best:
                                 best = val
@@ -628,10 +628,14 @@ def _kernel(sigma: float, resolution: float) -> np.ndarray:
 PAD_CELLS = 100
 """Cells a submap grows by at least, where it grows [-]."""
 
+FIRST_PAD = 0.25
+"""Room a new submap gets about its first scan's box, as a share of max_range [-]."""
+
 
 class _Grid:
     """A log-odds grid in a local frame that grows to hold what is inserted; cell (0, 0) of the arrays
-    is cell (off_x, off_y) of the frame's lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...))."""
+    is cell (off_x, off_y) of the frame's lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...)).
+    The hit sums (hx, hy) are kept in lattice cells, so growing leaves them as they are."""
 
     def __init__(self, cfg: SubmapSlamConfig, lookups: bool, first_pad: float = 0.0, pad_cells: int = PAD_CELLS) -> None:
         self.cfg = cfg
@@ -684,9 +688,9 @@ class _Grid:
         if self.n_scans:
             i0, j0 = min(i0, self.off_x), min(j0, self.off_y)
             i1, j1 = max(i1, self.off_x + w - 1), max(j1, self.off_y + h - 1)
-        # grown by half its size (at least PAD_CELLS) where it grows, so that growing is rare
-        px = max(self.pad_cells, w // 2) if self.n_scans else self.pad_cells
-        py = max(self.pad_cells, h // 2) if self.n_scans else self.pad_cells
+        # grown by its own size (at least pad_cells) where it grows, so that growing is rare
+        px = max(self.pad_cells, w) if self.n_scans else self.pad_cells
+        py = max(self.pad_cells, h) if self.n_scans else self.pad_cells
         ni0 = i0 - px if i0 < self.off_x or not self.n_scans else i0
         nj0 = j0 - py if j0 < self.off_y or not self.n_scans else j0
         ni1 = i1 + px if i1 >= self.off_x + w or not self.n_scans else i1
@@ -705,11 +709,9 @@ class _Grid:
             sl = np.s_[dy:dy + h, dx:dx + w]
             self.lo[sl] = lo
             self.seen.reshape(nh, nw)[sl] = seen.reshape(h, w)
-            hc2 = hc.reshape(h, w)
-            # the hit sums are in array cells: they move with the arrays' origin
-            self.hx.reshape(nh, nw)[sl] = hx.reshape(h, w) + dx * hc2
-            self.hy.reshape(nh, nw)[sl] = hy.reshape(h, w) + dy * hc2
-            self.hc.reshape(nh, nw)[sl] = hc2
+            self.hx.reshape(nh, nw)[sl] = hx.reshape(h, w)
+            self.hy.reshape(nh, nw)[sl] = hy.reshape(h, w)
+            self.hc.reshape(nh, nw)[sl] = hc.reshape(h, w)
             if self.lookups:
                 self.coarse[sl] = coarse
                 self.fine[sl] = fine
@@ -737,7 +739,7 @@ class _Grid:
             self.hits, self.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, np.ascontiguousarray(has_hit),
             cfg.hit_depth * inv, cfg.free_space_margin * inv, cfg.free_space_margin_per_m,
             cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds, self.l_occ,
-            self.kernel, self.fine_r, self.inv_two_var, self.lookups)
+            self.kernel, self.fine_r, self.inv_two_var, self.lookups, self.off_x, self.off_y)
         self.n_scans += 1
 
     def to_cells(self, pose: Pose2D) -> tuple[float, float]:
@@ -771,8 +773,11 @@ class _Submap:
         self.off_x, self.off_y = g.off_x + i0, g.off_y + j0
         # the loop search's lookup: the occupied cells blurred by loop_blur (wider than the front end's,
         # as a loop is closed from another view, and far points land less exactly)
-        occupied = (g.lo[j0:j1, i0:i1] >= g.l_occ).astype(np.float64)
-        blurred = ndimage.convolve(occupied, loop_kernel, mode="constant")
+        if loop_kernel.shape == g.kernel.shape and np.array_equal(loop_kernel, g.kernel):
+            blurred = g.coarse[j0:j1, i0:i1]  # the front end's lookup is that blur already
+        else:
+            occupied = (g.lo[j0:j1, i0:i1] >= g.l_occ).astype(np.float64)
+            blurred = ndimage.convolve(occupied, loop_kernel, mode="constant")
         self.coarse_u8 = np.round(np.clip(blurred, 0.0, 1.0) * 255.0).astype(np.uint8)
         self.fine_u8 = np.round(np.clip(g.fine[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
         # a point where the submap saw nothing is neither for nor against a pose: such cells score
@@ -1028,7 +1033,7 @@ class SubmapSlam:
         """Insert node ``n``'s scan, taken at ``pose`` (the front end's local frame), into the active submaps."""
         cfg = self.config
         if not self._active or self._active[-1].grid.n_scans >= cfg.scans_per_submap:
-            sub = _Submap(n, _Grid(cfg, lookups=True, first_pad=0.25 * cfg.max_range), [])
+            sub = _Submap(n, _Grid(cfg, lookups=True, first_pad=FIRST_PAD * cfg.max_range), [])
             self._submaps.append(sub)
             self._active.append(sub)
         for sub in self._active:

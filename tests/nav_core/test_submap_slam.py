@@ -14,7 +14,7 @@ from nav_core.laser import LaserScan
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
 from nav_core.replay import main, replay_submap_slam, submap_config_for
-from nav_core.submap_slam import (SubmapSlam, SubmapSlamConfig, _branch_and_bound, _Grid, _kernel, _level_score,
+from nav_core.submap_slam import (SubmapSlam, SubmapSlamConfig, _branch_and_bound, _Grid, _level_score,
                                   _pyramid, loop_angular_step)
 
 DATA = Path(__file__).parent / "data"
@@ -104,8 +104,8 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
     assert np.allclose(grid.coarse, expect, atol=1e-4)
     # the likelihood field: the max over occupied cells of a Gaussian about each one's mean hit
     hc = grid.hc.reshape(grid.shape)
-    mx = np.where(hc > 0, grid.hx.reshape(grid.shape) / np.maximum(hc, 1), 0)
-    my = np.where(hc > 0, grid.hy.reshape(grid.shape) / np.maximum(hc, 1), 0)
+    mx = np.where(hc > 0, grid.hx.reshape(grid.shape) / np.maximum(hc, 1) - grid.off_x, 0)
+    my = np.where(hc > 0, grid.hy.reshape(grid.shape) / np.maximum(hc, 1) - grid.off_y, 0)
     fr = grid.fine_r
     fine = np.zeros(grid.shape)
     for iy, ix in zip(*np.nonzero(occupied & (hc > 0))):
@@ -189,8 +189,8 @@ def test_loops_close_on_the_intel_log_and_revisits_agree(intel_drifted):
     odo = relation_errors(np.array([s.odom.as_array() for s in log.scans]), truth, rel)
     slam = relation_errors(result.final_trajectory[:, 1:], truth, rel)
     assert odo.mean("revisit")[0] > 2.0  # metres apart without loop closure
-    assert slam.mean("revisit")[0] < 0.1  # measured 0.040 m (odometry: 10.2 m)
-    assert slam.mean("local")[0] < 0.08  # measured 0.048 m
+    assert slam.mean("revisit")[0] < 0.1  # measured 0.049 m (odometry: 10.2 m)
+    assert slam.mean("local")[0] < 0.08  # measured 0.053 m
     grid = result.grid
     w, h = grid.info.size_m
     assert 25 < w < 80 and 25 < h < 80
