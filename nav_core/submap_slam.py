@@ -649,6 +649,7 @@ class _Grid:
         self.n_occupied = 0
         self.n_scans = 0
         self._mark_id = 0
+        self._sized = False  # the arrays hold something worth keeping (the 1 x 1 placeholder does not)
         self.first_pad = first_pad  # room [m] about the first scan's box, so that growing is rare
         self.pad_cells = pad_cells
         self._alloc(1, 1)
@@ -676,25 +677,26 @@ class _Grid:
     def ensure(self, x_min: float, y_min: float, x_max: float, y_max: float) -> None:
         """Grow the arrays (in chunks) so that the box [m, local frame] lies on them with a margin."""
         margin = self.kernel.shape[0] + self.fine_r + 3
-        if not self.n_scans:
+        if not self._sized:
             margin += int(self.first_pad / self.res)
         i0 = math.floor(x_min / self.res) - margin
         j0 = math.floor(y_min / self.res) - margin
         i1 = math.floor(x_max / self.res) + margin
         j1 = math.floor(y_max / self.res) + margin
         h, w = self.lo.shape
-        if self.n_scans and i0 >= self.off_x and j0 >= self.off_y and i1 < self.off_x + w and j1 < self.off_y + h:
+        grown = self._sized
+        if grown and i0 >= self.off_x and j0 >= self.off_y and i1 < self.off_x + w and j1 < self.off_y + h:
             return
-        if self.n_scans:
+        if grown:
             i0, j0 = min(i0, self.off_x), min(j0, self.off_y)
             i1, j1 = max(i1, self.off_x + w - 1), max(j1, self.off_y + h - 1)
         # grown by its own size (at least pad_cells) where it grows, so that growing is rare
-        px = max(self.pad_cells, w) if self.n_scans else self.pad_cells
-        py = max(self.pad_cells, h) if self.n_scans else self.pad_cells
-        ni0 = i0 - px if i0 < self.off_x or not self.n_scans else i0
-        nj0 = j0 - py if j0 < self.off_y or not self.n_scans else j0
-        ni1 = i1 + px if i1 >= self.off_x + w or not self.n_scans else i1
-        nj1 = j1 + py if j1 >= self.off_y + h or not self.n_scans else j1
+        px = max(self.pad_cells, w) if grown else self.pad_cells
+        py = max(self.pad_cells, h) if grown else self.pad_cells
+        ni0 = i0 - px if i0 < self.off_x or not grown else i0
+        nj0 = j0 - py if j0 < self.off_y or not grown else j0
+        ni1 = i1 + px if i1 >= self.off_x + w or not grown else i1
+        nj1 = j1 + py if j1 >= self.off_y + h or not grown else j1
         nw, nh = ni1 - ni0 + 1, nj1 - nj0 + 1
         if nw * nh > MAX_SUBMAP_CELLS:
             raise ConfigError("resolution", f"a submap of {nw} x {nh} cells at {self.res} m exceeds "
@@ -703,7 +705,8 @@ class _Grid:
         ox, oy = self.off_x, self.off_y
         self._alloc(nh, nw)
         self.off_x, self.off_y = ni0, nj0
-        if self.n_scans:
+        self._sized = True
+        if grown:
             dx, dy = ox - ni0, oy - nj0  # where the old arrays' cell (0, 0) lies in the new ones
             lo, seen, hx, hy, hc, coarse, fine = old
             sl = np.s_[dy:dy + h, dx:dx + w]

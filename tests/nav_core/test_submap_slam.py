@@ -70,7 +70,7 @@ def test_the_map_grows_with_the_robot_and_holds_the_corridor():
     grid = slam.occupancy_grid()
     w, h = grid.info.size_m
     # no rectangle was given: the map spans the 24 m driven plus what the LiDAR saw from there
-    assert w > 28 and 4 < h < 12
+    assert 28 < w < 40 and 4 < h < 12
     assert slam.n_submaps > 5
     # the corridor's walls are occupied and its middle free, all along
     for x in (1.0, 12.0, 24.0):
