@@ -54,6 +54,14 @@ is organised the way Cartographer and slam_toolbox are:
   node's scan at its optimised pose into a grid spanning what was seen.
 
 Deterministic: no randomness; numba kernels (``cache=True``) for the hot loops.
+
+Limits (``python -m benchmarks.bench_slam_log``): the likelihood field about
+each cell's mean hit is bumpy between the hits of 1-degree beams, which
+are centimetres apart on a wall, so that the front end alone wanders by a
+few centimetres even on noise-free scans; and loop closure is a chain of
+accept/reject decisions, so that a tiny change (another submap size,
+another growth step) can close a building's big loop, or miss it, on a
+given log.
 """
 
 from __future__ import annotations
