@@ -5,6 +5,9 @@ a ROS 2 bag, see :mod:`nav_core.logs`) with :class:`~nav_core.slam.OccupancyGrid
 and writes ``DIR/map.yaml`` + ``DIR/map.pgm`` (map_server format), the
 trajectory (``DIR/trajectory.tum``, or ``.csv`` with ``--format csv``) and
 ``DIR/replay.json`` (scans, time per scan, map size, what the readers noted).
+``--backend submap`` maps with :class:`~nav_core.submap_slam.SubmapSlam` instead
+(growing submaps, no map rectangle, per-scan cost bounded by the LiDAR's reach,
+branch-and-bound loop closure): for building-scale logs.
 ``--amcl MAP.yaml`` localizes the same log on a map instead (a map written
 by ``--slam`` from the same log shares its frame: the first scan's odometry
 pose), and writes the trajectory and the summary.
@@ -40,10 +43,13 @@ from .grid import OccupancyGrid
 from .localization import AmclConfig, ParticleFilter
 from .logs import LogFormatError, SensorLog, read_log
 from .slam import MAX_MAP_CELLS, OccupancyGridSlam, SlamConfig
+from .submap_slam import SubmapSlam, SubmapSlamConfig
 
 __all__ = [
     "ReplayResult",
     "slam_config_for",
+    "submap_config_for",
+    "replay_submap_slam",
     "amcl_config_for",
     "replay_slam",
     "replay_amcl",
@@ -64,7 +70,9 @@ class ReplayResult:
         estimate, as the robot had it then);
     times: (N,) wall time of each scan's update [s]; grid: the map (SLAM), else None;
     integrated: scans added to the map (SLAM); matched: scans whose match was accepted (SLAM);
-    loop_closures: loop-closure edges (SLAM).
+    loop_closures: loop-closure edges (SLAM);
+    final_trajectory: (N, 4) the same scans' poses after the last pose-graph optimisation (SLAM: every
+        scan follows the graph node it was last tied to; None where there is no graph).
     """
 
     trajectory: np.ndarray
@@ -73,6 +81,7 @@ class ReplayResult:
     integrated: int = 0
     matched: int = 0
     loop_closures: int = 0
+    final_trajectory: np.ndarray | None = None
 
 
 def _reach(log: SensorLog) -> float:
@@ -117,6 +126,50 @@ def slam_config_for(log: SensorLog, resolution: float = 0.05, margin: float = 1.
     return SlamConfig(**fields)
 
 
+def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
+    """A :class:`SubmapSlamConfig` for a log: no map rectangle (the submaps and the map grow with what is
+    seen), returns used up to the LiDAR's reach in this log (:func:`_reach`, at most 30 m), no-return
+    beams traced free for 5 m (at most the reach), at ``resolution`` [m/cell]; ``overrides`` replace any
+    field."""
+    if not len(log):
+        raise ConfigError("log", "holds no scan")
+    reach = min(max(_reach(log), 1.0), 30.0)
+    fields = dict(resolution=resolution, max_range=reach, no_return_range=min(5.0, reach),
+                  hit_depth=min(0.01, 0.5 * resolution), coarse_sigma=max(0.05, resolution),
+                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution))
+    fields.update(overrides)
+    return SubmapSlamConfig(**fields)
+
+
+def replay_submap_slam(log: SensorLog, config: SubmapSlamConfig, max_scans: int | None = None) -> ReplayResult:
+    """Map ``log`` with :class:`~nav_core.submap_slam.SubmapSlam` from its first odometry pose: the online
+    pose after every scan, and every scan's pose after the last optimisation (it follows the node it was
+    last tied to)."""
+    slam = SubmapSlam(config)
+    scans = log.scans[:max_scans] if max_scans else log.scans
+    traj = np.zeros((len(scans), 4))
+    times = np.zeros(len(scans))
+    node_of = np.full(len(scans), -1, dtype=np.int64)
+    offsets: list[Pose2D] = []
+    for k, item in enumerate(scans):
+        t0 = time.perf_counter()
+        slam.process(item.odom, item.scan)
+        times[k] = time.perf_counter() - t0
+        p = slam.map_to_odom.compose(item.odom)
+        traj[k] = (item.stamp, p.x, p.y, p.theta)
+        n = slam.graph.n_nodes - 1
+        node_of[k] = n
+        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
+    slam.finish()
+    final = traj.copy()
+    for k, n in enumerate(node_of):
+        if n >= 0:
+            q = slam.graph.pose(int(n)).compose(offsets[k])
+            final[k, 1:] = (q.x, q.y, q.theta)
+    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched, slam.n_loop_closures,
+                        final)
+
+
 def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:
     """An :class:`AmclConfig` for a building-sized map (Nav2's motion noise and gates, a likelihood
     field as wide as a few cells of ``grid``, coarser KLD bins); ``overrides`` replace any field."""
@@ -138,6 +191,9 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
     scans = log.scans[:max_scans] if max_scans else log.scans
     traj = np.zeros((len(scans), 4))
     times = np.zeros(len(scans))
+    # each scan's pose relative to the newest graph node when it was processed, to follow the node
+    node_of = np.full(len(scans), -1, dtype=np.int64)
+    offsets: list[Pose2D] = []
     matched = 0
     for k, item in enumerate(scans):
         t0 = time.perf_counter()
@@ -147,9 +203,18 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
         # the pose after any loop closure of this scan: the odometry through the map -> odom correction
         p = slam.map_to_odom.compose(item.odom)
         traj[k] = (item.stamp, p.x, p.y, p.theta)
+        n = slam.graph.n_nodes - 1
+        node_of[k] = n
+        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
     if slam.n_loop_closures:
         slam.rebuild_map()
-    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, matched, slam.n_loop_closures)
+    final = traj.copy()
+    for k, n in enumerate(node_of):
+        if n >= 0:
+            q = slam.graph.pose(int(n)).compose(offsets[k])
+            final[k, 1:] = (q.x, q.y, q.theta)
+    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, matched, slam.n_loop_closures,
+                        final)
 
 
 def replay_amcl(log: SensorLog, grid: OccupancyGrid, config: AmclConfig, initial_pose: Pose2D | None = None,
@@ -241,6 +306,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=float, default=0.05, help="SLAM map cell size [m] (default: 0.05)")
     p.add_argument("--margin", type=float, default=1.0,
                    help="SLAM map: extra room beyond the odometry extent plus the LiDAR's reach [m] (default: 1)")
+    p.add_argument("--backend", choices=["grid", "submap"], default="grid",
+                   help="--slam: 'grid', nav_core.slam on one map rectangle sized from the log (the default), or "
+                        "'submap', nav_core.submap_slam: growing submaps, per-scan cost bounded by the LiDAR's "
+                        "reach, loop closure by branch and bound (--margin does not apply)")
     p.add_argument("--max-scans", type=int, default=None, help="replay only the first N scans")
     p.add_argument("--format", choices=["tum", "csv"], default="tum", help="trajectory file format (default: tum)")
     p.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
@@ -263,11 +332,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.max_scans:  # the map spans the scans replayed, not the whole log
             log.scans = log.scans[:args.max_scans]
         if args.slam:
-            config = slam_config_for(log, args.resolution, args.margin)
-            result = replay_slam(log, config)
+            if args.backend == "submap":
+                config = submap_config_for(log, args.resolution)
+                result = replay_submap_slam(log, config)
+            else:
+                config = slam_config_for(log, args.resolution, args.margin)
+                result = replay_slam(log, config)
             grid = result.grid
             yaml_path = map_io.save_map(grid, args.out / "map.yaml", occupied_thresh=config.occupied_threshold / 100.0)
-            summary.update(mode="slam", map=str(yaml_path), map_cells=[grid.info.width, grid.info.height],
+            summary.update(mode="slam", backend=args.backend, map=str(yaml_path), map_cells=[grid.info.width, grid.info.height],
                            map_size_m=[round(v, 3) for v in grid.info.size_m], resolution_m=grid.info.resolution,
                            map_origin_m=[grid.info.origin.x, grid.info.origin.y],
                            map_fractions={k: round(v, 4) for k, v in map_fractions(grid).items()},
