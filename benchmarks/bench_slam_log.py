@@ -54,6 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.support.report import Figure
+
 from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D
 from nav_core.logs import LogScan, SensorLog, read_log
@@ -208,6 +210,25 @@ def print_rows(rows: list[Row]) -> None:
         print(f"{r.log:<6} {r.method:<16} {e[:, 0].mean():11.3f} m {e[:, 0].max():8.3f} m {e[:, 1].mean():6.3f} m "
               f"{e[:, 2].mean():6.3f} m {math.degrees(e[:, 3].mean()):6.2f}deg {np.median(r.median_ms):9.2f}ms "
               f"{max(r.p95_ms):6.2f}ms {np.mean(r.mean_ms):6.2f}ms  {r.note}")
+
+
+def run(seeds: int = 3) -> list[Figure]:
+    """The benchmark as figures (``python -m evaluate.benchmark``): per log, the submap SLAM's relation
+    error (mean over ``seeds`` noise seeds, with the worst seed, odometry's and nav_core.slam's in
+    the note) and its time per scan (median, against the 10 ms target; p95 in the note)."""
+    noise = OdometryNoise()
+    figures = []
+    for name in ("intel", "aces"):
+        rows, _ = measure(name, list(METHODS), list(range(seeds)), noise)
+        by = {r.method: np.array(r.errors)[:, 0] for r in rows}
+        sub = next(r for r in rows if r.method == "submap_slam")
+        figures.append(Figure(f"{name}: submap SLAM relation error (corrected poses as reference)",
+                              float(by["submap_slam"].mean()), "m", PUBLISHED_GRAPH_MAPPING_M,
+                              note=f"worst seed {by['submap_slam'].max():.3f} m; odometry {by['odometry'].mean():.3f} m, "
+                                   f"nav_core.slam {by['nav_core.slam'].mean():.3f} m; {seeds} noise seeds"))
+        figures.append(Figure(f"{name}: submap SLAM time per scan, median", float(np.median(sub.median_ms)), "ms",
+                              TIME_TARGET_MS, note=f"p95 {max(sub.p95_ms):.1f} ms, mean {np.mean(sub.mean_ms):.1f} ms"))
+    return figures
 
 
 def main(argv: list[str] | None = None) -> None:
