@@ -276,6 +276,24 @@ class Costmap:
             self._dirty = True
         return len(cells)
 
+    def clear_flat_cells(self, flat: np.ndarray) -> int:
+        """Clear the obstacle-layer cells at the given flat (row-major) indices; returns how many.
+
+        :meth:`clear_points` for cells already known: no trip through map
+        coordinates. Indices must lie on the grid.
+        """
+        self._draw_pending()
+        flat = np.asarray(flat, dtype=np.int64).reshape(-1)
+        if len(flat):
+            w = self.info.width
+            if flat.min() < 0 or flat.max() >= w * self.info.height:
+                raise ValueError(f"flat cell indices must lie in [0, {w * self.info.height})")
+            self._obstacles.reshape(-1)[flat] = False
+            rows, cols = flat // w, flat % w
+            self._note_change(int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
+            self._dirty = True
+        return len(flat)
+
     def clear_cells(self, mask: np.ndarray) -> None:
         """Clear the obstacle layer wherever the boolean (H, W) ``mask`` is True."""
         self._draw_pending()

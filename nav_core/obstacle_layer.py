@@ -632,8 +632,7 @@ class ObstacleLayer:
         """Clear the obstacle cells among ``cells`` (flat); how many there were."""
         lethal = cells[self.costmap.obstacle_mask.reshape(-1)[cells]]
         if len(lethal):
-            width = self.info.width
-            self.costmap.clear_points(self.info.grid_to_world_array(np.column_stack((lethal % width, lethal // width))))
+            self.costmap.clear_flat_cells(lethal)
         return len(lethal)
 
     def _clear_footprint(self, robot_pose: Pose2D) -> int:

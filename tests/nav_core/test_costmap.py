@@ -254,3 +254,27 @@ def test_a_set_polygon_is_drawn_when_the_layer_is_next_used():
     assert not cm.obstacle_mask.any() and cm.cost_at(1.6, 1.1) == 0
     with pytest.raises(ValueError, match="3 vertices"):
         cm.set_obstacle_polygon(square[:2])
+
+
+def test_clear_flat_cells_equals_clear_points_on_the_cell_centres():
+    """Clearing cells by flat index leaves the layer, costs and clearances clear_points leaves for
+    the same cells' centres; an index off the grid is refused."""
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    rng = np.random.default_rng(5)
+    by_points, by_index = Costmap(grid), Costmap(grid)
+    w, h = grid.info.width, grid.info.height
+    for _ in range(20):
+        pts = rng.uniform((0, 0), (3.0, 2.0), (int(rng.integers(1, 40)), 2))
+        by_points.mark_points(pts)
+        by_index.mark_points(pts)
+        by_points.costs, by_index.costs
+        flat = rng.integers(0, w * h, int(rng.integers(0, 30)))
+        mask = by_index.obstacle_mask.reshape(-1)
+        flat = np.concatenate((flat, np.flatnonzero(mask)[: int(rng.integers(0, 5))]))
+        centres = grid.info.grid_to_world_array(np.column_stack((flat % w, flat // w)))
+        assert by_points.clear_points(centres) == by_index.clear_flat_cells(flat) == len(flat)
+        assert np.array_equal(by_points.obstacle_mask, by_index.obstacle_mask)
+        assert np.array_equal(by_points.costs, by_index.costs)
+        assert np.array_equal(by_points.clearance, by_index.clearance)
+    with pytest.raises(ValueError, match="flat cell indices"):
+        by_index.clear_flat_cells(np.array([w * h]))
