@@ -213,12 +213,39 @@ _WALK_REACH = 0.5 * math.sqrt(2.0) + 1.0
 
 
 @numba.njit(cache=True)
-def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, ax, ay, bx, by, ox, oy, res):
+def _clearing_reach(ranges, valid, range_max, inf_is_valid, min_range, max_range):
+    """Which beams clear (boolean per beam) and how far each of those clears [m].
+
+    A valid reading clears out to its range, with ``inf_is_valid`` a no-return
+    (+inf, or at/above range_max) out to max_range; a beam clears when that
+    reach is finite and beyond min_range, to max_range at most.
+    """
+    n = ranges.shape[0]
+    use = np.zeros(n, dtype=np.bool_)
+    reach = np.empty(n)
+    m = 0
+    for i in range(n):
+        r = ranges[i]
+        if inf_is_valid and (r == np.inf or r >= range_max):
+            d = max_range
+        elif valid[i]:
+            d = r
+        else:
+            continue
+        if math.isfinite(d) and d > min_range:
+            use[i] = True
+            reach[m] = d if d < max_range else max_range
+            m += 1
+    return use, reach[:m]
+
+
+@numba.njit(cache=True)
+def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b, sin_b, start, reach, ox, oy, res):
     """Flat indices of the candidate cells (the obstacle cells, which lie in rows r0:r1 and columns
     c0:c1, and the ``evidence`` cells, flat) that the beams' clearing walks cross, each once.
 
-    Each beam runs from (ax, ay) to (bx, by) [m], on the ray from the sensor
-    (sx, sy) [m], and crosses the cells that :func:`_free_cells_mask` sets for
+    Beam b, of direction (cos_b[b], sin_b[b]) from the sensor (sx, sy) [m],
+    runs from ``start`` to reach[b] [m] along it, and crosses the cells that :func:`_free_cells_mask` sets for
     it. Only the beams passing near a candidate are walked, so the cells found
     are the same; and only the beams whose bearing from the sensor lies
     within a candidate's angular reach are tested for passing near it.
@@ -245,7 +272,7 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, ax, a
             candidate[c] = True
             m += 1
     out = np.empty(m, dtype=np.int64)
-    nb = ax.shape[0]
+    nb = reach.shape[0]
     if m == 0 or nb == 0:
         for k in range(m):
             candidate[cells[k]] = False
@@ -255,8 +282,12 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, ax, a
     inside = np.zeros(nb, dtype=np.bool_)
     bearing = np.empty(nb)
     for b in range(nb):
+        ax = sx + start * cos_b[b]
+        ay = sy + start * sin_b[b]
+        bx = sx + reach[b] * cos_b[b]
+        by = sy + reach[b] * sin_b[b]
         ok, gx0, gy0, gx1, gy1 = clip_segment(
-            (ax[b] - ox) / res, (ay[b] - oy) / res, (bx[b] - ox) / res, (by[b] - oy) / res,
+            (ax - ox) / res, (ay - oy) / res, (bx - ox) / res, (by - oy) / res,
             -CLIP_MARGIN, -CLIP_MARGIN, width + CLIP_MARGIN, height + CLIP_MARGIN,
         )
         inside[b] = ok
@@ -264,7 +295,7 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, ax, a
         seg[b, 1] = gy0
         seg[b, 2] = gx1
         seg[b, 3] = gy1
-        bearing[b] = math.atan2(by[b] - ay[b], bx[b] - ax[b]) if ok else 0.0
+        bearing[b] = math.atan2(by - ay, bx - ax) if ok else 0.0
     order = np.argsort(bearing)
     sorted_bearing = bearing[order]
     near = np.zeros(nb, dtype=np.bool_)
@@ -604,26 +635,20 @@ class ObstacleLayer:
         number of beams traced."""
         cfg = self.config
         none = np.zeros(0, dtype=np.int64)
-        reach = np.where(valid, ranges, np.nan)
-        if cfg.inf_is_valid:
-            with np.errstate(invalid="ignore"):
-                no_return = np.isposinf(ranges) | (ranges >= range_max)
-            reach = np.where(no_return, cfg.raytrace_max_range, reach)
-        use = np.isfinite(reach) & (reach > cfg.raytrace_min_range)
-        if not use.any():
+        use, reach = _clearing_reach(np.ascontiguousarray(ranges, dtype=np.float64), np.ascontiguousarray(valid),
+                                     float(range_max), bool(cfg.inf_is_valid), float(cfg.raytrace_min_range),
+                                     float(cfg.raytrace_max_range))
+        traced = len(reach)
+        if not traced:
             return none, 0
-        traced = int(use.sum())
         r0, r1, c0, c1 = self.costmap.obstacle_bounds
         if (r1 <= r0 or c1 <= c0) and not len(self._evidence):
             return none, traced  # nothing to clear
-        reach = np.minimum(reach[use], cfg.raytrace_max_range)
-        c, s = np.cos(angles[use]), np.sin(angles[use])
-        start = cfg.raytrace_min_range
+        a = angles[use]
         o = self.info.origin
         crossed = _crossed_cells(
             self.costmap.obstacle_mask, r0, max(r0, r1), c0, max(c0, c1), self._evidence, self._candidate,
-            sensor.x, sensor.y, sensor.x + start * c, sensor.y + start * s,
-            sensor.x + reach * c, sensor.y + reach * s,
+            float(sensor.x), float(sensor.y), np.cos(a), np.sin(a), float(cfg.raytrace_min_range), reach,
             o.x, o.y, self.info.resolution,
         )
         return crossed, traced

@@ -763,3 +763,28 @@ def test_a_lone_return_near_the_end_of_the_marking_range_is_lethal_at_once(dista
     update = layer.update(pose, with_ranges(fine_scan(pose), {AHEAD: distance}))
     assert (update.marked, update.pending) == ((1, 0) if lethal else (0, 1))
     assert (marked_cells(costmap) == {cell_of(pose.x + distance, pose.y)}) is lethal
+
+
+def test_clearing_reach_equals_the_array_formulation():
+    """The clearing kernel's per-beam reach: valid readings, with inf_is_valid no-returns out to
+    raytrace_max_range, kept when finite and beyond raytrace_min_range, capped at raytrace_max_range."""
+    from nav_core.obstacle_layer import _clearing_reach
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        ranges = rng.uniform(-0.5, 5.0, 200)
+        pick = rng.random(200)
+        ranges[pick < 0.1] = np.nan
+        ranges[(pick >= 0.1) & (pick < 0.2)] = np.inf
+        ranges[(pick >= 0.2) & (pick < 0.25)] = -np.inf
+        scan = LaserScan(0.0, 0.01, ranges, range_min=0.1, range_max=3.5)
+        valid = scan.valid_mask()
+        inf_ok, lo, hi = bool(trial % 2), float(rng.uniform(0.0, 0.5)), float(rng.uniform(1.0, 4.0))
+        reach = np.where(valid, ranges, np.nan)
+        if inf_ok:
+            with np.errstate(invalid="ignore"):
+                reach = np.where(np.isposinf(ranges) | (ranges >= 3.5), hi, reach)
+        want_use = np.isfinite(reach) & (reach > lo)
+        use, got = _clearing_reach(ranges, valid, 3.5, inf_ok, lo, hi)
+        assert np.array_equal(use, want_use)
+        assert np.array_equal(got, np.minimum(reach[want_use], hi))
