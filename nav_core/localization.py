@@ -907,6 +907,20 @@ def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
     return labels, cluster_weight
 
 
+@numba.njit(cache=True)
+def _poses_in_cells(cells, picks, u, origin_x, origin_y, res):
+    """(len(picks), 3) poses: pose k at the fraction u[k, :2] across cell cells[picks[k]] ((ix, iy)),
+    yaw (2 u[k, 2] - 1) pi [m, rad]."""
+    n = picks.shape[0]
+    out = np.empty((n, 3))
+    for k in range(n):
+        c = picks[k]
+        out[k, 0] = origin_x + (cells[c, 0] + u[k, 0]) * res
+        out[k, 1] = origin_y + (cells[c, 1] + u[k, 1]) * res
+        out[k, 2] = (2.0 * u[k, 2] - 1.0) * math.pi
+    return out
+
+
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
     """Weighted mean (circular for yaw) and 3 x 3 covariance of (N, 3) poses."""
     w = weights / weights.sum()
@@ -991,14 +1005,10 @@ class ParticleFilter:
         """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
         if len(self._free_cells) == 0:
             raise ValueError("the map has no free cell to draw poses from")
-        res = self.grid.info.resolution
-        cells = self._free_cells[self.rng.integers(0, len(self._free_cells), count)]
+        info = self.grid.info
+        picks = self.rng.integers(0, len(self._free_cells), count)
         u = self.rng.random((count, 3))
-        out = np.empty((count, 3))
-        out[:, 0] = self.grid.info.origin.x + (cells[:, 0] + u[:, 0]) * res
-        out[:, 1] = self.grid.info.origin.y + (cells[:, 1] + u[:, 1]) * res
-        out[:, 2] = (2.0 * u[:, 2] - 1.0) * math.pi
-        return out
+        return _poses_in_cells(self._free_cells, picks, u, info.origin.x, info.origin.y, info.resolution)
 
     def initialize(self, pose: Pose2D, covariance: np.ndarray | None = None) -> None:
         """Spread max_particles over N(pose, covariance), the ``/initialpose`` semantics.

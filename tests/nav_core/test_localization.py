@@ -640,3 +640,22 @@ def test_particle_clusters_match_ndimage_label_with_the_yaw_seam(n, seed, bin_de
     ref_labels, ref_weight = _reference_clusters(poses, weights, bins)
     assert np.array_equal(labels, ref_labels)
     assert np.array_equal(cluster_weight, ref_weight)  # the same sums in the same order: bit for bit
+
+
+def test_poses_in_cells_equals_the_array_formulation():
+    """random_free_poses' kernel gives, bit for bit, the poses of the array expression it replaces."""
+    from nav_core.localization import _poses_in_cells
+
+    rng = np.random.default_rng(3)
+    cells = rng.integers(0, 150, (400, 2))
+    for count in (0, 1, 37, 1000):
+        picks = rng.integers(0, len(cells), count)
+        u = rng.random((count, 3))
+        chosen = cells[picks]
+        want = np.empty((count, 3))
+        want[:, 0] = -0.1 + (chosen[:, 0] + u[:, 0]) * 0.02
+        want[:, 1] = 0.3 + (chosen[:, 1] + u[:, 1]) * 0.02
+        want[:, 2] = (2.0 * u[:, 2] - 1.0) * math.pi
+        got = _poses_in_cells(cells, picks, u, -0.1, 0.3, 0.02)
+        assert got.shape == (count, 3)
+        assert np.array_equal(got, want)
