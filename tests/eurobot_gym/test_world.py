@@ -69,6 +69,9 @@ def test_robot_stops_at_wall():
     assert pose.x == pytest.approx(rules.TABLE_LENGTH - 0.15, abs=0.01)
     assert w.contacts[ContactKind.ROBOT_WALL] >= 1
     assert abs(w.robot_twist(Team.BLUE).v) < 0.05
+    # each robot's wall contacts are its own: yellow, standing in its nest, has none
+    assert w.wall_contacts[Team.BLUE] >= 1 and w.wall_contacts[Team.YELLOW] == 0
+    assert sum(w.wall_contacts.values()) == w.contacts[ContactKind.ROBOT_WALL]
 
 
 def test_pushing_a_crate_moves_it():
@@ -334,15 +337,3 @@ def test_crate_positions_read_from_chipmunk_memory_are_pymunks(monkeypatch):
     w = TableWorld()
     assert np.array_equal(w.crate_positions()[1], [tuple(w._crate_bodies[i].position) for i in sorted(w._crate_bodies)])
 
-
-def test_wall_contacts_are_counted_per_robot():
-    """Each robot's wall contacts are its own: blue driven into the right border leaves yellow's at 0."""
-    w = TableWorld()
-    w.set_command(Team.BLUE, Twist2D(0.0, math.pi / 2 / 0.5))
-    w.step(0.5)
-    w.set_command(Team.BLUE, Twist2D(0.0, 0.0))
-    w.step(0.5)
-    drive_for(w, Team.BLUE, (0.6, 0.0), 3.0)
-    assert w.wall_contacts[Team.BLUE] >= 1
-    assert w.wall_contacts[Team.YELLOW] == 0
-    assert sum(w.wall_contacts.values()) == w.contacts[ContactKind.ROBOT_WALL]
