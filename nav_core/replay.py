@@ -146,28 +146,10 @@ def replay_submap_slam(log: SensorLog, config: SubmapSlamConfig, max_scans: int 
     pose after every scan, and every scan's pose after the last optimisation (it follows the node it was
     last tied to)."""
     slam = SubmapSlam(config)
-    scans = log.scans[:max_scans] if max_scans else log.scans
-    traj = np.zeros((len(scans), 4))
-    times = np.zeros(len(scans))
-    node_of = np.full(len(scans), -1, dtype=np.int64)
-    offsets: list[Pose2D] = []
-    for k, item in enumerate(scans):
-        t0 = time.perf_counter()
-        slam.process(item.odom, item.scan)
-        times[k] = time.perf_counter() - t0
-        p = slam.map_to_odom.compose(item.odom)
-        traj[k] = (item.stamp, p.x, p.y, p.theta)
-        n = slam.graph.n_nodes - 1
-        node_of[k] = n
-        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
+    run = _GraphReplay(slam, log, max_scans)
     slam.finish()
-    final = traj.copy()
-    for k, n in enumerate(node_of):
-        if n >= 0:
-            q = slam.graph.pose(int(n)).compose(offsets[k])
-            final[k, 1:] = (q.x, q.y, q.theta)
-    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched, slam.n_loop_closures,
-                        final)
+    return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched,
+                        slam.n_loop_closures, run.final_trajectory(slam.graph))
 
 
 def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:
@@ -188,33 +170,46 @@ def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:
 def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None) -> ReplayResult:
     """Map ``log`` with SLAM from its first odometry pose; the pose after every scan."""
     slam = OccupancyGridSlam(config)
-    scans = log.scans[:max_scans] if max_scans else log.scans
-    traj = np.zeros((len(scans), 4))
-    times = np.zeros(len(scans))
-    # each scan's pose relative to the newest graph node when it was processed, to follow the node
-    node_of = np.full(len(scans), -1, dtype=np.int64)
-    offsets: list[Pose2D] = []
-    matched = 0
-    for k, item in enumerate(scans):
-        t0 = time.perf_counter()
-        result = slam.process(item.odom, item.scan)
-        times[k] = time.perf_counter() - t0
-        matched += int(result.matched)
-        # the pose after any loop closure of this scan: the odometry through the map -> odom correction
-        p = slam.map_to_odom.compose(item.odom)
-        traj[k] = (item.stamp, p.x, p.y, p.theta)
-        n = slam.graph.n_nodes - 1
-        node_of[k] = n
-        offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
+    run = _GraphReplay(slam, log, max_scans)
     if slam.n_loop_closures:
         slam.rebuild_map()
-    final = traj.copy()
-    for k, n in enumerate(node_of):
-        if n >= 0:
-            q = slam.graph.pose(int(n)).compose(offsets[k])
-            final[k, 1:] = (q.x, q.y, q.theta)
-    return ReplayResult(traj, times, slam.occupancy_grid(), slam.n_integrated, matched, slam.n_loop_closures,
-                        final)
+    return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, run.matched,
+                        slam.n_loop_closures, run.final_trajectory(slam.graph))
+
+
+class _GraphReplay:
+    """Feeds a log's scans to a pose-graph SLAM (``process(odom, scan)``, ``map_to_odom``, ``graph``):
+    the online trajectory (stamp, x, y, yaw) after every scan, the time of each ``process``, the scans
+    it matched, and each scan's pose relative to the newest graph node when it was processed, so that
+    :meth:`final_trajectory` can follow the nodes after the last optimisation."""
+
+    def __init__(self, slam, log: SensorLog, max_scans: int | None) -> None:
+        scans = log.scans[:max_scans] if max_scans else log.scans
+        self.trajectory = np.zeros((len(scans), 4))
+        self.times = np.zeros(len(scans))
+        self.matched = 0
+        self._node_of = np.full(len(scans), -1, dtype=np.int64)
+        self._offsets: list[Pose2D] = []
+        for k, item in enumerate(scans):
+            t0 = time.perf_counter()
+            result = slam.process(item.odom, item.scan)
+            self.times[k] = time.perf_counter() - t0
+            self.matched += int(result.matched)
+            # the pose after any loop closure of this scan: the odometry through the map -> odom correction
+            p = slam.map_to_odom.compose(item.odom)
+            self.trajectory[k] = (item.stamp, p.x, p.y, p.theta)
+            n = slam.graph.n_nodes - 1
+            self._node_of[k] = n
+            self._offsets.append(p.relative_to(slam.graph.pose(n)) if n >= 0 else p)
+
+    def final_trajectory(self, graph) -> np.ndarray:
+        """The trajectory with every scan tied to a node moved with that node's pose in ``graph`` now."""
+        final = self.trajectory.copy()
+        for k, n in enumerate(self._node_of):
+            if n >= 0:
+                q = graph.pose(int(n)).compose(self._offsets[k])
+                final[k, 1:] = (q.x, q.y, q.theta)
+        return final
 
 
 def replay_amcl(log: SensorLog, grid: OccupancyGrid, config: AmclConfig, initial_pose: Pose2D | None = None,
