@@ -367,8 +367,8 @@ class WorldModel:
             return created, seen, (floor, bx, by, seen_mask)
         umx, umy = mxs[rows], mys[rows]
         if floor:
-            # the pairs within the gate and the frame's least-cost pairing, compiled: the arithmetic of
-            # _gate_pairs and _assign_within_gate, bit for bit (tested)
+            # the pairs within the gate and the frame's least-cost pairing, compiled (tested against the
+            # optimum of the whole frame's assignment)
             match = _match_in_gate_k(umx, umy, bx, by, self.gate).tolist()
         else:
             match = [-1] * len(rows)
@@ -429,8 +429,8 @@ class WorldModel:
         floor, bx, by, seen_mask = floor
         if not floor:
             return
-        # which beliefs lie under the robot (1) or in view, unseen and not occluded (2), compiled: the
-        # arithmetic of _missed_python, bit for bit (tested)
+        # which beliefs lie under the robot (1) or in view, unseen and not occluded (2), compiled
+        # (tested against a vectorised reference)
         codes = _missed_k(bx, by, seen_mask, pose.x, pose.y, c, s, camx, camy, reach, half_fov, margin, occluded,
                           ex, ey, r2, hl, hw)
         gone = []
@@ -585,7 +585,7 @@ class WorldModel:
 def min_cost_assignment(cost: list[list[float]]) -> list[int]:
     """The column of each row in a minimum-total-cost assignment of an n x m cost matrix, n <= m.
 
-    The Hungarian method with potentials (O(n^2 m)), in plain Python for the
+    The Hungarian method with potentials (O(n^2 m)), compiled, for the
     few-by-few problems of one camera frame, where importing
     scipy.optimize (half a second) would cost more than every frame of a
     match; the same answers as scipy's ``linear_sum_assignment`` up to ties.
@@ -596,94 +596,7 @@ def min_cost_assignment(cost: list[list[float]]) -> list[int]:
     m = len(cost[0])
     if m < n:
         raise ValueError(f"need at least as many columns as rows (got {n} x {m})")
-    inf = math.inf
-    u = [0.0] * (n + 1)
-    v = [0.0] * (m + 1)
-    row_of = [0] * (m + 1)  # row_of[j]: the row (1-based) holding column j, 0 for none
-    way = [0] * (m + 1)
-    for i in range(1, n + 1):
-        row_of[0] = i
-        j0 = 0
-        minv = [inf] * (m + 1)
-        used = [False] * (m + 1)
-        while True:
-            used[j0] = True
-            i0 = row_of[j0]
-            row = cost[i0 - 1]
-            delta, j1 = inf, 0
-            for j in range(1, m + 1):
-                if not used[j]:
-                    cur = row[j - 1] - u[i0] - v[j]
-                    if cur < minv[j]:
-                        minv[j] = cur
-                        way[j] = j0
-                    if minv[j] < delta:
-                        delta, j1 = minv[j], j
-            for j in range(m + 1):
-                if used[j]:
-                    u[row_of[j]] += delta
-                    v[j] -= delta
-                else:
-                    minv[j] -= delta
-            j0 = j1
-            if row_of[j0] == 0:
-                break
-        while j0:
-            j1 = way[j0]
-            row_of[j0] = row_of[j1]
-            j0 = j1
-    out = [-1] * n
-    for j in range(1, m + 1):
-        if row_of[j]:
-            out[row_of[j] - 1] = j - 1
-    return out
-
-
-def _assign_within_gate(pairs: list[list[tuple[int, float]]], unmatched: float) -> list[int]:
-    """The belief of each detection (-1: none) in the pairing of least total cost, where leaving a
-    detection unpaired costs ``unmatched``; ``pairs[i]`` lists detection i's (belief, cost) within
-    its gate. Detections that share no candidate are independent: each connected group is solved
-    on its own, and a group of one detection with one candidate is that pair."""
-    n = len(pairs)
-    match = [-1] * n
-    # union-find over detections sharing a candidate belief
-    parent = list(range(n))
-
-    def root(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    owner: dict[int, int] = {}
-    for i, cands in enumerate(pairs):
-        for j, _ in cands:
-            k = owner.setdefault(j, i)
-            if k != i:
-                parent[root(i)] = root(k)
-    groups: dict[int, list[int]] = {}
-    for i, cands in enumerate(pairs):
-        if cands:
-            groups.setdefault(root(i), []).append(i)
-    for rows in groups.values():
-        if len(rows) == 1 and len(pairs[rows[0]]) == 1:  # one detection, one candidate: inside its gate
-            match[rows[0]] = pairs[rows[0]][0][0]
-            continue
-        cols = sorted({j for i in rows for j, _ in pairs[i]})
-        col_of = {j: k for k, j in enumerate(cols)}
-        big = unmatched * (len(rows) + 1)  # dearer than leaving every detection alone: never chosen
-        width = len(cols) + len(rows)  # the beliefs, then one "new crate" column per detection
-        cost = []
-        for r, i in enumerate(rows):
-            line = [big] * width
-            for j, c in pairs[i]:
-                line[col_of[j]] = c
-            line[len(cols) + r] = unmatched
-            cost.append(line)
-        for r, k in enumerate(min_cost_assignment(cost)):
-            if k < len(cols):
-                match[rows[r]] = cols[k]
-    return match
+    return _min_cost_assignment_k(np.asarray(cost, dtype=np.float64)).tolist()
 
 
 def in_scoring_zone(x: float, y: float, team: Team) -> bool:
@@ -746,27 +659,6 @@ def _pantry_counts_k(mx, my, ours, sx, sy, half):
     return out
 
 
-def _gate_pairs(mx: list[float], my: list[float], bx: list[float], by: list[float],
-                gate: float) -> list[list[tuple[int, float]]]:
-    """For each detection at map (mx[i], my[i]), the (belief, squared distance) of the beliefs at
-    (bx[j], by[j]) within ``gate`` (Euclidean, strictly), in belief order (the plain-Python
-    reference of :func:`_match_in_gate_k`)."""
-    gate2 = gate * gate
-    pairs: list[list[tuple[int, float]]] = [[] for _ in mx]
-    for i in range(len(mx)):
-        for j in range(len(bx)):
-            dx = bx[j] - mx[i]
-            if dx > gate or dx < -gate:
-                continue
-            dy = by[j] - my[i]
-            if dy > gate or dy < -gate:
-                continue
-            d2 = dx * dx + dy * dy
-            if d2 < gate2:
-                pairs[i].append((j, d2))
-    return pairs
-
-
 @numba.njit(cache=True)
 def _min_cost_assignment_k(cost):
     """:func:`min_cost_assignment` on an (n, m) float64 array, n <= m: the same steps, the same answers."""
@@ -821,10 +713,12 @@ def _min_cost_assignment_k(cost):
 
 @numba.njit(cache=True)
 def _match_in_gate_k(mx, my, bx, by, gate):
-    """The belief index of each detection (-1: none): :func:`_gate_pairs` then
-    :func:`_assign_within_gate` with an unpaired detection costing gate squared, compiled (the
-    same comparisons and float operations in the same order; the groups of detections that share
-    a candidate are the same partition, so the same pairing)."""
+    """The belief index of each detection (-1: none) in the pairing of least total squared distance,
+    where each detection may take a belief within ``gate`` (Euclidean, strictly) and leaving one
+    unpaired costs gate squared. Detections that share no candidate are independent: each
+    connected group (union-find over shared candidates) is solved on its own by
+    :func:`_min_cost_assignment_k`, with one "new crate" column per detection, and a group of one
+    detection with one candidate is that pair."""
     n = mx.shape[0]
     f = bx.shape[0]
     gate2 = gate * gate
@@ -909,34 +803,6 @@ def _match_in_gate_k(mx, my, bx, by, gate):
         for q in range(nc):
             col_of[cols[q]] = -1
     return match
-
-
-def _missed_python(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
-    """The plain-Python reference of :func:`_missed_k`."""
-    codes = [0] * len(bx)
-    for k in range(len(bx)):
-        if hl > 0:
-            dx, dy = bx[k] - px, by[k] - py
-            if abs(c * dx + s * dy) < hl and abs(c * dy - s * dx) < hw:
-                codes[k] = 1
-                continue
-        if seen[k]:
-            continue
-        dx, dy = bx[k] - camx, by[k] - camy
-        if dx > reach or dx < -reach or dy > reach or dy < -reach:
-            continue
-        cx, cy = c * dx + s * dy, c * dy - s * dx
-        r = math.hypot(cx, cy)
-        if cx < margin or r > reach or abs(math.atan2(cy, cx)) + math.asin(margin / r) > half_fov:
-            continue
-        if occluded:
-            t = (ex * dx + ey * dy) / (dx * dx + dy * dy)
-            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-            qx, qy = ex - t * dx, ey - t * dy
-            if qx * qx + qy * qy <= r2:
-                continue
-        codes[k] = 2
-    return codes
 
 
 @numba.njit(cache=True)

@@ -438,8 +438,10 @@ def _clustered_points(rng, n, spacing):
 
 
 @pytest.mark.parametrize("seed", range(40))
-def test_compiled_gated_pairing_is_the_python_pairing(seed):
-    from eurobot_gym.world_model import _assign_within_gate, _gate_pairs, _match_in_gate_k
+def test_compiled_gated_pairing_is_the_least_cost_one(seed):
+    from scipy.optimize import linear_sum_assignment
+
+    from eurobot_gym.world_model import _match_in_gate_k
 
     rng = np.random.default_rng(seed)
     gate = float(rng.choice([0.045, 0.06, 0.1]))
@@ -447,26 +449,43 @@ def test_compiled_gated_pairing_is_the_python_pairing(seed):
     # detections near some of the beliefs (each moved a little), and a few elsewhere
     near = beliefs[rng.permutation(len(beliefs))[: int(rng.integers(0, len(beliefs) + 1))]]
     dets = np.vstack((near + rng.normal(0.0, 0.025, near.shape), _clustered_points(rng, int(rng.integers(1, 8)), 0.03)))
-    mx, my, bx, by = dets[:, 0].tolist(), dets[:, 1].tolist(), beliefs[:, 0].tolist(), beliefs[:, 1].tolist()
-    expected = _assign_within_gate(_gate_pairs(mx, my, bx, by, gate), gate * gate)
-    got = _match_in_gate_k(np.array(mx), np.array(my), np.array(bx), np.array(by), gate).tolist()
-    assert got == expected
+    got = _match_in_gate_k(dets[:, 0].copy(), dets[:, 1].copy(), beliefs[:, 0].copy(), beliefs[:, 1].copy(),
+                           gate).tolist()
+    d2 = ((dets[:, None, :] - beliefs[None, :, :]) ** 2).sum(axis=2)
+    # a valid pairing: each belief taken once at most, each pair strictly within the gate
+    taken = [j for j in got if j >= 0]
+    assert len(taken) == len(set(taken))
+    assert all(d2[i, j] < gate * gate for i, j in enumerate(got) if j >= 0)
+    # of least total cost: the whole frame as one assignment, beliefs then a "new crate" column per detection
+    n, f = d2.shape
+    big = gate * gate * (n + 1)
+    cost = np.full((n, f + n), big)
+    cost[:, :f] = np.where(d2 < gate * gate, d2, big)
+    cost[np.arange(n), f + np.arange(n)] = gate * gate
+    r, c = linear_sum_assignment(cost)
+    optimum = float(cost[r, c].sum())
+    ours = sum(d2[i, j] if j >= 0 else gate * gate for i, j in enumerate(got))
+    assert ours == pytest.approx(optimum, rel=1e-12, abs=1e-15)
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.integers(1, 6).flatmap(lambda n: st.tuples(
-    st.just(n), st.integers(n, 9).flatmap(lambda m: st.lists(
-        st.lists(st.floats(0.0, 10.0), min_size=m, max_size=m), min_size=n, max_size=n)))))
-def test_compiled_min_cost_assignment_is_the_python_one(case):
-    from eurobot_gym.world_model import _min_cost_assignment_k
-
-    _, cost = case
-    assert _min_cost_assignment_k(np.array(cost)).tolist() == min_cost_assignment(cost)
+def _missed_reference(bx, by, seen, px, py, c, s, camx, camy, reach, half_fov, margin, occluded, ex, ey, r2, hl, hw):
+    """Negative evidence's geometry over all beliefs at once (numpy): 1 under the robot, 2 in view by
+    the margin, unseen and not hidden behind the opponent's disc, 0 otherwise."""
+    dx, dy = bx - px, by - py
+    under = (np.abs(c * dx + s * dy) < hl) & (np.abs(c * dy - s * dx) < hw) if hl > 0 else np.zeros(len(bx), bool)
+    vx, vy = bx - camx, by - camy
+    cx, cy = c * vx + s * vy, c * vy - s * vx
+    r = np.hypot(cx, cy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        in_view = (cx >= margin) & (r <= reach) & (np.abs(np.arctan2(cy, cx)) + np.arcsin(margin / r) <= half_fov)
+        t = np.clip((ex * vx + ey * vy) / (vx * vx + vy * vy), 0.0, 1.0)
+    hidden = occluded & ((ex - t * vx) ** 2 + (ey - t * vy) ** 2 <= r2)
+    return np.where(under, 1, np.where(~seen & in_view & ~hidden, 2, 0))
 
 
 @pytest.mark.parametrize("seed", range(40))
-def test_compiled_negative_evidence_geometry_is_the_python_one(seed):
-    from eurobot_gym.world_model import _missed_k, _missed_python
+def test_compiled_negative_evidence_geometry_is_the_reference(seed):
+    from eurobot_gym.world_model import _missed_k
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 40))
@@ -482,8 +501,8 @@ def test_compiled_negative_evidence_geometry_is_the_python_one(seed):
     ex, ey = float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1))
     hl, hw = (0.15, 0.15) if seed % 3 else (0.0, 0.0)
     args = (px, py, c, s, camx, camy, 1.47, 0.5 * math.radians(70), 0.03, occluded, ex, ey, 0.09, hl, hw)
-    expected = _missed_python(bx.tolist(), by.tolist(), seen.tolist(), *args)
-    assert _missed_k(bx, by, seen, *args).tolist() == expected
+    expected = _missed_reference(bx, by, seen, *args)
+    assert _missed_k(bx, by, seen, *args).tolist() == expected.tolist()
 
 
 @pytest.mark.parametrize("seed", range(20))
