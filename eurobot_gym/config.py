@@ -23,7 +23,7 @@ from nav_core.params import NavConfig
 from .faults import FaultsConfig
 from .world.config import LidarConfig, SensorsConfig, WorldConfig
 
-__all__ = ["TaskManagerConfig", "RecoveryConfig", "ExecutorConfig", "EnvConfig", "make_config"]
+__all__ = ["TaskManagerConfig", "RecoveryConfig", "ExecutorConfig", "OpponentPoolConfig", "EnvConfig", "make_config"]
 
 
 @dataclass(frozen=True)
@@ -178,6 +178,42 @@ ENV_NAV = NavConfig(controller=ControllerConfig(approach_decel=1.0))
 
 
 @dataclass(frozen=True)
+class OpponentPoolConfig:
+    """Opponents drawn one per episode (an empty pool: ``opponent`` plays every episode).
+
+    specs: opponent specs, each as ``opponent`` takes them ("greedy", "none",
+    "heuristic", "ppo:PATH", ...); weights: their relative odds, one per
+    spec, each >= 0 (empty: equal odds). The draw comes from the episode's
+    seed (its own stream: the match's draws are those of the same seed with
+    the drawn opponent alone).
+    """
+
+    specs: tuple[str, ...] = ()
+    weights: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for spec in self.specs:
+            if not isinstance(spec, str) or not spec.strip() or spec != spec.strip():
+                raise ConfigError("specs", f"each must be an opponent spec such as 'greedy', 'heuristic' or "
+                                           f"'ppo:PATH' (got {spec!r})")
+        if self.weights:
+            if len(self.weights) != len(self.specs):
+                raise ConfigError("weights", f"needs one weight per spec ({len(self.specs)} specs, "
+                                             f"{len(self.weights)} weights), or none for equal odds")
+            for w in self.weights:
+                require_non_negative("weights", w)
+            if not sum(self.weights) > 0:
+                raise ConfigError("weights", "must not all be zero")
+
+    def probabilities(self) -> tuple[float, ...]:
+        """Each spec's odds, summing to 1."""
+        if not self.weights:
+            return tuple(1.0 / len(self.specs) for _ in self.specs)
+        total = float(sum(self.weights))
+        return tuple(float(w) / total for w in self.weights)
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """Everything the mission env is made of (``faults``: injected faults, all off by default).
 
@@ -190,7 +226,8 @@ class EnvConfig:
     ``import policies`` registers builds, see
     :func:`eurobot_gym.opponent.resolve_opponent`), which then chooses the
     options of a second full robot stack; a callable strategy or a policy
-    object can be passed to the env instead; reward: "score" (change of our
+    object can be passed to the env instead; opponent_pool: opponents drawn
+    one per episode in its place (:class:`OpponentPoolConfig`); reward: "score" (change of our
     score) or "score_difference" (ours minus theirs); max_steps: safety cap
     on decisions per episode (truncation) [-]; render_px_per_m: frame
     resolution [px/m]; render_fps: human-mode frame rate [Hz] (1 to 240: the window waits
@@ -206,6 +243,7 @@ class EnvConfig:
     localization: Literal["amcl", "slam", "ground_truth"] = "amcl"
     obstacles: Literal["lidar", "truth"] = "lidar"
     opponent: str = "greedy"
+    opponent_pool: OpponentPoolConfig = field(default_factory=OpponentPoolConfig)
     reward: Literal["score", "score_difference"] = "score"
     max_steps: int = 400
     render_px_per_m: float = 200.0
@@ -216,6 +254,9 @@ class EnvConfig:
         if not isinstance(self.opponent, str) or not self.opponent.strip() or self.opponent != self.opponent.strip():
             raise ConfigError("opponent", f"must be 'greedy', 'none' or a policy spec such as 'heuristic' or "
                                           f"'ppo:PATH' (got {self.opponent!r})")
+        if self.opponent_pool.specs and self.opponent != "greedy":
+            raise ConfigError("opponent_pool", f"a pool draws the opponent of every episode: leave opponent at "
+                                               f"its default, not {self.opponent!r}")
         ratio = self.world.physics_rate / self.executor.control_rate
         if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(

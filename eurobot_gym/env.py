@@ -45,6 +45,9 @@ INFO_KEYS = (
 )
 
 
+_POOL_STREAM = 0x0770  # the spawn key of the opponent pool's draws
+
+
 class EurobotMissionEnv(gym.Env):
     """
     ## Description
@@ -237,18 +240,25 @@ class EurobotMissionEnv(gym.Env):
         if opponent_strategy is not None and opponent_policy is not None:
             raise ValueError("give opponent_strategy (a scripted opponent) or opponent_policy (a policy "
                              "opponent), not both")
-        if opponent_strategy is None and opponent_policy is None:
-            opponent_policy = resolve_opponent(cfg.opponent, AgentView.of(cfg, self.team.opponent))
         if opponent_policy is not None and not callable(getattr(opponent_policy, "predict", None)):
             raise TypeError(f"opponent_policy must have a predict() method (got {type(opponent_policy).__name__})")
-        if opponent_policy is not None and cfg.faults.opponent.behaviour != "normal":
-            raise ConfigError("faults.opponent.behaviour",
-                              f"{cfg.faults.opponent.behaviour!r} is a scripted opponent's fault: it needs "
-                              f"opponent 'greedy' or 'none', not a policy opponent")
-        if opponent_strategy is None and opponent_policy is None and cfg.opponent == "greedy":
-            opponent_strategy = functools.partial(
-                greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry
-            )
+        pool = cfg.opponent_pool
+        if pool.specs and (opponent_strategy is not None or opponent_policy is not None):
+            raise ValueError("config opponent_pool draws the opponent of every episode: give it, or "
+                             "opponent_strategy / opponent_policy, not both")
+        self._pool_specs: tuple[str, ...] = ()
+        self._pool_odds: tuple[float, ...] = ()
+        self._pool_opponents: dict[str, tuple[Strategy | None, OpponentPolicy | None]] = {}
+        self._pool_rng: np.random.Generator | None = None
+        self.opponent_spec: str | None = None  # the spec of this episode's opponent (None: passed as an object)
+        if pool.specs:
+            self.set_opponent_pool(pool.specs, pool.weights)
+            opponent_strategy, opponent_policy = self._pool_opponents[pool.specs[0]]
+            self.opponent_spec = pool.specs[0]
+        elif opponent_strategy is None and opponent_policy is None:
+            opponent_strategy, opponent_policy = self._opponent(cfg.opponent)
+            self.opponent_spec = cfg.opponent
+        self._check_fault(opponent_policy)
         self.opponent_strategy = opponent_strategy
         self.opponent_policy = opponent_policy
         self.actions = ActionLayout(cfg.task_manager.crate_slots)
@@ -264,9 +274,63 @@ class EurobotMissionEnv(gym.Env):
         self._prev_reward_score = 0
         self._steps = 0
 
+    def _check_fault(self, policy: OpponentPolicy | None) -> None:
+        """A policy opponent with an opponent fault configured is a ConfigError."""
+        behaviour = self.config.faults.opponent.behaviour
+        if policy is not None and behaviour != "normal":
+            raise ConfigError("faults.opponent.behaviour",
+                              f"{behaviour!r} is a scripted opponent's fault: it needs "
+                              f"opponent 'greedy' or 'none', not a policy opponent")
+
+    def _opponent(self, spec: str) -> tuple[Strategy | None, OpponentPolicy | None]:
+        """The scripted strategy or the policy an opponent spec names (one of them, or neither for
+        "none")."""
+        cfg = self.config
+        policy = resolve_opponent(spec, AgentView.of(cfg, self.team.opponent))
+        self._check_fault(policy)
+        if policy is None and spec == "greedy":
+            return functools.partial(greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry), None
+        return None, policy
+
+    def set_opponent_pool(self, specs: "tuple[str, ...] | list[str]", weights: "tuple[float, ...] | list[float]" = ()) -> None:
+        """Draw the opponent of each coming episode from ``specs`` (opponent specs, as
+        ``config.opponent_pool``), with ``weights`` as their odds (empty: equal): how a training
+        run adds snapshots of its own policy (``ppo:PATH``) to the pool. Each spec is loaded once
+        (a bad spec is a ConfigError naming ``opponent_pool``); the next reset draws from the new
+        pool, a seeded reset from the seed's own stream."""
+        from .config import OpponentPoolConfig
+
+        try:
+            pool = OpponentPoolConfig(tuple(specs), tuple(float(w) for w in weights))
+        except ConfigError as err:
+            raise err.under("opponent_pool") from None
+        if not pool.specs:
+            raise ConfigError("opponent_pool.specs", "must name at least one opponent")
+        for spec in pool.specs:
+            if spec not in self._pool_opponents:
+                try:
+                    self._pool_opponents[spec] = self._opponent(spec)
+                except ConfigError as err:
+                    if err.key != "opponent":
+                        raise
+                    raise ConfigError("opponent_pool.specs", err.reason) from None
+        self._pool_specs, self._pool_odds = pool.specs, pool.probabilities()
+
+    @property
+    def opponent_pool(self) -> tuple[tuple[str, float], ...]:
+        """The pool's (spec, odds) pairs; empty when one opponent plays every episode."""
+        return tuple(zip(self._pool_specs, self._pool_odds))
+
     # --- gymnasium API ---
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
+        if self._pool_specs:
+            if seed is not None or self._pool_rng is None:  # the draws' own stream: the match's stay the seed's
+                self._pool_rng = np.random.default_rng(np.random.SeedSequence(self.np_random_seed,
+                                                                              spawn_key=(_POOL_STREAM,)))
+            k = int(self._pool_rng.choice(len(self._pool_specs), p=self._pool_odds))
+            self.opponent_spec = self._pool_specs[k]
+            self.opponent_strategy, self.opponent_policy = self._pool_opponents[self.opponent_spec]
         policy = self.opponent_policy
         if policy is None:
             self.match = Match(self.config, self.np_random, driver_strategy=self.opponent_strategy)

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from nav_core.config import ConfigError, require_non_negative, require_positive, require_range
 
-__all__ = ["ImitationConfig", "PPOConfig", "RLlibConfig", "TrainConfig"]
+__all__ = ["ImitationConfig", "PPOConfig", "RLlibConfig", "SelfPlayConfig", "TrainConfig"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,25 @@ class PPOConfig:
         require_positive("max_grad_norm", self.max_grad_norm)
         if not self.net_arch or any(n <= 0 for n in self.net_arch):
             raise ConfigError("net_arch", f"must be a list of positive layer sizes (got {list(self.net_arch)})")
+
+
+@dataclass(frozen=True)
+class SelfPlayConfig:
+    """Snapshots of the agent as opponents (sb3 backend): every ``snapshot_freq`` decisions the
+    policy being trained is written to ``<out_dir>/opponents/snapshot_<steps>.safetensors`` and
+    the training envs draw their opponent from a pool (``opponent_pool`` of the env) of the
+    run's own opponent(s) and the newest ``keep`` snapshots, the snapshots together with odds
+    ``share`` [-] (equal among them), the run's opponents the rest.
+    """
+
+    snapshot_freq: int = 20_000
+    keep: int = 5
+    share: float = 0.5
+
+    def __post_init__(self) -> None:
+        require_range("snapshot_freq", self.snapshot_freq, 1, 10**9)
+        require_range("keep", self.keep, 1, 1000)
+        require_range("share", self.share, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -143,7 +162,10 @@ class TrainConfig:
     ``opponent`` key ("greedy": the scripted seed task manager, "none", or a
     policy spec such as "heuristic", "planner", "random" or "ppo:PATH"
     playing a second full robot stack), set in ``env_config`` (giving both
-    ``opponent`` and ``env_config.opponent``, different, is an error).
+    ``opponent`` and ``env_config.opponent``, different, is an error; an
+    ``env_config.opponent_pool`` draws one per episode instead); self_play:
+    snapshots of the agent added to the training envs' opponents
+    (:class:`SelfPlayConfig`; None: off).
     """
 
     env_id: str = "EurobotMissionFast-v0"
@@ -165,6 +187,7 @@ class TrainConfig:
     rllib: RLlibConfig = field(default_factory=RLlibConfig)
     imitation: ImitationConfig | None = None
     opponent: str = "greedy"
+    self_play: SelfPlayConfig | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.opponent, str) or not self.opponent.strip():
@@ -180,6 +203,8 @@ class TrainConfig:
         require_range("total_timesteps", self.total_timesteps, 0 if self.imitation is not None else 1, 10**9)
         if self.imitation is not None and self.backend != "sb3":
             raise ConfigError("imitation", "the imitation warm start runs on the sb3 backend only (backend: sb3)")
+        if self.self_play is not None and self.backend != "sb3":
+            raise ConfigError("self_play", "snapshots as opponents run on the sb3 backend only (backend: sb3)")
         require_range("n_envs", self.n_envs, 1, 64)
         require_range("eval_freq", self.eval_freq, 1, 10**9)
         require_range("eval_episodes", self.eval_episodes, 0, 10**6)

@@ -13,6 +13,8 @@ What a run writes under ``out_dir`` (every file safe to read: no pickle anywhere
 * ``checkpoints/model_<steps>_steps.safetensors`` (weights, optimizer state and
   metadata, :mod:`policies.model_format`) with ``rng_<steps>_steps.json``
   (numpy, torch and Python RNG states, :mod:`train.rng`), every ``checkpoint_freq`` decisions;
+* ``opponents/snapshot_<steps>.safetensors``: with ``self_play``, the policy every
+  ``self_play.snapshot_freq`` decisions, the newest of them opponents of the training envs;
 * ``tb/``: TensorBoard logs; ``eval/``: the periodic evaluation's log and
   ``best_model.safetensors``;
 * ``model.safetensors``: the final model (``policies.make("ppo:<out_dir>/model.safetensors")``), and
@@ -67,20 +69,46 @@ def make_env_fn(env_id: str, env_config: dict[str, Any], seed: int):
     return _make
 
 
-def checkpoints(ckpt_dir: Path) -> list[tuple[Path, int]]:
-    """Every ``model_<steps>_steps.safetensors`` in ``ckpt_dir`` with its step count, newest first."""
+def _numbered(folder: Path, prefix: str, suffix: str) -> list[tuple[Path, int]]:
+    """Every ``<prefix><steps><suffix>`` file in ``folder`` with its step count, oldest first."""
     found = []
-    for p in ckpt_dir.glob("model_*_steps.safetensors"):
-        m = re.fullmatch(r"model_(\d+)_steps\.safetensors", p.name)
+    for p in folder.glob(f"{prefix}*{suffix}"):
+        m = re.fullmatch(re.escape(prefix) + r"(\d+)" + re.escape(suffix), p.name)
         if m:
             found.append((p, int(m.group(1))))
-    return sorted(found, key=lambda item: -item[1])
+    return sorted(found, key=lambda item: item[1])
+
+
+def checkpoints(ckpt_dir: Path) -> list[tuple[Path, int]]:
+    """Every ``model_<steps>_steps.safetensors`` in ``ckpt_dir`` with its step count, newest first."""
+    return _numbered(ckpt_dir, "model_", "_steps.safetensors")[::-1]
 
 
 def latest_checkpoint(ckpt_dir: Path) -> tuple[Path, int] | None:
     """The newest ``model_<steps>_steps.safetensors`` in ``ckpt_dir`` and its step count (complete or not)."""
     found = checkpoints(ckpt_dir)
     return found[0] if found else None
+
+
+def snapshots(snap_dir: Path) -> list[tuple[Path, int]]:
+    """Every ``snapshot_<steps>.safetensors`` in ``snap_dir`` with its step count, oldest first."""
+    return _numbered(snap_dir, "snapshot_", ".safetensors")
+
+
+def opponent_pool(cfg: TrainConfig, snap_dir: Path, up_to: int) -> tuple[list[str], list[float]]:
+    """The training envs' opponents with self-play: the run's own (``env_config.opponent_pool``, or
+    ``opponent``) and the newest ``self_play.keep`` snapshots made at ``up_to`` decisions or
+    before, the snapshots together with odds ``self_play.share`` (equal among them)."""
+    base = cfg.env_config.get("opponent_pool") or {}
+    specs = [str(x) for x in base.get("specs", ())] or [cfg.opponent]
+    weights = [float(x) for x in base.get("weights", ())] or [1.0] * len(specs)
+    sp = cfg.self_play
+    snaps = [path for path, steps in snapshots(snap_dir) if steps <= up_to][-sp.keep:] if sp is not None else []
+    if not snaps:
+        return specs, weights
+    total = sum(weights)
+    weights = [(1.0 - sp.share) * w / total for w in weights] + [sp.share / len(snaps)] * len(snaps)
+    return specs + [f"ppo:{path.resolve()}" for path in snaps], weights
 
 
 def load_config(path: str | None, overrides: dict[str, Any]) -> TrainConfig:
@@ -372,6 +400,37 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> int:
             return True
 
     callbacks: list[Any] = [Checkpoint()]
+    if cfg.self_play is not None:
+        snap_dir = out / "opponents"
+        snap_dir.mkdir(parents=True, exist_ok=True)
+
+        def use_pool(steps: int) -> None:
+            specs, weights = opponent_pool(cfg, snap_dir, steps)
+            vec.env_method("set_opponent_pool", specs, weights)
+            LOG.info("self-play: %d opponents in the pool (%d snapshots)", len(specs),
+                     sum(spec.startswith("ppo:") and "snapshot_" in spec for spec in specs))
+
+        class SelfPlay(BaseCallback):
+            """A snapshot of the policy every snapshot_freq decisions, then the envs' pool with it."""
+
+            def __init__(self) -> None:
+                super().__init__()
+                freq = cfg.self_play.snapshot_freq
+                self.next_at = (model.num_timesteps // freq + 1) * freq
+
+            def _on_training_start(self) -> None:
+                if snapshots(snap_dir):  # a resumed run: the pool it had
+                    use_pool(int(model.num_timesteps))
+
+            def _on_step(self) -> bool:
+                if self.num_timesteps >= self.next_at:
+                    steps = int(self.num_timesteps)
+                    save_maskable_ppo(snap_dir / f"snapshot_{steps}.safetensors", model, training=record)
+                    use_pool(steps)
+                    self.next_at += cfg.self_play.snapshot_freq
+                return True
+
+        callbacks.append(SelfPlay())
     if cfg.eval_episodes > 0:
         callbacks.append(MaskableEvalCallback(
             eval_env,

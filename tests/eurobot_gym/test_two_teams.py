@@ -294,3 +294,72 @@ def test_a_two_team_env_copied_mid_episode_steps_on_bit_for_bit():
     original = play_on(env)
     assert_same(original, play_on(twin))
     assert_same(original, play_on(unpickled))
+
+
+def _first_action_episode(env, seed):
+    obs, info = env.reset(seed=seed)
+    out, done = [obs], False
+    while not done:
+        obs, reward, term, trunc, info = env.step(int(np.flatnonzero(env.unwrapped.action_masks())[0]))
+        out.append((obs, reward, info["score"], info["opponent_score"], info["sim_time_s"]))
+        done = term or trunc
+    return out
+
+
+def test_an_opponent_pool_draws_per_seed_and_plays_the_drawn_opponent_bit_for_bit():
+    pool = {"opponent_pool": {"specs": ["greedy", "heuristic", "none"], "weights": [2.0, 1.0, 1.0]}}
+    env = gym.make(FAST, config=pool)
+    drawn = []
+    for seed in range(60):
+        env.reset(seed=seed)
+        drawn.append(env.unwrapped.opponent_spec)
+    counts = {spec: drawn.count(spec) for spec in ("greedy", "heuristic", "none")}
+    assert set(drawn) == set(counts) and counts["greedy"] > max(counts["heuristic"], counts["none"])
+    assert env.unwrapped.opponent_pool == (("greedy", 0.5), ("heuristic", 0.25), ("none", 0.25))
+    # the same seed draws the same opponent, and the episode is the one that opponent alone plays
+    for seed in (drawn.index("heuristic"), drawn.index("greedy")):
+        a = _first_action_episode(env, seed)
+        spec = env.unwrapped.opponent_spec
+        assert spec == drawn[seed]
+        assert_same(a, _first_action_episode(gym.make(FAST, config={"opponent": spec}), seed))
+    # unseeded resets go on drawing from the seeded stream
+    def next_draws(seed):
+        env.reset(seed=seed)
+        out = []
+        for _ in range(8):
+            env.reset()
+            out.append(env.unwrapped.opponent_spec)
+        return out
+
+    assert next_draws(5) == next_draws(5) and len(set(next_draws(5))) > 1
+
+
+def test_the_pool_can_change_between_episodes():
+    env = gym.make(FAST, config={"opponent_pool": {"specs": ["none"]}})
+    env.reset(seed=0)
+    assert env.unwrapped.opponent_spec == "none"
+    env.unwrapped.set_opponent_pool(["heuristic"])
+    env.reset(seed=0)
+    assert env.unwrapped.opponent_spec == "heuristic" and env.unwrapped.opponent_policy is not None
+    with pytest.raises(ConfigError) as err:
+        env.unwrapped.set_opponent_pool(["heuristic", "bogus"])
+    assert err.value.key == "opponent_pool.specs"
+    assert env.unwrapped.opponent_pool == (("heuristic", 1.0),)  # a refused pool leaves the last one
+
+
+@pytest.mark.parametrize("config, key", [
+    ({"opponent_pool": {"specs": ["bogus"]}}, "opponent_pool.specs"),
+    ({"opponent_pool": {"specs": [""]}}, "opponent_pool.specs"),
+    ({"opponent_pool": {"specs": ["greedy", "none"], "weights": [1.0]}}, "opponent_pool.weights"),
+    ({"opponent_pool": {"specs": ["greedy"], "weights": [-1.0]}}, "opponent_pool.weights"),
+    ({"opponent_pool": {"specs": ["greedy", "none"], "weights": [0.0, 0.0]}}, "opponent_pool.weights"),
+    ({"opponent_pool": {"specs": ["greedy"]}, "opponent": "heuristic"}, "opponent_pool"),
+    ({"opponent_pool": {"specs": ["heuristic"]}, "faults": {"opponent": {"behaviour": "ram"}}},
+     "faults.opponent.behaviour"),
+])
+def test_a_bad_opponent_pool_is_an_error_naming_the_key(config, key):
+    with pytest.raises(ConfigError) as err:
+        gym.make(FAST, config=config)
+    assert err.value.key == key
+    with pytest.raises(ValueError, match="not both"):
+        gym.make(FAST, config={"opponent_pool": {"specs": ["greedy"]}}, opponent_strategy=lambda view: None)

@@ -261,3 +261,33 @@ def test_the_opponent_key_sets_the_env_opponent():
     with pytest.raises(ConfigError) as err:
         TrainConfig(opponent="heuristic", env_config={"opponent": "random"})
     assert err.value.key == "opponent"
+
+
+@pytest.mark.slow
+def test_self_play_snapshots_join_the_training_envs_opponents(tmp_path, caplog):
+    import logging
+
+    from train.run import opponent_pool, snapshots
+
+    data = {**smoke_config(tmp_path, steps=256), "n_envs": 2, "eval_episodes": 0,
+            "self_play": {"snapshot_freq": 128, "keep": 1, "share": 0.75}}
+    cfg = write_yaml(tmp_path, data)
+    with caplog.at_level(logging.INFO, logger="train"):
+        assert main(["--config", str(cfg), "--no-progress"]) == 0
+    snap_dir = tmp_path / "run" / "opponents"
+    found = snapshots(snap_dir)
+    assert [steps for _, steps in found] == [128, 256]
+    # each a model file the policy loader takes, as the envs' "ppo:PATH" opponent does
+    pol = policies.load(found[0][0])
+    assert pol.metadata["num_timesteps"] == 128
+    # the pool: the run's greedy opponent and the newest snapshot only (keep 1), at the odds asked
+    specs, weights = opponent_pool(load_config(str(cfg), {}), snap_dir, 255)
+    assert specs == ["greedy", f"ppo:{found[0][0].resolve()}"] and weights == pytest.approx([0.25, 0.75])
+    assert any("self-play: 2 opponents in the pool (1 snapshots)" in r.getMessage() for r in caplog.records)
+
+
+def test_self_play_config_is_checked(tmp_path):
+    with pytest.raises(ConfigError, match="self_play.keep"):
+        load_config(str(write_yaml(tmp_path, {"self_play": {"keep": 0}})), {})
+    with pytest.raises(ConfigError, match="self_play"):
+        load_config(str(write_yaml(tmp_path, {"backend": "rllib", "self_play": {}})), {})
