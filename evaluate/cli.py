@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policies", nargs="+", default=["greedy", "heuristic"], metavar="POLICY",
                    help="the policies to compare, the first is the baseline of the paired comparisons: greedy, "
-                        "heuristic, random, ppo:PATH (a model file, or a shipped model's name, e.g. ppo:ppo_fast), "
+                        "heuristic, planner, random, ppo:PATH (a model file, or a shipped model's name, e.g. ppo:ppo_fast), "
                         "rllib:PATH (a model folder written by python -m train --backend rllib), "
                         "onnx:PATH (an ONNX selector written by python -m policies.export)")
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(env_ids)}")
