@@ -27,6 +27,7 @@ RESULT_FIELDS = (
     "policy",
     "seed",
     "env_id",
+    "opponent",
     "score",
     "bound",
     "opponent_score",
@@ -149,6 +150,7 @@ def run_episode(spec: EpisodeSpec) -> tuple[dict[str, Any], dict[str, Any]]:
         "policy": spec.label or policy_label(spec.policy),
         "seed": spec.seed,
         "env_id": spec.env_id,
+        "opponent": env.unwrapped.opponent_spec or "",  # an opponent_pool's draw for this seed
         "score": info["score"],
         "bound": bound,
         "opponent_score": info["opponent_score"],
