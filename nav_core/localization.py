@@ -478,6 +478,7 @@ class SignedDistanceField:
         else:
             signed = np.full(occupied.shape, self.max_distance)
         self.values = np.ascontiguousarray(np.clip(signed, -self.max_distance, self.max_distance))
+        self.cell_terms = _bilinear_terms(self.values)
 
     def distance_at(self, points_map: np.ndarray) -> np.ndarray:
         """Unsigned, interpolated distance [m] to the nearest surface for (N, 2) map points.
@@ -509,6 +510,20 @@ def _bilinear_abs(values, gx, gy, max_dist):
     return d if d < max_dist else max_dist
 
 
+def _bilinear_terms(values: np.ndarray) -> np.ndarray:
+    """Per cell (iy, ix) of ``values`` (H, W), the four numbers its bilinear interpolation reads, side
+    by side (flat, 4 per cell in C order): values[iy, ix], values[iy, ix + 1] - values[iy, ix],
+    values[iy + 1, ix], values[iy + 1, ix + 1] - values[iy + 1, ix]; zeros in the last row and column,
+    which no interpolation starts from."""
+    h, w = values.shape
+    terms = np.zeros((h, w, 4))
+    terms[:-1, :-1, 0] = values[:-1, :-1]
+    terms[:-1, :-1, 1] = values[:-1, 1:] - values[:-1, :-1]
+    terms[:-1, :-1, 2] = values[1:, :-1]
+    terms[:-1, :-1, 3] = values[1:, 1:] - values[1:, :-1]
+    return terms.reshape(-1)
+
+
 @numba.njit(cache=True)
 def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out):
     for i in range(points.shape[0]):
@@ -518,19 +533,25 @@ def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out
 
 
 @numba.njit(cache=True)
-def _log_likelihoods(poses, beam_x, beam_y, values, origin_x, origin_y, inv_res, max_dist,
-                     log_p_table, inv_table_step, out):
+def _log_likelihoods(poses, beam_x, beam_y, terms, height, width, origin_x, origin_y, inv_res, max_dist,
+                     log_p_table, log_p_slope, inv_table_step, out):
     """Sum over beams of log p(d), per pose.
 
     beam_x, beam_y: beam end points in the robot frame [m]; d: the end point's
-    distance to the nearest surface once the beam is placed at the pose [m];
+    distance to the nearest surface once the beam is placed at the pose [m],
+    interpolated as :func:`_bilinear_abs` does in the (height, width) field
+    from its cells' ``terms`` (:func:`_bilinear_terms`: the four numbers one
+    interpolation reads side by side, one memory access where the field needs
+    two rows);
     log p(d) is read from ``log_p_table`` sampled every 1 / inv_table_step
-    metres from 0 to max_dist, interpolated linearly (a table lookup instead
+    metres from 0 to max_dist, interpolated linearly with ``log_p_slope``
+    (its successive differences) (a table lookup instead
     of an exp and a log per beam triples the speed).
     """
     n = poses.shape[0]
     m = beam_x.shape[0]
     last = log_p_table.shape[0] - 1
+    tail = log_p_table[last]
     for i in range(n):
         c = math.cos(poses[i, 2])
         s = math.sin(poses[i, 2])
@@ -540,12 +561,25 @@ def _log_likelihoods(poses, beam_x, beam_y, values, origin_x, origin_y, inv_res,
         for j in range(m):
             gx = gx0 + (c * beam_x[j] - s * beam_y[j]) * inv_res
             gy = gy0 + (s * beam_x[j] + c * beam_y[j]) * inv_res
-            u = _bilinear_abs(values, gx, gy, max_dist) * inv_table_step
+            d = max_dist
+            # int(g) < size - 1 exactly when g < size - 1, for g >= 0 (NaN fails both tests)
+            if gx >= 0.0 and gy >= 0.0 and gx < width - 1 and gy < height - 1:
+                ix = int(gx)
+                iy = int(gy)
+                fx = gx - ix
+                fy = gy - iy
+                q = (iy * width + ix) * 4
+                top = terms[q + 2] + fx * terms[q + 3]
+                bottom = terms[q] + fx * terms[q + 1]
+                d = abs(bottom + fy * (top - bottom))
+                if not d < max_dist:
+                    d = max_dist
+            u = d * inv_table_step
             k = int(u)
             if k >= last:
-                acc += log_p_table[last]
+                acc += tail
             else:
-                acc += log_p_table[k] + (u - k) * (log_p_table[k + 1] - log_p_table[k])
+                acc += log_p_table[k] + (u - k) * log_p_slope[k]
         out[i] = acc
 
 
@@ -628,18 +662,69 @@ def _bin_key(x, y, theta, inv_bx, inv_by, inv_bt):
 
 
 @numba.njit(cache=True)
+def _normalised_cdf(weights):
+    """``np.cumsum(weights) / last``: the running sum (numpy's order of additions), each divided by
+    the total."""
+    n = weights.shape[0]
+    cdf = np.empty(n)
+    if n == 0:
+        return cdf
+    total = weights[0]
+    cdf[0] = total
+    for i in range(1, n):
+        total = total + weights[i]
+        cdf[i] = total
+    for i in range(n):
+        cdf[i] = cdf[i] / total
+    return cdf
+
+
+@numba.njit(cache=True)
+def _cdf_guide(cdf):
+    """Guide table of a non-decreasing ``cdf`` of N values: entry b (0..N) counts the values <= b / N."""
+    n = cdf.shape[0]
+    guide = np.empty(n + 1, dtype=np.int64)
+    j = 0
+    for b in range(n + 1):
+        t = b / n
+        while j < n and cdf[j] <= t:
+            j += 1
+        guide[b] = j
+    return guide
+
+
+@numba.njit(cache=True)
+def _cdf_search(cdf, guide, u):
+    """``np.searchsorted(cdf, u, side="right")`` (the values <= u) for a non-decreasing ``cdf``
+    and a u in [0, 1], started at the guide table's entry and walked to the exact count."""
+    n = cdf.shape[0]
+    b = int(u * n)
+    if b > n:
+        b = n
+    elif b < 0:
+        b = 0
+    j = guide[b]
+    while j > 0 and cdf[j - 1] > u:
+        j -= 1
+    while j < n and cdf[j] <= u:
+        j += 1
+    return j
+
+
+@numba.njit(cache=True)
 def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by, inv_bt,
               min_n, max_n, pf_err, pf_z, keys, used):
     """Nav2's adaptive sampling loop, to size the next particle set.
 
     Draws one sample at a time (random pose with probability ``w_diff``, else a
-    particle picked by ``u_pick`` through ``cdf``), counts the distinct KLD
-    bins with an open-addressing hash set (``keys``, ``used``: power-of-two
-    scratch arrays) and stops once the count reaches the KLD limit.
+    particle picked by ``u_pick`` through ``cdf``, a normalised cumulative sum),
+    counts the distinct KLD bins with an open-addressing hash set (``keys``, ``used``:
+    power-of-two scratch arrays) and stops once the count reaches the KLD limit.
     Returns (particles needed, random poses among them).
     """
     mask = keys.shape[0] - 1
     used[:] = 0
+    guide = _cdf_guide(cdf)
     k = 0
     limit = min_n
     n_random = 0
@@ -651,7 +736,7 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
             t = random_poses[n_random, 2]
             n_random += 1
         else:
-            j = np.searchsorted(cdf, u_pick[n], side="right")
+            j = _cdf_search(cdf, guide, u_pick[n])
             if j >= poses.shape[0]:
                 j = poses.shape[0] - 1
             x = poses[j, 0]
@@ -718,16 +803,42 @@ def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndar
 
     ``u0`` in [0, 1) is the one random offset; weights need not be normalised.
     """
-    cdf = np.cumsum(weights)
-    cdf /= cdf[-1]
-    return _systematic_indices(cdf, count, u0)
+    w = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+    return _systematic_indices(_normalised_cdf(w), int(count), float(u0))
 
 
-def _systematic_indices(cdf: np.ndarray, count: int, u0: float) -> np.ndarray:
-    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``."""
-    positions = (u0 + np.arange(count)) / count
-    idx = np.searchsorted(cdf, positions, side="right")
-    return np.minimum(idx, len(cdf) - 1)
+@numba.njit(cache=True)
+def _systematic_indices(cdf, count, u0):
+    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``: for the
+    positions ``(u0 + k) / count``, k = 0..count-1, ``np.searchsorted(cdf, positions, side="right")``
+    capped at the last index; the positions grow with k, so one merge walk finds them all."""
+    n = cdf.shape[0]
+    idx = np.empty(count, dtype=np.int64)
+    j = 0
+    for k in range(count):
+        p = (u0 + k) / count
+        while j < n and cdf[j] <= p:
+            j += 1
+        idx[k] = j if j < n else n - 1
+    return idx
+
+
+@numba.njit(cache=True)
+def _resampled_poses(poses, cdf, n_kept, u0, random_poses, n_random):
+    """(n_kept + n_random, 3) poses: the ``n_kept`` of ``poses`` :func:`_systematic_indices` picks,
+    then the first ``n_random`` of ``random_poses``."""
+    idx = _systematic_indices(cdf, n_kept, u0)
+    out = np.empty((n_kept + n_random, 3))
+    for k in range(n_kept):
+        j = idx[k]
+        out[k, 0] = poses[j, 0]
+        out[k, 1] = poses[j, 1]
+        out[k, 2] = poses[j, 2]
+    for k in range(n_random):
+        out[n_kept + k, 0] = random_poses[k, 0]
+        out[n_kept + k, 1] = random_poses[k, 1]
+        out[n_kept + k, 2] = random_poses[k, 2]
+    return out
 
 
 # --- clustering for the estimate -----------------------------------------------
@@ -962,6 +1073,7 @@ class ParticleFilter:
         self._hash_used = np.zeros(size, dtype=np.uint8)
         self._inv_bins = (1.0 / cfg.kld_bin_x, 1.0 / cfg.kld_bin_y, 1.0 / cfg.kld_bin_theta)
         self._table = np.zeros(0)
+        self._table_slope = np.zeros(0)
         self._table_range_max = math.nan
         self._poses = np.zeros((0, 3))
         self._weights = np.zeros(0)
@@ -1136,16 +1248,19 @@ class ParticleFilter:
             cfg = self.config
             d = np.linspace(0.0, self.field.max_distance, _TABLE_SIZE)
             self._table = beam_log_likelihood(d, cfg.z_hit, cfg.z_rand, cfg.sigma_hit, range_max)
+            self._table_slope = self._table[1:] - self._table[:-1]
             self._table_range_max = range_max
         return self._table
 
     def _log_likelihoods(self, poses: np.ndarray, beams: np.ndarray, range_max: float) -> np.ndarray:
         out = np.empty(len(poses))
         info = self.field.info
+        table = self._log_p_table(range_max)
+        height, width = self.field.values.shape
         _log_likelihoods(
             poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
-            self.field.values, info.origin.x, info.origin.y, 1.0 / info.resolution,
-            self.field.max_distance, self._log_p_table(range_max),
+            self.field.cell_terms, height, width, info.origin.x, info.origin.y, 1.0 / info.resolution,
+            self.field.max_distance, table, self._table_slope,
             (_TABLE_SIZE - 1) / self.field.max_distance, out,
         )
         return out
@@ -1213,19 +1328,15 @@ class ParticleFilter:
         n_random_max = int(np.count_nonzero(u_random[:max_n] < w_diff)) if w_diff > 0 else 0
         random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
         u_pick = self.rng.random(cfg.max_particles)
-        cdf = np.cumsum(self._weights)
-        cdf /= cdf[-1]
+        cdf = _normalised_cdf(self._weights)
         n, n_random = _kld_draw(
             cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
             cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
             self._hash_keys, self._hash_used,
         )
         n_kept = n - n_random
-        idx = _systematic_indices(cdf, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
-        poses = self._poses[idx]
-        if n_random:
-            poses = np.vstack((poses, random_poses[:n_random]))
-        self._poses = poses
+        u0 = float(self.rng.random()) if n_kept else 0.0
+        self._poses = _resampled_poses(self._poses, cdf, n_kept, u0, random_poses, n_random)
         self._weights = np.full(n, 1.0 / n)
 
     # --- outputs ---

@@ -659,3 +659,96 @@ def test_poses_in_cells_equals_the_array_formulation():
         got = _poses_in_cells(cells, picks, u, -0.1, 0.3, 0.02)
         assert got.shape == (count, 3)
         assert np.array_equal(got, want)
+
+
+# --- kernels against plain numpy references (bit for bit) ----------------------------------------
+
+
+def _weight_vectors(rng):
+    yield np.array([1.0])
+    yield np.array([0.0, 0.0, 1.0, 0.0])
+    yield np.full(7, 1.0 / 7)
+    for n in (2, 13, 500, 1000, 4999):
+        w = rng.random(n)
+        w[rng.random(n) < 0.3] = 0.0  # runs of equal cumulative values
+        w[0] = max(w[0], 1e-3)
+        yield w / w.sum() if n % 2 else w
+        yield np.exp(rng.normal(0.0, 20.0, n) - 40.0)  # weights over many orders of magnitude
+
+
+def test_resampling_kernels_equal_their_numpy_formulation():
+    """The normalised running sum, the guided search of the KLD loop and the systematic picks equal
+    np.cumsum / last, np.searchsorted(side="right") and its capped merge over (u0 + k) / count."""
+    from nav_core.localization import _cdf_guide, _cdf_search, _normalised_cdf, _resampled_poses, _systematic_indices
+
+    rng = np.random.default_rng(5)
+    for w in _weight_vectors(rng):
+        want = np.cumsum(w)
+        want /= want[-1]
+        cdf = _normalised_cdf(w)
+        assert np.array_equal(cdf.view(np.int64), want.view(np.int64))
+        guide = _cdf_guide(cdf)
+        probes = np.concatenate([rng.random(2000), cdf, np.nextafter(cdf, 0.0), np.nextafter(cdf, 2.0),
+                                 [0.0, 1.0, np.nextafter(1.0, 0.0)]])
+        probes = probes[(probes >= 0.0) & (probes <= 1.0)]
+        got = np.array([_cdf_search(cdf, guide, u) for u in probes])
+        np.testing.assert_array_equal(got, np.searchsorted(cdf, probes, side="right"))
+        for count in (0, 1, 3, len(w), 2 * len(w) + 1):
+            u0 = float(rng.random())
+            positions = (u0 + np.arange(count)) / count
+            ref = np.minimum(np.searchsorted(cdf, positions, side="right"), len(cdf) - 1)
+            np.testing.assert_array_equal(_systematic_indices(cdf, count, u0), ref)
+            np.testing.assert_array_equal(low_variance_resample(w, count, u0), ref)
+            poses = rng.normal(size=(len(w), 3))
+            extra = rng.normal(size=(4, 3))
+            for n_random in (0, 3):
+                want_poses = np.vstack((poses[ref], extra[:n_random]))
+                got_poses = _resampled_poses(poses, cdf, count, u0, extra, n_random)
+                assert np.array_equal(got_poses, want_poses)
+
+
+def _reference_log_likelihoods(poses, beams, values, origin, inv_res, max_dist, table, inv_step):
+    """The measurement kernel in plain numpy, one beam at a time in the kernel's order of operations."""
+    h, w = values.shape
+    last = len(table) - 1
+    out = np.zeros(len(poses))
+    c = np.cos(poses[:, 2])
+    s = np.sin(poses[:, 2])
+    gx0 = (poses[:, 0] - origin[0]) * inv_res - 0.5
+    gy0 = (poses[:, 1] - origin[1]) * inv_res - 0.5
+    for bx, by in beams:
+        gx = gx0 + (c * bx - s * by) * inv_res
+        gy = gy0 + (s * bx + c * by) * inv_res
+        with np.errstate(invalid="ignore"):
+            ok = (gx >= 0) & (gy >= 0) & (gx < w - 1) & (gy < h - 1)
+        ix = np.where(ok, gx, 0).astype(np.int64)
+        iy = np.where(ok, gy, 0).astype(np.int64)
+        fx = gx - ix
+        fy = gy - iy
+        top = values[iy + 1, ix] + fx * (values[iy + 1, ix + 1] - values[iy + 1, ix])
+        bottom = values[iy, ix] + fx * (values[iy, ix + 1] - values[iy, ix])
+        d = np.abs(bottom + fy * (top - bottom))
+        d = np.where(ok & (d < max_dist), d, max_dist)
+        u = d * inv_step
+        k = np.minimum(u.astype(np.int64), last)
+        term = np.where(k >= last, table[last], table[k] + (u - k) * (table[np.minimum(k + 1, last)] - table[k]))
+        out = out + term
+    return out
+
+
+def test_measurement_kernel_equals_the_numpy_reference(grid):
+    """The log-likelihood kernel (cell terms side by side, table slopes precomputed) gives, bit for
+    bit, the sums of the plain bilinear field lookup and table interpolation."""
+    pf = ParticleFilter(grid, AmclConfig(), _rng(2))
+    rng = np.random.default_rng(9)
+    info = grid.info
+    n = 700
+    poses = np.column_stack([rng.uniform(-0.3, 3.3, n), rng.uniform(-0.3, 2.3, n), rng.uniform(-4, 4, n)])
+    poses[:5] = [[np.nan, 1.0, 0.0], [1.0, np.inf, 0.0], [1e30, 1.0, 0.0], [-1e30, -1e30, 1.0], [1.5, 1.0, np.nan]]
+    beams = np.column_stack([rng.uniform(-3.5, 3.5, 40), rng.uniform(-3.5, 3.5, 40)])
+    got = pf._log_likelihoods(poses, beams, 3.5)
+    f = pf.field
+    want = _reference_log_likelihoods(poses, beams, f.values, (info.origin.x, info.origin.y), 1.0 / info.resolution,
+                                      f.max_distance, pf._log_p_table(3.5), 2048 / f.max_distance)
+    assert np.all(np.isfinite(want))
+    assert np.array_equal(got, want)
