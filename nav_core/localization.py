@@ -617,14 +617,43 @@ def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     Invalid readings (NaN, inf, outside [range_min, range_max)) are dropped
     first, so the budget is spent on beams that saw something; M may be 0.
     """
-    mask = scan.valid_mask()
-    idx = np.flatnonzero(mask)
+    return np.column_stack(_beam_end_points(scan, max_beams))
+
+
+def _beam_end_points(scan: LaserScan, max_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`select_beams`' end points as two arrays, x and y [m]."""
+    idx = _valid_beams(scan.ranges, scan.range_min, scan.range_max)
     if len(idx) > max_beams:
         idx = idx[_spread(len(idx), max_beams)]
-    r = scan.ranges[idx]
-    a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
     sp = scan.sensor_pose
-    return np.column_stack((sp.x + r * np.cos(a), sp.y + r * np.sin(a)))
+    r, a = _beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, sp.theta)
+    return sp.x + r * np.cos(a), sp.y + r * np.sin(a)
+
+
+@numba.njit(cache=True)
+def _valid_beams(ranges, range_min, range_max):
+    """Indices of the valid readings (:meth:`LaserScan.valid_mask`: finite, in [range_min, range_max))."""
+    idx = np.empty(ranges.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(ranges.shape[0]):
+        r = ranges[i]
+        if math.isfinite(r) and r >= range_min and r < range_max:
+            idx[m] = i
+            m += 1
+    return idx[:m]
+
+
+@numba.njit(cache=True)
+def _beam_polar(ranges, idx, angle_min, angle_increment, theta):
+    """Range [m] and robot-frame bearing ``angle_min + angle_increment * i + theta`` [rad] of beams ``idx``."""
+    m = idx.shape[0]
+    r = np.empty(m)
+    a = np.empty(m)
+    for k in range(m):
+        i = idx[k]
+        r[k] = ranges[i]
+        a[k] = angle_min + angle_increment * i + theta
+    return r, a
 
 
 # --- resampling ----------------------------------------------------------------
@@ -870,7 +899,7 @@ _MAX_CLUSTER_BINS = 4_000_000
 
 
 @numba.njit(cache=True)
-def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
+def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells, scratch):
     """Labels of 26-connected occupied (x, y, yaw) bins (union-find over the occupied ones) and their weights.
 
     Bins are ``floor(x / bx)``, ``floor(y / by)``, ``floor((yaw + pi) / bt) mod nt``
@@ -879,7 +908,9 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
     is the order of the labels ``ndimage.label`` gives (a cluster merged
     across the yaw seam by its lowest label), so ties between clusters of
     equal weight go the same way. Returns two empty arrays when the box
-    has more than ``max_cells`` bins.
+    has more than ``max_cells`` bins. ``scratch`` (int32, all -1 on entry and on
+    return) holds the dense bin array when it is large enough (else one is
+    allocated); the third value returned is the size the box needed.
     """
     n = poses.shape[0]
     ix = np.empty(n, dtype=np.int64)
@@ -893,10 +924,12 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
     y0 = iy.min()
     nx = ix.max() - x0 + 1
     ny = iy.max() - y0 + 1
-    if nx * ny * nt > max_cells:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    size = nx * ny * nt
+    if size > max_cells:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), size
     stride_x = ny * nt
-    node = np.full(nx * stride_x, -1, dtype=np.int32)
+    reuse = size <= scratch.shape[0]
+    node = scratch if reuse else np.full(size, -1, dtype=np.int32)
     parent = np.empty(n, dtype=np.int64)
     cells = np.empty(n, dtype=np.int64)
     cx = np.empty(n, dtype=np.int64)
@@ -976,7 +1009,31 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
             r = parent[r]
         labels[i] = group[r]
         cluster_weight[labels[i]] += weights[i]
-    return labels, cluster_weight
+    if reuse:
+        for k in range(m):
+            node[cells[k]] = -1
+    return labels, cluster_weight, size
+
+
+@numba.njit(cache=True)
+def _cluster_members(poses, weights, labels, chosen):
+    """``poses[labels == chosen]``, ``weights[labels == chosen]``: the members of one cluster, in order
+    (new C-contiguous arrays, as numpy's boolean indexing gives)."""
+    n = 0
+    for i in range(labels.shape[0]):
+        if labels[i] == chosen:
+            n += 1
+    out_poses = np.empty((n, 3))
+    out_weights = np.empty(n)
+    k = 0
+    for i in range(labels.shape[0]):
+        if labels[i] == chosen:
+            out_poses[k, 0] = poses[i, 0]
+            out_poses[k, 1] = poses[i, 1]
+            out_poses[k, 2] = poses[i, 2]
+            out_weights[k] = weights[i]
+            k += 1
+    return out_poses, out_weights
 
 
 @numba.njit(cache=True)
@@ -999,20 +1056,29 @@ def _anchor_cluster(poses, weights, labels, n_clusters, default, cx, cy, ct, hal
     return best
 
 
-def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
-                       bins: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+_NO_SCRATCH = np.full(0, -1, dtype=np.int32)
+
+
+def _particle_clusters(poses: np.ndarray, weights: np.ndarray, bins: tuple[float, float, float],
+                       scratch: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cluster label of each particle and total weight of each label.
 
     Clusters are 26-connected groups of occupied (x, y, yaw) bins; the yaw
     axis wraps around. All particles form one cluster when the cloud is too
     spread for a dense bin array. Labels count from 0 in the C order of each
-    cluster's first bin (see :func:`_cluster_kernel`).
+    cluster's first bin (see :func:`_cluster_kernel`). ``scratch``: a one-item
+    list holding the kernel's reusable dense bin array (all -1), replaced by a
+    larger one when a box needs more bins, so that a caller clustering every
+    update allocates and fills it once.
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
-    labels, cluster_weight = _cluster_kernel(
+    labels, cluster_weight, size = _cluster_kernel(
         np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
-        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS)
+        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS,
+        _NO_SCRATCH if scratch is None else scratch[0])
+    if scratch is not None and scratch[0].shape[0] < size <= _MAX_CLUSTER_BINS:
+        scratch[0] = np.full(size, -1, dtype=np.int32)
     if len(cluster_weight) == 0:
         return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
     return labels, cluster_weight
@@ -1074,6 +1140,7 @@ class ParticleFilter:
         self._inv_bins = (1.0 / cfg.kld_bin_x, 1.0 / cfg.kld_bin_y, 1.0 / cfg.kld_bin_theta)
         self._table = np.zeros(0)
         self._table_slope = np.zeros(0)
+        self._cluster_scratch = [_NO_SCRATCH]  # the clustering's dense bin array, grown on demand
         self._table_range_max = math.nan
         self._poses = np.zeros((0, 3))
         self._weights = np.zeros(0)
@@ -1112,6 +1179,7 @@ class ParticleFilter:
         self._est_poses = self._poses
         self._est_weights = self._weights
         self._estimate: PoseWithCovariance | None = None
+        self._map_to_odom: tuple[PoseWithCovariance, Pose2D, Pose2D] | None = None
 
     def random_free_poses(self, count: int) -> np.ndarray:
         """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
@@ -1253,23 +1321,27 @@ class ParticleFilter:
         return self._table
 
     def _log_likelihoods(self, poses: np.ndarray, beams: np.ndarray, range_max: float) -> np.ndarray:
+        return self._beam_log_likelihoods(poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
+                                          range_max)
+
+    def _beam_log_likelihoods(self, poses: np.ndarray, beam_x: np.ndarray, beam_y: np.ndarray,
+                              range_max: float) -> np.ndarray:
         out = np.empty(len(poses))
         info = self.field.info
         table = self._log_p_table(range_max)
         height, width = self.field.values.shape
         _log_likelihoods(
-            poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
-            self.field.cell_terms, height, width, info.origin.x, info.origin.y, 1.0 / info.resolution,
+            poses, beam_x, beam_y, self.field.cell_terms, height, width, info.origin.x, info.origin.y, 1.0 / info.resolution,
             self.field.max_distance, table, self._table_slope,
             (_TABLE_SIZE - 1) / self.field.max_distance, out,
         )
         return out
 
     def _measurement_update(self, scan: LaserScan) -> bool:
-        beams = select_beams(scan, self.config.max_beams)
-        if len(beams) == 0:
+        beam_x, beam_y = _beam_end_points(scan, self.config.max_beams)
+        if len(beam_x) == 0:
             return False
-        log_lik = self._log_likelihoods(self._poses, beams, scan.range_max)
+        log_lik = self._beam_log_likelihoods(self._poses, beam_x, beam_y, scan.range_max)
         with np.errstate(divide="ignore"):
             log_prior = np.log(self._weights)
         weights = _tempered_weights(log_prior, log_lik, self.config.min_effective_fraction)
@@ -1279,7 +1351,7 @@ class ParticleFilter:
         # Recovery statistic: the per-beam geometric-mean likelihood, averaged
         # over the prior weights. Unlike Nav2's raw product it neither
         # underflows nor depends on how many beams or particles were used.
-        w_avg = float(self._weights @ np.exp(log_lik / len(beams)))
+        w_avg = float(self._weights @ np.exp(log_lik / len(beam_x)))
         cfg = self.config
         if cfg.recovery_enabled:
             self.w_slow = w_avg if self.w_slow == 0.0 else self.w_slow + cfg.recovery_alpha_slow * (w_avg - self.w_slow)
@@ -1399,15 +1471,21 @@ class ParticleFilter:
             cfg = self.config
             poses, weights = self._est_poses, self._est_weights
             bins = (cfg.kld_bin_x, cfg.kld_bin_y, cfg.kld_bin_theta)
-            labels, cluster_weight = _particle_clusters(poses, weights, bins)
-            chosen = int(np.argmax(cluster_weight))
-            if self._anchor is not None:
-                a = self._anchor
-                chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen, a.x, a.y, a.theta,
-                                             2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y, 2.0 * cfg.kld_bin_theta))
-            members = labels == chosen
-            share = float(weights[members].sum() / weights.sum())
-            pose, cov = _weighted_pose_stats(poses[members], weights[members])
+            labels, cluster_weight = _particle_clusters(poses, weights, bins, self._cluster_scratch)
+            if len(cluster_weight) == 1 and poses.flags.c_contiguous and weights.flags.c_contiguous \
+                    and poses.dtype == np.float64 and weights.dtype == np.float64:
+                # one cluster: its members are the whole set, with the same layout as a copy
+                members_poses, members_weights = poses, weights
+            else:
+                chosen = int(np.argmax(cluster_weight))
+                if self._anchor is not None:
+                    a = self._anchor
+                    chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen,
+                                                 a.x, a.y, a.theta, 2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y,
+                                                 2.0 * cfg.kld_bin_theta))
+                members_poses, members_weights = _cluster_members(poses, weights, labels, chosen)
+            share = float(members_weights.sum() / weights.sum())
+            pose, cov = _weighted_pose_stats(members_poses, members_weights)
             converged = bool(
                 share >= cfg.convergence_weight
                 and math.sqrt(max(cov[0, 0], cov[1, 1])) <= cfg.convergence_xy
@@ -1426,7 +1504,12 @@ class ParticleFilter:
         """The map -> odom correction (the transform AMCL broadcasts) [m, rad]."""
         if self._odom_ref is None:
             return Pose2D()
-        return self.estimate.pose.compose(self._odom_ref.inverse())
+        est = self.estimate
+        cached = self._map_to_odom
+        # computed once per estimate and odometry reference (both replaced, never changed, by an update)
+        if cached is None or cached[0] is not est or cached[1] is not self._odom_ref:
+            cached = self._map_to_odom = (est, self._odom_ref, est.pose.compose(self._odom_ref.inverse()))
+        return cached[2]
 
     def pose_in_map(self, odom_pose: Pose2D) -> Pose2D:
         """The robot's map pose for an odometry pose, through :attr:`map_to_odom` [m, rad].

@@ -752,3 +752,62 @@ def test_measurement_kernel_equals_the_numpy_reference(grid):
                                       f.max_distance, pf._log_p_table(3.5), 2048 / f.max_distance)
     assert np.all(np.isfinite(want))
     assert np.array_equal(got, want)
+
+
+def test_beam_kernels_equal_the_numpy_formulation():
+    """The valid beams' indices and polar coordinates equal valid_mask / flatnonzero and the array
+    expression of the bearing; select_beams is their end points."""
+    from nav_core.localization import _beam_polar, _valid_beams
+
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 7, 360):
+        ranges = rng.uniform(0.0, 4.0, n)
+        ranges[rng.random(n) < 0.1] = np.nan
+        ranges[rng.random(n) < 0.1] = np.inf
+        ranges[rng.random(n) < 0.05] = 3.5  # at range_max: no return
+        scan = LaserScan(-2.9, 2 * math.pi / 360, ranges, sensor_pose=Pose2D(0.05, -0.02, 0.3))
+        idx = _valid_beams(scan.ranges, scan.range_min, scan.range_max)
+        np.testing.assert_array_equal(idx, np.flatnonzero(scan.valid_mask()))
+        r, a = _beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, scan.sensor_pose.theta)
+        assert np.array_equal(r, scan.ranges[idx])
+        want_a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
+        assert np.array_equal(a, want_a)
+        for max_beams in (5, 30, 1000):
+            beams = select_beams(scan, max_beams)
+            assert beams.shape == (min(len(idx), max_beams), 2)
+
+
+def test_cluster_kernel_scratch_and_members_equal_a_fresh_run():
+    """The clustering gives the same labels with the reusable bin array (left all -1, grown when a
+    box needs more) as with a fresh one; _cluster_members equals boolean indexing."""
+    from nav_core.localization import _NO_SCRATCH, _cluster_members, _particle_clusters
+
+    rng = np.random.default_rng(8)
+    scratch = [_NO_SCRATCH]
+    bins = (0.05, 0.05, math.radians(5.0))
+    for n, spread in ((50, 0.05), (400, 0.5), (1000, 2.0), (300, 0.02), (2000, 1.0)):
+        poses = np.column_stack([rng.normal(1.5, spread, n), rng.normal(1.0, spread, n),
+                                 rng.uniform(-math.pi, math.pi, n)])
+        weights = rng.random(n)
+        want = _particle_clusters(poses, weights, bins)
+        got = _particle_clusters(poses, weights, bins, scratch)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert len(scratch[0]) > 0 and np.all(scratch[0] == -1)
+        again = _particle_clusters(poses, weights, bins, scratch)  # now within the grown array
+        assert np.array_equal(again[0], want[0]) and np.array_equal(again[1], want[1])
+        assert np.all(scratch[0] == -1)
+        for chosen in (0, len(want[1]) - 1):
+            p, w = _cluster_members(poses, weights, want[0], chosen)
+            assert np.array_equal(p, poses[want[0] == chosen]) and np.array_equal(w, weights[want[0] == chosen])
+            assert p.flags.c_contiguous
+
+
+def test_map_to_odom_is_the_composition_of_the_estimate_and_odometry(grid, tour):
+    pf = ParticleFilter(grid, AmclConfig(), _rng(6))
+    pf.initialize(tour[0].odom_pose, np.diag([1e-4, 1e-4, 1e-4]))
+    for s in tour[:25]:
+        pf.update(s.odom_pose, s.scan)
+        want = pf.estimate.pose.compose(pf._odom_ref.inverse())  # the last update's odometry pose
+        assert pf.map_to_odom == want
+        assert pf.map_to_odom is pf.map_to_odom  # once per update
+        assert pf.pose_in_map(s.odom_pose) == want.compose(s.odom_pose)
