@@ -266,6 +266,29 @@ class Costmap:
             self._dirty = True
         return len(cells)
 
+    def mark_flat_cells(self, flat: np.ndarray) -> int:
+        """Mark the obstacle-layer cells at the given flat (row-major) indices; returns how many.
+
+        :meth:`mark_points` for cells already known: no trip through map
+        coordinates. Indices must lie on the grid.
+        """
+        self._draw_pending()
+        flat = np.asarray(flat, dtype=np.int64).reshape(-1)
+        if len(flat):
+            box = self._set_flat(flat, True)
+            self._note_change(*box)
+            _grow(self._occupied_box, *box)
+            self._dirty = True
+        return len(flat)
+
+    def _set_flat(self, flat: np.ndarray, value: bool) -> tuple[int, int, int, int]:
+        """Set the obstacle layer to ``value`` at the flat indices (non-empty); their bounding box."""
+        w, h = self.info.width, self.info.height
+        r0, r1, c0, c1 = _set_flat_cells(self._obstacles.reshape(-1), flat, w, h, value)
+        if r0 < 0:
+            raise ValueError(f"flat cell indices must lie in [0, {w * h})")
+        return int(r0), int(r1), int(c0), int(c1)
+
     def clear_points(self, points_map: np.ndarray) -> int:
         """Clear the obstacle-layer cells holding the given map points [m]; returns how many."""
         self._draw_pending()
@@ -285,12 +308,7 @@ class Costmap:
         self._draw_pending()
         flat = np.asarray(flat, dtype=np.int64).reshape(-1)
         if len(flat):
-            w = self.info.width
-            if flat.min() < 0 or flat.max() >= w * self.info.height:
-                raise ValueError(f"flat cell indices must lie in [0, {w * self.info.height})")
-            self._obstacles.reshape(-1)[flat] = False
-            rows, cols = flat // w, flat % w
-            self._note_change(int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
+            self._note_change(*self._set_flat(flat, False))
             self._dirty = True
         return len(flat)
 
@@ -649,6 +667,28 @@ def max_cost_under(costs, samples, x, y, theta, ox, oy, res):
         if v > worst:
             worst = v
     return worst
+
+
+@numba.njit(cache=True)
+def _set_flat_cells(layer, flat, width, height, value):
+    """Set ``layer`` (flat view of an (height, width) layer) to ``value`` at the flat indices, and return
+    their bounding box (r0, r1, c0, c1), half-open; (-1, -1, -1, -1), and nothing set, when an index
+    lies off the grid."""
+    r0 = c0 = height + width
+    r1 = c1 = -1
+    for k in range(flat.shape[0]):
+        f = flat[k]
+        if f < 0 or f >= width * height:
+            return -1, -1, -1, -1
+        r = f // width
+        c = f - r * width
+        r0 = min(r0, r)
+        r1 = max(r1, r)
+        c0 = min(c0, c)
+        c1 = max(c1, c)
+    for k in range(flat.shape[0]):
+        layer[flat[k]] = value
+    return r0, r1 + 1, c0, c1 + 1
 
 
 def _cells_box(cells: np.ndarray) -> tuple[int, int, int, int]:

@@ -62,6 +62,7 @@ from scipy import ndimage
 
 from .config import ConfigError, require_non_negative, require_positive, require_range
 from .costmap import LETHAL_OBSTACLE, Costmap
+from .grid import _polygon_window
 from .geometry import Pose2D
 from .laser import LaserScan
 from .traversal import CLIP_MARGIN, clip_segment, ray_buffer_size, walk_ray, walk_ray_clipped
@@ -240,6 +241,39 @@ def _clearing_reach(ranges, valid, range_max, inf_is_valid, min_range, max_range
 
 
 @numba.njit(cache=True)
+def _by_value(values, idx):
+    """``idx`` ordered by ``values[idx]`` (ties in any order), for indices whose values are nearly
+    sorted up to one rotation (a scan's bearings, wrapped once at +-pi): rotated to start after the
+    largest drop, then sorted by insertion; np.argsort when that would take long."""
+    n = idx.shape[0]
+    if n < 2:
+        return idx.copy()
+    start = 0
+    drop = 0.0
+    for k in range(1, n):
+        d = values[idx[k - 1]] - values[idx[k]]
+        if d > drop:
+            drop = d
+            start = k
+    out = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        out[k] = idx[(start + k) % n]
+    budget = 8 * n
+    for k in range(1, n):
+        b = out[k]
+        v = values[b]
+        q = k
+        while q > 0 and values[out[q - 1]] > v:
+            out[q] = out[q - 1]
+            q -= 1
+            budget -= 1
+        out[q] = b
+        if budget < 0:
+            return idx[np.argsort(values[idx])]
+    return out
+
+
+@numba.njit(cache=True)
 def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b, sin_b, start, reach, ox, oy, res):
     """Flat indices of the candidate cells (the obstacle cells, which lie in rows r0:r1 and columns
     c0:c1, and the ``evidence`` cells, flat) that the beams' clearing walks cross, each once.
@@ -252,19 +286,28 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b
     ``candidate`` is a flat boolean scratch, all False on entry and on return.
     """
     height, width = obstacles.shape
+    # the obstacle cells row by row: counted first (a loop without branches), then listed from the
+    # rows that have some, each row's scan stopping at its last one
+    row_count = np.zeros(max(r1 - r0, 0), dtype=np.int64)
     m = evidence.shape[0]
     for i in range(r0, r1):
+        k = 0
         for j in range(c0, c1):
-            if obstacles[i, j]:
-                m += 1
+            k += obstacles[i, j]
+        row_count[i - r0] = k
+        m += k
     cells = np.empty(m, dtype=np.int64)
     m = 0
     for i in range(r0, r1):
-        for j in range(c0, c1):
+        left = row_count[i - r0]
+        j = c0
+        while left > 0:
             if obstacles[i, j]:
                 cells[m] = i * width + j
                 candidate[i * width + j] = True
                 m += 1
+                left -= 1
+            j += 1
     for k in range(evidence.shape[0]):
         c = evidence[k]
         if not candidate[c]:
@@ -296,8 +339,16 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b
         seg[b, 2] = gx1
         seg[b, 3] = gy1
         bearing[b] = math.atan2(by - ay, bx - ax) if ok else 0.0
-    order = np.argsort(bearing)
+    # the beams on the grid by bearing (the others cross nothing); a scan's beams come nearly sorted
+    order = np.empty(nb, dtype=np.int64)
+    n_on = 0
+    for b in range(nb):
+        if inside[b]:
+            order[n_on] = b
+            n_on += 1
+    order = _by_value(bearing, order[:n_on])
     sorted_bearing = bearing[order]
+    nb_sorted = n_on
     near = np.zeros(nb, dtype=np.bool_)
     gsx = (sx - ox) / res
     gsy = (sy - oy) / res
@@ -309,7 +360,7 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b
         # a beam within reach of the cell's centre has its ray from the sensor within reach: its
         # bearing is within asin(reach / d) of the cell's (a margin for rounding)
         if not (d > _WALK_REACH + 1e-6) or not math.isfinite(d):
-            lo_1, hi_1, lo_2, hi_2 = 0, nb, 0, 0
+            lo_1, hi_1, lo_2, hi_2 = 0, nb_sorted, 0, 0
         else:
             phi = math.atan2(pyk - gsy, pxk - gsx)
             half = math.asin(_WALK_REACH / d) + 1e-6
@@ -318,7 +369,7 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b
             lo_2 = hi_2 = 0
             if phi - half < -math.pi:  # the interval wraps round -pi
                 lo_2 = np.searchsorted(sorted_bearing, phi - half + 2.0 * math.pi)
-                hi_2 = nb
+                hi_2 = nb_sorted
             elif phi + half > math.pi:
                 lo_2 = 0
                 hi_2 = np.searchsorted(sorted_bearing, phi + half - 2.0 * math.pi, side="right")
@@ -326,7 +377,7 @@ def _crossed_cells(obstacles, r0, r1, c0, c1, evidence, candidate, sx, sy, cos_b
             lo, hi = (lo_1, hi_1) if part == 0 else (lo_2, hi_2)
             for q in range(lo, hi):
                 b = order[q]
-                if near[b] or not inside[b]:
+                if near[b]:
                     continue
                 gx0 = seg[b, 0]
                 gy0 = seg[b, 1]
@@ -522,6 +573,32 @@ def _live_evidence(evidence, hit, listed, history, last_hit, scan, window):
     return out[:n]
 
 
+@numba.njit(cache=True)
+def _footprint_cells(footprint, x, y, c, s, ox, oy, res, width, height):
+    """The cells (flat, row-major order) whose centres lie inside the robot-frame polygon ``footprint``
+    placed at (x, y) with heading cosine and sine (c, s): those :meth:`MapMetaData.mark_polygon` sets
+    for the polygon's map-frame vertices."""
+    nv = footprint.shape[0]
+    poly = np.empty((nv, 2))
+    for k in range(nv):
+        poly[k, 0] = x + c * footprint[k, 0] - s * footprint[k, 1]
+        poly[k, 1] = y + s * footprint[k, 0] + c * footprint[k, 1]
+    ix0, iy0, ix1, iy1, inside = _polygon_window(poly, ox, oy, res, width, height)
+    n = 0
+    for r in range(inside.shape[0]):
+        for q in range(inside.shape[1]):
+            if inside[r, q]:
+                n += 1
+    cells = np.empty(n, dtype=np.int64)
+    n = 0
+    for r in range(inside.shape[0]):
+        for q in range(inside.shape[1]):
+            if inside[r, q]:
+                cells[n] = (iy0 + r) * width + ix0 + q
+                n += 1
+    return cells
+
+
 class ObstacleLayer:
     """Marks and clears a :class:`Costmap`'s obstacle layer from LiDAR scans.
 
@@ -594,7 +671,8 @@ class ObstacleLayer:
         confirmed |= dist[:n] > cfg.obstacle_max_range - cfg.entry_band
         marked = int(np.count_nonzero(confirmed))
         if marked:
-            self.costmap.mark_points(np.column_stack((px[:n][confirmed], py[:n][confirmed])))
+            # the returns' own cells: on the grid, where mark_points would put their points
+            self.costmap.mark_flat_cells(hit[confirmed])
         if cfg.footprint_clearing_enabled:
             cleared += self._clear_footprint(robot_pose)
         self._evidence = _live_evidence(self._evidence, hit, self._listed, self._history, self._last_hit,
@@ -668,17 +746,15 @@ class ObstacleLayer:
         info = self.info
         radius = self.config.footprint_clearing_radius
         if radius is None:
-            c, s = math.cos(robot_pose.theta), math.sin(robot_pose.theta)
-            fp = self._footprint
-            poly = np.column_stack((robot_pose.x + c * fp[:, 0] - s * fp[:, 1],
-                                    robot_pose.y + s * fp[:, 0] + c * fp[:, 1]))
-            mask = self._footprint_mask
-            box = info.mark_polygon(mask, poly)
-            if box is None:
+            if len(self._footprint) < 3:
+                raise ValueError(f"a polygon needs at least 3 vertices (got {len(self._footprint)})")
+            cells = _footprint_cells(self._footprint, robot_pose.x, robot_pose.y, math.cos(robot_pose.theta),
+                                     math.sin(robot_pose.theta), info.origin.x, info.origin.y, info.resolution,
+                                     info.width, info.height)
+            if not len(cells):
                 return 0
-            r0, r1, c0, c1 = box
-            rows, cols = np.nonzero(mask[r0:r1, c0:c1])
-            mask[r0:r1, c0:c1] = False
+            self._history[cells] = 0
+            return self._clear_obstacles(cells)
         else:
             res = info.resolution
             k = int(math.ceil(radius / res)) + 1

@@ -278,3 +278,30 @@ def test_clear_flat_cells_equals_clear_points_on_the_cell_centres():
         assert np.array_equal(by_points.clearance, by_index.clearance)
     with pytest.raises(ValueError, match="flat cell indices"):
         by_index.clear_flat_cells(np.array([w * h]))
+
+
+def test_mark_flat_cells_equals_mark_points_on_the_cell_centres():
+    """Marking cells by flat index leaves the layer, bounds, costs and clearances mark_points leaves
+    for the same cells' centres; an index off the grid is refused and marks nothing."""
+    grid = OccupancyGrid.from_extent(0, 0, 3.0, 2.0, 0.02)
+    rng = np.random.default_rng(6)
+    by_points, by_index = Costmap(grid), Costmap(grid)
+    w, h = grid.info.width, grid.info.height
+    for _ in range(20):
+        flat = rng.integers(0, w * h, int(rng.integers(0, 30)))
+        if rng.random() < 0.3:  # clustered, as a body's returns are
+            flat = (flat[:1] + rng.integers(-3, 4, len(flat)) * (w + 1)).clip(0, w * h - 1) if len(flat) else flat
+        centres = grid.info.grid_to_world_array(np.column_stack((flat % w, flat // w)))
+        assert by_points.mark_points(centres) == by_index.mark_flat_cells(flat) == len(flat)
+        assert np.array_equal(by_points.obstacle_mask, by_index.obstacle_mask)
+        assert by_points.obstacle_bounds == by_index.obstacle_bounds
+        assert np.array_equal(by_points.costs, by_index.costs)
+        assert np.array_equal(by_points.clearance, by_index.clearance)
+        gone = rng.integers(0, w * h, 10)
+        by_points.clear_flat_cells(gone)
+        by_index.clear_flat_cells(gone)
+    before = by_index.obstacle_mask.copy()
+    for bad in ([w * h], [-1], [0, w * h + 5]):
+        with pytest.raises(ValueError, match="flat cell indices"):
+            by_index.mark_flat_cells(np.array(bad))
+    assert np.array_equal(by_index.obstacle_mask, before)

@@ -788,3 +788,40 @@ def test_clearing_reach_equals_the_array_formulation():
         use, got = _clearing_reach(ranges, valid, 3.5, inf_ok, lo, hi)
         assert np.array_equal(use, want_use)
         assert np.array_equal(got, np.minimum(reach[want_use], hi))
+
+
+def test_footprint_cells_equal_mark_polygon_on_the_placed_footprint():
+    """The footprint kernel finds, in row-major order, the cells MapMetaData.mark_polygon sets for the
+    footprint placed at the pose, on and off the grid's edges."""
+    from nav_core.obstacle_layer import _footprint_cells
+
+    costmap = fine_costmap()
+    info = costmap.info
+    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        x, y, theta = rng.uniform(-0.4, 2.4), rng.uniform(-0.4, 2.4), rng.uniform(-4, 4)
+        c, s = math.cos(theta), math.sin(theta)
+        poly = np.column_stack((x + c * fp[:, 0] - s * fp[:, 1], y + s * fp[:, 0] + c * fp[:, 1]))
+        mask = np.zeros((info.height, info.width), dtype=bool)
+        box = info.mark_polygon(mask, poly)
+        want = np.flatnonzero(mask) if box is not None else np.zeros(0, dtype=np.int64)
+        got = _footprint_cells(fp, x, y, c, s, info.origin.x, info.origin.y, info.resolution, info.width, info.height)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_by_value_orders_indices_as_argsort_does():
+    """The bearing sort: a permutation of the indices, by non-decreasing value, for rotated nearly
+    sorted bearings (a scan's), ties, and arbitrary values (its fallback)."""
+    from nav_core.obstacle_layer import _by_value
+
+    rng = np.random.default_rng(13)
+    for n in (0, 1, 2, 5, 360, 1000):
+        angles = np.mod(np.linspace(0, 2 * math.pi, n, endpoint=False) + rng.uniform(-4, 4) + math.pi,
+                        2 * math.pi) - math.pi
+        for values in (angles + rng.normal(0, 1e-15, n), np.round(angles, 1), rng.uniform(-math.pi, math.pi, n),
+                       angles[::-1].copy()):
+            idx = np.flatnonzero(rng.random(n) < 0.8)
+            out = _by_value(values, idx)
+            assert sorted(out.tolist()) == idx.tolist()
+            assert np.all(np.diff(values[out]) >= 0)
