@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -51,26 +52,81 @@ class LaserScan:
 
     def valid_mask(self) -> np.ndarray:
         """Boolean per beam: a finite reading in [range_min, range_max)."""
-        r = self.ranges
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(r) & (r >= self.range_min) & (r < self.range_max)
+        return _valid_mask(self.ranges, float(self.range_min), float(self.range_max))
 
     def points_robot(self) -> np.ndarray:
         """(M, 2) end points of the valid beams in the robot frame [m]."""
-        mask = self.valid_mask()
-        r = self.ranges[mask]
-        a = self.angles[mask] + self.sensor_pose.theta
+        r, ca, sa = self._valid_polar()
         sp = self.sensor_pose
-        return np.column_stack((sp.x + r * np.cos(a), sp.y + r * np.sin(a)))
+        return _end_points(r, ca, sa, sp.x, sp.y, 0.0, 0.0, 1.0, 0.0, False)
 
     def points_map(self, robot_pose: Pose2D) -> np.ndarray:
         """(M, 2) end points of the valid beams in the map frame, for a robot at ``robot_pose`` [m]."""
-        pts = self.points_robot()
-        c, s = math.cos(robot_pose.theta), math.sin(robot_pose.theta)
-        out = np.empty_like(pts)
-        out[:, 0] = robot_pose.x + c * pts[:, 0] - s * pts[:, 1]
-        out[:, 1] = robot_pose.y + s * pts[:, 0] + c * pts[:, 1]
-        return out
+        r, ca, sa = self._valid_polar()
+        sp = self.sensor_pose
+        return _end_points(r, ca, sa, sp.x, sp.y, robot_pose.x, robot_pose.y, math.cos(robot_pose.theta),
+                           math.sin(robot_pose.theta), True)
+
+    def _valid_polar(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Range [m] and the cosine and sine of the robot-frame bearing of every valid beam."""
+        idx = valid_indices(self.ranges, float(self.range_min), float(self.range_max))
+        r, a = beam_polar(self.ranges, idx, float(self.angle_min), float(self.angle_increment),
+                          float(self.sensor_pose.theta))
+        return r, np.cos(a), np.sin(a)
+
+
+@numba.njit(cache=True)
+def _valid_mask(ranges, range_min, range_max):
+    out = np.empty(ranges.shape[0], dtype=np.bool_)
+    for i in range(ranges.shape[0]):
+        r = ranges[i]
+        out[i] = math.isfinite(r) and r >= range_min and r < range_max
+    return out
+
+
+@numba.njit(cache=True)
+def valid_indices(ranges, range_min, range_max):
+    """Indices of the valid readings (:meth:`LaserScan.valid_mask`: finite, in [range_min, range_max))."""
+    idx = np.empty(ranges.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(ranges.shape[0]):
+        r = ranges[i]
+        if math.isfinite(r) and r >= range_min and r < range_max:
+            idx[m] = i
+            m += 1
+    return idx[:m]
+
+
+@numba.njit(cache=True)
+def beam_polar(ranges, idx, angle_min, angle_increment, theta):
+    """Range [m] and robot-frame bearing ``angle_min + angle_increment * i + theta`` [rad] of the
+    beams ``idx`` (:attr:`LaserScan.angles` plus the sensor's yaw)."""
+    m = idx.shape[0]
+    r = np.empty(m)
+    a = np.empty(m)
+    for k in range(m):
+        i = idx[k]
+        r[k] = ranges[i]
+        a[k] = angle_min + angle_increment * i + theta
+    return r, a
+
+
+@numba.njit(cache=True)
+def _end_points(r, ca, sa, sx, sy, x, y, c, s, to_map):
+    """(M, 2) end points ``(sx + r cos a, sy + r sin a)`` in the robot frame, or, with ``to_map``,
+    those placed at the robot pose (x, y) of heading cosine and sine (c, s)."""
+    m = r.shape[0]
+    out = np.empty((m, 2))
+    for k in range(m):
+        px = sx + r[k] * ca[k]
+        py = sy + r[k] * sa[k]
+        if to_map:
+            out[k, 0] = x + c * px - s * py
+            out[k, 1] = y + s * px + c * py
+        else:
+            out[k, 0] = px
+            out[k, 1] = py
+    return out
 
 
 class LikelihoodField:
@@ -97,10 +153,19 @@ class LikelihoodField:
         """Distance [m] to the nearest obstacle for each (N, 2) map point (max_distance off the map)."""
         pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 2)
         info = self.info
-        with np.errstate(invalid="ignore"):
-            fx = np.floor((pts[:, 0] - info.origin.x) / info.resolution)
-            fy = np.floor((pts[:, 1] - info.origin.y) / info.resolution)
-        ok = (fx >= 0) & (fx < info.width) & (fy >= 0) & (fy < info.height)
-        out = np.full(len(pts), self.max_distance)
-        out[ok] = self.distance[fy[ok].astype(np.int64), fx[ok].astype(np.int64)]
-        return out
+        return _cell_values(pts, self.distance, info.origin.x, info.origin.y, info.resolution, self.max_distance)
+
+
+@numba.njit(cache=True)
+def _cell_values(pts, values, ox, oy, res, outside):
+    """Per (N, 2) point [m], ``values`` (H, W) at the cell holding it, ``outside`` off the grid (or NaN)."""
+    h, w = values.shape
+    out = np.empty(pts.shape[0])
+    for k in range(pts.shape[0]):
+        fx = math.floor((pts[k, 0] - ox) / res)
+        fy = math.floor((pts[k, 1] - oy) / res)
+        if fx >= 0 and fx < w and fy >= 0 and fy < h:
+            out[k] = values[int(fy), int(fx)]
+        else:
+            out[k] = outside
+    return out

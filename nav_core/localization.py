@@ -73,7 +73,7 @@ from .config import ConfigError, require_non_negative, require_positive, require
 from .geometry import Pose2D, wrap_angle
 from .grid import OccupancyGrid
 from .kernels import wrap_angle_k
-from .laser import LaserScan
+from .laser import LaserScan, beam_polar, valid_indices
 
 __all__ = [
     "IN_PLACE_TRANSLATION",
@@ -622,38 +622,12 @@ def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
 
 def _beam_end_points(scan: LaserScan, max_beams: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`select_beams`' end points as two arrays, x and y [m]."""
-    idx = _valid_beams(scan.ranges, scan.range_min, scan.range_max)
+    idx = valid_indices(scan.ranges, float(scan.range_min), float(scan.range_max))
     if len(idx) > max_beams:
         idx = idx[_spread(len(idx), max_beams)]
     sp = scan.sensor_pose
-    r, a = _beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, sp.theta)
+    r, a = beam_polar(scan.ranges, idx, float(scan.angle_min), float(scan.angle_increment), float(sp.theta))
     return sp.x + r * np.cos(a), sp.y + r * np.sin(a)
-
-
-@numba.njit(cache=True)
-def _valid_beams(ranges, range_min, range_max):
-    """Indices of the valid readings (:meth:`LaserScan.valid_mask`: finite, in [range_min, range_max))."""
-    idx = np.empty(ranges.shape[0], dtype=np.int64)
-    m = 0
-    for i in range(ranges.shape[0]):
-        r = ranges[i]
-        if math.isfinite(r) and r >= range_min and r < range_max:
-            idx[m] = i
-            m += 1
-    return idx[:m]
-
-
-@numba.njit(cache=True)
-def _beam_polar(ranges, idx, angle_min, angle_increment, theta):
-    """Range [m] and robot-frame bearing ``angle_min + angle_increment * i + theta`` [rad] of beams ``idx``."""
-    m = idx.shape[0]
-    r = np.empty(m)
-    a = np.empty(m)
-    for k in range(m):
-        i = idx[k]
-        r[k] = ranges[i]
-        a[k] = angle_min + angle_increment * i + theta
-    return r, a
 
 
 # --- resampling ----------------------------------------------------------------

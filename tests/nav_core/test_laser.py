@@ -121,3 +121,39 @@ def test_likelihood_field_counts_cells_from_the_occupied_threshold():
 def test_likelihood_field_rejects_a_bad_max_distance(bad):
     with pytest.raises(ValueError, match="max_distance"):
         LikelihoodField(_tiny_grid(), max_distance=bad)
+
+
+def test_scan_kernels_equal_the_array_formulation():
+    """valid_mask, points_robot, points_map and LikelihoodField.distance_at give, bit for bit, what
+    their numpy expressions give, NaN, inf and out-of-range readings included."""
+    rng = np.random.default_rng(21)
+    grid = OccupancyGrid.from_extent(-0.1, -0.1, 3.1, 2.1, 0.02)
+    grid.fill_border(1)
+    field = LikelihoodField(grid, max_distance=0.3)
+    for n in (0, 1, 90, 360):
+        ranges = rng.uniform(-0.5, 4.0, n)
+        ranges[rng.random(n) < 0.1] = np.nan
+        ranges[rng.random(n) < 0.1] = np.inf
+        ranges[rng.random(n) < 0.05] = -np.inf
+        scan = LaserScan(float(rng.uniform(-4, 4)), float(rng.uniform(0.001, 0.05)), ranges, 0.12, 3.5,
+                         sensor_pose=Pose2D(0.07, -0.03, float(rng.uniform(-4, 4))))
+        r = scan.ranges
+        with np.errstate(invalid="ignore"):
+            mask = np.isfinite(r) & (r >= scan.range_min) & (r < scan.range_max)
+        np.testing.assert_array_equal(scan.valid_mask(), mask)
+        a = scan.angles[mask] + scan.sensor_pose.theta
+        sp = scan.sensor_pose
+        robot = np.column_stack((sp.x + r[mask] * np.cos(a), sp.y + r[mask] * np.sin(a)))
+        assert np.array_equal(scan.points_robot(), robot)
+        pose = Pose2D(*rng.uniform(-1, 3, 2), float(rng.uniform(-4, 4)))
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        world = np.column_stack((pose.x + c * robot[:, 0] - s * robot[:, 1], pose.y + s * robot[:, 0] + c * robot[:, 1]))
+        assert np.array_equal(scan.points_map(pose), world)
+        pts = np.vstack((world, rng.uniform(-0.5, 3.5, (50, 2)), [[np.nan, 1.0], [1.0, np.inf], [-1e300, 1e300]]))
+        with np.errstate(invalid="ignore"):
+            fx = np.floor((pts[:, 0] - grid.info.origin.x) / grid.info.resolution)
+            fy = np.floor((pts[:, 1] - grid.info.origin.y) / grid.info.resolution)
+        ok = (fx >= 0) & (fx < grid.info.width) & (fy >= 0) & (fy < grid.info.height)
+        want = np.full(len(pts), field.max_distance)
+        want[ok] = field.distance[fy[ok].astype(np.int64), fx[ok].astype(np.int64)]
+        assert np.array_equal(field.distance_at(pts), want)

@@ -757,7 +757,7 @@ def test_measurement_kernel_equals_the_numpy_reference(grid):
 def test_beam_kernels_equal_the_numpy_formulation():
     """The valid beams' indices and polar coordinates equal valid_mask / flatnonzero and the array
     expression of the bearing; select_beams is their end points."""
-    from nav_core.localization import _beam_polar, _valid_beams
+    from nav_core.laser import beam_polar, valid_indices
 
     rng = np.random.default_rng(4)
     for n in (0, 1, 7, 360):
@@ -766,9 +766,9 @@ def test_beam_kernels_equal_the_numpy_formulation():
         ranges[rng.random(n) < 0.1] = np.inf
         ranges[rng.random(n) < 0.05] = 3.5  # at range_max: no return
         scan = LaserScan(-2.9, 2 * math.pi / 360, ranges, sensor_pose=Pose2D(0.05, -0.02, 0.3))
-        idx = _valid_beams(scan.ranges, scan.range_min, scan.range_max)
+        idx = valid_indices(scan.ranges, scan.range_min, scan.range_max)
         np.testing.assert_array_equal(idx, np.flatnonzero(scan.valid_mask()))
-        r, a = _beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, scan.sensor_pose.theta)
+        r, a = beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, scan.sensor_pose.theta)
         assert np.array_equal(r, scan.ranges[idx])
         want_a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
         assert np.array_equal(a, want_a)
