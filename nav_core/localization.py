@@ -532,6 +532,10 @@ def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out
         out[i] = _bilinear_abs(values, gx, gy, max_dist)
 
 
+# poses per block of the measurement kernel
+_LIKELIHOOD_BLOCK = 64
+
+
 @numba.njit(cache=True)
 def _log_likelihoods(poses, beam_x, beam_y, terms, height, width, origin_x, origin_y, inv_res, max_dist,
                      log_p_table, log_p_slope, inv_table_step, out):
@@ -547,40 +551,61 @@ def _log_likelihoods(poses, beam_x, beam_y, terms, height, width, origin_x, orig
     metres from 0 to max_dist, interpolated linearly with ``log_p_slope``
     (its successive differences) (a table lookup instead
     of an exp and a log per beam triples the speed).
+
+    Poses go in blocks of _LIKELIHOOD_BLOCK, beam by beam: the grid coordinates
+    of one beam's end points over a block form a loop without branches (vector
+    instructions), and each pose still adds its beams' terms in beam order.
     """
     n = poses.shape[0]
     m = beam_x.shape[0]
     last = log_p_table.shape[0] - 1
     tail = log_p_table[last]
-    for i in range(n):
-        c = math.cos(poses[i, 2])
-        s = math.sin(poses[i, 2])
-        gx0 = (poses[i, 0] - origin_x) * inv_res - 0.5
-        gy0 = (poses[i, 1] - origin_y) * inv_res - 0.5
-        acc = 0.0
+    size = _LIKELIHOOD_BLOCK
+    c = np.empty(size)
+    s = np.empty(size)
+    gx0 = np.empty(size)
+    gy0 = np.empty(size)
+    gx = np.empty(size)
+    gy = np.empty(size)
+    acc = np.empty(size)
+    for i0 in range(0, n, size):
+        nb = min(size, n - i0)
+        for t in range(nb):
+            c[t] = math.cos(poses[i0 + t, 2])
+            s[t] = math.sin(poses[i0 + t, 2])
+            gx0[t] = (poses[i0 + t, 0] - origin_x) * inv_res - 0.5
+            gy0[t] = (poses[i0 + t, 1] - origin_y) * inv_res - 0.5
+            acc[t] = 0.0
         for j in range(m):
-            gx = gx0 + (c * beam_x[j] - s * beam_y[j]) * inv_res
-            gy = gy0 + (s * beam_x[j] + c * beam_y[j]) * inv_res
-            d = max_dist
-            # int(g) < size - 1 exactly when g < size - 1, for g >= 0 (NaN fails both tests)
-            if gx >= 0.0 and gy >= 0.0 and gx < width - 1 and gy < height - 1:
-                ix = int(gx)
-                iy = int(gy)
-                fx = gx - ix
-                fy = gy - iy
-                q = (iy * width + ix) * 4
-                top = terms[q + 2] + fx * terms[q + 3]
-                bottom = terms[q] + fx * terms[q + 1]
-                d = abs(bottom + fy * (top - bottom))
-                if not d < max_dist:
-                    d = max_dist
-            u = d * inv_table_step
-            k = int(u)
-            if k >= last:
-                acc += tail
-            else:
-                acc += log_p_table[k] + (u - k) * log_p_slope[k]
-        out[i] = acc
+            bx = beam_x[j]
+            by = beam_y[j]
+            for t in range(nb):
+                gx[t] = gx0[t] + (c[t] * bx - s[t] * by) * inv_res
+                gy[t] = gy0[t] + (s[t] * bx + c[t] * by) * inv_res
+            for t in range(nb):
+                x = gx[t]
+                y = gy[t]
+                d = max_dist
+                # int(g) < size - 1 exactly when g < size - 1, for g >= 0 (NaN fails both tests)
+                if x >= 0.0 and y >= 0.0 and x < width - 1 and y < height - 1:
+                    ix = int(x)
+                    iy = int(y)
+                    fx = x - ix
+                    fy = y - iy
+                    q = (iy * width + ix) * 4
+                    top = terms[q + 2] + fx * terms[q + 3]
+                    bottom = terms[q] + fx * terms[q + 1]
+                    d = abs(bottom + fy * (top - bottom))
+                    if not d < max_dist:
+                        d = max_dist
+                u = d * inv_table_step
+                k = int(u)
+                if k >= last:
+                    acc[t] += tail
+                else:
+                    acc[t] += log_p_table[k] + (u - k) * log_p_slope[k]
+        for t in range(nb):
+            out[i0 + t] = acc[t]
 
 
 def beam_log_likelihood(distance: np.ndarray, z_hit: float, z_rand: float, sigma_hit: float,
