@@ -748,7 +748,8 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
     particle picked by ``u_pick`` through ``cdf``, a normalised cumulative sum),
     counts the distinct KLD bins with an open-addressing hash set (``keys``, ``used``:
     power-of-two scratch arrays) and stops once the count reaches the KLD limit.
-    Returns (particles needed, random poses among them).
+    Returns (particles needed, random poses among them, True), or (-, -, False) when a
+    pick needs more of ``u_pick`` than it holds (the loop is then to be run again with more).
     """
     mask = keys.shape[0] - 1
     used[:] = 0
@@ -764,6 +765,8 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
             t = random_poses[n_random, 2]
             n_random += 1
         else:
+            if n >= u_pick.shape[0]:
+                return n, n_random, False
             j = _cdf_search(cdf, guide, u_pick[n])
             if j >= poses.shape[0]:
                 j = poses.shape[0] - 1
@@ -782,7 +785,43 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
             limit = _kld_limit(k, pf_err, pf_z, min_n, max_n)
         if n >= limit:
             break
-    return n, n_random
+    return n, n_random, True
+
+
+def _uint32_buffer(rng: np.random.Generator) -> tuple[int, int] | None:
+    """A PCG64 generator's half-used 32-bit output (has_uint32, uinteger); None for other bit generators."""
+    bg = rng.bit_generator
+    if type(bg) is not np.random.PCG64:
+        return None
+    state = bg.state
+    return state["has_uint32"], state["uinteger"]
+
+
+def _skip_doubles(rng: np.random.Generator, count: int, buffer: tuple[int, int] | None) -> None:
+    """Advance ``rng`` past ``count`` doubles, as ``rng.random(count)`` does, without making them.
+
+    A PCG64 stream (the default) jumps ahead: each double is one 64-bit output, and
+    ``advance`` is that many outputs; it clears the half-used 32-bit output, which no
+    double touches: :func:`_put_back` restores ``buffer`` (:func:`_uint32_buffer`
+    before the first skip) before anything else is drawn. Other bit generators
+    (``buffer`` None) draw the numbers.
+    """
+    if count <= 0:
+        return
+    if buffer is None:
+        rng.random(count)
+    else:
+        rng.bit_generator.advance(count)
+
+
+def _put_back(rng: np.random.Generator, buffer: tuple[int, int] | None) -> None:
+    """Restore the PCG64 generator's 32-bit buffer after :func:`_skip_doubles` (no-op for others)."""
+    if buffer is None or buffer == (0, 0):  # (0, 0): what advance leaves
+        return
+    bg = rng.bit_generator
+    state = bg.state
+    state["has_uint32"], state["uinteger"] = buffer
+    bg.state = state
 
 
 def effective_sample_size(weights: np.ndarray) -> float:
@@ -1140,6 +1179,8 @@ class ParticleFilter:
         self._table = np.zeros(0)
         self._table_slope = np.zeros(0)
         self._cluster_scratch = [_NO_SCRATCH]  # the clustering's dense bin array, grown on demand
+        self._no_random = np.zeros(cfg.max_particles)  # the sampling loop's uniforms when none is random
+        self._last_draw = 0  # particles the last sampling loop drew
         self._table_range_max = math.nan
         self._poses = np.zeros((0, 3))
         self._weights = np.zeros(0)
@@ -1395,16 +1436,37 @@ class ParticleFilter:
         max_n = cfg.max_particles
         if cfg.recovery_fruitless_updates and self._fruitless_streak > cfg.recovery_fruitless_updates:
             max_n = min(max_n, max(cfg.min_particles, cfg.recovery_fruitless_particles))
-        u_random = self.rng.random(cfg.max_particles)
-        n_random_max = int(np.count_nonzero(u_random[:max_n] < w_diff)) if w_diff > 0 else 0
-        random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
-        u_pick = self.rng.random(cfg.max_particles)
+        # The stream: max_particles uniforms choosing random particles, the random particles' draws,
+        # max_particles uniforms picking particles, one offset. The sampling loop reads at most max_n of
+        # either, and none of the first when no random particle is due: the numbers it cannot read are
+        # skipped (the stream advanced past them), the picks drawn as far as the loop gets.
+        total = cfg.max_particles
+        buffer = _uint32_buffer(self.rng)
+        if w_diff > 0:
+            u_random = self.rng.random(max_n)
+            _skip_doubles(self.rng, total - max_n, buffer)
+            _put_back(self.rng, buffer)  # the random particles' draws may use it
+            n_random_max = int(np.count_nonzero(u_random < w_diff))
+            random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
+            buffer = _uint32_buffer(self.rng)
+        else:
+            _skip_doubles(self.rng, total, buffer)
+            u_random = self._no_random  # zeros: never below w_diff = 0
+            random_poses = np.zeros((1, 3))
         cdf = _normalised_cdf(self._weights)
-        n, n_random = _kld_draw(
-            cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
-            cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
-            self._hash_keys, self._hash_used,
-        )
+        u_pick = self.rng.random(min(max_n, max(2 * cfg.min_particles, 2 * self._last_draw)))
+        while True:
+            n, n_random, complete = _kld_draw(
+                cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
+                cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
+                self._hash_keys, self._hash_used,
+            )
+            if complete:
+                break
+            u_pick = np.concatenate((u_pick, self.rng.random(max_n - len(u_pick))))
+        _skip_doubles(self.rng, total - len(u_pick), buffer)
+        _put_back(self.rng, buffer)
+        self._last_draw = n
         n_kept = n - n_random
         u0 = float(self.rng.random()) if n_kept else 0.0
         self._poses = _resampled_poses(self._poses, cdf, n_kept, u0, random_poses, n_random)

@@ -811,3 +811,61 @@ def test_map_to_odom_is_the_composition_of_the_estimate_and_odometry(grid, tour)
         assert pf.map_to_odom == want
         assert pf.map_to_odom is pf.map_to_odom  # once per update
         assert pf.pose_in_map(s.odom_pose) == want.compose(s.odom_pose)
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937])
+def test_skip_doubles_leaves_the_stream_where_drawing_them_does(bit_generator):
+    """Skipped doubles leave every later draw (doubles, normals, 32-bit bounded integers with a half-used
+    output pending) as drawing them would."""
+    from nav_core.localization import _put_back, _skip_doubles, _uint32_buffer
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return np.array_equal(a, b)
+
+    def same_state(a, b):
+        return same(a.bit_generator.state, b.bit_generator.state)
+
+    for pending in (0, 1, 2):
+        drawn = np.random.Generator(bit_generator(123))
+        skipped = np.random.Generator(bit_generator(123))
+        for rng in (drawn, skipped):
+            rng.integers(0, 1000, pending)  # an odd count leaves half a 64-bit output for the next
+        for counts in ((0,), (1,), (7, 0, 3), (5000, 4000)):
+            buffer = _uint32_buffer(skipped)
+            for count in counts:
+                drawn.random(count)
+                _skip_doubles(skipped, count, buffer)
+                np.testing.assert_array_equal(drawn.random(2), skipped.random(2))  # doubles leave the buffer alone
+            _put_back(skipped, buffer)
+            assert same_state(drawn, skipped)
+            np.testing.assert_array_equal(drawn.integers(0, 50, 3), skipped.integers(0, 50, 3))
+            np.testing.assert_array_equal(drawn.standard_normal(4), skipped.standard_normal(4))
+
+
+def test_skipping_unread_draws_gives_the_filter_of_drawing_them(grid, monkeypatch):
+    """Through global localization and a kidnapping (random particles injected, the fruitless bound),
+    the filter that skips the uniforms its sampling loop cannot read keeps the particles and the
+    generator's state of one drawing all of them."""
+    import nav_core.localization as loc
+
+    target = Pose2D(2.2, 1.5, 1.0)
+    samples = scripted_tour(_rng(8), duration=9.0, kidnap=(3.0, target))
+    cfg = AmclConfig(recovery_fruitless_updates=3)
+
+    def run():
+        pf = ParticleFilter(grid, cfg, _rng(10))
+        pf.initialize_global()
+        states = []
+        for s in samples:
+            pf.update(s.odom_pose, s.scan)
+            states.append((pf.particles.poses, pf.random_particle_probability, pf.rng.bit_generator.state))
+        return states
+
+    skipping = run()
+    monkeypatch.setattr(loc, "_skip_doubles", lambda rng, count, buffer: rng.random(count))
+    drawing = run()
+    assert any(p > 0 for _, p, _ in skipping)  # random particles were injected
+    for (p1, w1, st1), (p2, w2, st2) in zip(skipping, drawing):
+        assert np.array_equal(p1, p2) and w1 == w2 and st1 == st2
