@@ -1136,15 +1136,31 @@ def _poses_in_cells(cells, picks, u, origin_x, origin_y, res):
     return out
 
 
+@numba.njit(cache=True)
+def _deviations(poses, w, mx, my, mt):
+    """(N, 3) deviations of the poses from (mx, my, mt), yaw wrapped to [-pi, pi) (np.mod's values:
+    numba's float modulo is Python's), and the same rows times ``w`` (both new C-contiguous arrays)."""
+    n = poses.shape[0]
+    dev = np.empty((n, 3))
+    weighted = np.empty((n, 3))
+    for i in range(n):
+        dev[i, 0] = poses[i, 0] - mx
+        dev[i, 1] = poses[i, 1] - my
+        dev[i, 2] = (poses[i, 2] - mt + math.pi) % (2.0 * math.pi) - math.pi
+        weighted[i, 0] = dev[i, 0] * w[i]
+        weighted[i, 1] = dev[i, 1] * w[i]
+        weighted[i, 2] = dev[i, 2] * w[i]
+    return dev, weighted
+
+
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
     """Weighted mean (circular for yaw) and 3 x 3 covariance of (N, 3) poses."""
     w = weights / weights.sum()
     mx = float(w @ poses[:, 0])
     my = float(w @ poses[:, 1])
     mt = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
-    dev = np.column_stack((poses[:, 0] - mx, poses[:, 1] - my,
-                           np.mod(poses[:, 2] - mt + math.pi, 2.0 * math.pi) - math.pi))
-    cov = (dev * w[:, None]).T @ dev
+    dev, weighted = _deviations(poses, w, mx, my, mt)
+    cov = weighted.T @ dev
     return Pose2D(mx, my, mt), 0.5 * (cov + cov.T)
 
 

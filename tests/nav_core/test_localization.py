@@ -869,3 +869,24 @@ def test_skipping_unread_draws_gives_the_filter_of_drawing_them(grid, monkeypatc
     assert any(p > 0 for _, p, _ in skipping)  # random particles were injected
     for (p1, w1, st1), (p2, w2, st2) in zip(skipping, drawing):
         assert np.array_equal(p1, p2) and w1 == w2 and st1 == st2
+
+
+def test_weighted_pose_stats_equal_the_array_formulation():
+    """The deviations kernel leaves the estimate's mean and covariance bit for bit those of the
+    column_stack / np.mod expression."""
+    from nav_core.localization import _weighted_pose_stats
+
+    rng = np.random.default_rng(14)
+    for n in (1, 2, 17, 500, 1000, 5000):
+        poses = np.column_stack([rng.normal(1.5, 0.05, n), rng.normal(1.0, 0.05, n),
+                                 np.mod(rng.normal(3.1, 0.3, n) + math.pi, 2 * math.pi) - math.pi])
+        weights = rng.random(n)
+        pose, cov = _weighted_pose_stats(poses, weights)
+        w = weights / weights.sum()
+        mx, my = float(w @ poses[:, 0]), float(w @ poses[:, 1])
+        mt = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
+        dev = np.column_stack((poses[:, 0] - mx, poses[:, 1] - my,
+                               np.mod(poses[:, 2] - mt + math.pi, 2.0 * math.pi) - math.pi))
+        want = (dev * w[:, None]).T @ dev
+        assert (pose.x, pose.y, pose.theta) == (mx, my, mt)
+        assert np.array_equal(cov, 0.5 * (want + want.T))
