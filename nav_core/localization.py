@@ -937,6 +937,32 @@ _MAX_CLUSTER_BINS = 4_000_000
 
 
 @numba.njit(cache=True)
+def _sort_distinct(keys, bound):
+    """Indices ordering the distinct non-negative ``keys`` (all below ``bound``) increasingly: the
+    order np.argsort gives them, by an 11-bit radix sort (np.argsort itself for a few keys)."""
+    m = keys.shape[0]
+    if m < 64:
+        return np.argsort(keys)
+    order = np.arange(m)
+    tmp = np.empty(m, dtype=np.int64)
+    count = np.empty(2049, dtype=np.int64)
+    shift = 0
+    while (bound - 1) >> shift > 0 or shift == 0:
+        count[:] = 0
+        for q in range(m):
+            count[((keys[order[q]] >> shift) & 2047) + 1] += 1
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for q in range(m):
+            d = (keys[order[q]] >> shift) & 2047
+            tmp[count[d]] = order[q]
+            count[d] += 1
+        order, tmp = tmp, order
+        shift += 11
+    return order
+
+
+@numba.njit(cache=True)
 def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells, scratch):
     """Labels of 26-connected occupied (x, y, yaw) bins (union-find over the occupied ones) and their weights.
 
@@ -1029,7 +1055,7 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells, scratch):
                         b = parent[b]
                     if a != b:
                         parent[max(a, b)] = min(a, b)
-    order = np.argsort(cells[:m])
+    order = _sort_distinct(cells[:m], size)
     group = np.full(m, -1, dtype=np.int64)
     n_groups = 0
     for q in range(m):

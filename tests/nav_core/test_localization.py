@@ -890,3 +890,18 @@ def test_weighted_pose_stats_equal_the_array_formulation():
         want = (dev * w[:, None]).T @ dev
         assert (pose.x, pose.y, pose.theta) == (mx, my, mt)
         assert np.array_equal(cov, 0.5 * (want + want.T))
+
+
+def test_sort_distinct_orders_as_argsort():
+    """The clustering's radix sort of distinct bin indices gives np.argsort's order, with one, two or
+    three 11-bit passes and the few-keys path."""
+    from nav_core.localization import _sort_distinct
+
+    rng = np.random.default_rng(15)
+    for bound in (1, 5, 2048, 2049, 200_000, 4_000_000, 1 << 40):
+        for m in (0, 1, 63, 64, 1000):
+            if m > bound:
+                continue
+            keys = rng.choice(bound, m, replace=False) if bound < 10**7 else np.unique(rng.integers(0, bound, m))
+            keys = keys.astype(np.int64)
+            np.testing.assert_array_equal(_sort_distinct(keys, bound), np.argsort(keys))
