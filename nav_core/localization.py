@@ -1149,6 +1149,28 @@ def _particle_clusters(poses: np.ndarray, weights: np.ndarray, bins: tuple[float
 
 
 @numba.njit(cache=True)
+def _mixed_poses(u, fraction, far, z, cx, cy, ct, sd_xy, sd_theta):
+    """(len(u), 3) poses: where u < fraction the next pose around (cx, cy, ct), (cx + z0 sd_xy,
+    cy + z1 sd_xy, ct + z2 sd_theta) from the next row of ``z``, yaw wrapped to [-pi, pi) (numba's
+    float modulo is np.mod's); elsewhere the next row of ``far``."""
+    out = np.empty((u.shape[0], 3))
+    a = 0
+    b = 0
+    for k in range(u.shape[0]):
+        if u[k] < fraction:
+            out[k, 0] = cx + z[a, 0] * sd_xy
+            out[k, 1] = cy + z[a, 1] * sd_xy
+            out[k, 2] = (ct + z[a, 2] * sd_theta + math.pi) % (2.0 * math.pi) - math.pi
+            a += 1
+        else:
+            out[k, 0] = far[b, 0]
+            out[k, 1] = far[b, 1]
+            out[k, 2] = far[b, 2]
+            b += 1
+    return out
+
+
+@numba.njit(cache=True)
 def _poses_in_cells(cells, picks, u, origin_x, origin_y, res):
     """(len(picks), 3) poses: pose k at the fraction u[k, :2] across cell cells[picks[k]] ((ix, iy)),
     yaw (2 u[k, 2] - 1) pi [m, rad]."""
@@ -1457,17 +1479,14 @@ class ParticleFilter:
         fresh = self._injection_streak <= cfg.recovery_local_updates
         if cfg.recovery_local_fraction <= 0 or not (fresh or losing):
             return self.random_free_poses(count)
-        local = self.rng.random(count) < cfg.recovery_local_fraction
-        n_local = int(np.count_nonzero(local))
-        poses = np.empty((count, 3))
-        poses[~local] = self.random_free_poses(count - n_local)
-        sd = np.array([cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta])
+        u = self.rng.random(count)
+        n_local = int(np.count_nonzero(u < cfg.recovery_local_fraction))
+        far = self.random_free_poses(count - n_local)
         # around the locked-on cluster (its weighted mean, no clustering needed)
-        centre = (self._anchor if self._anchor is not None else self.estimate.pose).as_array()
-        near = centre + self.rng.standard_normal((n_local, 3)) * sd
-        near[:, 2] = np.mod(near[:, 2] + math.pi, 2.0 * math.pi) - math.pi
-        poses[local] = near
-        return poses
+        centre = self._anchor if self._anchor is not None else self.estimate.pose
+        z = self.rng.standard_normal((n_local, 3))
+        return _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
+                            cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
 
     def _resample(self) -> None:
         cfg = self.config

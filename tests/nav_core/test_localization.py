@@ -905,3 +905,25 @@ def test_sort_distinct_orders_as_argsort():
             keys = rng.choice(bound, m, replace=False) if bound < 10**7 else np.unique(rng.integers(0, bound, m))
             keys = keys.astype(np.int64)
             np.testing.assert_array_equal(_sort_distinct(keys, bound), np.argsort(keys))
+
+
+def test_mixed_poses_equal_the_array_formulation():
+    """The recovery's near and far random poses, interleaved by the kernel, equal the masked numpy
+    assignments they replace."""
+    from nav_core.localization import _mixed_poses
+
+    rng = np.random.default_rng(16)
+    for count in (0, 1, 9, 1000):
+        u = rng.random(count)
+        local = u < 0.5
+        far = rng.uniform(0, 3, (count - int(local.sum()), 3))
+        z = rng.standard_normal((int(local.sum()), 3))
+        centre = np.array([1.2, 0.7, 3.1])
+        sd = np.array([0.1, 0.1, 0.1])
+        want = np.empty((count, 3))
+        want[~local] = far
+        near = centre + z * sd
+        near[:, 2] = np.mod(near[:, 2] + math.pi, 2.0 * math.pi) - math.pi
+        want[local] = near
+        got = _mixed_poses(u, 0.5, far, z, 1.2, 0.7, 3.1, 0.1, 0.1)
+        assert np.array_equal(got, want)
