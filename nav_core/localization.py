@@ -73,7 +73,7 @@ from .config import ConfigError, require_non_negative, require_positive, require
 from .geometry import Pose2D, wrap_angle
 from .grid import OccupancyGrid
 from .kernels import wrap_angle_k
-from .laser import LaserScan
+from .laser import LaserScan, beam_polar, valid_indices
 
 __all__ = [
     "IN_PLACE_TRANSLATION",
@@ -478,6 +478,7 @@ class SignedDistanceField:
         else:
             signed = np.full(occupied.shape, self.max_distance)
         self.values = np.ascontiguousarray(np.clip(signed, -self.max_distance, self.max_distance))
+        self.cell_terms = _bilinear_terms(self.values)
 
     def distance_at(self, points_map: np.ndarray) -> np.ndarray:
         """Unsigned, interpolated distance [m] to the nearest surface for (N, 2) map points.
@@ -509,6 +510,20 @@ def _bilinear_abs(values, gx, gy, max_dist):
     return d if d < max_dist else max_dist
 
 
+def _bilinear_terms(values: np.ndarray) -> np.ndarray:
+    """Per cell (iy, ix) of ``values`` (H, W), the four numbers its bilinear interpolation reads, side
+    by side (flat, 4 per cell in C order): values[iy, ix], values[iy, ix + 1] - values[iy, ix],
+    values[iy + 1, ix], values[iy + 1, ix + 1] - values[iy + 1, ix]; zeros in the last row and column,
+    which no interpolation starts from."""
+    h, w = values.shape
+    terms = np.zeros((h, w, 4))
+    terms[:-1, :-1, 0] = values[:-1, :-1]
+    terms[:-1, :-1, 1] = values[:-1, 1:] - values[:-1, :-1]
+    terms[:-1, :-1, 2] = values[1:, :-1]
+    terms[:-1, :-1, 3] = values[1:, 1:] - values[1:, :-1]
+    return terms.reshape(-1)
+
+
 @numba.njit(cache=True)
 def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out):
     for i in range(points.shape[0]):
@@ -517,36 +532,80 @@ def _surface_distance(points, values, origin_x, origin_y, inv_res, max_dist, out
         out[i] = _bilinear_abs(values, gx, gy, max_dist)
 
 
+# poses per block of the measurement kernel
+_LIKELIHOOD_BLOCK = 64
+
+
 @numba.njit(cache=True)
-def _log_likelihoods(poses, beam_x, beam_y, values, origin_x, origin_y, inv_res, max_dist,
-                     log_p_table, inv_table_step, out):
+def _log_likelihoods(poses, beam_x, beam_y, terms, height, width, origin_x, origin_y, inv_res, max_dist,
+                     log_p_table, log_p_slope, inv_table_step, out):
     """Sum over beams of log p(d), per pose.
 
     beam_x, beam_y: beam end points in the robot frame [m]; d: the end point's
-    distance to the nearest surface once the beam is placed at the pose [m];
+    distance to the nearest surface once the beam is placed at the pose [m],
+    interpolated as :func:`_bilinear_abs` does in the (height, width) field
+    from its cells' ``terms`` (:func:`_bilinear_terms`: the four numbers one
+    interpolation reads side by side, one memory access where the field needs
+    two rows);
     log p(d) is read from ``log_p_table`` sampled every 1 / inv_table_step
-    metres from 0 to max_dist, interpolated linearly (a table lookup instead
+    metres from 0 to max_dist, interpolated linearly with ``log_p_slope``
+    (its successive differences) (a table lookup instead
     of an exp and a log per beam triples the speed).
+
+    Poses go in blocks of _LIKELIHOOD_BLOCK, beam by beam: the grid coordinates
+    of one beam's end points over a block form a loop without branches (vector
+    instructions), and each pose still adds its beams' terms in beam order.
     """
     n = poses.shape[0]
     m = beam_x.shape[0]
     last = log_p_table.shape[0] - 1
-    for i in range(n):
-        c = math.cos(poses[i, 2])
-        s = math.sin(poses[i, 2])
-        gx0 = (poses[i, 0] - origin_x) * inv_res - 0.5
-        gy0 = (poses[i, 1] - origin_y) * inv_res - 0.5
-        acc = 0.0
+    tail = log_p_table[last]
+    size = _LIKELIHOOD_BLOCK
+    c = np.empty(size)
+    s = np.empty(size)
+    gx0 = np.empty(size)
+    gy0 = np.empty(size)
+    gx = np.empty(size)
+    gy = np.empty(size)
+    acc = np.empty(size)
+    for i0 in range(0, n, size):
+        nb = min(size, n - i0)
+        for t in range(nb):
+            c[t] = math.cos(poses[i0 + t, 2])
+            s[t] = math.sin(poses[i0 + t, 2])
+            gx0[t] = (poses[i0 + t, 0] - origin_x) * inv_res - 0.5
+            gy0[t] = (poses[i0 + t, 1] - origin_y) * inv_res - 0.5
+            acc[t] = 0.0
         for j in range(m):
-            gx = gx0 + (c * beam_x[j] - s * beam_y[j]) * inv_res
-            gy = gy0 + (s * beam_x[j] + c * beam_y[j]) * inv_res
-            u = _bilinear_abs(values, gx, gy, max_dist) * inv_table_step
-            k = int(u)
-            if k >= last:
-                acc += log_p_table[last]
-            else:
-                acc += log_p_table[k] + (u - k) * (log_p_table[k + 1] - log_p_table[k])
-        out[i] = acc
+            bx = beam_x[j]
+            by = beam_y[j]
+            for t in range(nb):
+                gx[t] = gx0[t] + (c[t] * bx - s[t] * by) * inv_res
+                gy[t] = gy0[t] + (s[t] * bx + c[t] * by) * inv_res
+            for t in range(nb):
+                x = gx[t]
+                y = gy[t]
+                d = max_dist
+                # int(g) < size - 1 exactly when g < size - 1, for g >= 0 (NaN fails both tests)
+                if x >= 0.0 and y >= 0.0 and x < width - 1 and y < height - 1:
+                    ix = int(x)
+                    iy = int(y)
+                    fx = x - ix
+                    fy = y - iy
+                    q = (iy * width + ix) * 4
+                    top = terms[q + 2] + fx * terms[q + 3]
+                    bottom = terms[q] + fx * terms[q + 1]
+                    d = abs(bottom + fy * (top - bottom))
+                    if not d < max_dist:
+                        d = max_dist
+                u = d * inv_table_step
+                k = int(u)
+                if k >= last:
+                    acc[t] += tail
+                else:
+                    acc[t] += log_p_table[k] + (u - k) * log_p_slope[k]
+        for t in range(nb):
+            out[i0 + t] = acc[t]
 
 
 def beam_log_likelihood(distance: np.ndarray, z_hit: float, z_rand: float, sigma_hit: float,
@@ -583,14 +642,17 @@ def select_beams(scan: LaserScan, max_beams: int) -> np.ndarray:
     Invalid readings (NaN, inf, outside [range_min, range_max)) are dropped
     first, so the budget is spent on beams that saw something; M may be 0.
     """
-    mask = scan.valid_mask()
-    idx = np.flatnonzero(mask)
+    return np.column_stack(_beam_end_points(scan, max_beams))
+
+
+def _beam_end_points(scan: LaserScan, max_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`select_beams`' end points as two arrays, x and y [m]."""
+    idx = valid_indices(scan.ranges, float(scan.range_min), float(scan.range_max))
     if len(idx) > max_beams:
         idx = idx[_spread(len(idx), max_beams)]
-    r = scan.ranges[idx]
-    a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
     sp = scan.sensor_pose
-    return np.column_stack((sp.x + r * np.cos(a), sp.y + r * np.sin(a)))
+    r, a = beam_polar(scan.ranges, idx, float(scan.angle_min), float(scan.angle_increment), float(sp.theta))
+    return sp.x + r * np.cos(a), sp.y + r * np.sin(a)
 
 
 # --- resampling ----------------------------------------------------------------
@@ -628,18 +690,70 @@ def _bin_key(x, y, theta, inv_bx, inv_by, inv_bt):
 
 
 @numba.njit(cache=True)
+def _normalised_cdf(weights):
+    """``np.cumsum(weights) / last``: the running sum (numpy's order of additions), each divided by
+    the total."""
+    n = weights.shape[0]
+    cdf = np.empty(n)
+    if n == 0:
+        return cdf
+    total = weights[0]
+    cdf[0] = total
+    for i in range(1, n):
+        total = total + weights[i]
+        cdf[i] = total
+    for i in range(n):
+        cdf[i] = cdf[i] / total
+    return cdf
+
+
+@numba.njit(cache=True)
+def _cdf_guide(cdf):
+    """Guide table of a non-decreasing ``cdf`` of N values: entry b (0..N) counts the values <= b / N."""
+    n = cdf.shape[0]
+    guide = np.empty(n + 1, dtype=np.int64)
+    j = 0
+    for b in range(n + 1):
+        t = b / n
+        while j < n and cdf[j] <= t:
+            j += 1
+        guide[b] = j
+    return guide
+
+
+@numba.njit(cache=True)
+def _cdf_search(cdf, guide, u):
+    """``np.searchsorted(cdf, u, side="right")`` (the values <= u) for a non-decreasing ``cdf``
+    and a u in [0, 1], started at the guide table's entry and walked to the exact count."""
+    n = cdf.shape[0]
+    b = int(u * n)
+    if b > n:
+        b = n
+    elif b < 0:
+        b = 0
+    j = guide[b]
+    while j > 0 and cdf[j - 1] > u:
+        j -= 1
+    while j < n and cdf[j] <= u:
+        j += 1
+    return j
+
+
+@numba.njit(cache=True)
 def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by, inv_bt,
               min_n, max_n, pf_err, pf_z, keys, used):
     """Nav2's adaptive sampling loop, to size the next particle set.
 
     Draws one sample at a time (random pose with probability ``w_diff``, else a
-    particle picked by ``u_pick`` through ``cdf``), counts the distinct KLD
-    bins with an open-addressing hash set (``keys``, ``used``: power-of-two
-    scratch arrays) and stops once the count reaches the KLD limit.
-    Returns (particles needed, random poses among them).
+    particle picked by ``u_pick`` through ``cdf``, a normalised cumulative sum),
+    counts the distinct KLD bins with an open-addressing hash set (``keys``, ``used``:
+    power-of-two scratch arrays) and stops once the count reaches the KLD limit.
+    Returns (particles needed, random poses among them, True), or (-, -, False) when a
+    pick needs more of ``u_pick`` than it holds (the loop is then to be run again with more).
     """
     mask = keys.shape[0] - 1
     used[:] = 0
+    guide = _cdf_guide(cdf)
     k = 0
     limit = min_n
     n_random = 0
@@ -651,7 +765,9 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
             t = random_poses[n_random, 2]
             n_random += 1
         else:
-            j = np.searchsorted(cdf, u_pick[n], side="right")
+            if n >= u_pick.shape[0]:
+                return n, n_random, False
+            j = _cdf_search(cdf, guide, u_pick[n])
             if j >= poses.shape[0]:
                 j = poses.shape[0] - 1
             x = poses[j, 0]
@@ -669,7 +785,43 @@ def _kld_draw(cdf, poses, u_pick, u_random, w_diff, random_poses, inv_bx, inv_by
             limit = _kld_limit(k, pf_err, pf_z, min_n, max_n)
         if n >= limit:
             break
-    return n, n_random
+    return n, n_random, True
+
+
+def _uint32_buffer(rng: np.random.Generator) -> tuple[int, int] | None:
+    """A PCG64 generator's half-used 32-bit output (has_uint32, uinteger); None for other bit generators."""
+    bg = rng.bit_generator
+    if type(bg) is not np.random.PCG64:
+        return None
+    state = bg.state
+    return state["has_uint32"], state["uinteger"]
+
+
+def _skip_doubles(rng: np.random.Generator, count: int, buffer: tuple[int, int] | None) -> None:
+    """Advance ``rng`` past ``count`` doubles, as ``rng.random(count)`` does, without making them.
+
+    A PCG64 stream (the default) jumps ahead: each double is one 64-bit output, and
+    ``advance`` is that many outputs; it clears the half-used 32-bit output, which no
+    double touches: :func:`_put_back` restores ``buffer`` (:func:`_uint32_buffer`
+    before the first skip) before anything else is drawn. Other bit generators
+    (``buffer`` None) draw the numbers.
+    """
+    if count <= 0:
+        return
+    if buffer is None:
+        rng.random(count)
+    else:
+        rng.bit_generator.advance(count)
+
+
+def _put_back(rng: np.random.Generator, buffer: tuple[int, int] | None) -> None:
+    """Restore the PCG64 generator's 32-bit buffer after :func:`_skip_doubles` (no-op for others)."""
+    if buffer is None or buffer == (0, 0):  # (0, 0): what advance leaves
+        return
+    bg = rng.bit_generator
+    state = bg.state
+    state["has_uint32"], state["uinteger"] = buffer
+    bg.state = state
 
 
 def effective_sample_size(weights: np.ndarray) -> float:
@@ -718,16 +870,42 @@ def low_variance_resample(weights: np.ndarray, count: int, u0: float) -> np.ndar
 
     ``u0`` in [0, 1) is the one random offset; weights need not be normalised.
     """
-    cdf = np.cumsum(weights)
-    cdf /= cdf[-1]
-    return _systematic_indices(cdf, count, u0)
+    w = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+    return _systematic_indices(_normalised_cdf(w), int(count), float(u0))
 
 
-def _systematic_indices(cdf: np.ndarray, count: int, u0: float) -> np.ndarray:
-    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``."""
-    positions = (u0 + np.arange(count)) / count
-    idx = np.searchsorted(cdf, positions, side="right")
-    return np.minimum(idx, len(cdf) - 1)
+@numba.njit(cache=True)
+def _systematic_indices(cdf, count, u0):
+    """:func:`low_variance_resample` from the normalised cumulative weights ``cdf``: for the
+    positions ``(u0 + k) / count``, k = 0..count-1, ``np.searchsorted(cdf, positions, side="right")``
+    capped at the last index; the positions grow with k, so one merge walk finds them all."""
+    n = cdf.shape[0]
+    idx = np.empty(count, dtype=np.int64)
+    j = 0
+    for k in range(count):
+        p = (u0 + k) / count
+        while j < n and cdf[j] <= p:
+            j += 1
+        idx[k] = j if j < n else n - 1
+    return idx
+
+
+@numba.njit(cache=True)
+def _resampled_poses(poses, cdf, n_kept, u0, random_poses, n_random):
+    """(n_kept + n_random, 3) poses: the ``n_kept`` of ``poses`` :func:`_systematic_indices` picks,
+    then the first ``n_random`` of ``random_poses``."""
+    idx = _systematic_indices(cdf, n_kept, u0)
+    out = np.empty((n_kept + n_random, 3))
+    for k in range(n_kept):
+        j = idx[k]
+        out[k, 0] = poses[j, 0]
+        out[k, 1] = poses[j, 1]
+        out[k, 2] = poses[j, 2]
+    for k in range(n_random):
+        out[n_kept + k, 0] = random_poses[k, 0]
+        out[n_kept + k, 1] = random_poses[k, 1]
+        out[n_kept + k, 2] = random_poses[k, 2]
+    return out
 
 
 # --- clustering for the estimate -----------------------------------------------
@@ -759,7 +937,33 @@ _MAX_CLUSTER_BINS = 4_000_000
 
 
 @numba.njit(cache=True)
-def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
+def _sort_distinct(keys, bound):
+    """Indices ordering the distinct non-negative ``keys`` (all below ``bound``) increasingly: the
+    order np.argsort gives them, by an 11-bit radix sort (np.argsort itself for a few keys)."""
+    m = keys.shape[0]
+    if m < 64:
+        return np.argsort(keys)
+    order = np.arange(m)
+    tmp = np.empty(m, dtype=np.int64)
+    count = np.empty(2049, dtype=np.int64)
+    shift = 0
+    while (bound - 1) >> shift > 0 or shift == 0:
+        count[:] = 0
+        for q in range(m):
+            count[((keys[order[q]] >> shift) & 2047) + 1] += 1
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for q in range(m):
+            d = (keys[order[q]] >> shift) & 2047
+            tmp[count[d]] = order[q]
+            count[d] += 1
+        order, tmp = tmp, order
+        shift += 11
+    return order
+
+
+@numba.njit(cache=True)
+def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells, scratch):
     """Labels of 26-connected occupied (x, y, yaw) bins (union-find over the occupied ones) and their weights.
 
     Bins are ``floor(x / bx)``, ``floor(y / by)``, ``floor((yaw + pi) / bt) mod nt``
@@ -768,7 +972,9 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
     is the order of the labels ``ndimage.label`` gives (a cluster merged
     across the yaw seam by its lowest label), so ties between clusters of
     equal weight go the same way. Returns two empty arrays when the box
-    has more than ``max_cells`` bins.
+    has more than ``max_cells`` bins. ``scratch`` (int32, all -1 on entry and on
+    return) holds the dense bin array when it is large enough (else one is
+    allocated); the third value returned is the size the box needed.
     """
     n = poses.shape[0]
     ix = np.empty(n, dtype=np.int64)
@@ -782,10 +988,12 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
     y0 = iy.min()
     nx = ix.max() - x0 + 1
     ny = iy.max() - y0 + 1
-    if nx * ny * nt > max_cells:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    size = nx * ny * nt
+    if size > max_cells:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), size
     stride_x = ny * nt
-    node = np.full(nx * stride_x, -1, dtype=np.int32)
+    reuse = size <= scratch.shape[0]
+    node = scratch if reuse else np.full(size, -1, dtype=np.int32)
     parent = np.empty(n, dtype=np.int64)
     cells = np.empty(n, dtype=np.int64)
     cx = np.empty(n, dtype=np.int64)
@@ -847,7 +1055,7 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
                         b = parent[b]
                     if a != b:
                         parent[max(a, b)] = min(a, b)
-    order = np.argsort(cells[:m])
+    order = _sort_distinct(cells[:m], size)
     group = np.full(m, -1, dtype=np.int64)
     n_groups = 0
     for q in range(m):
@@ -865,7 +1073,31 @@ def _cluster_kernel(poses, weights, bx, by, bt, nt, wrap, max_cells):
             r = parent[r]
         labels[i] = group[r]
         cluster_weight[labels[i]] += weights[i]
-    return labels, cluster_weight
+    if reuse:
+        for k in range(m):
+            node[cells[k]] = -1
+    return labels, cluster_weight, size
+
+
+@numba.njit(cache=True)
+def _cluster_members(poses, weights, labels, chosen):
+    """``poses[labels == chosen]``, ``weights[labels == chosen]``: the members of one cluster, in order
+    (new C-contiguous arrays, as numpy's boolean indexing gives)."""
+    n = 0
+    for i in range(labels.shape[0]):
+        if labels[i] == chosen:
+            n += 1
+    out_poses = np.empty((n, 3))
+    out_weights = np.empty(n)
+    k = 0
+    for i in range(labels.shape[0]):
+        if labels[i] == chosen:
+            out_poses[k, 0] = poses[i, 0]
+            out_poses[k, 1] = poses[i, 1]
+            out_poses[k, 2] = poses[i, 2]
+            out_weights[k] = weights[i]
+            k += 1
+    return out_poses, out_weights
 
 
 @numba.njit(cache=True)
@@ -888,23 +1120,54 @@ def _anchor_cluster(poses, weights, labels, n_clusters, default, cx, cy, ct, hal
     return best
 
 
-def _particle_clusters(poses: np.ndarray, weights: np.ndarray,
-                       bins: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+_NO_SCRATCH = np.full(0, -1, dtype=np.int32)
+
+
+def _particle_clusters(poses: np.ndarray, weights: np.ndarray, bins: tuple[float, float, float],
+                       scratch: list[np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cluster label of each particle and total weight of each label.
 
     Clusters are 26-connected groups of occupied (x, y, yaw) bins; the yaw
     axis wraps around. All particles form one cluster when the cloud is too
     spread for a dense bin array. Labels count from 0 in the C order of each
-    cluster's first bin (see :func:`_cluster_kernel`).
+    cluster's first bin (see :func:`_cluster_kernel`). ``scratch``: a one-item
+    list holding the kernel's reusable dense bin array (all -1), replaced by a
+    larger one when a box needs more bins, so that a caller clustering every
+    update allocates and fills it once.
     """
     bx, by, bt = bins
     n_theta = max(1, int(math.ceil(2.0 * math.pi / bt)))
-    labels, cluster_weight = _cluster_kernel(
+    labels, cluster_weight, size = _cluster_kernel(
         np.ascontiguousarray(poses, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
-        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS)
+        float(bx), float(by), float(bt), n_theta, n_theta > 2, _MAX_CLUSTER_BINS,
+        _NO_SCRATCH if scratch is None else scratch[0])
+    if scratch is not None and scratch[0].shape[0] < size <= _MAX_CLUSTER_BINS:
+        scratch[0] = np.full(size, -1, dtype=np.int32)
     if len(cluster_weight) == 0:
         return np.zeros(len(poses), dtype=np.int64), np.array([float(weights.sum())])
     return labels, cluster_weight
+
+
+@numba.njit(cache=True)
+def _mixed_poses(u, fraction, far, z, cx, cy, ct, sd_xy, sd_theta):
+    """(len(u), 3) poses: where u < fraction the next pose around (cx, cy, ct), (cx + z0 sd_xy,
+    cy + z1 sd_xy, ct + z2 sd_theta) from the next row of ``z``, yaw wrapped to [-pi, pi) (numba's
+    float modulo is np.mod's); elsewhere the next row of ``far``."""
+    out = np.empty((u.shape[0], 3))
+    a = 0
+    b = 0
+    for k in range(u.shape[0]):
+        if u[k] < fraction:
+            out[k, 0] = cx + z[a, 0] * sd_xy
+            out[k, 1] = cy + z[a, 1] * sd_xy
+            out[k, 2] = (ct + z[a, 2] * sd_theta + math.pi) % (2.0 * math.pi) - math.pi
+            a += 1
+        else:
+            out[k, 0] = far[b, 0]
+            out[k, 1] = far[b, 1]
+            out[k, 2] = far[b, 2]
+            b += 1
+    return out
 
 
 @numba.njit(cache=True)
@@ -921,15 +1184,31 @@ def _poses_in_cells(cells, picks, u, origin_x, origin_y, res):
     return out
 
 
+@numba.njit(cache=True)
+def _deviations(poses, w, mx, my, mt):
+    """(N, 3) deviations of the poses from (mx, my, mt), yaw wrapped to [-pi, pi) (np.mod's values:
+    numba's float modulo is Python's), and the same rows times ``w`` (both new C-contiguous arrays)."""
+    n = poses.shape[0]
+    dev = np.empty((n, 3))
+    weighted = np.empty((n, 3))
+    for i in range(n):
+        dev[i, 0] = poses[i, 0] - mx
+        dev[i, 1] = poses[i, 1] - my
+        dev[i, 2] = (poses[i, 2] - mt + math.pi) % (2.0 * math.pi) - math.pi
+        weighted[i, 0] = dev[i, 0] * w[i]
+        weighted[i, 1] = dev[i, 1] * w[i]
+        weighted[i, 2] = dev[i, 2] * w[i]
+    return dev, weighted
+
+
 def _weighted_pose_stats(poses: np.ndarray, weights: np.ndarray) -> tuple[Pose2D, np.ndarray]:
     """Weighted mean (circular for yaw) and 3 x 3 covariance of (N, 3) poses."""
     w = weights / weights.sum()
     mx = float(w @ poses[:, 0])
     my = float(w @ poses[:, 1])
     mt = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
-    dev = np.column_stack((poses[:, 0] - mx, poses[:, 1] - my,
-                           np.mod(poses[:, 2] - mt + math.pi, 2.0 * math.pi) - math.pi))
-    cov = (dev * w[:, None]).T @ dev
+    dev, weighted = _deviations(poses, w, mx, my, mt)
+    cov = weighted.T @ dev
     return Pose2D(mx, my, mt), 0.5 * (cov + cov.T)
 
 
@@ -962,6 +1241,10 @@ class ParticleFilter:
         self._hash_used = np.zeros(size, dtype=np.uint8)
         self._inv_bins = (1.0 / cfg.kld_bin_x, 1.0 / cfg.kld_bin_y, 1.0 / cfg.kld_bin_theta)
         self._table = np.zeros(0)
+        self._table_slope = np.zeros(0)
+        self._cluster_scratch = [_NO_SCRATCH]  # the clustering's dense bin array, grown on demand
+        self._no_random = np.zeros(cfg.max_particles)  # the sampling loop's uniforms when none is random
+        self._last_draw = 0  # particles the last sampling loop drew
         self._table_range_max = math.nan
         self._poses = np.zeros((0, 3))
         self._weights = np.zeros(0)
@@ -1000,6 +1283,7 @@ class ParticleFilter:
         self._est_poses = self._poses
         self._est_weights = self._weights
         self._estimate: PoseWithCovariance | None = None
+        self._map_to_odom: tuple[PoseWithCovariance, Pose2D, Pose2D] | None = None
 
     def random_free_poses(self, count: int) -> np.ndarray:
         """(count, 3) poses drawn uniformly over free space (with clearance), yaw uniform [m, rad]."""
@@ -1136,25 +1420,32 @@ class ParticleFilter:
             cfg = self.config
             d = np.linspace(0.0, self.field.max_distance, _TABLE_SIZE)
             self._table = beam_log_likelihood(d, cfg.z_hit, cfg.z_rand, cfg.sigma_hit, range_max)
+            self._table_slope = self._table[1:] - self._table[:-1]
             self._table_range_max = range_max
         return self._table
 
     def _log_likelihoods(self, poses: np.ndarray, beams: np.ndarray, range_max: float) -> np.ndarray:
+        return self._beam_log_likelihoods(poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
+                                          range_max)
+
+    def _beam_log_likelihoods(self, poses: np.ndarray, beam_x: np.ndarray, beam_y: np.ndarray,
+                              range_max: float) -> np.ndarray:
         out = np.empty(len(poses))
         info = self.field.info
+        table = self._log_p_table(range_max)
+        height, width = self.field.values.shape
         _log_likelihoods(
-            poses, np.ascontiguousarray(beams[:, 0]), np.ascontiguousarray(beams[:, 1]),
-            self.field.values, info.origin.x, info.origin.y, 1.0 / info.resolution,
-            self.field.max_distance, self._log_p_table(range_max),
+            poses, beam_x, beam_y, self.field.cell_terms, height, width, info.origin.x, info.origin.y, 1.0 / info.resolution,
+            self.field.max_distance, table, self._table_slope,
             (_TABLE_SIZE - 1) / self.field.max_distance, out,
         )
         return out
 
     def _measurement_update(self, scan: LaserScan) -> bool:
-        beams = select_beams(scan, self.config.max_beams)
-        if len(beams) == 0:
+        beam_x, beam_y = _beam_end_points(scan, self.config.max_beams)
+        if len(beam_x) == 0:
             return False
-        log_lik = self._log_likelihoods(self._poses, beams, scan.range_max)
+        log_lik = self._beam_log_likelihoods(self._poses, beam_x, beam_y, scan.range_max)
         with np.errstate(divide="ignore"):
             log_prior = np.log(self._weights)
         weights = _tempered_weights(log_prior, log_lik, self.config.min_effective_fraction)
@@ -1164,7 +1455,7 @@ class ParticleFilter:
         # Recovery statistic: the per-beam geometric-mean likelihood, averaged
         # over the prior weights. Unlike Nav2's raw product it neither
         # underflows nor depends on how many beams or particles were used.
-        w_avg = float(self._weights @ np.exp(log_lik / len(beams)))
+        w_avg = float(self._weights @ np.exp(log_lik / len(beam_x)))
         cfg = self.config
         if cfg.recovery_enabled:
             self.w_slow = w_avg if self.w_slow == 0.0 else self.w_slow + cfg.recovery_alpha_slow * (w_avg - self.w_slow)
@@ -1188,17 +1479,14 @@ class ParticleFilter:
         fresh = self._injection_streak <= cfg.recovery_local_updates
         if cfg.recovery_local_fraction <= 0 or not (fresh or losing):
             return self.random_free_poses(count)
-        local = self.rng.random(count) < cfg.recovery_local_fraction
-        n_local = int(np.count_nonzero(local))
-        poses = np.empty((count, 3))
-        poses[~local] = self.random_free_poses(count - n_local)
-        sd = np.array([cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta])
+        u = self.rng.random(count)
+        n_local = int(np.count_nonzero(u < cfg.recovery_local_fraction))
+        far = self.random_free_poses(count - n_local)
         # around the locked-on cluster (its weighted mean, no clustering needed)
-        centre = (self._anchor if self._anchor is not None else self.estimate.pose).as_array()
-        near = centre + self.rng.standard_normal((n_local, 3)) * sd
-        near[:, 2] = np.mod(near[:, 2] + math.pi, 2.0 * math.pi) - math.pi
-        poses[local] = near
-        return poses
+        centre = self._anchor if self._anchor is not None else self.estimate.pose
+        z = self.rng.standard_normal((n_local, 3))
+        return _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
+                            cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
 
     def _resample(self) -> None:
         cfg = self.config
@@ -1209,23 +1497,40 @@ class ParticleFilter:
         max_n = cfg.max_particles
         if cfg.recovery_fruitless_updates and self._fruitless_streak > cfg.recovery_fruitless_updates:
             max_n = min(max_n, max(cfg.min_particles, cfg.recovery_fruitless_particles))
-        u_random = self.rng.random(cfg.max_particles)
-        n_random_max = int(np.count_nonzero(u_random[:max_n] < w_diff)) if w_diff > 0 else 0
-        random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
-        u_pick = self.rng.random(cfg.max_particles)
-        cdf = np.cumsum(self._weights)
-        cdf /= cdf[-1]
-        n, n_random = _kld_draw(
-            cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
-            cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
-            self._hash_keys, self._hash_used,
-        )
+        # The stream: max_particles uniforms choosing random particles, the random particles' draws,
+        # max_particles uniforms picking particles, one offset. The sampling loop reads at most max_n of
+        # either, and none of the first when no random particle is due: the numbers it cannot read are
+        # skipped (the stream advanced past them), the picks drawn as far as the loop gets.
+        total = cfg.max_particles
+        buffer = _uint32_buffer(self.rng)
+        if w_diff > 0:
+            u_random = self.rng.random(max_n)
+            _skip_doubles(self.rng, total - max_n, buffer)
+            _put_back(self.rng, buffer)  # the random particles' draws may use it
+            n_random_max = int(np.count_nonzero(u_random < w_diff))
+            random_poses = self._recovery_poses(n_random_max) if n_random_max else np.zeros((1, 3))
+            buffer = _uint32_buffer(self.rng)
+        else:
+            _skip_doubles(self.rng, total, buffer)
+            u_random = self._no_random  # zeros: never below w_diff = 0
+            random_poses = np.zeros((1, 3))
+        cdf = _normalised_cdf(self._weights)
+        u_pick = self.rng.random(min(max_n, max(2 * cfg.min_particles, 2 * self._last_draw)))
+        while True:
+            n, n_random, complete = _kld_draw(
+                cdf, self._poses, u_pick, u_random, w_diff, random_poses, *self._inv_bins,
+                cfg.min_particles, max_n, cfg.pf_err, cfg.pf_z,
+                self._hash_keys, self._hash_used,
+            )
+            if complete:
+                break
+            u_pick = np.concatenate((u_pick, self.rng.random(max_n - len(u_pick))))
+        _skip_doubles(self.rng, total - len(u_pick), buffer)
+        _put_back(self.rng, buffer)
+        self._last_draw = n
         n_kept = n - n_random
-        idx = _systematic_indices(cdf, n_kept, float(self.rng.random())) if n_kept else np.zeros(0, np.int64)
-        poses = self._poses[idx]
-        if n_random:
-            poses = np.vstack((poses, random_poses[:n_random]))
-        self._poses = poses
+        u0 = float(self.rng.random()) if n_kept else 0.0
+        self._poses = _resampled_poses(self._poses, cdf, n_kept, u0, random_poses, n_random)
         self._weights = np.full(n, 1.0 / n)
 
     # --- outputs ---
@@ -1288,15 +1593,21 @@ class ParticleFilter:
             cfg = self.config
             poses, weights = self._est_poses, self._est_weights
             bins = (cfg.kld_bin_x, cfg.kld_bin_y, cfg.kld_bin_theta)
-            labels, cluster_weight = _particle_clusters(poses, weights, bins)
-            chosen = int(np.argmax(cluster_weight))
-            if self._anchor is not None:
-                a = self._anchor
-                chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen, a.x, a.y, a.theta,
-                                             2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y, 2.0 * cfg.kld_bin_theta))
-            members = labels == chosen
-            share = float(weights[members].sum() / weights.sum())
-            pose, cov = _weighted_pose_stats(poses[members], weights[members])
+            labels, cluster_weight = _particle_clusters(poses, weights, bins, self._cluster_scratch)
+            if len(cluster_weight) == 1 and poses.flags.c_contiguous and weights.flags.c_contiguous \
+                    and poses.dtype == np.float64 and weights.dtype == np.float64:
+                # one cluster: its members are the whole set, with the same layout as a copy
+                members_poses, members_weights = poses, weights
+            else:
+                chosen = int(np.argmax(cluster_weight))
+                if self._anchor is not None:
+                    a = self._anchor
+                    chosen = int(_anchor_cluster(poses, weights, labels, len(cluster_weight), chosen,
+                                                 a.x, a.y, a.theta, 2.0 * cfg.kld_bin_x, 2.0 * cfg.kld_bin_y,
+                                                 2.0 * cfg.kld_bin_theta))
+                members_poses, members_weights = _cluster_members(poses, weights, labels, chosen)
+            share = float(members_weights.sum() / weights.sum())
+            pose, cov = _weighted_pose_stats(members_poses, members_weights)
             converged = bool(
                 share >= cfg.convergence_weight
                 and math.sqrt(max(cov[0, 0], cov[1, 1])) <= cfg.convergence_xy
@@ -1315,7 +1626,12 @@ class ParticleFilter:
         """The map -> odom correction (the transform AMCL broadcasts) [m, rad]."""
         if self._odom_ref is None:
             return Pose2D()
-        return self.estimate.pose.compose(self._odom_ref.inverse())
+        est = self.estimate
+        cached = self._map_to_odom
+        # computed once per estimate and odometry reference (both replaced, never changed, by an update)
+        if cached is None or cached[0] is not est or cached[1] is not self._odom_ref:
+            cached = self._map_to_odom = (est, self._odom_ref, est.pose.compose(self._odom_ref.inverse()))
+        return cached[2]
 
     def pose_in_map(self, odom_pose: Pose2D) -> Pose2D:
         """The robot's map pose for an odometry pose, through :attr:`map_to_odom` [m, rad].

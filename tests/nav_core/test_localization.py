@@ -659,3 +659,271 @@ def test_poses_in_cells_equals_the_array_formulation():
         got = _poses_in_cells(cells, picks, u, -0.1, 0.3, 0.02)
         assert got.shape == (count, 3)
         assert np.array_equal(got, want)
+
+
+# --- kernels against plain numpy references (bit for bit) ----------------------------------------
+
+
+def _weight_vectors(rng):
+    yield np.array([1.0])
+    yield np.array([0.0, 0.0, 1.0, 0.0])
+    yield np.full(7, 1.0 / 7)
+    for n in (2, 13, 500, 1000, 4999):
+        w = rng.random(n)
+        w[rng.random(n) < 0.3] = 0.0  # runs of equal cumulative values
+        w[0] = max(w[0], 1e-3)
+        yield w / w.sum() if n % 2 else w
+        yield np.exp(rng.normal(0.0, 20.0, n) - 40.0)  # weights over many orders of magnitude
+
+
+def test_resampling_kernels_equal_their_numpy_formulation():
+    """The normalised running sum, the guided search of the KLD loop and the systematic picks equal
+    np.cumsum / last, np.searchsorted(side="right") and its capped merge over (u0 + k) / count."""
+    from nav_core.localization import _cdf_guide, _cdf_search, _normalised_cdf, _resampled_poses, _systematic_indices
+
+    rng = np.random.default_rng(5)
+    for w in _weight_vectors(rng):
+        want = np.cumsum(w)
+        want /= want[-1]
+        cdf = _normalised_cdf(w)
+        assert np.array_equal(cdf.view(np.int64), want.view(np.int64))
+        guide = _cdf_guide(cdf)
+        probes = np.concatenate([rng.random(2000), cdf, np.nextafter(cdf, 0.0), np.nextafter(cdf, 2.0),
+                                 [0.0, 1.0, np.nextafter(1.0, 0.0)]])
+        probes = probes[(probes >= 0.0) & (probes <= 1.0)]
+        got = np.array([_cdf_search(cdf, guide, u) for u in probes])
+        np.testing.assert_array_equal(got, np.searchsorted(cdf, probes, side="right"))
+        for count in (0, 1, 3, len(w), 2 * len(w) + 1):
+            u0 = float(rng.random())
+            positions = (u0 + np.arange(count)) / count
+            ref = np.minimum(np.searchsorted(cdf, positions, side="right"), len(cdf) - 1)
+            np.testing.assert_array_equal(_systematic_indices(cdf, count, u0), ref)
+            np.testing.assert_array_equal(low_variance_resample(w, count, u0), ref)
+            poses = rng.normal(size=(len(w), 3))
+            extra = rng.normal(size=(4, 3))
+            for n_random in (0, 3):
+                want_poses = np.vstack((poses[ref], extra[:n_random]))
+                got_poses = _resampled_poses(poses, cdf, count, u0, extra, n_random)
+                assert np.array_equal(got_poses, want_poses)
+
+
+def _reference_log_likelihoods(poses, beams, values, origin, inv_res, max_dist, table, inv_step):
+    """The measurement kernel in plain numpy, one beam at a time in the kernel's order of operations."""
+    h, w = values.shape
+    last = len(table) - 1
+    out = np.zeros(len(poses))
+    c = np.cos(poses[:, 2])
+    s = np.sin(poses[:, 2])
+    gx0 = (poses[:, 0] - origin[0]) * inv_res - 0.5
+    gy0 = (poses[:, 1] - origin[1]) * inv_res - 0.5
+    for bx, by in beams:
+        gx = gx0 + (c * bx - s * by) * inv_res
+        gy = gy0 + (s * bx + c * by) * inv_res
+        with np.errstate(invalid="ignore"):
+            ok = (gx >= 0) & (gy >= 0) & (gx < w - 1) & (gy < h - 1)
+        ix = np.where(ok, gx, 0).astype(np.int64)
+        iy = np.where(ok, gy, 0).astype(np.int64)
+        fx = gx - ix
+        fy = gy - iy
+        top = values[iy + 1, ix] + fx * (values[iy + 1, ix + 1] - values[iy + 1, ix])
+        bottom = values[iy, ix] + fx * (values[iy, ix + 1] - values[iy, ix])
+        d = np.abs(bottom + fy * (top - bottom))
+        d = np.where(ok & (d < max_dist), d, max_dist)
+        u = d * inv_step
+        k = np.minimum(u.astype(np.int64), last)
+        term = np.where(k >= last, table[last], table[k] + (u - k) * (table[np.minimum(k + 1, last)] - table[k]))
+        out = out + term
+    return out
+
+
+def test_measurement_kernel_equals_the_numpy_reference(grid):
+    """The log-likelihood kernel (cell terms side by side, table slopes precomputed) gives, bit for
+    bit, the sums of the plain bilinear field lookup and table interpolation."""
+    pf = ParticleFilter(grid, AmclConfig(), _rng(2))
+    rng = np.random.default_rng(9)
+    info = grid.info
+    n = 700
+    poses = np.column_stack([rng.uniform(-0.3, 3.3, n), rng.uniform(-0.3, 2.3, n), rng.uniform(-4, 4, n)])
+    poses[:5] = [[np.nan, 1.0, 0.0], [1.0, np.inf, 0.0], [1e30, 1.0, 0.0], [-1e30, -1e30, 1.0], [1.5, 1.0, np.nan]]
+    beams = np.column_stack([rng.uniform(-3.5, 3.5, 40), rng.uniform(-3.5, 3.5, 40)])
+    got = pf._log_likelihoods(poses, beams, 3.5)
+    f = pf.field
+    want = _reference_log_likelihoods(poses, beams, f.values, (info.origin.x, info.origin.y), 1.0 / info.resolution,
+                                      f.max_distance, pf._log_p_table(3.5), 2048 / f.max_distance)
+    assert np.all(np.isfinite(want))
+    assert np.array_equal(got, want)
+
+
+def test_beam_kernels_equal_the_numpy_formulation():
+    """The valid beams' indices and polar coordinates equal valid_mask / flatnonzero and the array
+    expression of the bearing; select_beams is their end points."""
+    from nav_core.laser import beam_polar, valid_indices
+
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 7, 360):
+        ranges = rng.uniform(0.0, 4.0, n)
+        ranges[rng.random(n) < 0.1] = np.nan
+        ranges[rng.random(n) < 0.1] = np.inf
+        ranges[rng.random(n) < 0.05] = 3.5  # at range_max: no return
+        scan = LaserScan(-2.9, 2 * math.pi / 360, ranges, sensor_pose=Pose2D(0.05, -0.02, 0.3))
+        idx = valid_indices(scan.ranges, scan.range_min, scan.range_max)
+        np.testing.assert_array_equal(idx, np.flatnonzero(scan.valid_mask()))
+        r, a = beam_polar(scan.ranges, idx, scan.angle_min, scan.angle_increment, scan.sensor_pose.theta)
+        assert np.array_equal(r, scan.ranges[idx])
+        want_a = scan.angle_min + scan.angle_increment * idx + scan.sensor_pose.theta
+        assert np.array_equal(a, want_a)
+        for max_beams in (5, 30, 1000):
+            beams = select_beams(scan, max_beams)
+            assert beams.shape == (min(len(idx), max_beams), 2)
+
+
+def test_cluster_kernel_scratch_and_members_equal_a_fresh_run():
+    """The clustering gives the same labels with the reusable bin array (left all -1, grown when a
+    box needs more) as with a fresh one; _cluster_members equals boolean indexing."""
+    from nav_core.localization import _NO_SCRATCH, _cluster_members, _particle_clusters
+
+    rng = np.random.default_rng(8)
+    scratch = [_NO_SCRATCH]
+    bins = (0.05, 0.05, math.radians(5.0))
+    for n, spread in ((50, 0.05), (400, 0.5), (1000, 2.0), (300, 0.02), (2000, 1.0)):
+        poses = np.column_stack([rng.normal(1.5, spread, n), rng.normal(1.0, spread, n),
+                                 rng.uniform(-math.pi, math.pi, n)])
+        weights = rng.random(n)
+        want = _particle_clusters(poses, weights, bins)
+        got = _particle_clusters(poses, weights, bins, scratch)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert len(scratch[0]) > 0 and np.all(scratch[0] == -1)
+        again = _particle_clusters(poses, weights, bins, scratch)  # now within the grown array
+        assert np.array_equal(again[0], want[0]) and np.array_equal(again[1], want[1])
+        assert np.all(scratch[0] == -1)
+        for chosen in (0, len(want[1]) - 1):
+            p, w = _cluster_members(poses, weights, want[0], chosen)
+            assert np.array_equal(p, poses[want[0] == chosen]) and np.array_equal(w, weights[want[0] == chosen])
+            assert p.flags.c_contiguous
+
+
+def test_map_to_odom_is_the_composition_of_the_estimate_and_odometry(grid, tour):
+    pf = ParticleFilter(grid, AmclConfig(), _rng(6))
+    pf.initialize(tour[0].odom_pose, np.diag([1e-4, 1e-4, 1e-4]))
+    for s in tour[:25]:
+        pf.update(s.odom_pose, s.scan)
+        want = pf.estimate.pose.compose(pf._odom_ref.inverse())  # the last update's odometry pose
+        assert pf.map_to_odom == want
+        assert pf.map_to_odom is pf.map_to_odom  # once per update
+        assert pf.pose_in_map(s.odom_pose) == want.compose(s.odom_pose)
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937])
+def test_skip_doubles_leaves_the_stream_where_drawing_them_does(bit_generator):
+    """Skipped doubles leave every later draw (doubles, normals, 32-bit bounded integers with a half-used
+    output pending) as drawing them would."""
+    from nav_core.localization import _put_back, _skip_doubles, _uint32_buffer
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return np.array_equal(a, b)
+
+    def same_state(a, b):
+        return same(a.bit_generator.state, b.bit_generator.state)
+
+    for pending in (0, 1, 2):
+        drawn = np.random.Generator(bit_generator(123))
+        skipped = np.random.Generator(bit_generator(123))
+        for rng in (drawn, skipped):
+            rng.integers(0, 1000, pending)  # an odd count leaves half a 64-bit output for the next
+        for counts in ((0,), (1,), (7, 0, 3), (5000, 4000)):
+            buffer = _uint32_buffer(skipped)
+            for count in counts:
+                drawn.random(count)
+                _skip_doubles(skipped, count, buffer)
+                np.testing.assert_array_equal(drawn.random(2), skipped.random(2))  # doubles leave the buffer alone
+            _put_back(skipped, buffer)
+            assert same_state(drawn, skipped)
+            np.testing.assert_array_equal(drawn.integers(0, 50, 3), skipped.integers(0, 50, 3))
+            np.testing.assert_array_equal(drawn.standard_normal(4), skipped.standard_normal(4))
+
+
+def test_skipping_unread_draws_gives_the_filter_of_drawing_them(grid, monkeypatch):
+    """Through global localization and a kidnapping (random particles injected, the fruitless bound),
+    the filter that skips the uniforms its sampling loop cannot read keeps the particles and the
+    generator's state of one drawing all of them."""
+    import nav_core.localization as loc
+
+    target = Pose2D(2.2, 1.5, 1.0)
+    samples = scripted_tour(_rng(8), duration=9.0, kidnap=(3.0, target))
+    cfg = AmclConfig(recovery_fruitless_updates=3)
+
+    def run():
+        pf = ParticleFilter(grid, cfg, _rng(10))
+        pf.initialize_global()
+        states = []
+        for s in samples:
+            pf.update(s.odom_pose, s.scan)
+            states.append((pf.particles.poses, pf.random_particle_probability, pf.rng.bit_generator.state))
+        return states
+
+    skipping = run()
+    monkeypatch.setattr(loc, "_skip_doubles", lambda rng, count, buffer: rng.random(count))
+    drawing = run()
+    assert any(p > 0 for _, p, _ in skipping)  # random particles were injected
+    for (p1, w1, st1), (p2, w2, st2) in zip(skipping, drawing):
+        assert np.array_equal(p1, p2) and w1 == w2 and st1 == st2
+
+
+def test_weighted_pose_stats_equal_the_array_formulation():
+    """The deviations kernel leaves the estimate's mean and covariance bit for bit those of the
+    column_stack / np.mod expression."""
+    from nav_core.localization import _weighted_pose_stats
+
+    rng = np.random.default_rng(14)
+    for n in (1, 2, 17, 500, 1000, 5000):
+        poses = np.column_stack([rng.normal(1.5, 0.05, n), rng.normal(1.0, 0.05, n),
+                                 np.mod(rng.normal(3.1, 0.3, n) + math.pi, 2 * math.pi) - math.pi])
+        weights = rng.random(n)
+        pose, cov = _weighted_pose_stats(poses, weights)
+        w = weights / weights.sum()
+        mx, my = float(w @ poses[:, 0]), float(w @ poses[:, 1])
+        mt = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
+        dev = np.column_stack((poses[:, 0] - mx, poses[:, 1] - my,
+                               np.mod(poses[:, 2] - mt + math.pi, 2.0 * math.pi) - math.pi))
+        want = (dev * w[:, None]).T @ dev
+        assert (pose.x, pose.y, pose.theta) == (mx, my, mt)
+        assert np.array_equal(cov, 0.5 * (want + want.T))
+
+
+def test_sort_distinct_orders_as_argsort():
+    """The clustering's radix sort of distinct bin indices gives np.argsort's order, with one, two or
+    three 11-bit passes and the few-keys path."""
+    from nav_core.localization import _sort_distinct
+
+    rng = np.random.default_rng(15)
+    for bound in (1, 5, 2048, 2049, 200_000, 4_000_000, 1 << 40):
+        for m in (0, 1, 63, 64, 1000):
+            if m > bound:
+                continue
+            keys = rng.choice(bound, m, replace=False) if bound < 10**7 else np.unique(rng.integers(0, bound, m))
+            keys = keys.astype(np.int64)
+            np.testing.assert_array_equal(_sort_distinct(keys, bound), np.argsort(keys))
+
+
+def test_mixed_poses_equal_the_array_formulation():
+    """The recovery's near and far random poses, interleaved by the kernel, equal the masked numpy
+    assignments they replace."""
+    from nav_core.localization import _mixed_poses
+
+    rng = np.random.default_rng(16)
+    for count in (0, 1, 9, 1000):
+        u = rng.random(count)
+        local = u < 0.5
+        far = rng.uniform(0, 3, (count - int(local.sum()), 3))
+        z = rng.standard_normal((int(local.sum()), 3))
+        centre = np.array([1.2, 0.7, 3.1])
+        sd = np.array([0.1, 0.1, 0.1])
+        want = np.empty((count, 3))
+        want[~local] = far
+        near = centre + z * sd
+        near[:, 2] = np.mod(near[:, 2] + math.pi, 2.0 * math.pi) - math.pi
+        want[local] = near
+        got = _mixed_poses(u, 0.5, far, z, 1.2, 0.7, 3.1, 0.1, 0.1)
+        assert np.array_equal(got, want)
