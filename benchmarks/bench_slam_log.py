@@ -40,8 +40,9 @@ Part of every figure is the disagreement between two scan matchers: the
 reference's own poses came from one, so even a SLAM fed perfect odometry
 scores 5-6 cm on the local relations here. Time per scan is the wall time of each scan's
 update (median, 95th percentile and mean over all scans, the first one
-(numba JIT or cache load) left out), on this machine, shared with other work: compare
-the methods of one run, not runs.
+(numba JIT or cache load) left out), and the process's CPU time of it (median and 95th
+percentile; time.process_time, less swayed by other work than the wall time), on this
+machine, shared with other work: compare the methods of one run, not runs.
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ class Run:
     trajectory: np.ndarray
     times: np.ndarray
     note: str = ""
+    cpu_times: np.ndarray | None = None  # the process's CPU time of every scan [s], where measured
 
 
 def run_odometry(log: SensorLog) -> Run:
@@ -146,7 +148,8 @@ def run_nav_core_slam(log: SensorLog) -> Run:
         raise ConfigError("resolution", "no resolution up to 0.1 m fits the map")
     result = replay_slam(log, config)
     return Run(result.final_trajectory[:, 1:], result.times,
-               f"{res} m, {config.size_x:.0f} x {config.size_y:.0f} m map, {result.loop_closures} loop edges")
+               f"{res} m, {config.size_x:.0f} x {config.size_y:.0f} m map, {result.loop_closures} loop edges",
+               result.cpu_times)
 
 
 def run_submap_slam(log: SensorLog) -> Run:
@@ -155,7 +158,8 @@ def run_submap_slam(log: SensorLog) -> Run:
     result = replay_submap_slam(log, config)
     w, h = result.grid.info.size_m
     return Run(result.final_trajectory[:, 1:], result.times,
-               f"{config.resolution} m, map grown to {w:.0f} x {h:.0f} m, {result.loop_closures} loop edges")
+               f"{config.resolution} m, map grown to {w:.0f} x {h:.0f} m, {result.loop_closures} loop edges",
+               result.cpu_times)
 
 
 METHODS = {
@@ -174,6 +178,8 @@ class Row:
     p95_ms: list[float]
     mean_ms: list[float]
     note: str
+    cpu_median_ms: list[float]  # the same over CPU time (time.process_time), NaN where not measured
+    cpu_p95_ms: list[float]
 
 
 def measure(log_name: str, methods: list[str], seeds: list[int], noise: OdometryNoise,
@@ -186,6 +192,7 @@ def measure(log_name: str, methods: list[str], seeds: list[int], noise: Odometry
     rows = []
     for method in methods:
         errors, medians, p95s, means, note = [], [], [], [], ""
+        cpu_medians, cpu_p95s = [], []
         for seed in seeds:
             noisy = with_odometry(log, noise.corrupt(reference, seed))
             run = METHODS[method](noisy)
@@ -195,21 +202,29 @@ def measure(log_name: str, methods: list[str], seeds: list[int], noise: Odometry
             medians.append(float(np.median(t)) if len(t) else 0.0)
             p95s.append(float(np.quantile(t, 0.95)) if len(t) else 0.0)
             means.append(float(np.mean(t)) if len(t) else 0.0)
+            c = run.cpu_times[1:] * 1e3 if run.cpu_times is not None else np.array([])
+            cpu_medians.append(float(np.median(c)) if len(c) else math.nan)
+            cpu_p95s.append(float(np.quantile(c, 0.95)) if len(c) else math.nan)
             note = run.note
-        rows.append(Row(method, log_name, errors, medians, p95s, means, note))
+        rows.append(Row(method, log_name, errors, medians, p95s, means, note, cpu_medians, cpu_p95s))
     return rows, relations
 
 
 def print_rows(rows: list[Row]) -> None:
     header = (f"{'log':<6} {'method':<16} {'rel. err mean':>13} {'worst seed':>10} {'local':>8} {'revisit':>8} "
-              f"{'rot mean':>9} {'ms/scan med':>11} {'p95':>8} {'mean':>8}  note")
+              f"{'rot mean':>9} {'ms/scan med':>11} {'p95':>8} {'mean':>8} {'cpu med':>8} {'cpu p95':>8}  note")
     print(header)
     print("-" * len(header))
     for r in rows:
         e = np.array(r.errors)
         print(f"{r.log:<6} {r.method:<16} {e[:, 0].mean():11.3f} m {e[:, 0].max():8.3f} m {e[:, 1].mean():6.3f} m "
               f"{e[:, 2].mean():6.3f} m {math.degrees(e[:, 3].mean()):6.2f}deg {np.median(r.median_ms):9.2f}ms "
-              f"{max(r.p95_ms):6.2f}ms {np.mean(r.mean_ms):6.2f}ms  {r.note}")
+              f"{max(r.p95_ms):6.2f}ms {np.mean(r.mean_ms):6.2f}ms {_ms(np.median(r.cpu_median_ms))} "
+              f"{_ms(max(r.cpu_p95_ms))}  {r.note}")
+
+
+def _ms(v: float) -> str:
+    return f"{v:6.2f}ms" if math.isfinite(v) else f"{'':8}"
 
 
 def run(seeds: int = 3) -> list[Figure]:
@@ -227,7 +242,11 @@ def run(seeds: int = 3) -> list[Figure]:
                               note=f"worst seed {by['submap_slam'].max():.3f} m; odometry {by['odometry'].mean():.3f} m, "
                                    f"nav_core.slam {by['nav_core.slam'].mean():.3f} m; {seeds} noise seeds"))
         figures.append(Figure(f"{name}: submap SLAM time per scan, median", float(np.median(sub.median_ms)), "ms",
-                              TIME_TARGET_MS, note=f"p95 {max(sub.p95_ms):.1f} ms, mean {np.mean(sub.mean_ms):.1f} ms"))
+                              TIME_TARGET_MS, note=f"p95 {max(sub.p95_ms):.1f} ms, mean {np.mean(sub.mean_ms):.1f} ms; "
+                                                   f"CPU median {np.median(sub.cpu_median_ms):.1f} ms, "
+                                                   f"p95 {max(sub.cpu_p95_ms):.1f} ms"))
+        figures.append(Figure(f"{name}: submap SLAM time per scan, p95 (worst seed)", float(max(sub.p95_ms)), "ms",
+                              TIME_TARGET_MS, note=f"CPU time p95 {max(sub.cpu_p95_ms):.1f} ms"))
     return figures
 
 
@@ -253,7 +272,8 @@ def main(argv: list[str] | None = None) -> None:
     print_rows(rows)
     print()
     print(f"relation error: mean over all relations, averaged over the seeds; worst seed: the largest seed's mean; "
-          f"ms/scan: median over the seeds' medians, the worst seed's p95, the mean over all scans. "
+          f"ms/scan: wall time, median over the seeds' medians, the worst seed's p95, the mean over all scans; "
+          f"cpu med / cpu p95: the same over the process's CPU time (time.process_time). "
           f"Context only: graph mapping's published {PUBLISHED_GRAPH_MAPPING_M} m (ACES, on Kümmerle et al.'s "
           f"relations); time target <= {TIME_TARGET_MS} ms per scan. Total run {time.perf_counter() - t0:.0f} s")
 

@@ -68,7 +68,9 @@ class ReplayResult:
 
     trajectory: (N, 4) [stamp s, x m, y m, yaw rad] map-frame pose after each scan (the online
         estimate, as the robot had it then);
-    times: (N,) wall time of each scan's update [s]; grid: the map (SLAM), else None;
+    times: (N,) wall time of each scan's update [s]; cpu_times: (N,) the process's CPU time in it [s]
+        (time.process_time: less sensitive than wall time to other work on a shared machine);
+    grid: the map (SLAM), else None;
     integrated: scans added to the map (SLAM); matched: scans whose match was accepted (SLAM);
     loop_closures: loop-closure edges (SLAM);
     final_trajectory: (N, 4) the same scans' poses after the last pose-graph optimisation (SLAM: every
@@ -82,6 +84,7 @@ class ReplayResult:
     matched: int = 0
     loop_closures: int = 0
     final_trajectory: np.ndarray | None = None
+    cpu_times: np.ndarray | None = None
 
 
 def _reach(log: SensorLog) -> float:
@@ -149,7 +152,7 @@ def replay_submap_slam(log: SensorLog, config: SubmapSlamConfig, max_scans: int 
     run = _GraphReplay(slam, log, max_scans)
     slam.finish()
     return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched,
-                        slam.n_loop_closures, run.final_trajectory(slam.graph))
+                        slam.n_loop_closures, run.final_trajectory(slam.graph), run.cpu_times)
 
 
 def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:
@@ -174,12 +177,12 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
     if slam.n_loop_closures:
         slam.rebuild_map()
     return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, run.matched,
-                        slam.n_loop_closures, run.final_trajectory(slam.graph))
+                        slam.n_loop_closures, run.final_trajectory(slam.graph), run.cpu_times)
 
 
 class _GraphReplay:
     """Feeds a log's scans to a pose-graph SLAM (``process(odom, scan)``, ``map_to_odom``, ``graph``):
-    the online trajectory (stamp, x, y, yaw) after every scan, the time of each ``process``, the scans
+    the online trajectory (stamp, x, y, yaw) after every scan, the wall and CPU time of each ``process``, the scans
     it matched, and each scan's pose relative to the newest graph node when it was processed, so that
     :meth:`final_trajectory` can follow the nodes after the last optimisation."""
 
@@ -187,13 +190,16 @@ class _GraphReplay:
         scans = log.scans[:max_scans] if max_scans else log.scans
         self.trajectory = np.zeros((len(scans), 4))
         self.times = np.zeros(len(scans))
+        self.cpu_times = np.zeros(len(scans))
         self.matched = 0
         self._node_of = np.full(len(scans), -1, dtype=np.int64)
         self._offsets: list[Pose2D] = []
         for k, item in enumerate(scans):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             result = slam.process(item.odom, item.scan)
             self.times[k] = time.perf_counter() - t0
+            self.cpu_times[k] = time.process_time() - c0
             self.matched += int(result.matched)
             # the pose after any loop closure of this scan: the odometry through the map -> odom correction
             p = slam.map_to_odom.compose(item.odom)
