@@ -288,71 +288,162 @@ class SubmapScanResult:
 
 # --- numba kernels -------------------------------------------------------------
 
+TILE_SHIFT = 5
+TILE = 1 << TILE_SHIFT
+"""Cells along a tile's edge [-]: grids are stored as 32 x 32 tiles, allocated where scans reach."""
+TILE_CELLS = TILE * TILE
+_TILE_MASK = TILE - 1
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(table, x, y):
+    """Where cell (x, y) [cells of the table's box] lies in the tile pool's arrays; -1 where no tile holds it."""
+    if x < 0 or y < 0:
+        return -1
+    ty = y >> TILE_SHIFT
+    tx = x >> TILE_SHIFT
+    if ty >= table.shape[0] or tx >= table.shape[1]:
+        return -1
+    t = table[ty, tx]
+    if t < 0:
+        return -1
+    return t * TILE_CELLS + ((y & _TILE_MASK) << TILE_SHIFT) + (x & _TILE_MASK)
+
+
+@numba.njit(cache=True, inline="always")
+def _value(table, field, default, x, y):
+    j = _cell(table, x, y)
+    if j < 0:
+        return default
+    return field[j]
+
 
 @numba.njit(cache=True)
-def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
+def _beam_cells(gx0, gy0, rx, ry, has_hit, depth, free_margin, free_margin_per_m, width, height, buf_x, buf_y):
+    """One beam from (gx0, gy0) to (rx, ry) [cells] on a width x height box: the cells it clears (into the
+    buffers; it clears up to ``free_margin`` plus ``free_margin_per_m`` of its length short of ``depth``
+    behind its end when ``has_hit``, else all the way) and its hit cell, ``depth`` behind its end.
+    Returns (cells cleared, hit x, hit y), the hit (-1, -1) for none or off the box."""
+    length = math.hypot(rx - gx0, ry - gy0)
+    if length <= 0.0:
+        return 0, -1, -1
+    if has_hit:
+        reach = length + depth - free_margin - free_margin_per_m * length
+    else:
+        reach = length
+    n = 0
+    if reach > 0.0:
+        f = reach / length
+        n = walk_ray_clipped(gx0, gy0, gx0 + f * (rx - gx0), gy0 + f * (ry - gy0), width, height, buf_x, buf_y)
+    if has_hit:
+        f_hit = 1.0 + depth / length
+        hx1 = gx0 + f_hit * (rx - gx0)
+        hy1 = gy0 + f_hit * (ry - gy0)
+        if 0.0 <= hx1 < width and 0.0 <= hy1 < height:
+            return n, int(hx1), int(hy1)
+    return n, -1, -1
+
+
+@numba.njit(cache=True)
+def _needed_tiles(table, gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m, margin,
+                  buf_x, buf_y, out_tx, out_ty):
+    """The tiles a scan's insertion writes that the table lacks: every tile within ``margin`` cells
+    (Chebyshev, margin < TILE) of a cell a beam clears or hits. Marks each -2 in the table and lists it in
+    (out_tx, out_ty); returns how many."""
+    th, tw = table.shape
+    width = tw * TILE
+    height = th * TILE
+    m = 0
+    for b in range(ex.shape[0]):
+        n, hx, hy = _beam_cells(gx0, gy0, ex[b], ey[b], has_hit[b], depth, free_margin, free_margin_per_m,
+                                width, height, buf_x, buf_y)
+        for k in range(n + 1):
+            if k < n:
+                cx = buf_x[k]
+                cy = buf_y[k]
+            else:
+                if hx < 0:
+                    continue
+                cx = hx
+                cy = hy
+            if not (0 <= cx < width and 0 <= cy < height):
+                continue
+            lx = cx & _TILE_MASK
+            ly = cy & _TILE_MASK
+            if margin <= lx < TILE - margin and margin <= ly < TILE - margin \
+                    and table[cy >> TILE_SHIFT, cx >> TILE_SHIFT] != -1:
+                continue  # inside a tile that is there already
+            # the square about the cell spans at most two tiles a side: its corners name them all
+            for sx in range(2):
+                x = min(max(cx - margin + 2 * margin * sx, 0), width - 1)
+                for sy in range(2):
+                    y = min(max(cy - margin + 2 * margin * sy, 0), height - 1)
+                    tx = x >> TILE_SHIFT
+                    ty = y >> TILE_SHIFT
+                    if table[ty, tx] == -1:
+                        table[ty, tx] = -2
+                        out_tx[m] = tx
+                        out_ty[m] = ty
+                        m += 1
+    return m
+
+
+@numba.njit(cache=True)
+def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
                  gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m,
                  l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups, off_x, off_y):
-    """Trace one scan into a grid [cell units of the arrays]; keep the lookups current about the changes.
+    """Trace one scan into a tiled grid [cells of the table's box]; keep the lookups current about the changes.
 
-    Beams run from (gx0, gy0) to (ex[b], ey[b]); a beam with ``has_hit`` marks a hit ``depth`` cells
-    behind its end and clears up to ``free_margin`` (plus ``free_margin_per_m`` of its length) short of
-    it, one without clears all the way. Per cell one update: a hit if at least as many beams ended in it
-    as crossed it, and the cell is marked in ``seen``. With ``lookups``, the coarse lookup (an unclipped sum of ``kernel`` over occupied
-    cells) gains or loses a kernel where a cell's occupancy changed, and the likelihood field (max of
-    exp(-d^2 inv_two_var) over occupied cells within ``fine_r``, d from a cell's mean hit) is recomputed
-    about every changed cell. Returns the change in the number of occupied cells.
+    Beams run from (gx0, gy0) to (ex[b], ey[b]) (see :func:`_beam_cells`); the tiles they reach must be
+    in the table (:func:`_needed_tiles`). Per cell one update: a hit if at least as many beams ended in it
+    as crossed it, and the cell is marked in ``seen``. With ``lookups``, the coarse lookup (an unclipped
+    sum of ``kernel`` over occupied cells) gains or loses a kernel where a cell's occupancy changed, and
+    the likelihood field (max of exp(-d^2 inv_two_var) over occupied cells within ``fine_r``, d from a
+    cell's mean hit) is recomputed about every changed cell. Returns the change in the number of
+    occupied cells.
     """
-    height, width = lo.shape
-    flat = lo.reshape(-1)
+    th, tw = table.shape
+    width = tw * TILE
+    height = th * TILE
     n_touched = 0
     for b in range(ex.shape[0]):
-        rx = ex[b]
-        ry = ey[b]
-        length = math.hypot(rx - gx0, ry - gy0)
-        if length <= 0.0:
-            continue
-        if has_hit[b]:
-            reach = length + depth - free_margin - free_margin_per_m * length
-        else:
-            reach = length
-        n = 0
-        if reach > 0.0:
-            f = reach / length
-            n = walk_ray_clipped(gx0, gy0, gx0 + f * (rx - gx0), gy0 + f * (ry - gy0), width, height, buf_x, buf_y)
+        n, cxh, cyh = _beam_cells(gx0, gy0, ex[b], ey[b], has_hit[b], depth, free_margin, free_margin_per_m,
+                                  width, height, buf_x, buf_y)
         for k in range(n):
             cx = buf_x[k]
             cy = buf_y[k]
             if 0 <= cx < width and 0 <= cy < height:
-                idx = cy * width + cx
+                idx = _cell(table, cx, cy)
+                if idx < 0:
+                    continue
                 if hits[idx] == 0 and misses[idx] == 0:
-                    touched[n_touched] = idx
+                    touched[n_touched] = cy * width + cx
                     n_touched += 1
                 misses[idx] += 1
-        if has_hit[b]:
-            f_hit = 1.0 + depth / length
-            hx1 = gx0 + f_hit * (rx - gx0)
-            hy1 = gy0 + f_hit * (ry - gy0)
-            if 0.0 <= hx1 < width and 0.0 <= hy1 < height:
-                idx = int(hy1) * width + int(hx1)
+        if cxh >= 0:
+            idx = _cell(table, cxh, cyh)
+            if idx >= 0:
                 if hits[idx] == 0 and misses[idx] == 0:
-                    touched[n_touched] = idx
+                    touched[n_touched] = cyh * width + cxh
                     n_touched += 1
                 hits[idx] += 1
-                hx[idx] += rx + off_x  # in lattice cells: unchanged when the arrays grow
-                hy[idx] += ry + off_y
+                hx[idx] += ex[b] + off_x  # in lattice cells: unchanged when the table grows
+                hy[idx] += ey[b] + off_y
                 hc[idx] += 1.0
     kr = kernel.shape[0] // 2
     n_dirty = 0
     d_occ = 0
     for k in range(n_touched):
-        idx = touched[k]
-        was = flat[idx] >= l_occ
+        c = touched[k]
+        iy = c // width
+        ix = c - iy * width
+        idx = _cell(table, ix, iy)
+        was = lo[idx] >= l_occ
         hit = hits[idx] > 0 and hits[idx] >= misses[idx]
-        v = flat[idx] + (l_hit if hit else l_miss)
-        flat[idx] = min(max(v, l_min), l_max)
+        v = lo[idx] + (l_hit if hit else l_miss)
+        lo[idx] = min(max(v, l_min), l_max)
         seen[idx] = 1
-        now = flat[idx] >= l_occ
+        now = lo[idx] >= l_occ
         moved = hits[idx] > 0
         hits[idx] = 0
         misses[idx] = 0
@@ -362,43 +453,134 @@ def _insert_scan(lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses
             continue
         if was != now:
             sign = 1.0 if now else -1.0
-            iy = idx // width
-            ix = idx - iy * width
             for ky in range(-kr, kr + 1):
-                y = iy + ky
-                if y < 0 or y >= height:
-                    continue
                 for kx in range(-kr, kr + 1):
-                    x = ix + kx
-                    if 0 <= x < width:
-                        coarse[y, x] += sign * kernel[ky + kr, kx + kr]
+                    j = _cell(table, ix + kx, iy + ky)
+                    if j >= 0:
+                        coarse[j] += sign * kernel[ky + kr, kx + kr]
         if was != now or (now and moved):
-            touched[n_dirty] = idx  # reuse the buffer: n_dirty <= k
+            touched[n_dirty] = c  # reuse the buffer: n_dirty <= k
             n_dirty += 1
     if lookups:
         for k in range(n_dirty):
-            idx = touched[k]
-            iy = idx // width
-            ix = idx - iy * width
-            for y in range(max(iy - fine_r, 0), min(iy + fine_r + 1, height)):
-                for x in range(max(ix - fine_r, 0), min(ix + fine_r + 1, width)):
-                    j = y * width + x
-                    if mark[j] == mark_id:
+            c = touched[k]
+            iy = c // width
+            ix = c - iy * width
+            for y in range(iy - fine_r, iy + fine_r + 1):
+                for x in range(ix - fine_r, ix + fine_r + 1):
+                    j = _cell(table, x, y)
+                    if j < 0 or mark[j] == mark_id:
                         continue
                     mark[j] = mark_id
                     best = 0.0
-                    for yy in range(max(y - fine_r, 0), min(y + fine_r + 1, height)):
-                        for xx in range(max(x - fine_r, 0), min(x + fine_r + 1, width)):
-                            q = yy * width + xx
-                            if flat[q] < l_occ or hc[q] <= 0.0:
+                    for yy in range(y - fine_r, y + fine_r + 1):
+                        for xx in range(x - fine_r, x + fine_r + 1):
+                            q = _cell(table, xx, yy)
+                            if q < 0 or lo[q] < l_occ or hc[q] <= 0.0:
                                 continue
                             dx = x + 0.5 + off_x - hx[q] / hc[q]
                             dy = y + 0.5 + off_y - hy[q] / hc[q]
                             val = math.exp(-(dx * dx + dy * dy) * inv_two_var)
                             if val > best:
                                 best = val
-                    fine[y, x] = best
+                    fine[j] = best
     return d_occ
+
+
+@numba.njit(cache=True)
+def _gather(table, field, default, i0, j0, out):
+    """out[y, x] = the field at cell (i0 + x, j0 + y) of the table's box (``default`` where no tile)."""
+    h, w = out.shape
+    th, tw = table.shape
+    out[:, :] = default
+    for ty in range(th):
+        for tx in range(tw):
+            t = table[ty, tx]
+            if t < 0:
+                continue
+            for ly in range(TILE):
+                y = ty * TILE + ly - j0
+                if y < 0 or y >= h:
+                    continue
+                base = t * TILE_CELLS + ly * TILE
+                for lx in range(TILE):
+                    x = tx * TILE + lx - i0
+                    if 0 <= x < w:
+                        out[y, x] = field[base + lx]
+
+
+@numba.njit(cache=True)
+def _seen_box(table, seen):
+    """(j0, j1, i0, i1): the rows j0 .. j1 - 1 and columns i0 .. i1 - 1 holding the seen cells; zeros for none."""
+    th, tw = table.shape
+    j0, j1, i0, i1 = th * TILE, -1, tw * TILE, -1
+    for ty in range(th):
+        for tx in range(tw):
+            t = table[ty, tx]
+            if t < 0:
+                continue
+            for ly in range(TILE):
+                base = t * TILE_CELLS + ly * TILE
+                for lx in range(TILE):
+                    if seen[base + lx]:
+                        y = ty * TILE + ly
+                        x = tx * TILE + lx
+                        j0 = min(j0, y)
+                        j1 = max(j1, y)
+                        i0 = min(i0, x)
+                        i1 = max(i1, x)
+    if j1 < 0:
+        return 0, 0, 0, 0
+    return j0, j1 + 1, i0, i1 + 1
+
+
+@numba.njit(cache=True)
+def _to_u8(value, seen, unknown):
+    """A lookup value in [0, 1] as uint8 (x 255, rounded); at least ``unknown`` where the cell was never seen."""
+    v = round(min(max(value, 0.0), 1.0) * 255.0)
+    if seen == 0 and v < unknown:
+        v = unknown
+    return np.uint8(v)
+
+
+@numba.njit(cache=True)
+def _crop_u8(table, field, seen, i0, j0, unknown, out):
+    """out[y, x] = :func:`_to_u8` of the field at cell (i0 + x, j0 + y); ``unknown`` where no tile."""
+    h, w = out.shape
+    th, tw = table.shape
+    out[:, :] = unknown
+    for ty in range(th):
+        for tx in range(tw):
+            t = table[ty, tx]
+            if t < 0:
+                continue
+            for ly in range(TILE):
+                y = ty * TILE + ly - j0
+                if y < 0 or y >= h:
+                    continue
+                base = t * TILE_CELLS + ly * TILE
+                for lx in range(TILE):
+                    x = tx * TILE + lx - i0
+                    if 0 <= x < w:
+                        out[y, x] = _to_u8(field[base + lx], seen[base + lx], unknown)
+
+
+@numba.njit(cache=True)
+def _tiles_u8(table, field, seen, unknown, out_table, out):
+    """The table's tiles packed (in row order) into ``out`` as :func:`_to_u8` values, ``out_table`` naming
+    each one's place in it (-1 where no tile)."""
+    th, tw = table.shape
+    m = 0
+    for ty in range(th):
+        for tx in range(tw):
+            t = table[ty, tx]
+            if t < 0:
+                out_table[ty, tx] = -1
+                continue
+            out_table[ty, tx] = m
+            for c in range(TILE_CELLS):
+                out[m * TILE_CELLS + c] = _to_u8(field[t * TILE_CELLS + c], seen[t * TILE_CELLS + c], unknown)
+            m += 1
 
 
 @numba.njit(cache=True)
@@ -407,10 +589,10 @@ def _prior(dx, dy, dth, inv_var_lin, inv_var_ang, weight):
 
 
 @numba.njit(cache=True)
-def _coarse_search(coarse, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step, inv_var_lin, inv_var_ang, weight):
-    """Exhaustive search about (x0, y0, th0) [cells, rad] on the clipped coarse lookup, nearest cells.
+def _coarse_search(table, coarse, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step, inv_var_lin, inv_var_ang,
+                   weight):
+    """Exhaustive search about (x0, y0, th0) [cells, rad] on the clipped coarse lookup (tiled), nearest cells.
     px, py: the points in the robot frame [cells]. Returns (x, y, theta, response)."""
-    height, width = coarse.shape
     n = px.shape[0]
     gx = np.empty(n)
     gy = np.empty(n)
@@ -431,8 +613,10 @@ def _coarse_search(coarse, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step
                 for k in range(n):
                     u = gx[k] + ox
                     v = gy[k] + oy
-                    if 0.0 <= u < width and 0.0 <= v < height:
-                        total += min(coarse[int(v), int(u)], 1.0)
+                    if u >= 0.0 and v >= 0.0:
+                        q = _cell(table, int(u), int(v))
+                        if q >= 0:
+                            total += min(coarse[q], 1.0)
                 resp = total / n
                 score = resp - _prior(ox, oy, a * ang_step, inv_var_lin, inv_var_ang, weight)
                 if score > best:
@@ -442,9 +626,9 @@ def _coarse_search(coarse, px, py, x0, y0, th0, n_lin, lin_step, n_ang, ang_step
 
 
 @numba.njit(cache=True)
-def _bilinear(field, px, py, x, y, th):
-    """Mean bilinear value of ``field`` at the points (robot frame, cells) placed at (x, y, th) [cells]."""
-    height, width = field.shape
+def _bilinear(table, field, default, px, py, x, y, th):
+    """Mean bilinear value of a tiled ``field`` (``default`` where no tile) at the points (robot frame,
+    cells) placed at (x, y, th) [cells]."""
     c = math.cos(th)
     s = math.sin(th)
     total = 0.0
@@ -452,33 +636,23 @@ def _bilinear(field, px, py, x, y, th):
     for k in range(n):
         u = x + c * px[k] - s * py[k] - 0.5
         v = y + s * px[k] + c * py[k] - 0.5
-        if not (-1.0 <= u < width and -1.0 <= v < height):
-            continue
         i0 = int(math.floor(u))
         j0 = int(math.floor(v))
         fu = u - i0
         fv = v - j0
-        acc = 0.0
-        if 0 <= j0 < height:
-            if 0 <= i0 < width:
-                acc += (1.0 - fu) * (1.0 - fv) * field[j0, i0]
-            if i0 + 1 < width:
-                acc += fu * (1.0 - fv) * field[j0, i0 + 1]
-        if j0 + 1 < height:
-            if 0 <= i0 < width:
-                acc += (1.0 - fu) * fv * field[j0 + 1, i0]
-            if i0 + 1 < width:
-                acc += fu * fv * field[j0 + 1, i0 + 1]
-        total += acc
+        total += ((1.0 - fu) * (1.0 - fv) * _value(table, field, default, i0, j0)
+                  + fu * (1.0 - fv) * _value(table, field, default, i0 + 1, j0)
+                  + (1.0 - fu) * fv * _value(table, field, default, i0, j0 + 1)
+                  + fu * fv * _value(table, field, default, i0 + 1, j0 + 1))
     return total / n
 
 
 @numba.njit(cache=True)
-def _refine(field, px, py, x, y, th, xp, yp, thp, lin_step, ang_step, lin_min, ang_min,
+def _refine(table, field, default, px, py, x, y, th, xp, yp, thp, lin_step, ang_step, lin_min, ang_min,
             inv_var_lin, inv_var_ang, weight, max_iter):
     """Hill-climb over the 26 neighbours of the pose, halving the steps down to the minimum [cells, rad];
     the prior is centred on (xp, yp, thp). Returns (x, y, theta, response)."""
-    resp = _bilinear(field, px, py, x, y, th)
+    resp = _bilinear(table, field, default, px, py, x, y, th)
     best = resp - _prior(x - xp, y - yp, th - thp, inv_var_lin, inv_var_ang, weight)
     while True:
         lin_step = max(0.5 * lin_step, lin_min)
@@ -494,7 +668,7 @@ def _refine(field, px, py, x, y, th, xp, yp, thp, lin_step, ang_step, lin_min, a
                             continue
                         u = cx + i * lin_step
                         v = cy + j * lin_step
-                        r = _bilinear(field, px, py, u, v, t)
+                        r = _bilinear(table, field, default, px, py, u, v, t)
                         sc = r - _prior(u - xp, v - yp, t - thp, inv_var_lin, inv_var_ang, weight)
                         if sc > best:
                             best = sc
@@ -633,99 +807,161 @@ def _kernel(sigma: float, resolution: float) -> np.ndarray:
     return np.outer(g, g) / g.sum()  # a straight wall one cell thick peaks at 1 along its centre line
 
 
-PAD_CELLS = 100
-"""Cells a submap grows by at least, where it grows [-]."""
+TABLE_PAD = 4
+"""Tiles a grid's table grows by at least, where it grows [-] (the table is small: growing it copies no cells)."""
 
-FIRST_PAD = 0.25
-"""Room a new submap gets about its first scan's box, as a share of max_range [-]."""
+ZERO_TILES_PER_SCAN = 96
+"""Tiles of finished submaps cleared for reuse after each scan, at most [-] (the rest wait for later scans)."""
+
+
+class _TilePool:
+    """The cells of a SLAM's grids, in 32 x 32 tiles: flat arrays of ``capacity`` tiles per field, tile t
+    holding cells t * TILE_CELLS ... Tiles a finished grid gives back are cleared a few at a time
+    (:meth:`clear`, at most ``ZERO_TILES_PER_SCAN`` a scan) and handed out again, so that after the first
+    submaps a new one costs no allocation; ``hits``/``misses`` are scratch, zero between insertions, and
+    ``mark`` is compared with ids that only grow, so neither is cleared."""
+
+    def __init__(self, lookups: bool, capacity: int) -> None:
+        self.lookups = lookups
+        self.capacity = 0
+        self.mark_id = 0
+        self._clear: list[int] = []  # given back and cleared
+        self._dirty: list[int] = []  # given back, not cleared yet
+        self._fresh = 0  # tiles from here on were never handed out (zero)
+        self.n_grown = 0
+        self._grow(max(1, capacity))
+
+    def _fields(self) -> tuple[str, ...]:
+        base = ("lo", "seen", "hx", "hy", "hc", "hits", "misses")
+        return base + (("coarse", "fine", "mark") if self.lookups else ())
+
+    def _grow(self, capacity: int) -> None:
+        dtypes = dict(lo=np.float32, seen=np.uint8, hx=np.float64, hy=np.float64, hc=np.float32, hits=np.int16,
+                      misses=np.int16, coarse=np.float32, fine=np.float32, mark=np.int32)
+        old = self.capacity * TILE_CELLS
+        for name in self._fields():
+            a = np.zeros(capacity * TILE_CELLS, dtype=dtypes[name])  # untouched pages cost no memory
+            if old:
+                a[:old] = getattr(self, name)
+            setattr(self, name, a)
+        if not self.lookups:
+            self.coarse = self.fine = np.zeros(1, dtype=np.float32)
+            self.mark = np.zeros(1, dtype=np.int32)
+        if self.capacity:
+            self.n_grown += 1
+        self.capacity = capacity
+
+    def _zero(self, ids: list[int]) -> None:
+        idx = np.asarray(ids, dtype=np.int64)
+        for name in ("lo", "seen", "hx", "hy", "hc") + (("coarse", "fine") if self.lookups else ()):
+            getattr(self, name).reshape(-1, TILE_CELLS)[idx] = 0
+
+    def take(self, k: int) -> np.ndarray:
+        """``k`` zeroed tiles: cleared ones first, then ones waiting to be cleared, then new ones."""
+        out: list[int] = []
+        while len(out) < k:
+            if self._clear:
+                m = min(k - len(out), len(self._clear))
+                out += self._clear[-m:]
+                del self._clear[-m:]
+            elif self._dirty:
+                m = min(k - len(out), len(self._dirty))
+                ids = self._dirty[-m:]
+                del self._dirty[-m:]
+                self._zero(ids)
+                out += ids
+            elif self._fresh < self.capacity:
+                m = min(k - len(out), self.capacity - self._fresh)
+                out += range(self._fresh, self._fresh + m)
+                self._fresh += m
+            else:
+                self._grow(2 * self.capacity)
+        return np.array(out, dtype=np.int32)
+
+    def give_back(self, ids: np.ndarray) -> None:
+        self._dirty += [int(t) for t in ids]
+
+    def clear(self, budget: int = ZERO_TILES_PER_SCAN) -> int:
+        """Clear up to ``budget`` given-back tiles for reuse; returns how many."""
+        m = min(budget, len(self._dirty))
+        if m:
+            ids = self._dirty[:m]
+            del self._dirty[:m]
+            self._zero(ids)
+            self._clear += ids
+        return m
+
+    @property
+    def n_in_use(self) -> int:
+        return self._fresh - len(self._clear) - len(self._dirty)
 
 
 class _Grid:
-    """A log-odds grid in a local frame that grows to hold what is inserted; cell (0, 0) of the arrays
-    is cell (off_x, off_y) of the frame's lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...)).
-    The hit sums (hx, hy) are kept in lattice cells, so growing leaves them as they are."""
+    """A log-odds grid in a local frame, stored in tiles of a :class:`_TilePool` that are taken where the
+    scans reach: cost and memory follow what was seen, and growing copies no cells. ``table`` (tiles
+    over a box of the frame's lattice) names each tile's place in the pool (-1: none); cell (0, 0) of
+    the box is cell (off_x, off_y) of the lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...)).
+    The hit sums (hx, hy) are kept in lattice cells, so growing the box leaves them as they are."""
 
-    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, first_pad: float = 0.0, pad_cells: int = PAD_CELLS) -> None:
+    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, pool: _TilePool | None = None) -> None:
         self.cfg = cfg
         self.res = cfg.resolution
         self.lookups = lookups
-        self.off_x = self.off_y = 0
         self.kernel = _kernel(cfg.coarse_sigma, self.res)
         self.fine_r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / self.res)))
         self.inv_two_var = 0.5 * (self.res / cfg.fine_sigma) ** 2
         self.l_occ = _logit(cfg.occupied_threshold / 100.0)
+        # tiles are taken this far [cells] about every cell a beam reaches: the kernels write that far
+        self.margin = max(self.kernel.shape[0] // 2, self.fine_r) + 1
+        if self.margin >= TILE:
+            raise ConfigError("coarse_sigma", f"the lookups' blur must stay below {TILE} cells")
+        self.pool = pool or _TilePool(lookups, 64)
+        self.table = np.full((0, 0), -1, dtype=np.int32)
+        self.tile_x = self.tile_y = 0  # the table's first tile, in lattice tiles
+        self.n_tiles = 0
         self.n_occupied = 0
         self.n_scans = 0
-        self._mark_id = 0
-        self._sized = False  # the arrays hold something worth keeping (the 1 x 1 placeholder does not)
-        self.first_pad = first_pad  # room [m] about the first scan's box, so that growing is rare
-        self.pad_cells = pad_cells
-        self._alloc(1, 1)
 
-    def _alloc(self, h: int, w: int) -> None:
-        self.lo = np.zeros((h, w), dtype=np.float32)
-        self.seen = np.zeros(h * w, dtype=np.uint8)
-        self.hx = np.zeros(h * w)
-        self.hy = np.zeros(h * w)
-        self.hc = np.zeros(h * w, dtype=np.float32)
-        self.hits = np.zeros(h * w, dtype=np.int16)
-        self.misses = np.zeros(h * w, dtype=np.int16)
-        if self.lookups:
-            self.coarse = np.zeros((h, w), dtype=np.float32)
-            self.fine = np.zeros((h, w), dtype=np.float32)
-            self.mark = np.zeros(h * w, dtype=np.int32)
-        else:
-            self.coarse = self.fine = np.zeros((1, 1), dtype=np.float32)
-            self.mark = np.zeros(1, dtype=np.int32)
+    @property
+    def off_x(self) -> int:
+        return self.tile_x * TILE
+
+    @property
+    def off_y(self) -> int:
+        return self.tile_y * TILE
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.lo.shape
+        """Cells of the table's box (rows, columns)."""
+        return self.table.shape[0] * TILE, self.table.shape[1] * TILE
 
     def ensure(self, x_min: float, y_min: float, x_max: float, y_max: float) -> None:
-        """Grow the arrays (in chunks) so that the box [m, local frame] lies on them with a margin."""
-        margin = self.kernel.shape[0] + self.fine_r + 3
-        if not self._sized:
-            margin += int(self.first_pad / self.res)
-        i0 = math.floor(x_min / self.res) - margin
-        j0 = math.floor(y_min / self.res) - margin
-        i1 = math.floor(x_max / self.res) + margin
-        j1 = math.floor(y_max / self.res) + margin
-        h, w = self.lo.shape
-        grown = self._sized
-        if grown and i0 >= self.off_x and j0 >= self.off_y and i1 < self.off_x + w and j1 < self.off_y + h:
+        """Grow the table (no cells are copied) so that the box [m, local frame] lies in it with a margin."""
+        m = self.margin + 2
+        t0x = (math.floor(x_min / self.res) - m) >> TILE_SHIFT
+        t0y = (math.floor(y_min / self.res) - m) >> TILE_SHIFT
+        t1x = (math.floor(x_max / self.res) + m) >> TILE_SHIFT
+        t1y = (math.floor(y_max / self.res) + m) >> TILE_SHIFT
+        th, tw = self.table.shape
+        if tw and t0x >= self.tile_x and t0y >= self.tile_y and t1x < self.tile_x + tw and t1y < self.tile_y + th:
             return
-        if grown:
-            i0, j0 = min(i0, self.off_x), min(j0, self.off_y)
-            i1, j1 = max(i1, self.off_x + w - 1), max(j1, self.off_y + h - 1)
-        # grown by its own size (at least pad_cells) where it grows, so that growing is rare
-        px = max(self.pad_cells, w) if grown else self.pad_cells
-        py = max(self.pad_cells, h) if grown else self.pad_cells
-        ni0 = i0 - px if i0 < self.off_x or not grown else i0
-        nj0 = j0 - py if j0 < self.off_y or not grown else j0
-        ni1 = i1 + px if i1 >= self.off_x + w or not grown else i1
-        nj1 = j1 + py if j1 >= self.off_y + h or not grown else j1
-        nw, nh = ni1 - ni0 + 1, nj1 - nj0 + 1
-        if nw * nh > MAX_SUBMAP_CELLS:
-            raise ConfigError("resolution", f"a submap of {nw} x {nh} cells at {self.res} m exceeds "
+        if tw:
+            n0x = min(t0x, self.tile_x - (TABLE_PAD if t0x < self.tile_x else 0))
+            n0y = min(t0y, self.tile_y - (TABLE_PAD if t0y < self.tile_y else 0))
+            n1x = max(t1x + (TABLE_PAD if t1x >= self.tile_x + tw else 0), self.tile_x + tw - 1)
+            n1y = max(t1y + (TABLE_PAD if t1y >= self.tile_y + th else 0), self.tile_y + th - 1)
+        else:
+            n0x, n0y, n1x, n1y = t0x, t0y, t1x, t1y
+        nw, nh = n1x - n0x + 1, n1y - n0y + 1
+        if nw * nh * TILE_CELLS > MAX_SUBMAP_CELLS:
+            raise ConfigError("resolution", f"a submap of {nw * TILE} x {nh * TILE} cells at {self.res} m exceeds "
                                             f"{MAX_SUBMAP_CELLS} cells: lower max_range or coarsen the resolution")
-        old = (self.lo, self.seen, self.hx, self.hy, self.hc, self.coarse, self.fine)
-        ox, oy = self.off_x, self.off_y
-        self._alloc(nh, nw)
-        self.off_x, self.off_y = ni0, nj0
-        self._sized = True
-        if grown:
-            dx, dy = ox - ni0, oy - nj0  # where the old arrays' cell (0, 0) lies in the new ones
-            lo, seen, hx, hy, hc, coarse, fine = old
-            sl = np.s_[dy:dy + h, dx:dx + w]
-            self.lo[sl] = lo
-            self.seen.reshape(nh, nw)[sl] = seen.reshape(h, w)
-            self.hx.reshape(nh, nw)[sl] = hx.reshape(h, w)
-            self.hy.reshape(nh, nw)[sl] = hy.reshape(h, w)
-            self.hc.reshape(nh, nw)[sl] = hc.reshape(h, w)
-            if self.lookups:
-                self.coarse[sl] = coarse
-                self.fine[sl] = fine
+        table = np.full((nh, nw), -1, dtype=np.int32)
+        if tw:
+            dx, dy = self.tile_x - n0x, self.tile_y - n0y
+            table[dy:dy + th, dx:dx + tw] = self.table
+        self.table = table
+        self.tile_x, self.tile_y = n0x, n0y
 
     def insert(self, sensor: Pose2D, ends_local: np.ndarray, has_hit: np.ndarray) -> None:
         """Trace beams from ``sensor`` (local frame) to ``ends_local`` (M, 2) [m]; hits where ``has_hit``."""
@@ -733,36 +969,61 @@ class _Grid:
         xs = np.concatenate((ends_local[:, 0], [sensor.x]))
         ys = np.concatenate((ends_local[:, 1], [sensor.y]))
         self.ensure(float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
-        h, w = self.lo.shape
+        h, w = self.shape
         inv = 1.0 / self.res
         gx0 = sensor.x * inv - self.off_x
         gy0 = sensor.y * inv - self.off_y
         ex = np.ascontiguousarray(ends_local[:, 0] * inv - self.off_x)
         ey = np.ascontiguousarray(ends_local[:, 1] * inv - self.off_y)
-        walk = int(np.sum(np.abs(ex - gx0) + np.abs(ey - gy0))) + 4 * len(ex) + 8
+        hit = np.ascontiguousarray(has_hit)
         cap = ray_buffer_size(w, h)
-        touched = np.empty(walk + len(ex) + 8, dtype=np.int64)
         buf_x = np.empty(cap, dtype=np.int64)
         buf_y = np.empty(cap, dtype=np.int64)
-        self._mark_id += 1
+        depth, margin, margin_per_m = cfg.hit_depth * inv, cfg.free_space_margin * inv, cfg.free_space_margin_per_m
+        out_tx = np.empty(self.table.size, dtype=np.int64)
+        out_ty = np.empty(self.table.size, dtype=np.int64)
+        k = _needed_tiles(self.table, gx0, gy0, ex, ey, hit, depth, margin, margin_per_m, self.margin,
+                          buf_x, buf_y, out_tx, out_ty)
+        if k:
+            self.table[out_ty[:k], out_tx[:k]] = self.pool.take(k)
+            self.n_tiles += k
+        walk = int(np.sum(np.abs(ex - gx0) + np.abs(ey - gy0))) + 4 * len(ex) + 8
+        touched = np.empty(walk + len(ex) + 8, dtype=np.int64)
+        pool = self.pool
+        pool.mark_id += 1
         self.n_occupied += _insert_scan(
-            self.lo, self.seen, self.hx, self.hy, self.hc, self.coarse, self.fine, self.mark, self._mark_id,
-            self.hits, self.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, np.ascontiguousarray(has_hit),
-            cfg.hit_depth * inv, cfg.free_space_margin * inv, cfg.free_space_margin_per_m,
-            cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds, self.l_occ,
-            self.kernel, self.fine_r, self.inv_two_var, self.lookups, self.off_x, self.off_y)
+            self.table, pool.lo, pool.seen, pool.hx, pool.hy, pool.hc, pool.coarse, pool.fine, pool.mark,
+            pool.mark_id, pool.hits, pool.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, hit,
+            depth, margin, margin_per_m, cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
+            self.l_occ, self.kernel, self.fine_r, self.inv_two_var, self.lookups, self.off_x, self.off_y)
         self.n_scans += 1
 
     def to_cells(self, pose: Pose2D) -> tuple[float, float]:
-        """A local position [m] in the arrays' cell units."""
+        """A local position [m] in the table box's cell units."""
         return pose.x / self.res - self.off_x, pose.y / self.res - self.off_y
+
+    def dense(self, field: str, i0: int = 0, j0: int = 0, shape: tuple[int, int] | None = None,
+              default: float = 0.0) -> np.ndarray:
+        """A field as a dense (rows, columns) float64 array over cells (i0, j0) ... of the table's box
+        (all of it by default), ``default`` where no tile holds a cell."""
+        out = np.empty(shape or self.shape, dtype=np.float64)
+        _gather(self.table, getattr(self.pool, field), default, i0, j0, out)
+        return out
+
+    def release(self) -> None:
+        """Give the tiles back to the pool; the grid is empty afterwards."""
+        ids = self.table[self.table >= 0]
+        self.pool.give_back(ids)
+        self.table = np.full((0, 0), -1, dtype=np.int32)
+        self.n_tiles = 0
 
 
 @dataclass
 class _Submap:
     """A submap: its anchor node (whose frame it is in), its grid while active, and once finished the
-    lookups the loop search needs (the clipped coarse lookup and the likelihood field, as uint8,
-    cropped to the cells it saw)."""
+    lookups the loop search needs: the clipped coarse lookup as dense uint8 cropped to the cells it saw
+    (cell (0, 0) at lattice cell (off_x, off_y)), and the likelihood field as uint8 tiles (``fine_table``
+    naming each tile's place in ``fine_u8``, tile (0, 0) at lattice cell (fine_off_x, fine_off_y))."""
 
     anchor: int
     grid: _Grid | None
@@ -771,34 +1032,45 @@ class _Submap:
     off_y: int = 0
     coarse_u8: np.ndarray | None = None
     fine_u8: np.ndarray | None = None
+    fine_table: np.ndarray | None = None
+    fine_off_x: int = 0
+    fine_off_y: int = 0
+    unknown_u8: int = 0
     centre: tuple[float, float] = (0.0, 0.0)  # mean position of its nodes, local frame [m]
 
     def finish(self, node_local: list[Pose2D], unknown_value: float, loop_kernel: np.ndarray) -> None:
         g = self.grid
+        pool = g.pool
         h, w = g.shape
-        rows = np.nonzero(g.seen.reshape(h, w).any(axis=1))[0]
-        cols = np.nonzero(g.seen.reshape(h, w).any(axis=0))[0]
+        j0, j1, i0, i1 = _seen_box(g.table, pool.seen)
         m = max(g.kernel.shape[0], loop_kernel.shape[0])
-        j0, j1 = (max(0, rows[0] - m), min(h, rows[-1] + m + 1)) if len(rows) else (0, 1)
-        i0, i1 = (max(0, cols[0] - m), min(w, cols[-1] + m + 1)) if len(cols) else (0, 1)
-        self.off_x, self.off_y = g.off_x + i0, g.off_y + j0
-        # the loop search's lookup: the occupied cells blurred by loop_blur (wider than the front end's,
-        # as a loop is closed from another view, and far points land less exactly)
-        if loop_kernel.shape == g.kernel.shape and np.array_equal(loop_kernel, g.kernel):
-            blurred = g.coarse[j0:j1, i0:i1]  # the front end's lookup is that blur already
+        if j1 > j0:
+            j0, j1, i0, i1 = max(0, j0 - m), min(h, j1 + m), max(0, i0 - m), min(w, i1 + m)
         else:
-            occupied = (g.lo[j0:j1, i0:i1] >= g.l_occ).astype(np.float64)
-            blurred = ndimage.convolve(occupied, loop_kernel, mode="constant")
-        self.coarse_u8 = np.round(np.clip(blurred, 0.0, 1.0) * 255.0).astype(np.uint8)
-        self.fine_u8 = np.round(np.clip(g.fine[j0:j1, i0:i1], 0.0, 1.0) * 255.0).astype(np.uint8)
+            j0, j1, i0, i1 = 0, 1, 0, 1
+        self.off_x, self.off_y = g.off_x + i0, g.off_y + j0
         # a point where the submap saw nothing is neither for nor against a pose: such cells score
         # unknown_value, so that a match is not drawn towards the submap's middle, where more of the scan
         # falls on what it saw
-        unseen = g.seen.reshape(h, w)[j0:j1, i0:i1] == 0
-        u = np.uint8(round(unknown_value * 255.0))
-        for lookup in (self.coarse_u8, self.fine_u8):
-            lookup[unseen] = np.maximum(lookup[unseen], u)
+        u = int(round(unknown_value * 255.0))
+        self.unknown_u8 = u
+        # the loop search's lookup: the occupied cells blurred by loop_blur (wider than the front end's,
+        # as a loop is closed from another view, and far points land less exactly)
+        self.coarse_u8 = np.empty((j1 - j0, i1 - i0), dtype=np.uint8)
+        if loop_kernel.shape == g.kernel.shape and np.array_equal(loop_kernel, g.kernel):
+            _crop_u8(g.table, pool.coarse, pool.seen, i0, j0, u, self.coarse_u8)  # the front end's blur already
+        else:
+            occupied = (g.dense("lo", i0, j0, self.coarse_u8.shape) >= g.l_occ).astype(np.float64)
+            blurred = ndimage.convolve(occupied, loop_kernel, mode="constant")
+            unseen = g.dense("seen", i0, j0, self.coarse_u8.shape) == 0
+            self.coarse_u8[:] = np.round(np.clip(blurred, 0.0, 1.0) * 255.0).astype(np.uint8)
+            self.coarse_u8[unseen] = np.maximum(self.coarse_u8[unseen], np.uint8(u))
+        self.fine_table = np.empty_like(g.table)
+        self.fine_u8 = np.empty(g.n_tiles * TILE_CELLS, dtype=np.uint8)
+        _tiles_u8(g.table, pool.fine, pool.seen, u, self.fine_table, self.fine_u8)
+        self.fine_off_x, self.fine_off_y = g.off_x, g.off_y
         self.centre = (float(np.mean([p.x for p in node_local])), float(np.mean([p.y for p in node_local])))
+        g.release()
         self.grid = None
 
 
@@ -846,6 +1118,10 @@ class SubmapSlam:
         self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
         self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
+        # room for the tiles of about three submaps, each as wide as the LiDAR's reach both ways (pages
+        # never written cost no memory); the pool doubles if that is not enough
+        side = int(math.ceil(2.0 * cfg.max_range / (cfg.resolution * TILE))) + 3
+        self._pool = _TilePool(True, 3 * side * side)
         self._loop_kernel = _kernel(cfg.loop_blur, cfg.resolution)
         self._pending_loops = 0
         self._since_optimize = 0
@@ -888,7 +1164,6 @@ class SubmapSlam:
         cfg = self.config
         if not self._scans:
             return OccupancyGrid(MapMetaData(cfg.resolution, 1, 1, Pose2D()), np.full((1, 1), UNKNOWN, np.int8))
-        grid = _Grid(cfg, lookups=False, pad_cells=0)
         poses = self.graph.poses()
         ends_all = []
         for k, (ends, _, sensor) in enumerate(self._scans):
@@ -897,17 +1172,26 @@ class SubmapSlam:
             s = p.compose(sensor)
             ends_all.append(np.array([[s.x, s.y]]))
         xy = np.concatenate(ends_all)
-        grid.ensure(float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max()))
+        x_min, y_min = xy.min(axis=0)
+        x_max, y_max = xy.max(axis=0)
+        pool = _TilePool(False, 64)
+        grid = _Grid(cfg, lookups=False, pool=pool)
+        grid.ensure(float(x_min), float(y_min), float(x_max), float(y_max))
         for k, (ends, has_hit, sensor) in enumerate(self._scans):
             p = Pose2D(*poses[k])
             grid.insert(p.compose(sensor), _transform(ends, p), has_hit)
-        observed = grid.seen.reshape(grid.shape) > 0
+        # the map spans what was seen, with the margin the lookups would need
+        margin = grid.kernel.shape[0] + grid.fine_r + 3
+        i0, j0 = math.floor(x_min / cfg.resolution) - margin, math.floor(y_min / cfg.resolution) - margin
+        i1, j1 = math.floor(x_max / cfg.resolution) + margin, math.floor(y_max / cfg.resolution) + margin
+        shape = (j1 - j0 + 1, i1 - i0 + 1)
+        observed = grid.dense("seen", i0 - grid.off_x, j0 - grid.off_y, shape) > 0
+        lo = grid.dense("lo", i0 - grid.off_x, j0 - grid.off_y, shape)
         with np.errstate(over="ignore"):
-            prob = 1.0 / (1.0 + np.exp(-grid.lo.astype(np.float64)))
+            prob = 1.0 / (1.0 + np.exp(-lo))
         data = np.round(100.0 * prob).astype(np.int8)
         data[~observed] = UNKNOWN
-        info = MapMetaData(cfg.resolution, grid.shape[1], grid.shape[0],
-                           Pose2D(grid.off_x * cfg.resolution, grid.off_y * cfg.resolution, 0.0))
+        info = MapMetaData(cfg.resolution, shape[1], shape[0], Pose2D(i0 * cfg.resolution, j0 * cfg.resolution, 0.0))
         return OccupancyGrid(info, data)
 
     # --- processing ---
@@ -973,6 +1257,7 @@ class SubmapSlam:
         pose = self.graph.pose(n)
         self._map_from_odom = pose.compose(odom_pose.inverse())
         self._pose = pose
+        self._pool.clear()
         return SubmapScanResult(pose, response, matched, True, n_points, closed)
 
     def _optimize(self, iterations: int) -> None:
@@ -1029,13 +1314,13 @@ class SubmapSlam:
         inv_var_lin = 1.0 / (cfg.prior_linear_sigma * inv) ** 2
         inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
         x, y, th, _ = _coarse_search(
-            grid.coarse, np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), x0, y0, predicted.theta,
+            grid.table, grid.pool.coarse, np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), x0, y0, predicted.theta,
             int(round(cfg.coarse_linear_window / cfg.coarse_linear_step)), lin_step,
             int(round(cfg.coarse_angular_window / cfg.coarse_angular_step)), cfg.coarse_angular_step,
             inv_var_lin, inv_var_ang, cfg.odometry_prior_weight)
         fine_pts = _subsample(points, cfg.max_refine_beams) * inv
         x, y, th, resp = _refine(
-            grid.fine, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]), x, y, th,
+            grid.table, grid.pool.fine, 0.0, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]), x, y, th,
             x0, y0, predicted.theta, lin_step, cfg.coarse_angular_step, cfg.fine_linear_resolution * inv,
             cfg.fine_angular_resolution, inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8)
         return Pose2D((x + grid.off_x) * grid.res, (y + grid.off_y) * grid.res, wrap_angle(th)), float(resp)
@@ -1044,7 +1329,7 @@ class SubmapSlam:
         """Insert node ``n``'s scan, taken at ``pose`` (the front end's local frame), into the active submaps."""
         cfg = self.config
         if not self._active or self._active[-1].grid.n_scans >= cfg.scans_per_submap:
-            sub = _Submap(n, _Grid(cfg, lookups=True, first_pad=FIRST_PAD * cfg.max_range), [])
+            sub = _Submap(n, _Grid(cfg, lookups=True, pool=self._pool), [])
             self._submaps.append(sub)
             self._active.append(sub)
         for sub in self._active:
@@ -1124,11 +1409,13 @@ class SubmapSlam:
                 return None
         th = float(angles[a])
         fine_pts = _subsample(points, cfg.max_refine_beams) / res
-        x, y, th, _ = _refine(s.fine_u8, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]),
-                              x0 + ix, y0 + iy, th, x0 + ix, y0 + iy, th, 1.0, dth,
+        # refined on the likelihood field's tiles, whose cell (0, 0) is (fine_off_x, fine_off_y)
+        fx, fy = x0 + ix + (s.off_x - s.fine_off_x), y0 + iy + (s.off_y - s.fine_off_y)
+        x, y, th, _ = _refine(s.fine_table, s.fine_u8, float(s.unknown_u8), np.ascontiguousarray(fine_pts[:, 0]),
+                              np.ascontiguousarray(fine_pts[:, 1]), fx, fy, th, fx, fy, th, 1.0, dth,
                               cfg.fine_linear_resolution / res, cfg.fine_angular_resolution,
                               1.0, 1.0, 0.0, 8)
-        return Pose2D((x + s.off_x) * res, (y + s.off_y) * res, wrap_angle(th))
+        return Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
 
 
 # --- helpers ---------------------------------------------------------------------

@@ -92,7 +92,8 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
 
         ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
         grid.insert(pose.compose(scan.sensor_pose), _transform(ends, pose), has_hit)
-    occupied = grid.lo >= grid.l_occ
+    lo, coarse, fine_lookup = grid.dense("lo"), grid.dense("coarse"), grid.dense("fine")
+    occupied = lo >= grid.l_occ
     # the coarse lookup: the kernel summed over the occupied cells
     k = grid.kernel
     r = k.shape[0] // 2
@@ -101,11 +102,11 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
         y0, y1, x0, x1 = iy - r, iy + r + 1, ix - r, ix + r + 1
         expect[max(y0, 0):y1, max(x0, 0):x1] += k[max(0, -y0):k.shape[0] - max(0, y1 - grid.shape[0]),
                                                  max(0, -x0):k.shape[1] - max(0, x1 - grid.shape[1])]
-    assert np.allclose(grid.coarse, expect, atol=1e-4)
+    assert np.allclose(coarse, expect, atol=1e-4)
     # the likelihood field: the max over occupied cells of a Gaussian about each one's mean hit
-    hc = grid.hc.reshape(grid.shape)
-    mx = np.where(hc > 0, grid.hx.reshape(grid.shape) / np.maximum(hc, 1) - grid.off_x, 0)
-    my = np.where(hc > 0, grid.hy.reshape(grid.shape) / np.maximum(hc, 1) - grid.off_y, 0)
+    hc = grid.dense("hc")
+    mx = np.where(hc > 0, grid.dense("hx") / np.maximum(hc, 1) - grid.off_x, 0)
+    my = np.where(hc > 0, grid.dense("hy") / np.maximum(hc, 1) - grid.off_y, 0)
     fr = grid.fine_r
     fine = np.zeros(grid.shape)
     for iy, ix in zip(*np.nonzero(occupied & (hc > 0))):
@@ -113,7 +114,7 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
         xs = np.arange(max(ix - fr, 0), min(ix + fr + 1, grid.shape[1]))
         d2 = (xs[None, :] + 0.5 - mx[iy, ix]) ** 2 + (ys[:, None] + 0.5 - my[iy, ix]) ** 2
         fine[np.ix_(ys, xs)] = np.maximum(fine[np.ix_(ys, xs)], np.exp(-d2 * grid.inv_two_var))
-    assert np.allclose(grid.fine, fine, atol=1e-5)
+    assert np.allclose(fine_lookup, fine, atol=1e-5)
     assert grid.n_occupied == int(occupied.sum())
 
 
