@@ -16,9 +16,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import sparse
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu, spsolve
 
 from .geometry import Pose2D
 
@@ -95,6 +96,13 @@ class PoseGraph:
         self._robust.append(robust)
         return len(self._z) - 1
 
+    def remove_edge(self, k: int) -> None:
+        """Drop edge ``k``; the edges after it move one index down."""
+        if not 0 <= k < len(self._z):
+            raise IndexError(f"no edge {k} (the graph has {len(self._z)})")
+        for edges in (self._edges_i, self._edges_j, self._z, self._info, self._robust):
+            del edges[k]
+
     def scale(self, factor: float, x0: float = 0.0, y0: float = 0.0) -> None:
         """Scale the graph's geometry: node positions about (x0, y0) [m] and every edge's measured
         translation by ``factor`` (headings unchanged), so a consistent graph stays consistent."""
@@ -126,7 +134,7 @@ class PoseGraph:
         poses = np.asarray(poses, dtype=np.float64)
         if poses.shape != (self.n_nodes, 3):
             raise ValueError(f"expected ({self.n_nodes}, 3) poses (got {poses.shape})")
-        self._poses = [tuple(map(float, p)) for p in poses]
+        self._poses = [tuple(p) for p in poses.tolist()]
 
     def edge_errors(self) -> np.ndarray:
         """The (E, 3) edge errors at the current poses (see :func:`relative_pose_error`)."""
@@ -236,6 +244,52 @@ class PoseGraph:
         self.set_poses(x)
         return PoseGraphResult(it, initial, cost, converged)
 
+    def step(self, damping: float = 1e-4, huber_delta: float = 3.0) -> tuple[bool, float, float]:
+        """One Levenberg-Marquardt step over the free nodes, for optimising a little at a time: the
+        normal equations assembled in one compiled pass and solved by a sparse LU factorisation; the
+        step is taken if it lowers the (robust) cost. Returns (taken, the damping for the next step,
+        the largest change of a pose coordinate [m or rad]; 0 when not taken)."""
+        n, m = self.n_nodes, self.n_edges
+        if n == 0 or m == 0:
+            return False, damping, 0.0
+        free = np.ones(n, dtype=bool)
+        for k in self.fixed:
+            if 0 <= k < n:
+                free[k] = False
+        if not free.any():
+            return False, damping, 0.0
+        index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int64)
+        n_free = int(free.sum())
+        x = self.poses()
+        ei = np.array(self._edges_i, dtype=np.int64)
+        ej = np.array(self._edges_j, dtype=np.int64)
+        z = np.array(self._z, dtype=np.float64)
+        omega = np.array(self._info, dtype=np.float64)
+        robust = np.array(self._robust, dtype=np.bool_)
+        rows = np.empty(36 * m, dtype=np.int64)
+        cols = np.empty(36 * m, dtype=np.int64)
+        vals = np.empty(36 * m)
+        g = np.zeros(3 * n_free)
+        k = _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, rows, cols, vals, g)
+        h = sparse.csc_matrix((vals[:k], (rows[:k], cols[:k])), shape=(3 * n_free, 3 * n_free))
+        diag = h.diagonal()
+        damped = h + sparse.diags(damping * np.maximum(diag, 1e-9) + 1e-12, format="csc")
+        try:
+            step = splu(damped, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                        options=dict(SymmetricMode=True)).solve(-g)
+        except RuntimeError:  # singular: damp harder next time
+            return False, min(damping * 10.0, 1e8), 0.0
+        if not np.all(np.isfinite(step)):
+            return False, min(damping * 10.0, 1e8), 0.0
+        trial = x.copy()
+        trial[free] += step.reshape(-1, 3)
+        trial[:, 2] = _wrap(trial[:, 2])
+        cost = _robust_cost(x, ei, ej, z, omega, robust, huber_delta)
+        if _robust_cost(trial, ei, ej, z, omega, robust, huber_delta) <= cost:
+            self.set_poses(trial)
+            return True, max(damping / 10.0, 1e-9), float(np.max(np.abs(step)))
+        return False, min(damping * 10.0, 1e8), 0.0
+
     @staticmethod
     def _jacobians(x: np.ndarray, ei: np.ndarray, ej: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """d error / d x_i and d error / d x_j, (E, 3, 3) each."""
@@ -267,3 +321,78 @@ def information_matrix(sigma_linear: float, sigma_angular: float) -> np.ndarray:
     return np.diag([1.0 / sigma_linear**2, 1.0 / sigma_linear**2, 1.0 / sigma_angular**2])
 
 
+@numba.njit(cache=True)
+def _edge_terms(x, i, j, z):
+    """Error (3,) of an edge and its Jacobians (3, 3) with respect to x_i and x_j (as :func:`relative_pose_error`
+    and :meth:`PoseGraph._jacobians`, one edge)."""
+    ci, si = math.cos(x[i, 2]), math.sin(x[i, 2])
+    cz, sz = math.cos(z[2]), math.sin(z[2])
+    dx, dy = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1]
+    lx = ci * dx + si * dy - z[0]
+    ly = -si * dx + ci * dy - z[1]
+    e = np.empty(3)
+    e[0] = cz * lx + sz * ly
+    e[1] = -sz * lx + cz * ly
+    e[2] = ((x[j, 2] - x[i, 2] - z[2]) + math.pi) % (2.0 * math.pi) - math.pi
+    c, s = cz * ci - sz * si, cz * si + sz * ci
+    a = np.zeros((3, 3))
+    b = np.zeros((3, 3))
+    a[0, 0], a[0, 1], a[1, 0], a[1, 1] = -c, -s, s, -c
+    a[0, 2] = -s * dx + c * dy
+    a[1, 2] = -c * dx - s * dy
+    a[2, 2] = -1.0
+    b[0, 0], b[0, 1], b[1, 0], b[1, 1] = c, s, -s, c
+    b[2, 2] = 1.0
+    return e, a, b
+
+
+@numba.njit(cache=True)
+def _robust_cost(x, ei, ej, z, omega, robust, huber_delta):
+    """The (robust) sum of squared Mahalanobis errors of the edges at poses x."""
+    total = 0.0
+    for k in range(ei.shape[0]):
+        e, _, _ = _edge_terms(x, ei[k], ej[k], z[k])
+        d2 = e @ omega[k] @ e
+        if robust[k] and d2 > huber_delta * huber_delta:
+            total += 2.0 * huber_delta * math.sqrt(d2) - huber_delta * huber_delta
+        else:
+            total += d2
+    return total
+
+
+@numba.njit(cache=True)
+def _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, rows, cols, vals, g):
+    """J^T W J as COO triplets (rows, cols, vals; returns how many) and J^T W e (into g) over the free nodes
+    (index: a node's block in the reduced system, -1 when fixed), robust edges weighted by the Huber kernel."""
+    m = 0
+    for k in range(ei.shape[0]):
+        i, j = ei[k], ej[k]
+        e, a, b = _edge_terms(x, i, j, z[k])
+        wo = omega[k].copy()
+        if robust[k]:
+            d2 = e @ omega[k] @ e
+            d = math.sqrt(max(d2, 0.0))
+            if d > huber_delta:
+                wo *= huber_delta / d
+        for p in range(2):
+            jp = a if p == 0 else b
+            np_ = index[i] if p == 0 else index[j]
+            if np_ < 0:
+                continue
+            wj = jp.T @ wo
+            gp = wj @ e
+            for r in range(3):
+                g[3 * np_ + r] += gp[r]
+            for q in range(2):
+                jq = a if q == 0 else b
+                nq = index[i] if q == 0 else index[j]
+                if nq < 0:
+                    continue
+                h = wj @ jq
+                for r in range(3):
+                    for c in range(3):
+                        rows[m] = 3 * np_ + r
+                        cols[m] = 3 * nq + c
+                        vals[m] = h[r, c]
+                        m += 1
+    return m

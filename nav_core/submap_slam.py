@@ -67,7 +67,7 @@ given log.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 import numba
@@ -92,7 +92,16 @@ MAX_SUBMAP_CELLS = 16_000_000
 """Most cells of one submap (or of the rendered map) [-]: about 40 bytes a cell while active."""
 
 MAX_REJECTIONS = 20
-"""Loop edges dropped at most after one optimisation [-] (one at a time, the graph optimised again after each)."""
+"""Loop edges dropped at most by one optimisation [-] (one at a time, the graph optimised again after each)."""
+
+SETTLE_ITERATIONS = 5
+"""Iterations of an online optimisation before its loop edges are judged [-]."""
+
+CONVERGE_ITERATIONS = 100
+"""Iterations at most to convergence before the worst disagreeing loop edge is judged [-]."""
+
+OPTIMIZE_TOLERANCE = 1e-6
+"""An online optimisation has converged once a step moves no pose coordinate by more than this [m, rad]."""
 
 PYRAMID_CACHE = 6
 """Finished submaps whose branch-and-bound pyramids are kept at once [-]."""
@@ -123,6 +132,10 @@ class SubmapSlamConfig:
     max_match_beams, max_refine_beams: beams of the coarse search and of the refinement.
     min_map_cells: fewer occupied cells in the submap matched against and the scan is not matched.
     loop_every: nodes between loop-closure searches (1: every node).
+    loop_work_per_scan: the loop searches' work per scan, in block scores (one lookup per point of the
+        scan, ``loop_match_beams`` of them): searches are queued and carried on over as many scans as
+        they take, so that no scan pays for a whole search [-].
+    loop_queue_length: searches waiting at most; more are dropped [-].
     loop_search_distance: finished submaps whose centre lies within this of the node are searched [m].
     loop_submaps_per_search: at most this many of them (the nearest) per search.
     loop_linear_window, loop_angular_window: half-widths of the branch-and-bound search [m, rad].
@@ -138,6 +151,8 @@ class SubmapSlamConfig:
     sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
         the edges' uncertainties [m, rad]; loop edges are under a Huber kernel.
     optimize_every: nodes between graph optimisations (once new loop edges are in).
+    optimize_iterations_per_scan: Levenberg-Marquardt iterations of the online optimisation per scan
+        (on the submap graph: a node per submap).
     loop_reject_distance, loop_reject_angle: after an optimisation, loop edges still this far from
         agreeing with the graph [m, rad] are dropped and the graph optimised again without them.
     """
@@ -173,6 +188,8 @@ class SubmapSlamConfig:
     max_refine_beams: int = 400
     min_map_cells: int = 20
     loop_every: int = 2
+    loop_work_per_scan: int = 20_000
+    loop_queue_length: int = 32
     loop_search_distance: float = 10.0
     loop_submaps_per_search: int = 2
     loop_linear_window: float = 3.0
@@ -189,6 +206,7 @@ class SubmapSlamConfig:
     loop_sigma_linear: float = 0.1
     loop_sigma_angular: float = math.radians(2.0)
     optimize_every: int = 50
+    optimize_iterations_per_scan: int = 1
     loop_reject_distance: float = 0.3
     loop_reject_angle: float = math.radians(3.0)
 
@@ -242,6 +260,8 @@ class SubmapSlamConfig:
         require_range("max_refine_beams", self.max_refine_beams, 3, 100_000)
         require_range("min_map_cells", self.min_map_cells, 1, 10_000_000)
         require_range("loop_every", self.loop_every, 1, 100_000)
+        require_range("loop_work_per_scan", self.loop_work_per_scan, 1, 10**9)
+        require_range("loop_queue_length", self.loop_queue_length, 1, 10_000)
         require_non_negative("loop_search_distance", self.loop_search_distance)
         require_range("loop_submaps_per_search", self.loop_submaps_per_search, 0, 1000)
         require_range("loop_linear_window", self.loop_linear_window, 0.0, 50.0, "m")
@@ -261,6 +281,7 @@ class SubmapSlamConfig:
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
         require_range("optimize_every", self.optimize_every, 1, 100_000)
+        require_range("optimize_iterations_per_scan", self.optimize_iterations_per_scan, 1, 1000)
         require_positive("loop_reject_distance", self.loop_reject_distance)
         require_positive("loop_reject_angle", self.loop_reject_angle)
 
@@ -704,97 +725,146 @@ def _level_score(level, size, gx, gy, a, ix, iy):
     return total
 
 
+def _bnb_state(pyramid, gx, w):
+    """A fresh state of :func:`_bnb_advance` for this pyramid, angles (rows of gx) and window (w cells):
+    (scalars, stack, top-level blocks)."""
+    n_levels = pyramid.shape[0]
+    step = 1 << (n_levels - 1)
+    per_axis = (2 * w) // step + 1
+    n_top = gx.shape[0] * per_axis * per_axis
+    return (np.zeros(BNB_STATE, dtype=np.int64), np.empty((5, n_top + 4 * n_levels + 8), dtype=np.int64),
+            np.empty((4, n_top), dtype=np.int64))
+
+
+BNB_STATE = 8
+"""Scalars of a branch-and-bound search's state: phase (0 scoring the top level, 1 depth-first, 2 done),
+top-level blocks scored, stack depth, best total, best angle, x, y, block scores so far."""
+
+
 @numba.njit(cache=True)
+def _bnb_advance(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r, st, stack, top, budget, first=False):
+    """Advance a branch-and-bound search (see :func:`_branch_and_bound`) by about ``budget`` block scores
+    (one block score: one lookup per point; a call may run over by at most 4); the state (``st``, ``stack``,
+    ``top``, from :func:`_bnb_state`) carries it to the next call, so that a search can be spread over
+    scans and ends exactly as it would in one go. With ``first``, the search ends at the first pose that
+    beats ``min_total`` (whether there is one, not which is best). Returns the block scores computed."""
+    n_levels = pyramid.shape[0]
+    lev_top = n_levels - 1
+    step = 1 << lev_top
+    n_ang = gx.shape[0]
+    per_axis = (2 * w) // step + 1
+    n_top = n_ang * per_axis * per_axis
+    used = 0
+    if st[0] == 0:
+        if st[1] == 0:
+            st[3] = min_total
+            st[4] = -1
+        m = st[1]
+        while m < n_top and used < budget:
+            a = m // (per_axis * per_axis)
+            r = m - a * per_axis * per_axis
+            i = r // per_axis
+            j = r - i * per_axis
+            ix = -w + i * step
+            iy = -w + j * step
+            top[0, m] = a
+            top[1, m] = ix
+            top[2, m] = iy
+            top[3, m] = _level_score(pyramid[lev_top], step, gx, gy, a, ix, iy)
+            m += 1
+            used += 1
+        st[1] = m
+        if m < n_top:
+            st[7] += used
+            return used
+        order = np.argsort(top[3, :n_top], kind="mergesort")  # ascending: the best ends on top of the stack
+        sp = 0
+        for q in range(n_top):
+            k = order[q]
+            if top[3, k] > min_total:
+                stack[0, sp] = top[0, k]
+                stack[1, sp] = top[1, k]
+                stack[2, sp] = top[2, k]
+                stack[3, sp] = lev_top
+                stack[4, sp] = top[3, k]
+                sp += 1
+        st[2] = sp
+        st[0] = 1
+    if st[0] == 1:
+        sp = st[2]
+        best = st[3]
+        ba, bx, by = st[4], st[5], st[6]
+        ch_s = np.empty(4, dtype=np.int64)
+        ch_x = np.empty(4, dtype=np.int64)
+        ch_y = np.empty(4, dtype=np.int64)
+        while sp > 0 and used < budget:
+            sp -= 1
+            if stack[4, sp] <= best:
+                continue
+            a, ix, iy, lev, sc = stack[0, sp], stack[1, sp], stack[2, sp], stack[3, sp], stack[4, sp]
+            if lev == 0:
+                if ex_r >= 0 and abs(ix - ex_x) <= ex_r and abs(iy - ex_y) <= ex_r:
+                    continue
+                best = sc
+                ba, bx, by = a, ix, iy
+                if first:
+                    sp = 0
+                    break
+                continue
+            half = 1 << (lev - 1)
+            nc = 0
+            for di in range(2):
+                for dj in range(2):
+                    x = ix + di * half
+                    y = iy + dj * half
+                    if x > w or y > w:
+                        continue
+                    s = _level_score(pyramid[lev - 1], half, gx, gy, a, x, y)
+                    used += 1
+                    if s > best:
+                        ch_s[nc] = s
+                        ch_x[nc] = x
+                        ch_y[nc] = y
+                        nc += 1
+            # push the children in ascending order of score, so the best is explored first
+            for p in range(nc):
+                lo_i = p
+                for q in range(p + 1, nc):
+                    if ch_s[q] < ch_s[lo_i]:
+                        lo_i = q
+                ch_s[p], ch_s[lo_i] = ch_s[lo_i], ch_s[p]
+                ch_x[p], ch_x[lo_i] = ch_x[lo_i], ch_x[p]
+                ch_y[p], ch_y[lo_i] = ch_y[lo_i], ch_y[p]
+                stack[0, sp] = a
+                stack[1, sp] = ch_x[p]
+                stack[2, sp] = ch_y[p]
+                stack[3, sp] = lev - 1
+                stack[4, sp] = ch_s[p]
+                sp += 1
+        st[2] = sp
+        st[3] = best
+        st[4], st[5], st[6] = ba, bx, by
+        if sp == 0:
+            st[0] = 2
+    st[7] += used
+    return used
+
+
+def _bnb_result(st: np.ndarray) -> tuple[int, int, int, int]:
+    """(a, ix, iy, total) of a finished search, total -1 when nothing beat its minimum."""
+    return int(st[4]), int(st[5]), int(st[6]), (int(st[3]) if st[4] >= 0 else -1)
+
+
 def _branch_and_bound(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r):
     """Best (angle, ix, iy) over angles x offsets [-w, w]^2 [cells] of the level-0 score (sum of the
     points' uint8 lookups), depth-first from the coarsest level, best child first, pruning blocks whose
     bound is not above the best found; only totals above ``min_total`` count, and offsets within ``ex_r``
     cells (Chebyshev) of (ex_x, ex_y) are left out (ex_r < 0: none). Returns (a, ix, iy, total), total -1
-    when nothing beats ``min_total``."""
-    n_levels = pyramid.shape[0]
-    top = n_levels - 1
-    step = 1 << top
-    n_ang = gx.shape[0]
-    per_axis = (2 * w) // step + 1
-    n_top = n_ang * per_axis * per_axis
-    cap = n_top + 4 * n_levels + 8
-    st_a = np.empty(cap, dtype=np.int64)
-    st_x = np.empty(cap, dtype=np.int64)
-    st_y = np.empty(cap, dtype=np.int64)
-    st_l = np.empty(cap, dtype=np.int64)
-    st_s = np.empty(cap, dtype=np.int64)
-    scores = np.empty(n_top, dtype=np.int64)
-    ca = np.empty(n_top, dtype=np.int64)
-    cx = np.empty(n_top, dtype=np.int64)
-    cy = np.empty(n_top, dtype=np.int64)
-    m = 0
-    for a in range(n_ang):
-        for i in range(per_axis):
-            for j in range(per_axis):
-                ix = -w + i * step
-                iy = -w + j * step
-                ca[m] = a
-                cx[m] = ix
-                cy[m] = iy
-                scores[m] = _level_score(pyramid[top], step, gx, gy, a, ix, iy)
-                m += 1
-    order = np.argsort(scores[:m], kind="mergesort")  # ascending: the best ends on top of the stack
-    sp = 0
-    for q in range(m):
-        k = order[q]
-        if scores[k] > min_total:
-            st_a[sp] = ca[k]
-            st_x[sp] = cx[k]
-            st_y[sp] = cy[k]
-            st_l[sp] = top
-            st_s[sp] = scores[k]
-            sp += 1
-    best = min_total
-    ba, bx, by = -1, 0, 0
-    ch_s = np.empty(4, dtype=np.int64)
-    ch_x = np.empty(4, dtype=np.int64)
-    ch_y = np.empty(4, dtype=np.int64)
-    while sp > 0:
-        sp -= 1
-        if st_s[sp] <= best:
-            continue
-        a, ix, iy, lev, sc = st_a[sp], st_x[sp], st_y[sp], st_l[sp], st_s[sp]
-        if lev == 0:
-            if ex_r >= 0 and abs(ix - ex_x) <= ex_r and abs(iy - ex_y) <= ex_r:
-                continue
-            best = sc
-            ba, bx, by = a, ix, iy
-            continue
-        half = 1 << (lev - 1)
-        nc = 0
-        for di in range(2):
-            for dj in range(2):
-                x = ix + di * half
-                y = iy + dj * half
-                if x > w or y > w:
-                    continue
-                s = _level_score(pyramid[lev - 1], half, gx, gy, a, x, y)
-                if s > best:
-                    ch_s[nc] = s
-                    ch_x[nc] = x
-                    ch_y[nc] = y
-                    nc += 1
-        # push the children in ascending order of score, so the best is explored first
-        for p in range(nc):
-            lo_i = p
-            for q in range(p + 1, nc):
-                if ch_s[q] < ch_s[lo_i]:
-                    lo_i = q
-            ch_s[p], ch_s[lo_i] = ch_s[lo_i], ch_s[p]
-            ch_x[p], ch_x[lo_i] = ch_x[lo_i], ch_x[p]
-            ch_y[p], ch_y[lo_i] = ch_y[lo_i], ch_y[p]
-            st_a[sp] = a
-            st_x[sp] = ch_x[p]
-            st_y[sp] = ch_y[p]
-            st_l[sp] = lev - 1
-            st_s[sp] = ch_s[p]
-            sp += 1
-    return ba, bx, by, (best if ba >= 0 else -1)
+    when nothing beats ``min_total``. In one go: :func:`_bnb_advance` spreads it over calls."""
+    st, stack, top = _bnb_state(pyramid, gx, w)
+    while st[0] != 2:
+        _bnb_advance(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r, st, stack, top, 1 << 40)
+    return _bnb_result(st)
 
 
 # --- grids and submaps -----------------------------------------------------------
@@ -1074,22 +1144,75 @@ class _Submap:
         self.grid = None
 
 
+def _pyramid_level(out: np.ndarray, lev: int) -> None:
+    """Fill level ``lev`` >= 1 of a pyramid (n_levels, H, W) from level lev - 1: the max over 2 x 2 blocks
+    of its cells 2^(lev - 1) apart, so that level h at (y, x) is the max of level 0 over
+    [y, y + 2^h) x [x, x + 2^h)."""
+    h, w = out.shape[1:]
+    s = 1 << (lev - 1)
+    prev = out[lev - 1]
+    cur = prev.copy()
+    if s < w:
+        np.maximum(cur[:, :w - s], prev[:, s:], out=cur[:, :w - s])
+    tmp = cur.copy()
+    if s < h:
+        np.maximum(tmp[:h - s, :], cur[s:, :], out=tmp[:h - s, :])
+    out[lev] = tmp
+
+
 def _pyramid(level0: np.ndarray, n_levels: int) -> np.ndarray:
     """(n_levels, H, W) uint8: level h at (y, x) is the max of level 0 over [y, y + 2^h) x [x, x + 2^h)."""
     h, w = level0.shape
     out = np.zeros((n_levels, h, w), dtype=np.uint8)
     out[0] = level0
     for lev in range(1, n_levels):
-        s = 1 << (lev - 1)
-        prev = out[lev - 1]
-        cur = prev.copy()
-        if s < w:
-            np.maximum(cur[:, :w - s], prev[:, s:], out=cur[:, :w - s])
-        tmp = cur.copy()
-        if s < h:
-            np.maximum(tmp[:h - s, :], cur[s:, :], out=tmp[:h - s, :])
-        out[lev] = tmp
+        _pyramid_level(out, lev)
     return out
+
+
+PYRAMID_CELLS_PER_UNIT = 150
+"""Cells of one pyramid level that cost about one block score of the loop search (a block score: one
+lookup per point of the scan) [-]: how a pyramid's construction is charged to the per-scan budget."""
+
+REFINE_UNITS = 4000
+"""What a loop match's refinement is charged to the per-scan budget, in block scores [-]."""
+
+
+@dataclass
+class _OptimizationJob:
+    """The online optimisation under way: its phase ("settle" or "converge", see
+    :meth:`SubmapSlam._run_optimization`), the iterations left in it, the loop edges it dropped."""
+
+    phase: str = "settle"
+    left: int = SETTLE_ITERATIONS
+    rejections: int = 0
+    damping: float = 1e-4
+
+
+@dataclass
+class _LoopJob:
+    """One loop search, spread over scans: node ``node``'s scan against finished submap ``submap`` about
+    ``predicted`` (the node's pose in the submap's frame when the job was queued). Stages: 0 building
+    the submap's pyramid (a level per step), 1 the branch-and-bound search, 2 the ambiguity search, 3 the
+    refinement."""
+
+    node: int
+    submap: _Submap
+    predicted: Pose2D
+    points: np.ndarray  # the scan's hits, robot frame [m]
+    stage: int = 0
+    pyramid: np.ndarray | None = None
+    level: int = 0  # pyramid levels built so far
+    gx: np.ndarray | None = None
+    gy: np.ndarray | None = None
+    angles: np.ndarray | None = None
+    x0: float = 0.0
+    y0: float = 0.0
+    n_ang: int = 0
+    dth: float = 0.0
+    w: int = 0
+    state: tuple | None = None
+    best: tuple[int, int, int, int] = (0, 0, 0, -1)
 
 
 # --- the SLAM ------------------------------------------------------------------
@@ -1125,6 +1248,18 @@ class SubmapSlam:
         self._loop_kernel = _kernel(cfg.loop_blur, cfg.resolution)
         self._pending_loops = 0
         self._since_optimize = 0
+        self._loop_jobs: deque[_LoopJob] = deque()
+        self._loop_debt = 0
+        self.last_loop_work = 0  # block scores the last scan's loop searches were charged
+        self.n_loop_dropped = 0
+        # the submap graph: a node per submap's anchor, which the nodes of its submap ride on; optimised
+        # online (a few iterations a scan), the node graph once at the end (finish)
+        self._submap_graph = PoseGraph()
+        self._anchors: list[int] = []  # the submap graph's nodes' node indices
+        self._block: list[int] = []  # per node: its submap graph node
+        self._rel: list[tuple[float, float, float]] = []  # per node: its local pose on its anchor's
+        self._opt_job: _OptimizationJob | None = None
+        self.n_optimizer_iterations = 0
         self.n_integrated = 0
         self.n_matched = 0
         self.n_loop_closures = 0
@@ -1132,7 +1267,9 @@ class SubmapSlam:
         self.n_loop_ambiguous = 0
         self.n_loop_rejected = 0
         self.n_optimizations = 0
-        self._n_levels = max(1, int(math.ceil(math.log2(max(2.0, cfg.loop_linear_window / cfg.resolution)))) - 1)
+        # the coarsest level's blocks half the window's width (more levels prune less, fewer start with
+        # more blocks)
+        self._n_levels = max(1, int(math.ceil(math.log2(max(2.0, cfg.loop_linear_window / cfg.resolution)))))
 
     # --- outputs ---
     @property
@@ -1244,16 +1381,16 @@ class SubmapSlam:
         else:
             self._travel.append(0.0)
         self._local.append(local)
+        self._add_to_submap_graph(n, local, self._starts_submap())
         self._scans.append((ends, has_hit, scan.sensor_pose))
         self._insert(n, local, ends, has_hit, scan.sensor_pose)
         self._last_odom = odom_pose
         self.n_integrated += 1
-        closed = 0
         if n % cfg.loop_every == 0:
-            closed = self._close_loops(n, ends[has_hit])
+            self._queue_loops(n, ends[has_hit])
+        closed = self._run_loop_jobs()
         self._since_optimize += 1
-        if self._pending_loops and self._since_optimize >= cfg.optimize_every:
-            self._optimize(5)
+        self._run_optimization()
         pose = self.graph.pose(n)
         self._map_from_odom = pose.compose(odom_pose.inverse())
         self._pose = pose
@@ -1325,10 +1462,14 @@ class SubmapSlam:
             cfg.fine_angular_resolution, inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8)
         return Pose2D((x + grid.off_x) * grid.res, (y + grid.off_y) * grid.res, wrap_angle(th)), float(resp)
 
+    def _starts_submap(self) -> bool:
+        """Whether the next node anchors a new submap."""
+        return not self._active or self._active[-1].grid.n_scans >= self.config.scans_per_submap
+
     def _insert(self, n: int, pose: Pose2D, ends: np.ndarray, has_hit: np.ndarray, sensor_pose: Pose2D) -> None:
         """Insert node ``n``'s scan, taken at ``pose`` (the front end's local frame), into the active submaps."""
         cfg = self.config
-        if not self._active or self._active[-1].grid.n_scans >= cfg.scans_per_submap:
+        if self._starts_submap():
             sub = _Submap(n, _Grid(cfg, lookups=True, pool=self._pool), [])
             self._submaps.append(sub)
             self._active.append(sub)
@@ -1342,14 +1483,126 @@ class SubmapSlam:
             done.finish([self._local[k].relative_to(frame) for k in done.nodes], cfg.loop_unknown_value,
                         self._loop_kernel)
 
+    # --- the submap graph and its optimisation, spread over scans ---
+    def _add_to_submap_graph(self, n: int, local: Pose2D, new_block: bool) -> None:
+        """Node ``n`` (front-end pose ``local``) joins the submap graph: a new node there when it anchors a
+        new submap (tied to the previous anchor by the chain of sequential edges between them), else it
+        rides on its submap's anchor."""
+        if new_block or not self._anchors:
+            b = self._submap_graph.add_node(self.graph.pose(n))
+            if b:
+                a = self._anchors[-1]
+                self._submap_graph.add_edge(b - 1, b, local.relative_to(self._local[a]), self._chain_information(a, n))
+            self._anchors.append(n)
+            self._block.append(b)
+            self._rel.append((0.0, 0.0, 0.0))
+        else:
+            r = local.relative_to(self._local[self._anchors[-1]])
+            self._block.append(len(self._anchors) - 1)
+            self._rel.append((r.x, r.y, r.theta))
+
+    def _chain_information(self, a: int, n: int) -> np.ndarray:
+        """The information of the chain of sequential edges from node a to node n, as one edge (first
+        order: each step's error carried to n's frame)."""
+        cov = np.zeros((3, 3))
+        step_cov = np.linalg.inv(self._seq_info)
+        for k in range(a + 1, n + 1):
+            m = _adjoint(self._local[n].relative_to(self._local[k]))
+            cov += m @ step_cov @ m.T
+        info = np.linalg.inv(cov)
+        return 0.5 * (info + info.T)
+
+    def _add_loop_edge(self, anchor: int, n: int, z: Pose2D) -> None:
+        """A loop edge: in the node graph as found, in the submap graph from the anchor's node to node n's
+        submap's anchor (the measurement carried by n's pose on its anchor, the information with it)."""
+        self.graph.add_edge(anchor, n, z, self._loop_info, robust=True)
+        r = Pose2D(*self._rel[n])
+        m = _adjoint(r)
+        info = m.T @ self._loop_info @ m
+        self._submap_graph.add_edge(self._block[anchor], self._block[n], z.compose(r.inverse()),
+                                    0.5 * (info + info.T), robust=True)
+
+    def _sync_poses(self) -> None:
+        """Every node's pose from its submap's anchor in the submap graph."""
+        a = self._submap_graph.poses()[np.asarray(self._block, dtype=np.int64)]
+        rel = np.asarray(self._rel, dtype=np.float64).reshape(-1, 3)
+        c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+        out = np.column_stack((a[:, 0] + c * rel[:, 0] - s * rel[:, 1], a[:, 1] + s * rel[:, 0] + c * rel[:, 1],
+                               a[:, 2] + rel[:, 2]))
+        out[:, 2] = (out[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        self.graph.set_poses(out)
+
+    def _worst_loop_edge(self) -> tuple[float, int]:
+        """(excess, index among the loop edges) of the loop edge that disagrees most with the node graph:
+        its residual over loop_reject_distance or loop_reject_angle, whichever is larger (0, -1: none)."""
+        cfg = self.config
+        robust = np.array(self.graph._robust, dtype=bool)
+        if not robust.any():
+            return 0.0, -1
+        e = self.graph.edge_errors()[robust]
+        excess = np.maximum(np.hypot(e[:, 0], e[:, 1]) / cfg.loop_reject_distance, np.abs(e[:, 2]) / cfg.loop_reject_angle)
+        k = int(np.argmax(excess))
+        return float(excess[k]), k
+
+    def _drop_loop_edge(self, k: int) -> None:
+        """Drop the k-th loop edge from both graphs (they hold the loop edges in the same order)."""
+        for graph in (self.graph, self._submap_graph):
+            robust = np.flatnonzero(np.array(graph._robust, dtype=bool))
+            graph.remove_edge(int(robust[k]))
+        self.n_loop_rejected += 1
+        self.n_loop_closures -= 1
+
+    def _run_optimization(self) -> None:
+        """Work on the submap graph's optimisation for at most ``optimize_iterations_per_scan`` iterations.
+
+        An optimisation starts once loops have been added and ``optimize_every`` nodes have passed: a
+        few iterations ("settle"); then, while a loop edge disagrees with the graph (beyond
+        loop_reject_distance or loop_reject_angle: a wrong match the Huber kernel only muted), iterations
+        to convergence ("converge": a loop that closes for the first time moves the graph a long way,
+        and a true closure must not be taken for a wrong one), the worst edge dropped if it still
+        disagrees, and settling again. Nodes and edges added meanwhile join it as they come."""
+        cfg = self.config
+        job = self._opt_job
+        if job is None:
+            if not (self._pending_loops and self._since_optimize >= cfg.optimize_every):
+                return
+            job = self._opt_job = _OptimizationJob()
+            self._pending_loops = 0
+            self._since_optimize = 0
+            self.n_optimizations += 1
+        for _ in range(cfg.optimize_iterations_per_scan):
+            taken, job.damping, change = self._submap_graph.step(job.damping)
+            self.n_optimizer_iterations += 1
+            job.left -= 1
+            converged = (taken and change < OPTIMIZE_TOLERANCE) or (not taken and job.damping >= 1e8)
+            if job.left > 0 and not converged:
+                continue
+            self._sync_poses()
+            excess, worst = self._worst_loop_edge()
+            if job.phase == "converge" and excess > 1.0:
+                self._drop_loop_edge(worst)
+                job.rejections += 1
+                if job.rejections < MAX_REJECTIONS:
+                    job.phase, job.left = "settle", SETTLE_ITERATIONS
+                    continue
+            elif job.phase == "settle" and excess > 1.0:
+                job.phase, job.left = "converge", CONVERGE_ITERATIONS
+                continue
+            self._opt_job = None
+            break
+        self._sync_poses()
+
+
     # --- loop closure ---
-    def _close_loops(self, n: int, points: np.ndarray) -> int:
+    def _queue_loops(self, n: int, points: np.ndarray) -> None:
+        """Queue loop searches of node ``n``'s scan against the finished submaps near it (the nearest
+        ``loop_submaps_per_search``); dropped when ``loop_queue_length`` searches wait already."""
         cfg = self.config
         finished = [s for s in self._submaps if s.grid is None]
         travel = self._travel[n]
         finished = [s for s in finished if travel - self._travel[s.nodes[-1]] >= cfg.loop_min_travel]
         if not finished or cfg.loop_submaps_per_search == 0:
-            return 0
+            return
         pose = self.graph.pose(n)
         cands = []
         for s in finished:
@@ -1358,64 +1611,115 @@ class SubmapSlam:
             if d <= cfg.loop_search_distance:
                 cands.append((d, s.anchor, s))
         cands.sort(key=lambda t: (t[0], t[1]))
-        closed = 0
         for _, _, s in cands[: cfg.loop_submaps_per_search]:
-            frame = self.graph.pose(s.anchor)
-            found = self._loop_match(s, points, pose.relative_to(frame))
-            self.n_loop_searches += 1
-            if found is not None:
-                self.graph.add_edge(s.anchor, n, found, self._loop_info, robust=True)
-                closed += 1
+            if len(self._loop_jobs) >= cfg.loop_queue_length:
+                self.n_loop_dropped += 1
+                continue
+            self._loop_jobs.append(_LoopJob(n, s, pose.relative_to(self.graph.pose(s.anchor)), points))
+
+    def _run_loop_jobs(self) -> int:
+        """Work on the queued loop searches, oldest first, for ``loop_work_per_scan`` block scores (less
+        what the last scan ran over by); returns the loop edges added."""
+        cfg = self.config
+        budget = cfg.loop_work_per_scan - self._loop_debt
+        used_total = 0
+        closed = 0
+        while self._loop_jobs and used_total < budget:
+            job = self._loop_jobs[0]
+            used, done, found = self._advance_loop_job(job, budget - used_total)
+            used_total += used
+            if done:
+                self._loop_jobs.popleft()
+                if found is not None:
+                    self._add_loop_edge(job.submap.anchor, job.node, found)
+                    closed += 1
+        self._loop_debt = max(0, used_total - budget)
+        self.last_loop_work = used_total
         self.n_loop_closures += closed
         self._pending_loops += closed
         return closed
 
-    def _loop_match(self, s: _Submap, points: np.ndarray, predicted: Pose2D) -> Pose2D | None:
-        """Branch-and-bound match of the points in a finished submap about ``predicted`` (its frame), then a
-        refinement on its likelihood field; None when the best score is below ``loop_min_score``."""
+    def _advance_loop_job(self, job: _LoopJob, budget: int) -> tuple[int, bool, Pose2D | None]:
+        """One step of a loop search, about ``budget`` block scores at most (a pyramid level or the
+        refinement may run over by their own cost); returns (block scores charged, finished, the edge's
+        measurement or None)."""
         cfg = self.config
         res = cfg.resolution
-        pyr = self._pyramids.get(s.anchor)
-        if pyr is None:
-            pyr = _pyramid(s.coarse_u8, self._n_levels)
-            self._pyramids[s.anchor] = pyr
-            if len(self._pyramids) > PYRAMID_CACHE:
-                self._pyramids.popitem(last=False)
-        else:
-            self._pyramids.move_to_end(s.anchor)
-        pts = _subsample(points, cfg.loop_match_beams)
-        reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
-        dth = loop_angular_step(res, reach)
-        n_ang = int(math.ceil(cfg.loop_angular_window / dth))
-        angles = predicted.theta + dth * np.arange(-n_ang, n_ang + 1)
-        c, si = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        x0 = predicted.x / res - s.off_x
-        y0 = predicted.y / res - s.off_y
-        gx = np.floor(x0 + (c * pts[None, :, 0] - si * pts[None, :, 1]) / res).astype(np.int64)
-        gy = np.floor(y0 + (si * pts[None, :, 0] + c * pts[None, :, 1]) / res).astype(np.int64)
-        w = int(round(cfg.loop_linear_window / res))
-        min_total = int(cfg.loop_min_score * 255 * len(pts))
-        a, ix, iy, total = _branch_and_bound(pyr, gx, gy, w, min_total, 0, 0, -1)
-        if total < 0:
-            return None
-        if max(abs(ix), abs(iy)) >= w - 1 or abs(a - n_ang) >= n_ang - 1 > 0:
-            return None  # at the window's edge: the best pose may lie outside it
-        if cfg.loop_ambiguity_ratio < 1.0:
+        s = job.submap
+        if job.stage == 0:  # the submap's pyramid: cached, or built a level at a time
+            if job.pyramid is None:
+                pyr = self._pyramids.get(s.anchor)
+                if pyr is not None:
+                    self._pyramids.move_to_end(s.anchor)
+                    job.pyramid, job.level = pyr, self._n_levels
+                else:
+                    job.pyramid = np.empty((self._n_levels,) + s.coarse_u8.shape, dtype=np.uint8)
+                    job.pyramid[0] = s.coarse_u8
+                    job.level = 1
+                    return 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT, False, None
+            if job.level < self._n_levels:
+                _pyramid_level(job.pyramid, job.level)
+                job.level += 1
+                if job.level == self._n_levels:
+                    self._pyramids[s.anchor] = job.pyramid
+                    if len(self._pyramids) > PYRAMID_CACHE:
+                        self._pyramids.popitem(last=False)
+                return 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT, False, None
+            pts = _subsample(job.points, cfg.loop_match_beams)
+            reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
+            dth = loop_angular_step(res, reach)
+            job.dth = dth
+            job.n_ang = int(math.ceil(cfg.loop_angular_window / dth))
+            job.angles = job.predicted.theta + dth * np.arange(-job.n_ang, job.n_ang + 1)
+            c, si = np.cos(job.angles)[:, None], np.sin(job.angles)[:, None]
+            job.x0 = job.predicted.x / res - s.off_x
+            job.y0 = job.predicted.y / res - s.off_y
+            job.gx = np.floor(job.x0 + (c * pts[None, :, 0] - si * pts[None, :, 1]) / res).astype(np.int64)
+            job.gy = np.floor(job.y0 + (si * pts[None, :, 0] + c * pts[None, :, 1]) / res).astype(np.int64)
+            job.w = int(round(cfg.loop_linear_window / res))
+            job.state = _bnb_state(job.pyramid, job.gx, job.w)
+            job.stage = 1
+            return len(job.angles), False, None
+        if job.stage in (1, 2):
+            if job.stage == 1:
+                min_total, ex_x, ex_y, ex_r = int(cfg.loop_min_score * 255 * job.gx.shape[1]), 0, 0, -1
+            else:
+                min_total = int(cfg.loop_ambiguity_ratio * job.best[3])
+                ex_x, ex_y, ex_r = job.best[1], job.best[2], int(round(cfg.loop_ambiguity_radius / res))
+            st, stack, top = job.state
+            used = _bnb_advance(job.pyramid, job.gx, job.gy, job.w, min_total, ex_x, ex_y, ex_r, st, stack, top,
+                                max(1, budget), job.stage == 2)
+            if st[0] != 2:
+                return used, False, None
+            if job.stage == 1:
+                self.n_loop_searches += 1
+                a, ix, iy, total = job.best = _bnb_result(st)
+                if total < 0:
+                    return used, True, None
+                if max(abs(ix), abs(iy)) >= job.w - 1 or abs(a - job.n_ang) >= job.n_ang - 1 > 0:
+                    return used, True, None  # at the window's edge: the best pose may lie outside it
+                if cfg.loop_ambiguity_ratio < 1.0:
+                    job.state = _bnb_state(job.pyramid, job.gx, job.w)
+                    job.stage = 2
+                else:
+                    job.stage = 3
+                return used, False, None
             # a place that looks as good elsewhere in the window (a corridor, a row of doors) is no match
-            r = int(round(cfg.loop_ambiguity_radius / res))
-            _, _, _, other = _branch_and_bound(pyr, gx, gy, w, int(cfg.loop_ambiguity_ratio * total), ix, iy, r)
-            if other >= 0:
+            if _bnb_result(st)[3] >= 0:
                 self.n_loop_ambiguous += 1
-                return None
-        th = float(angles[a])
-        fine_pts = _subsample(points, cfg.max_refine_beams) / res
-        # refined on the likelihood field's tiles, whose cell (0, 0) is (fine_off_x, fine_off_y)
-        fx, fy = x0 + ix + (s.off_x - s.fine_off_x), y0 + iy + (s.off_y - s.fine_off_y)
+                return used, True, None
+            job.stage = 3
+            return used, False, None
+        # the refinement on the likelihood field's tiles, whose cell (0, 0) is (fine_off_x, fine_off_y)
+        a, ix, iy, _ = job.best
+        th = float(job.angles[a])
+        fine_pts = _subsample(job.points, cfg.max_refine_beams) / res
+        fx, fy = job.x0 + ix + (s.off_x - s.fine_off_x), job.y0 + iy + (s.off_y - s.fine_off_y)
         x, y, th, _ = _refine(s.fine_table, s.fine_u8, float(s.unknown_u8), np.ascontiguousarray(fine_pts[:, 0]),
-                              np.ascontiguousarray(fine_pts[:, 1]), fx, fy, th, fx, fy, th, 1.0, dth,
+                              np.ascontiguousarray(fine_pts[:, 1]), fx, fy, th, fx, fy, th, 1.0, job.dth,
                               cfg.fine_linear_resolution / res, cfg.fine_angular_resolution,
                               1.0, 1.0, 0.0, 8)
-        return Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
+        return REFINE_UNITS, True, Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
 
 
 # --- helpers ---------------------------------------------------------------------
@@ -1437,6 +1741,16 @@ def _beams(scan: LaserScan, max_range: float, no_return_range: float) -> tuple[n
     sp = scan.sensor_pose
     ends = np.column_stack((sp.x + length[keep] * np.cos(a[keep]), sp.y + length[keep] * np.sin(a[keep])))
     return ends, hit[keep]
+
+
+def _adjoint(t: Pose2D) -> np.ndarray:
+    """M with t^-1 E t = M e for a small pose error E = e = (x, y, theta): how an error next to ``t`` shows
+    once carried past it."""
+    c, s = math.cos(t.theta), math.sin(t.theta)
+    # t^-1 E t = (R^T (e_xy + e_theta J t_xy), e_theta), J a quarter turn
+    return np.array([[c, s, c * -t.y + s * t.x],
+                     [-s, c, -s * -t.y + c * t.x],
+                     [0.0, 0.0, 1.0]])
 
 
 def _transform(points: np.ndarray, pose: Pose2D) -> np.ndarray:
