@@ -100,11 +100,20 @@ SETTLE_ITERATIONS = 5
 CONVERGE_ITERATIONS = 100
 """Iterations at most to convergence before the worst disagreeing loop edge is judged [-]."""
 
+STEP_UNITS_PER_EDGE = 40
+"""What an optimisation step is charged to the back end's budget per edge of the submap graph, in block
+scores [-] (its assembly, factorisation and two cost evaluations)."""
+
+FINISH_UNITS_PER_TILE = 25
+"""What finishing a submap is charged to its scan's back-end budget per tile of its grid, in block
+scores [-] (its loop lookups cropped and packed)."""
+
 OPTIMIZE_TOLERANCE = 1e-6
 """An online optimisation has converged once a step moves no pose coordinate by more than this [m, rad]."""
 
-PYRAMID_CACHE = 6
-"""Finished submaps whose branch-and-bound pyramids are kept at once [-]."""
+PYRAMID_CACHE_BYTES = 64 * 2**20
+"""Memory the kept branch-and-bound pyramids of finished submaps may take [bytes] (the least recently
+searched go first)."""
 
 
 @dataclass(frozen=True)
@@ -132,9 +141,10 @@ class SubmapSlamConfig:
     max_match_beams, max_refine_beams: beams of the coarse search and of the refinement.
     min_map_cells: fewer occupied cells in the submap matched against and the scan is not matched.
     loop_every: nodes between loop-closure searches (1: every node).
-    loop_work_per_scan: the loop searches' work per scan, in block scores (one lookup per point of the
-        scan, ``loop_match_beams`` of them): searches are queued and carried on over as many scans as
-        they take, so that no scan pays for a whole search [-].
+    back_end_work_per_scan: the back end's work per scan (loop searches and optimisation steps), in
+        block scores (one lookup per point of the scan, ``loop_match_beams`` of them, about 0.2 us):
+        searches are queued and carried on over as many scans as they take, so that no scan pays for a
+        whole search; an optimisation step is charged by the submap graph's edges [-].
     loop_queue_length: searches waiting at most; more are dropped [-].
     loop_search_distance: finished submaps whose centre lies within this of the node are searched [m].
     loop_submaps_per_search: at most this many of them (the nearest) per search.
@@ -174,7 +184,7 @@ class SubmapSlamConfig:
     min_scan_points: int = 20
     coarse_linear_window: float = 0.3
     coarse_linear_step: float = 0.05
-    coarse_angular_window: float = math.radians(20.0)
+    coarse_angular_window: float = math.radians(10.0)
     coarse_angular_step: float = math.radians(2.0)
     fine_linear_resolution: float = 0.0025
     fine_angular_resolution: float = math.radians(0.1)
@@ -188,7 +198,7 @@ class SubmapSlamConfig:
     max_refine_beams: int = 400
     min_map_cells: int = 20
     loop_every: int = 2
-    loop_work_per_scan: int = 20_000
+    back_end_work_per_scan: int = 20_000
     loop_queue_length: int = 32
     loop_search_distance: float = 10.0
     loop_submaps_per_search: int = 2
@@ -260,7 +270,7 @@ class SubmapSlamConfig:
         require_range("max_refine_beams", self.max_refine_beams, 3, 100_000)
         require_range("min_map_cells", self.min_map_cells, 1, 10_000_000)
         require_range("loop_every", self.loop_every, 1, 100_000)
-        require_range("loop_work_per_scan", self.loop_work_per_scan, 1, 10**9)
+        require_range("back_end_work_per_scan", self.back_end_work_per_scan, 1, 10**9)
         require_range("loop_queue_length", self.loop_queue_length, 1, 10_000)
         require_non_negative("loop_search_distance", self.loop_search_distance)
         require_range("loop_submaps_per_search", self.loop_submaps_per_search, 0, 1000)
@@ -1241,6 +1251,7 @@ class SubmapSlam:
         self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
         self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._pyramid_bytes = 0
         # room for the tiles of about three submaps, each as wide as the LiDAR's reach both ways (pages
         # never written cost no memory); the pool doubles if that is not enough
         side = int(math.ceil(2.0 * cfg.max_range / (cfg.resolution * TILE))) + 3
@@ -1250,14 +1261,15 @@ class SubmapSlam:
         self._since_optimize = 0
         self._loop_jobs: deque[_LoopJob] = deque()
         self._loop_debt = 0
-        self.last_loop_work = 0  # block scores the last scan's loop searches were charged
+        self._front_end_charge = 0  # this scan's work beyond matching and inserting, in block scores
+        self.last_back_end_work = 0  # block scores the last scan's back end (loop searches, optimisation) was charged
         self.n_loop_dropped = 0
         # the submap graph: a node per submap's anchor, which the nodes of its submap ride on; optimised
         # online (a few iterations a scan), the node graph once at the end (finish)
         self._submap_graph = PoseGraph()
         self._anchors: list[int] = []  # the submap graph's nodes' node indices
-        self._block: list[int] = []  # per node: its submap graph node
-        self._rel: list[tuple[float, float, float]] = []  # per node: its local pose on its anchor's
+        self._block = np.zeros(64, dtype=np.int64)  # per node: its submap graph node
+        self._rel = np.zeros((64, 3))  # per node: its local pose on its anchor's (x, y, theta)
         self._opt_job: _OptimizationJob | None = None
         self.n_optimizer_iterations = 0
         self.n_integrated = 0
@@ -1388,9 +1400,10 @@ class SubmapSlam:
         self.n_integrated += 1
         if n % cfg.loop_every == 0:
             self._queue_loops(n, ends[has_hit])
-        closed = self._run_loop_jobs()
         self._since_optimize += 1
-        self._run_optimization()
+        # the back end's work, bounded per scan: an optimisation step, then loop searches for what is left
+        closed = self._run_loop_jobs(self._front_end_charge + self._run_optimization())
+        self._front_end_charge = 0
         pose = self.graph.pose(n)
         self._map_from_odom = pose.compose(odom_pose.inverse())
         self._pose = pose
@@ -1479,6 +1492,8 @@ class SubmapSlam:
             sub.nodes.append(n)
         if self._active[0].grid.n_scans >= 2 * cfg.scans_per_submap:
             done = self._active.pop(0)
+            # finishing a submap (its loop lookups) is work of this scan: taken off its back-end budget
+            self._front_end_charge += FINISH_UNITS_PER_TILE * done.grid.n_tiles
             frame = self._local[done.anchor]
             done.finish([self._local[k].relative_to(frame) for k in done.nodes], cfg.loop_unknown_value,
                         self._loop_kernel)
@@ -1488,18 +1503,21 @@ class SubmapSlam:
         """Node ``n`` (front-end pose ``local``) joins the submap graph: a new node there when it anchors a
         new submap (tied to the previous anchor by the chain of sequential edges between them), else it
         rides on its submap's anchor."""
+        if n >= len(self._block):
+            self._block = np.concatenate((self._block, np.zeros_like(self._block)))
+            self._rel = np.concatenate((self._rel, np.zeros_like(self._rel)))
         if new_block or not self._anchors:
             b = self._submap_graph.add_node(self.graph.pose(n))
             if b:
                 a = self._anchors[-1]
                 self._submap_graph.add_edge(b - 1, b, local.relative_to(self._local[a]), self._chain_information(a, n))
             self._anchors.append(n)
-            self._block.append(b)
-            self._rel.append((0.0, 0.0, 0.0))
+            self._block[n] = b
+            self._rel[n] = 0.0
         else:
             r = local.relative_to(self._local[self._anchors[-1]])
-            self._block.append(len(self._anchors) - 1)
-            self._rel.append((r.x, r.y, r.theta))
+            self._block[n] = len(self._anchors) - 1
+            self._rel[n] = (r.x, r.y, r.theta)
 
     def _chain_information(self, a: int, n: int) -> np.ndarray:
         """The information of the chain of sequential edges from node a to node n, as one edge (first
@@ -1516,16 +1534,17 @@ class SubmapSlam:
         """A loop edge: in the node graph as found, in the submap graph from the anchor's node to node n's
         submap's anchor (the measurement carried by n's pose on its anchor, the information with it)."""
         self.graph.add_edge(anchor, n, z, self._loop_info, robust=True)
-        r = Pose2D(*self._rel[n])
+        r = Pose2D(*map(float, self._rel[n]))
         m = _adjoint(r)
         info = m.T @ self._loop_info @ m
-        self._submap_graph.add_edge(self._block[anchor], self._block[n], z.compose(r.inverse()),
+        self._submap_graph.add_edge(int(self._block[anchor]), int(self._block[n]), z.compose(r.inverse()),
                                     0.5 * (info + info.T), robust=True)
 
     def _sync_poses(self) -> None:
         """Every node's pose from its submap's anchor in the submap graph."""
-        a = self._submap_graph.poses()[np.asarray(self._block, dtype=np.int64)]
-        rel = np.asarray(self._rel, dtype=np.float64).reshape(-1, 3)
+        n = self.graph.n_nodes
+        a = self._submap_graph.poses()[self._block[:n]]
+        rel = self._rel[:n]
         c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
         out = np.column_stack((a[:, 0] + c * rel[:, 0] - s * rel[:, 1], a[:, 1] + s * rel[:, 0] + c * rel[:, 1],
                                a[:, 2] + rel[:, 2]))
@@ -1552,8 +1571,9 @@ class SubmapSlam:
         self.n_loop_rejected += 1
         self.n_loop_closures -= 1
 
-    def _run_optimization(self) -> None:
-        """Work on the submap graph's optimisation for at most ``optimize_iterations_per_scan`` iterations.
+    def _run_optimization(self) -> int:
+        """Work on the submap graph's optimisation for at most ``optimize_iterations_per_scan`` iterations;
+        returns what they are charged to the back end's budget (:data:`STEP_UNITS_PER_EDGE`).
 
         An optimisation starts once loops have been added and ``optimize_every`` nodes have passed: a
         few iterations ("settle"); then, while a loop edge disagrees with the graph (beyond
@@ -1565,12 +1585,14 @@ class SubmapSlam:
         job = self._opt_job
         if job is None:
             if not (self._pending_loops and self._since_optimize >= cfg.optimize_every):
-                return
+                return 0
             job = self._opt_job = _OptimizationJob()
             self._pending_loops = 0
             self._since_optimize = 0
             self.n_optimizations += 1
+        charged = 0
         for _ in range(cfg.optimize_iterations_per_scan):
+            charged += STEP_UNITS_PER_EDGE * self._submap_graph.n_edges
             taken, job.damping, change = self._submap_graph.step(job.damping)
             self.n_optimizer_iterations += 1
             job.left -= 1
@@ -1591,7 +1613,7 @@ class SubmapSlam:
             self._opt_job = None
             break
         self._sync_poses()
-
+        return charged
 
     # --- loop closure ---
     def _queue_loops(self, n: int, points: np.ndarray) -> None:
@@ -1617,11 +1639,13 @@ class SubmapSlam:
                 continue
             self._loop_jobs.append(_LoopJob(n, s, pose.relative_to(self.graph.pose(s.anchor)), points))
 
-    def _run_loop_jobs(self) -> int:
-        """Work on the queued loop searches, oldest first, for ``loop_work_per_scan`` block scores (less
-        what the last scan ran over by); returns the loop edges added."""
+    def _run_loop_jobs(self, charged: int) -> int:
+        """Work on the queued loop searches, oldest first, for what is left of ``back_end_work_per_scan``
+        (block scores) once the optimisation's ``charged`` and what the last scan ran over by are taken
+        off; returns the loop edges added."""
         cfg = self.config
-        budget = cfg.loop_work_per_scan - self._loop_debt
+        available = cfg.back_end_work_per_scan - self._loop_debt
+        budget = available - charged
         used_total = 0
         closed = 0
         while self._loop_jobs and used_total < budget:
@@ -1633,8 +1657,8 @@ class SubmapSlam:
                 if found is not None:
                     self._add_loop_edge(job.submap.anchor, job.node, found)
                     closed += 1
-        self._loop_debt = max(0, used_total - budget)
-        self.last_loop_work = used_total
+        self._loop_debt = max(0, charged + used_total - available)
+        self.last_back_end_work = charged + used_total
         self.n_loop_closures += closed
         self._pending_loops += closed
         return closed
@@ -1662,8 +1686,9 @@ class SubmapSlam:
                 job.level += 1
                 if job.level == self._n_levels:
                     self._pyramids[s.anchor] = job.pyramid
-                    if len(self._pyramids) > PYRAMID_CACHE:
-                        self._pyramids.popitem(last=False)
+                    self._pyramid_bytes += job.pyramid.nbytes
+                    while self._pyramid_bytes > PYRAMID_CACHE_BYTES and len(self._pyramids) > 1:
+                        self._pyramid_bytes -= self._pyramids.popitem(last=False)[1].nbytes
                 return 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT, False, None
             pts = _subsample(job.points, cfg.loop_match_beams)
             reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
