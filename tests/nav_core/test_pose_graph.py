@@ -138,3 +138,50 @@ def test_scaling_a_consistent_graph_keeps_it_consistent():
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="scale factor"):
             g.scale(bad)
+
+
+def test_steps_reach_the_optimum_optimize_reaches():
+    # a noisy ring with a robust loop edge: step() a step at a time ends where optimize() ends
+    rng = np.random.default_rng(3)
+    graph = PoseGraph()
+    truth = [Pose2D(3.0 * math.cos(a), 3.0 * math.sin(a), a + math.pi / 2) for a in np.linspace(0, 2 * math.pi, 25)[:-1]]
+    for p in truth:
+        graph.add_node(Pose2D(p.x + rng.normal(0, 0.2), p.y + rng.normal(0, 0.2), p.theta + rng.normal(0, 0.1)))
+    info = information_matrix(0.05, math.radians(2.0))
+    for k in range(24):
+        z = truth[(k + 1) % 24].relative_to(truth[k])
+        graph.add_edge(k, (k + 1) % 24, Pose2D(z.x + rng.normal(0, 0.02), z.y, z.theta), info, robust=k == 23)
+    a, b = PoseGraph(), PoseGraph()
+    for g in (a, b):
+        for p in graph.poses():
+            g.add_node(Pose2D(*p))
+        for k in range(graph.n_edges):
+            g.add_edge(graph._edges_i[k], graph._edges_j[k], Pose2D(*graph._z[k]), graph._info[k], graph._robust[k])
+    a.optimize(max_iterations=50, tolerance=1e-12)
+    damping, taken_any = 1e-4, False
+    for _ in range(50):
+        taken, damping, change = b.step(damping)
+        taken_any |= taken
+        if taken and change < 1e-12:
+            break
+    assert taken_any
+    assert np.abs(a.poses() - b.poses()).max() < 1e-8
+    # a step that cannot lower the cost is not taken: at the optimum nothing moves
+    before = b.poses()
+    taken, _, change = b.step(1e-4)
+    assert np.abs(b.poses() - before).max() < 1e-9
+
+
+def test_remove_edge_drops_one_edge():
+    graph = PoseGraph()
+    for x in (0.0, 1.0, 2.0):
+        graph.add_node(Pose2D(x, 0.0, 0.0))
+    info = information_matrix(0.1, 0.1)
+    graph.add_edge(0, 1, Pose2D(1.0, 0.0, 0.0), info)
+    graph.add_edge(1, 2, Pose2D(1.0, 0.0, 0.0), info, robust=True)
+    graph.add_edge(0, 2, Pose2D(2.5, 0.0, 0.0), info)
+    graph.remove_edge(1)
+    assert graph.n_edges == 2 and graph._robust == [False, False]
+    assert (graph._edges_i, graph._edges_j) == ([0, 0], [1, 2])
+    with pytest.raises(IndexError):
+        graph.remove_edge(2)

@@ -1,6 +1,8 @@
 """Building-scale SLAM over growing submaps: the map grows, the lookups kept up to date about the
-changed cells equal lookups built from scratch, no-return beams clear space, the branch-and-bound
-loop search finds what an exhaustive search finds, loops close on a real log, runs repeat bit for bit."""
+changed cells equal lookups built from scratch, tiles are reused, no-return beams clear space, the
+branch-and-bound loop search finds what an exhaustive search finds (in one go or spread over calls),
+the back end's work per scan stays within its budget, loops close on a real log, runs repeat bit for
+bit."""
 
 import math
 from pathlib import Path
@@ -14,8 +16,10 @@ from nav_core.laser import LaserScan
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
 from nav_core.replay import main, replay_submap_slam, submap_config_for
-from nav_core.submap_slam import (SubmapSlam, SubmapSlamConfig, _branch_and_bound, _Grid, _level_score,
-                                  _pyramid, loop_angular_step)
+from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
+                                  SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
+                                  _branch_and_bound, _Grid, _level_score, _pyramid, _TilePool, _transform,
+                                  loop_angular_step)
 
 DATA = Path(__file__).parent / "data"
 INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
@@ -88,8 +92,6 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
     cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0)
     grid = _Grid(cfg, lookups=True)
     for pose, scan in corridor_log(25):
-        from nav_core.submap_slam import _beams, _transform
-
         ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
         grid.insert(pose.compose(scan.sensor_pose), _transform(ends, pose), has_hit)
     lo, coarse, fine_lookup = grid.dense("lo"), grid.dense("coarse"), grid.dense("fine")
@@ -235,3 +237,86 @@ def test_a_loop_edge_the_graph_cannot_agree_with_is_dropped():
     assert slam.graph.n_edges == 20
     assert np.allclose(slam.node_poses()[:, 0], 0.5 * np.arange(20), atol=1e-3)
     assert np.abs(slam.node_poses()[:, 1]).max() < 1e-3
+
+
+def test_branch_and_bound_spread_over_calls_ends_as_in_one_go():
+    rng = np.random.default_rng(7)
+    level0 = (rng.random((90, 110)) ** 5 * 255).astype(np.uint8)
+    pyr = _pyramid(level0, 4)
+    gx = rng.integers(15, 90, size=(5, 30))
+    gy = rng.integers(15, 70, size=(5, 30))
+    w = 12
+    for min_total, ex in ((0, (0, 0, -1)), (1500, (0, 0, -1)), (0, (3, -2, 2))):
+        once = _branch_and_bound(pyr, gx, gy, w, min_total, *ex)
+        st, stack, top = _bnb_state(pyr, gx, w)
+        calls, total_used = 0, 0
+        while st[0] != 2:
+            used = _bnb_advance(pyr, gx, gy, w, min_total, *ex, st, stack, top, 7)
+            assert used <= 7 + 4  # a call runs over its budget by one block's children at most
+            total_used += used
+            calls += 1
+        assert calls > 10 and total_used == st[7]
+        assert _bnb_result(st) == once
+    # ``first``: stops at a pose beating the minimum, which the full search would accept too
+    best = _branch_and_bound(pyr, gx, gy, w, 0, 0, 0, -1)
+    st, stack, top = _bnb_state(pyr, gx, w)
+    _bnb_advance(pyr, gx, gy, w, best[3] // 2, 0, 0, -1, st, stack, top, 1 << 30, True)
+    a, ix, iy, total = _bnb_result(st)
+    assert total > best[3] // 2 and _level_score(level0, 1, gx, gy, a, ix, iy) == total
+    st, stack, top = _bnb_state(pyr, gx, w)
+    _bnb_advance(pyr, gx, gy, w, best[3], 0, 0, -1, st, stack, top, 1 << 30, True)
+    assert _bnb_result(st)[3] == -1  # nothing beats the best
+
+
+def test_tiles_given_back_are_cleared_and_reused():
+    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0)
+    pool = _TilePool(True, 16)
+    items = corridor_log(6)
+    grids = []
+    for _ in range(2):
+        grid = _Grid(cfg, lookups=True, pool=pool)
+        for pose, scan in items:
+            ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
+            grid.insert(pose.compose(scan.sensor_pose), _transform(ends, pose), has_hit)
+        grids.append((grid.n_tiles, grid.dense("lo"), grid.dense("fine"), grid.n_occupied))
+        grid.release()
+        while pool.clear(5):
+            pass
+    assert grids[0][0] > 16  # the pool grew to hold the first grid ...
+    capacity = pool.capacity
+    assert pool.n_in_use == 0
+    # ... and the second, the same scans again, took the cleared tiles: no growth, the same grid
+    assert pool.capacity == capacity
+    assert grids[1][0] == grids[0][0] and grids[1][3] == grids[0][3]
+    assert np.array_equal(grids[1][1], grids[0][1]) and np.array_equal(grids[1][2], grids[0][2])
+    # the scratch counters are zero between insertions, cleared tiles hold nothing
+    assert not pool.hits.any() and not pool.misses.any() and not pool.lo.any() and not pool.seen.any()
+
+
+def test_the_back_end_stays_within_its_budget_per_scan(intel_drifted):
+    log, truth = intel_drifted
+    budget = 6000
+    config = submap_config_for(log, back_end_work_per_scan=budget)
+    slam = SubmapSlam(config)
+    work, charged_max = [], 0
+    for item in log.scans:
+        slam.process(item.odom, item.scan)
+        work.append(slam.last_back_end_work)
+    work = np.array(work)
+    # what one step may overshoot by: the refinement, a pyramid level, an optimisation step, a finish
+    level = max(s.coarse_u8.size for s in slam._submaps if s.coarse_u8 is not None) // PYRAMID_CELLS_PER_UNIT + 1
+    step = STEP_UNITS_PER_EDGE * slam._submap_graph.n_edges
+    finish = FINISH_UNITS_PER_TILE * max(1, max(s.fine_u8.size // 1024 for s in slam._submaps if s.fine_u8 is not None))
+    assert work.max() <= budget + max(REFINE_UNITS, level, step) + finish
+    # overshoot is paid back by the next scans: on average the budget holds
+    assert work.mean() <= budget * 1.02
+    # and the searches were done, a little at a time, and closed loops
+    assert slam.n_loop_searches > 50 and slam.n_loop_closures > 10
+    assert slam.n_optimizations > 0 and slam.n_optimizer_iterations > 5
+    # every node rides on its submap's anchor in the submap graph
+    poses = slam.node_poses()
+    anchors = slam._submap_graph.poses()
+    for n in (0, 57, len(poses) - 1):
+        a = Pose2D(*anchors[slam._block[n]])
+        p = a.compose(Pose2D(*slam._rel[n]))
+        assert np.allclose([p.x, p.y], poses[n, :2], atol=1e-9)
