@@ -129,17 +129,26 @@ def slam_config_for(log: SensorLog, resolution: float = 0.05, margin: float = 1.
     return SlamConfig(**fields)
 
 
+SUBMAP_ODOMETRY_PRIOR_WEIGHT = 0.7
+"""The replay's odometry prior weight for the submap SLAM: for wheel odometry good to a few percent
+(bench_slam_log's noise model). The front end alone wanders by centimetres between sparse hits; a prior
+this strong holds it to the odometry's short-range shape. Odometry several times worse needs a weaker
+one (``--odometry-prior-weight``, e.g. 0.05 or 0.2): at three times that noise, 0.7 loses the ACES
+building's loops."""
+
+
 def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
     """A :class:`SubmapSlamConfig` for a log: no map rectangle (the submaps and the map grow with what is
     seen), returns used up to the LiDAR's reach in this log (:func:`_reach`, at most 30 m), no-return
-    beams traced free for 5 m (at most the reach), at ``resolution`` [m/cell]; ``overrides`` replace any
-    field."""
+    beams traced free for 5 m (at most the reach), the odometry prior weighted
+    :data:`SUBMAP_ODOMETRY_PRIOR_WEIGHT`, at ``resolution`` [m/cell]; ``overrides`` replace any field."""
     if not len(log):
         raise ConfigError("log", "holds no scan")
     reach = min(max(_reach(log), 1.0), 30.0)
     fields = dict(resolution=resolution, max_range=reach, no_return_range=min(5.0, reach),
                   hit_depth=min(0.01, 0.5 * resolution), coarse_sigma=max(0.05, resolution),
-                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution))
+                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution),
+                  odometry_prior_weight=SUBMAP_ODOMETRY_PRIOR_WEIGHT)
     fields.update(overrides)
     return SubmapSlamConfig(**fields)
 
@@ -311,6 +320,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="--slam: 'grid', nav_core.slam on one map rectangle sized from the log (the default), or "
                         "'submap', nav_core.submap_slam: growing submaps, per-scan cost bounded by the LiDAR's "
                         "reach, loop closure by branch and bound (--margin does not apply)")
+    p.add_argument("--odometry-prior-weight", type=float, default=None,
+                   help=f"--backend submap: the front end's odometry prior weight (default: "
+                        f"{SUBMAP_ODOMETRY_PRIOR_WEIGHT}, for odometry good to a few percent; lower it for worse odometry)")
     p.add_argument("--max-scans", type=int, default=None, help="replay only the first N scans")
     p.add_argument("--format", choices=["tum", "csv"], default="tum", help="trajectory file format (default: tum)")
     p.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
@@ -334,7 +346,9 @@ def main(argv: list[str] | None = None) -> int:
             log.scans = log.scans[:args.max_scans]
         if args.slam:
             if args.backend == "submap":
-                config = submap_config_for(log, args.resolution)
+                extra = {} if args.odometry_prior_weight is None else \
+                    {"odometry_prior_weight": args.odometry_prior_weight}
+                config = submap_config_for(log, args.resolution, **extra)
                 result = replay_submap_slam(log, config)
             else:
                 config = slam_config_for(log, args.resolution, args.margin)
