@@ -49,6 +49,7 @@ __all__ = [
     "ReplayResult",
     "slam_config_for",
     "submap_config_for",
+    "SUBMAP_ODOMETRY_PRIOR_WEIGHT",
     "replay_submap_slam",
     "amcl_config_for",
     "replay_slam",
@@ -322,7 +323,8 @@ def _parser() -> argparse.ArgumentParser:
                         "reach, loop closure by branch and bound (--margin does not apply)")
     p.add_argument("--odometry-prior-weight", type=float, default=None,
                    help=f"--backend submap: the front end's odometry prior weight (default: "
-                        f"{SUBMAP_ODOMETRY_PRIOR_WEIGHT}, for odometry good to a few percent; lower it for worse odometry)")
+                        f"{SUBMAP_ODOMETRY_PRIOR_WEIGHT}, for odometry good to a few percent; lower it for "
+                        f"worse odometry)")
     p.add_argument("--max-scans", type=int, default=None, help="replay only the first N scans")
     p.add_argument("--format", choices=["tum", "csv"], default="tum", help="trajectory file format (default: tum)")
     p.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),

@@ -7,8 +7,11 @@ guessed beforehand, and the cost grows with its area). :class:`SubmapSlam`
 is organised the way Cartographer and slam_toolbox are:
 
 * **Submaps.** Scans are inserted into local submaps, each a log-odds grid
-  in the frame of its first scan's pose graph node, which grows (in chunks)
-  to hold whatever its scans see. Two submaps are active at a time: every
+  in the frame of its first scan's pose graph node, stored in 32 x 32 cell
+  tiles taken from a pool shared by all submaps where the beams reach: a
+  submap grows by taking tiles (nothing is copied), and a finished one gives
+  its tiles back, to be cleared a few a scan and handed out again, so that
+  memory and cost follow what was seen. Two submaps are active at a time: every
   ``scans_per_submap`` scans a new one starts, every scan goes into both, and
   a submap is finished once it holds ``2 x scans_per_submap`` scans, so the
   older active one always holds at least ``scans_per_submap`` scans to match
@@ -32,9 +35,9 @@ is organised the way Cartographer and slam_toolbox are:
   consecutive nodes' local poses give the sequential edges.
 * **Pose graph and loop closure.** Every accepted scan is a node of a
   :class:`~nav_core.pose_graph.PoseGraph`, tied to the previous one by the
-  front end's relative pose. Every ``loop_every`` nodes, the newest node's
-  scan is matched against finished submaps near it (their centre within
-  ``loop_search_distance`` of the node's pose): a branch-and-bound search
+  front end's relative pose. Every ``loop_every`` nodes, searches of the
+  newest node's scan against finished submaps near it (their centre within
+  ``loop_search_distance`` of the node's pose) are queued: a branch-and-bound search
   (Cartographer's fast correlative matcher: max-pooled lookup pyramids give
   an upper bound of the score of every pose in a block of the window, so
   most of the window is never scored) finds the best pose within
@@ -47,9 +50,27 @@ is organised the way Cartographer and slam_toolbox are:
   ``loop_ambiguity_radius`` scoring ``loop_ambiguity_ratio`` of it (a
   corridor) is refined and becomes an edge from the submap's anchor node,
   under a Huber kernel. Submaps driven past within ``loop_min_travel`` are
-  left out (the sequential edges tie them already). The graph is optimised once loops have been
-  added and ``optimize_every`` nodes have passed; submaps move with their
-  anchors, so the front end carries on in the corrected frame.
+  left out (the sequential edges tie them already).
+* **Bounded work per scan.** No scan pays for a whole loop search or a whole
+  optimisation: the back end gets ``back_end_work_per_scan`` work units a
+  scan (a unit: one lookup per point of the loop scan, about 0.2 us), and
+  carries its jobs on over as many scans as they take. The queued searches
+  run oldest first; the branch and bound stops mid-search and resumes where
+  it was (ending exactly as it would in one go), a submap's pyramid is built
+  a level a step, and a step that runs over the budget (a refinement, a
+  pyramid level) is paid back by the next scans. Online optimisation works
+  on a submap graph: a node per submap's anchor, which the nodes of its
+  submap ride on (their poses on it fixed by the front end), tied by the
+  sequential chains between anchors (their information carried along the
+  chain) and by the loop edges moved onto the anchors. Once loops have been
+  added and ``optimize_every`` nodes have passed, it runs one
+  Levenberg-Marquardt step a scan (:meth:`~nav_core.pose_graph.PoseGraph.step`,
+  charged to the same budget by the graph's edges): a few steps, then, while
+  a loop edge disagrees with the graph (``loop_reject_distance``,
+  ``loop_reject_angle``), steps to convergence and the worst such edge
+  dropped. Finishing a submap is charged to its scan's budget as well.
+  :meth:`SubmapSlam.finish` optimises the whole node graph once at the end.
+  The front end carries on in the corrected frame.
 * **The map** (:meth:`SubmapSlam.occupancy_grid`) is rendered from every
   node's scan at its optimised pose into a grid spanning what was seen.
 
@@ -58,10 +79,15 @@ Deterministic: no randomness; numba kernels (``cache=True``) for the hot loops.
 Limits (``python -m benchmarks.bench_slam_log``): the likelihood field about
 each cell's mean hit is bumpy between the hits of 1-degree beams, which
 are centimetres apart on a wall, so that the front end alone wanders by a
-few centimetres even on noise-free scans; and loop closure is a chain of
-accept/reject decisions, so that a tiny change (another submap size,
-another growth step) can close a building's big loop, or miss it, on a
-given log.
+few centimetres even on noise-free scans (a strong odometry prior, as the
+replay's building configuration sets, holds it, as long as the odometry is
+good to a few percent); loop closure is a chain of accept/reject decisions,
+so that a tiny change can close a building's big loop, or miss it, on a
+given log; and a loop edge comes some scans after its scan (more when many
+searches queue up), searches beyond ``loop_queue_length`` waiting are
+dropped. The online optimisation's step is a sparse factorisation of the
+submap graph, whose cost grows with the graph (about 2 ms for the Intel
+lab's 182 submaps).
 """
 
 from __future__ import annotations
@@ -1464,13 +1490,15 @@ class SubmapSlam:
         inv_var_lin = 1.0 / (cfg.prior_linear_sigma * inv) ** 2
         inv_var_ang = 1.0 / cfg.prior_angular_sigma**2
         x, y, th, _ = _coarse_search(
-            grid.table, grid.pool.coarse, np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), x0, y0, predicted.theta,
+            grid.table, grid.pool.coarse, np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), x0, y0,
+            predicted.theta,
             int(round(cfg.coarse_linear_window / cfg.coarse_linear_step)), lin_step,
             int(round(cfg.coarse_angular_window / cfg.coarse_angular_step)), cfg.coarse_angular_step,
             inv_var_lin, inv_var_ang, cfg.odometry_prior_weight)
         fine_pts = _subsample(points, cfg.max_refine_beams) * inv
         x, y, th, resp = _refine(
-            grid.table, grid.pool.fine, 0.0, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]), x, y, th,
+            grid.table, grid.pool.fine, 0.0, np.ascontiguousarray(fine_pts[:, 0]), np.ascontiguousarray(fine_pts[:, 1]),
+            x, y, th,
             x0, y0, predicted.theta, lin_step, cfg.coarse_angular_step, cfg.fine_linear_resolution * inv,
             cfg.fine_angular_resolution, inv_var_lin, inv_var_ang, cfg.odometry_prior_weight, 8)
         return Pose2D((x + grid.off_x) * grid.res, (y + grid.off_y) * grid.res, wrap_angle(th)), float(resp)
@@ -1559,7 +1587,8 @@ class SubmapSlam:
         if not robust.any():
             return 0.0, -1
         e = self.graph.edge_errors()[robust]
-        excess = np.maximum(np.hypot(e[:, 0], e[:, 1]) / cfg.loop_reject_distance, np.abs(e[:, 2]) / cfg.loop_reject_angle)
+        excess = np.maximum(np.hypot(e[:, 0], e[:, 1]) / cfg.loop_reject_distance,
+                            np.abs(e[:, 2]) / cfg.loop_reject_angle)
         k = int(np.argmax(excess))
         return float(excess[k]), k
 

@@ -144,7 +144,8 @@ def test_steps_reach_the_optimum_optimize_reaches():
     # a noisy ring with a robust loop edge: step() a step at a time ends where optimize() ends
     rng = np.random.default_rng(3)
     graph = PoseGraph()
-    truth = [Pose2D(3.0 * math.cos(a), 3.0 * math.sin(a), a + math.pi / 2) for a in np.linspace(0, 2 * math.pi, 25)[:-1]]
+    angles = np.linspace(0, 2 * math.pi, 25)[:-1]
+    truth = [Pose2D(3.0 * math.cos(a), 3.0 * math.sin(a), a + math.pi / 2) for a in angles]
     for p in truth:
         graph.add_node(Pose2D(p.x + rng.normal(0, 0.2), p.y + rng.normal(0, 0.2), p.theta + rng.normal(0, 0.1)))
     info = information_matrix(0.05, math.radians(2.0))

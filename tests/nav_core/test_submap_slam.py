@@ -15,7 +15,7 @@ from nav_core.geometry import Pose2D
 from nav_core.laser import LaserScan
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
-from nav_core.replay import main, replay_submap_slam, submap_config_for
+from nav_core.replay import SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam, submap_config_for
 from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
                                   SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
                                   _branch_and_bound, _Grid, _level_score, _pyramid, _TilePool, _transform,
@@ -215,7 +215,12 @@ def test_the_command_line_maps_with_submaps(tmp_path):
     assert main([str(INTEL), "--slam", "--backend", "submap", "--max-scans", "80", "--out", str(out)]) == 0
     summary = json.loads((out / "replay.json").read_text())
     assert summary["backend"] == "submap" and summary["scans"] == 80
+    assert summary["slam_config"]["odometry_prior_weight"] == SUBMAP_ODOMETRY_PRIOR_WEIGHT
     assert (out / "map.pgm").is_file()
+    # a weaker odometry prior for poorer odometry
+    assert main([str(INTEL), "--slam", "--backend", "submap", "--max-scans", "20", "--odometry-prior-weight", "0.2",
+                 "--out", str(out)]) == 0
+    assert json.loads((out / "replay.json").read_text())["slam_config"]["odometry_prior_weight"] == 0.2
 
 
 def test_a_loop_edge_the_graph_cannot_agree_with_is_dropped():
@@ -298,7 +303,7 @@ def test_the_back_end_stays_within_its_budget_per_scan(intel_drifted):
     budget = 6000
     config = submap_config_for(log, back_end_work_per_scan=budget)
     slam = SubmapSlam(config)
-    work, charged_max = [], 0
+    work = []
     for item in log.scans:
         slam.process(item.odom, item.scan)
         work.append(slam.last_back_end_work)
