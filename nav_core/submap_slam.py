@@ -224,7 +224,7 @@ class SubmapSlamConfig:
     max_refine_beams: int = 400
     min_map_cells: int = 20
     loop_every: int = 2
-    back_end_work_per_scan: int = 20_000
+    back_end_work_per_scan: int = 16_000
     loop_queue_length: int = 32
     loop_search_distance: float = 10.0
     loop_submaps_per_search: int = 2
@@ -1278,6 +1278,11 @@ class SubmapSlam:
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
         self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
         self._pyramid_bytes = 0
+        # the finished submaps, and for the loop search their anchors, newest nodes and centres (local frame)
+        self._finished: list[_Submap] = []
+        self._finished_anchor = np.zeros(16, dtype=np.int64)
+        self._finished_last = np.zeros(16, dtype=np.int64)
+        self._finished_centre = np.zeros((16, 2))
         # room for the tiles of about three submaps, each as wide as the LiDAR's reach both ways (pages
         # never written cost no memory); the pool doubles if that is not enough
         side = int(math.ceil(2.0 * cfg.max_range / (cfg.resolution * TILE))) + 3
@@ -1525,6 +1530,15 @@ class SubmapSlam:
             frame = self._local[done.anchor]
             done.finish([self._local[k].relative_to(frame) for k in done.nodes], cfg.loop_unknown_value,
                         self._loop_kernel)
+            k = len(self._finished)
+            if k == len(self._finished_anchor):
+                self._finished_anchor = np.concatenate((self._finished_anchor, np.zeros_like(self._finished_anchor)))
+                self._finished_last = np.concatenate((self._finished_last, np.zeros_like(self._finished_last)))
+                self._finished_centre = np.concatenate((self._finished_centre, np.zeros_like(self._finished_centre)))
+            self._finished.append(done)
+            self._finished_anchor[k] = done.anchor
+            self._finished_last[k] = done.nodes[-1]
+            self._finished_centre[k] = done.centre
 
     # --- the submap graph and its optimisation, spread over scans ---
     def _add_to_submap_graph(self, n: int, local: Pose2D, new_block: bool) -> None:
@@ -1649,20 +1663,21 @@ class SubmapSlam:
         """Queue loop searches of node ``n``'s scan against the finished submaps near it (the nearest
         ``loop_submaps_per_search``); dropped when ``loop_queue_length`` searches wait already."""
         cfg = self.config
-        finished = [s for s in self._submaps if s.grid is None]
-        travel = self._travel[n]
-        finished = [s for s in finished if travel - self._travel[s.nodes[-1]] >= cfg.loop_min_travel]
-        if not finished or cfg.loop_submaps_per_search == 0:
+        k = len(self._finished)
+        if not k or cfg.loop_submaps_per_search == 0:
             return
+        # the finished submaps' centres in the map frame, from their anchors in the submap graph
+        anchors = self._finished_anchor[:k]
+        a = self._submap_graph.poses()[self._block[anchors]]
+        c, si = np.cos(a[:, 2]), np.sin(a[:, 2])
+        cx, cy = self._finished_centre[:k, 0], self._finished_centre[:k, 1]
         pose = self.graph.pose(n)
-        cands = []
-        for s in finished:
-            c = self.graph.pose(s.anchor).compose(Pose2D(s.centre[0], s.centre[1], 0.0))
-            d = math.hypot(c.x - pose.x, c.y - pose.y)
-            if d <= cfg.loop_search_distance:
-                cands.append((d, s.anchor, s))
-        cands.sort(key=lambda t: (t[0], t[1]))
-        for _, _, s in cands[: cfg.loop_submaps_per_search]:
+        d = np.hypot(a[:, 0] + c * cx - si * cy - pose.x, a[:, 1] + si * cx + c * cy - pose.y)
+        travel = np.asarray(self._travel)
+        ok = (travel[n] - travel[self._finished_last[:k]] >= cfg.loop_min_travel) & (d <= cfg.loop_search_distance)
+        idx = np.flatnonzero(ok)
+        idx = idx[np.lexsort((anchors[idx], d[idx]))]  # nearest first, ties by anchor
+        for s in (self._finished[i] for i in idx[: cfg.loop_submaps_per_search]):
             if len(self._loop_jobs) >= cfg.loop_queue_length:
                 self.n_loop_dropped += 1
                 continue
