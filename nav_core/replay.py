@@ -134,8 +134,8 @@ SUBMAP_ODOMETRY_PRIOR_WEIGHT = 0.7
 """The replay's odometry prior weight for the submap SLAM: for wheel odometry good to a few percent
 (bench_slam_log's noise model). The front end alone wanders by centimetres between sparse hits; a prior
 this strong holds it to the odometry's short-range shape. Odometry several times worse needs a weaker
-one (``--odometry-prior-weight``, e.g. 0.05 or 0.2): at three times that noise, 0.7 loses the ACES
-building's loops."""
+one (``--odometry-prior-weight``, e.g. 0.2): at three times that noise, 0.7 loses the ACES building's
+loops, where 0.2 keeps them."""
 
 
 def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
