@@ -1334,7 +1334,11 @@ class SubmapSlam:
         return self.graph.poses()
 
     def finish(self, iterations: int = 30) -> None:
-        """A last optimisation of the graph with every loop edge found (call once the log is over)."""
+        """Once the log is over: the loop searches still queued are run to the end, then the whole node
+        graph is optimised with every loop edge found."""
+        while self._loop_jobs:
+            self._run_loop_jobs(0, budget=1 << 60)
+        self._loop_debt = 0
         if self._pending_loops or self.n_optimizations:
             self._optimize(iterations)
 
@@ -1683,12 +1687,12 @@ class SubmapSlam:
                 continue
             self._loop_jobs.append(_LoopJob(n, s, pose.relative_to(self.graph.pose(s.anchor)), points))
 
-    def _run_loop_jobs(self, charged: int) -> int:
+    def _run_loop_jobs(self, charged: int, budget: int | None = None) -> int:
         """Work on the queued loop searches, oldest first, for what is left of ``back_end_work_per_scan``
-        (block scores) once the optimisation's ``charged`` and what the last scan ran over by are taken
-        off; returns the loop edges added."""
+        (block scores; ``budget`` instead when given) once the optimisation's ``charged`` and what the
+        last scan ran over by are taken off; returns the loop edges added."""
         cfg = self.config
-        available = cfg.back_end_work_per_scan - self._loop_debt
+        available = (cfg.back_end_work_per_scan if budget is None else budget) - self._loop_debt
         budget = available - charged
         used_total = 0
         closed = 0
