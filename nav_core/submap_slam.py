@@ -57,8 +57,9 @@ is organised the way Cartographer and slam_toolbox are:
   carries its jobs on over as many scans as they take. The queued searches
   run oldest first; the branch and bound stops mid-search and resumes where
   it was (ending exactly as it would in one go), a submap's pyramid is built
-  a level a step, and a step that runs over the budget (a refinement, a
-  pyramid level) is paid back by the next scans. Online optimisation works
+  a level a step, and a refinement or a pyramid level that does not fit in
+  what is left waits for the next scan (unless it is the scan's first step,
+  whose overrun the next scans pay back). Online optimisation works
   on a submap graph: a node per submap's anchor, which the nodes of its
   submap ride on (their poses on it fixed by the front end), tied by the
   sequential chains between anchors (their information carried along the
@@ -1698,7 +1699,10 @@ class SubmapSlam:
         closed = 0
         while self._loop_jobs and used_total < budget:
             job = self._loop_jobs[0]
-            used, done, found = self._advance_loop_job(job, budget - used_total)
+            # a step that does not fit in what is left waits for the next scan, unless it is the first
+            used, done, found = self._advance_loop_job(job, budget - used_total, used_total > 0)
+            if not used and not done:
+                break
             used_total += used
             if done:
                 self._loop_jobs.popleft()
@@ -1711,13 +1715,20 @@ class SubmapSlam:
         self._pending_loops += closed
         return closed
 
-    def _advance_loop_job(self, job: _LoopJob, budget: int) -> tuple[int, bool, Pose2D | None]:
+    def _advance_loop_job(self, job: _LoopJob, budget: int, may_wait: bool = False
+                          ) -> tuple[int, bool, Pose2D | None]:
         """One step of a loop search, about ``budget`` block scores at most (a pyramid level or the
-        refinement may run over by their own cost); returns (block scores charged, finished, the edge's
-        measurement or None)."""
+        refinement run over by their own cost, or, with ``may_wait``, do nothing when they do not fit);
+        returns (block scores charged, finished, the edge's measurement or None)."""
         cfg = self.config
         res = cfg.resolution
         s = job.submap
+        level_cost = 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT
+        if may_wait and level_cost > budget and job.stage == 0 and job.level < self._n_levels \
+                and s.anchor not in self._pyramids:
+            return 0, False, None
+        if may_wait and REFINE_UNITS > budget and job.stage == 3:
+            return 0, False, None
         if job.stage == 0:  # the submap's pyramid: cached, or built a level at a time
             if job.pyramid is None:
                 pyr = self._pyramids.get(s.anchor)
@@ -1728,7 +1739,7 @@ class SubmapSlam:
                     job.pyramid = np.empty((self._n_levels,) + s.coarse_u8.shape, dtype=np.uint8)
                     job.pyramid[0] = s.coarse_u8
                     job.level = 1
-                    return 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT, False, None
+                    return level_cost, False, None
             if job.level < self._n_levels:
                 _pyramid_level(job.pyramid, job.level)
                 job.level += 1
@@ -1737,7 +1748,7 @@ class SubmapSlam:
                     self._pyramid_bytes += job.pyramid.nbytes
                     while self._pyramid_bytes > PYRAMID_CACHE_BYTES and len(self._pyramids) > 1:
                         self._pyramid_bytes -= self._pyramids.popitem(last=False)[1].nbytes
-                return 1 + s.coarse_u8.size // PYRAMID_CELLS_PER_UNIT, False, None
+                return level_cost, False, None
             pts = _subsample(job.points, cfg.loop_match_beams)
             reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
             dth = loop_angular_step(res, reach)
