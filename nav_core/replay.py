@@ -49,6 +49,7 @@ __all__ = [
     "ReplayResult",
     "slam_config_for",
     "submap_config_for",
+    "SUBMAP_ODOMETRY_PRIOR_WEIGHT",
     "replay_submap_slam",
     "amcl_config_for",
     "replay_slam",
@@ -68,7 +69,9 @@ class ReplayResult:
 
     trajectory: (N, 4) [stamp s, x m, y m, yaw rad] map-frame pose after each scan (the online
         estimate, as the robot had it then);
-    times: (N,) wall time of each scan's update [s]; grid: the map (SLAM), else None;
+    times: (N,) wall time of each scan's update [s]; cpu_times: (N,) the process's CPU time in it [s]
+        (time.process_time: less sensitive than wall time to other work on a shared machine);
+    grid: the map (SLAM), else None;
     integrated: scans added to the map (SLAM); matched: scans whose match was accepted (SLAM);
     loop_closures: loop-closure edges (SLAM);
     final_trajectory: (N, 4) the same scans' poses after the last pose-graph optimisation (SLAM: every
@@ -82,6 +85,7 @@ class ReplayResult:
     matched: int = 0
     loop_closures: int = 0
     final_trajectory: np.ndarray | None = None
+    cpu_times: np.ndarray | None = None
 
 
 def _reach(log: SensorLog) -> float:
@@ -126,17 +130,26 @@ def slam_config_for(log: SensorLog, resolution: float = 0.05, margin: float = 1.
     return SlamConfig(**fields)
 
 
+SUBMAP_ODOMETRY_PRIOR_WEIGHT = 0.7
+"""The replay's odometry prior weight for the submap SLAM: for wheel odometry good to a few percent
+(bench_slam_log's noise model). The front end alone wanders by centimetres between sparse hits; a prior
+this strong holds it to the odometry's short-range shape. Odometry several times worse needs a weaker
+one (``--odometry-prior-weight``, e.g. 0.2): at three times that noise, 0.7 loses the ACES building's
+loops, where 0.2 keeps them."""
+
+
 def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
     """A :class:`SubmapSlamConfig` for a log: no map rectangle (the submaps and the map grow with what is
     seen), returns used up to the LiDAR's reach in this log (:func:`_reach`, at most 30 m), no-return
-    beams traced free for 5 m (at most the reach), at ``resolution`` [m/cell]; ``overrides`` replace any
-    field."""
+    beams traced free for 5 m (at most the reach), the odometry prior weighted
+    :data:`SUBMAP_ODOMETRY_PRIOR_WEIGHT`, at ``resolution`` [m/cell]; ``overrides`` replace any field."""
     if not len(log):
         raise ConfigError("log", "holds no scan")
     reach = min(max(_reach(log), 1.0), 30.0)
     fields = dict(resolution=resolution, max_range=reach, no_return_range=min(5.0, reach),
                   hit_depth=min(0.01, 0.5 * resolution), coarse_sigma=max(0.05, resolution),
-                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution))
+                  fine_sigma=max(0.025, 0.5 * resolution), coarse_linear_step=max(0.05, resolution),
+                  odometry_prior_weight=SUBMAP_ODOMETRY_PRIOR_WEIGHT)
     fields.update(overrides)
     return SubmapSlamConfig(**fields)
 
@@ -149,7 +162,7 @@ def replay_submap_slam(log: SensorLog, config: SubmapSlamConfig, max_scans: int 
     run = _GraphReplay(slam, log, max_scans)
     slam.finish()
     return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, slam.n_matched,
-                        slam.n_loop_closures, run.final_trajectory(slam.graph))
+                        slam.n_loop_closures, run.final_trajectory(slam.graph), run.cpu_times)
 
 
 def amcl_config_for(grid: OccupancyGrid, **overrides) -> AmclConfig:
@@ -174,12 +187,12 @@ def replay_slam(log: SensorLog, config: SlamConfig, max_scans: int | None = None
     if slam.n_loop_closures:
         slam.rebuild_map()
     return ReplayResult(run.trajectory, run.times, slam.occupancy_grid(), slam.n_integrated, run.matched,
-                        slam.n_loop_closures, run.final_trajectory(slam.graph))
+                        slam.n_loop_closures, run.final_trajectory(slam.graph), run.cpu_times)
 
 
 class _GraphReplay:
     """Feeds a log's scans to a pose-graph SLAM (``process(odom, scan)``, ``map_to_odom``, ``graph``):
-    the online trajectory (stamp, x, y, yaw) after every scan, the time of each ``process``, the scans
+    the online trajectory (stamp, x, y, yaw) after every scan, the wall and CPU time of each ``process``, the scans
     it matched, and each scan's pose relative to the newest graph node when it was processed, so that
     :meth:`final_trajectory` can follow the nodes after the last optimisation."""
 
@@ -187,13 +200,16 @@ class _GraphReplay:
         scans = log.scans[:max_scans] if max_scans else log.scans
         self.trajectory = np.zeros((len(scans), 4))
         self.times = np.zeros(len(scans))
+        self.cpu_times = np.zeros(len(scans))
         self.matched = 0
         self._node_of = np.full(len(scans), -1, dtype=np.int64)
         self._offsets: list[Pose2D] = []
         for k, item in enumerate(scans):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             result = slam.process(item.odom, item.scan)
             self.times[k] = time.perf_counter() - t0
+            self.cpu_times[k] = time.process_time() - c0
             self.matched += int(result.matched)
             # the pose after any loop closure of this scan: the odometry through the map -> odom correction
             p = slam.map_to_odom.compose(item.odom)
@@ -305,6 +321,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="--slam: 'grid', nav_core.slam on one map rectangle sized from the log (the default), or "
                         "'submap', nav_core.submap_slam: growing submaps, per-scan cost bounded by the LiDAR's "
                         "reach, loop closure by branch and bound (--margin does not apply)")
+    p.add_argument("--odometry-prior-weight", type=float, default=None,
+                   help=f"--backend submap: the front end's odometry prior weight (default: "
+                        f"{SUBMAP_ODOMETRY_PRIOR_WEIGHT}, for odometry good to a few percent; lower it for "
+                        f"worse odometry)")
     p.add_argument("--max-scans", type=int, default=None, help="replay only the first N scans")
     p.add_argument("--format", choices=["tum", "csv"], default="tum", help="trajectory file format (default: tum)")
     p.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
@@ -328,7 +348,9 @@ def main(argv: list[str] | None = None) -> int:
             log.scans = log.scans[:args.max_scans]
         if args.slam:
             if args.backend == "submap":
-                config = submap_config_for(log, args.resolution)
+                extra = {} if args.odometry_prior_weight is None else \
+                    {"odometry_prior_weight": args.odometry_prior_weight}
+                config = submap_config_for(log, args.resolution, **extra)
                 result = replay_submap_slam(log, config)
             else:
                 config = slam_config_for(log, args.resolution, args.margin)
