@@ -1,12 +1,11 @@
 """ONNX selector benchmark: one decision's latency with onnxruntime and with the PyTorch policy, and their agreement.
 
 Run: ``python -m benchmarks.bench_onnx [--decisions N]`` (needs the ``onnx``
-extra). Exports the shipped agent (``ppo:ppo_fast``, an MLP) to a temporary
-ONNX selector (``policies.export``), and a SlotPolicy of :data:`SLOT_HIDDEN`
-hidden units (untrained, torch seed 0: latency depends on the shape, not on
-the weights) saved in the safe format and exported the same way. Collects N
+extra). Exports the MLP agent (``ppo:ppo_fast``) and the shipped selector
+(``ppo:ppo_slot``, a SlotPolicy) to temporary ONNX selectors
+(``policies.export``). Collects N
 observations (default 2000) with their action masks from
-EurobotMissionFast-v0 matches the shipped agent plays (seeds from
+EurobotMissionFast-v0 matches the MLP agent plays (seeds from
 :data:`FIRST_SEED`), and times ``predict(obs, action_masks=mask)`` one
 observation at a time for the four policies (MLP and slot, each through
 PyTorch's ``policies.make("ppo:PATH")`` and through onnxruntime), each
@@ -16,10 +15,10 @@ observation, after a warm-up of 100 decisions each; all on one thread
 session's own setting). Prints the mean, median and 99th percentile of a
 decision [us] for each, the speed-ups, and for each network the parity over
 those observations plus as many random ones in the observation space: the
-largest absolute difference of a logit on each (target 1e-5), the largest
-difference relative to max(1, |logit|) (random observations drive an
-untrained SlotPolicy's logits to hundreds, where one float32 ulp is above
-1e-5), and the share of identical masked choices (target 1).
+largest absolute difference of a logit on each (target 1e-5 on the matches'
+observations; none on the random ones), the largest
+difference relative to max(1, |logit|) (random observations can drive a
+network's logits to hundreds, where one float32 ulp is above 1e-5), and the share of identical masked choices (target 1).
 """
 
 from __future__ import annotations
@@ -36,7 +35,7 @@ from benchmarks.support.report import Figure, format_table
 
 ENV_ID = "EurobotMissionFast-v0"
 MODEL = "ppo:ppo_fast"
-SLOT_HIDDEN = 64
+SLOT_MODEL = "ppo:ppo_slot"  # the shipped selector
 FIRST_SEED = 70_000
 WARMUP = 100
 
@@ -85,17 +84,6 @@ def torch_logits(ppo, obs: np.ndarray) -> np.ndarray:
         return net.action_net(net.mlp_extractor.forward_actor(features)).numpy()
 
 
-def slot_model(env, path: Path, hidden: int = SLOT_HIDDEN) -> Path:
-    """An untrained SlotPolicy of ``hidden`` units (torch seed 0) written in the safe model format at ``path``."""
-    from sb3_contrib import MaskablePPO
-
-    from policies.model_format import save_maskable_ppo
-    from policies.slot_policy import SlotPolicy
-
-    model = MaskablePPO(SlotPolicy, env, policy_kwargs={"hidden": hidden}, seed=0, device="cpu")
-    return save_maskable_ppo(path, model)
-
-
 def parity(selector, ppo, obs: np.ndarray, masks: np.ndarray, real: int) -> dict[str, float]:
     """``selector`` against ``ppo``: the largest absolute logit difference on the first ``real`` observations and on
     the rest, the largest absolute PyTorch logit of the rest, the largest difference relative to max(1, |logit|), and
@@ -111,12 +99,15 @@ def parity(selector, ppo, obs: np.ndarray, masks: np.ndarray, real: int) -> dict
 
 
 def parity_figures(label: str, found: dict[str, float], real: int, total: int) -> list[Figure]:
-    """The parity of one network as figures (the absolute target 1e-5 on each half)."""
+    """The parity of one network as figures: the absolute target 1e-5 on the matches' observations; on random ones,
+    whose logits may run to thousands, the absolute difference is reported without a target (an ulp of float32
+    there is larger), and the relative one beside it."""
     return [
         Figure(f"{label} largest absolute logit difference, real observations", found["real"], "", 1e-5,
                note=f"{real} observations of the matches"),
-        Figure(f"{label} largest absolute logit difference, random observations", found["random"], "", 1e-5,
-               note=f"{total - real} random in the observation space; logits up to {found['random_logit']:.3g}"),
+        Figure(f"{label} largest absolute logit difference, random observations", found["random"], "",
+               note=f"{total - real} random in the observation space; logits up to {found['random_logit']:.3g} "
+                    f"(no target: an ulp of float32 there is {np.spacing(np.float32(found['random_logit'])):.2g})"),
         Figure(f"{label} largest logit difference relative to max(1, |logit|)", found["relative"], "",
                note=f"all {total}"),
         Figure(f"{label} identical masked choices", found["agreement"], "", 1.0, higher_is_better=True,
@@ -148,7 +139,7 @@ def run(decisions: int = 2000) -> list[Figure]:
         path = export_selector(MODEL, Path(tmp) / "selector.onnx")
         size_kb = path.stat().st_size / 1024
         selector = policies.make(f"onnx:{path}", env)
-        slot_spec = f"ppo:{slot_model(env, Path(tmp) / 'slot.safetensors')}"
+        slot_spec = SLOT_MODEL
         slot_path = export_selector(slot_spec, Path(tmp) / "slot.onnx", env_id=ENV_ID)
         slot_kb = slot_path.stat().st_size / 1024
         slot_ppo = policies.make(slot_spec, env)
@@ -173,7 +164,7 @@ def run(decisions: int = 2000) -> list[Figure]:
     p99 = {name: float(np.percentile(t, 99)) for name, t in us.items()}
     n = len(obs)
     where = f"{n} decisions of {matches} {ENV_ID} matches, one observation each"
-    slot_name = f"SlotPolicy hidden {SLOT_HIDDEN}"
+    slot_name = f"{SLOT_MODEL}, the shipped selector"
     return [
         *latency_figures("MLP onnxruntime", us["onnx"], f"{MODEL}; {where}; selector {size_kb:.0f} KiB"),
         *latency_figures("MLP PyTorch (MaskablePPO predict)", us["torch"], f"{MODEL}, 1 thread"),

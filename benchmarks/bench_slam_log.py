@@ -48,6 +48,7 @@ machine, shared with other work: compare the methods of one run, not runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -72,6 +73,7 @@ RELATION_SEED = 2009
 PUBLISHED_GRAPH_MAPPING_M = 0.044  # Kümmerle et al. 2009, ACES, graph mapping, on their own relations
 RELATION_TARGET_M = PUBLISHED_GRAPH_MAPPING_M
 TIME_TARGET_MS = 10.0
+HARSH_NOISE = 3.0  # the harsher odometry of the benchmark's second row: every noise and bias term three times as large
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,10 @@ class OdometryNoise:
     rot_sigma: float = 0.03
     rot_sigma_per_m: float = math.radians(0.5)
     rot_bias_per_m: float = math.radians(0.2)
+
+    def scaled(self, factor: float) -> "OdometryNoise":
+        """This noise model with every term (noise and bias) ``factor`` times as large."""
+        return OdometryNoise(*(factor * getattr(self, f.name) for f in dataclasses.fields(self)))
 
     def corrupt(self, poses: np.ndarray, seed: int) -> np.ndarray:
         """(N, 3) odometry poses from (N, 3) reference poses, starting at the first reference pose."""
@@ -247,6 +253,12 @@ def run(seeds: int = 3) -> list[Figure]:
                                                    f"p95 {max(sub.cpu_p95_ms):.1f} ms"))
         figures.append(Figure(f"{name}: submap SLAM time per scan, p95 (worst seed)", float(max(sub.p95_ms)), "ms",
                               TIME_TARGET_MS, note=f"CPU time p95 {max(sub.cpu_p95_ms):.1f} ms"))
+        harsh, _ = measure(name, ["odometry", "submap_slam"], list(range(seeds)), noise.scaled(HARSH_NOISE))
+        hby = {r.method: np.array(r.errors)[:, 0] for r in harsh}
+        figures.append(Figure(f"{name}: submap SLAM relation error, odometry noise x{HARSH_NOISE:g}",
+                              float(hby["submap_slam"].mean()), "m",
+                              note=f"worst seed {hby['submap_slam'].max():.3f} m; odometry "
+                                   f"{hby['odometry'].mean():.3f} m; {seeds} noise seeds"))
     return figures
 
 
@@ -256,8 +268,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
     parser.add_argument("--seeds", type=int, default=3, help="noise seeds 0 .. N-1 (default: 3)")
     parser.add_argument("--max-scans", type=int, default=None, help="only the first N scans of each log")
+    parser.add_argument("--noise-scale", type=float, default=1.0,
+                        help="every odometry noise and bias term times this (default: 1; run() adds 3)")
     args = parser.parse_args(argv)
-    noise = OdometryNoise()
+    if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
+        parser.error(f"--noise-scale must be a finite number >= 0 (got {args.noise_scale})")
+    noise = OdometryNoise().scaled(args.noise_scale)
     seeds = list(range(args.seeds))
     print(f"SLAM on building-scale logs: noise seeds {seeds}, relations seed {RELATION_SEED}; reference = the "
           f"corrected logs' poses (not Kümmerle et al.'s relations); {noise}")

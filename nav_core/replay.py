@@ -130,12 +130,12 @@ def slam_config_for(log: SensorLog, resolution: float = 0.05, margin: float = 1.
     return SlamConfig(**fields)
 
 
-SUBMAP_ODOMETRY_PRIOR_WEIGHT = 0.7
-"""The replay's odometry prior weight for the submap SLAM: for wheel odometry good to a few percent
-(bench_slam_log's noise model). The front end alone wanders by centimetres between sparse hits; a prior
-this strong holds it to the odometry's short-range shape. Odometry several times worse needs a weaker
-one (``--odometry-prior-weight``, e.g. 0.2): at three times that noise, 0.7 loses the ACES building's
-loops, where 0.2 keeps them."""
+SUBMAP_ODOMETRY_PRIOR_WEIGHT = 0.2
+"""The replay's odometry prior weight for the submap SLAM (the library's default is 0.05): the front end
+alone wanders by centimetres between sparse hits, and this prior holds it to the odometry's short-range
+shape. It is chosen to hold on poor odometry as well as on good: on bench_slam_log's noise model a
+stronger one (0.7) gives a smaller relation error, but at three times that noise it loses the ACES
+building's loops, where 0.2 keeps them (``--odometry-prior-weight`` sets it per replay)."""
 
 
 def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
