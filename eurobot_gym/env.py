@@ -68,7 +68,10 @@ class EurobotMissionEnv(gym.Env):
     ## Opponent
 
     ``config.opponent`` (or the ``opponent_strategy`` / ``opponent_policy``
-    arguments) chooses it:
+    arguments) chooses it, or ``config.opponent_pool`` draws it from several
+    for each episode (from the episode's seed, on a stream of its own:
+    :attr:`opponent_spec` names the draw, :meth:`set_opponent_pool` changes
+    the pool between episodes):
 
     * "greedy" (the default): the scripted seed task manager on ground
       truth (:class:`eurobot_gym.opponent.OpponentDriver`); "none": parked
@@ -289,10 +292,12 @@ class EurobotMissionEnv(gym.Env):
         policy = resolve_opponent(spec, AgentView.of(cfg, self.team.opponent))
         self._check_fault(policy)
         if policy is None and spec == "greedy":
-            return functools.partial(greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry), None
+            strategy = functools.partial(greedy_strategy, max_crates_per_pantry=cfg.task_manager.max_crates_per_pantry)
+            return strategy, None
         return None, policy
 
-    def set_opponent_pool(self, specs: "tuple[str, ...] | list[str]", weights: "tuple[float, ...] | list[float]" = ()) -> None:
+    def set_opponent_pool(self, specs: "tuple[str, ...] | list[str]",
+                          weights: "tuple[float, ...] | list[float]" = ()) -> None:
         """Draw the opponent of each coming episode from ``specs`` (opponent specs, as
         ``config.opponent_pool``), with ``weights`` as their odds (empty: equal): how a training
         run adds snapshots of its own policy (``ppo:PATH``) to the pool. Each spec is loaded once
@@ -326,8 +331,8 @@ class EurobotMissionEnv(gym.Env):
         super().reset(seed=seed)
         if self._pool_specs:
             if seed is not None or self._pool_rng is None:  # the draws' own stream: the match's stay the seed's
-                self._pool_rng = np.random.default_rng(np.random.SeedSequence(self.np_random_seed,
-                                                                              spawn_key=(_POOL_STREAM,)))
+                entropy = self.np_random_seed if self.np_random_seed >= 0 else None  # -1: a Generator set by hand
+                self._pool_rng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(_POOL_STREAM,)))
             k = int(self._pool_rng.choice(len(self._pool_specs), p=self._pool_odds))
             self.opponent_spec = self._pool_specs[k]
             self.opponent_strategy, self.opponent_policy = self._pool_opponents[self.opponent_spec]
