@@ -94,6 +94,26 @@ def _logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
 
+def check_occupancy_model(cfg) -> None:
+    """The checks of an occupancy grid's log-odds model and hit depth, for any config with the fields
+    ``resolution``, ``hit_log_odds``, ``miss_log_odds``, ``min_log_odds``, ``max_log_odds``,
+    ``occupied_threshold`` and ``hit_depth`` (:class:`SlamConfig`, the submap SLAM's config)."""
+    require_positive("hit_log_odds", cfg.hit_log_odds)
+    require_finite("miss_log_odds", cfg.miss_log_odds)
+    if not cfg.miss_log_odds < 0:
+        raise ConfigError("miss_log_odds", f"must be < 0 (got {cfg.miss_log_odds!r})")
+    require_finite("min_log_odds", cfg.min_log_odds)
+    if not cfg.min_log_odds < 0:
+        raise ConfigError("min_log_odds", f"must be < 0 (got {cfg.min_log_odds!r})")
+    require_positive("max_log_odds", cfg.max_log_odds)
+    require_range("occupied_threshold", cfg.occupied_threshold, 51, 100)
+    if _logit(cfg.occupied_threshold / 100.0 - 1e-9) > cfg.max_log_odds:
+        raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
+    require_non_negative("hit_depth", cfg.hit_depth)
+    if cfg.hit_depth >= cfg.resolution:
+        raise ConfigError("hit_depth", f"must be below one cell ({cfg.resolution} m)")
+
+
 MAX_MAP_CELLS = 4_000_000
 """Most cells of a SLAM map [-] (4 x 3 m at 2 mm is 3 million; the arrays take about 73 bytes a cell)."""
 
@@ -307,20 +327,7 @@ class SlamConfig:
         if cells > MAX_MAP_CELLS:
             raise ConfigError("size_x", f"size_x x size_y at resolution {self.resolution} m makes {cells} cells, "
                                         f"more than the {MAX_MAP_CELLS} a SLAM map may have")
-        require_positive("hit_log_odds", self.hit_log_odds)
-        require_finite("miss_log_odds", self.miss_log_odds)
-        if not self.miss_log_odds < 0:
-            raise ConfigError("miss_log_odds", f"must be < 0 (got {self.miss_log_odds!r})")
-        require_finite("min_log_odds", self.min_log_odds)
-        if not self.min_log_odds < 0:
-            raise ConfigError("min_log_odds", f"must be < 0 (got {self.min_log_odds!r})")
-        require_positive("max_log_odds", self.max_log_odds)
-        require_range("occupied_threshold", self.occupied_threshold, 51, 100)
-        if _logit(self.occupied_threshold / 100.0 - 1e-9) > self.max_log_odds:
-            raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
-        require_non_negative("hit_depth", self.hit_depth)
-        if self.hit_depth >= self.resolution:
-            raise ConfigError("hit_depth", f"must be below one cell ({self.resolution} m)")
+        check_occupancy_model(self)
         require_non_negative("coarse_linear_window", self.coarse_linear_window)
         require_positive("coarse_linear_step", self.coarse_linear_step)
         require_non_negative("coarse_angular_window", self.coarse_angular_window)

@@ -106,13 +106,10 @@ from .geometry import Pose2D, wrap_angle
 from .grid import UNKNOWN, MapMetaData, OccupancyGrid
 from .laser import LaserScan
 from .pose_graph import PoseGraph, information_matrix
+from .slam import _logit, check_occupancy_model
 from .traversal import ray_buffer_size, walk_ray_clipped
 
 __all__ = ["SubmapSlamConfig", "SubmapSlam", "SubmapScanResult", "loop_angular_step"]
-
-
-def _logit(p: float) -> float:
-    return math.log(p / (1.0 - p))
 
 
 MAX_SUBMAP_CELLS = 16_000_000
@@ -249,18 +246,7 @@ class SubmapSlamConfig:
 
     def __post_init__(self) -> None:
         require_range("resolution", self.resolution, 1e-3, 1.0, "m per cell")
-        require_positive("hit_log_odds", self.hit_log_odds)
-        if not (math.isfinite(self.miss_log_odds) and self.miss_log_odds < 0):
-            raise ConfigError("miss_log_odds", f"must be a finite number < 0 (got {self.miss_log_odds!r})")
-        if not (math.isfinite(self.min_log_odds) and self.min_log_odds < 0):
-            raise ConfigError("min_log_odds", f"must be a finite number < 0 (got {self.min_log_odds!r})")
-        require_positive("max_log_odds", self.max_log_odds)
-        require_range("occupied_threshold", self.occupied_threshold, 51, 100)
-        if _logit(self.occupied_threshold / 100.0 - 1e-9) > self.max_log_odds:
-            raise ConfigError("max_log_odds", "is too low for a cell to ever reach occupied_threshold")
-        require_non_negative("hit_depth", self.hit_depth)
-        if self.hit_depth >= self.resolution:
-            raise ConfigError("hit_depth", f"must be below one cell ({self.resolution} m)")
+        check_occupancy_model(self)
         require_non_negative("free_space_margin", self.free_space_margin)
         require_range("free_space_margin_per_m", self.free_space_margin_per_m, 0.0, 0.5)
         require_positive("max_range", self.max_range, 1000.0, "m")
