@@ -433,7 +433,7 @@ def _needed_tiles(table, gx0, gy0, ex, ey, has_hit, depth, free_margin, free_mar
 
 
 @numba.njit(cache=True)
-def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
+def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, source, mark_id, hits, misses, touched, buf_x, buf_y,
                  gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m,
                  l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups, off_x, off_y):
     """Trace one scan into a tiled grid [cells of the table's box]; keep the lookups current about the changes.
@@ -506,6 +506,7 @@ def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits,
             touched[n_dirty] = c  # reuse the buffer: n_dirty <= k
             n_dirty += 1
     if lookups:
+        # every cell within fine_r of a dirty cell is recomputed: first set to 0 and marked...
         for k in range(n_dirty):
             c = touched[k]
             iy = c // width
@@ -516,18 +517,35 @@ def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits,
                     if j < 0 or mark[j] == mark_id:
                         continue
                     mark[j] = mark_id
-                    best = 0.0
-                    for yy in range(y - fine_r, y + fine_r + 1):
-                        for xx in range(x - fine_r, x + fine_r + 1):
-                            q = _cell(table, xx, yy)
-                            if q < 0 or lo[q] < l_occ or hc[q] <= 0.0:
+                    fine[j] = 0.0
+        # ...then every occupied cell within 2 fine_r of a dirty cell (each once, ``source`` marking it)
+        # raises the marked cells within fine_r of it to its value there: the same max as gathering over
+        # each marked cell's neighbours, at a cost that follows the few occupied cells, not every cell
+        r2 = 2 * fine_r
+        for k in range(n_dirty):
+            c = touched[k]
+            iy = c // width
+            ix = c - iy * width
+            for yy in range(iy - r2, iy + r2 + 1):
+                for xx in range(ix - r2, ix + r2 + 1):
+                    q = _cell(table, xx, yy)
+                    if q < 0 or source[q] == mark_id:
+                        continue
+                    source[q] = mark_id
+                    if lo[q] < l_occ or hc[q] <= 0.0:
+                        continue
+                    mx = hx[q] / hc[q]
+                    my = hy[q] / hc[q]
+                    for y in range(yy - fine_r, yy + fine_r + 1):
+                        for x in range(xx - fine_r, xx + fine_r + 1):
+                            j = _cell(table, x, y)
+                            if j < 0 or mark[j] != mark_id:
                                 continue
-                            dx = x + 0.5 + off_x - hx[q] / hc[q]
-                            dy = y + 0.5 + off_y - hy[q] / hc[q]
+                            dx = x + 0.5 + off_x - mx
+                            dy = y + 0.5 + off_y - my
                             val = math.exp(-(dx * dx + dy * dy) * inv_two_var)
-                            if val > best:
-                                best = val
-                    fine[j] = best
+                            if val > fine[j]:
+                                fine[j] = val
     return d_occ
 
 
@@ -926,11 +944,12 @@ class _TilePool:
 
     def _fields(self) -> tuple[str, ...]:
         base = ("lo", "seen", "hx", "hy", "hc", "hits", "misses")
-        return base + (("coarse", "fine", "mark") if self.lookups else ())
+        return base + (("coarse", "fine", "mark", "source") if self.lookups else ())
 
     def _grow(self, capacity: int) -> None:
         dtypes = dict(lo=np.float32, seen=np.uint8, hx=np.float64, hy=np.float64, hc=np.float32, hits=np.int16,
-                      misses=np.int16, coarse=np.float32, fine=np.float32, mark=np.int32)
+                      misses=np.int16, coarse=np.float32, fine=np.float32, mark=np.int32,
+                      source=np.int32)
         old = self.capacity * TILE_CELLS
         for name in self._fields():
             a = np.zeros(capacity * TILE_CELLS, dtype=dtypes[name])  # untouched pages cost no memory
@@ -939,7 +958,7 @@ class _TilePool:
             setattr(self, name, a)
         if not self.lookups:
             self.coarse = self.fine = np.zeros(1, dtype=np.float32)
-            self.mark = np.zeros(1, dtype=np.int32)
+            self.mark = self.source = np.zeros(1, dtype=np.int32)
         if self.capacity:
             self.n_grown += 1
         self.capacity = capacity
@@ -1086,7 +1105,7 @@ class _Grid:
         pool.mark_id += 1
         self.n_occupied += _insert_scan(
             self.table, pool.lo, pool.seen, pool.hx, pool.hy, pool.hc, pool.coarse, pool.fine, pool.mark,
-            pool.mark_id, pool.hits, pool.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, hit,
+            pool.source, pool.mark_id, pool.hits, pool.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, hit,
             depth, margin, margin_per_m, cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
             self.l_occ, self.kernel, self.fine_r, self.inv_two_var, self.lookups, self.off_x, self.off_y)
         self.n_scans += 1

@@ -88,8 +88,9 @@ def test_the_map_grows_with_the_robot_and_holds_the_corridor():
     assert np.max(np.abs(slam.node_poses()[:, :2] - truth[:, :2])) < 0.1
 
 
-def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
-    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0)
+@pytest.mark.parametrize("fine_sigma", [0.025, 0.05])
+def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch(fine_sigma):
+    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0, fine_sigma=fine_sigma)
     grid = _Grid(cfg, lookups=True)
     for pose, scan in corridor_log(25):
         ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
