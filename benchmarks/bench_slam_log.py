@@ -266,15 +266,22 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", nargs="+", choices=sorted(LOGS), default=["intel", "aces"])
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
-    parser.add_argument("--seeds", type=int, default=3, help="noise seeds 0 .. N-1 (default: 3)")
+    parser.add_argument("--seeds", type=int, default=3, help="how many noise seeds (default: 3)")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="the first noise seed: seeds F .. F+N-1 (default: 0; e.g. 3 to check figures "
+                             "chosen on seeds 0-2 on seeds they were not chosen on)")
     parser.add_argument("--max-scans", type=int, default=None, help="only the first N scans of each log")
     parser.add_argument("--noise-scale", type=float, default=1.0,
                         help="every odometry noise and bias term times this (default: 1; run() adds 3)")
     args = parser.parse_args(argv)
     if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
         parser.error(f"--noise-scale must be a finite number >= 0 (got {args.noise_scale})")
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1 (got {args.seeds})")
+    if args.first_seed < 0:
+        parser.error(f"--first-seed must be >= 0 (got {args.first_seed})")
     noise = OdometryNoise().scaled(args.noise_scale)
-    seeds = list(range(args.seeds))
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     print(f"SLAM on building-scale logs: noise seeds {seeds}, relations seed {RELATION_SEED}; reference = the "
           f"corrected logs' poses (not Kümmerle et al.'s relations); {noise}")
     t0 = time.perf_counter()

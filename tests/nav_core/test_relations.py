@@ -77,3 +77,21 @@ def test_bad_input_is_refused():
         relation_errors(bad, ref, rel)
     with pytest.raises(ValueError, match="local_max_gap"):
         sample_relations(ref, local_max_gap=1)
+
+
+def test_relation_benchmark_runs_the_noise_seeds_from_first_seed(capsys):
+    from benchmarks import bench_slam_log as bench
+
+    bench.main(["--logs", "aces", "--methods", "odometry", "--seeds", "2", "--first-seed", "4", "--max-scans", "40"])
+    out = capsys.readouterr().out
+    assert "noise seeds [4, 5]" in out
+    # each seed's odometry is its own: seeds 4 and 5 are not seeds 0 and 1
+    ref = np.zeros((5, 3))
+    ref[:, 0] = np.arange(5.0)
+    noise = bench.OdometryNoise()
+    assert not np.array_equal(noise.corrupt(ref, 4), noise.corrupt(ref, 0))
+    assert np.array_equal(noise.corrupt(ref, 4), noise.corrupt(ref, 4))
+    for argv, key in ((["--first-seed", "-1"], "--first-seed"), (["--seeds", "0"], "--seeds")):
+        with pytest.raises(SystemExit):
+            bench.main(argv)
+        assert key in capsys.readouterr().err
