@@ -77,12 +77,14 @@ is organised the way Cartographer and slam_toolbox are:
 
 Deterministic: no randomness; numba kernels (``cache=True``) for the hot loops.
 
-Limits (``python -m benchmarks.bench_slam_log``): the likelihood field about
-each cell's mean hit is bumpy between the hits of 1-degree beams, which
-are centimetres apart on a wall, so that the front end alone wanders by a
-few centimetres even on noise-free scans (a strong odometry prior, as the
-replay's building configuration sets, holds it, as long as the odometry is
-good to a few percent); loop closure is a chain of accept/reject decisions,
+Limits (``python -m benchmarks.bench_slam_log``): a narrow likelihood field
+(the default ``fine_sigma``, half a cell) is bumpy between the hits of
+1-degree beams, which are centimetres apart on a wall, so that the front end
+alone wanders by a few centimetres even on noise-free scans; the replay's
+building configuration widens it to two cells (smooth between the hits,
+at the price of updates that reach farther) and sets an odometry prior
+that holds the rest, as long as the odometry is good to a few percent;
+loop closure is a chain of accept/reject decisions,
 so that a tiny change can close a building's big loop, or miss it, on a
 given log; and a loop edge comes some scans after its scan (more when many
 searches queue up), searches beyond ``loop_queue_length`` waiting are

@@ -15,7 +15,8 @@ from nav_core.geometry import Pose2D
 from nav_core.laser import LaserScan
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
-from nav_core.replay import SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam, submap_config_for
+from nav_core.replay import (SUBMAP_FINE_SIGMA, SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam,
+                             submap_config_for)
 from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
                                   SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
                                   _branch_and_bound, _Grid, _level_score, _pyramid, _TilePool, _transform,
@@ -23,6 +24,7 @@ from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT,
 
 DATA = Path(__file__).parent / "data"
 INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
+ACES = DATA / "aces-corrected-flaser.log.gz"
 
 
 # --- a synthetic corridor world ---------------------------------------------------------------
@@ -198,6 +200,27 @@ def test_loops_close_on_the_intel_log_and_revisits_agree(intel_drifted):
     grid = result.grid
     w, h = grid.info.size_m
     assert 25 < w < 80 and 25 < h < 80
+
+
+def test_the_replays_wide_likelihood_field_keeps_the_front_end_from_wandering():
+    # the first 120 scans of the ACES log, on its own (corrected) odometry: no loop closes, so the local
+    # relation error is the front end's; a field half a cell wide is bumpy between the beams' hits
+    log = read_log(ACES)
+    short = SensorLog(log.scans[:120], log.source, log.format)
+    truth = np.array([s.odom.as_array() for s in short.scans])
+    rel = sample_relations(truth, seed=1)
+    wide = submap_config_for(short)
+    assert wide.fine_sigma == SUBMAP_FINE_SIGMA
+    errors = {}
+    for name, config in (("wide", wide), ("narrow", submap_config_for(short, fine_sigma=0.025))):
+        result = replay_submap_slam(short, config)
+        assert result.loop_closures == 0
+        errors[name] = relation_errors(result.final_trajectory[:, 1:], truth, rel).mean("local")[0]
+    assert errors["wide"] < 0.8 * errors["narrow"]  # measured 0.029 m against 0.041 m
+    # at any resolution the field stays within two and eight cells (the lookups' reach)
+    for res in (0.005, 0.05, 0.1):
+        sigma = submap_config_for(short, resolution=res).fine_sigma
+        assert 2.0 * res - 1e-12 <= sigma <= 8.0 * res + 1e-12
 
 
 def test_two_runs_are_identical(intel_drifted):
