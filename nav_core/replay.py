@@ -50,6 +50,7 @@ __all__ = [
     "slam_config_for",
     "submap_config_for",
     "SUBMAP_FINE_SIGMA",
+    "SUBMAP_FINE_REACH",
     "SUBMAP_ODOMETRY_PRIOR_WEIGHT",
     "replay_submap_slam",
     "amcl_config_for",
@@ -141,12 +142,16 @@ building's loops, where 0.2 keeps them (``--odometry-prior-weight`` sets it per 
 
 SUBMAP_FINE_SIGMA = 0.1
 """The replay's likelihood-field blur for the submap SLAM [m] (the library's default is 0.025; kept
-within two and eight cells): 1-degree beams hit a wall centimetres apart, and a narrow field about each cell's
-mean hit is bumpy between them, so that the front end's refinement stops on its bumps and wanders by
-centimetres; a field as wide as two cells is smooth between the hits, and the refinement lands where
-the wall lies. On bench_slam_log it took the relation error from 0.046 to 0.037 m (ACES) and from 0.040
-to 0.035 m (Intel), and at three times the noise from 0.074 to 0.062 m (ACES); the field's updates
-reach 6 cells instead of 2, about a millisecond more per scan."""
+within two and eight cells): 1-degree beams hit a wall centimetres apart, and a narrow field about each
+cell's mean hit is bumpy between them, so that the front end's refinement stops on its bumps and wanders
+by centimetres; a field as wide as two cells is smooth between the hits, and the refinement lands where
+the wall lies. On bench_slam_log (seeds 0-2) it took the relation error from 0.046 to 0.037 m (ACES)
+and from 0.040 to 0.035 m (Intel), and at three times the noise from 0.074 to 0.062 m (ACES)."""
+
+SUBMAP_FINE_REACH = 2.0
+"""How far the replay's likelihood field reaches about each hit, in :data:`SUBMAP_FINE_SIGMA` [-] (the
+library's default is 3): at 0.1 m, 4 cells instead of 7, so that its updates cost about half as much, for
+the same relation errors (bench_slam_log, ACES, within 0.001 m)."""
 
 
 def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> SubmapSlamConfig:
@@ -154,13 +159,15 @@ def submap_config_for(log: SensorLog, resolution: float = 0.05, **overrides) -> 
     seen), returns used up to the LiDAR's reach in this log (:func:`_reach`, at most 30 m), no-return
     beams traced free for 5 m (at most the reach), the odometry prior weighted
     :data:`SUBMAP_ODOMETRY_PRIOR_WEIGHT`, the likelihood field blurred :data:`SUBMAP_FINE_SIGMA` (within
-    two and eight cells), at ``resolution`` [m/cell]; ``overrides`` replace any field."""
+    two and eight cells) and reaching :data:`SUBMAP_FINE_REACH` of it, at ``resolution`` [m/cell];
+    ``overrides`` replace any field."""
     if not len(log):
         raise ConfigError("log", "holds no scan")
     reach = min(max(_reach(log), 1.0), 30.0)
     fields = dict(resolution=resolution, max_range=reach, no_return_range=min(5.0, reach),
                   hit_depth=min(0.01, 0.5 * resolution), coarse_sigma=max(0.05, resolution),
                   fine_sigma=min(max(SUBMAP_FINE_SIGMA, 2.0 * resolution), 8.0 * resolution),
+                  fine_reach=SUBMAP_FINE_REACH,
                   coarse_linear_step=max(0.05, resolution),
                   odometry_prior_weight=SUBMAP_ODOMETRY_PRIOR_WEIGHT)
     fields.update(overrides)

@@ -161,6 +161,8 @@ class SubmapSlamConfig:
         the front end's exhaustive search about the odometry's prediction [m, rad].
     fine_linear_resolution, fine_angular_resolution: the refinement halves its steps down to these.
     coarse_sigma, fine_sigma: blur of the coarse lookup and of the likelihood field [m].
+    fine_reach: the likelihood field reaches this many fine_sigma about each hit (0 beyond it) [-]: its
+        updates cost about the square of it.
     prior_linear_sigma, prior_angular_sigma, odometry_prior_weight: the odometry prior, as in
         :class:`nav_core.slam.SlamConfig`.
     minimum_match_response: a front-end match scoring below this keeps the prediction [-].
@@ -216,6 +218,7 @@ class SubmapSlamConfig:
     fine_angular_resolution: float = math.radians(0.1)
     coarse_sigma: float = 0.05
     fine_sigma: float = 0.025
+    fine_reach: float = 3.0
     prior_linear_sigma: float = 0.2
     prior_angular_sigma: float = math.radians(10.0)
     odometry_prior_weight: float = 0.05
@@ -277,6 +280,10 @@ class SubmapSlamConfig:
             require_positive(key, value)
             if not 0.1 * self.resolution <= value <= 10 * self.resolution:
                 raise ConfigError(key, f"must be within 0.1 and 10 cells of {self.resolution} m (got {value!r})")
+        require_range("fine_reach", self.fine_reach, 1.0, 5.0)
+        if math.ceil(self.fine_reach * self.fine_sigma / self.resolution) >= TILE - 1:
+            raise ConfigError("fine_reach", f"the likelihood field must reach fewer than {TILE - 1} cells "
+                                            f"(fine_reach x fine_sigma / resolution)")
         require_positive("prior_linear_sigma", self.prior_linear_sigma)
         require_positive("prior_angular_sigma", self.prior_angular_sigma)
         require_non_negative("odometry_prior_weight", self.odometry_prior_weight)
@@ -1022,7 +1029,7 @@ class _Grid:
         self.res = cfg.resolution
         self.lookups = lookups
         self.kernel = _kernel(cfg.coarse_sigma, self.res)
-        self.fine_r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / self.res)))
+        self.fine_r = max(1, int(math.ceil(cfg.fine_reach * cfg.fine_sigma / self.res)))
         self.inv_two_var = 0.5 * (self.res / cfg.fine_sigma) ** 2
         self.l_occ = _logit(cfg.occupied_threshold / 100.0)
         # tiles are taken this far [cells] about every cell a beam reaches: the kernels write that far

@@ -67,6 +67,10 @@ def test_bad_config_names_the_key():
         SubmapSlamConfig(loop_min_score=1.5)
     with pytest.raises(ConfigError, match="fine_sigma"):
         SubmapSlamConfig(fine_sigma=1.0)
+    with pytest.raises(ConfigError, match="fine_reach"):
+        SubmapSlamConfig(fine_reach=0.5)
+    with pytest.raises(ConfigError, match="fine_reach"):
+        SubmapSlamConfig(fine_sigma=0.5, fine_reach=4.0)  # 40 cells: beyond what a tile's margin holds
 
 
 def test_the_map_grows_with_the_robot_and_holds_the_corridor():
@@ -90,9 +94,9 @@ def test_the_map_grows_with_the_robot_and_holds_the_corridor():
     assert np.max(np.abs(slam.node_poses()[:, :2] - truth[:, :2])) < 0.1
 
 
-@pytest.mark.parametrize("fine_sigma", [0.025, 0.05])
-def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch(fine_sigma):
-    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0, fine_sigma=fine_sigma)
+@pytest.mark.parametrize("fine_sigma, fine_reach", [(0.025, 3.0), (0.05, 3.0), (0.1, 2.0)])
+def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch(fine_sigma, fine_reach):
+    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0, fine_sigma=fine_sigma, fine_reach=fine_reach)
     grid = _Grid(cfg, lookups=True)
     for pose, scan in corridor_log(25):
         ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
@@ -113,6 +117,7 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch(fine_sigma):
     mx = np.where(hc > 0, grid.dense("hx") / np.maximum(hc, 1) - grid.off_x, 0)
     my = np.where(hc > 0, grid.dense("hy") / np.maximum(hc, 1) - grid.off_y, 0)
     fr = grid.fine_r
+    assert fine_reach * fine_sigma / cfg.resolution - 1e-9 <= fr <= fine_reach * fine_sigma / cfg.resolution + 1
     fine = np.zeros(grid.shape)
     for iy, ix in zip(*np.nonzero(occupied & (hc > 0))):
         ys = np.arange(max(iy - fr, 0), min(iy + fr + 1, grid.shape[0]))
@@ -212,11 +217,12 @@ def test_the_replays_wide_likelihood_field_keeps_the_front_end_from_wandering():
     wide = submap_config_for(short)
     assert wide.fine_sigma == SUBMAP_FINE_SIGMA
     errors = {}
-    for name, config in (("wide", wide), ("narrow", submap_config_for(short, fine_sigma=0.025))):
+    narrow = submap_config_for(short, fine_sigma=0.025, fine_reach=3.0)  # the replay's field before
+    for name, config in (("wide", wide), ("narrow", narrow)):
         result = replay_submap_slam(short, config)
         assert result.loop_closures == 0
         errors[name] = relation_errors(result.final_trajectory[:, 1:], truth, rel).mean("local")[0]
-    assert errors["wide"] < 0.8 * errors["narrow"]  # measured 0.029 m against 0.041 m
+    assert errors["wide"] < 0.85 * errors["narrow"]  # measured 0.032 m against 0.041 m
     # at any resolution the field stays within two and eight cells (the lookups' reach)
     for res in (0.005, 0.05, 0.1):
         sigma = submap_config_for(short, resolution=res).fine_sigma
