@@ -38,7 +38,7 @@ every scan) and nav_core.submap_slam (growing submaps, lookups updated about
 the changed cells, branch-and-bound loop closure; :func:`submap_config_for`).
 Part of every figure is the disagreement between two scan matchers: the
 reference's own poses came from one, so even a SLAM fed perfect odometry
-scores 5-6 cm on the local relations here. Time per scan is the wall time of each scan's
+(``--noise-scale 0``) scores about 3.5 cm on the local relations here. Time per scan is the wall time of each scan's
 update (median, 95th percentile and mean over all scans, the first one
 (numba JIT or cache load) left out), and the process's CPU time of it (median and 95th
 percentile; time.process_time, less swayed by other work than the wall time), on this
