@@ -939,7 +939,7 @@ class _TilePool:
     holding cells t * TILE_CELLS ... Tiles a finished grid gives back are cleared a few at a time
     (:meth:`clear`, at most ``ZERO_TILES_PER_SCAN`` a scan) and handed out again, so that after the first
     submaps a new one costs no allocation; ``hits``/``misses`` are scratch, zero between insertions, and
-    ``mark`` is compared with ids that only grow, so neither is cleared."""
+    ``mark`` and ``source`` are compared with ids that only grow, so none of them is cleared."""
 
     def __init__(self, lookups: bool, capacity: int) -> None:
         self.lookups = lookups
