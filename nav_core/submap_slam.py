@@ -77,12 +77,14 @@ is organised the way Cartographer and slam_toolbox are:
 
 Deterministic: no randomness; numba kernels (``cache=True``) for the hot loops.
 
-Limits (``python -m benchmarks.bench_slam_log``): the likelihood field about
-each cell's mean hit is bumpy between the hits of 1-degree beams, which
-are centimetres apart on a wall, so that the front end alone wanders by a
-few centimetres even on noise-free scans (a strong odometry prior, as the
-replay's building configuration sets, holds it, as long as the odometry is
-good to a few percent); loop closure is a chain of accept/reject decisions,
+Limits (``python -m benchmarks.bench_slam_log``): a narrow likelihood field
+(the default ``fine_sigma``, half a cell) is bumpy between the hits of
+1-degree beams, which are centimetres apart on a wall, so that the front end
+alone wanders by a few centimetres even on noise-free scans; the replay's
+building configuration widens it to two cells (smooth between the hits,
+at the price of updates that reach farther) and sets an odometry prior
+that holds the rest, as long as the odometry is good to a few percent;
+loop closure is a chain of accept/reject decisions,
 so that a tiny change can close a building's big loop, or miss it, on a
 given log; and a loop edge comes some scans after its scan (more when many
 searches queue up), searches beyond ``loop_queue_length`` waiting are
@@ -159,6 +161,8 @@ class SubmapSlamConfig:
         the front end's exhaustive search about the odometry's prediction [m, rad].
     fine_linear_resolution, fine_angular_resolution: the refinement halves its steps down to these.
     coarse_sigma, fine_sigma: blur of the coarse lookup and of the likelihood field [m].
+    fine_reach: the likelihood field reaches this many fine_sigma about each hit (0 beyond it) [-]: its
+        updates cost about the square of it.
     prior_linear_sigma, prior_angular_sigma, odometry_prior_weight: the odometry prior, as in
         :class:`nav_core.slam.SlamConfig`.
     minimum_match_response: a front-end match scoring below this keeps the prediction [-].
@@ -214,6 +218,7 @@ class SubmapSlamConfig:
     fine_angular_resolution: float = math.radians(0.1)
     coarse_sigma: float = 0.05
     fine_sigma: float = 0.025
+    fine_reach: float = 3.0
     prior_linear_sigma: float = 0.2
     prior_angular_sigma: float = math.radians(10.0)
     odometry_prior_weight: float = 0.05
@@ -275,6 +280,10 @@ class SubmapSlamConfig:
             require_positive(key, value)
             if not 0.1 * self.resolution <= value <= 10 * self.resolution:
                 raise ConfigError(key, f"must be within 0.1 and 10 cells of {self.resolution} m (got {value!r})")
+        require_range("fine_reach", self.fine_reach, 1.0, 5.0)
+        if math.ceil(self.fine_reach * self.fine_sigma / self.resolution) >= TILE - 1:
+            raise ConfigError("fine_reach", f"the likelihood field must reach fewer than {TILE - 1} cells "
+                                            f"(fine_reach x fine_sigma / resolution)")
         require_positive("prior_linear_sigma", self.prior_linear_sigma)
         require_positive("prior_angular_sigma", self.prior_angular_sigma)
         require_non_negative("odometry_prior_weight", self.odometry_prior_weight)
@@ -433,7 +442,7 @@ def _needed_tiles(table, gx0, gy0, ex, ey, has_hit, depth, free_margin, free_mar
 
 
 @numba.njit(cache=True)
-def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits, misses, touched, buf_x, buf_y,
+def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, source, mark_id, hits, misses, touched, buf_x, buf_y,
                  gx0, gy0, ex, ey, has_hit, depth, free_margin, free_margin_per_m,
                  l_hit, l_miss, l_min, l_max, l_occ, kernel, fine_r, inv_two_var, lookups, off_x, off_y):
     """Trace one scan into a tiled grid [cells of the table's box]; keep the lookups current about the changes.
@@ -506,6 +515,7 @@ def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits,
             touched[n_dirty] = c  # reuse the buffer: n_dirty <= k
             n_dirty += 1
     if lookups:
+        # every cell within fine_r of a dirty cell is recomputed: first set to 0 and marked...
         for k in range(n_dirty):
             c = touched[k]
             iy = c // width
@@ -516,18 +526,35 @@ def _insert_scan(table, lo, seen, hx, hy, hc, coarse, fine, mark, mark_id, hits,
                     if j < 0 or mark[j] == mark_id:
                         continue
                     mark[j] = mark_id
-                    best = 0.0
-                    for yy in range(y - fine_r, y + fine_r + 1):
-                        for xx in range(x - fine_r, x + fine_r + 1):
-                            q = _cell(table, xx, yy)
-                            if q < 0 or lo[q] < l_occ or hc[q] <= 0.0:
+                    fine[j] = 0.0
+        # ...then every occupied cell within 2 fine_r of a dirty cell (each once, ``source`` marking it)
+        # raises the marked cells within fine_r of it to its value there: the same max as gathering over
+        # each marked cell's neighbours, at a cost that follows the few occupied cells, not every cell
+        r2 = 2 * fine_r
+        for k in range(n_dirty):
+            c = touched[k]
+            iy = c // width
+            ix = c - iy * width
+            for yy in range(iy - r2, iy + r2 + 1):
+                for xx in range(ix - r2, ix + r2 + 1):
+                    q = _cell(table, xx, yy)
+                    if q < 0 or source[q] == mark_id:
+                        continue
+                    source[q] = mark_id
+                    if lo[q] < l_occ or hc[q] <= 0.0:
+                        continue
+                    mx = hx[q] / hc[q]
+                    my = hy[q] / hc[q]
+                    for y in range(yy - fine_r, yy + fine_r + 1):
+                        for x in range(xx - fine_r, xx + fine_r + 1):
+                            j = _cell(table, x, y)
+                            if j < 0 or mark[j] != mark_id:
                                 continue
-                            dx = x + 0.5 + off_x - hx[q] / hc[q]
-                            dy = y + 0.5 + off_y - hy[q] / hc[q]
+                            dx = x + 0.5 + off_x - mx
+                            dy = y + 0.5 + off_y - my
                             val = math.exp(-(dx * dx + dy * dy) * inv_two_var)
-                            if val > best:
-                                best = val
-                    fine[j] = best
+                            if val > fine[j]:
+                                fine[j] = val
     return d_occ
 
 
@@ -912,7 +939,7 @@ class _TilePool:
     holding cells t * TILE_CELLS ... Tiles a finished grid gives back are cleared a few at a time
     (:meth:`clear`, at most ``ZERO_TILES_PER_SCAN`` a scan) and handed out again, so that after the first
     submaps a new one costs no allocation; ``hits``/``misses`` are scratch, zero between insertions, and
-    ``mark`` is compared with ids that only grow, so neither is cleared."""
+    ``mark`` and ``source`` are compared with ids that only grow, so none of them is cleared."""
 
     def __init__(self, lookups: bool, capacity: int) -> None:
         self.lookups = lookups
@@ -926,11 +953,12 @@ class _TilePool:
 
     def _fields(self) -> tuple[str, ...]:
         base = ("lo", "seen", "hx", "hy", "hc", "hits", "misses")
-        return base + (("coarse", "fine", "mark") if self.lookups else ())
+        return base + (("coarse", "fine", "mark", "source") if self.lookups else ())
 
     def _grow(self, capacity: int) -> None:
         dtypes = dict(lo=np.float32, seen=np.uint8, hx=np.float64, hy=np.float64, hc=np.float32, hits=np.int16,
-                      misses=np.int16, coarse=np.float32, fine=np.float32, mark=np.int32)
+                      misses=np.int16, coarse=np.float32, fine=np.float32, mark=np.int32,
+                      source=np.int32)
         old = self.capacity * TILE_CELLS
         for name in self._fields():
             a = np.zeros(capacity * TILE_CELLS, dtype=dtypes[name])  # untouched pages cost no memory
@@ -939,7 +967,7 @@ class _TilePool:
             setattr(self, name, a)
         if not self.lookups:
             self.coarse = self.fine = np.zeros(1, dtype=np.float32)
-            self.mark = np.zeros(1, dtype=np.int32)
+            self.mark = self.source = np.zeros(1, dtype=np.int32)
         if self.capacity:
             self.n_grown += 1
         self.capacity = capacity
@@ -1001,7 +1029,7 @@ class _Grid:
         self.res = cfg.resolution
         self.lookups = lookups
         self.kernel = _kernel(cfg.coarse_sigma, self.res)
-        self.fine_r = max(1, int(math.ceil(3.0 * cfg.fine_sigma / self.res)))
+        self.fine_r = max(1, int(math.ceil(cfg.fine_reach * cfg.fine_sigma / self.res)))
         self.inv_two_var = 0.5 * (self.res / cfg.fine_sigma) ** 2
         self.l_occ = _logit(cfg.occupied_threshold / 100.0)
         # tiles are taken this far [cells] about every cell a beam reaches: the kernels write that far
@@ -1086,7 +1114,7 @@ class _Grid:
         pool.mark_id += 1
         self.n_occupied += _insert_scan(
             self.table, pool.lo, pool.seen, pool.hx, pool.hy, pool.hc, pool.coarse, pool.fine, pool.mark,
-            pool.mark_id, pool.hits, pool.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, hit,
+            pool.source, pool.mark_id, pool.hits, pool.misses, touched, buf_x, buf_y, gx0, gy0, ex, ey, hit,
             depth, margin, margin_per_m, cfg.hit_log_odds, cfg.miss_log_odds, cfg.min_log_odds, cfg.max_log_odds,
             self.l_occ, self.kernel, self.fine_r, self.inv_two_var, self.lookups, self.off_x, self.off_y)
         self.n_scans += 1

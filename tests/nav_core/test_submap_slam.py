@@ -15,7 +15,8 @@ from nav_core.geometry import Pose2D
 from nav_core.laser import LaserScan
 from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
-from nav_core.replay import SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam, submap_config_for
+from nav_core.replay import (SUBMAP_FINE_SIGMA, SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam,
+                             submap_config_for)
 from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
                                   SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
                                   _branch_and_bound, _Grid, _level_score, _pyramid, _TilePool, _transform,
@@ -23,6 +24,7 @@ from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT,
 
 DATA = Path(__file__).parent / "data"
 INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
+ACES = DATA / "aces-corrected-flaser.log.gz"
 
 
 # --- a synthetic corridor world ---------------------------------------------------------------
@@ -65,6 +67,10 @@ def test_bad_config_names_the_key():
         SubmapSlamConfig(loop_min_score=1.5)
     with pytest.raises(ConfigError, match="fine_sigma"):
         SubmapSlamConfig(fine_sigma=1.0)
+    with pytest.raises(ConfigError, match="fine_reach"):
+        SubmapSlamConfig(fine_reach=0.5)
+    with pytest.raises(ConfigError, match="fine_reach"):
+        SubmapSlamConfig(fine_sigma=0.5, fine_reach=4.0)  # 40 cells: beyond what a tile's margin holds
 
 
 def test_the_map_grows_with_the_robot_and_holds_the_corridor():
@@ -88,8 +94,9 @@ def test_the_map_grows_with_the_robot_and_holds_the_corridor():
     assert np.max(np.abs(slam.node_poses()[:, :2] - truth[:, :2])) < 0.1
 
 
-def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
-    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0)
+@pytest.mark.parametrize("fine_sigma, fine_reach", [(0.025, 3.0), (0.05, 3.0), (0.1, 2.0)])
+def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch(fine_sigma, fine_reach):
+    cfg = SubmapSlamConfig(max_range=8.0, no_return_range=2.0, fine_sigma=fine_sigma, fine_reach=fine_reach)
     grid = _Grid(cfg, lookups=True)
     for pose, scan in corridor_log(25):
         ends, has_hit = _beams(scan, cfg.max_range, cfg.no_return_range)
@@ -110,6 +117,7 @@ def test_lookups_kept_up_to_date_equal_lookups_built_from_scratch():
     mx = np.where(hc > 0, grid.dense("hx") / np.maximum(hc, 1) - grid.off_x, 0)
     my = np.where(hc > 0, grid.dense("hy") / np.maximum(hc, 1) - grid.off_y, 0)
     fr = grid.fine_r
+    assert fine_reach * fine_sigma / cfg.resolution - 1e-9 <= fr <= fine_reach * fine_sigma / cfg.resolution + 1
     fine = np.zeros(grid.shape)
     for iy, ix in zip(*np.nonzero(occupied & (hc > 0))):
         ys = np.arange(max(iy - fr, 0), min(iy + fr + 1, grid.shape[0]))
@@ -197,6 +205,28 @@ def test_loops_close_on_the_intel_log_and_revisits_agree(intel_drifted):
     grid = result.grid
     w, h = grid.info.size_m
     assert 25 < w < 80 and 25 < h < 80
+
+
+def test_the_replays_wide_likelihood_field_keeps_the_front_end_from_wandering():
+    # the first 120 scans of the ACES log, on its own (corrected) odometry: no loop closes, so the local
+    # relation error is the front end's; a field half a cell wide is bumpy between the beams' hits
+    log = read_log(ACES)
+    short = SensorLog(log.scans[:120], log.source, log.format)
+    truth = np.array([s.odom.as_array() for s in short.scans])
+    rel = sample_relations(truth, seed=1)
+    wide = submap_config_for(short)
+    assert wide.fine_sigma == SUBMAP_FINE_SIGMA
+    errors = {}
+    narrow = submap_config_for(short, fine_sigma=0.025, fine_reach=3.0)  # the replay's field before
+    for name, config in (("wide", wide), ("narrow", narrow)):
+        result = replay_submap_slam(short, config)
+        assert result.loop_closures == 0
+        errors[name] = relation_errors(result.final_trajectory[:, 1:], truth, rel).mean("local")[0]
+    assert errors["wide"] < 0.85 * errors["narrow"]  # measured 0.032 m against 0.041 m
+    # at any resolution the field stays within two and eight cells (the lookups' reach)
+    for res in (0.005, 0.05, 0.1):
+        sigma = submap_config_for(short, resolution=res).fine_sigma
+        assert 2.0 * res - 1e-12 <= sigma <= 8.0 * res + 1e-12
 
 
 def test_two_runs_are_identical(intel_drifted):
