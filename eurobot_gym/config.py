@@ -80,7 +80,14 @@ class RecoveryConfig:
     spin_angle: the turn of "spin" [rad]; wait_time: the wait [s];
     escape_radius: centre distance to the opponent's last sighting under which
         "escape" applies [m]; escape_distance [m], escape_speed [m/s]: its move;
-    opponent_memory: how old a sighting of the opponent still counts [s].
+    opponent_memory: how old a sighting of the opponent still counts [s];
+    opponent_clearance: the gap [m] every move keeps from the opponent as the
+        robot knows it (a disc of the footprint's circumscribed radius about
+        its last sighted centre, carried on at its tracked velocity), unless
+        the move leaves the robot no closer to it than standing still would;
+    opponent_horizon: how far ahead [s] the path-following command is checked
+        that way (a time to contact: it slows down, then stops); recovery moves
+        are checked half as far ahead each control period.
     """
 
     enabled: bool = True
@@ -97,6 +104,8 @@ class RecoveryConfig:
     escape_distance: float = 0.15
     escape_speed: float = 0.25
     opponent_memory: float = 1.0
+    opponent_clearance: float = 0.02
+    opponent_horizon: float = 0.6
 
     def __post_init__(self) -> None:
         if self.enabled and not self.behaviours:
@@ -105,8 +114,10 @@ class RecoveryConfig:
         require_positive("max_time", self.max_time, 100.0, "s")
         for name, high in (("clear_radius", 3.0), ("backup_distance", 1.0), ("backup_speed", 1.0),
                            ("spin_angle", 6.283185307179586), ("wait_time", 10.0), ("escape_radius", 3.0),
-                           ("escape_distance", 1.0), ("escape_speed", 1.0), ("opponent_memory", 100.0)):
+                           ("escape_distance", 1.0), ("escape_speed", 1.0), ("opponent_memory", 100.0),
+                           ("opponent_horizon", 5.0)):
             require_positive(name, getattr(self, name), high)
+        require_range("opponent_clearance", self.opponent_clearance, 0.0, 0.5)
 
 
 @dataclass(frozen=True)

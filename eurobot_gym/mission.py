@@ -133,6 +133,27 @@ def _moved_and_centre(corners, last, tolerance):
 
 
 @functools.cache
+_OPPONENT_SPAN = 0.45
+"""What the LiDAR sees of the opponent lies within this [m] of any point of it (the diagonal of
+its 0.3 m square body, and a little)."""
+
+
+def _opponent_points(points: np.ndarray) -> np.ndarray:
+    """Of the scan's points off the static map (N, 2) [m], those of the opponent: the points within
+    :data:`_OPPONENT_SPAN` of the one with the most such neighbours (the first of equals, in scan
+    order); the array itself when that is all of them (spurious returns, mixed pixels elsewhere
+    are left out)."""
+    if len(points) < 2:
+        return points
+    d2 = (points[:, None, 0] - points[None, :, 0]) ** 2 + (points[:, None, 1] - points[None, :, 1]) ** 2
+    near = d2 <= _OPPONENT_SPAN * _OPPONENT_SPAN
+    counts = near.sum(axis=1)
+    k = int(np.argmax(counts))
+    if counts[k] == len(points):
+        return points
+    return points[near[k]]
+
+
 def _static_field() -> LikelihoodField:
     """Distances to the table's static map (read only, shared): what the LiDAR hits off it is the opponent."""
     field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
@@ -324,11 +345,12 @@ class MissionSimulation:
         self.navigator.note_opponent(cx, cy, now)
 
     def _spot_opponent(self, est: Pose2D, scan: LaserScan, now: float) -> None:
-        """The opponent is whatever the scan hits off the static map: centre of those points."""
+        """The opponent is what the scan hits off the static map: centre of those points, the
+        densest cluster of them (:func:`_opponent_points`: a stray return is left out)."""
         pts = scan.points_map(est)
         if len(pts) == 0:
             return
-        off_map = pts[_static_field().distance_at(pts) > 0.06]
+        off_map = _opponent_points(pts[_static_field().distance_at(pts) > 0.06])
         if len(off_map) < 4:
             return
         centre = off_map.mean(axis=0)

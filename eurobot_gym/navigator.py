@@ -64,6 +64,10 @@ __all__ = [
     "BackUp",
     "SpinAway",
     "Wait",
+    "OpponentGuard",
+    "arc_poses",
+    "move_poses",
+    "opponent_allows",
     "clear_around",
     "straight_move_free",
     "touching",
@@ -239,6 +243,156 @@ def _nearest_lethal_bearing(costmap: Costmap, pose: Pose2D, radius: float) -> fl
     return wrap_angle(math.atan2(y[k], x[k]) - pose.theta)
 
 
+# --- the opponent as the robot knows it: keeping the footprint off it ---
+
+def _outline(costmap: Costmap, spacing: float = 0.01) -> np.ndarray:
+    """Robot-frame points [m] along the footprint's outline, ``spacing`` apart at most, (N, 2)."""
+    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
+    pts = []
+    for a, b in zip(fp, np.roll(fp, -1, axis=0)):
+        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / spacing)))
+        t = np.arange(n)[:, None] / n
+        pts.append(a + t * (b - a))
+    return np.vstack(pts)
+
+
+def arc_poses(pose: Pose2D, v: float, omega: float, times: np.ndarray) -> np.ndarray:
+    """The poses (K, 3) [m, m, rad] of a robot at ``pose`` driving (v [m/s], omega [rad/s]) for
+    each of ``times`` [s] (exact arcs)."""
+    th = pose.theta + omega * times
+    if abs(omega) < 1e-9:
+        x = pose.x + v * times * math.cos(pose.theta)
+        y = pose.y + v * times * math.sin(pose.theta)
+    else:
+        r = v / omega
+        x = pose.x + r * (np.sin(th) - math.sin(pose.theta))
+        y = pose.y - r * (np.cos(th) - math.cos(pose.theta))
+    return np.column_stack((x, y, th))
+
+
+def move_poses(pose: Pose2D, turn: float = 0.0, distance: float = 0.0, step: float = 0.02) -> np.ndarray:
+    """The poses (K, 3) a turn in place by ``turn`` [rad] then a straight move of ``distance`` [m]
+    pass through, about ``step`` [m or rad] apart, the start included."""
+    nt = max(1, int(math.ceil(abs(turn) / (2.5 * step))))
+    th = pose.theta + turn * np.arange(nt + 1) / nt
+    turned = np.column_stack((np.full(nt + 1, pose.x), np.full(nt + 1, pose.y), th))
+    nd = max(1, int(math.ceil(abs(distance) / step)))
+    s = distance * np.arange(1, nd + 1) / nd
+    heading = pose.theta + turn
+    driven = np.column_stack((pose.x + s * math.cos(heading), pose.y + s * math.sin(heading), np.full(nd, heading)))
+    return np.vstack((turned, driven))
+
+
+def _outline_distances(outline: np.ndarray, poses: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """For each pose (K, 3), the least distance [m] from the outline (N, 2) placed there to the
+    matching centre (K, 2)."""
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    x = poses[:, 0:1] + c * outline[None, :, 0] - s * outline[None, :, 1] - centres[:, 0:1]
+    y = poses[:, 1:2] + s * outline[None, :, 0] + c * outline[None, :, 1] - centres[:, 1:2]
+    return np.sqrt(np.min(x * x + y * y, axis=1))
+
+
+class OpponentGuard:
+    """Keeps our footprint off the opponent as the robot knows it: a disc of the footprint's
+    circumscribed radius (the robots are alike) plus ``clearance`` [m] about its last sighted
+    centre (at most ``memory`` [s] old), carried on at the velocity its sightings show. A move is
+    allowed when the outline stays outside that disc all along it, or when it leaves the outline
+    no closer to the opponent, at its closest, than standing still would (a robot pinned or pushed
+    may always get away). No random numbers; the same sightings give the same answers."""
+
+    SLACK = 0.005
+    """How much closer [m] than standing still a move may come (rounding of sampled poses)."""
+    MAX_SPEED = 0.8
+    """The opponent's tracked speed is clipped to this [m/s] (a jump of its sighted centre)."""
+
+    def __init__(self, costmap: Costmap, clearance: float, memory: float, horizon: float) -> None:
+        self.outline = _outline(costmap)
+        self.radius = costmap.circumscribed_radius + clearance
+        self.reach = costmap.circumscribed_radius + self.radius  # centre distance for any overlap
+        self.memory, self.horizon = memory, horizon
+        self._sightings: list[tuple[float, float, float]] = []  # x, y [m], stamp [s], oldest first
+
+    def note(self, x: float, y: float, stamp: float) -> None:
+        """A sighting of the opponent's centre (kept 0.5 s; a jump of 0.3 m starts the track anew)."""
+        s = self._sightings
+        if s and (stamp < s[-1][2] or math.hypot(x - s[-1][0], y - s[-1][1]) > 0.3):
+            s.clear()
+        s.append((x, y, stamp))
+        while s[0][2] < stamp - 0.5 - 1e-9:
+            s.pop(0)
+
+    def velocity(self) -> tuple[float, float]:
+        """The opponent's velocity [m/s] from its sightings over the last 0.5 s (0 with less than
+        0.15 s of them), clipped to :data:`MAX_SPEED`."""
+        s = self._sightings
+        if len(s) < 2 or s[-1][2] - s[0][2] < 0.15 - 1e-9:
+            return 0.0, 0.0
+        dt = s[-1][2] - s[0][2]
+        vx, vy = (s[-1][0] - s[0][0]) / dt, (s[-1][1] - s[0][1]) / dt
+        n = math.hypot(vx, vy)
+        if n > self.MAX_SPEED:
+            vx, vy = vx * self.MAX_SPEED / n, vy * self.MAX_SPEED / n
+        return vx, vy
+
+    def centres(self, now: float, times: np.ndarray) -> np.ndarray | None:
+        """Where the opponent will be [m] at ``now`` + each of ``times`` [s] (K, 2); None without a
+        sighting at most ``memory`` old."""
+        s = self._sightings
+        if not s or now - s[-1][2] > self.memory + 1e-9:
+            return None
+        x, y, stamp = s[-1]
+        vx, vy = self.velocity()
+        ahead = np.minimum(times + (now - stamp), 1.0)  # an old sighting is not carried on for ever
+        return np.column_stack((x + vx * ahead, y + vy * ahead))
+
+    def allows(self, pose: Pose2D, poses: np.ndarray, times: np.ndarray, now: float) -> bool:
+        """Whether the robot, now at ``pose``, may pass through ``poses`` (K, 3) at ``times`` [s]
+        from now: see the class."""
+        centres = self.centres(now, times)
+        if centres is None:
+            return True
+        d0 = math.hypot(pose.x - centres[0, 0], pose.y - centres[0, 1])
+        span = float(np.max(np.hypot(poses[:, 0] - pose.x, poses[:, 1] - pose.y)))
+        drift = float(np.max(np.hypot(centres[:, 0] - centres[0, 0], centres[:, 1] - centres[0, 1])))
+        if d0 - span - drift > self.reach + 1e-3:
+            return True  # far off: nothing can come near
+        moving = _outline_distances(self.outline, poses, centres)
+        closest = float(np.min(moving))
+        if closest >= self.radius:
+            return True
+        still = np.repeat([[pose.x, pose.y, pose.theta]], len(times), axis=0)
+        return closest >= float(np.min(_outline_distances(self.outline, still, centres))) - self.SLACK
+
+    def allows_command(self, pose: Pose2D, cmd: Twist2D, now: float, horizon: float | None = None) -> bool:
+        """Whether the command (v, omega), held for ``horizon`` [s] (default: the guard's), is allowed."""
+        if cmd.v == 0.0 and cmd.omega == 0.0:
+            return True
+        horizon = self.horizon if horizon is None else horizon
+        s = self._sightings
+        if not s or now - s[-1][2] > self.memory + 1e-9:
+            return True
+        # far off (the robot's travel and the opponent's, carried on at most 1 s, cannot close the
+        # gap): allowed without sampling the arc
+        d0 = math.hypot(pose.x - s[-1][0], pose.y - s[-1][1])
+        if d0 - abs(cmd.v) * horizon - self.MAX_SPEED * min(1.0, horizon + now - s[-1][2]) > self.reach + 1e-3:
+            return True
+        n = max(4, int(math.ceil(max(abs(cmd.v) * horizon / 0.02, abs(cmd.omega) * horizon / 0.05))))
+        times = horizon * np.arange(n + 1) / n
+        return self.allows(pose, arc_poses(pose, cmd.v, cmd.omega, times), times, now)
+
+    def allows_move(self, pose: Pose2D, now: float, turn: float = 0.0, distance: float = 0.0) -> bool:
+        """Whether a turn in place by ``turn`` [rad] then a straight move of ``distance`` [m] from
+        ``pose`` is allowed against the opponent where it is now."""
+        poses = move_poses(pose, turn, distance)
+        return self.allows(pose, poses, np.zeros(len(poses)), now)
+
+
+def opponent_allows(nav: "Navigator", pose: Pose2D, now: float, turn: float = 0.0, distance: float = 0.0) -> bool:
+    """:meth:`OpponentGuard.allows_move` with the navigator's guard (True without one)."""
+    guard = nav.opponent_guard
+    return guard is None or guard.allows_move(pose, now, turn, distance)
+
+
 # --- recovery: motions (each a velocity command per control period, bounded in time) ---
 
 class Motion(Protocol):
@@ -400,7 +554,7 @@ class TurnAway:
                 self._done = True
                 return None
             turn = math.copysign(min(self.angle, math.pi / 2), -bearing if bearing else 1.0)
-            if not turn_free(nav.costmap, pose, turn):
+            if not turn_free(nav.costmap, pose, turn) or not opponent_allows(nav, pose, now, turn):
                 self._done = True
                 return None
             self._turn = Turn(turn, self.rate)
@@ -461,8 +615,9 @@ class Escape:
         if nav.path is not None or nav.plan_exists(pose, now) or (
                 opp is not None and clear_around(nav, pose, now, cfg.clear_radius, cfg.opponent_memory)
                 and nav.plan_exists(pose, now)):
-            follow = FollowPath(4 * cfg.escape_distance, speed)
-            if follow.command(nav, pose, now) is not None:
+            first = FollowPath(4 * cfg.escape_distance, speed).command(nav, pose, now)
+            guard = nav.opponent_guard
+            if first is not None and (guard is None or guard.allows_command(pose, first, now, 0.5 * guard.horizon)):
                 return [FollowPath(4 * cfg.escape_distance, speed)]
         if opp is None:  # against the static map: out along the plan or not at all
             return None
@@ -482,6 +637,8 @@ class Escape:
             if turn and not turn_free(nav.costmap, pose, turn):
                 continue
             if not straight_move_free(nav.costmap, Pose2D(pose.x, pose.y, heading), sign * d):
+                continue
+            if not opponent_allows(nav, pose, now, turn, sign * d):
                 continue
             best = (score, turn, sign * d)
         if best is None:
@@ -556,6 +713,8 @@ class BackUp:
                 straight_move_free(costmap, pose, -0.04 - costmap.resolution)
                 and costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE)):
             return None
+        if not opponent_allows(nav, pose, now, distance=-d):
+            return None
         return [Drive(-d, nav.linear_speed(self.cfg.backup_speed))]
 
 
@@ -590,21 +749,24 @@ class SpinAway:
             sign = -1.0 if bearing > 0 else 1.0
         costmap = nav.costmap
         for s in (sign, -sign):
-            if turn_free(costmap, pose, s * cfg.spin_angle):
+            if turn_free(costmap, pose, s * cfg.spin_angle) and opponent_allows(nav, pose, now, s * cfg.spin_angle):
                 return [Turn(s * cfg.spin_angle, nav.turn_rate)]
         for k in (1, 2, 3):
             best: tuple[float, float, float] | None = None  # (clearance there, signed distance, turn)
             for d in (k * cfg.backup_distance, -k * cfg.backup_distance):
                 moved = pose.compose(Pose2D(d, 0.0, 0.0))
                 clearance = costmap.clearance_at(moved.x, moved.y)
-                if (best is not None and clearance <= best[0]) or not straight_move_free(costmap, pose, d):
+                if (best is not None and clearance <= best[0]) or not straight_move_free(costmap, pose, d) \
+                        or not opponent_allows(nav, pose, now, distance=d):
                     continue
                 for s in (sign, -sign):
-                    if turn_free(costmap, moved, s * cfg.spin_angle):
+                    if turn_free(costmap, moved, s * cfg.spin_angle) and opponent_allows(nav, moved, now, s * cfg.spin_angle):
                         best = (clearance, d, s * cfg.spin_angle)
                         break
             if best is not None:
                 return [Drive(best[1], nav.linear_speed(cfg.backup_speed)), Turn(best[2], nav.turn_rate)]
+        if not opponent_allows(nav, pose, now, sign * cfg.spin_angle):
+            return None  # the turn as far as the physics lets it would swing into the opponent
         return [Turn(sign * cfg.spin_angle, nav.turn_rate)]
 
 
@@ -701,9 +863,11 @@ class RecoverySequence:
 
     def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
         if self.time_used + (now - self._started) < self.cfg.max_time - 1e-9:
+            guard = nav.opponent_guard
             while self._moves:
                 cmd = self._moves[0].command(nav, pose, now)
-                if cmd is not None:
+                # a move that would now bring the footprint onto the opponent ends there
+                if cmd is not None and (guard is None or guard.allows_command(pose, cmd, now, 0.5 * guard.horizon)):
                     return cmd
                 self._moves.pop(0)
         self._moves = []
@@ -799,8 +963,13 @@ class Navigator:
         self.controller = RegulatedPurePursuit(
             self.costmap, replace(ctl, goal_checker=replace(ctl.goal_checker, xy_goal_tolerance=0.02))
         )
-        self.recovery: Recovery = (RecoverySequence(recovery) if recovery is not None and recovery.enabled
+        sequence = recovery is not None and recovery.enabled
+        self.recovery: Recovery = (RecoverySequence(recovery) if sequence
                                    else BackUpAndTurn(executor, ctl.rotate_to_heading_angular_vel))
+        # with the recovery sequence, every move keeps off the opponent as the robot knows it
+        self.opponent_guard: OpponentGuard | None = (
+            OpponentGuard(self.costmap, recovery.opponent_clearance, recovery.opponent_memory,
+                          recovery.opponent_horizon) if sequence else None)
         self.goal: NavGoal | None = None
         self.status = NavStatus.IDLE
         self.failure = ""
@@ -846,6 +1015,8 @@ class Navigator:
     def note_opponent(self, x: float, y: float, stamp: float) -> None:
         """A sighting of the opponent's centre at map (x, y) [m] at ``stamp`` [s] (for recovery)."""
         self._opponent = (x, y, stamp)
+        if self.opponent_guard is not None:
+            self.opponent_guard.note(x, y, stamp)
 
     def opponent_near(self, pose: Pose2D, now: float, radius: float, memory: float) -> tuple[float, float] | None:
         """The opponent's last sighted centre [m] if within ``radius`` [m] of ``pose`` and at most
@@ -966,7 +1137,9 @@ class Navigator:
             # there but not facing the goal's heading: turn on the spot (RPP's rotate to goal heading;
             # the controller would aim at the path's end, a point a centimetre or two away)
             self._blocked_since = None
-            return self._turn_to(pose, g.theta, velocity)
+            cmd = self._turn_to(pose, g.theta, velocity)
+            guard = self.opponent_guard
+            return cmd if guard is None or guard.allows_command(pose, cmd, now) else Twist2D(0.0, 0.0)
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._recover(pose, now, "plan")
         result = self.controller.compute(pose, velocity, dt)
@@ -979,14 +1152,28 @@ class Navigator:
             self.status = NavStatus.FAILED
             self.failure = "goal not reachable within tolerance"
             return Twist2D(0.0, 0.0)
-        if result.status is ControlStatus.BLOCKED:
+        cmd = result.cmd
+        if result.status is not ControlStatus.BLOCKED and self.opponent_guard is not None:
+            cmd = self._keep_off_opponent(pose, cmd, now)
+        if result.status is ControlStatus.BLOCKED or cmd is None:
             if self._blocked_since is None:
                 self._blocked_since = now
             if now - self._blocked_since >= self.cfg.blocked_patience:
                 return self._recover(pose, now, "blocked")
             return Twist2D(0.0, 0.0)
         self._blocked_since = None
-        return result.cmd
+        return cmd
+
+    def _keep_off_opponent(self, pose: Pose2D, cmd: Twist2D, now: float) -> Twist2D | None:
+        """The controller's command, or the same arc slower (a half, a quarter), the first the
+        opponent guard allows over its horizon (a time to contact); None when none is (the path
+        counts as blocked: the robot stops, and recovers if it stays so)."""
+        guard = self.opponent_guard
+        for scale in (1.0, 0.5, 0.25):
+            scaled = cmd if scale == 1.0 else Twist2D(cmd.v * scale, cmd.omega * scale)
+            if guard.allows_command(pose, scaled, now):
+                return scaled
+        return None
 
     def _stuck(self, pose: Pose2D, now: float) -> bool:
         """Nav2's progress checker: no 3 cm or 0.15 rad of progress in ``progress_timeout``."""
