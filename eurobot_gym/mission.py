@@ -132,7 +132,6 @@ def _moved_and_centre(corners, last, tolerance):
     return moved, cx, cy
 
 
-@functools.cache
 _OPPONENT_SPAN = 0.45
 """What the LiDAR sees of the opponent lies within this [m] of any point of it (the diagonal of
 its 0.3 m square body, and a little)."""
@@ -154,6 +153,7 @@ def _opponent_points(points: np.ndarray) -> np.ndarray:
     return points[near[k]]
 
 
+@functools.cache
 def _static_field() -> LikelihoodField:
     """Distances to the table's static map (read only, shared): what the LiDAR hits off it is the opponent."""
     field = LikelihoodField(table_occupancy_grid(0.02, margin=0.1), max_distance=0.3)
