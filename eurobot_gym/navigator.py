@@ -23,7 +23,10 @@ Every behaviour moves the robot only by velocity commands within the
 controller's limits (the physics resolves every contact), checks the
 costmap before it moves (a spin with no free way turns as far as the
 physics lets it, as the previous recovery did), and is bounded in time;
-none draws a random number. A move ends early when it stalls.
+none draws a random number. A move ends early when it stalls. With the
+sequence, the :class:`OpponentGuard` also keeps every move, and the path
+following, off the opponent as the robot knows it (its tracked disc), but for
+moves that leave the robot no closer to it than standing still.
 """
 
 from __future__ import annotations
@@ -333,6 +336,14 @@ class OpponentGuard:
         if n > self.MAX_SPEED:
             vx, vy = vx * self.MAX_SPEED / n, vy * self.MAX_SPEED / n
         return vx, vy
+
+    MOVING = 0.08
+    """The tracked speed [m/s] from which the opponent counts as moving (a standing opponent's
+    sighted centre wanders by a few centimetres as the side the LiDAR sees changes)."""
+
+    def moving(self) -> bool:
+        """Whether the opponent's tracked speed is :data:`MOVING` or more."""
+        return math.hypot(*self.velocity()) >= self.MOVING
 
     def centres(self, now: float, times: np.ndarray) -> np.ndarray | None:
         """Where the opponent will be [m] at ``now`` + each of ``times`` [s] (K, 2); None without a
@@ -727,7 +738,9 @@ class SpinAway:
     equal, to where the clearance is larger). If nothing
     does, turn the first way all the same, as far as the physics lets it (a corner on the
     costmap's border ring, which lies inside the real border, turns free; a robot held fast
-    stalls and the turn ends)."""
+    stalls and the turn ends), unless that turn would swing the footprint into the opponent
+    (:class:`OpponentGuard`): then it does not apply. Every turn and move is also one the
+    opponent guard allows."""
 
     name = "spin"
 
@@ -1139,7 +1152,9 @@ class Navigator:
             self._blocked_since = None
             cmd = self._turn_to(pose, g.theta, velocity)
             guard = self.opponent_guard
-            return cmd if guard is None or guard.allows_command(pose, cmd, now) else Twist2D(0.0, 0.0)
+            if guard is None or not guard.moving() or guard.allows_command(pose, cmd, now):
+                return cmd
+            return Twist2D(0.0, 0.0)
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._recover(pose, now, "plan")
         result = self.controller.compute(pose, velocity, dt)
@@ -1167,8 +1182,13 @@ class Navigator:
     def _keep_off_opponent(self, pose: Pose2D, cmd: Twist2D, now: float) -> Twist2D | None:
         """The controller's command, or the same arc slower (a half, a quarter), the first the
         opponent guard allows over its horizon (a time to contact); None when none is (the path
-        counts as blocked: the robot stops, and recovers if it stays so)."""
+        counts as blocked: the robot stops, and recovers if it stays so). Only against an
+        opponent that moves (:meth:`OpponentGuard.moving`): the controller's own check keeps off
+        one that stands, as the costmap shows it (checking its turns in place against a standing
+        opponent too cost a third of the score against the blocking opponent)."""
         guard = self.opponent_guard
+        if not guard.moving():
+            return cmd
         for scale in (1.0, 0.5, 0.25):
             scaled = cmd if scale == 1.0 else Twist2D(cmd.v * scale, cmd.omega * scale)
             if guard.allows_command(pose, scaled, now):

@@ -174,3 +174,27 @@ def test_a_head_on_opponent_makes_the_robot_stop_before_contact():
     assert any(_overlap(p, o) for p, o in old)
     new = _run(_navigator(), here, goal, _head_on, limit=4.0)
     assert not any(_overlap(p, o) for p, o in new)
+
+
+@pytest.mark.parametrize("key, value", [("opponent_clearance", -0.01), ("opponent_clearance", 0.6),
+                                        ("opponent_horizon", 0.0), ("opponent_horizon", float("nan"))])
+def test_guard_config_errors_name_the_key(key, value):
+    from nav_core.config import ConfigError
+    with pytest.raises(ConfigError, match=key):
+        RecoveryConfig(**{key: value})
+
+
+def test_the_guard_gives_the_same_answers_for_the_same_sightings():
+    """No random numbers: two navigators fed the same sightings answer the same, bit for bit."""
+    answers = []
+    for _ in range(2):
+        nav = _navigator()
+        out = []
+        for k in range(8):
+            nav.note_opponent(2.0 - 0.025 * k, 1.0 + 0.01 * k, 0.1 * k)
+            here = Pose2D(1.5, 1.0, 0.1 * k)
+            out.append((nav.opponent_guard.velocity(),
+                        nav.opponent_guard.allows_command(here, Twist2D(0.3, 0.5), 0.1 * k),
+                        nav.opponent_guard.allows_move(here, 0.1 * k, turn=1.0, distance=0.1)))
+        answers.append(out)
+    assert answers[0] == answers[1]
