@@ -159,20 +159,20 @@ def test_a_robot_pressed_by_the_opponent_still_gets_away():
     assert math.hypot(end.x - opp[0], end.y - opp[1]) > 2 * H + 0.1
 
 
-def _head_on(t: float) -> tuple[float, float]:
-    """An opponent driving at 0.3 m/s towards -x along y = 1 from x = 1.8, stopping at x = 1.4."""
-    return max(1.4, 1.8 - 0.3 * t), 1.0
+@pytest.mark.parametrize("start, speed, stop", [(2.0, 0.3, 1.45), (1.9, 0.3, 1.4), (2.0, 0.25, 1.42)])
+def test_a_head_on_opponent_makes_the_robot_stop_before_contact(start, speed, stop):
+    """Our robot drives along y = 1 from x = 1 towards x = 2.6 while the opponent comes the other way
+    along the same line and stops a few centimetres short of where our robot started: the
+    controller alone (its forward check sees the opponent where it is, not where it goes) drives
+    into it while it comes; with the guard the robot stops short, and no pose overlaps it."""
+    def opponent(t: float) -> tuple[float, float]:
+        return max(stop, start - speed * t), 1.0
 
-
-def test_a_head_on_opponent_makes_the_robot_stop_before_contact():
-    """Our robot drives along y = 1 towards x = 2.6 while the opponent comes the other way and stops:
-    the controller alone (its forward check sees the opponent where it is, not where it goes)
-    and its recoveries drive into it; with the guard no pose overlaps it."""
     here = Pose2D(1.0, 1.0, 0.0)
     goal = NavGoal(PoseStamped(Pose2D(2.6, 1.0, 0.0), 0.0), 0.05)
-    old = _run(_navigator(guard=False), here, goal, _head_on, limit=4.0)
+    old = _run(_navigator(guard=False), here, goal, opponent, limit=4.0)
     assert any(_overlap(p, o) for p, o in old)
-    new = _run(_navigator(), here, goal, _head_on, limit=4.0)
+    new = _run(_navigator(), here, goal, opponent, limit=4.0)
     assert not any(_overlap(p, o) for p, o in new)
 
 
