@@ -299,9 +299,9 @@ class OpponentGuard:
     """Keeps our footprint off the opponent as the robot knows it: a disc of the footprint's
     circumscribed radius (the robots are alike) plus ``clearance`` [m] about its last sighted
     centre (at most ``memory`` [s] old), carried on at the velocity its sightings show. A move is
-    allowed when the outline stays outside that disc all along it, or when it leaves the outline
-    no closer to the opponent, at its closest, than standing still would (a robot pinned or pushed
-    may always get away). No random numbers; the same sightings give the same answers."""
+    allowed when, at each instant along it, the outline lies outside that disc or no closer to
+    the opponent than it would standing still (a robot pinned or pushed may always get away; a
+    turn that swings a corner towards an opponent coming on may not). No random numbers; the same sightings give the same answers."""
 
     SLACK = 0.005
     """How much closer [m] than standing still a move may come (rounding of sampled poses)."""
@@ -368,11 +368,12 @@ class OpponentGuard:
         if d0 - span - drift > self.reach + 1e-3:
             return True  # far off: nothing can come near
         moving = _outline_distances(self.outline, poses, centres)
-        closest = float(np.min(moving))
-        if closest >= self.radius:
+        if float(np.min(moving)) >= self.radius:
             return True
+        # at each instant, outside the disc or no closer than standing still would be then
         still = np.repeat([[pose.x, pose.y, pose.theta]], len(times), axis=0)
-        return closest >= float(np.min(_outline_distances(self.outline, still, centres))) - self.SLACK
+        held = _outline_distances(self.outline, still, centres)
+        return bool(np.all(moving >= np.minimum(held, self.radius) - self.SLACK))
 
     def allows_command(self, pose: Pose2D, cmd: Twist2D, now: float, horizon: float | None = None) -> bool:
         """Whether the command (v, omega), held for ``horizon`` [s] (default: the guard's), is allowed."""
