@@ -1,10 +1,12 @@
 """Fault benchmark: the greedy and heuristic policies on EurobotMission-v0 under each injected fault, on both LiDARs.
 
 Run: ``python -m benchmarks.bench_faults [--quick] [--episodes 20] [--workers 2]
-[--policies greedy heuristic] [--sensors default realistic] [--only WORD ...] [--verbose]``
+[--policies greedy heuristic] [--sensors default realistic] [--only WORD ...] [--verbose]
+[--json PATH]``
 (``--quick``: 5 seeds instead of 20, for development; ``--only``: just the
 conditions whose name contains one of the words, plus the fault-free runs
-they are compared with; ``--verbose``: one line per episode).
+they are compared with; ``--verbose``: one line per episode; ``--json``: the figures as evaluate.benchmark
+reads them, for its README table).
 
 Every condition plays the same seeds (2000, 2001, ...) with each policy, on
 the default LiDAR (``sensors.lidar: default``) and, for the LiDAR faults, on
@@ -22,17 +24,20 @@ recovers within 5 s in at least 9 of 10 episodes; no crash and no NaN anywhere.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import multiprocessing as mp
 import sys
 import time
 import traceback
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from benchmarks.support.report import Figure, format_table
+from benchmarks.support.run_figures import figures_to_json
 
 CONTROL_DT = 0.05
 FIRST_SEED = 2000
@@ -352,6 +357,8 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", metavar="WORD",
                         help="run only the conditions whose name contains one of these words (and the fault-free runs)")
     parser.add_argument("--verbose", action="store_true", help="print one line per episode")
+    parser.add_argument("--json", type=Path, default=None, metavar="PATH",
+                        help="also write the figures here, as evaluate.benchmark reads them (JSON)")
     args = parser.parse_args()
     episodes = args.episodes if args.episodes is not None else (QUICK_EPISODES if args.quick else 20)
     rows, wall, n = run_rows(episodes, args.workers, args.only, tuple(args.policies), tuple(args.sensors),
@@ -363,6 +370,10 @@ def main() -> None:
     print(condition_table(rows))
     print(f"\n{met} of {total} targets met; {n} episodes in {wall:.0f} s on {args.workers} workers\n")
     print(format_table("Figures (as evaluate.benchmark reports them)", figures))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures_to_json(figures), indent=1), encoding="utf-8")
+        print(f"figures: {args.json}")
 
 
 if __name__ == "__main__":
