@@ -1,0 +1,26 @@
+"""bench_faults's command line: one fault-free match, its figures written as evaluate.benchmark reads them."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from benchmarks.support.run_figures import figures_from_json
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_json_holds_the_figures_the_table_prints(tmp_path):
+    out = tmp_path / "sub" / "faults.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks.bench_faults", "--episodes", "1", "--workers", "1",
+         "--policies", "greedy", "--sensors", "default", "--only", "none", "--json", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
+    figures = figures_from_json(json.loads(out.read_text(encoding="utf-8")))
+    by_name = {f.name: f for f in figures}
+    score = by_name["default LiDAR, greedy, none: mean score over 1 seeds"]
+    assert score.unit == "points" and 0 <= score.value <= 200
+    assert by_name["default LiDAR, greedy: crashes + NaN over 1 conditions"].value == 0
+    # the printed table and the file agree
+    assert f"| {score.name} | {score.value:.4g} points |" in done.stdout
+    assert f"figures: {out}" in done.stdout
