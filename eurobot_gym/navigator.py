@@ -314,6 +314,7 @@ class OpponentGuard:
         self.reach = costmap.circumscribed_radius + self.radius  # centre distance for any overlap
         self.memory, self.horizon = memory, horizon
         self._sightings: list[tuple[float, float, float]] = []  # x, y [m], stamp [s], oldest first
+        self._velocity = (0.0, 0.0)  # from the sightings, worked out once per sighting
 
     def note(self, x: float, y: float, stamp: float) -> None:
         """A sighting of the opponent's centre (kept 0.5 s; a jump of 0.3 m starts the track anew)."""
@@ -323,10 +324,9 @@ class OpponentGuard:
         s.append((x, y, stamp))
         while s[0][2] < stamp - 0.5 - 1e-9:
             s.pop(0)
+        self._velocity = self._track_velocity()
 
-    def velocity(self) -> tuple[float, float]:
-        """The opponent's velocity [m/s] from its sightings over the last 0.5 s (0 with less than
-        0.15 s of them), clipped to :data:`MAX_SPEED`."""
+    def _track_velocity(self) -> tuple[float, float]:
         s = self._sightings
         if len(s) < 2 or s[-1][2] - s[0][2] < 0.15 - 1e-9:
             return 0.0, 0.0
@@ -336,6 +336,11 @@ class OpponentGuard:
         if n > self.MAX_SPEED:
             vx, vy = vx * self.MAX_SPEED / n, vy * self.MAX_SPEED / n
         return vx, vy
+
+    def velocity(self) -> tuple[float, float]:
+        """The opponent's velocity [m/s] from its sightings over the last 0.5 s (0 with less than
+        0.15 s of them), clipped to :data:`MAX_SPEED`."""
+        return self._velocity
 
     MOVING = 0.08
     """The tracked speed [m/s] from which the opponent counts as moving (a standing opponent's

@@ -272,12 +272,17 @@ class Costmap:
         :meth:`mark_points` for cells already known: no trip through map
         coordinates. Indices must lie on the grid.
         """
+        return self._write_flat(flat, True)
+
+    def _write_flat(self, flat: np.ndarray, value: bool) -> int:
+        """:meth:`mark_flat_cells` (``value`` True) and :meth:`clear_flat_cells` (False)."""
         self._draw_pending()
         flat = np.asarray(flat, dtype=np.int64).reshape(-1)
         if len(flat):
-            box = self._set_flat(flat, True)
+            box = self._set_flat(flat, value)
             self._note_change(*box)
-            _grow(self._occupied_box, *box)
+            if value:
+                _grow(self._occupied_box, *box)
             self._dirty = True
         return len(flat)
 
@@ -305,12 +310,7 @@ class Costmap:
         :meth:`clear_points` for cells already known: no trip through map
         coordinates. Indices must lie on the grid.
         """
-        self._draw_pending()
-        flat = np.asarray(flat, dtype=np.int64).reshape(-1)
-        if len(flat):
-            self._note_change(*self._set_flat(flat, False))
-            self._dirty = True
-        return len(flat)
+        return self._write_flat(flat, False)
 
     def clear_cells(self, mask: np.ndarray) -> None:
         """Clear the obstacle layer wherever the boolean (H, W) ``mask`` is True."""
