@@ -142,7 +142,14 @@ class ExecutorConfig:
     that its corners clear the crate when it next turns on the spot (the
     footprint's half diagonal exceeds the gap to a crate placed
     ``place_offset`` ahead), at place_backoff_speed [m/s]; recovery: our
-    robot's recovery behaviours (:class:`RecoveryConfig`).
+    robot's recovery behaviours (:class:`RecoveryConfig`);
+    sense_while_parked: False stops the robot's sensing once it has parked
+    for the rest of the match (a PARK that reached the nest; it decides
+    nothing more): no odometry, LiDAR, localizer, obstacle or camera update
+    and no world model change; only its true pose and the error of its last
+    estimate are still logged. Nothing else in the match changes; the final
+    observation then shows the beliefs it had when it parked. The fast
+    variant's setting (True elsewhere).
     """
 
     control_rate: float = 20.0
@@ -162,6 +169,7 @@ class ExecutorConfig:
     place_backoff: float = 0.06
     place_backoff_speed: float = 0.25
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    sense_while_parked: bool = True
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)

@@ -25,7 +25,7 @@ __all__ = ["EurobotMissionEnv", "PRESETS"]
 PRESETS: dict[str, dict[str, Any]] = {
     "full": {"localization": "amcl", "obstacles": "lidar"},
     "slam": {"localization": "slam", "obstacles": "lidar"},
-    "fast": {"localization": "ground_truth", "obstacles": "truth"},
+    "fast": {"localization": "ground_truth", "obstacles": "truth", "executor": {"sense_while_parked": False}},
 }
 
 INFO_KEYS = (

@@ -195,6 +195,7 @@ class MissionSimulation:
         self.stats = MissionStats()
         self._option_recoveries: list[str] = []  # the recovery behaviours run during the current option
         self._dt = config.executor.control_period
+        self._sense_while_parked = config.executor.sense_while_parked
         self._scan_period = 1.0 / s.lidar.rate
         self._camera_period = 1.0 / s.camera.rate
         self._next_scan = 0.0
@@ -281,6 +282,15 @@ class MissionSimulation:
         if self.faults.kidnap_due(now):
             self._kidnap()
         true_pose = w.robot_pose(self.team)
+        if self.parked and not self._sense_while_parked:
+            # parked for the rest of the match: nothing it senses could change a decision
+            self._tick_scan = self._tick_detections = None
+            if self._true_localizer:  # its estimate is the true pose, whatever it senses
+                self._estimate = true_pose
+            est = self._estimate
+            self.stats.localization_errors.append(math.hypot(est.x - true_pose.x, est.y - true_pose.y))
+            self.stats.trajectory.append((true_pose.x, true_pose.y))
+            return
         odom = self._odometry_reading = self.odometry.update(true_pose, now, self.faults.wheel_scale(now, self._dt))
         scan = None
         if now >= self._next_scan - 1e-9:

@@ -327,3 +327,49 @@ def test_a_pantry_side_found_full_is_not_tried_again():
     sim.stats.options += 1  # a new decision: the mask is asked again
     assert not env.unwrapped.action_masks()[lay.deliver0 + target.id]
     assert env.unwrapped.action_masks()[lay.deliver0 + PANTRIES[0].id]
+
+
+def _park_early_episode(sense_while_parked):
+    """Seed 40003 on the fast variant: two masked random decisions, then PARK; every step's
+    observation, reward and scores, the world model at the end, the true path and the errors."""
+    env = gym.make("EurobotMissionFast-v0", config={"executor": {"sense_while_parked": sense_while_parked}})
+    rng = np.random.default_rng(5)
+    obs, info = env.reset(seed=40003)
+    lay = env.unwrapped.actions
+    steps, done, decisions = [], False, 0
+    sim = env.unwrapped.sim
+    while not done:
+        mask = env.unwrapped.action_masks()
+        choices = np.flatnonzero(mask)
+        a = lay.park if decisions >= 2 else int(rng.choice(choices[choices != lay.park]))
+        decisions += 1
+        parked_before = sim.parked
+        obs, r, term, trunc, info = env.step(a)
+        steps.append((obs, r, info["score"], info["opponent_score"], info["collisions"], parked_before))
+        done = term or trunc
+    beliefs = [(c.id, c.x, c.y, c.seen_count, c.last_seen) for c in sim.world_model.crates]
+    return steps, beliefs, list(sim.stats.trajectory), list(sim.stats.localization_errors), sim
+
+
+def test_a_parked_robot_stops_sensing_and_nothing_else_changes():
+    # the fast variant stops sensing once parked (sense_while_parked: false): every decision's
+    # observation, the rewards, both scores, the contacts and the true path are as with sensing on
+    (on, beliefs_on, path_on, err_on, sim_on), (off, beliefs_off, path_off, err_off, sim_off) = (
+        _park_early_episode(True), _park_early_episode(False))
+    assert gym.make("EurobotMissionFast-v0").unwrapped.config.executor.sense_while_parked is False
+    assert gym.make("EurobotMission-v0").unwrapped.config.executor.sense_while_parked is True
+    assert sim_on.parked and sim_off.parked and len(on) == len(off) == 3
+    for (oa, *rest_a), (ob, *rest_b) in zip(on[:-1], off[:-1]):
+        assert np.array_equal(oa, ob) and rest_a == rest_b
+    assert on[-1][1:] == off[-1][1:]  # the PARK step: reward, scores, contacts
+    assert path_on == path_off and len(path_on) == int(round(100.0 / sim_on.config.executor.control_period)) + 1
+    assert err_on == err_off  # ground truth: no error either way
+    # while parked, the opponent moved crates in view: sensing on saw it, sensing off did not
+    assert beliefs_on != beliefs_off
+    assert max(b[4] for b in beliefs_off) < 100.0 - 1.0 <= max(b[4] for b in beliefs_on)
+    assert not np.array_equal(on[-1][0], off[-1][0])  # the final observation: the beliefs at parking
+
+
+def test_sense_while_parked_must_be_a_boolean():
+    with pytest.raises(ConfigError, match="executor.sense_while_parked"):
+        gym.make("EurobotMissionFast-v0", config={"executor": {"sense_while_parked": "no"}})
