@@ -934,14 +934,23 @@ class BackUpAndTurn:
         self.ran.append(self.name)
         segments: list[tuple[float, Twist2D]] = []
         t = now
-        back = pose.compose(Pose2D(-cfg.recovery_backup_speed * cfg.recovery_backup_time, 0.0, 0.0))
-        if nav.costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE:
+        distance = cfg.recovery_backup_speed * cfg.recovery_backup_time
+        back = pose.compose(Pose2D(-distance, 0.0, 0.0))
+        # as Nav2's BackUp and Spin check their motion on the costmap: the footprint's rear face
+        # over the whole move (the other robot's footprint is on the costmap), not only where the
+        # centre ends up
+        if nav.costmap.cost_at(back.x, back.y) < INSCRIBED_INFLATED_OBSTACLE and \
+                straight_move_free(nav.costmap, pose, -distance):
             t += cfg.recovery_backup_time
             segments.append((t, Twist2D(-cfg.recovery_backup_speed, 0.0)))
+            turn_from = back
+        else:
+            turn_from = pose
         if cfg.recovery_rotate_angle > 0:
             sign = 1.0 if len(self.ran) % 2 else -1.0
-            t += cfg.recovery_rotate_angle / self.turn_rate
-            segments.append((t, Twist2D(0.0, sign * self.turn_rate)))
+            if turn_free(nav.costmap, turn_from, sign * cfg.recovery_rotate_angle):
+                t += cfg.recovery_rotate_angle / self.turn_rate
+                segments.append((t, Twist2D(0.0, sign * self.turn_rate)))
         self._segments = segments
         self._fresh = True
         return True

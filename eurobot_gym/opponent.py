@@ -134,6 +134,19 @@ def ramming_strategy(view: OpponentView, refresh: float = 1.0) -> DriveTask | No
     return DriveTask(Pose2D(view.other_pose.x, view.other_pose.y), None, 0.05, expires_after=refresh, ignore_other=True)
 
 
+FOLLOW_RADIUS = 1.0
+"""Centre distance [m] within which the scripted driver follows the other robot's footprint
+between replans (two robots at cruise speed close less than this in a replan period)."""
+
+
+def _moved(corners: np.ndarray, last: np.ndarray, tolerance: float) -> bool:
+    """Whether a corner of the (4, 2) footprint moved more than ``tolerance`` [m] in x or y."""
+    for k in range(corners.shape[0]):
+        if abs(corners[k, 0] - last[k, 0]) > tolerance or abs(corners[k, 1] - last[k, 1]) > tolerance:
+            return True
+    return False
+
+
 def _no_path() -> None:
     return None
 
@@ -181,6 +194,7 @@ class OpponentDriver:
         self._deadline = math.inf
         self._expires = math.inf
         self._idle_until = -math.inf
+        self._marked: np.ndarray | None = None  # the other robot's footprint as last marked
         self.tasks_done = 0
         self.tasks_failed = 0
 
@@ -227,6 +241,8 @@ class OpponentDriver:
         if nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
             if w.time - nav.last_plan_time >= self.executor.replan_period:
                 self._mark_other(self.task)
+            elif not self.task.ignore_other:
+                self._follow_other()
             cmd = nav.tick(pose, w.robot_twist(self.team), w.time)
         else:
             cmd = Twist2D(0.0, 0.0)
@@ -241,8 +257,25 @@ class OpponentDriver:
     def _mark_other(self, task: DriveTask) -> None:
         if task.ignore_other:
             self.navigator.costmap.clear_obstacles()
+            self._marked = None
         else:
-            self.navigator.set_known_obstacle(self.world.robot_footprint(self.team.opponent))
+            self._marked = self.world.robot_footprint(self.team.opponent)
+            self.navigator.set_known_obstacle(self._marked)
+
+    def _follow_other(self) -> None:
+        """Between replans, the other robot's footprint marked again once it has moved (a corner
+        more than 5 mm) while it is within :data:`FOLLOW_RADIUS` of this one, as our robot's stack
+        marks the opponent: the controller's check and the back-up see where it is, not where it
+        was at the last plan (farther away, neither can reach it before the next plan)."""
+        w = self.world
+        me, other = w.robot_pose(self.team), w.robot_pose(self.team.opponent)
+        if (me.x - other.x) ** 2 + (me.y - other.y) ** 2 > FOLLOW_RADIUS ** 2:
+            return
+        now = w.robot_footprint(self.team.opponent)
+        last = self._marked
+        if last is None or _moved(now, last, 0.005):
+            self._marked = now
+            self.navigator.set_known_obstacle(now)
 
     def _arrive(self) -> None:
         m = self.task.manipulation

@@ -252,3 +252,35 @@ def test_compiled_lethal_check_is_the_numpy_one(seed):
         assert _any_lethal(costmap, pose, pts) is expected
         answers.add(expected)
     assert answers == {True, False}
+
+
+def _square(cx: float, cy: float, half: float = 0.15) -> np.ndarray:
+    return np.array([[cx - half, cy - half], [cx + half, cy - half], [cx + half, cy + half], [cx - half, cy + half]])
+
+
+def test_the_opponents_back_up_and_turn_checks_its_whole_motion():
+    """The scripted opponent's recovery (BackUpAndTurn, no sequence) backs up only where its rear
+    face stays clear over the whole move, and turns only where its corners do: another robot 0.36 m
+    behind it (its centre's end point 0.24 m clear of that robot's centre, but the rear face would
+    reach it) stops the backup; a robot beside it, 0.33 m away, stops the turn."""
+    exe = ExecutorConfig(recovery=RecoveryConfig(enabled=False))
+    nav = Navigator(NavConfig(), exe, lidar_obstacles=False)
+    rec = nav.recovery
+    assert rec.name == "backup_turn"
+    pose = Pose2D(1.5, 1.0, 0.0)
+    backup = Twist2D(-exe.recovery_backup_speed, 0.0)
+
+    def first_commands():
+        rec.reset()
+        assert rec.begin(nav, pose, 0.0, "blocked")
+        return [cmd for _, cmd in rec._segments]
+
+    assert first_commands()[0] == backup  # the open table: back up, then turn
+    assert len(first_commands()) == 2
+    nav.set_known_obstacle(_square(1.5 - 0.36, 1.0))  # a robot right behind: no backup
+    commands = first_commands()
+    assert backup not in commands and len(commands) == 1 and commands[0].v == 0.0
+    nav.set_known_obstacle(_square(1.5 - 0.56, 1.0))  # 0.56 m behind: the 0.12 m backup is clear
+    assert first_commands()[0] == backup
+    nav.set_known_obstacle(_square(1.5, 1.0 + 0.33))  # beside it: backing is clear, a turn is not
+    assert first_commands() == [backup]
