@@ -51,3 +51,19 @@ def test_same_seed_same_digest_other_seed_other_digest():
 def test_bench_env_rejects_an_unknown_env_id():
     with pytest.raises(ValueError, match="--env: unknown env id 'NoSuchEnv-v0'"):
         bench_env.run(1, ("NoSuchEnv-v0",))
+
+
+def test_bench_env_times_an_id_with_config_overrides_and_names_a_bad_key(tmp_path):
+    from nav_core.config import ConfigError
+
+    good = tmp_path / "coarse.yaml"
+    good.write_text("executor:\n  control_rate: 10\n")
+    figures = bench_env.run(1, ("EurobotMissionFast-v0",), config=str(good))
+    assert len(figures) == 6
+    assert all(f.name.startswith(f"EurobotMissionFast-v0 (config {good}), ") for f in figures)
+    assert all(f.target is None for f in figures)  # the targets are the registered ids'
+    assert "mean score" in figures[0].note
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("executor:\n  control_rat: 10\n")
+    with pytest.raises(ConfigError, match="executor.control_rat: unknown key"):
+        bench_env.run(1, ("EurobotMissionFast-v0",), config=str(bad))
