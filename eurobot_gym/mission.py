@@ -287,9 +287,7 @@ class MissionSimulation:
             self._tick_scan = self._tick_detections = None
             if self._true_localizer:  # its estimate is the true pose, whatever it senses
                 self._estimate = true_pose
-            est = self._estimate
-            self.stats.localization_errors.append(math.hypot(est.x - true_pose.x, est.y - true_pose.y))
-            self.stats.trajectory.append((true_pose.x, true_pose.y))
+            self._log_pose(self._estimate, true_pose)
             return
         odom = self._odometry_reading = self.odometry.update(true_pose, now, self.faults.wheel_scale(now, self._dt))
         scan = None
@@ -318,8 +316,11 @@ class MissionSimulation:
             self.world_model.add_pantry_detections(pantries, est, now)
             self.world_model.add_crate_detections(crates, est, now)
             self._tick_detections = (crates, pantries)
-        err = math.hypot(est.x - true_pose.x, est.y - true_pose.y)
-        self.stats.localization_errors.append(err)
+        self._log_pose(est, true_pose)
+
+    def _log_pose(self, est: Pose2D, true_pose: Pose2D) -> None:
+        """This period's localization error and true position, into the match statistics."""
+        self.stats.localization_errors.append(math.hypot(est.x - true_pose.x, est.y - true_pose.y))
         self.stats.trajectory.append((true_pose.x, true_pose.y))
 
     def planned_path(self) -> np.ndarray | None:

@@ -37,6 +37,7 @@ from nav_core.params import NavConfig
 from . import rules
 from .config import EnvConfig, ExecutorConfig
 from .messages import CrateManipulation, ManipulationCommand, PoseStamped
+from .mission import _moved_and_centre
 from .navigator import NavGoal, Navigator, NavStatus, approach_pose
 from .rules import Team
 from .spaces import ActionLayout, ObservationLayout
@@ -137,14 +138,6 @@ def ramming_strategy(view: OpponentView, refresh: float = 1.0) -> DriveTask | No
 FOLLOW_RADIUS = 1.0
 """Centre distance [m] within which the scripted driver follows the other robot's footprint
 between replans (two robots at cruise speed close less than this in a replan period)."""
-
-
-def _moved(corners: np.ndarray, last: np.ndarray, tolerance: float) -> bool:
-    """Whether a corner of the (4, 2) footprint moved more than ``tolerance`` [m] in x or y."""
-    for k in range(corners.shape[0]):
-        if abs(corners[k, 0] - last[k, 0]) > tolerance or abs(corners[k, 1] - last[k, 1]) > tolerance:
-            return True
-    return False
 
 
 def _no_path() -> None:
@@ -273,7 +266,7 @@ class OpponentDriver:
             return
         now = w.robot_footprint(self.team.opponent)
         last = self._marked
-        if last is None or _moved(now, last, 0.005):
+        if last is None or _moved_and_centre(now, last, 0.005)[0]:
             self._marked = now
             self.navigator.set_known_obstacle(now)
 
