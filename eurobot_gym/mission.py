@@ -658,8 +658,25 @@ class MissionSimulation:
         return OptionReport(OptionOutcome.REACHED, 0.0, "parked")
 
     def _scan(self, option: Option) -> OptionSteps:
+        """Turn in place ``scan_angle`` at ``scan_rate``, each period only while the rest of the
+        turn (the forward check's horizon of it) keeps the footprint off the costmap's lethal cells
+        and the opponent guard allows it: a robot beside another no longer sweeps a corner into it.
+        A blocked turn ends the scan as failed, with the angle turned in the reason."""
         cfg = self.config.executor
-        yield from self._hold(self.world.time + cfg.scan_angle / cfg.scan_rate, Twist2D(0.0, cfg.scan_rate))
+        nav = self.navigator
+        cmd = Twist2D(0.0, cfg.scan_rate)
+        t0 = self.world.time
+        end = min(rules.MATCH_DURATION, t0 + cfg.scan_angle / cfg.scan_rate)
+        while self.world.time < end - 1e-9:
+            now = self.world.time
+            pose = self.estimate()
+            guard = nav.opponent_guard
+            if nav.controller.turn_collides(pose, cmd.omega, cmd.omega * (end - now)) or (
+                    guard is not None and guard.moving() and not guard.allows_command(pose, cmd, now)):
+                turned = math.degrees(cfg.scan_rate * (now - t0))
+                return OptionReport(OptionOutcome.FAILED, 0.0,
+                                    f"scan blocked after {turned:.0f} deg: the turn would sweep into an obstacle")
+            yield cmd
         return OptionReport(OptionOutcome.REACHED, 0.0, "scanned")
 
     # --- reporting ---

@@ -42,7 +42,7 @@ import numpy as np
 
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
-from nav_core.geometry import Pose2D, Twist2D, points_in_polygon, wrap_angle
+from nav_core.geometry import Pose2D, Twist2D, pad_convex_polygon, points_in_polygon, wrap_angle
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
@@ -1036,9 +1036,16 @@ class Navigator:
         if self.obstacle_layer is not None:
             self.obstacle_layer.update(pose_estimate, scan)
 
+    KNOWN_OBSTACLE_PADDING = 0.03
+    """How far beyond a known footprint [m] :meth:`set_known_obstacle` marks it (Nav2's
+    ``footprint_padding``): the costmap marks the cells whose centres lie inside a polygon, and
+    the controller reads its own footprint's samples a cell apart, so an unpadded mark let two
+    footprints meet (2 cm cells) before any check saw it."""
+
     def set_known_obstacle(self, footprint: np.ndarray) -> None:
-        """Replace the obstacle layer with one known footprint (map frame polygon [m])."""
-        self.costmap.set_obstacle_polygon(footprint)
+        """Replace the obstacle layer with one known footprint (map frame convex polygon [m]),
+        marked :attr:`KNOWN_OBSTACLE_PADDING` beyond it."""
+        self.costmap.set_obstacle_polygon(pad_convex_polygon(footprint, self.KNOWN_OBSTACLE_PADDING))
 
     def note_opponent(self, x: float, y: float, stamp: float) -> None:
         """A sighting of the opponent's centre at map (x, y) [m] at ``stamp`` [s] (for recovery)."""
@@ -1164,11 +1171,18 @@ class Navigator:
         if self.goal.face and math.hypot(pose.x - g.x, pose.y - g.y) <= self.goal.tolerance:
             # there but not facing the goal's heading: turn on the spot (RPP's rotate to goal heading;
             # the controller would aim at the path's end, a point a centimetre or two away)
-            self._blocked_since = None
             cmd = self._turn_to(pose, g.theta, velocity)
             guard = self.opponent_guard
-            if guard is None or not guard.moving() or guard.allows_command(pose, cmd, now):
+            if not self.controller.turn_collides(pose, cmd.omega, wrap_angle(g.theta - pose.theta)) and (
+                    guard is None or not guard.moving() or guard.allows_command(pose, cmd, now)):
+                self._blocked_since = None
                 return cmd
+            # the turn would sweep into an obstacle (the other robot, standing where the approach
+            # was free when planned): blocked, as on the path, so a recovery follows
+            if self._blocked_since is None:
+                self._blocked_since = now
+            if now - self._blocked_since >= self.cfg.blocked_patience:
+                return self._recover(pose, now, "blocked")
             return Twist2D(0.0, 0.0)
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._recover(pose, now, "plan")

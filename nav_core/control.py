@@ -294,7 +294,10 @@ class RegulatedPurePursuit:
             _, cross = self._project(pose)
             if self.goal_checker.is_reached(pose, goal):
                 return ControlResult(Twist2D(0.0, 0.0), ControlStatus.GOAL_REACHED, (goal.x, goal.y), dist_goal, cross)
-            omega = self._rotate_towards(wrap_angle(goal.theta - pose.theta), velocity.omega, dt)
+            angle = wrap_angle(goal.theta - pose.theta)
+            omega = self._rotate_towards(angle, velocity.omega, dt)
+            if self.turn_collides(pose, omega, angle):
+                return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, (goal.x, goal.y), dist_goal, cross)
             return ControlResult(Twist2D(0.0, omega), ControlStatus.ROTATING, (goal.x, goal.y), dist_goal, cross)
 
         # steps 1 and 3-7 in one kernel (numba), in plain float arithmetic
@@ -310,11 +313,7 @@ class RegulatedPurePursuit:
             radius = max(cfg.desired_linear_vel, abs(velocity.v)) * cfg.max_allowed_time_to_collision_up_to_carrot \
                 + costmap.circumscribed_radius
             costs, clearance = costmap.layers_near(pose.x, pose.y, radius)
-            grid = self._grid
-            if grid is None or grid[0] is not costmap:
-                info = costmap.info
-                grid = self._grid = (costmap, costmap.footprint_samples, info.origin.x, info.origin.y,
-                                     info.resolution, costmap.circumscribed_radius, float(costmap.circumscribed_cost))
+            grid = self._check_grid()
         else:
             clearance, costs, grid = _NO_CLEARANCE, _NO_COSTS, (None, _NO_SAMPLES, 0.0, 0.0, 1.0, 1.0, 0.0)
         ex, ey, en = self._end_dir
@@ -328,6 +327,26 @@ class RegulatedPurePursuit:
         return ControlResult(Twist2D(v, omega), status, (carrot_x, carrot_y), dist_goal, cross)
 
     # --- helpers ---
+    def _check_grid(self) -> tuple:
+        """The costmap's fixed arguments of the collision check (cached with the costmap)."""
+        costmap, grid = self.costmap, self._grid
+        if grid is None or grid[0] is not costmap:
+            info = costmap.info
+            grid = self._grid = (costmap, costmap.footprint_samples, info.origin.x, info.origin.y,
+                                 info.resolution, costmap.circumscribed_radius, float(costmap.circumscribed_cost))
+        return grid
+
+    def turn_collides(self, pose: Pose2D, omega: float, angle: float) -> bool:
+        """Whether a turn in place at ``omega`` [rad/s] with ``angle`` [rad] to go sweeps the
+        footprint into a lethal cell within the forward check's horizon (as Nav2's controller
+        checks its rotate-to-goal-heading commands); False without a costmap or a turn."""
+        costmap = self.costmap
+        if costmap is None or omega == 0.0 or angle == 0.0:
+            return False
+        horizon = min(self.config.max_allowed_time_to_collision_up_to_carrot, abs(angle) / abs(omega))
+        costs, _ = costmap.layers_near(pose.x, pose.y, costmap.circumscribed_radius + costmap.info.resolution)
+        return bool(_collides_k(costs, *self._check_grid()[1:], pose.x, pose.y, pose.theta, 0.0, omega, 0.0, horizon))
+
     def _rotate_towards(self, angle: float, omega_now: float, dt: float) -> float:
         """Turn-in-place rate towards ``angle`` [rad], limited in speed and acceleration.
 

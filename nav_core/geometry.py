@@ -25,6 +25,7 @@ __all__ = [
     "yaw_to_quaternion",
     "integrate_unicycle",
     "points_in_polygon",
+    "pad_convex_polygon",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -171,3 +172,28 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
         x_cross = ax + (py - ay) * ((bx - ax) / (by - ay))
         inside ^= crosses & (px < x_cross)
     return inside
+
+
+def pad_convex_polygon(polygon: np.ndarray, padding: float) -> np.ndarray:
+    """The convex ``polygon`` ((M, 2) vertices, either winding) grown outwards by ``padding`` [m]
+    (Nav2's ``footprint_padding``): every edge moves ``padding`` along its outward normal and each
+    vertex to where its two edges meet again. A new (M, 2) array; ``padding`` 0 copies."""
+    poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
+    if len(poly) < 3:
+        raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
+    if not math.isfinite(padding) or padding < 0.0:
+        raise ValueError(f"padding must be a finite length >= 0 [m] (got {padding})")
+    if padding == 0.0:
+        return poly.copy()
+    edges = np.roll(poly, -1, axis=0) - poly  # edge k: vertex k -> k + 1
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    if np.any(lengths <= 0.0):
+        raise ValueError("a polygon to pad must not repeat a vertex")
+    area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
+    sign = 1.0 if area2 > 0.0 else -1.0  # counter-clockwise: the outward normal is the edge turned right
+    normals = sign * np.column_stack((edges[:, 1], -edges[:, 0])) / lengths[:, None]
+    before = np.roll(normals, 1, axis=0)  # the normal of the edge that ends at each vertex
+    bisector = before + normals
+    # along the bisector, the two edges' offsets meet at padding / cos(half the turn)
+    scale = padding / np.maximum(1.0 + np.sum(before * normals, axis=1), 1e-12)
+    return poly + bisector * scale[:, None]

@@ -9,6 +9,7 @@ episode twice.
 from __future__ import annotations
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -260,9 +261,10 @@ def _square(cx: float, cy: float, half: float = 0.15) -> np.ndarray:
 
 def test_the_opponents_back_up_and_turn_checks_its_whole_motion():
     """The scripted opponent's recovery (BackUpAndTurn, no sequence) backs up only where its rear
-    face stays clear over the whole move, and turns only where its corners do: another robot 0.36 m
-    behind it (its centre's end point 0.24 m clear of that robot's centre, but the rear face would
-    reach it) stops the backup; a robot beside it, 0.33 m away, stops the turn."""
+    face stays clear over the whole move, and turns only where its corners do: another robot 0.40 m
+    behind it (its centre's end point 0.28 m clear of that robot's centre, but the rear face would
+    reach its padded mark) stops the backup and leaves the turn; a robot beside it, 0.36 m away,
+    stops the turn."""
     exe = ExecutorConfig(recovery=RecoveryConfig(enabled=False))
     nav = Navigator(NavConfig(), exe, lidar_obstacles=False)
     rec = nav.recovery
@@ -277,10 +279,62 @@ def test_the_opponents_back_up_and_turn_checks_its_whole_motion():
 
     assert first_commands()[0] == backup  # the open table: back up, then turn
     assert len(first_commands()) == 2
-    nav.set_known_obstacle(_square(1.5 - 0.36, 1.0))  # a robot right behind: no backup
+    nav.set_known_obstacle(_square(1.5 - 0.40, 1.0))  # a robot right behind: no backup
     commands = first_commands()
     assert backup not in commands and len(commands) == 1 and commands[0].v == 0.0
     nav.set_known_obstacle(_square(1.5 - 0.56, 1.0))  # 0.56 m behind: the 0.12 m backup is clear
     assert first_commands()[0] == backup
-    nav.set_known_obstacle(_square(1.5, 1.0 + 0.33))  # beside it: backing is clear, a turn is not
+    nav.set_known_obstacle(_square(1.5, 1.0 + 0.36))  # beside it: backing is clear, a turn is not
     assert first_commands() == [backup]
+
+
+def test_the_turn_onto_a_faced_goal_is_checked_and_counts_as_blocked():
+    """There but not yet facing the goal's heading, the navigator turns on the spot only where the
+    footprint's corners stay off the costmap's lethal cells (another robot stood beside the
+    approach pose after it was planned): blocked, it stands, and after blocked_patience a recovery
+    runs, as for a blocked path. Without the other robot it turns."""
+    exe = ExecutorConfig(recovery=RecoveryConfig(enabled=False))
+    pose = Pose2D(1.5, 1.0, 0.0)
+    goal = NavGoal(PoseStamped(Pose2D(1.5, 1.0, math.pi / 2), 0.0), 0.04, face=True, yaw_tolerance=0.12)
+    for beside, turns in ((None, True), (_square(1.5 + 0.33, 1.0), False)):
+        nav = Navigator(NavConfig(), exe, lidar_obstacles=False)
+        if beside is not None:
+            nav.set_known_obstacle(beside)
+        nav.start(goal, pose, 0.0)
+        cmd = nav.tick(pose, Twist2D(0.0, 0.0), 0.0)
+        assert (cmd.omega != 0.0) is turns and cmd.v == 0.0
+        if not turns:
+            assert nav.status is NavStatus.DRIVING
+            t = 0.0
+            while nav.status is NavStatus.DRIVING and t < 1.0:
+                t += 0.05
+                cmd = nav.tick(pose, Twist2D(0.0, 0.0), t)
+            # the recovery (back up, then the turn only where it is free) began after the patience
+            assert nav.status is NavStatus.RECOVERING and t >= exe.blocked_patience - 1e-9
+            assert nav.recoveries == ["backup_turn"] and cmd.v < 0.0
+
+
+def test_a_scan_beside_the_other_robot_does_not_sweep_into_it():
+    """The scan option turns in place only while its corners stay off the costmap's marks: beside
+    the opponent (0.33 m, centre to centre) it fails at once, naming why, and touches nothing; in
+    the open it turns its whole angle."""
+    from eurobot_gym.mission import Option, OptionKind, OptionOutcome
+    from eurobot_gym.world import ContactKind
+
+    env = gym.make("EurobotMissionFast-v0", config={"opponent": "none"})
+    env.reset(seed=0)
+    sim = env.unwrapped.sim
+    sim.world.teleport(sim.team, Pose2D(1.5, 1.0, 0.0))
+    sim.world.teleport(sim.team.opponent, Pose2D(1.5, 1.0 + 0.33, 0.0))
+    sim.odometry.skip_to(sim.world.robot_pose(sim.team))
+    sim.navigator.set_known_obstacle(sim.world.robot_footprint(sim.team.opponent))
+    report = sim.run(Option(OptionKind.SCAN, 0))
+    # at once: within the first period or two (the estimate catches up with the teleport at a sense)
+    assert report.outcome is OptionOutcome.FAILED and re.fullmatch(
+        r"scan blocked after \d deg: the turn would sweep into an obstacle", report.reason), report.reason
+    assert sim.world.contacts[ContactKind.ROBOT_ROBOT] == 0
+    sim.world.teleport(sim.team.opponent, Pose2D(2.5, 0.4, 0.0))
+    sim.navigator.set_known_obstacle(sim.world.robot_footprint(sim.team.opponent))
+    report = sim.run(Option(OptionKind.SCAN, 0))
+    assert report.outcome is OptionOutcome.REACHED
+    assert report.duration == pytest.approx(sim.config.executor.scan_angle / sim.config.executor.scan_rate, abs=0.06)

@@ -182,7 +182,12 @@ class _Reference(RegulatedPurePursuit):
         if self.goal_checker.xy_reached(pose, goal):
             if self.goal_checker.is_reached(pose, goal):
                 return ControlResult(Twist2D(0.0, 0.0), ControlStatus.GOAL_REACHED, (goal.x, goal.y), dist_goal, cross)
-            omega = self._rotate_towards(wrap_angle(goal.theta - pose.theta), velocity.omega, dt)
+            angle = wrap_angle(goal.theta - pose.theta)
+            omega = self._rotate_towards(angle, velocity.omega, dt)
+            # the turn onto the goal's heading is checked too, no farther than that heading
+            if self.costmap is not None and omega != 0.0 and angle != 0.0 and self._collides(
+                    pose, 0.0, omega, 0.0, min(cfg.max_allowed_time_to_collision_up_to_carrot, abs(angle) / abs(omega))):
+                return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, (goal.x, goal.y), dist_goal, cross)
             return ControlResult(Twist2D(0.0, omega), ControlStatus.ROTATING, (goal.x, goal.y), dist_goal, cross)
         lookahead = cfg.lookahead_dist
         if cfg.use_velocity_scaled_lookahead_dist:
@@ -237,12 +242,12 @@ class _Reference(RegulatedPurePursuit):
             return ControlResult(Twist2D(0.0, 0.0), ControlStatus.BLOCKED, carrot, dist_goal, cross)
         return ControlResult(Twist2D(v, omega), status, carrot, dist_goal, cross)
 
-    def _collides(self, pose, v, omega, reach):
+    def _collides(self, pose, v, omega, reach, horizon=None):
         from nav_core.control import _first_costly_sample
 
         costmap = self.costmap
         res = costmap.resolution
-        horizon = self.config.max_allowed_time_to_collision_up_to_carrot
+        horizon = self.config.max_allowed_time_to_collision_up_to_carrot if horizon is None else horizon
         if abs(v) > 1e-6:
             horizon = min(horizon, reach / abs(v))
             step = res / abs(v)
@@ -364,3 +369,28 @@ def test_an_obstacle_appearing_just_within_the_forward_check_is_seen(table_grid)
         assert results[0] == results[1], ahead
         statuses.add(results[0].status)
     assert statuses == {ControlStatus.BLOCKED, ControlStatus.TRACKING}
+
+
+def test_the_turn_onto_the_goals_heading_is_checked(table_costmap):
+    """At the goal's position but not its heading, the controller turns in place (rotate to goal
+    heading) only where the footprint's corners stay off lethal cells over the turn it has left:
+    another robot's footprint 0.33 m to the side blocks the turn; 0.45 m away, or with the
+    heading nearly reached, it does not."""
+    goal = Pose2D(1.5, 1.0, math.pi / 2)
+    cfg = ControllerConfig(goal_checker=GoalCheckerConfig(xy_goal_tolerance=0.05, check_yaw=True,
+                                                          yaw_goal_tolerance=0.05))
+    here = Pose2D(1.5, 1.0, 0.0)
+    for offset, blocked in ((0.33, True), (0.45, False)):
+        cm = table_costmap
+        cm.clear_obstacles()
+        cx = 1.5 + offset
+        cm.mark_polygon(np.array([[cx - 0.15, 0.85], [cx + 0.15, 0.85], [cx + 0.15, 1.15], [cx - 0.15, 1.15]]))
+        ctl = RegulatedPurePursuit(cm, cfg)
+        ctl.set_plan(Path.from_xy(np.array([[1.45, 1.0], [1.5, 1.0]]), goal_yaw=goal.theta))
+        r = ctl.compute(here, Twist2D(0.0, 1.0), 0.05)
+        assert r.status is (ControlStatus.BLOCKED if blocked else ControlStatus.ROTATING), offset
+        assert (r.cmd == (0.0, 0.0)) is blocked
+        assert ctl.turn_collides(here, 1.0, math.pi / 2) is blocked
+        # a turn of a few degrees left: the corners move a centimetre, nowhere near it
+        assert not ctl.turn_collides(Pose2D(1.5, 1.0, math.pi / 2 - 0.03), 1.0, 0.03)
+    assert not RegulatedPurePursuit(None, cfg).turn_collides(here, 1.0, 1.0)  # no costmap: nothing to check

@@ -92,3 +92,22 @@ def test_integrate_unicycle_straight_and_arc():
     # a quarter circle of radius 1
     q = integrate_unicycle(Pose2D(0, 0, 0), math.pi / 2, math.pi / 2, 1.0)
     assert (q.x, q.y, q.theta) == pytest.approx((1.0, 1.0, math.pi / 2))
+
+
+def test_pad_convex_polygon_moves_every_edge_out_by_the_padding():
+    from nav_core.geometry import pad_convex_polygon
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    for poly in (square, square[::-1]):  # either winding
+        padded = pad_convex_polygon(poly, 0.1)
+        assert np.allclose(np.sort(padded, axis=0), np.sort(poly + np.sign(poly - 0.5) * 0.1, axis=0))
+    tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    padded = pad_convex_polygon(tri, 0.1)
+    # each edge's line moved 0.1 outwards: the hypotenuse x + y = 1 to x + y = 1 + 0.1 sqrt(2)
+    assert np.allclose(padded[0], (-0.1, -0.1))
+    assert np.allclose(padded[1:].sum(axis=1), 1 + 0.1 * math.sqrt(2)) and np.allclose(padded[1:].min(axis=1), -0.1)
+    assert np.array_equal(pad_convex_polygon(tri, 0.0), tri)
+    with pytest.raises(ValueError, match="padding"):
+        pad_convex_polygon(tri, -0.01)
+    with pytest.raises(ValueError, match="repeat"):
+        pad_convex_polygon(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]), 0.1)
