@@ -961,7 +961,20 @@ class BackUpAndTurn:
             return self._segments[0][1] if self._segments else Twist2D(0.0, 0.0)
         while self._segments and now >= self._segments[0][0]:
             self._segments.pop(0)
-        return self._segments[0][1] if self._segments else None
+        if not self._segments:
+            return None
+        end, cmd = self._segments[0]
+        # the rest of the move checked again every period, as at its start: the other robot moves
+        # too (its footprint is re-marked on the costmap as it does), and backing or turning into
+        # it ends the recovery here (the navigator replans)
+        if cmd.v != 0.0:
+            free = straight_move_free(nav.costmap, pose, cmd.v * (end - now))
+        else:
+            free = cmd.omega == 0.0 or turn_free(nav.costmap, pose, cmd.omega * (end - now))
+        if not free:
+            self._segments = []
+            return None
+        return cmd
 
     def give_up(self, failure: str) -> str:
         if self._cause != "plan":

@@ -338,3 +338,22 @@ def test_a_scan_beside_the_other_robot_does_not_sweep_into_it():
     report = sim.run(Option(OptionKind.SCAN, 0))
     assert report.outcome is OptionOutcome.REACHED
     assert report.duration == pytest.approx(sim.config.executor.scan_angle / sim.config.executor.scan_rate, abs=0.06)
+
+
+def test_the_opponents_back_up_ends_when_the_other_robot_comes_behind_it():
+    """BackUpAndTurn checks the rest of its move every period, as at its start: free when it
+    began, the back-up ends (the navigator replans) once another robot stands behind it."""
+    exe = ExecutorConfig(recovery=RecoveryConfig(enabled=False))
+    nav = Navigator(NavConfig(), exe, lidar_obstacles=False)
+    rec = nav.recovery
+    pose = Pose2D(1.5, 1.0, 0.0)
+    backup = Twist2D(-exe.recovery_backup_speed, 0.0)
+    for other_comes in (False, True):
+        nav.set_known_obstacle(_square(0.4, 0.4))  # far away
+        rec.reset()
+        assert rec.begin(nav, pose, 0.0, "blocked")
+        assert rec.command(nav, pose, 0.0) == backup
+        if other_comes:
+            nav.set_known_obstacle(_square(1.5 - 0.40, 1.0))
+        cmd = rec.command(nav, pose, 0.05)
+        assert (cmd is None) is other_comes and (other_comes or cmd == backup)
