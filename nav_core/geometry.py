@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 __all__ = [
@@ -178,22 +179,40 @@ def pad_convex_polygon(polygon: np.ndarray, padding: float) -> np.ndarray:
     """The convex ``polygon`` ((M, 2) vertices, either winding) grown outwards by ``padding`` [m]
     (Nav2's ``footprint_padding``): every edge moves ``padding`` along its outward normal and each
     vertex to where its two edges meet again. A new (M, 2) array; ``padding`` 0 copies."""
-    poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
+    poly = np.ascontiguousarray(polygon, dtype=np.float64).reshape(-1, 2)
     if len(poly) < 3:
         raise ValueError(f"a polygon needs at least 3 vertices (got {len(poly)})")
     if not math.isfinite(padding) or padding < 0.0:
         raise ValueError(f"padding must be a finite length >= 0 [m] (got {padding})")
     if padding == 0.0:
         return poly.copy()
-    edges = np.roll(poly, -1, axis=0) - poly  # edge k: vertex k -> k + 1
-    lengths = np.hypot(edges[:, 0], edges[:, 1])
-    if np.any(lengths <= 0.0):
+    out = _pad_convex(poly, float(padding))
+    if out is None:
         raise ValueError("a polygon to pad must not repeat a vertex")
-    area2 = float(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]))
+    return out
+
+
+@numba.njit(cache=True)
+def _pad_convex(poly, padding):
+    """pad_convex_polygon's arithmetic (None when an edge has no length)."""
+    n = poly.shape[0]
+    normals = np.empty((n, 2))
+    area2 = 0.0
+    for k in range(n):
+        j = (k + 1) % n
+        ex, ey = poly[j, 0] - poly[k, 0], poly[j, 1] - poly[k, 1]
+        length = math.hypot(ex, ey)
+        if length <= 0.0:
+            return None
+        normals[k, 0], normals[k, 1] = ey / length, -ex / length
+        area2 += poly[k, 0] * poly[j, 1] - poly[j, 0] * poly[k, 1]
     sign = 1.0 if area2 > 0.0 else -1.0  # counter-clockwise: the outward normal is the edge turned right
-    normals = sign * np.column_stack((edges[:, 1], -edges[:, 0])) / lengths[:, None]
-    before = np.roll(normals, 1, axis=0)  # the normal of the edge that ends at each vertex
-    bisector = before + normals
-    # along the bisector, the two edges' offsets meet at padding / cos(half the turn)
-    scale = padding / np.maximum(1.0 + np.sum(before * normals, axis=1), 1e-12)
-    return poly + bisector * scale[:, None]
+    out = np.empty((n, 2))
+    for k in range(n):
+        bx, by = sign * normals[k - 1, 0], sign * normals[k - 1, 1]  # the edge that ends at vertex k
+        nx, ny = sign * normals[k, 0], sign * normals[k, 1]
+        # along the bisector, the two edges' offsets meet at padding / cos(half the turn)
+        scale = padding / max(1.0 + (bx * nx + by * ny), 1e-12)
+        out[k, 0] = poly[k, 0] + (bx + nx) * scale
+        out[k, 1] = poly[k, 1] + (by + ny) * scale
+    return out
