@@ -669,10 +669,7 @@ class MissionSimulation:
         end = min(rules.MATCH_DURATION, t0 + cfg.scan_angle / cfg.scan_rate)
         while self.world.time < end - 1e-9:
             now = self.world.time
-            pose = self.estimate()
-            guard = nav.opponent_guard
-            if nav.controller.turn_collides(pose, cmd.omega, cmd.omega * (end - now)) or (
-                    guard is not None and guard.moving() and not guard.allows_command(pose, cmd, now)):
+            if not nav.turn_allowed(self.estimate(), cmd, cmd.omega * (end - now), now):
                 turned = math.degrees(cfg.scan_rate * (now - t0))
                 return OptionReport(OptionOutcome.FAILED, 0.0,
                                     f"scan blocked after {turned:.0f} deg: the turn would sweep into an obstacle")

@@ -1185,18 +1185,12 @@ class Navigator:
             # there but not facing the goal's heading: turn on the spot (RPP's rotate to goal heading;
             # the controller would aim at the path's end, a point a centimetre or two away)
             cmd = self._turn_to(pose, g.theta, velocity)
-            guard = self.opponent_guard
-            if not self.controller.turn_collides(pose, cmd.omega, wrap_angle(g.theta - pose.theta)) and (
-                    guard is None or not guard.moving() or guard.allows_command(pose, cmd, now)):
+            if self.turn_allowed(pose, cmd, wrap_angle(g.theta - pose.theta), now):
                 self._blocked_since = None
                 return cmd
             # the turn would sweep into an obstacle (the other robot, standing where the approach
             # was free when planned): blocked, as on the path, so a recovery follows
-            if self._blocked_since is None:
-                self._blocked_since = now
-            if now - self._blocked_since >= self.cfg.blocked_patience:
-                return self._recover(pose, now, "blocked")
-            return Twist2D(0.0, 0.0)
+            return self._blocked(pose, now)
         if now - self._last_plan >= self.cfg.replan_period and not self._plan(pose, now):
             return self._recover(pose, now, "plan")
         result = self.controller.compute(pose, velocity, dt)
@@ -1213,13 +1207,26 @@ class Navigator:
         if result.status is not ControlStatus.BLOCKED and self.opponent_guard is not None:
             cmd = self._keep_off_opponent(pose, cmd, now)
         if result.status is ControlStatus.BLOCKED or cmd is None:
-            if self._blocked_since is None:
-                self._blocked_since = now
-            if now - self._blocked_since >= self.cfg.blocked_patience:
-                return self._recover(pose, now, "blocked")
-            return Twist2D(0.0, 0.0)
+            return self._blocked(pose, now)
         self._blocked_since = None
         return cmd
+
+    def _blocked(self, pose: Pose2D, now: float) -> Twist2D:
+        """The way on is blocked this period: stand, and recover once it has been for blocked_patience."""
+        if self._blocked_since is None:
+            self._blocked_since = now
+        if now - self._blocked_since >= self.cfg.blocked_patience:
+            return self._recover(pose, now, "blocked")
+        return Twist2D(0.0, 0.0)
+
+    def turn_allowed(self, pose: Pose2D, cmd: Twist2D, angle: float, now: float) -> bool:
+        """Whether a turn in place at ``cmd`` with ``angle`` [rad] left to turn may go on this period:
+        it sweeps no lethal cell of the costmap (the controller's :meth:`turn_collides`) and, while the
+        opponent moves, the opponent guard allows it."""
+        if self.controller.turn_collides(pose, cmd.omega, angle):
+            return False
+        guard = self.opponent_guard
+        return guard is None or not guard.moving() or guard.allows_command(pose, cmd, now)
 
     def _keep_off_opponent(self, pose: Pose2D, cmd: Twist2D, now: float) -> Twist2D | None:
         """The controller's command, or the same arc slower (a half, a quarter), the first the
