@@ -337,6 +337,8 @@ class EurobotMissionEnv(gym.Env):
             self.opponent_spec = self._pool_specs[k]
             self.opponent_strategy, self.opponent_policy = self._pool_opponents[self.opponent_spec]
         policy = self.opponent_policy
+        if self.match is not None:
+            self.match.close()
         if policy is None:
             self.match = Match(self.config, self.np_random, driver_strategy=self.opponent_strategy)
         else:
@@ -396,6 +398,9 @@ class EurobotMissionEnv(gym.Env):
         return frame
 
     def close(self) -> None:
+        if self.match is not None:
+            self.match.close()
+            self.match = self.sim = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

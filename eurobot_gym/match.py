@@ -313,6 +313,20 @@ class Match:
         counts = self.stacks[team].stats.recoveries
         return {name: int(counts.get(name, 0)) for name in names}
 
+    # --- the end ---
+    def close(self) -> None:
+        """Let the match go (the env does on its next reset and on close): its robots' stacks refer
+        back to it, the scripted driver to our robot's plan, and a suspended option to both, so
+        without this the match and everything it holds (costmaps, particle sets, maps) would wait in
+        those cycles for the garbage collector's next full pass, which may be several matches away.
+        It drops the match's own references to its stacks, options and driver (no cycle is left);
+        the match cannot be played on after."""
+        self.driver = None
+        self._running = {}
+        self._pending = {}
+        self.stacks = {}
+        self._stack_list = ()
+
     # --- copies ---
     def option_running(self) -> bool:
         """Whether some agent's option is under way (a copy then replays the match; see __reduce_ex__)."""

@@ -153,6 +153,8 @@ class EurobotParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         if seed is not None or self._np_random is None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
+        if self.match is not None:
+            self.match.close()
         self.match = Match(self.config, self._np_random, agents=self._order)
         self.agents = list(AGENTS)
         self._prev = dict.fromkeys(AGENTS, 0)
@@ -218,6 +220,9 @@ class EurobotParallelEnv(ParallelEnv):
         return self._renderer.render(match.world, scans=scans)
 
     def close(self) -> None:
+        if self.match is not None:
+            self.match.close()
+            self.match = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

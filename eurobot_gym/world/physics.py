@@ -35,7 +35,9 @@ import copy
 import enum
 import math
 import warnings
+import weakref
 from dataclasses import dataclass
+from typing import Any, Callable
 
 import numba
 import numpy as np
@@ -377,6 +379,18 @@ class _Robot:
         self.footprint: np.ndarray | None = None  # corners, likewise
 
 
+def _weakly(world: "TableWorld", method: str) -> Callable[[pymunk.Arbiter, pymunk.Space, Any], None]:
+    """A collision handler that calls ``world.<method>`` while the world lives (nothing after)."""
+    ref = weakref.ref(world)
+
+    def handler(arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        w = ref()
+        if w is not None:
+            getattr(w, method)(arbiter, space, data)
+
+    return handler
+
+
 class TableWorld:
     """The table's physics: ``step(duration)`` advances the match clock at the physics rate.
 
@@ -438,9 +452,12 @@ class TableWorld:
             self._robots[team] = self._build_robot(team, len(self._robots), p)
         self._robot_list = tuple(self._robots.values())
         self._blue, self._yellow = self._robots[Team.BLUE], self._robots[Team.YELLOW]
-        self._space.on_collision(_ROBOT, _ROBOT, begin=self._on_contact, data=ContactKind.ROBOT_ROBOT)
-        self._space.on_collision(_ROBOT, _WALL, begin=self._on_wall_contact, data=ContactKind.ROBOT_WALL)
-        self._space.on_collision(_ROBOT, _CRATE, begin=self._on_contact, data=ContactKind.ROBOT_CRATE)
+        # the handlers reach the world through a weak reference: pymunk's own objects refer to each
+        # other in cycles that only the garbage collector frees, and a bound method in them would keep
+        # the world (and all it holds) alive until then
+        self._space.on_collision(_ROBOT, _ROBOT, begin=_weakly(self, "_on_contact"), data=ContactKind.ROBOT_ROBOT)
+        self._space.on_collision(_ROBOT, _WALL, begin=_weakly(self, "_on_wall_contact"), data=ContactKind.ROBOT_WALL)
+        self._space.on_collision(_ROBOT, _CRATE, begin=_weakly(self, "_on_contact"), data=ContactKind.ROBOT_CRATE)
 
     # --- building ---
     def _build_static(self) -> None:
