@@ -359,11 +359,11 @@ class MissionSimulation:
         """The opponent is what the scan hits off the static map: centre of those points, the
         densest cluster of them (:func:`_opponent_points`: a stray return is left out)."""
         pts = scan.points_map(est)
-        if len(pts) == 0:
-            return
-        off_map = _opponent_points(pts[_static_field().distance_at(pts) > 0.06])
+        off_map = _opponent_points(pts[_static_field().distance_at(pts) > 0.06]) if len(pts) else pts
         if len(off_map) < 4:
+            self.navigator.note_obstacle_points(None)
             return
+        self.navigator.note_obstacle_points(off_map)  # the collision monitor's points
         centre = off_map.mean(axis=0)
         away = centre - (est.x, est.y)
         n = float(np.hypot(*away))
@@ -616,14 +616,16 @@ class MissionSimulation:
 
     def _back_off(self) -> Generator[Twist2D, None, None]:
         """Back away from the crate just placed by ``executor.place_backoff`` (where the costmap shows
-        the way behind free; the move stops early when something turns up or the robot stalls)."""
+        the way behind free; the move stops early when something turns up, the collision monitor
+        refuses it or the robot stalls)."""
         cfg = self.config.executor
         if cfg.place_backoff <= 0.0:
             return
         move = Drive(-cfg.place_backoff, cfg.place_backoff_speed)
         while not self.over:
-            cmd = move.command(self.navigator, self.estimate(), self.world.time)
-            if cmd is None:
+            pose = self.estimate()
+            cmd = move.command(self.navigator, pose, self.world.time)
+            if cmd is None or not self.navigator.monitor_allows(pose, cmd):
                 break
             yield cmd
 
@@ -660,7 +662,7 @@ class MissionSimulation:
     def _scan(self, option: Option) -> OptionSteps:
         """Turn in place ``scan_angle`` at ``scan_rate``, each period only while the rest of the
         turn (the forward check's horizon of it) keeps the footprint off the costmap's lethal cells
-        and the opponent guard allows it: a robot beside another no longer sweeps a corner into it.
+        and the collision monitor and the opponent guard allow it: a robot beside another no longer sweeps a corner into it.
         A blocked turn ends the scan as failed, with the angle turned in the reason."""
         cfg = self.config.executor
         nav = self.navigator

@@ -40,6 +40,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
+from nav_core.collision_monitor import CollisionMonitor
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
 from nav_core.geometry import Pose2D, Twist2D, pad_convex_polygon, points_in_polygon, wrap_angle
@@ -835,6 +836,9 @@ class Recovery(Protocol):
     def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
         """This period's command; None when the recovery is done (the navigator replans)."""
 
+    def end_move(self) -> None:
+        """The last command was refused (the collision monitor): end the move it belonged to."""
+
     def give_up(self, failure: str) -> str:
         """The reason the goal fails with, from the last failure."""
 
@@ -894,6 +898,11 @@ class RecoverySequence:
         self._started = now
         self._left_at = pose
         return None
+
+    def end_move(self) -> None:
+        """The current move's command was refused (the collision monitor): the move ends here."""
+        if self._moves:
+            self._moves.pop(0)
 
     def give_up(self, failure: str) -> str:
         cfg = self.cfg
@@ -976,6 +985,10 @@ class BackUpAndTurn:
             return None
         return cmd
 
+    def end_move(self) -> None:
+        """The current segment's command was refused (the collision monitor): the recovery ends here."""
+        self._segments = []
+
     def give_up(self, failure: str) -> str:
         if self._cause != "plan":
             return f"blocked or stuck after {len(self.ran)} recoveries"
@@ -1011,6 +1024,12 @@ class Navigator:
         self.opponent_guard: OpponentGuard | None = (
             OpponentGuard(self.costmap, recovery.opponent_clearance, recovery.opponent_memory,
                           recovery.opponent_horizon) if sequence else None)
+        # the last check of every command: against what is known of the other robot as it is (a
+        # scan's returns on it, its known outline), not as the costmap's cells show it
+        self.monitor: CollisionMonitor | None = (
+            CollisionMonitor(np.asarray(nav.costmap.footprint), nav.collision_monitor)
+            if nav.collision_monitor.enabled else None)
+        self._known_velocity = (0.0, 0.0)  # of the known obstacle [m/s], without a guard
         self.goal: NavGoal | None = None
         self.status = NavStatus.IDLE
         self.failure = ""
@@ -1055,10 +1074,56 @@ class Navigator:
     the controller reads its own footprint's samples a cell apart, so an unpadded mark let two
     footprints meet (2 cm cells) before any check saw it."""
 
-    def set_known_obstacle(self, footprint: np.ndarray) -> None:
+    def set_known_obstacle(self, footprint: np.ndarray, velocity: tuple[float, float] | None = None) -> None:
         """Replace the obstacle layer with one known footprint (map frame convex polygon [m]),
-        marked :attr:`KNOWN_OBSTACLE_PADDING` beyond it."""
+        marked :attr:`KNOWN_OBSTACLE_PADDING` beyond it; the collision monitor checks commands
+        against its outline as it is, moving at ``velocity`` [m/s] (see :meth:`set_obstacle_velocity`)."""
         self.costmap.set_obstacle_polygon(pad_convex_polygon(footprint, self.KNOWN_OBSTACLE_PADDING))
+        if self.monitor is not None:
+            self.monitor.set_polygon(footprint)
+        if velocity is not None:
+            self._known_velocity = velocity
+
+    def set_obstacle_velocity(self, velocity: tuple[float, float]) -> None:
+        """The known obstacle's velocity [m/s] (map frame), for the collision monitor; without an
+        opponent guard only (with one, the monitor takes the guard's tracked velocity)."""
+        self._known_velocity = velocity
+
+    def monitor_allows(self, pose: Pose2D, cmd: Twist2D) -> bool:
+        """Whether the collision monitor allows ``cmd`` from ``pose`` (True without one)."""
+        monitor = self.monitor
+        if monitor is None or monitor.empty:
+            return True
+        monitor.velocity = self._obstacle_velocity()
+        return monitor.allows(pose, cmd)
+
+    def _obstacle_velocity(self) -> tuple[float, float]:
+        guard = self.opponent_guard
+        if guard is None:
+            return self._known_velocity
+        return guard.velocity() if guard.moving() else (0.0, 0.0)
+
+    def forget_known_obstacle(self) -> None:
+        """No obstacle on the obstacle layer and nothing for the collision monitor."""
+        self.costmap.clear_obstacles()
+        if self.monitor is not None:
+            self.monitor.set_points(None)
+
+    def note_obstacle_points(self, points: np.ndarray | None) -> None:
+        """The returns of the latest scan on the other robot (map frame (N, 2) [m]; None: it was not
+        seen), for the collision monitor: those the obstacle layer holds as confirmed (a lethal
+        cell of its own), so that a stray return or a mixed pixel stops nothing."""
+        if self.monitor is None:
+            return
+        if points is not None and len(points) and self.obstacle_layer is not None:
+            mask = self.costmap.obstacle_mask
+            cells = self.costmap.info.world_to_grid_array(points)
+            h, w = mask.shape
+            inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
+            keep = np.zeros(len(points), dtype=bool)
+            keep[inside] = mask[cells[inside, 1], cells[inside, 0]]
+            points = points[keep]
+        self.monitor.set_points(points)
 
     def note_opponent(self, x: float, y: float, stamp: float) -> None:
         """A sighting of the opponent's centre at map (x, y) [m] at ``stamp`` [s] (for recovery)."""
@@ -1163,7 +1228,31 @@ class Navigator:
         return not g.face or abs(wrap_angle(p.theta - pose.theta)) <= g.yaw_tolerance
 
     def tick(self, pose: Pose2D, velocity: Twist2D, now: float) -> Twist2D:
-        """The command for the next control period, from the estimated pose and odometry twist."""
+        """The command for the next control period, from the estimated pose and odometry twist.
+
+        Every command passes the collision monitor last: one it refuses (nor at a half or a
+        quarter of its speed) becomes a stop; on the path or the turn onto a faced goal that
+        counts as blocked (a recovery after ``blocked_patience``), in a recovery it ends the
+        move."""
+        blocked_since = self._blocked_since
+        cmd = self._tick(pose, velocity, now)
+        monitor = self.monitor
+        if monitor is None or monitor.empty or (cmd.v == 0.0 and cmd.omega == 0.0):
+            return cmd
+        monitor.velocity = self._obstacle_velocity()
+        safe = monitor.limit(pose, cmd)
+        if safe is not None:
+            return safe
+        if self.status is NavStatus.DRIVING:
+            self._blocked_since = blocked_since
+            cmd = self._blocked(pose, now)
+            if self.status is not NavStatus.RECOVERING or monitor.allows(pose, cmd):
+                return cmd
+        if self.status is NavStatus.RECOVERING:
+            self.recovery.end_move()
+        return Twist2D(0.0, 0.0)
+
+    def _tick(self, pose: Pose2D, velocity: Twist2D, now: float) -> Twist2D:
         if self.goal is None or self.status in (NavStatus.ARRIVED, NavStatus.FAILED, NavStatus.IDLE):
             return Twist2D(0.0, 0.0)
         if self.arrived(pose):
@@ -1221,9 +1310,9 @@ class Navigator:
 
     def turn_allowed(self, pose: Pose2D, cmd: Twist2D, angle: float, now: float) -> bool:
         """Whether a turn in place at ``cmd`` with ``angle`` [rad] left to turn may go on this period:
-        it sweeps no lethal cell of the costmap (the controller's :meth:`turn_collides`) and, while the
-        opponent moves, the opponent guard allows it."""
-        if self.controller.turn_collides(pose, cmd.omega, angle):
+        it sweeps no lethal cell of the costmap (the controller's :meth:`turn_collides`), the
+        collision monitor allows it and, while the opponent moves, so does the opponent guard."""
+        if self.controller.turn_collides(pose, cmd.omega, angle) or not self.monitor_allows(pose, cmd):
             return False
         guard = self.opponent_guard
         return guard is None or not guard.moving() or guard.allows_command(pose, cmd, now)

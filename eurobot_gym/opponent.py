@@ -249,11 +249,18 @@ class OpponentDriver:
 
     def _mark_other(self, task: DriveTask) -> None:
         if task.ignore_other:
-            self.navigator.costmap.clear_obstacles()
+            self.navigator.forget_known_obstacle()
             self._marked = None
         else:
             self._marked = self.world.robot_footprint(self.team.opponent)
-            self.navigator.set_known_obstacle(self._marked)
+            self.navigator.set_known_obstacle(self._marked, self._other_velocity())
+
+    def _other_velocity(self) -> tuple[float, float]:
+        """The other robot's true velocity [m/s], map frame (for the collision monitor)."""
+        other = self.team.opponent
+        v = self.world.robot_twist(other)[0]
+        theta = self.world.robot_pose(other).theta
+        return v * math.cos(theta), v * math.sin(theta)
 
     def _follow_other(self) -> None:
         """Between replans, the other robot's footprint marked again once it has moved (a corner
@@ -268,7 +275,9 @@ class OpponentDriver:
         last = self._marked
         if last is None or _moved_and_centre(now, last, 0.005)[0]:
             self._marked = now
-            self.navigator.set_known_obstacle(now)
+            self.navigator.set_known_obstacle(now, self._other_velocity())
+        else:
+            self.navigator.set_obstacle_velocity(self._other_velocity())
 
     def _arrive(self) -> None:
         m = self.task.manipulation

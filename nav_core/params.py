@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .collision_monitor import CollisionMonitorConfig
 from .control import ControllerConfig
 from .costmap import CostmapConfig
 from .localization import AmclConfig
@@ -22,11 +23,13 @@ __all__ = ["NavConfig"]
 
 @dataclass(frozen=True)
 class NavConfig:
-    """All navigation parameters: costmap and its obstacle layer, planner, controller, AMCL, SLAM."""
+    """All navigation parameters: costmap and its obstacle layer, planner, controller, collision
+    monitor, AMCL, SLAM."""
 
     costmap: CostmapConfig = field(default_factory=CostmapConfig)
     obstacle_layer: ObstacleLayerConfig = field(default_factory=ObstacleLayerConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    collision_monitor: CollisionMonitorConfig = field(default_factory=CollisionMonitorConfig)
     amcl: AmclConfig = field(default_factory=AmclConfig)
     slam: SlamConfig = field(default_factory=SlamConfig)

@@ -45,6 +45,7 @@ def _navigator(behaviours=None, guard: bool = True) -> Navigator:
     nav = Navigator(NavConfig(), ExecutorConfig(), lidar_obstacles=False, recovery=rec)
     if not guard:
         nav.opponent_guard = None  # the moves as they were, for the comparison
+        nav.monitor = None  # (the collision monitor, the last check of every command, keeps off it too)
     return nav
 
 

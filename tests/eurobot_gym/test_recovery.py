@@ -357,3 +357,67 @@ def test_the_opponents_back_up_ends_when_the_other_robot_comes_behind_it():
             nav.set_known_obstacle(_square(1.5 - 0.40, 1.0))
         cmd = rec.command(nav, pose, 0.05)
         assert (cmd is None) is other_comes and (other_comes or cmd == backup)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two convex polygons overlap by more than 1 mm (separating axes)."""
+    for poly in (a, b):
+        for k in range(len(poly)):
+            e = poly[(k + 1) % len(poly)] - poly[k]
+            n = np.array([e[1], -e[0]]) / np.hypot(*e)
+            pa, pb = a @ n, b @ n
+            if pa.max() < pb.min() + 1e-3 or pb.max() < pa.min() + 1e-3:
+                return False
+    return True
+
+
+def _footprint_at(pose: Pose2D, half: float = 0.15) -> np.ndarray:
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    return np.array([[pose.x + c * x - s * y, pose.y + s * x + c * y]
+                     for x, y in ((half, half), (-half, half), (-half, -half), (half, -half))])
+
+
+@pytest.mark.parametrize("monitor", [False, True])
+def test_the_collision_monitor_keeps_a_robot_beside_another_from_turning_into_it(monitor):
+    """Another robot stands 1 cm beside ours, the goal ahead and to that side: the costmap's checks leave
+    out what lies within two cells of the footprint (a robot touching a wall may turn away from
+    it), so the recovery's turns in place swept a corner into the other robot; the collision
+    monitor, which checks every command against its outline as it is, lets none do."""
+    from dataclasses import replace
+
+    nav_cfg = NavConfig()
+    nav_cfg = replace(nav_cfg, collision_monitor=replace(nav_cfg.collision_monitor, enabled=monitor))
+    executor = ExecutorConfig()
+    nav = Navigator(nav_cfg, executor, lidar_obstacles=False, recovery=RecoveryConfig())
+    here = Pose2D(1.5, 1.0, 0.0)
+    other = _square(1.5, 1.0 + 0.31)
+    nav.set_known_obstacle(other)
+    goal = NavGoal(PoseStamped(Pose2D(2.1, 1.2), 0.0), 0.05)
+    trace, _ = _kinematic_run(nav, here, goal, (1.5, 1.31), executor.control_period, limit=8.0)
+    dt = executor.control_period
+    hit = False
+    for _, pose, cmd in trace:  # each period's motion, sampled finely
+        for f in np.linspace(0.0, 1.0, 11):
+            th = pose.theta + cmd.omega * dt * f
+            p = Pose2D(pose.x + cmd.v * dt * f * math.cos(th), pose.y + cmd.v * dt * f * math.sin(th), th)
+            hit = hit or _overlap(_footprint_at(p), other)
+    assert hit is not monitor
+    if monitor:
+        assert any(c.v != 0.0 or c.omega != 0.0 for _, _, c in trace)  # it still moved (out along the face)
+
+
+def test_the_monitor_takes_only_the_confirmed_returns_of_a_scan():
+    """On the LiDAR variant the collision monitor gets the scan's returns on the other robot, but
+    only those the obstacle layer holds as confirmed: a stray return (a mixed pixel, a spurious
+    one) beside the robot stops nothing; a confirmed one does."""
+    nav = Navigator(NavConfig(), ExecutorConfig(), lidar_obstacles=True, recovery=RecoveryConfig())
+    here = Pose2D(1.5, 1.0, 0.0)
+    stray = np.array([[1.5 + 0.17, 1.0], [1.5 + 0.17, 1.01]])  # 2 cm ahead of the front face
+    nav.note_obstacle_points(stray)
+    assert nav.monitor.empty and nav.monitor_allows(here, Twist2D(0.2, 0.0))
+    nav.costmap.mark_points(stray)  # as the obstacle layer marks a confirmed return
+    nav.note_obstacle_points(stray)
+    assert not nav.monitor.empty and not nav.monitor_allows(here, Twist2D(0.2, 0.0))
+    assert nav.monitor_allows(here, Twist2D(-0.2, 0.0))
+    nav.note_obstacle_points(None)  # not seen in the next scan
+    assert nav.monitor.empty
