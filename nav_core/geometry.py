@@ -27,6 +27,7 @@ __all__ = [
     "integrate_unicycle",
     "points_in_polygon",
     "pad_convex_polygon",
+    "convex_polygons_overlap",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -216,3 +217,22 @@ def _pad_convex(poly, padding):
         out[k, 0] = poly[k, 0] + (bx + nx) * scale
         out[k, 1] = poly[k, 1] + (by + ny) * scale
     return out
+
+
+def convex_polygons_overlap(a: np.ndarray, b: np.ndarray, depth: float = 0.0) -> bool:
+    """Whether two convex polygons ((M, 2) and (K, 2) vertices [m], either winding) overlap by more
+    than ``depth`` [m] along every one of their edges' normals (separating axes): touching, or
+    overlapping by ``depth`` or less along some normal, does not count."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for ex, ey in edges:
+            length = math.hypot(ex, ey)
+            if length == 0.0:
+                continue
+            n = np.array([ey, -ex]) / length
+            pa, pb = a @ n, b @ n
+            if pa.max() <= pb.min() + depth or pb.max() <= pa.min() + depth:
+                return False
+    return True

@@ -21,7 +21,7 @@ from eurobot_gym.messages import PoseStamped
 from eurobot_gym.navigator import (RECOVERY_NAMES, NavGoal, Navigator, NavStatus, straight_move_free, touching,
                                    turn_free)
 from nav_core.config import ConfigError
-from nav_core.geometry import Pose2D, Twist2D
+from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap
 from nav_core.params import NavConfig
 
 
@@ -359,16 +359,9 @@ def test_the_opponents_back_up_ends_when_the_other_robot_comes_behind_it():
         assert (cmd is None) is other_comes and (other_comes or cmd == backup)
 
 
-def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether two convex polygons overlap by more than 1 mm (separating axes)."""
-    for poly in (a, b):
-        for k in range(len(poly)):
-            e = poly[(k + 1) % len(poly)] - poly[k]
-            n = np.array([e[1], -e[0]]) / np.hypot(*e)
-            pa, pb = a @ n, b @ n
-            if pa.max() < pb.min() + 1e-3 or pb.max() < pa.min() + 1e-3:
-                return False
-    return True
+def _overlap(a, b):
+    """Whether two convex polygons overlap by more than 1 mm."""
+    return convex_polygons_overlap(a, b, 1e-3)
 
 
 def _footprint_at(pose: Pose2D, half: float = 0.15) -> np.ndarray:

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from nav_core.collision_monitor import CollisionMonitor, CollisionMonitorConfig, outline_points
 from nav_core.config import ConfigError, from_mapping
-from nav_core.geometry import Pose2D, Twist2D
+from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap
 from nav_core.params import NavConfig
 
 HALF = 0.15
@@ -97,15 +97,8 @@ def test_config_errors_name_the_key():
 
 
 def _overlap(a, b):
-    """Whether two convex polygons overlap by more than 1 mm (separating axes, exact)."""
-    for poly in (a, b):
-        for k in range(len(poly)):
-            e = poly[(k + 1) % len(poly)] - poly[k]
-            n = np.array([e[1], -e[0]]) / np.hypot(*e)
-            pa, pb = a @ n, b @ n
-            if pa.max() < pb.min() + 1e-3 or pb.max() < pa.min() + 1e-3:
-                return False
-    return True
+    """Whether two convex polygons overlap by more than 1 mm."""
+    return convex_polygons_overlap(a, b, 1e-3)
 
 
 def _swept_into(pose, cmd, body, horizon):

@@ -9,6 +9,7 @@ from nav_core.geometry import (
     Pose2D,
     Quaternion,
     angle_diff,
+    convex_polygons_overlap,
     integrate_unicycle,
     points_robot_to_map,
     quaternion_to_yaw,
@@ -111,3 +112,16 @@ def test_pad_convex_polygon_moves_every_edge_out_by_the_padding():
         pad_convex_polygon(tri, -0.01)
     with pytest.raises(ValueError, match="repeat"):
         pad_convex_polygon(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]), 0.1)
+
+
+def test_convex_polygons_overlap_by_separating_axes():
+    sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert convex_polygons_overlap(sq, sq + [0.5, 0.5])
+    assert not convex_polygons_overlap(sq, sq + [1.0, 0.0])  # touching along an edge
+    assert not convex_polygons_overlap(sq, sq + [1.2, 0.0])
+    diamond = np.array([[0.0, -0.5], [0.5, 0.0], [0.0, 0.5], [-0.5, 0.0]]) + [1.45, 0.5]
+    assert convex_polygons_overlap(sq, diamond)  # a corner 5 cm into the square's side
+    assert not convex_polygons_overlap(sq, diamond, depth=0.06) and convex_polygons_overlap(sq, diamond, depth=0.04)
+    # apart along a diagonal: only the diamond's edge normals separate them
+    assert not convex_polygons_overlap(sq, np.array([[1.1, 1.6], [1.6, 1.1], [2.0, 2.0]]))
+    assert convex_polygons_overlap(sq[::-1], sq + [0.5, 0.5])  # either winding
