@@ -142,6 +142,19 @@ def _any_lethal_k(costs, pts, px, py, c, s, ox, oy, res, lethal):
     return False
 
 
+@numba.njit(cache=True)
+def _on_marked_cells(points, mask, ox, oy, res):
+    """Which map-frame points [m] (N, 2) lie on a True cell of ``mask`` (H, W; off it: False)."""
+    h, w = mask.shape
+    out = np.zeros(points.shape[0], dtype=np.bool_)
+    for j in range(points.shape[0]):
+        ix = int(math.floor((points[j, 0] - ox) / res))
+        iy = int(math.floor((points[j, 1] - oy) / res))
+        if 0 <= ix < w and 0 <= iy < h:
+            out[j] = mask[iy, ix]
+    return out
+
+
 def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
     c, s = math.cos(pose.theta), math.sin(pose.theta)
     x, y = points_robot[:, 0], points_robot[:, 1]
@@ -1116,13 +1129,10 @@ class Navigator:
         if self.monitor is None:
             return
         if points is not None and len(points) and self.obstacle_layer is not None:
-            mask = self.costmap.obstacle_mask
-            cells = self.costmap.info.world_to_grid_array(points)
-            h, w = mask.shape
-            inside = (cells[:, 0] >= 0) & (cells[:, 0] < w) & (cells[:, 1] >= 0) & (cells[:, 1] < h)
-            keep = np.zeros(len(points), dtype=bool)
-            keep[inside] = mask[cells[inside, 1], cells[inside, 0]]
-            points = points[keep]
+            info = self.costmap.info
+            points = points[_on_marked_cells(np.ascontiguousarray(points, dtype=np.float64),
+                                             self.costmap.obstacle_mask, info.origin.x, info.origin.y,
+                                             info.resolution)]
         self.monitor.set_points(points)
 
     def note_opponent(self, x: float, y: float, stamp: float) -> None:
