@@ -662,8 +662,9 @@ class MissionSimulation:
     def _scan(self, option: Option) -> OptionSteps:
         """Turn in place ``scan_angle`` at ``scan_rate``, each period only while the rest of the
         turn (the forward check's horizon of it) keeps the footprint off the costmap's lethal cells
-        and the collision monitor and the opponent guard allow it: a robot beside another no longer sweeps a corner into it.
-        A blocked turn ends the scan as failed, with the angle turned in the reason."""
+        and the collision monitor and the opponent guard allow it: a robot beside another no
+        longer sweeps a corner into it. A blocked turn ends the scan as failed, with the angle
+        turned in the reason."""
         cfg = self.config.executor
         nav = self.navigator
         cmd = Twist2D(0.0, cfg.scan_rate)

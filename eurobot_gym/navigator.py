@@ -43,7 +43,7 @@ import numpy as np
 from nav_core.collision_monitor import CollisionMonitor
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
-from nav_core.geometry import Pose2D, Twist2D, pad_convex_polygon, points_in_polygon, wrap_angle
+from nav_core.geometry import Pose2D, Twist2D, outline_points, pad_convex_polygon, points_in_polygon, wrap_angle
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
@@ -262,17 +262,6 @@ def _nearest_lethal_bearing(costmap: Costmap, pose: Pose2D, radius: float) -> fl
 
 # --- the opponent as the robot knows it: keeping the footprint off it ---
 
-def _outline(costmap: Costmap, spacing: float = 0.01) -> np.ndarray:
-    """Robot-frame points [m] along the footprint's outline, ``spacing`` apart at most, (N, 2)."""
-    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
-    pts = []
-    for a, b in zip(fp, np.roll(fp, -1, axis=0)):
-        n = max(1, int(math.ceil(float(np.hypot(*(b - a))) / spacing)))
-        t = np.arange(n)[:, None] / n
-        pts.append(a + t * (b - a))
-    return np.vstack(pts)
-
-
 def arc_poses(pose: Pose2D, v: float, omega: float, times: np.ndarray) -> np.ndarray:
     """The poses (K, 3) [m, m, rad] of a robot at ``pose`` driving (v [m/s], omega [rad/s]) for
     each of ``times`` [s] (exact arcs)."""
@@ -323,7 +312,7 @@ class OpponentGuard:
     """The opponent's tracked speed is clipped to this [m/s] (a jump of its sighted centre)."""
 
     def __init__(self, costmap: Costmap, clearance: float, memory: float, horizon: float) -> None:
-        self.outline = _outline(costmap)
+        self.outline = outline_points(np.asarray(costmap.config.footprint), 0.01)
         self.radius = costmap.circumscribed_radius + clearance
         self.reach = costmap.circumscribed_radius + self.radius  # centre distance for any overlap
         self.memory, self.horizon = memory, horizon
@@ -1105,10 +1094,7 @@ class Navigator:
     def monitor_allows(self, pose: Pose2D, cmd: Twist2D) -> bool:
         """Whether the collision monitor allows ``cmd`` from ``pose`` (True without one)."""
         monitor = self.monitor
-        if monitor is None or monitor.empty:
-            return True
-        monitor.velocity = self._obstacle_velocity()
-        return monitor.allows(pose, cmd)
+        return monitor is None or monitor.allows(pose, cmd, self._obstacle_velocity())
 
     def _obstacle_velocity(self) -> tuple[float, float]:
         guard = self.opponent_guard
@@ -1249,14 +1235,14 @@ class Navigator:
         monitor = self.monitor
         if monitor is None or monitor.empty or (cmd.v == 0.0 and cmd.omega == 0.0):
             return cmd
-        monitor.velocity = self._obstacle_velocity()
-        safe = monitor.limit(pose, cmd)
+        velocity = self._obstacle_velocity()
+        safe = monitor.limit(pose, cmd, velocity)
         if safe is not None:
             return safe
         if self.status is NavStatus.DRIVING:
             self._blocked_since = blocked_since
             cmd = self._blocked(pose, now)
-            if self.status is not NavStatus.RECOVERING or monitor.allows(pose, cmd):
+            if self.status is not NavStatus.RECOVERING or monitor.allows(pose, cmd, velocity):
                 return cmd
         if self.status is NavStatus.RECOVERING:
             self.recovery.end_move()

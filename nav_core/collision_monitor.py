@@ -34,9 +34,9 @@ import numba
 import numpy as np
 
 from .config import ConfigError, require_positive, require_range
-from .geometry import Pose2D, Twist2D
+from .geometry import Pose2D, Twist2D, outline_points
 
-__all__ = ["CollisionMonitorConfig", "CollisionMonitor", "outline_points"]
+__all__ = ["CollisionMonitorConfig", "CollisionMonitor"]
 
 
 @dataclass(frozen=True)
@@ -56,36 +56,6 @@ class CollisionMonitorConfig:
         require_positive("time_before_collision", self.time_before_collision, 5.0, "s")
         require_range("margin", self.margin, 0.0, 0.5)
         require_positive("step", self.step, 0.1, "m")
-
-
-def outline_points(polygon: np.ndarray, spacing: float = 0.01) -> np.ndarray:
-    """Points [m] along a closed polygon's outline ((M, 2) vertices), ``spacing`` apart at most, (N, 2)."""
-    poly = np.ascontiguousarray(polygon, dtype=np.float64).reshape(-1, 2)
-    if len(poly) < 2:
-        raise ValueError(f"an outline needs at least 2 vertices (got {len(poly)})")
-    if not spacing > 0.0:
-        raise ValueError(f"spacing must be > 0 [m] (got {spacing})")
-    return _outline(poly, float(spacing))
-
-
-@numba.njit(cache=True)
-def _outline(poly, spacing):
-    """outline_points' arithmetic: each edge from its first vertex, in steps of at most ``spacing``."""
-    m = poly.shape[0]
-    counts = np.empty(m, dtype=np.int64)
-    for k in range(m):
-        j = (k + 1) % m
-        counts[k] = max(1, int(math.ceil(math.hypot(poly[j, 0] - poly[k, 0], poly[j, 1] - poly[k, 1]) / spacing)))
-    out = np.empty((int(counts.sum()), 2))
-    i = 0
-    for k in range(m):
-        j = (k + 1) % m
-        for q in range(counts[k]):
-            t = q / counts[k]
-            out[i, 0] = poly[k, 0] + t * (poly[j, 0] - poly[k, 0])
-            out[i, 1] = poly[k, 1] + t * (poly[j, 1] - poly[k, 1])
-            i += 1
-    return out
 
 
 @numba.njit(cache=True)
@@ -125,7 +95,6 @@ class CollisionMonitor:
         self._polygon: np.ndarray | None = None  # a known outline's vertices, its points drawn when needed
         self._centre = (0.0, 0.0)  # of the points' bounding circle
         self._spread = 0.0  # its radius
-        self.velocity = (0.0, 0.0)  # of the points [m/s], map frame
 
     @property
     def empty(self) -> bool:
@@ -137,13 +106,11 @@ class CollisionMonitor:
         """The points [m] commands are checked against (map frame, (N, 2); a known outline's points
         1 cm apart), None when there are none."""
         if self._points is None and self._polygon is not None:
-            self._points = _outline(self._polygon, 0.01)
+            self._points = outline_points(self._polygon, 0.01)
         return self._points
 
-    def set_points(self, points: np.ndarray | None, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
-        """Check commands against these map-frame points [m] ((N, 2); None or empty: against nothing),
-        moving at ``velocity`` [m/s] (map frame)."""
-        self.velocity = (float(velocity[0]), float(velocity[1]))
+    def set_points(self, points: np.ndarray | None) -> None:
+        """Check commands against these map-frame points [m] ((N, 2); None or empty: against nothing)."""
         self._polygon = None
         if points is None or len(points) == 0:
             self._points = None
@@ -152,10 +119,9 @@ class CollisionMonitor:
         self._points = pts
         self._centre, self._spread = _bounding_circle(pts)
 
-    def set_polygon(self, polygon: np.ndarray, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
+    def set_polygon(self, polygon: np.ndarray) -> None:
         """Check commands against a known body's outline ((M, 2) map-frame vertices [m], not
-        modified after), moving at ``velocity`` [m/s]; its points are drawn when first needed."""
-        self.velocity = (float(velocity[0]), float(velocity[1]))
+        modified after); its points are drawn when first needed."""
         poly = np.asarray(polygon, dtype=np.float64).reshape(-1, 2)
         if len(poly) < 2:
             raise ValueError(f"an outline needs at least 2 vertices (got {len(poly)})")
@@ -163,26 +129,26 @@ class CollisionMonitor:
         self._points = None
         self._centre, self._spread = _bounding_circle(poly)
 
-    def allows(self, pose: Pose2D, cmd: Twist2D) -> bool:
-        """Whether ``cmd`` from ``pose`` keeps the footprint off the points over the horizon (see
-        the module)."""
+    def allows(self, pose: Pose2D, cmd: Twist2D, velocity: tuple[float, float] = (0.0, 0.0)) -> bool:
+        """Whether ``cmd`` from ``pose`` keeps the footprint off the points, moving at ``velocity``
+        [m/s] (map frame), over the horizon (see the module)."""
         if self.empty or (cmd.v == 0.0 and cmd.omega == 0.0):
             return True
         cfg = self.config
         horizon = cfg.time_before_collision
-        vx, vy = self.velocity
+        vx, vy = float(velocity[0]), float(velocity[1])
         reach = self.radius + (abs(cmd.v) + math.hypot(vx, vy)) * horizon + cfg.margin + cfg.step
         if math.hypot(pose.x - self._centre[0], pose.y - self._centre[1]) - self._spread > reach:
             return True
         return _approach_allows(self.points, vx, vy, self._normals, self._offsets, pose.x, pose.y, pose.theta, cmd.v,
                                 cmd.omega, horizon, cfg.step, reach, self.radius, cfg.margin)
 
-    def limit(self, pose: Pose2D, cmd: Twist2D) -> Twist2D | None:
-        """``cmd``, or the same arc at a half or a quarter of its speed, the first allowed; None when
-        none is."""
+    def limit(self, pose: Pose2D, cmd: Twist2D, velocity: tuple[float, float] = (0.0, 0.0)) -> Twist2D | None:
+        """``cmd``, or the same arc at a half or a quarter of its speed, the first allowed (points
+        moving at ``velocity``); None when none is."""
         for scale in (1.0, 0.5, 0.25):
             scaled = cmd if scale == 1.0 else Twist2D(cmd.v * scale, cmd.omega * scale)
-            if self.allows(pose, scaled):
+            if self.allows(pose, scaled, velocity):
                 return scaled
         return None
 

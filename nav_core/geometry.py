@@ -28,6 +28,7 @@ __all__ = [
     "points_in_polygon",
     "pad_convex_polygon",
     "convex_polygons_overlap",
+    "outline_points",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -236,3 +237,33 @@ def convex_polygons_overlap(a: np.ndarray, b: np.ndarray, depth: float = 0.0) ->
             if pa.max() <= pb.min() + depth or pb.max() <= pa.min() + depth:
                 return False
     return True
+
+
+def outline_points(polygon: np.ndarray, spacing: float = 0.01) -> np.ndarray:
+    """Points [m] along a closed polygon's outline ((M, 2) vertices), ``spacing`` apart at most, (N, 2)."""
+    poly = np.ascontiguousarray(polygon, dtype=np.float64).reshape(-1, 2)
+    if len(poly) < 2:
+        raise ValueError(f"an outline needs at least 2 vertices (got {len(poly)})")
+    if not spacing > 0.0:
+        raise ValueError(f"spacing must be > 0 [m] (got {spacing})")
+    return _outline(poly, float(spacing))
+
+
+@numba.njit(cache=True)
+def _outline(poly, spacing):
+    """outline_points' arithmetic: each edge from its first vertex, in steps of at most ``spacing``."""
+    m = poly.shape[0]
+    counts = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        j = (k + 1) % m
+        counts[k] = max(1, int(math.ceil(math.hypot(poly[j, 0] - poly[k, 0], poly[j, 1] - poly[k, 1]) / spacing)))
+    out = np.empty((int(counts.sum()), 2))
+    i = 0
+    for k in range(m):
+        j = (k + 1) % m
+        for q in range(counts[k]):
+            t = q / counts[k]
+            out[i, 0] = poly[k, 0] + t * (poly[j, 0] - poly[k, 0])
+            out[i, 1] = poly[k, 1] + t * (poly[j, 1] - poly[k, 1])
+            i += 1
+    return out

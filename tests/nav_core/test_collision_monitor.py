@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nav_core.collision_monitor import CollisionMonitor, CollisionMonitorConfig, outline_points
+from nav_core.collision_monitor import CollisionMonitor, CollisionMonitorConfig
 from nav_core.config import ConfigError, from_mapping
-from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap
+from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap, outline_points
 from nav_core.params import NavConfig
 
 HALF = 0.15
@@ -64,15 +64,16 @@ def test_points_far_off_are_not_looked_at_and_nothing_set_allows_all():
 def test_a_body_coming_on_is_no_reason_to_turn_into_it():
     m = CollisionMonitor(FOOTPRINT)
     here = Pose2D(0.0, 0.0, 0.0)
-    m.set_polygon(box(0.34, 0.0), velocity=(-0.3, 0.0))  # 4 cm ahead, coming at 0.3 m/s
-    assert m.allows(here, Twist2D(-0.3, 0.0))  # backing away keeps the gap
-    assert not m.allows(here, Twist2D(0.1, 0.0))  # driving on closes it faster than standing would
-    assert not m.allows(here, Twist2D(0.0, 2.0))  # the corners would meet it where it is now
-    m.set_polygon(box(0.55, 0.0), velocity=(-0.5, 0.0))  # 25 cm between the faces, coming at 0.5 m/s
-    assert not m.allows(here, Twist2D(0.4, 0.0))  # together they close 27 cm in 0.3 s
-    assert m.allows(here, Twist2D(0.2, 0.0))  # 21 cm: clear
-    m.set_polygon(box(0.55, 0.0))  # standing there, 0.4 m/s is clear too
-    assert m.allows(here, Twist2D(0.4, 0.0))
+    m.set_polygon(box(0.34, 0.0))  # 4 cm ahead, coming at 0.3 m/s
+    coming = (-0.3, 0.0)
+    assert m.allows(here, Twist2D(-0.3, 0.0), coming)  # backing away keeps the gap
+    assert not m.allows(here, Twist2D(0.1, 0.0), coming)  # driving on closes it faster than standing would
+    assert not m.allows(here, Twist2D(0.0, 2.0), coming)  # the corners would meet it where it is now
+    m.set_polygon(box(0.55, 0.0))  # 25 cm between the faces, coming at 0.5 m/s
+    coming = (-0.5, 0.0)
+    assert not m.allows(here, Twist2D(0.4, 0.0), coming)  # together they close 27 cm in 0.3 s
+    assert m.allows(here, Twist2D(0.2, 0.0), coming)  # 21 cm: clear
+    assert m.allows(here, Twist2D(0.4, 0.0))  # standing there, 0.4 m/s is clear too
 
 
 def test_a_polygons_points_are_its_outline_drawn_when_needed():
