@@ -87,7 +87,11 @@ class RecoveryConfig:
         the move leaves the robot no closer to it than standing still would;
     opponent_horizon: how far ahead [s] the path-following command is checked
         that way (a time to contact: it slows down, then stops); recovery moves
-        are checked half as far ahead each control period.
+        are checked half as far ahead each control period;
+    monitor_velocity_window: the collision monitor carries the opponent on at
+        the velocity its sightings of only this last stretch show [s] (the
+        guard's, over 0.5 s, lags an opponent setting off by a few tenths of a
+        second, longer than the monitor's horizon).
     """
 
     enabled: bool = True
@@ -106,6 +110,7 @@ class RecoveryConfig:
     opponent_memory: float = 1.0
     opponent_clearance: float = 0.02
     opponent_horizon: float = 0.6
+    monitor_velocity_window: float = 0.2
 
     def __post_init__(self) -> None:
         if self.enabled and not self.behaviours:
@@ -115,7 +120,7 @@ class RecoveryConfig:
         for name, high in (("clear_radius", 3.0), ("backup_distance", 1.0), ("backup_speed", 1.0),
                            ("spin_angle", 6.283185307179586), ("wait_time", 10.0), ("escape_radius", 3.0),
                            ("escape_distance", 1.0), ("escape_speed", 1.0), ("opponent_memory", 100.0),
-                           ("opponent_horizon", 5.0)):
+                           ("opponent_horizon", 5.0), ("monitor_velocity_window", 0.5)):
             require_positive(name, getattr(self, name), high)
         require_range("opponent_clearance", self.opponent_clearance, 0.0, 0.5)
 

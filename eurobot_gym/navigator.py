@@ -311,13 +311,16 @@ class OpponentGuard:
     MAX_SPEED = 0.8
     """The opponent's tracked speed is clipped to this [m/s] (a jump of its sighted centre)."""
 
-    def __init__(self, costmap: Costmap, clearance: float, memory: float, horizon: float) -> None:
+    def __init__(self, costmap: Costmap, clearance: float, memory: float, horizon: float,
+                 recent_window: float = 0.2) -> None:
         self.outline = outline_points(np.asarray(costmap.config.footprint), 0.01)
         self.radius = costmap.circumscribed_radius + clearance
         self.reach = costmap.circumscribed_radius + self.radius  # centre distance for any overlap
-        self.memory, self.horizon = memory, horizon
+        self.memory, self.horizon, self.recent_window = memory, horizon, recent_window
         self._sightings: list[tuple[float, float, float]] = []  # x, y [m], stamp [s], oldest first
-        self._velocity = (0.0, 0.0)  # from the sightings, worked out once per sighting
+        # from the sightings, worked out once per sighting: over all of them, and over the recent ones
+        self._velocity = (0.0, 0.0)
+        self._recent_velocity = (0.0, 0.0)
 
     def note(self, x: float, y: float, stamp: float) -> None:
         """A sighting of the opponent's centre (kept 0.5 s; a jump of 0.3 m starts the track anew)."""
@@ -327,14 +330,20 @@ class OpponentGuard:
         s.append((x, y, stamp))
         while s[0][2] < stamp - 0.5 - 1e-9:
             s.pop(0)
-        self._velocity = self._track_velocity()
+        self._velocity = self._track_velocity(s[0], 0.15)
+        first = len(s) - 1
+        while first > 0 and s[first - 1][2] >= stamp - self.recent_window - 1e-9:
+            first -= 1
+        recent = self._track_velocity(s[first], 0.09)
+        self._recent_velocity = recent if math.hypot(*recent) >= self.MOVING else (0.0, 0.0)
 
-    def _track_velocity(self) -> tuple[float, float]:
-        s = self._sightings
-        if len(s) < 2 or s[-1][2] - s[0][2] < 0.15 - 1e-9:
+    def _track_velocity(self, first: tuple[float, float, float], least_span: float) -> tuple[float, float]:
+        """The mean velocity from sighting ``first`` to the last (0 over less than ``least_span`` [s])."""
+        last = self._sightings[-1]
+        dt = last[2] - first[2]
+        if dt < least_span - 1e-9:
             return 0.0, 0.0
-        dt = s[-1][2] - s[0][2]
-        vx, vy = (s[-1][0] - s[0][0]) / dt, (s[-1][1] - s[0][1]) / dt
+        vx, vy = (last[0] - first[0]) / dt, (last[1] - first[1]) / dt
         n = math.hypot(vx, vy)
         if n > self.MAX_SPEED:
             vx, vy = vx * self.MAX_SPEED / n, vy * self.MAX_SPEED / n
@@ -344,6 +353,13 @@ class OpponentGuard:
         """The opponent's velocity [m/s] from its sightings over the last 0.5 s (0 with less than
         0.15 s of them), clipped to :data:`MAX_SPEED`."""
         return self._velocity
+
+    def recent_velocity(self) -> tuple[float, float]:
+        """The opponent's velocity [m/s] from its sightings over the last ``recent_window`` [s] only
+        (0 with less than 0.09 s of them, or under :data:`MOVING`), clipped to :data:`MAX_SPEED`:
+        it follows an opponent setting off or stopping sooner than :meth:`velocity`, and wanders
+        more; the collision monitor's (its horizon is half the guard's)."""
+        return self._recent_velocity
 
     MOVING = 0.08
     """The tracked speed [m/s] from which the opponent counts as moving (a standing opponent's
@@ -1025,7 +1041,7 @@ class Navigator:
         # with the recovery sequence, every move keeps off the opponent as the robot knows it
         self.opponent_guard: OpponentGuard | None = (
             OpponentGuard(self.costmap, recovery.opponent_clearance, recovery.opponent_memory,
-                          recovery.opponent_horizon) if sequence else None)
+                          recovery.opponent_horizon, recovery.monitor_velocity_window) if sequence else None)
         # the last check of every command: against what is known of the other robot as it is (a
         # scan's returns on it, its known outline), not as the costmap's cells show it
         self.monitor: CollisionMonitor | None = (
@@ -1100,7 +1116,7 @@ class Navigator:
         guard = self.opponent_guard
         if guard is None:
             return self._known_velocity
-        return guard.velocity() if guard.moving() else (0.0, 0.0)
+        return guard.recent_velocity()
 
     def forget_known_obstacle(self) -> None:
         """No obstacle on the obstacle layer and nothing for the collision monitor."""

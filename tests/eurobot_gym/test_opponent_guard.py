@@ -117,6 +117,44 @@ def test_the_tracked_velocity_and_the_sampled_moves():
     assert poses[0] == pytest.approx([0.0, 0.0, 0.0]) and poses[-1] == pytest.approx([0.0, 0.1, math.pi / 2])
 
 
+def test_the_recent_velocity_follows_an_opponent_setting_off_sooner():
+    """Standing 0.5 s, then off at 0.4 m/s, sighted every 0.1 s: 0.2 s after it set off the
+    monitor's velocity (the last 0.2 s of sightings) reads its speed, where the guard's (0.5 s)
+    reads under half of it; standing again, it reads 0 after 0.2 s. A wander of a standing
+    robot's sighted centre under the moving threshold reads 0."""
+    nav = _navigator()
+    guard, nav_monitor_velocity = nav.opponent_guard, nav._obstacle_velocity
+    x, t = 2.0, 0.0
+    for _ in range(6):
+        nav.note_opponent(x, 1.0, t)
+        t += 0.1
+    assert guard.recent_velocity() == (0.0, 0.0) == nav_monitor_velocity()
+    for _ in range(2):
+        x -= 0.04
+        nav.note_opponent(x, 1.0, t)
+        t += 0.1
+    assert guard.recent_velocity() == pytest.approx((-0.4, 0.0))
+    assert nav_monitor_velocity() == guard.recent_velocity()
+    assert math.hypot(*guard.velocity()) < 0.2
+    for _ in range(3):
+        nav.note_opponent(x, 1.0, t)
+        t += 0.1
+    assert guard.recent_velocity() == (0.0, 0.0)
+    for k in range(4):  # +-1 cm a sighting: 0.05 m/s over 0.2 s, under MOVING
+        nav.note_opponent(x + (0.01 if k % 2 else 0.0), 1.0, t)
+        t += 0.1
+    assert guard.recent_velocity() == (0.0, 0.0)
+    # one sighting only (a track started anew): nothing to go on
+    nav.note_opponent(x + 1.0, 1.0, t)
+    assert guard.recent_velocity() == (0.0, 0.0)
+    # the window is a key
+    short = Navigator(NavConfig(), ExecutorConfig(), lidar_obstacles=False,
+                      recovery=RecoveryConfig(monitor_velocity_window=0.1)).opponent_guard
+    for k in range(3):
+        short.note(2.0 - 0.03 * k * k, 1.0, 0.1 * k)  # speeding up: 0.3 then 0.9 m/s over the last 0.1 s
+    assert short.recent_velocity() == pytest.approx((-OpponentGuard.MAX_SPEED, 0.0))
+
+
 @pytest.mark.parametrize("behaviours", [("spin", "wait"), ("escape", "clear", "backup", "spin", "wait")])
 @pytest.mark.parametrize("offset", [(0.03, 0.0), (0.03, 0.05), (0.02, 0.1)])
 def test_a_recovery_between_the_border_and_the_opponent_does_not_swing_a_corner_into_it(behaviours, offset):
@@ -178,7 +216,8 @@ def test_a_head_on_opponent_makes_the_robot_stop_before_contact(start, speed, st
 
 
 @pytest.mark.parametrize("key, value", [("opponent_clearance", -0.01), ("opponent_clearance", 0.6),
-                                        ("opponent_horizon", 0.0), ("opponent_horizon", float("nan"))])
+                                        ("opponent_horizon", 0.0), ("opponent_horizon", float("nan")),
+                                        ("monitor_velocity_window", 0.0), ("monitor_velocity_window", 0.6)])
 def test_guard_config_errors_name_the_key(key, value):
     from nav_core.config import ConfigError
     with pytest.raises(ConfigError, match=key):
