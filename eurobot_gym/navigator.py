@@ -44,6 +44,7 @@ from nav_core.collision_monitor import CollisionMonitor
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
 from nav_core.geometry import Pose2D, Twist2D, outline_points, pad_convex_polygon, points_in_polygon, wrap_angle
+from nav_core.kernels import cell_values
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
@@ -140,19 +141,6 @@ def _any_lethal_k(costs, pts, px, py, c, s, ox, oy, res, lethal):
         if costs[int(fy), int(fx)] >= lethal:
             return True
     return False
-
-
-@numba.njit(cache=True)
-def _on_marked_cells(points, mask, ox, oy, res):
-    """Which map-frame points [m] (N, 2) lie on a True cell of ``mask`` (H, W; off it: False)."""
-    h, w = mask.shape
-    out = np.zeros(points.shape[0], dtype=np.bool_)
-    for j in range(points.shape[0]):
-        ix = int(math.floor((points[j, 0] - ox) / res))
-        iy = int(math.floor((points[j, 1] - oy) / res))
-        if 0 <= ix < w and 0 <= iy < h:
-            out[j] = mask[iy, ix]
-    return out
 
 
 def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
@@ -312,7 +300,7 @@ class OpponentGuard:
     """The opponent's tracked speed is clipped to this [m/s] (a jump of its sighted centre)."""
 
     def __init__(self, costmap: Costmap, clearance: float, memory: float, horizon: float,
-                 recent_window: float = 0.2) -> None:
+                 recent_window: float) -> None:
         self.outline = outline_points(np.asarray(costmap.config.footprint), 0.01)
         self.radius = costmap.circumscribed_radius + clearance
         self.reach = costmap.circumscribed_radius + self.radius  # centre distance for any overlap
@@ -1132,9 +1120,8 @@ class Navigator:
             return
         if points is not None and len(points) and self.obstacle_layer is not None:
             info = self.costmap.info
-            points = points[_on_marked_cells(np.ascontiguousarray(points, dtype=np.float64),
-                                             self.costmap.obstacle_mask, info.origin.x, info.origin.y,
-                                             info.resolution)]
+            points = points[cell_values(np.ascontiguousarray(points, dtype=np.float64), self.costmap.obstacle_mask,
+                                        info.origin.x, info.origin.y, info.resolution, False)]
         self.monitor.set_points(points)
 
     def note_opponent(self, x: float, y: float, stamp: float) -> None:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
-__all__ = ["py_hypot", "wrap_angle_k"]
+__all__ = ["cell_values", "py_hypot", "wrap_angle_k"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -68,3 +69,19 @@ def py_hypot(a, b):
 def wrap_angle_k(angle):
     """nav_core.geometry.wrap_angle in numba, to the same bit (numba's float modulo is Python's)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True)
+def cell_values(pts, values, ox, oy, res, outside):
+    """Per (N, 2) map point [m], ``values`` (H, W; origin (ox, oy) [m], cells ``res`` [m]) at the
+    cell holding it, ``outside`` off the grid (or NaN); of ``values``' dtype."""
+    h, w = values.shape
+    out = np.empty(pts.shape[0], dtype=values.dtype)
+    for k in range(pts.shape[0]):
+        fx = math.floor((pts[k, 0] - ox) / res)
+        fy = math.floor((pts[k, 1] - oy) / res)
+        if fx >= 0 and fx < w and fy >= 0 and fy < h:
+            out[k] = values[int(fy), int(fx)]
+        else:
+            out[k] = outside
+    return out

@@ -16,6 +16,7 @@ from scipy import ndimage
 
 from .geometry import Pose2D
 from .grid import OccupancyGrid
+from .kernels import cell_values
 
 __all__ = ["LaserScan", "LikelihoodField"]
 
@@ -153,19 +154,4 @@ class LikelihoodField:
         """Distance [m] to the nearest obstacle for each (N, 2) map point (max_distance off the map)."""
         pts = np.asarray(points_map, dtype=np.float64).reshape(-1, 2)
         info = self.info
-        return _cell_values(pts, self.distance, info.origin.x, info.origin.y, info.resolution, self.max_distance)
-
-
-@numba.njit(cache=True)
-def _cell_values(pts, values, ox, oy, res, outside):
-    """Per (N, 2) point [m], ``values`` (H, W) at the cell holding it, ``outside`` off the grid (or NaN)."""
-    h, w = values.shape
-    out = np.empty(pts.shape[0])
-    for k in range(pts.shape[0]):
-        fx = math.floor((pts[k, 0] - ox) / res)
-        fy = math.floor((pts[k, 1] - oy) / res)
-        if fx >= 0 and fx < w and fy >= 0 and fy < h:
-            out[k] = values[int(fy), int(fx)]
-        else:
-            out[k] = outside
-    return out
+        return cell_values(pts, self.distance, info.origin.x, info.origin.y, info.resolution, self.max_distance)
