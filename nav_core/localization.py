@@ -47,6 +47,11 @@ Deliberate differences from Nav2, each for a reason given where it is coded:
   free space (``recovery_local_fraction``) when the fit has just dropped or
   the estimate's cluster is losing weight: a slip or a push by a crate or
   the opponent is then followed instead of being taken for a kidnapping.
+* some random particles are drawn around the twin of the estimate
+  (``recovery_twin_fraction``), the pose a half turn about the map's centre
+  of near-symmetry (:func:`map_twin`) takes it to, where the scan fits about
+  as well: a kidnapped robot otherwise often stays locked on the twin of
+  its true pose.
 * an injection whose random particles keep losing to the locked-on cluster
   (``recovery_fruitless_updates`` resamplings in a row) runs with at most
   ``recovery_fruitless_particles``, not max_particles: crates or the opponent
@@ -84,6 +89,7 @@ __all__ = [
     "PoseWithCovariance",
     "SignedDistanceField",
     "beam_log_likelihood",
+    "map_twin",
     "effective_sample_size",
     "low_variance_resample",
     "select_beams",
@@ -222,6 +228,21 @@ class AmclConfig:
             after an injection, which stops injecting altogether.
         recovery_fruitless_particles: that bound [-] (at least
             min_particles, at most max_particles).
+        recovery_twin_fraction: share of the random particles drawn around
+            the locked-on cluster's twin [-] (0: none), when the map has one
+            (:func:`map_twin`): the pose a half turn about the map's centre
+            of near-symmetry takes it to, with the local draws' spread. A
+            robot carried or pushed off often lands where the scan fits that
+            twin of its old estimate about as well as its true pose, and the
+            filter locks on the wrong one: on the table a kidnapped robot so
+            stayed lost for up to 61 s (4 kidnaps in 40 took more than 5 s,
+            none with 0.25). The twin draws find the true pose within a few
+            scans; where the estimate is right they lose to it, as uniform
+            draws do.
+        twin_min_overlap: least share of the map's surface cells (occupied
+            cells next to free ones, what a scan can hit) that the half turn
+            lays on surface cells, for the map to count as having a twin [-]
+            (the table's: 0.61 about (1.5, 0.77) m; above 1: never).
 
     Estimate
         cluster_switch_updates: the estimate stays on the cluster the filter
@@ -271,6 +292,8 @@ class AmclConfig:
     recovery_local_updates: int = 10
     recovery_fruitless_updates: int = 30
     recovery_fruitless_particles: int = 1000
+    recovery_twin_fraction: float = 0.25
+    twin_min_overlap: float = 0.5
     cluster_switch_updates: int = 3
     convergence_xy: float = 0.05
     convergence_theta: float = 0.1
@@ -327,6 +350,8 @@ class AmclConfig:
         require_range("recovery_local_updates", self.recovery_local_updates, 0, MAX_UPDATE_COUNT)
         require_range("recovery_fruitless_updates", self.recovery_fruitless_updates, 0, MAX_UPDATE_COUNT)
         require_range("recovery_fruitless_particles", self.recovery_fruitless_particles, 1, MAX_PARTICLES)
+        require_range("recovery_twin_fraction", self.recovery_twin_fraction, 0.0, 1.0)
+        require_range("twin_min_overlap", self.twin_min_overlap, 0.0, 2.0)
         require_range("cluster_switch_updates", self.cluster_switch_updates, 1, MAX_UPDATE_COUNT)
         require_positive("convergence_xy", self.convergence_xy)
         require_positive("convergence_theta", self.convergence_theta)
@@ -1184,6 +1209,38 @@ def _poses_in_cells(cells, picks, u, origin_x, origin_y, res):
     return out
 
 
+def map_twin(grid: OccupancyGrid, occupied_threshold: int = 65) -> tuple[float, float, float] | None:
+    """The map's centre of near-symmetry under a half turn: (x, y) [m] and the overlap [-], the
+    share of its surface cells (occupied cells with a free neighbour, what a scan can hit) that
+    the half turn about that point lays on surface cells; None for a map without surface cells.
+
+    A pose (x, y, theta) then has the twin (2 cx - x, 2 cy - y, theta + pi), which sees much the
+    same walls. Found exactly over every centre on the half-cell lattice: the overlaps are the
+    surface mask convolved with itself (index i and j are twins about (i + j) / 2). Cached per map.
+    """
+    info = grid.info
+    data = np.ascontiguousarray(grid.data, dtype=np.int8)
+    return _map_twin(data.tobytes(), data.shape, info.resolution, info.origin.x, info.origin.y,
+                     int(occupied_threshold))
+
+
+@functools.lru_cache(maxsize=8)
+def _map_twin(data: bytes, shape: tuple[int, int], res: float, ox: float, oy: float,
+              threshold: int) -> tuple[float, float, float] | None:
+    from scipy.signal import fftconvolve
+
+    cells = np.frombuffer(data, dtype=np.int8).reshape(shape)
+    occupied = cells >= threshold
+    free = (cells >= 0) & (cells < 25)  # OccupancyGrid.free_mask's default
+    surface = occupied & ndimage.binary_dilation(free)
+    n = int(np.count_nonzero(surface))
+    if n == 0:
+        return None
+    pairs = np.rint(fftconvolve(surface.astype(np.float64), surface.astype(np.float64)))
+    ky, kx = np.unravel_index(int(np.argmax(pairs)), pairs.shape)
+    return float(ox + (kx / 2.0 + 0.5) * res), float(oy + (ky / 2.0 + 0.5) * res), float(pairs[ky, kx]) / n
+
+
 @numba.njit(cache=True)
 def _deviations(poses, w, mx, my, mt):
     """(N, 3) deviations of the poses from (mx, my, mt), yaw wrapped to [-pi, pi) (np.mod's values:
@@ -1236,6 +1293,10 @@ class ParticleFilter:
         cfg = self.config
         self.field = SignedDistanceField(grid, cfg.laser_likelihood_max_dist, cfg.occupied_threshold)
         self._free_cells = self._free_space_cells(grid, cfg)
+        twin = map_twin(grid, cfg.occupied_threshold) if cfg.recovery_twin_fraction > 0 else None
+        # the centre of the half turn that takes a pose to its twin (None: no twin draws)
+        self.twin_centre: tuple[float, float] | None = (
+            (twin[0], twin[1]) if twin is not None and twin[2] >= cfg.twin_min_overlap else None)
         size = 1 << max(4, int(math.ceil(math.log2(2 * cfg.max_particles))))
         self._hash_keys = np.zeros(size, dtype=np.int64)
         self._hash_used = np.zeros(size, dtype=np.uint8)
@@ -1471,22 +1532,35 @@ class ParticleFilter:
         return max(0.0, 1.0 - self.w_fast / self.w_slow)
 
     def _recovery_poses(self, count: int) -> np.ndarray:
-        """(count, 3) random particles: uniform over free space, some near the estimate (see AmclConfig)."""
+        """(count, 3) random particles: uniform over free space, some near the estimate, some near
+        its twin (see AmclConfig)."""
         cfg = self.config
         # a fresh drop of the fit, or the cluster the estimate is on losing
         # weight: the robot may have slipped and be close by
         losing = self._anchor is not None and self._anchor_support < cfg.convergence_weight
         fresh = self._injection_streak <= cfg.recovery_local_updates
+        centre = None
         if cfg.recovery_local_fraction <= 0 or not (fresh or losing):
-            return self.random_free_poses(count)
-        u = self.rng.random(count)
-        n_local = int(np.count_nonzero(u < cfg.recovery_local_fraction))
-        far = self.random_free_poses(count - n_local)
-        # around the locked-on cluster (its weighted mean, no clustering needed)
-        centre = self._anchor if self._anchor is not None else self.estimate.pose
-        z = self.rng.standard_normal((n_local, 3))
-        return _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
-                            cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
+            poses = self.random_free_poses(count)
+        else:
+            u = self.rng.random(count)
+            n_local = int(np.count_nonzero(u < cfg.recovery_local_fraction))
+            far = self.random_free_poses(count - n_local)
+            # around the locked-on cluster (its weighted mean, no clustering needed)
+            centre = self._anchor if self._anchor is not None else self.estimate.pose
+            z = self.rng.standard_normal((n_local, 3))
+            poses = _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
+                                 cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
+        n_twin = int(count * cfg.recovery_twin_fraction) if self.twin_centre is not None else 0
+        if n_twin:  # the first n_twin of these independent draws, around the twin instead
+            if centre is None:
+                centre = self._anchor if self._anchor is not None else self.estimate.pose
+            cx, cy = self.twin_centre
+            z = self.rng.standard_normal((n_twin, 3))
+            poses[:n_twin] = _mixed_poses(np.zeros(n_twin), 1.0, poses[:0], z, 2.0 * cx - centre.x,
+                                          2.0 * cy - centre.y, centre.theta + math.pi,
+                                          cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
+        return poses
 
     def _resample(self) -> None:
         cfg = self.config

@@ -23,6 +23,7 @@ from nav_core.localization import (
     beam_log_likelihood,
     kld_sample_limit,
     low_variance_resample,
+    map_twin,
     odometry_increment,
     sample_odometry_motion,
     select_beams,
@@ -389,6 +390,67 @@ def test_follows_a_sideways_push_instead_of_jumping_to_the_symmetric_pose(grid):
             assert err < 0.02  # caught up within a second
 
 
+def test_map_twin_finds_the_centre_of_a_half_turn_symmetry():
+    # a 2 x 1 m room (cells of 2 cm) with a block and its half-turn copy: the twin is the room's
+    # centre and every surface cell has one; a block without a copy lowers the overlap
+    info = MapMetaData(0.02, 110, 60, Pose2D(-0.1, -0.1))
+
+    def room(*blocks):
+        g = OccupancyGrid(info)
+        g.data[:] = 0
+        for x0, y0, x1, y1 in ((-0.1, -0.1, 2.1, 0.0), (-0.1, 1.0, 2.1, 1.1), (-0.1, -0.1, 0.0, 1.1),
+                               (2.0, -0.1, 2.1, 1.1)) + blocks:
+            g.fill_rectangle(x0, y0, x1, y1, OCCUPIED)
+        return g
+
+    cx, cy, overlap = map_twin(room((0.3, 0.2, 0.5, 0.3), (1.5, 0.7, 1.7, 0.8)))
+    assert (cx, cy) == pytest.approx((1.0, 0.5), abs=1e-9) and overlap == pytest.approx(1.0)
+    *_, lopsided = map_twin(room((0.3, 0.2, 0.5, 0.3), (1.5, 0.7, 1.7, 0.8), (0.9, 0.0, 1.1, 0.4)))
+    assert 0.5 < lopsided < 0.95
+    # the table: walls and structures that turn into each other about (1.5, 0.77) m
+    tx, ty, table = map_twin(table_occupancy_grid(0.02, margin=0.1))
+    assert (tx, ty) == pytest.approx((1.5, 0.77), abs=0.011) and 0.55 < table < 0.7
+    assert ParticleFilter(table_occupancy_grid(0.02, margin=0.1), AmclConfig(), _rng()).twin_centre == \
+        pytest.approx((tx, ty))
+    cfg = AmclConfig(twin_min_overlap=0.9)
+    assert ParticleFilter(table_occupancy_grid(0.02, margin=0.1), cfg, _rng()).twin_centre is None
+
+
+def _carried_to_the_twin(grid, cfg, seed=2):
+    """Converge standing at one pose, get carried near its half-turn twin (the wheels never turn),
+    stand there: scans until the estimate is within 5 cm (None: not within 60)."""
+    rng = _rng(seed)
+    lidar = LidarModel()
+    cx, cy, _ = map_twin(grid, cfg.occupied_threshold)
+    here = Pose2D(1.25, 1.0, 1.4)
+    there = Pose2D(2 * cx - here.x + 0.08, 2 * cy - here.y - 0.05, here.theta - math.pi + 0.2)
+    odom = Pose2D(0.3, -0.1, 0.7)
+    pf = ParticleFilter(grid, cfg, rng)
+    pf.initialize(here, np.diag([1e-4, 1e-4, 1e-3]))
+    t = 0.0
+    for _ in range(20):
+        pf.update(odom, lidar.scan(here, rng, stamp=t))
+        t += 0.1
+    assert pf.pose_in_map(odom).distance_to(here) < 0.01
+    for k in range(60):
+        pf.update(odom, lidar.scan(there, rng, stamp=t))
+        t += 0.1
+        if pf.pose_in_map(odom).distance_to(there) < 0.05:
+            return k + 1
+    return None
+
+
+def test_a_robot_carried_near_the_twin_of_its_pose_relocalizes(grid):
+    # carried close to the table's half-turn twin of where it stood, the robot's scan fits
+    # about as well at that twin of its new pose, where the local draws land: the filter locked on
+    # it. The twin draws (recovery_twin_fraction) test the true pose within a few scans; uniform
+    # draws alone rarely land close enough to it (4 seeds: 12 scans at best, twice never in 60)
+    for seed in range(4):
+        assert _carried_to_the_twin(grid, AmclConfig(), seed) <= 10
+    without = [_carried_to_the_twin(grid, AmclConfig(recovery_twin_fraction=0.0), seed) for seed in range(4)]
+    assert all(k is None or k > 10 for k in without) and without.count(None) >= 2
+
+
 def test_the_estimate_stays_on_its_cluster_for_cluster_switch_updates(grid):
     # two clusters, at A and B; scans from A, then from B. No resampling, no
     # random particles: the weights only follow the scans.
@@ -569,6 +631,8 @@ def test_filter_refuses_to_run_uninitialized_or_without_an_rng(grid):
         ({"recovery_local_fraction": 1.5}, "recovery_local_fraction"),
         ({"recovery_local_sigma_xy": 0.0}, "recovery_local_sigma_xy"),
         ({"cluster_switch_updates": 0}, "cluster_switch_updates"),
+        ({"recovery_twin_fraction": -0.1}, "recovery_twin_fraction"),
+        ({"twin_min_overlap": float("nan")}, "twin_min_overlap"),
     ],
 )
 def test_config_errors_name_the_key(changes, key):
