@@ -235,10 +235,18 @@ class AmclConfig:
             robot carried or pushed off often lands where the scan fits that
             twin of its old estimate about as well as its true pose, and the
             filter locks on the wrong one: on the table a kidnapped robot so
-            stayed lost for up to 61 s (4 kidnaps in 40 took more than 5 s,
-            none with 0.25). The twin draws find the true pose within a few
-            scans; where the estimate is right they lose to it, as uniform
-            draws do.
+            stayed lost for up to 61 s (4 kidnaps in 40 took more than 5 s;
+            none in 120 with the twin draws). Drawn only once the local
+            draws' recovery_local_updates have not restored the fit, and
+            while the fit stays down (recovery_twin_min_drop).
+        recovery_twin_min_drop: the twin draws run only while the share of
+            random particles, 1 - w_fast / w_slow, is at least this [-]. A
+            fit lowered by a few hidden walls or a slip (0.15 and falling)
+            is not a lost robot, and there the twin sometimes fits as well
+            for a few scans: drawn from the first second of such a drop,
+            the estimate jumped to it for half a second (20 % lost scans,
+            greedy, seed 2012); a robot locked on the twin of its pose
+            stays at 0.4-0.85.
         twin_min_overlap: least share of the map's surface cells (occupied
             cells next to free ones, what a scan can hit) that the half turn
             lays on surface cells, for the map to count as having a twin [-]
@@ -293,6 +301,7 @@ class AmclConfig:
     recovery_fruitless_updates: int = 30
     recovery_fruitless_particles: int = 1000
     recovery_twin_fraction: float = 0.25
+    recovery_twin_min_drop: float = 0.3
     twin_min_overlap: float = 0.5
     cluster_switch_updates: int = 3
     convergence_xy: float = 0.05
@@ -351,6 +360,7 @@ class AmclConfig:
         require_range("recovery_fruitless_updates", self.recovery_fruitless_updates, 0, MAX_UPDATE_COUNT)
         require_range("recovery_fruitless_particles", self.recovery_fruitless_particles, 1, MAX_PARTICLES)
         require_range("recovery_twin_fraction", self.recovery_twin_fraction, 0.0, 1.0)
+        require_range("recovery_twin_min_drop", self.recovery_twin_min_drop, 0.0, 1.0)
         require_range("twin_min_overlap", self.twin_min_overlap, 0.0, 2.0)
         require_range("cluster_switch_updates", self.cluster_switch_updates, 1, MAX_UPDATE_COUNT)
         require_positive("convergence_xy", self.convergence_xy)
@@ -1551,7 +1561,10 @@ class ParticleFilter:
             z = self.rng.standard_normal((n_local, 3))
             poses = _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
                                  cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
-        n_twin = int(count * cfg.recovery_twin_fraction) if self.twin_centre is not None else 0
+        # past the local draws' first second, and a fit that has collapsed, not one lowered by hidden walls
+        collapsed = (self.twin_centre is not None and not fresh
+                     and self.random_particle_probability >= cfg.recovery_twin_min_drop)
+        n_twin = int(count * cfg.recovery_twin_fraction) if collapsed else 0
         if n_twin:  # the first n_twin of these independent draws, around the twin instead
             if centre is None:
                 centre = self._anchor if self._anchor is not None else self.estimate.pose
