@@ -218,6 +218,14 @@ class EurobotMissionEnv(gym.Env):
       policy spec, and ``opponent_policy=`` a policy, playing a second full
       robot stack; ``env.unwrapped.match`` is the core and
       ``env.unwrapped.sim`` our robot's stack in it.
+    * v0, changed in place (EurobotMission-v0 episodes differ from earlier
+      v0 runs of the same seed; EurobotMissionFast-v0 and EurobotMissionSLAM-v0
+      unchanged): the particle filter, once a drop of the scan's fit has
+      outlasted its local draws, draws a quarter of its random particles
+      around the half-turn twin of its estimate (``amcl.recovery_twin_fraction``,
+      ``recovery_twin_min_drop``, ``twin_min_overlap``; 0 gives the previous
+      filter again), so a robot kidnapped next to the twin of its pose no
+      longer stays lost.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

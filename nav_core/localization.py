@@ -47,7 +47,8 @@ Deliberate differences from Nav2, each for a reason given where it is coded:
   free space (``recovery_local_fraction``) when the fit has just dropped or
   the estimate's cluster is losing weight: a slip or a push by a crate or
   the opponent is then followed instead of being taken for a kidnapping.
-* some random particles are drawn around the twin of the estimate
+* once a drop of the fit has outlasted the local draws and stays deep,
+  some random particles are drawn around the twin of the estimate
   (``recovery_twin_fraction``), the pose a half turn about the map's centre
   of near-symmetry (:func:`map_twin`) takes it to, where the scan fits about
   as well: a kidnapped robot otherwise often stays locked on the twin of
@@ -89,9 +90,9 @@ __all__ = [
     "PoseWithCovariance",
     "SignedDistanceField",
     "beam_log_likelihood",
-    "map_twin",
     "effective_sample_size",
     "low_variance_resample",
+    "map_twin",
     "select_beams",
     "kld_sample_limit",
     "odometry_increment",
