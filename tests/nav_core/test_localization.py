@@ -343,11 +343,11 @@ def test_recovers_from_a_kidnapping(grid):
     assert pf.pose_in_map(samples[-1].odom_pose).distance_to(samples[-1].true_pose) < 0.03
 
 
-def _stationary_kidnap(grid, cfg, seed=1):
-    """Converge standing at one pose, get carried to another, stand there: scans until < 5 cm (None: never)."""
+def _stationary_kidnap(grid, cfg, seed=1, here=Pose2D(2.2, 0.6, 2.0), there=Pose2D(1.7, 0.95, 0.4), scans=50):
+    """Converge standing at ``here``, get carried to ``there``, stand there: scans until < 5 cm (None: not
+    within ``scans``)."""
     rng = _rng(seed)
     lidar = LidarModel()
-    here, there = Pose2D(2.2, 0.6, 2.0), Pose2D(1.7, 0.95, 0.4)
     odom = Pose2D(0.3, -0.1, 0.7)  # the wheels never turn
     pf = ParticleFilter(grid, cfg, rng)
     pf.initialize(here, np.diag([1e-4, 1e-4, 1e-3]))
@@ -356,7 +356,7 @@ def _stationary_kidnap(grid, cfg, seed=1):
         pf.update(odom, lidar.scan(here, rng, stamp=t))
         t += 0.1
     assert pf.pose_in_map(odom).distance_to(here) < 0.01
-    for k in range(50):
+    for k in range(scans):
         pf.update(odom, lidar.scan(there, rng, stamp=t))
         t += 0.1
         if pf.pose_in_map(odom).distance_to(there) < 0.05:
@@ -419,25 +419,10 @@ def test_map_twin_finds_the_centre_of_a_half_turn_symmetry():
 def _carried_to_the_twin(grid, cfg, seed=2):
     """Converge standing at one pose, get carried near its half-turn twin (the wheels never turn),
     stand there: scans until the estimate is within 5 cm (None: not within 60)."""
-    rng = _rng(seed)
-    lidar = LidarModel()
     cx, cy, _ = map_twin(grid, cfg.occupied_threshold)
     here = Pose2D(1.25, 1.0, 1.4)
     there = Pose2D(2 * cx - here.x + 0.08, 2 * cy - here.y - 0.05, here.theta - math.pi + 0.2)
-    odom = Pose2D(0.3, -0.1, 0.7)
-    pf = ParticleFilter(grid, cfg, rng)
-    pf.initialize(here, np.diag([1e-4, 1e-4, 1e-3]))
-    t = 0.0
-    for _ in range(20):
-        pf.update(odom, lidar.scan(here, rng, stamp=t))
-        t += 0.1
-    assert pf.pose_in_map(odom).distance_to(here) < 0.01
-    for k in range(60):
-        pf.update(odom, lidar.scan(there, rng, stamp=t))
-        t += 0.1
-        if pf.pose_in_map(odom).distance_to(there) < 0.05:
-            return k + 1
-    return None
+    return _stationary_kidnap(grid, cfg, seed, here, there, scans=60)
 
 
 def test_a_robot_carried_near_the_twin_of_its_pose_relocalizes(grid):
