@@ -1227,27 +1227,26 @@ def map_twin(grid: OccupancyGrid, occupied_threshold: int = 65) -> tuple[float, 
 
     A pose (x, y, theta) then has the twin (2 cx - x, 2 cy - y, theta + pi), which sees much the
     same walls. Found exactly over every centre on the half-cell lattice: the overlaps are the
-    surface mask convolved with itself (index i and j are twins about (i + j) / 2). Cached per map.
+    surface mask convolved with itself (index i and j are twins about (i + j) / 2), cached per mask.
     """
     info = grid.info
-    data = np.ascontiguousarray(grid.data, dtype=np.int8)
-    return _map_twin(data.tobytes(), data.shape, info.resolution, info.origin.x, info.origin.y,
-                     int(occupied_threshold))
+    surface = grid.occupied_mask(occupied_threshold) & ndimage.binary_dilation(grid.free_mask())
+    return _half_turn_overlap(np.packbits(surface).tobytes(), surface.shape, info.resolution, info.origin.x,
+                              info.origin.y)
 
 
 @functools.lru_cache(maxsize=8)
-def _map_twin(data: bytes, shape: tuple[int, int], res: float, ox: float, oy: float,
-              threshold: int) -> tuple[float, float, float] | None:
+def _half_turn_overlap(packed: bytes, shape: tuple[int, int], res: float, ox: float,
+                       oy: float) -> tuple[float, float, float] | None:
+    """map_twin on the surface mask (np.packbits of its (H, W) cells), cached per mask and frame."""
     from scipy.signal import fftconvolve
 
-    cells = np.frombuffer(data, dtype=np.int8).reshape(shape)
-    occupied = cells >= threshold
-    free = (cells >= 0) & (cells < 25)  # OccupancyGrid.free_mask's default
-    surface = occupied & ndimage.binary_dilation(free)
+    count = shape[0] * shape[1]
+    surface = np.unpackbits(np.frombuffer(packed, dtype=np.uint8), count=count).reshape(shape).astype(np.float64)
     n = int(np.count_nonzero(surface))
     if n == 0:
         return None
-    pairs = np.rint(fftconvolve(surface.astype(np.float64), surface.astype(np.float64)))
+    pairs = np.rint(fftconvolve(surface, surface))
     ky, kx = np.unravel_index(int(np.argmax(pairs)), pairs.shape)
     return float(ox + (kx / 2.0 + 0.5) * res), float(oy + (ky / 2.0 + 0.5) * res), float(pairs[ky, kx]) / n
 
@@ -1550,15 +1549,13 @@ class ParticleFilter:
         # weight: the robot may have slipped and be close by
         losing = self._anchor is not None and self._anchor_support < cfg.convergence_weight
         fresh = self._injection_streak <= cfg.recovery_local_updates
-        centre = None
         if cfg.recovery_local_fraction <= 0 or not (fresh or losing):
             poses = self.random_free_poses(count)
         else:
             u = self.rng.random(count)
             n_local = int(np.count_nonzero(u < cfg.recovery_local_fraction))
             far = self.random_free_poses(count - n_local)
-            # around the locked-on cluster (its weighted mean, no clustering needed)
-            centre = self._anchor if self._anchor is not None else self.estimate.pose
+            centre = self._recovery_centre()
             z = self.rng.standard_normal((n_local, 3))
             poses = _mixed_poses(u, cfg.recovery_local_fraction, far, z, centre.x, centre.y, centre.theta,
                                  cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
@@ -1567,14 +1564,18 @@ class ParticleFilter:
                      and self.random_particle_probability >= cfg.recovery_twin_min_drop)
         n_twin = int(count * cfg.recovery_twin_fraction) if collapsed else 0
         if n_twin:  # the first n_twin of these independent draws, around the twin instead
-            if centre is None:
-                centre = self._anchor if self._anchor is not None else self.estimate.pose
+            centre = self._recovery_centre()
             cx, cy = self.twin_centre
             z = self.rng.standard_normal((n_twin, 3))
             poses[:n_twin] = _mixed_poses(np.zeros(n_twin), 1.0, poses[:0], z, 2.0 * cx - centre.x,
                                           2.0 * cy - centre.y, centre.theta + math.pi,
                                           cfg.recovery_local_sigma_xy, cfg.recovery_local_sigma_theta)
         return poses
+
+    def _recovery_centre(self) -> Pose2D:
+        """The pose the local and twin draws are about: the locked-on cluster (its weighted mean, no
+        clustering needed), else the estimate."""
+        return self._anchor if self._anchor is not None else self.estimate.pose
 
     def _resample(self) -> None:
         cfg = self.config
