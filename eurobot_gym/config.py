@@ -92,6 +92,15 @@ class RecoveryConfig:
         the velocity its sightings of only this last stretch show [s] (the
         guard's, over 0.5 s, lags an opponent setting off by a few tenths of a
         second, longer than the monitor's horizon).
+    evade: once the opponent has touched our robot (the contact sensor, a
+        bumper or the motors' current, reports robot-robot contact; no
+        opponent that keeps off ever does), keep away from it
+        (:class:`~eurobot_gym.navigator.Evasion`): whenever its last sighting
+        is closer than evade_radius [m], drive away from it at evade_speed
+        [m/s] (the robot's own limit, beyond the cruise speed), along the
+        best of a ring of straight lines evade_step [m] long, until it is
+        evade_until [m] away; then the option's navigation goes on. Runs only
+        with ``enabled``; each flight is logged as "evade".
     """
 
     enabled: bool = True
@@ -111,6 +120,11 @@ class RecoveryConfig:
     opponent_clearance: float = 0.02
     opponent_horizon: float = 0.6
     monitor_velocity_window: float = 0.2
+    evade: bool = True
+    evade_radius: float = 0.6
+    evade_until: float = 1.3
+    evade_speed: float = 1.0
+    evade_step: float = 0.5
 
     def __post_init__(self) -> None:
         if self.enabled and not self.behaviours:
@@ -120,9 +134,13 @@ class RecoveryConfig:
         for name, high in (("clear_radius", 3.0), ("backup_distance", 1.0), ("backup_speed", 1.0),
                            ("spin_angle", 6.283185307179586), ("wait_time", 10.0), ("escape_radius", 3.0),
                            ("escape_distance", 1.0), ("escape_speed", 1.0), ("opponent_memory", 100.0),
-                           ("opponent_horizon", 5.0), ("monitor_velocity_window", 0.5)):
+                           ("opponent_horizon", 5.0), ("monitor_velocity_window", 0.5), ("evade_radius", 3.0),
+                           ("evade_until", 3.0), ("evade_speed", 5.0), ("evade_step", 2.0)):
             require_positive(name, getattr(self, name), high)
         require_range("opponent_clearance", self.opponent_clearance, 0.0, 0.5)
+        if self.evade_until < self.evade_radius:
+            raise ConfigError("evade_until", f"must be at least evade_radius ({self.evade_radius:g} m), "
+                              f"got {self.evade_until:g} m")
 
 
 @dataclass(frozen=True)

@@ -168,11 +168,12 @@ class EurobotMissionEnv(gym.Env):
     localization_error_m (true vs estimated, for diagnostics), action_mask,
     is_success (our score above the opponent's), recoveries (the navigator's
     recovery behaviours that ran during this step's option, by name, in
-    order: escape, clear, backup, spin, wait; see
-    ``executor.recovery`` and :mod:`eurobot_gym.navigator`) and
-    recoveries_total (runs of each configured behaviour over the match so
-    far, every name present, zeros included; ``{"backup_turn": n}`` with
-    ``executor.recovery.enabled: false``), plus option (the action's name)
+    order: escape, clear, backup, spin, wait, then evade for each flight
+    from an opponent that touched the robot; see ``executor.recovery`` and
+    :mod:`eurobot_gym.navigator`) and recoveries_total (runs of each
+    configured behaviour over the match so far, every name present, zeros
+    included, evade with ``executor.recovery.evade``; ``{"backup_turn": n}``
+    with ``executor.recovery.enabled: false``), plus option (the action's name)
     and option_reason (for a navigation failure after recovery, the last
     failure, which behaviours ran and why the recovery gave up).
 
@@ -226,6 +227,14 @@ class EurobotMissionEnv(gym.Env):
       ``recovery_twin_min_drop``, ``twin_min_overlap``; 0 gives the previous
       filter again), so a robot kidnapped next to the twin of its pose no
       longer stays lost.
+    * v0, changed in place (episodes in which the two robots touch differ
+      from earlier v0 runs of the same seed; the others are the same step
+      for step, but for info's new zero count): once the opponent has
+      touched our robot, it keeps away from it (``executor.recovery.evade``:
+      it drives off at up to 1 m/s whenever the opponent comes within 0.6
+      m, until 1.3 m lie between them; false gives the previous behaviour
+      again); info's ``recoveries_total`` and the evaluate CSV gained
+      ``evade``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

@@ -307,9 +307,11 @@ class Match:
         }
 
     def recoveries_total(self, team: Team) -> dict[str, int]:
-        """Runs of each recovery behaviour of ``team``'s robot over the match so far, every configured name present."""
+        """Runs of each recovery behaviour of ``team``'s robot over the match so far, every configured name present
+        (and "evade", the flights from an opponent that touched it, with ``executor.recovery.evade``)."""
         rec = self.config.executor.recovery
-        names = dict.fromkeys(rec.behaviours if rec.enabled else ("backup_turn",))
+        names = dict.fromkeys((*rec.behaviours, "evade") if rec.enabled and rec.evade
+                              else rec.behaviours if rec.enabled else ("backup_turn",))
         counts = self.stacks[team].stats.recoveries
         return {name: int(counts.get(name, 0)) for name in names}
 

@@ -217,6 +217,7 @@ class MissionSimulation:
         self._deliverable_keepouts: dict[int | None, np.ndarray] = {}  # the keep-out layers asked with
         self._estimate = start
         self.parked = False
+        self._robot_contacts = 0  # the contact sensor: robot-robot contacts felt so far
         self._carried_map: dict[int, int] = {}  # world-model crate id -> world crate id, in the gripper
         # pantry id -> approach directions from which a PLACE found no free spot: not tried again
         self.failed_approaches: dict[int, set[int]] = {}
@@ -458,6 +459,10 @@ class MissionSimulation:
             if self.world.time >= deadline:
                 nav.cancel()
                 return OptionReport(OptionOutcome.TIMEOUT, 0.0, "option timeout")
+            contacts = self.world.contacts[ContactKind.ROBOT_ROBOT]
+            if contacts != self._robot_contacts:  # the opponent touched the robot
+                self._robot_contacts = contacts
+                nav.note_contact()
             cmd = nav.tick(self.estimate(), self.odometry_twist(), self.world.time)
             if nav.status is NavStatus.ARRIVED:
                 break

@@ -27,6 +27,13 @@ none draws a random number. A move ends early when it stalls. With the
 sequence, the :class:`OpponentGuard` also keeps every move, and the path
 following, off the opponent as the robot knows it (its tracked disc), but for
 moves that leave the robot no closer to it than standing still.
+
+Once the opponent has touched our robot (:meth:`Navigator.note_contact`, the
+contact sensor), :class:`Evasion` keeps it away: whenever the opponent comes
+close, the robot drives off along the straight line that leads furthest from
+it and from the walls, faster than it cruises, before its option's
+navigation goes on (an opponent that rams it wins every pushing contest
+against a border).
 """
 
 from __future__ import annotations
@@ -69,6 +76,7 @@ __all__ = [
     "BackUp",
     "SpinAway",
     "Wait",
+    "Evasion",
     "OpponentGuard",
     "arc_poses",
     "move_poses",
@@ -845,6 +853,9 @@ class Recovery(Protocol):
     def end_move(self) -> None:
         """The last command was refused (the collision monitor): end the move it belonged to."""
 
+    def interrupt(self, pose: Pose2D, now: float) -> None:
+        """The recovery under way stops here (the robot evades the opponent); the navigator replans."""
+
     def give_up(self, failure: str) -> str:
         """The reason the goal fails with, from the last failure."""
 
@@ -909,6 +920,13 @@ class RecoverySequence:
         """The current move's command was refused (the collision monitor): the move ends here."""
         if self._moves:
             self._moves.pop(0)
+
+    def interrupt(self, pose: Pose2D, now: float) -> None:
+        """The behaviour under way ends here, its time counted, as if it had finished."""
+        self._moves = []
+        self.time_used += now - self._started
+        self._started = now
+        self._left_at = pose
 
     def give_up(self, failure: str) -> str:
         cfg = self.cfg
@@ -995,10 +1013,132 @@ class BackUpAndTurn:
         """The current segment's command was refused (the collision monitor): the recovery ends here."""
         self._segments = []
 
+    def interrupt(self, pose: Pose2D, now: float) -> None:
+        """The recovery ends here."""
+        self._segments = []
+
     def give_up(self, failure: str) -> str:
         if self._cause != "plan":
             return f"blocked or stuck after {len(self.ran)} recoveries"
         return failure
+
+
+# --- keeping away from an opponent that rams ---
+
+class Evasion:
+    """Keep away from an opponent that has touched our robot (``executor.recovery.evade``).
+
+    Until :attr:`hostile` (the navigator's :meth:`~Navigator.note_contact`) it does nothing, so a
+    match in which the robots never touch runs as without it. From then on, whenever the
+    opponent's last sighting (at most :data:`SIGHTING_AGE` old) is closer than ``evade_radius``,
+    :meth:`command` drives the robot off until it is ``evade_until`` away: every control period
+    it scores :data:`DIRECTIONS` straight lines ``evade_step`` long from the robot and steers
+    along the best at ``evade_speed``, forwards unless the line lies more than
+    :data:`REVERSE_ANGLE` off the robot's heading. A line qualifies when it keeps the robot's
+    centre :data:`MIN_CLEARANCE` (or, pressed closer, no less than it is now, down to
+    :data:`PRESSED_CLEARANCE`) from the static map's walls and its points stay as far from the
+    opponent as the robot is now, or :data:`KEEP_OFF` when that is less. Its score: the end's distance from where the
+    opponent will be by then (coming at us at our cruise speed), plus the walls' clearance
+    along it and beyond it (each up to :data:`CLEARANCE_CAP`), plus a little of the way it
+    makes towards the goal, less a little for the turn. No line qualifies: None, and the
+    navigator's own path following and recovery go on.
+    """
+
+    name = "evade"
+    DIRECTIONS = 24
+    SAMPLES = (0.25, 0.5, 0.75, 1.0)  # points along a line checked, as fractions of evade_step
+    SIGHTING_AGE = 0.5  # [s]
+    MIN_CLEARANCE = 0.2  # [m], the footprint's half-diagonal with a few millimetres
+    PRESSED_CLEARANCE = 0.15  # [m]: the lowest clearance a line may keep when the robot is closer
+    KEEP_OFF = 0.45  # [m] centre distance: farther than this, a line may pass the opponent closer
+    CLEARANCE_CAP = 0.5  # [m]
+    GOAL_WEIGHT = 0.3
+    TURN_WEIGHT = 0.1  # per radian
+    STEER_GAIN = 4.0  # yaw rate per radian of heading error [1/s]
+    REVERSE_ANGLE = 0.5 * math.pi + 0.2  # a line farther than this off the heading is driven backwards [rad]
+
+    def __init__(self, cfg: RecoveryConfig, costmap: Costmap, pursuit_speed: float, max_yaw_rate: float) -> None:
+        self.cfg = cfg
+        self.costmap = costmap
+        self.pursuit_speed = pursuit_speed
+        self.max_yaw_rate = max_yaw_rate
+        self.hostile = False
+        self.fleeing = False
+        self.ran: list[str] = []  # one "evade" per flight, for the current goal
+        step = cfg.evade_step
+        angles = 2.0 * math.pi * np.arange(self.DIRECTIONS) / self.DIRECTIONS
+        self._angles = angles.tolist()
+        self._unit = [(math.cos(a), math.sin(a)) for a in self._angles]
+        self._offsets = [[(f * step * c, f * step * s) for f in self.SAMPLES] for c, s in self._unit]
+
+    def _clearance(self, x: float, y: float) -> float:
+        info = self.costmap.info
+        ix, iy = info.world_to_grid(x, y)
+        if not info.in_bounds(ix, iy):
+            return 0.0
+        return float(self.costmap.static_clearance[iy, ix])
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        """The flight's command this period, or None (the opponent far enough, or no way off)."""
+        near = nav.opponent_near(pose, now, self.cfg.evade_until if self.fleeing else self.cfg.evade_radius,
+                                 self.SIGHTING_AGE)
+        if near is None:
+            self.fleeing = False
+            return None
+        ox, oy = near
+        heading = self._direction(nav, pose, ox, oy, math.hypot(ox - pose.x, oy - pose.y))
+        if heading is None:
+            self.fleeing = False
+            return None
+        if not self.fleeing:
+            self.fleeing = True
+            self.ran.append(self.name)
+        return self._steer(pose, heading)
+
+    def _direction(self, nav: "Navigator", pose: Pose2D, ox: float, oy: float, d: float) -> float | None:
+        cfg = self.cfg
+        step = cfg.evade_step
+        least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, self._clearance(pose.x, pose.y) - 0.01))
+        keep = min(d, self.KEEP_OFF) - 0.01
+        # where the opponent will be when the robot is at a line's end: coming at it
+        reach = self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6)
+        px, py = ox + reach * (pose.x - ox), oy + reach * (pose.y - oy)
+        goal = nav.goal.target.pose if nav.goal is not None else None
+        to_goal = math.hypot(goal.x - pose.x, goal.y - pose.y) if goal is not None else 0.0
+        cap = self.CLEARANCE_CAP
+        best_score, best = -math.inf, None
+        for angle, (c, s), offsets in zip(self._angles, self._unit, self._offsets):
+            lowest = math.inf
+            for dx, dy in offsets:
+                x, y = pose.x + dx, pose.y + dy
+                lowest = min(lowest, self._clearance(x, y))
+                if lowest < least or math.hypot(x - ox, y - oy) < keep:
+                    lowest = -1.0
+                    break
+            if lowest < 0.0:
+                continue
+            ex, ey = pose.x + step * c, pose.y + step * s
+            beyond = self._clearance(pose.x + 2.0 * step * c, pose.y + 2.0 * step * s)
+            turn = abs(wrap_angle(angle - pose.theta))
+            score = (math.hypot(ex - px, ey - py) + min(lowest, cap) + min(beyond, cap)
+                     - self.TURN_WEIGHT * min(turn, math.pi - turn))
+            if goal is not None:
+                score += self.GOAL_WEIGHT * (to_goal - math.hypot(goal.x - ex, goal.y - ey))
+            if score > best_score:
+                best_score, best = score, angle
+        return best
+
+    def _steer(self, pose: Pose2D, heading: float) -> Twist2D:
+        """Along ``heading``: forwards when it lies within :data:`REVERSE_ANGLE` of the robot's
+        heading, else backwards, chosen afresh every period (pressed in a pocket, the robot wiggles
+        out); slower the more it must turn."""
+        error = wrap_angle(heading - pose.theta)
+        speed = self.cfg.evade_speed
+        if abs(error) > self.REVERSE_ANGLE:
+            error = wrap_angle(heading - pose.theta + math.pi)
+            speed = -speed
+        omega = max(-self.max_yaw_rate, min(self.max_yaw_rate, self.STEER_GAIN * error))
+        return Twist2D(speed * max(0.0, math.cos(error)), omega)
 
 
 # --- the navigator ---
@@ -1030,6 +1170,10 @@ class Navigator:
         self.opponent_guard: OpponentGuard | None = (
             OpponentGuard(self.costmap, recovery.opponent_clearance, recovery.opponent_memory,
                           recovery.opponent_horizon, recovery.monitor_velocity_window) if sequence else None)
+        # the opponent is taken to come at the robot as fast as the robot cruises
+        self.evasion: Evasion | None = (
+            Evasion(recovery, self.costmap, ctl.desired_linear_vel, ctl.max_angular_vel)
+            if sequence and recovery.evade else None)
         # the last check of every command: against what is known of the other robot as it is (a
         # scan's returns on it, its known outline), not as the costmap's cells show it
         self.monitor: CollisionMonitor | None = (
@@ -1056,8 +1200,11 @@ class Navigator:
 
     @property
     def recoveries(self) -> list[str]:
-        """The recovery behaviours run for the current (or last) goal, in order, by name."""
-        return list(self.recovery.ran)
+        """The recovery behaviours run for the current (or last) goal, in order, by name (then one
+        "evade" per flight from the opponent)."""
+        if self.evasion is None or not self.evasion.ran:
+            return list(self.recovery.ran)
+        return list(self.recovery.ran) + self.evasion.ran
 
     @property
     def turn_rate(self) -> float:
@@ -1130,6 +1277,12 @@ class Navigator:
         if self.opponent_guard is not None:
             self.opponent_guard.note(x, y, stamp)
 
+    def note_contact(self) -> None:
+        """The contact sensor felt the opponent touch the robot: from now on it evades it (when
+        ``executor.recovery.evade``)."""
+        if self.evasion is not None:
+            self.evasion.hostile = True
+
     def opponent_near(self, pose: Pose2D, now: float, radius: float, memory: float) -> tuple[float, float] | None:
         """The opponent's last sighted centre [m] if within ``radius`` [m] of ``pose`` and at most
         ``memory`` [s] old, else None."""
@@ -1150,6 +1303,8 @@ class Navigator:
         self.status = NavStatus.DRIVING
         self.failure = ""
         self.recovery.reset()
+        if self.evasion is not None:
+            self.evasion.ran = []
         self._blocked_since = None
         self._progress_ref = (pose, now)
         if not self._plan(pose, now):
@@ -1232,7 +1387,15 @@ class Navigator:
         Every command passes the collision monitor last: one it refuses (nor at a half or a
         quarter of its speed) becomes a stop; on the path or the turn onto a faced goal that
         counts as blocked (a recovery after ``blocked_patience``), in a recovery it ends the
-        move."""
+        move. Fleeing the opponent (:class:`Evasion`) comes first and passes neither the
+        controller nor the monitor: its line keeps off the walls and leads away from the opponent."""
+        evasion = self.evasion
+        if evasion is not None and evasion.hostile and self.goal is not None and \
+                self.status in (NavStatus.DRIVING, NavStatus.RECOVERING):
+            cmd = evasion.command(self, pose, now)
+            if cmd is not None:
+                self._evading(pose, now)
+                return cmd
         blocked_since = self._blocked_since
         cmd = self._tick(pose, velocity, now)
         monitor = self.monitor
@@ -1298,6 +1461,16 @@ class Navigator:
             return self._blocked(pose, now)
         self._blocked_since = None
         return cmd
+
+    def _evading(self, pose: Pose2D, now: float) -> None:
+        """A period of flight: a recovery under way ends, and the path is planned again afterwards
+        from wherever the robot got to (progress counted from there)."""
+        if self.status is NavStatus.RECOVERING:
+            self.recovery.interrupt(pose, now)
+            self.status = NavStatus.DRIVING
+        self._progress_ref = (pose, now)
+        self._blocked_since = None
+        self._last_plan = -math.inf
 
     def _blocked(self, pose: Pose2D, now: float) -> Twist2D:
         """The way on is blocked this period: stand, and recover once it has been for blocked_patience."""

@@ -176,6 +176,7 @@ class Costmap:
         self.config = config or CostmapConfig()
         self.info = grid.info
         self._static_lethal = grid.occupied_mask(self.config.lethal_threshold)
+        self._static_clearance: np.ndarray | None = None  # see static_clearance, computed on first use
         shape = self._static_lethal.shape
         self._unknown = grid.unknown_mask() if self.config.track_unknown_space else None
         self._unknown_arg = self._unknown if self._unknown is not None else np.zeros((1, 1), dtype=bool)
@@ -593,6 +594,17 @@ class Costmap:
         if not self.info.in_bounds(ix, iy):
             return 0.0
         return float(self.clearance[iy, ix])
+
+    @property
+    def static_clearance(self) -> np.ndarray:
+        """Distance [m] from each cell centre to the nearest lethal cell of the static layer (the map
+        alone: no obstacle, no keep-out), (H, W), uncapped (+inf without any such cell); computed on
+        first use; do not modify."""
+        if self._static_clearance is None:
+            lethal = self._static_lethal
+            self._static_clearance = (ndimage.distance_transform_edt(~lethal) * self.info.resolution
+                                      if lethal.any() else np.full(lethal.shape, np.inf))
+        return self._static_clearance
 
     @property
     def footprint_samples(self) -> np.ndarray:

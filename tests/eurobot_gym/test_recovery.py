@@ -81,7 +81,7 @@ def test_a_failed_first_plan_is_recovered_by_clearing_the_marks_around_the_robot
     assert info["recoveries"][0] == "clear"
     assert info["option_outcome"] == "reached", info["option_reason"]
     assert info["recoveries_total"]["clear"] >= 1
-    assert list(info["recoveries_total"]) == list(RECOVERY_NAMES)
+    assert list(info["recoveries_total"]) == [*RECOVERY_NAMES, "evade"]
 
 
 def test_a_boxed_in_robot_recovers_once_the_obstacle_goes_and_names_its_behaviours():
@@ -227,7 +227,7 @@ def test_recovery_config_errors_name_the_key():
 def test_the_evaluate_csv_counts_each_behaviour():
     from evaluate.runner import RECOVERY_FIELDS, RESULT_FIELDS, EpisodeSpec, run_episode
 
-    assert RECOVERY_FIELDS == tuple(f"recoveries_{n}" for n in RECOVERY_NAMES)
+    assert RECOVERY_FIELDS == tuple(f"recoveries_{n}" for n in (*RECOVERY_NAMES, "evade"))
     row, _ = run_episode(EpisodeSpec("greedy", 3, "EurobotMissionFast-v0",
                                      {"faults": {"opponent": {"behaviour": "ram"}}}))
     assert set(RESULT_FIELDS) == set(row)

@@ -1,0 +1,189 @@
+"""Keeping away from an opponent that rams (``executor.recovery.evade``).
+
+By hand on an ideal unicycle (no physics): nothing happens until the contact sensor reports the
+opponent; then the robot drives away from it, never closer, faster than it cruises, off the
+walls, until it is ``evade_until`` away, and the flight is logged. In matches: one in which the
+robots never touch is the same with and without it, and a ramming opponent makes it run.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import eurobot_gym  # noqa: F401
+import policies
+from eurobot_gym.config import ExecutorConfig, RecoveryConfig, make_config
+from eurobot_gym.messages import PoseStamped
+from eurobot_gym.navigator import NavGoal, Navigator, NavStatus
+from nav_core.config import ConfigError
+from nav_core.geometry import Pose2D, Twist2D
+from nav_core.params import NavConfig
+
+
+def _navigator(**recovery) -> tuple[Navigator, RecoveryConfig, float]:
+    rec = RecoveryConfig(**recovery)
+    executor = ExecutorConfig()
+    return Navigator(NavConfig(), executor, lidar_obstacles=False, recovery=rec), rec, executor.control_period
+
+
+def _fly(nav: Navigator, pose: Pose2D, opponent: tuple[float, float], dt: float, periods: int = 100):
+    """Tick ``nav`` on an ideal unicycle while the opponent stands at ``opponent`` (seen every period)."""
+    trace = []
+    for k in range(periods):
+        now = k * dt
+        nav.note_opponent(*opponent, now)
+        cmd = nav.tick(pose, Twist2D(0.0, 0.0), now)
+        trace.append((pose, cmd, nav.evasion.fleeing))
+        th = pose.theta + cmd.omega * dt
+        pose = Pose2D(pose.x + cmd.v * dt * math.cos(th), pose.y + cmd.v * dt * math.sin(th), th)
+    return trace
+
+
+def _distance(pose: Pose2D, point: tuple[float, float]) -> float:
+    return math.hypot(pose.x - point[0], pose.y - point[1])
+
+
+def test_only_a_touch_makes_the_robot_flee():
+    """The opponent 0.4 m ahead, between the robot and its goal: without a contact, the navigator
+    drives as before (the same commands as one without evasion); after one, it flees."""
+    here, opp = Pose2D(1.2, 1.0, 0.0), (1.6, 1.0)
+    goal = NavGoal(PoseStamped(Pose2D(2.4, 0.6), 0.0), 0.05)
+    with_evasion, rec, dt = _navigator()
+    without, _, _ = _navigator(evade=False)
+    assert without.evasion is None
+    for nav in (with_evasion, without):
+        nav.note_opponent(*opp, 0.0)
+        nav.start(goal, here, 0.0)
+    assert with_evasion.tick(here, Twist2D(0.0, 0.0), 0.0) == without.tick(here, Twist2D(0.0, 0.0), 0.0)
+    assert not with_evasion.evasion.fleeing and with_evasion.recoveries == []
+    with_evasion.note_contact()
+    cmd = with_evasion.tick(here, Twist2D(0.0, 0.0), dt)
+    assert with_evasion.evasion.fleeing and with_evasion.recoveries == ["evade"]
+    assert cmd.v < 0.0  # the opponent is ahead: straight back is the way off
+    assert abs(cmd.v) > NavConfig().controller.desired_linear_vel  # faster than it cruises
+    assert abs(cmd.v) <= rec.evade_speed + 1e-12
+
+
+@pytest.mark.parametrize("opp", [(1.9, 1.0), (1.2, 0.7), (1.35, 1.3), (1.05, 1.1), (1.5, 0.7), (1.8, 1.2)])
+def test_a_flight_takes_the_robot_away_within_the_limits_and_is_logged_once(opp):
+    """From the opponent at several sides, 0.3-0.46 m off (below the granary, the goal past the
+    opponent for some): within 2 s the robot is 0.8 m from it, never nearer than at the start (but a centimetre
+    or so as it turns),
+    every command within the speed limits, one "evade" logged for the whole flight."""
+    nav, rec, dt = _navigator()
+    here = Pose2D(1.5, 1.0, 0.3)
+    goal = NavGoal(PoseStamped(Pose2D(0.5, 0.4), 0.0), 0.05)
+    nav.note_opponent(*opp, 0.0)
+    nav.start(goal, here, 0.0)
+    nav.note_contact()
+    trace = _fly(nav, here, opp, dt)
+    distances = [_distance(p, opp) for p, _, _ in trace]
+    assert distances[0] < rec.evade_radius and min(distances) >= distances[0] - 0.015
+    assert max(distances[:int(round(2.0 / dt))]) >= 0.8
+    ctl = NavConfig().controller
+    flown = [c for _, c, f in trace if f]
+    assert flown and all(abs(c.v) <= rec.evade_speed + 1e-12 and abs(c.omega) <= ctl.max_angular_vel + 1e-12
+                         for c in flown)
+    assert max(abs(c.v) for c in flown) > ctl.desired_linear_vel  # faster than it cruises
+    assert nav.recoveries == ["evade"]
+
+
+def test_a_flight_ends_at_evade_until_and_the_path_following_goes_on():
+    """The opponent ahead, the goal behind the robot: it flies straight off until the opponent is
+    ``evade_until`` away, then follows its path (the goal is still being driven to)."""
+    nav, rec, dt = _navigator()
+    here, opp = Pose2D(1.5, 1.0, 0.0), (1.9, 1.0)
+    nav.note_opponent(*opp, 0.0)
+    nav.start(NavGoal(PoseStamped(Pose2D(0.5, 0.4), 0.0), 0.05), here, 0.0)
+    nav.note_contact()
+    trace = _fly(nav, here, opp, dt, periods=60)
+    flying = [f for _, _, f in trace]
+    end = flying.index(False)
+    assert end > 0 and all(flying[:end]) and not any(flying[end:])
+    distances = [_distance(p, opp) for p, _, _ in trace]
+    assert all(b >= a - 1e-9 for a, b in zip(distances[:end], distances[1:end + 1]))
+    assert distances[end] >= rec.evade_until > distances[end - 1]
+    assert nav.status is NavStatus.DRIVING and nav.recoveries == ["evade"]
+    assert all(abs(c.v) <= NavConfig().controller.desired_linear_vel + 1e-12 for _, c, _ in trace[end:])
+
+
+def test_a_robot_pinned_against_the_border_flees_along_it_not_into_it():
+    """Against the right border (centre 0.18 m from the wall's cells), the opponent to its left,
+    touching: the flight slides along the border, its centre never closer to the wall than it was,
+    and ends free."""
+    nav, rec, dt = _navigator()
+    here = Pose2D(2.80, 1.0, 0.0)  # facing the border
+    opp = (2.48, 1.0)
+    goal = NavGoal(PoseStamped(Pose2D(1.0, 1.0), 0.0), 0.05)
+    nav.note_opponent(*opp, 0.0)
+    nav.start(goal, here, 0.0)
+    nav.note_contact()
+    clearance = nav.costmap.static_clearance
+    info = nav.costmap.info
+
+    def wall(p: Pose2D) -> float:
+        ix, iy = info.world_to_grid(p.x, p.y)
+        return float(clearance[iy, ix])
+
+    trace = _fly(nav, here, opp, dt)
+    start = wall(here)
+    flown = [p for p, _, f in trace if f]
+    assert flown and min(wall(p) for p in flown) >= min(start, 0.15) - 1e-9
+    assert max(abs(p.y - here.y) for p in flown) > 0.5  # along the border
+    assert _distance(trace[-1][0], opp) >= rec.evade_until
+
+
+def test_the_static_clearance_is_the_distance_to_the_map_alone():
+    nav, _, _ = _navigator()
+    costmap = nav.costmap
+    before = costmap.static_clearance.copy()
+    costmap.mark_points(np.array([[1.5, 1.0]]))
+    assert np.array_equal(costmap.static_clearance, before)  # the obstacle layer is not in it
+    info = costmap.info
+    ix, iy = info.world_to_grid(1.5, 0.3)
+    assert before[iy, ix] == pytest.approx(0.30, abs=1e-9)  # cell centres 0.31 m and 0.01 m (the border's)
+    ix, iy = info.world_to_grid(1.5, 1.0)
+    assert before[iy, ix] == pytest.approx(0.54, abs=1e-9)  # the granary's edge cells are centred at 1.55 m
+
+
+def test_evade_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.evade_until"):
+        make_config({"executor": {"recovery": {"evade_radius": 0.8, "evade_until": 0.5}}})
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.evade_speed"):
+        make_config({"executor": {"recovery": {"evade_speed": 0.0}}})
+    assert make_config({"executor": {"recovery": {"evade": False}}}).executor.recovery.evade is False
+
+
+def _play(config: dict, seed: int) -> tuple[list, dict, int]:
+    """Greedy's match: every step's observation, reward, score, clock and recoveries; the last
+    info; the robot-robot contacts."""
+    from eurobot_gym.world import ContactKind
+
+    env = gym.make("EurobotMissionFast-v0", config=config)
+    pol = policies.make("greedy", env)
+    obs, info = env.reset(seed=seed)
+    steps, done = [], False
+    while not done:
+        a, _ = pol.predict(obs, action_masks=env.unwrapped.action_masks(), deterministic=True)
+        obs, r, term, trunc, info = env.step(a)
+        steps.append((obs.tobytes(), r, info["score"], info["sim_time_s"], tuple(info["recoveries"])))
+        done = term or trunc
+    return steps, info, env.unwrapped.sim.world.contacts[ContactKind.ROBOT_ROBOT]
+
+
+def test_a_match_without_contact_is_the_same_without_evasion():
+    steps, info, contacts = _play({}, 5)
+    assert contacts == 0 and info["recoveries_total"]["evade"] == 0
+    before, old, _ = _play({"executor": {"recovery": {"evade": False}}}, 5)
+    assert "evade" not in old["recoveries_total"]
+    assert steps == before
+
+
+def test_a_ramming_opponent_makes_the_robot_flee():
+    steps, info, contacts = _play({"faults": {"opponent": {"behaviour": "ram"}}}, 2001)
+    assert contacts > 0 and info["recoveries_total"]["evade"] > 0
+    assert any("evade" in s[4] for s in steps)
