@@ -1051,6 +1051,7 @@ class Evasion:
     MIN_CLEARANCE = 0.2  # [m], the footprint's half-diagonal with a few millimetres
     PRESSED_CLEARANCE = 0.15  # [m]: the lowest clearance a line may keep when the robot is closer
     KEEP_OFF = 0.45  # [m] centre distance: farther than this, a line may pass the opponent closer
+    KEEP_SLACK = 0.01  # [m] that a line's points may come nearer the opponent than that
     CLEARANCE_CAP = 0.5  # [m]
     GOAL_WEIGHT = 0.3
     TURN_WEIGHT = 0.1  # per radian
@@ -1099,7 +1100,7 @@ class Evasion:
         cfg = self.cfg
         step = cfg.evade_step
         least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, self._clearance(pose.x, pose.y) - 0.01))
-        keep = min(d, self.KEEP_OFF) - 0.01
+        keep = min(d, self.KEEP_OFF) - self.KEEP_SLACK
         # where the opponent will be when the robot is at a line's end: coming at it
         reach = self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6)
         px, py = ox + reach * (pose.x - ox), oy + reach * (pose.y - oy)
