@@ -13,8 +13,10 @@ the default LiDAR (``sensors.lidar: default``) and, for the LiDAR faults, on
 the RPLIDAR A2-class one (``sensors.lidar: realistic``), each sensor with its
 own fault-free reference. Per condition and policy: mean score, the worst
 seed, the ratio to the fault-free mean of the same sensor and policy,
-contacts with the opponent robot per match against fault-free, localization
-error, options failed, crashes and NaN. Targets: each LiDAR fault alone and
+contacts with the opponent robot per match against fault-free (contact
+starts; for the faulty opponents also the share of the match the two
+footprints are in contact, and how much of that our robot spends by a wall),
+localization error, options failed, crashes and NaN. Targets: each LiDAR fault alone and
 all four together keep at least 90 % of the fault-free mean score, a ramming
 opponent at least 50 %; under LiDAR faults and faulty opponents the robot
 touches the opponent no more often than fault-free; a kidnapped localizer
@@ -106,6 +108,7 @@ def episode(job: tuple[str, str, str, int]) -> dict:
         env = gym.make("EurobotMission-v0", config=env_config(sensor, _BY_NAME[name]))
         pol = policies.make(policy, env)
         obs, info = env.reset(seed=seed)
+        touching = _watch_contact(env.unwrapped.sim) if "opponent" in _BY_NAME[name].faults else None
         failed = 0
         done = False
         while not done:
@@ -117,11 +120,42 @@ def episode(job: tuple[str, str, str, int]) -> dict:
         sim = env.unwrapped.sim
         out.update(score=float(info["score"]), failed=failed, contacts=int(sim.world.contacts[ContactKind.ROBOT_ROBOT]),
                    errors=np.asarray(sim.stats.localization_errors), kidnaps=list(sim.faults.kidnapped_at))
+        if touching is not None:
+            out["touching"] = touching  # control periods: all, in contact, in contact by a wall
     except Exception:  # a crash is a result here
         out.update(crashed=True, error=traceback.format_exc(), score=math.nan, failed=0, contacts=0,
                    errors=np.zeros(0), kidnaps=[])
     out["wall"] = time.perf_counter() - t0
     return out
+
+
+CONTACT_GAP = 0.005
+"""Footprints this close [m] count as in contact, for the share of the match in contact."""
+WALL_NEAR = 0.25
+"""Our robot's centre this close [m] to the static map's walls counts as by a wall."""
+
+
+def _watch_contact(sim) -> list[int]:
+    """Count, every control period from now on (a tick observer, which reads only), whether the two
+    robots' true footprints are within :data:`CONTACT_GAP` and, if so, whether our robot's centre is
+    within :data:`WALL_NEAR` of a wall: [periods, in contact, in contact by a wall]."""
+    from nav_core.geometry import convex_polygons_overlap, pad_convex_polygon
+
+    counts = [0, 0, 0]
+    world, team = sim.world, sim.team
+    clearance, info = sim.navigator.costmap.static_clearance, sim.navigator.costmap.info
+
+    def observe(_messages) -> None:
+        counts[0] += 1
+        if convex_polygons_overlap(pad_convex_polygon(world.robot_footprint(team), CONTACT_GAP),
+                                   world.robot_footprint(team.opponent)):
+            counts[1] += 1
+            p = world.robot_pose(team)
+            ix, iy = info.world_to_grid(p.x, p.y)
+            counts[2] += int(not info.in_bounds(ix, iy) or clearance[iy, ix] < WALL_NEAR)
+
+    sim.tick_observers.append(observe)
+    return counts
 
 
 def diverged_and_recovered(err: np.ndarray, since: float = 0.0) -> tuple[bool, bool, float]:
@@ -229,6 +263,12 @@ def summarise(results: list[dict], sensor: str, name: str, policy: str, referenc
             f"options failed {np.mean([r['failed'] for r in rs]):.1f}/match") if len(errs) else "no episode finished"
     if kidnap_n:
         note += f"; kidnap recovered within 5 s in {kidnap_ok}/{kidnap_n} (median {np.median(rec_times):.1f} s)"
+    watched = [r["touching"] for r in rs if "touching" in r]
+    if watched:
+        periods, touching, by_wall = (sum(w[i] for w in watched) for i in range(3))
+        note += (f"; in contact {100 * touching / max(periods, 1):.0f} % of the match (footprints within "
+                 f"{CONTACT_GAP * 1000:.0f} mm), {100 * by_wall / max(touching, 1):.0f} % of that with our robot "
+                 f"by a wall")
     crashed = [r for r in rs if r["crashed"]]
     if crashed:
         note += f"; first crash (seed {crashed[0]['seed']}): {crashed[0]['error'].strip().splitlines()[-1]}"

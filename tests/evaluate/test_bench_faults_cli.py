@@ -24,3 +24,25 @@ def test_json_holds_the_figures_the_table_prints(tmp_path):
     # the printed table and the file agree
     assert f"| {score.name} | {score.value:.4g} points |" in done.stdout
     assert f"figures: {out}" in done.stdout
+
+
+def test_the_contact_watch_counts_the_periods_the_robots_touch():
+    """A ramming opponent on the fast variant: the watch sees every control period, the robots in
+    contact in some of them, and by a wall only while in contact; without a fault, no contact."""
+    import gymnasium as gym
+
+    import eurobot_gym  # noqa: F401
+    from benchmarks.bench_faults import _watch_contact
+
+    for faults, touches in (({"opponent": {"behaviour": "ram"}}, True), ({}, False)):
+        env = gym.make("EurobotMissionFast-v0", config={"faults": faults})
+        env.reset(seed=2001)
+        counts = _watch_contact(env.unwrapped.sim)
+        lay = env.unwrapped.actions
+        done = False
+        while not done:  # scan in place: the rammer comes to the robot; without it, nothing does
+            _, _, term, trunc, _ = env.step(lay.scan)
+            done = term or trunc
+        periods, touching, by_wall = counts
+        assert periods == round(100.0 / env.unwrapped.sim.config.executor.control_period)
+        assert (touching > 0) is touches and 0 <= by_wall <= touching
