@@ -142,8 +142,7 @@ def _watch_contact(sim) -> list[int]:
     from nav_core.geometry import convex_polygons_overlap, pad_convex_polygon
 
     counts = [0, 0, 0]
-    world, team = sim.world, sim.team
-    clearance, info = sim.navigator.costmap.static_clearance, sim.navigator.costmap.info
+    world, team, costmap = sim.world, sim.team, sim.navigator.costmap
 
     def observe(_messages) -> None:
         counts[0] += 1
@@ -151,8 +150,7 @@ def _watch_contact(sim) -> list[int]:
                                    world.robot_footprint(team.opponent)):
             counts[1] += 1
             p = world.robot_pose(team)
-            ix, iy = info.world_to_grid(p.x, p.y)
-            counts[2] += int(not info.in_bounds(ix, iy) or clearance[iy, ix] < WALL_NEAR)
+            counts[2] += int(costmap.static_clearance_at(p.x, p.y) < WALL_NEAR)
 
     sim.tick_observers.append(observe)
     return counts

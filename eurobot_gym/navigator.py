@@ -1073,11 +1073,7 @@ class Evasion:
         self._offsets = [[(f * step * c, f * step * s) for f in self.SAMPLES] for c, s in self._unit]
 
     def _clearance(self, x: float, y: float) -> float:
-        info = self.costmap.info
-        ix, iy = info.world_to_grid(x, y)
-        if not info.in_bounds(ix, iy):
-            return 0.0
-        return float(self.costmap.static_clearance[iy, ix])
+        return self.costmap.static_clearance_at(x, y)
 
     def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
         """The flight's command this period, or None (the opponent far enough, or no way off)."""

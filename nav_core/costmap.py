@@ -606,6 +606,13 @@ class Costmap:
                                       if lethal.any() else np.full(lethal.shape, np.inf))
         return self._static_clearance
 
+    def static_clearance_at(self, x: float, y: float) -> float:
+        """:attr:`static_clearance` [m] at map point (x, y); 0 off the grid."""
+        ix, iy = self.info.world_to_grid(x, y)
+        if not self.info.in_bounds(ix, iy):
+            return 0.0
+        return float(self.static_clearance[iy, ix])
+
     @property
     def footprint_samples(self) -> np.ndarray:
         """The robot-frame points [m] that :meth:`footprint_cost` checks, (N, 2); do not modify."""

@@ -122,12 +122,8 @@ def test_a_robot_pinned_against_the_border_flees_along_it_not_into_it():
     nav.note_opponent(*opp, 0.0)
     nav.start(goal, here, 0.0)
     nav.note_contact()
-    clearance = nav.costmap.static_clearance
-    info = nav.costmap.info
-
     def wall(p: Pose2D) -> float:
-        ix, iy = info.world_to_grid(p.x, p.y)
-        return float(clearance[iy, ix])
+        return nav.costmap.static_clearance_at(p.x, p.y)
 
     trace = _fly(nav, here, opp, dt)
     start = wall(here)
@@ -148,6 +144,7 @@ def test_the_static_clearance_is_the_distance_to_the_map_alone():
     assert before[iy, ix] == pytest.approx(0.30, abs=1e-9)  # cell centres 0.31 m and 0.01 m (the border's)
     ix, iy = info.world_to_grid(1.5, 1.0)
     assert before[iy, ix] == pytest.approx(0.54, abs=1e-9)  # the granary's edge cells are centred at 1.55 m
+    assert costmap.static_clearance_at(1.5, 1.0) == before[iy, ix] and costmap.static_clearance_at(3.5, 1.0) == 0.0
 
 
 def test_evade_config_errors_name_the_key():
