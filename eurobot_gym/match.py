@@ -310,8 +310,10 @@ class Match:
         """Runs of each recovery behaviour of ``team``'s robot over the match so far, every configured name present
         (and "evade", the flights from an opponent that touched it, with ``executor.recovery.evade``)."""
         rec = self.config.executor.recovery
-        names = dict.fromkeys((*rec.behaviours, "evade") if rec.enabled and rec.evade
-                              else rec.behaviours if rec.enabled else ("backup_turn",))
+        if not rec.enabled:
+            names = dict.fromkeys(("backup_turn",))
+        else:
+            names = dict.fromkeys((*rec.behaviours, "evade") if rec.evade else rec.behaviours)
         counts = self.stacks[team].stats.recoveries
         return {name: int(counts.get(name, 0)) for name in names}
 

@@ -1072,9 +1072,6 @@ class Evasion:
         self._unit = [(math.cos(a), math.sin(a)) for a in self._angles]
         self._offsets = [[(f * step * c, f * step * s) for f in self.SAMPLES] for c, s in self._unit]
 
-    def _clearance(self, x: float, y: float) -> float:
-        return self.costmap.static_clearance_at(x, y)
-
     def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
         """The flight's command this period, or None (the opponent far enough, or no way off)."""
         near = nav.opponent_near(pose, now, self.cfg.evade_until if self.fleeing else self.cfg.evade_radius,
@@ -1095,7 +1092,8 @@ class Evasion:
     def _direction(self, nav: "Navigator", pose: Pose2D, ox: float, oy: float, d: float) -> float | None:
         cfg = self.cfg
         step = cfg.evade_step
-        least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, self._clearance(pose.x, pose.y) - 0.01))
+        clearance = self.costmap.static_clearance_at
+        least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, clearance(pose.x, pose.y) - 0.01))
         keep = min(d, self.KEEP_OFF) - self.KEEP_SLACK
         # where the opponent will be when the robot is at a line's end: coming at it
         reach = self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6)
@@ -1108,14 +1106,14 @@ class Evasion:
             lowest = math.inf
             for dx, dy in offsets:
                 x, y = pose.x + dx, pose.y + dy
-                lowest = min(lowest, self._clearance(x, y))
+                lowest = min(lowest, clearance(x, y))
                 if lowest < least or math.hypot(x - ox, y - oy) < keep:
                     lowest = -1.0
                     break
             if lowest < 0.0:
                 continue
             ex, ey = pose.x + step * c, pose.y + step * s
-            beyond = self._clearance(pose.x + 2.0 * step * c, pose.y + 2.0 * step * s)
+            beyond = clearance(pose.x + 2.0 * step * c, pose.y + 2.0 * step * s)
             turn = abs(wrap_angle(angle - pose.theta))
             score = (math.hypot(ex - px, ey - py) + min(lowest, cap) + min(beyond, cap)
                      - self.TURN_WEIGHT * min(turn, math.pi - turn))
