@@ -97,10 +97,13 @@ class RecoveryConfig:
         opponent that keeps off ever does), keep away from it
         (:class:`~eurobot_gym.navigator.Evasion`): whenever its last sighting
         is closer than evade_radius [m], drive away from it at evade_speed
-        [m/s] (the robot's own limit, beyond the cruise speed), along the
+        [m/s] (at most world.robot.max_linear_vel, the motors' limit, beyond the
+        cruise speed), along the
         best of a ring of straight lines evade_step [m] long, until it is
         evade_until [m] away; then the option's navigation goes on. Runs only
-        with ``enabled``; each flight is logged as "evade".
+        with ``enabled``; each flight is logged as "evade". The sensor does
+        not tell who touched whom: in a match of two stacks, a robot that drove
+        into the other turns wary of it too.
     """
 
     enabled: bool = True
@@ -305,6 +308,13 @@ class EnvConfig:
                 "executor.control_rate",
                 f"must divide world.physics_rate into whole physics steps "
                 f"({self.world.physics_rate:g} Hz / {self.executor.control_rate:g} Hz = {ratio:g})",
+            )
+        top = self.world.robot.max_linear_vel
+        if self.executor.recovery.evade_speed > top + 1e-9:
+            raise ConfigError(
+                "executor.recovery.evade_speed",
+                f"must not exceed the robot's speed limit world.robot.max_linear_vel ({top:g} m/s), "
+                f"got {self.executor.recovery.evade_speed:g} m/s",
             )
         require_range("render_px_per_m", self.render_px_per_m, 20.0, 1000.0)
         require_range("render_fps", self.render_fps, 1.0, 240.0, "Hz")

@@ -1036,10 +1036,12 @@ class Evasion:
     along the best at ``evade_speed``, forwards unless the line lies more than
     :data:`REVERSE_ANGLE` off the robot's heading. A line qualifies when it keeps the robot's
     centre :data:`MIN_CLEARANCE` (or, pressed closer, no less than it is now, down to
-    :data:`PRESSED_CLEARANCE`) from the static map's walls and its points stay as far from the
-    opponent as the robot is now, or :data:`KEEP_OFF` when that is less. Its score: the end's distance from where the
-    opponent will be by then (coming at us at our cruise speed), plus the walls' clearance
-    along it and beyond it (each up to :data:`CLEARANCE_CAP`), plus a little of the way it
+    :data:`PRESSED_CLEARANCE`) from the static map's walls and the keep-out layer (the crates it
+    placed: a flight must not push them out of their zones), and its points stay as far from the
+    opponent as the robot is now (less :data:`KEEP_SLACK`), or :data:`KEEP_OFF` when that is less.
+    Its score: the end's distance from where the opponent will be by then (coming at us at our
+    cruise speed, at most as far as where the robot is now), plus that clearance along it and
+    beyond it (each up to :data:`CLEARANCE_CAP`), plus a little of the way it
     makes towards the goal, less a little for the turn. No line qualifies: None, and the
     navigator's own path following and recovery go on.
     """
@@ -1092,11 +1094,12 @@ class Evasion:
     def _direction(self, nav: "Navigator", pose: Pose2D, ox: float, oy: float, d: float) -> float | None:
         cfg = self.cfg
         step = cfg.evade_step
-        clearance = self.costmap.static_clearance_at
+        clearance = self.costmap.fixed_clearance_at  # the walls, and the crates we placed (keep-out)
         least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, clearance(pose.x, pose.y) - 0.01))
         keep = min(d, self.KEEP_OFF) - self.KEEP_SLACK
-        # where the opponent will be when the robot is at a line's end: coming at it
-        reach = self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6)
+        # where the opponent will be when the robot is at a line's end: coming at it, at most as far
+        # as the robot's centre (closer than the distance it covers, it would land beyond the robot)
+        reach = min(1.0, self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6))
         px, py = ox + reach * (pose.x - ox), oy + reach * (pose.y - oy)
         goal = nav.goal.target.pose if nav.goal is not None else None
         to_goal = math.hypot(goal.x - pose.x, goal.y - pose.y) if goal is not None else 0.0
@@ -1300,16 +1303,19 @@ class Navigator:
         self.recovery.reset()
         if self.evasion is not None:
             self.evasion.ran = []
+            self.evasion.fleeing = False  # a flight cut short by the last goal's end is not this one's
         self._blocked_since = None
         self._progress_ref = (pose, now)
         if not self._plan(pose, now):
             self._recover(pose, now, "plan")
 
     def cancel(self) -> None:
-        """Drop the goal."""
+        """Drop the goal (and any flight from the opponent with it)."""
         self.goal = None
         self.status = NavStatus.IDLE
         self.controller.reset()
+        if self.evasion is not None:
+            self.evasion.fleeing = False
 
     def _plan(self, pose: Pose2D, now: float) -> bool:
         g = self.goal.target.pose

@@ -177,6 +177,7 @@ class Costmap:
         self.info = grid.info
         self._static_lethal = grid.occupied_mask(self.config.lethal_threshold)
         self._static_clearance: np.ndarray | None = None  # see static_clearance, computed on first use
+        self._fixed_clearance: tuple[np.ndarray, np.ndarray] | None = None  # keep-out layer, fixed_clearance
         shape = self._static_lethal.shape
         self._unknown = grid.unknown_mask() if self.config.track_unknown_space else None
         self._unknown_arg = self._unknown if self._unknown is not None else np.zeros((1, 1), dtype=bool)
@@ -612,6 +613,28 @@ class Costmap:
         if not self.info.in_bounds(ix, iy):
             return 0.0
         return float(self.static_clearance[iy, ix])
+
+    @property
+    def fixed_clearance(self) -> np.ndarray:
+        """Distance [m] from each cell centre to the nearest lethal cell of the static layer or the
+        keep-out layer (what the robot must not touch, without the obstacle layer's passing
+        obstacles), (H, W), uncapped; :attr:`static_clearance` while the keep-out layer is empty,
+        else computed again after each change of it; do not modify."""
+        keepout = self._keepout
+        if not keepout.any():
+            return self.static_clearance
+        cached = self._fixed_clearance
+        if cached is None or cached[0] is not keepout:  # set_keepout replaces the array on a change
+            free = ~(self._static_lethal | keepout)
+            cached = self._fixed_clearance = (keepout, ndimage.distance_transform_edt(free) * self.info.resolution)
+        return cached[1]
+
+    def fixed_clearance_at(self, x: float, y: float) -> float:
+        """:attr:`fixed_clearance` [m] at map point (x, y); 0 off the grid."""
+        ix, iy = self.info.world_to_grid(x, y)
+        if not self.info.in_bounds(ix, iy):
+            return 0.0
+        return float(self.fixed_clearance[iy, ix])
 
     @property
     def footprint_samples(self) -> np.ndarray:

@@ -18,7 +18,7 @@ import eurobot_gym  # noqa: F401
 import policies
 from eurobot_gym.config import ExecutorConfig, RecoveryConfig, make_config
 from eurobot_gym.messages import PoseStamped
-from eurobot_gym.navigator import NavGoal, Navigator, NavStatus
+from eurobot_gym.navigator import Evasion, NavGoal, Navigator, NavStatus
 from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.params import NavConfig
@@ -184,3 +184,93 @@ def test_a_ramming_opponent_makes_the_robot_flee():
     steps, info, contacts = _play({"faults": {"opponent": {"behaviour": "ram"}}}, 2001)
     assert contacts > 0 and info["recoveries_total"]["evade"] > 0
     assert any("evade" in s[4] for s in steps)
+
+
+def test_a_flight_cut_short_by_the_end_of_a_goal_does_not_go_on_into_the_next():
+    """A flight under way when the option ends (a timeout): the next goal starts as a fresh hostile
+    navigator would, with the opponent 1 m off (inside evade_until, outside evade_radius) no flight."""
+    here, opp = Pose2D(1.5, 1.0, 0.0), (1.9, 1.0)
+    goal = NavGoal(PoseStamped(Pose2D(0.5, 0.4), 0.0), 0.05)
+    nav, rec, dt = _navigator()
+    nav.note_opponent(*opp, 0.0)
+    nav.start(goal, here, 0.0)
+    nav.note_contact()
+    _fly(nav, here, opp, dt, periods=3)
+    assert nav.evasion.fleeing
+    nav.cancel()
+    assert not nav.evasion.fleeing
+    fresh, _, _ = _navigator()
+    fresh.note_contact()
+    there, far = Pose2D(1.0, 0.8, 0.0), (2.0, 0.8)
+    assert rec.evade_radius < _distance(there, far) < rec.evade_until
+    for n in (nav, fresh):
+        n.note_opponent(*far, 1.0)
+        n.start(goal, there, 1.0)
+    assert nav.tick(there, Twist2D(0.0, 0.0), 1.0) == fresh.tick(there, Twist2D(0.0, 0.0), 1.0)
+    assert not nav.evasion.fleeing and nav.recoveries == []
+
+
+@pytest.mark.parametrize("d", [0.12, 0.15, 0.2, 0.3])
+def test_an_opponent_closer_than_a_step_is_never_predicted_beyond_the_robot(d):
+    """The opponent due east, ``d`` m off, below the granary, the goal west: the line taken leads
+    away from it (more than a right angle off its bearing), however close it is."""
+    nav, _, _ = _navigator()
+    here = Pose2D(1.0, 1.2, 0.0)
+    nav.note_opponent(here.x + d, here.y, 0.0)
+    nav.start(NavGoal(PoseStamped(Pose2D(0.5, 1.2), 0.0), 0.05), here, 0.0)
+    heading = nav.evasion._direction(nav, here, here.x + d, here.y, d)
+    assert heading is not None and math.cos(heading) < 0.0
+
+
+def test_a_flight_keeps_off_the_crates_the_robot_placed():
+    """A keep-out square (a placed crate) across the straight way off: the fixed clearance takes it in,
+    the flight's centre keeps MIN_CLEARANCE (or PRESSED_CLEARANCE) from it, and with the keep-out
+    cleared the clearance is the static one again."""
+    nav, rec, dt = _navigator()
+    costmap = nav.costmap
+    assert costmap.fixed_clearance is costmap.static_clearance  # no keep-out
+    here, opp = Pose2D(1.5, 0.8, 0.0), (1.85, 0.8)
+    crate = np.array([[1.05, 0.75], [1.15, 0.75], [1.15, 0.85], [1.05, 0.85]])
+    costmap.set_keepout([crate])
+    fixed = costmap.fixed_clearance
+    assert costmap.fixed_clearance is fixed  # computed once per keep-out layer
+    assert costmap.fixed_clearance_at(1.1, 0.8) == 0.0 and costmap.fixed_clearance_at(1.3, 0.8) < 0.2
+    assert costmap.fixed_clearance_at(1.5, 0.3) == costmap.static_clearance_at(1.5, 0.3)  # the border nearer
+    nav.note_opponent(*opp, 0.0)
+    nav.start(NavGoal(PoseStamped(Pose2D(0.5, 0.8), 0.0), 0.05), here, 0.0)
+    nav.note_contact()
+    flown = [p for p, _, f in _fly(nav, here, opp, dt) if f]
+    # the lines are checked, the unicycle turning onto one strays from it by a few millimetres
+    assert flown and min(costmap.fixed_clearance_at(p.x, p.y) for p in flown) >= Evasion.PRESSED_CLEARANCE - 0.01
+    costmap.set_keepout([])
+    assert costmap.fixed_clearance is costmap.static_clearance
+    blind, _, _ = _navigator()  # without the keep-out, the flight runs straight over the crate
+    blind.note_opponent(*opp, 0.0)
+    blind.start(NavGoal(PoseStamped(Pose2D(0.5, 0.8), 0.0), 0.05), here, 0.0)
+    blind.note_contact()
+    over = [p for p, _, f in _fly(blind, here, opp, dt) if f]
+    assert min(math.hypot(p.x - 1.1, p.y - 0.8) for p in over) < 0.1
+
+
+def test_a_flight_cuts_a_recovery_short_and_counts_its_time():
+    """A goal inside the granary (no plan): the recovery runs; the opponent touches and comes close:
+    the flight ends the recovery's move (its time counted), the navigator drives again."""
+    nav, rec, dt = _navigator()
+    here = Pose2D(1.5, 1.0, 0.0)
+    nav.start(NavGoal(PoseStamped(Pose2D(1.5, 1.8), 0.0), 0.05), here, 0.0)
+    assert nav.status is NavStatus.RECOVERING
+    nav.tick(here, Twist2D(0.0, 0.0), 0.0)
+    used = nav.recovery.time_used
+    nav.note_opponent(1.8, 1.0, 0.5)
+    nav.note_contact()
+    cmd = nav.tick(here, Twist2D(0.0, 0.0), 0.5)
+    assert nav.evasion.fleeing and nav.status is NavStatus.DRIVING and cmd.v < 0.0
+    assert nav.recovery.time_used == pytest.approx(used + 0.5)
+    assert nav.recoveries[-1] == "evade"
+
+
+def test_evade_speed_is_bounded_by_the_robot_limit():
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.evade_speed.*max_linear_vel"):
+        make_config({"executor": {"recovery": {"evade_speed": 1.5}}})
+    cfg = make_config({"executor": {"recovery": {"evade_speed": 1.5}}, "world": {"robot": {"max_linear_vel": 2.0}}})
+    assert cfg.executor.recovery.evade_speed == 1.5

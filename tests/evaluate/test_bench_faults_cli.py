@@ -45,4 +45,24 @@ def test_the_contact_watch_counts_the_periods_the_robots_touch():
             done = term or trunc
         periods, touching, by_wall = counts
         assert periods == round(100.0 / env.unwrapped.sim.config.executor.control_period)
-        assert (touching > 0) is touches and 0 <= by_wall <= touching
+        # the robot scans in its nest, its centre 0.15 m from the border: every touch is by a wall
+        assert (touching > 0) is touches and by_wall == touching
+
+
+def test_the_contact_watch_counts_no_wall_nearer_than_the_robot_is(monkeypatch):
+    """The same ramming match, a wall counted only within 5 cm of the robot's centre: the robots
+    still touch, none of it by a wall."""
+    import gymnasium as gym
+
+    import eurobot_gym  # noqa: F401
+    import benchmarks.bench_faults as bench
+
+    monkeypatch.setattr(bench, "WALL_NEAR", 0.05)
+    env = gym.make("EurobotMissionFast-v0", config={"faults": {"opponent": {"behaviour": "ram"}}})
+    env.reset(seed=2001)
+    counts = bench._watch_contact(env.unwrapped.sim)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(env.unwrapped.actions.scan)
+        done = term or trunc
+    assert counts[1] > 0 and counts[2] == 0
