@@ -235,6 +235,12 @@ class EurobotMissionEnv(gym.Env):
       m, until 1.3 m lie between them; false gives the previous behaviour
       again); info's ``recoveries_total`` and the evaluate CSV gained
       ``evade``.
+    * v0, changed in place (again only episodes in which our robot flies
+      from the opponent differ): a flight keeps off the crates the robot
+      placed (the keep-out layer), its prediction of the opponent never
+      lands beyond the robot, and a flight under way when a goal ends is
+      not carried into the next goal; ``executor.recovery.evade_speed``
+      above ``world.robot.max_linear_vel`` is refused.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
