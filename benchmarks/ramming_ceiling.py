@@ -15,7 +15,9 @@ grid, :data:`SPOT_CLEARANCE` off the walls and every crate):
   robots never touch: the evasion, which waits for a contact, never runs);
 - ``rammer within 0.6 m``: the rammer instead, farthest from our robot.
 
-The oracle is a measuring device, not a behaviour: a perfect escape at no cost in time. It
+The oracle is a measuring device, not a behaviour: a perfect escape at next to no cost in time
+(the observer runs after the period's sensing, so our stack steers one more control period, 50
+ms, from where the robot was; the kidnap fault, which moves it before sensing, does not). It
 prints, per policy, the fault-free mean and each condition's mean, worst match and share of the
 fault-free mean.
 """
@@ -120,10 +122,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    if args.first < 0:
+        parser.error(f"--first must be a seed, 0 or more, got {args.first}")
+    if args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
     seeds = range(args.first, args.first + args.seeds)
     rows = [(p, c) for p in args.policies for c in ("fault-free", *CONDITIONS)]
     jobs = [(p, c, s) for p, c in rows for s in seeds]
-    with Pool(max(1, args.workers)) as pool:
+    with Pool(args.workers) as pool:
         scores = pool.map(play, jobs, chunksize=1)
     by_row = {row: scores[i * len(seeds):(i + 1) * len(seeds)] for i, row in enumerate(rows)}
     print(f"EurobotMissionFast-v0, ramming opponent, seeds {seeds[0]}-{seeds[-1]}")
@@ -132,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     for p, c in rows:
         s = by_row[(p, c)]
         base = float(np.mean(by_row[(p, "fault-free")]))
-        share = "" if c == "fault-free" else f"{np.mean(s) / base:.2f}"
+        share = "" if c == "fault-free" or base <= 0.0 else f"{np.mean(s) / base:.2f}"
         print(f"| {p} | {c} | {np.mean(s):.1f} | {min(s):.0f} | {share} |")
     return 0
 

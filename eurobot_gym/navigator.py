@@ -1039,9 +1039,9 @@ class Evasion:
     :data:`PRESSED_CLEARANCE`) from the static map's walls and the keep-out layer (the crates it
     placed: a flight must not push them out of their zones), and its points stay as far from the
     opponent as the robot is now (less :data:`KEEP_SLACK`), or :data:`KEEP_OFF` when that is less.
-    Its score: the end's distance from where the opponent will be by then (coming at us at our
-    cruise speed, at most as far as where the robot is now), plus that clearance along it and
-    beyond it (each up to :data:`CLEARANCE_CAP`), plus a little of the way it
+    Its score: the end's distance from the opponent, as sighted or where it will be by then
+    (coming at us at our cruise speed, at most as far as where the robot is now), whichever is
+    nearer, plus that clearance along it and beyond it (each up to :data:`CLEARANCE_CAP`), plus a little of the way it
     makes towards the goal, less a little for the turn. No line qualifies: None, and the
     navigator's own path following and recovery go on.
     """
@@ -1098,7 +1098,9 @@ class Evasion:
         least = max(self.PRESSED_CLEARANCE, min(self.MIN_CLEARANCE, clearance(pose.x, pose.y) - 0.01))
         keep = min(d, self.KEEP_OFF) - self.KEEP_SLACK
         # where the opponent will be when the robot is at a line's end: coming at it, at most as far
-        # as the robot's centre (closer than the distance it covers, it would land beyond the robot)
+        # as the robot's centre (closer than the distance it covers, it would land beyond the robot);
+        # a line is scored by the nearer of that and the sighting, so that one leading back past
+        # the sighting (all ends alike from the robot's centre) gains nothing
         reach = min(1.0, self.pursuit_speed * step / cfg.evade_speed / max(d, 1e-6))
         px, py = ox + reach * (pose.x - ox), oy + reach * (pose.y - oy)
         goal = nav.goal.target.pose if nav.goal is not None else None
@@ -1118,7 +1120,8 @@ class Evasion:
             ex, ey = pose.x + step * c, pose.y + step * s
             beyond = clearance(pose.x + 2.0 * step * c, pose.y + 2.0 * step * s)
             turn = abs(wrap_angle(angle - pose.theta))
-            score = (math.hypot(ex - px, ey - py) + min(lowest, cap) + min(beyond, cap)
+            score = (min(math.hypot(ex - px, ey - py), math.hypot(ex - ox, ey - oy)) + min(lowest, cap)
+                     + min(beyond, cap)
                      - self.TURN_WEIGHT * min(turn, math.pi - turn))
             if goal is not None:
                 score += self.GOAL_WEIGHT * (to_goal - math.hypot(goal.x - ex, goal.y - ey))

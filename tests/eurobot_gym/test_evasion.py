@@ -208,9 +208,13 @@ def test_a_flight_cut_short_by_the_end_of_a_goal_does_not_go_on_into_the_next():
         n.start(goal, there, 1.0)
     assert nav.tick(there, Twist2D(0.0, 0.0), 1.0) == fresh.tick(there, Twist2D(0.0, 0.0), 1.0)
     assert not nav.evasion.fleeing and nav.recoveries == []
+    _fly(nav, there, (1.3, 0.8), dt, periods=3)  # a flight again, then a new goal without a cancel
+    assert nav.evasion.fleeing
+    nav.start(goal, there, 2.0)
+    assert not nav.evasion.fleeing
 
 
-@pytest.mark.parametrize("d", [0.12, 0.15, 0.2, 0.3])
+@pytest.mark.parametrize("d", [0.08, 0.1, 0.12, 0.2])
 def test_an_opponent_closer_than_a_step_is_never_predicted_beyond_the_robot(d):
     """The opponent due east, ``d`` m off, below the granary, the goal west: the line taken leads
     away from it (more than a right angle off its bearing), however close it is."""

@@ -62,5 +62,8 @@ def test_the_tool_prints_every_condition(capsys):
     out = capsys.readouterr().out
     for condition in ("fault-free", *rc.CONDITIONS):
         assert f"| greedy | {condition} |" in out
-    with pytest.raises(SystemExit):
-        rc.main(["--seeds", "0"])
+    for bad in (["--seeds", "0"], ["--first", "-1"], ["--workers", "0"]):
+        with pytest.raises(SystemExit):
+            rc.main(bad)
+    err = capsys.readouterr().err
+    assert "--seeds must be" in err and "--first must be" in err and "--workers must be" in err
