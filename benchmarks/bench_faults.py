@@ -135,19 +135,24 @@ WALL_NEAR = 0.25
 """Our robot's centre this close [m] to the static map's walls counts as by a wall."""
 
 
-def _watch_contact(sim) -> list[int]:
-    """Count, every control period from now on (a tick observer, which reads only), whether the two
-    robots' true footprints are within :data:`CONTACT_GAP` and, if so, whether our robot's centre is
-    within :data:`WALL_NEAR` of a wall: [periods, in contact, in contact by a wall]."""
+def robots_touch(world, team) -> bool:
+    """Whether the two robots' true footprints are within :data:`CONTACT_GAP` of each other."""
     from nav_core.geometry import convex_polygons_overlap, pad_convex_polygon
 
+    return convex_polygons_overlap(pad_convex_polygon(world.robot_footprint(team), CONTACT_GAP),
+                                   world.robot_footprint(team.opponent))
+
+
+def _watch_contact(sim) -> list[int]:
+    """Count, every control period from now on (a tick observer, which reads only), whether the two
+    robots touch (:func:`robots_touch`) and, if so, whether our robot's centre is within
+    :data:`WALL_NEAR` of a wall: [periods, in contact, in contact by a wall]."""
     counts = [0, 0, 0]
     world, team, costmap = sim.world, sim.team, sim.navigator.costmap
 
     def observe(_messages) -> None:
         counts[0] += 1
-        if convex_polygons_overlap(pad_convex_polygon(world.robot_footprint(team), CONTACT_GAP),
-                                   world.robot_footprint(team.opponent)):
+        if robots_touch(world, team):
             counts[1] += 1
             p = world.robot_pose(team)
             counts[2] += int(costmap.static_clearance_at(p.x, p.y) < WALL_NEAR)

@@ -46,9 +46,9 @@ def _free_spots(costmap) -> np.ndarray:
 
 def _oracle(sim, condition: str) -> None:
     """Install the condition's tick observer on our robot's stack ``sim``."""
-    from nav_core.geometry import Pose2D, convex_polygons_overlap, pad_convex_polygon
+    from nav_core.geometry import Pose2D
 
-    from .bench_faults import CONTACT_GAP
+    from .bench_faults import robots_touch
 
     world, team = sim.world, sim.team
     spots = _free_spots(sim.navigator.costmap)
@@ -59,8 +59,7 @@ def _oracle(sim, condition: str) -> None:
         a, b = world.robot_pose(team), world.robot_pose(team.opponent)
         if condition.endswith("0.6 m"):
             return math.hypot(a.x - b.x, a.y - b.y) <= NEAR
-        touching = convex_polygons_overlap(pad_convex_polygon(world.robot_footprint(team), CONTACT_GAP),
-                                           world.robot_footprint(team.opponent))
+        touching = robots_touch(world, team)
         if condition == "robot at contact":
             return touching
         if not touching:

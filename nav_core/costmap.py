@@ -621,12 +621,11 @@ class Costmap:
         obstacles), (H, W), uncapped; :attr:`static_clearance` while the keep-out layer is empty,
         else computed again after each change of it; do not modify."""
         keepout = self._keepout
-        if not keepout.any():
-            return self.static_clearance
         cached = self._fixed_clearance
         if cached is None or cached[0] is not keepout:  # set_keepout replaces the array on a change
-            free = ~(self._static_lethal | keepout)
-            cached = self._fixed_clearance = (keepout, ndimage.distance_transform_edt(free) * self.info.resolution)
+            field = (ndimage.distance_transform_edt(~(self._static_lethal | keepout)) * self.info.resolution
+                     if keepout.any() else self.static_clearance)
+            cached = self._fixed_clearance = (keepout, field)
         return cached[1]
 
     def fixed_clearance_at(self, x: float, y: float) -> float:
