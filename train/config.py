@@ -77,7 +77,9 @@ class ImitationConfig:
     """The imitation warm start before PPO (:mod:`train.imitation`): behaviour cloning, then DAgger rounds.
 
     teacher: the policy imitated (a ``policies.make`` name: planner,
-    heuristic, greedy); rounds: data rounds (round 0: the teacher plays;
+    heuristic, greedy); teacher_config: the teacher's own settings, for the
+    planner only (:class:`policies.planner.PlannerConfig` keys such as
+    ``beam_width``; empty: the planner policy's defaults); rounds: data rounds (round 0: the teacher plays;
     later ones: the student plays and the teacher labels) [-]; matches: per
     round [-]; beta: probability that the teacher takes a decision over in
     rounds after the first [-]; epochs: passes over all data per round [-];
@@ -90,6 +92,7 @@ class ImitationConfig:
     """
 
     teacher: str = "planner"
+    teacher_config: dict[str, Any] = field(default_factory=dict)
     rounds: int = 3
     matches: int = 300
     beta: float = 0.5
@@ -103,6 +106,15 @@ class ImitationConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.teacher, str) or not self.teacher or self.teacher.startswith(("ppo:", "rllib:")):
             raise ConfigError("teacher", f"must name a scripted policy: planner, heuristic or greedy (got {self.teacher!r})")
+        if self.teacher_config:
+            if self.teacher != "planner":
+                raise ConfigError("teacher_config", f"only the planner teacher takes settings (teacher: {self.teacher})")
+            from policies.planner import PlannerConfig
+
+            try:
+                PlannerConfig.from_mapping(self.teacher_config)
+            except (TypeError, ValueError) as err:
+                raise ConfigError("teacher_config", str(err)) from None
         require_range("rounds", self.rounds, 1, 100)
         require_range("matches", self.matches, 1, 1_000_000)
         require_range("beta", self.beta, 0.0, 1.0)

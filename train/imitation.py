@@ -39,14 +39,27 @@ from .config import ImitationConfig
 
 LOG = logging.getLogger("train.imitation")
 
-__all__ = ["collect_round", "clone", "run_imitation", "discounted_returns", "imitation_decisions"]
+__all__ = ["make_teacher", "collect_round", "clone", "run_imitation", "discounted_returns", "imitation_decisions"]
 
 _FIELDS = ("obs", "mask", "action", "reward", "done", "seed")
 
 
-def _play(args: tuple[str, dict[str, Any], str, str | None, float, list[int], int]) -> dict[str, np.ndarray]:
-    """One worker's matches: (env id, env config, teacher spec, student model path or None, beta, seeds, rng seed)."""
-    env_id, env_config, teacher_spec, student_path, beta, seeds, rng_seed = args
+def make_teacher(spec: str, settings: dict[str, Any], env: Any, seed: int) -> Any:
+    """The teacher policy: ``policies.make(spec)``, or the planner with ``settings`` (PlannerConfig keys)."""
+    import policies
+
+    if not settings:
+        return policies.make(spec, env, seed=seed)
+    from policies.planner import PlannerConfig, PlannerPolicy
+
+    return PlannerPolicy(env, config=PlannerConfig.from_mapping(settings))
+
+
+def _play(args: tuple[str, dict[str, Any], str, dict[str, Any], str | None, float, list[int], int]
+          ) -> dict[str, np.ndarray]:
+    """One worker's matches: (env id, env config, teacher spec, teacher settings, student model path or None,
+    beta, seeds, rng seed)."""
+    env_id, env_config, teacher_spec, teacher_settings, student_path, beta, seeds, rng_seed = args
     import gymnasium as gym
     import torch
 
@@ -59,7 +72,7 @@ def _play(args: tuple[str, dict[str, Any], str, str | None, float, list[int], in
     rng = np.random.default_rng(rng_seed)
     rows: dict[str, list[Any]] = {k: [] for k in _FIELDS}
     for seed in seeds:
-        teacher = policies.make(teacher_spec, env, seed=seed)  # fresh: a scripted policy's memory is per match
+        teacher = make_teacher(teacher_spec, teacher_settings, env, seed)  # fresh: a scripted policy's memory is per match
         obs, _ = env.reset(seed=seed)
         done = False
         while not done:
@@ -92,8 +105,8 @@ def collect_round(cfg: ImitationConfig, env_id: str, env_config: dict[str, Any],
     workers = max(1, min(cfg.workers, len(seeds)))
     chunks = [seeds[k::workers] for k in range(workers)]
     beta = 1.0 if student_path is None else cfg.beta
-    jobs = [(env_id, env_config, cfg.teacher, str(student_path) if student_path else None, beta, chunk,
-             first * 7919 + k) for k, chunk in enumerate(chunks)]
+    jobs = [(env_id, env_config, cfg.teacher, dict(cfg.teacher_config), str(student_path) if student_path else None,
+             beta, chunk, first * 7919 + k) for k, chunk in enumerate(chunks)]
     t0 = time.time()
     if workers == 1:
         parts = [_play(jobs[0])]

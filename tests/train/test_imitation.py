@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -9,7 +10,8 @@ import eurobot_gym  # noqa: F401
 import policies
 from nav_core.config import ConfigError
 from train.config import ImitationConfig
-from train.imitation import discounted_returns, read_round
+from policies.planner import PlannerConfig, PlannerPolicy
+from train.imitation import discounted_returns, make_teacher, read_round
 from train.run import load_config, main
 from train.curves import read_curve
 
@@ -32,6 +34,27 @@ def test_imitation_config_errors_name_the_key(tmp_path):
     with pytest.raises(ConfigError, match="imitation"):
         load_config(None, {"imitation": {}, "backend": "rllib"})
     assert load_config(None, {"imitation": {}, "total_timesteps": 0}).imitation == ImitationConfig()
+
+
+def test_teacher_config_is_checked_and_reaches_the_planner():
+    with pytest.raises(ConfigError, match="imitation.teacher_config: planner config: unknown key 'beam'"):
+        load_config(None, {"imitation": {"teacher_config": {"beam": 4}}, "total_timesteps": 0})
+    with pytest.raises(ConfigError, match="imitation.teacher_config: planner config: beam_width must be >= 1"):
+        load_config(None, {"imitation": {"teacher_config": {"beam_width": 0}}, "total_timesteps": 0})
+    with pytest.raises(ConfigError, match="imitation.teacher_config: only the planner teacher takes settings"):
+        load_config(None, {"imitation": {"teacher": "heuristic", "teacher_config": {"beam_width": 4}},
+                           "total_timesteps": 0})
+    cfg = load_config(None, {"imitation": {"teacher_config": {"beam_width": 7, "max_generated": 900}},
+                             "total_timesteps": 0}).imitation
+    env = gym.make("EurobotMissionFast-v0")
+    teacher = make_teacher(cfg.teacher, cfg.teacher_config, env, 0)
+    assert isinstance(teacher, PlannerPolicy)
+    assert (teacher.search_config.beam_width, teacher.search_config.max_generated) == (7, 900)
+    assert teacher.config.fetch_branching == PlannerConfig().fetch_branching  # the rest keep the defaults
+    default = make_teacher("planner", {}, env, 0)
+    assert default.config == PlannerConfig()
+    assert isinstance(make_teacher("heuristic", {}, env, 0), policies.HeuristicPolicy)
+    env.close()
 
 
 def test_a_cloned_slot_student_plays_like_its_teacher_and_a_rerun_resumes_the_rounds(tmp_path, caplog):
