@@ -104,6 +104,12 @@ class RecoveryConfig:
         with ``enabled``; each flight is logged as "evade". The sensor does
         not tell who touched whom: in a match of two stacks, a robot that drove
         into the other turns wary of it too.
+    evade_mask_radius: once the opponent has touched our robot (as for evade),
+        the fetch and delivery options whose target (the crate, the pantry's
+        centre) lies within this distance [m] of the opponent's last sighting
+        (at most :data:`~eurobot_gym.navigator.AVOID_MEMORY` old) are not offered
+        (the action mask): the work is chosen away from a rammer; 0: off.
+        Delivering to the nest, scanning and parking stay offered.
     """
 
     enabled: bool = True
@@ -128,6 +134,7 @@ class RecoveryConfig:
     evade_until: float = 1.3
     evade_speed: float = 1.0
     evade_step: float = 0.5
+    evade_mask_radius: float = 1.2
 
     def __post_init__(self) -> None:
         if self.enabled and not self.behaviours:
@@ -141,6 +148,7 @@ class RecoveryConfig:
                            ("evade_until", 3.0), ("evade_speed", 5.0), ("evade_step", 2.0)):
             require_positive(name, getattr(self, name), high)
         require_range("opponent_clearance", self.opponent_clearance, 0.0, 0.5)
+        require_range("evade_mask_radius", self.evade_mask_radius, 0.0, 3.6, "m")
         if self.evade_until < self.evade_radius:
             raise ConfigError("evade_until", f"must be at least evade_radius ({self.evade_radius:g} m), "
                               f"got {self.evade_until:g} m")

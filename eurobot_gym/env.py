@@ -102,7 +102,9 @@ class EurobotMissionEnv(gym.Env):
     crate to pantry ``i - S``; ``S+10`` deliver one carried crate to our nest;
     ``S+11`` go to our nest and park there until the end; ``S+12`` scan (turn
     in place once, always valid). ``action_masks()`` (and
-    ``info["action_mask"]``) gives the valid ones. A masked-out action is a
+    ``info["action_mask"]``) gives the valid ones (once the opponent has
+    rammed our robot, not the fetches and deliveries near it:
+    ``executor.recovery.evade_mask_radius``). A masked-out action is a
     no-op costing ``executor.invalid_action_time`` (0.25 s) of sim time,
     reported with ``info["action_valid"] = False``. An action outside the
     space, a non-integer or NaN is a ``ValueError``.
@@ -241,6 +243,11 @@ class EurobotMissionEnv(gym.Env):
       lands beyond the robot, and a flight under way when a goal ends is
       not carried into the next goal; ``executor.recovery.evade_speed``
       above ``world.robot.max_linear_vel`` is refused.
+    * v0, changed in place (again only episodes in which the robots touch
+      differ): once the opponent has touched our robot, the action mask
+      leaves out the fetches and deliveries whose target lies within 1.2 m
+      of its last sighting (``executor.recovery.evade_mask_radius``; 0 gives
+      the previous mask again), so the work is chosen away from a rammer.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

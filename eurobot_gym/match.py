@@ -269,7 +269,7 @@ class Match:
         sim = self.stacks[team]
         carried = len(sim.world_model.carried())
         return self.actions.mask(sim.world_model, carried, self.config.world.gripper.carry_capacity, sim.time_left,
-                                 deliverable=sim.can_deliver_to)
+                                 deliverable=sim.can_deliver_to, avoid=sim.navigator.avoid_zone(sim.time))
 
     def scores(self) -> dict[Team, int]:
         """Both teams' scores if the match ended now."""

@@ -1025,6 +1025,10 @@ class BackUpAndTurn:
 
 # --- keeping away from an opponent that rams ---
 
+AVOID_MEMORY = 5.0
+"""How old [s] a sighting of an opponent that rammed may be for the options near it to stay
+masked (``executor.recovery.evade_mask_radius``; :meth:`Navigator.avoid_zone`)."""
+
 class Evasion:
     """Keep away from an opponent that has touched our robot (``executor.recovery.evade``).
 
@@ -1283,6 +1287,16 @@ class Navigator:
         ``executor.recovery.evade``)."""
         if self.evasion is not None:
             self.evasion.hostile = True
+
+    def avoid_zone(self, now: float) -> tuple[float, float, float] | None:
+        """Where options should not lead: (x, y, radius) [m] about the opponent's last sighting
+        (at most :data:`AVOID_MEMORY` old) once it has touched the robot
+        (``executor.recovery.evade_mask_radius``), else None."""
+        ev, o = self.evasion, self._opponent
+        if ev is None or not ev.hostile or o is None or now - o[2] > AVOID_MEMORY:
+            return None
+        radius = ev.cfg.evade_mask_radius
+        return (o[0], o[1], radius) if radius > 0 else None
 
     def opponent_near(self, pose: Pose2D, now: float, radius: float, memory: float) -> tuple[float, float] | None:
         """The opponent's last sighted centre [m] if within ``radius`` [m] of ``pose`` and at most

@@ -96,7 +96,8 @@ class ActionLayout:
         return o.kind.value.replace("_", " ")
 
     def mask(self, model: WorldModel, carried: int, capacity: int, time_left: float,
-             deliverable: Callable[[int], bool] | None = None) -> np.ndarray:
+             deliverable: Callable[[int], bool] | None = None,
+             avoid: tuple[float, float, float] | None = None) -> np.ndarray:
         """Validity per action (True = valid); SCAN is always valid.
 
         FETCH i: slot i holds a known crate, not collected, not lying in a
@@ -106,16 +107,28 @@ class ActionLayout:
         room. DELIVER j: pantry j is known, a crate is carried and, given
         ``deliverable``, ``deliverable(j)`` (a free approach pose, say).
         DELIVER_NEST: a crate is carried. PARK: always, while time is left.
+        ``avoid`` (x, y, radius) [m]: no FETCH of a crate and no DELIVER to a
+        pantry whose centre lies within ``radius`` of (x, y) (an opponent that
+        rams, :meth:`~eurobot_gym.navigator.Navigator.avoid_zone`).
         """
         m = np.zeros(self.n, dtype=bool)
+        if avoid is not None:
+            ax, ay, ar = avoid
+
+            def clear(x: float, y: float) -> bool:
+                return math.hypot(x - ax, y - ay) >= ar
+        else:
+            def clear(x: float, y: float) -> bool:
+                return True
         if time_left > 0:
             if carried < capacity:
                 for c in model.fetchable():
-                    if 1 <= c.id <= self.crate_slots:
+                    if 1 <= c.id <= self.crate_slots and clear(c.x, c.y):
                         m[c.id - 1] = True
             if carried > 0:
                 for pid in model.pantries:
-                    m[self.deliver0 + pid] = deliverable is None or deliverable(pid)
+                    m[self.deliver0 + pid] = (deliverable is None or deliverable(pid)) and \
+                        clear(*rules.PANTRIES[pid].centre)
                 m[self.deliver_nest] = True
             m[self.park] = True
         m[self.scan] = True

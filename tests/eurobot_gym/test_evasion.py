@@ -18,7 +18,7 @@ import eurobot_gym  # noqa: F401
 import policies
 from eurobot_gym.config import ExecutorConfig, RecoveryConfig, make_config
 from eurobot_gym.messages import PoseStamped
-from eurobot_gym.navigator import Evasion, NavGoal, Navigator, NavStatus
+from eurobot_gym.navigator import AVOID_MEMORY, Evasion, NavGoal, Navigator, NavStatus
 from nav_core.config import ConfigError
 from nav_core.geometry import Pose2D, Twist2D
 from nav_core.params import NavConfig
@@ -278,3 +278,65 @@ def test_evade_speed_is_bounded_by_the_robot_limit():
         make_config({"executor": {"recovery": {"evade_speed": 1.5}}})
     cfg = make_config({"executor": {"recovery": {"evade_speed": 1.5}}, "world": {"robot": {"max_linear_vel": 2.0}}})
     assert cfg.executor.recovery.evade_speed == 1.5
+
+
+# --- the work chosen away from a rammer (executor.recovery.evade_mask_radius) ---
+
+def test_the_avoid_zone_opens_only_after_a_touch_and_while_the_sighting_is_fresh():
+    nav, rec, _ = _navigator()
+    assert rec.evade_mask_radius == 1.2
+    nav.note_opponent(1.6, 1.0, 10.0)
+    assert nav.avoid_zone(10.0) is None  # never touched: nothing is masked
+    nav.note_contact()
+    assert nav.avoid_zone(10.0) == (1.6, 1.0, 1.2)
+    assert nav.avoid_zone(10.0 + AVOID_MEMORY) == (1.6, 1.0, 1.2)
+    assert nav.avoid_zone(10.01 + AVOID_MEMORY) is None  # the sighting is too old
+    off, _, _ = _navigator(evade_mask_radius=0.0)
+    off.note_opponent(1.6, 1.0, 10.0)
+    off.note_contact()
+    assert off.avoid_zone(10.0) is None
+    without, _, _ = _navigator(evade=False)
+    without.note_opponent(1.6, 1.0, 10.0)
+    without.note_contact()
+    assert without.avoid_zone(10.0) is None
+
+
+def test_the_mask_leaves_out_fetches_and_deliveries_near_the_rammer_only():
+    env = gym.make("EurobotMissionFast-v0")
+    env.reset(seed=3)
+    base = env.unwrapped
+    sim = base.sim
+    layout = base.match.actions
+    wm = sim.world_model
+    crates = [c for c in wm.fetchable() if 1 <= c.id <= layout.crate_slots]
+    assert len(crates) >= 8
+    target = crates[0]
+    full = layout.mask(wm, 1, 4, 50.0)
+    assert full[target.id - 1]
+    masked = layout.mask(wm, 1, 4, 50.0, avoid=(target.x, target.y, 0.3))
+    for c in crates:
+        near = math.hypot(c.x - target.x, c.y - target.y) < 0.3
+        assert masked[c.id - 1] == (not near), c
+    assert masked[layout.deliver_nest] and masked[layout.park] and masked[layout.scan]
+    from eurobot_gym import rules
+    pantry = next(iter(wm.pantries))  # the robot sees one from its nest
+    px, py = rules.PANTRIES[pantry].centre
+    assert full[layout.deliver0 + pantry]
+    assert not layout.mask(wm, 1, 4, 50.0, avoid=(px, py, 0.1))[layout.deliver0 + pantry]
+    # in the env: once touched, the mask the policy gets leaves the crate under the opponent out
+    assert base.action_masks()[target.id - 1]
+    sim.navigator.note_opponent(target.x, target.y, sim.time)
+    assert base.action_masks()[target.id - 1]  # seen, never touched
+    sim.navigator.note_contact()
+    mask = base.action_masks()
+    assert not mask[target.id - 1] and mask[layout.scan]
+    np.testing.assert_array_equal(mask, layout.mask(wm, len(wm.carried()), 4, sim.time_left,
+                                                    deliverable=sim.can_deliver_to,
+                                                    avoid=(target.x, target.y, 1.2)))
+    env.close()
+
+
+def test_evade_mask_radius_is_checked():
+    with pytest.raises(ConfigError, match=r"executor\.recovery\.evade_mask_radius"):
+        make_config({"executor": {"recovery": {"evade_mask_radius": -0.1}}})
+    assert make_config({"executor": {"recovery": {"evade_mask_radius": 0}}}).executor.recovery.evade_mask_radius == 0
