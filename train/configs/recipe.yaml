@@ -1,6 +1,8 @@
 # The shipped agent's recipe, one command from nothing: python -m train --config train/configs/recipe.yaml
 # (--seed N --out-dir DIR for another training seed).
-# 1. imitation (train.imitation): the planner plays 300 matches of the fast variant against the greedy
+# 1. imitation (train.imitation): the planner, searching wider than the planner policy's defaults
+#    (teacher_config: a beam of 96 plans and at most 100,000 generated, against 24 and 12,000; it scores
+#    about 5 points more on the fast variant), plays 300 matches of the fast variant against the greedy
 #    opponent; the slot network (policies.slot_policy) is cloned on its decisions; three DAgger rounds
 #    follow (the student plays, the planner takes over half its decisions and labels all of them), and the
 #    student is cloned again on all rounds' data each time; each round's student is evaluated (the curve);
@@ -22,6 +24,7 @@ final_eval_episodes: 20
 out_dir: runs/recipe
 imitation:
   teacher: planner
+  teacher_config: {beam_width: 96, max_generated: 100000}
   rounds: 4
   matches: 300
   beta: 0.5
