@@ -82,15 +82,18 @@ def policy_label(spec: str) -> str:
     return spec
 
 
-_POLICY_CACHE: dict[tuple[str, str], Any] = {}
+_POLICY_CACHE: dict[tuple[str, str, Any], Any] = {}
 
 
 def _policy_for(spec: str, env: Any, seed: int) -> Any:
+    """The policy ``spec`` for ``env``, built once per process for each env id and resolved env
+    config (a policy reads its team, layout and limits from the env it is built with: one built for
+    the blue robot must not play a later run's yellow one), and reset for the new episode."""
     import policies
 
     if spec == "random":  # stateful: a fresh, seeded one per episode
         return policies.make(spec, env, seed=seed)
-    key = (spec, env.spec.id if env.spec else "")
+    key = (spec, env.spec.id if env.spec else "", getattr(env.unwrapped, "config", None))
     if key not in _POLICY_CACHE:
         _POLICY_CACHE[key] = policies.make(spec, env)
     pol = _POLICY_CACHE[key]

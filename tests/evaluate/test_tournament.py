@@ -57,3 +57,46 @@ def test_a_tiny_tournament_runs_resumes_and_refuses_another_policy_list(tmp_path
     bad = ["--policies", "greedy", "heuristic"] + argv[3:] + ["--resume"]
     assert main(bad) == 2
     assert "policies" in capsys.readouterr().err
+
+
+def test_a_policy_built_for_one_colour_is_not_reused_for_the_other():
+    """evaluate builds each policy once per process and env config: the heuristic of a blue run must
+    not play a later yellow run in the same process (a tournament on one worker)."""
+    import gymnasium as gym
+
+    import eurobot_gym  # noqa: F401
+    from eurobot_gym.rules import Team
+    from evaluate.runner import _policy_for
+
+    blue = gym.make("EurobotMissionFast-v0")
+    yellow = gym.make("EurobotMissionFast-v0", config={"world": {"team": "yellow"}})
+    first = _policy_for("heuristic", blue, 0)
+    assert first.team == Team.BLUE
+    assert _policy_for("heuristic", yellow, 0).team == Team.YELLOW
+    assert _policy_for("heuristic", blue, 1) is first  # still built once for the same config
+    blue.close()
+    yellow.close()
+
+
+def test_a_run_on_one_worker_plays_as_it_does_alone(tmp_path):
+    """The yellow run of a one-worker tournament (after the blue run in the same process) gives the
+    episodes an evaluate run of that pairing alone gives."""
+    from evaluate.cli import main as evaluate_main
+    from evaluate.runner import _POLICY_CACHE
+
+    out = tmp_path / "t"
+    assert main(["--policies", "heuristic", "greedy", "--env", "EurobotMissionFast-v0", "--episodes", "1",
+                 "--seed", "7000", "--out", str(out), "--workers", "1", "--no-progress", "--bootstrap", "100"]) == 0
+    in_tournament = (out / "runs" / "heuristic__vs__greedy__yellow" / "episodes.csv").read_text().splitlines()
+    _POLICY_CACHE.clear()
+    cfg = tmp_path / "yellow.yaml"
+    cfg.write_text("world:\n  team: yellow\n")
+    alone = tmp_path / "alone"
+    assert evaluate_main(["--policies", "heuristic", "--opponent", "greedy", "--config", str(cfg),
+                          "--env", "EurobotMissionFast-v0", "--episodes", "1", "--seed", "7000", "--out", str(alone),
+                          "--workers", "1", "--no-progress", "--bootstrap", "100"]) == 0
+    alone_rows = (alone / "episodes.csv").read_text().splitlines()
+    header = in_tournament[0].split(",")
+    keep = [header.index(k) for k in ("seed", "score", "opponent_score", "decisions", "crates_delivered")]
+    assert [[r.split(",")[k] for k in keep] for r in in_tournament[1:]] == \
+        [[r.split(",")[k] for k in keep] for r in alone_rows[1:]]
