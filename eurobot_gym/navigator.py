@@ -1029,6 +1029,7 @@ AVOID_MEMORY = 5.0
 """How old [s] a sighting of an opponent that rammed may be for the options near it to stay
 masked (``executor.recovery.evade_mask_radius``; :meth:`Navigator.avoid_zone`)."""
 
+
 class Evasion:
     """Keep away from an opponent that has touched our robot (``executor.recovery.evade``).
 
