@@ -112,14 +112,10 @@ class ActionLayout:
         rams, :meth:`~eurobot_gym.navigator.Navigator.avoid_zone`).
         """
         m = np.zeros(self.n, dtype=bool)
-        if avoid is not None:
-            ax, ay, ar = avoid
 
-            def clear(x: float, y: float) -> bool:
-                return math.hypot(x - ax, y - ay) >= ar
-        else:
-            def clear(x: float, y: float) -> bool:
-                return True
+        def clear(x: float, y: float) -> bool:
+            return avoid is None or math.hypot(x - avoid[0], y - avoid[1]) >= avoid[2]
+
         if time_left > 0:
             if carried < capacity:
                 for c in model.fetchable():
