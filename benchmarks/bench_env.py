@@ -1,8 +1,8 @@
 """Mission env benchmark: wall time of a 100 s match per registered id, masked random and greedy.
 
-Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--profile ID
+Run: ``python -m benchmarks.bench_env [--episodes N] [--env ID] [--first-seed S] [--profile ID
 [--policy NAME] [--seed S]]``. Plays, per env id (or only ``--env``) and policy, ``--episodes`` matches (default 20, seeds from
-:data:`FIRST_SEED`, none of them the cheap opening seeds) in one process,
+:data:`FIRST_SEED` or ``--first-seed``, none of them the cheap opening seeds) in one process,
 the opponent and the whole stack included, after a warm-up of each policy
 (numba's first calls cost once a process, not once a match), and prints
 the mean and the worst wall time of a match, with the slowest seed, the
@@ -51,7 +51,8 @@ def play(env, policy, seed: int) -> tuple[float, int, float, float, float]:
     return time.perf_counter() - t0, n, info["sim_time_s"], time.process_time() - c0, float(info["score"])
 
 
-def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None, config: str | None = None) -> list[Figure]:
+def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None, config: str | None = None,
+        first_seed: int = FIRST_SEED) -> list[Figure]:
     import gymnasium as gym
 
     import eurobot_gym
@@ -63,7 +64,7 @@ def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None, config: str 
 
     figures = []
     names = ("random", "greedy")
-    seeds = range(FIRST_SEED, FIRST_SEED + episodes)
+    seeds = range(first_seed, first_seed + episodes)
     for env_id in env_ids or eurobot_gym.ENV_IDS:
         if env_id not in eurobot_gym.ENV_IDS:
             raise ValueError(f"--env: unknown env id {env_id!r} (one of {', '.join(eurobot_gym.ENV_IDS)})")
@@ -88,7 +89,7 @@ def run(episodes: int = 20, env_ids: tuple[str, ...] | None = None, config: str 
                 sims.append(sim)
             slowest = int(np.argmax(walls))
             rtf = sum(sims) / sum(walls)
-            note = (f"{episodes} seeds from {FIRST_SEED}; {sum(decisions) / sum(walls):.1f} decisions/s, "
+            note = (f"{episodes} seeds from {first_seed}; {sum(decisions) / sum(walls):.1f} decisions/s, "
                     f"{np.mean(decisions):.0f} decisions/match; CPU time mean {np.mean(cpus):.3f} s; "
                     f"mean score {np.mean(scores):.1f}")
             label = f"{env_id}{tag}, {name}"
@@ -134,6 +135,8 @@ def main() -> None:
     parser.add_argument("--profile", default=None, help="env id to profile")
     parser.add_argument("--policy", default="greedy", help="policy of the profiled match (random or greedy)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the profiled match")
+    parser.add_argument("--first-seed", type=int, default=FIRST_SEED,
+                        help=f"first seed of the timed matches (default {FIRST_SEED})")
     parser.add_argument("--config", default=None, metavar="YAML",
                         help="YAML file of env config overrides for every id (default: none; no targets then)")
     args = parser.parse_args()
@@ -142,7 +145,7 @@ def main() -> None:
         return
     env_ids = tuple(args.env) if args.env else None
     try:
-        figures = run(args.episodes, env_ids, args.config)
+        figures = run(args.episodes, env_ids, args.config, args.first_seed)
     except (OSError, ValueError) as exc:
         parser.error(str(exc))
     print(format_table("Mission env (one process, whole stack and opponent included)", figures))

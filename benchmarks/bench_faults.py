@@ -1,14 +1,14 @@
 """Fault benchmark: the greedy and heuristic policies on EurobotMission-v0 under each injected fault, on both LiDARs.
 
 Run: ``python -m benchmarks.bench_faults [--quick] [--episodes 20] [--workers 2]
-[--policies greedy heuristic] [--sensors default realistic] [--only WORD ...] [--verbose]
-[--json PATH]``
+[--policies greedy heuristic] [--sensors default realistic] [--only WORD ...] [--seed 2000]
+[--verbose] [--json PATH]``
 (``--quick``: 5 seeds instead of 20, for development; ``--only``: just the
 conditions whose name contains one of the words, plus the fault-free runs
 they are compared with; ``--verbose``: one line per episode; ``--json``: the figures as evaluate.benchmark
 reads them, for its README table).
 
-Every condition plays the same seeds (2000, 2001, ...) with each policy, on
+Every condition plays the same seeds (2000, 2001, ..., or from ``--seed``) with each policy, on
 the default LiDAR (``sensors.lidar: default``) and, for the LiDAR faults, on
 the RPLIDAR A2-class one (``sensors.lidar: realistic``), each sensor with its
 own fault-free reference. Per condition and policy: mean score, the worst
@@ -315,11 +315,12 @@ def run_episodes(jobs: list[tuple[str, str, str, int]], workers: int, progress: 
 
 def run_rows(episodes: int = 20, workers: int = 2, only: list[str] | None = None,
              policies: tuple[str, ...] = POLICIES, sensors: tuple[str, ...] = SENSORS, verbose: bool = False,
-             progress: bool = False) -> tuple[list[Row], float, int]:
-    """(rows, wall time [s], episodes run) of the selected conditions, policies and sensors."""
+             progress: bool = False, first_seed: int = FIRST_SEED) -> tuple[list[Row], float, int]:
+    """(rows, wall time [s], episodes run) of the selected conditions, policies and sensors, on the seeds
+    ``first_seed``, ``first_seed + 1``, ..."""
     names = selected_conditions(only)
     plan = [(s, c.name) for s in sensors for c in conditions_for(s) if c.name in names]
-    jobs = [(s, name, p, FIRST_SEED + k) for s, name in plan for p in policies for k in range(episodes)]
+    jobs = [(s, name, p, first_seed + k) for s, name in plan for p in policies for k in range(episodes)]
     t0 = time.perf_counter()
     results = run_episodes(jobs, workers, progress)
     wall = time.perf_counter() - t0
@@ -394,6 +395,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=None, help="seeds per condition and policy (default 20)")
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_EPISODES} seeds per condition and policy")
+    parser.add_argument("--seed", type=int, default=FIRST_SEED,
+                        help=f"first seed (default {FIRST_SEED}); every condition plays the same seeds")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
     parser.add_argument("--sensors", nargs="+", default=list(SENSORS), choices=SENSORS)
@@ -405,11 +408,11 @@ def main() -> None:
     args = parser.parse_args()
     episodes = args.episodes if args.episodes is not None else (QUICK_EPISODES if args.quick else 20)
     rows, wall, n = run_rows(episodes, args.workers, args.only, tuple(args.policies), tuple(args.sensors),
-                             args.verbose, progress=True)
+                             args.verbose, progress=True, first_seed=args.seed)
     figures = figures_of(rows, wall, n, args.workers)
     met = sum(bool(f.meets_target) for f in figures if f.target is not None)
     total = sum(f.target is not None for f in figures)
-    print(f"### Faults on EurobotMission-v0, {episodes} seeds from {FIRST_SEED} per condition and policy\n")
+    print(f"### Faults on EurobotMission-v0, {episodes} seeds from {args.seed} per condition and policy\n")
     print(condition_table(rows))
     print(f"\n{met} of {total} targets met; {n} episodes in {wall:.0f} s on {args.workers} workers\n")
     print(format_table("Figures (as evaluate.benchmark reports them)", figures))

@@ -1,14 +1,17 @@
 """Digest of whole episodes, to show that a speed-up leaves them bit-identical.
 
 Run: ``python -m benchmarks.episode_digest [--env ID] [--seeds N] [--first S]
-[--policy NAME ...] [--save FILE | --check FILE]``. Plays, per policy (default uniform random masked and
+[--policy NAME ...] [--config YAML] [--save FILE | --check FILE]``. Plays, per policy (default uniform random masked and
 greedy) and seed, one match and prints a SHA-256 over every step's
 observation, reward, termination flags and info, plus the particle filter's
 state at the end (its estimate and particle set) when the env localizes with
 one. Compare the output of two checkouts: equal digests, the same episodes
 bit for bit. ``--save`` writes the digests to a JSON file; ``--check`` plays
 the same matches and exits with status 1 naming every match whose digest
-differs from that file's.
+differs from that file's. ``--config`` (a YAML file of env config overrides,
+as ``python -m evaluate --config`` takes) plays the matches with those changes:
+a fault, say, to cover the recovery's code (``faults: {opponent: {behaviour:
+ram}}``).
 """
 
 from __future__ import annotations
@@ -85,12 +88,20 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=6, help="matches per policy")
     parser.add_argument("--first", type=int, default=FIRST_SEED, help="first seed")
     parser.add_argument("--policy", nargs="+", default=["random", "greedy"], help="policies")
+    parser.add_argument("--config", default=None, metavar="YAML",
+                        help="YAML file of env config overrides (default: none)")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--save", type=Path, default=None, help="write the digests to this JSON file")
     group.add_argument("--check", type=Path, default=None, help="compare with the digests of this JSON file")
     args = parser.parse_args()
     expected = json.loads(args.check.read_text()) if args.check else None
-    env = gym.make(args.env)
+    from nav_core.config import ConfigError, read_yaml_mapping
+
+    try:
+        overrides = read_yaml_mapping(args.config) if args.config else None
+        env = gym.make(args.env, config=overrides)
+    except (OSError, ValueError, ConfigError) as exc:
+        parser.error(f"--config {args.config}: {exc}" if args.config else str(exc))
     digests: dict[str, str] = {}
     for name in args.policy:
         for seed in range(args.first, args.first + args.seeds):

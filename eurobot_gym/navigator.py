@@ -50,7 +50,7 @@ import numpy as np
 from nav_core.collision_monitor import CollisionMonitor
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
-from nav_core.geometry import Pose2D, Twist2D, outline_points, pad_convex_polygon, points_in_polygon, wrap_angle
+from nav_core.geometry import Pose2D, Twist2D, outline_points, pad_convex_polygon, wrap_angle
 from nav_core.kernels import cell_values
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
@@ -157,10 +157,38 @@ def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
     return np.column_stack((pose.x + c * x - s * y, pose.y + s * x + c * y))
 
 
+_EXTENTS: dict[tuple, tuple[float, float]] = {}  # _half_extent's answers, by footprint
+_GROWN: dict[tuple, np.ndarray] = {}  # _grown_footprint's answers (read-only), by footprint and resolution
+
+
 def _half_extent(costmap: Costmap) -> tuple[float, float]:
-    """Half the footprint's length (along x) and width (along y) [m]."""
-    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
-    return float(np.max(np.abs(fp[:, 0]))), float(np.max(np.abs(fp[:, 1])))
+    """Half the footprint's length (along x) and width (along y) [m] (worked out once a footprint)."""
+    key = _footprint_key(costmap)
+    out = _EXTENTS.get(key)
+    if out is None:
+        fp = np.asarray(costmap.config.footprint, dtype=np.float64)
+        out = _EXTENTS[key] = (float(np.max(np.abs(fp[:, 0]))), float(np.max(np.abs(fp[:, 1]))))
+    return out
+
+
+def _footprint_key(costmap: Costmap) -> tuple:
+    fp = costmap.config.footprint
+    if type(fp) is tuple and all(type(v) is tuple for v in fp):
+        return fp
+    return tuple(tuple(map(float, v)) for v in fp)  # a footprint given as lists
+
+
+def _grown_footprint(costmap: Costmap) -> np.ndarray:
+    """The footprint's vertices scaled out so that its length grows by :data:`_TOUCH_CELLS` cells
+    on each end (read-only: kept for the next ask)."""
+    key = (_footprint_key(costmap), costmap.resolution)
+    grown = _GROWN.get(key)
+    if grown is None:
+        hl, _ = _half_extent(costmap)
+        grown = np.asarray(costmap.config.footprint, dtype=np.float64) * ((hl + _TOUCH_CELLS * costmap.resolution) / hl)
+        grown = _GROWN[key] = np.ascontiguousarray(grown)
+        grown.flags.writeable = False
+    return grown
 
 
 _TOUCH_CELLS = 2
@@ -209,19 +237,47 @@ def turn_free(costmap: Costmap, pose: Pose2D, angle: float, step: float = 0.1) -
     """Whether the robot at ``pose`` can turn in place by ``angle`` [rad] without its footprint
     sweeping over a lethal cell outside where it stands (a corner swinging into a wall, say);
     what touches the footprint already (:data:`_TOUCH_CELLS` or less outside it) does not count."""
-    samples = costmap.footprint_samples
     n = max(1, int(math.ceil(abs(angle) / step)))
-    # the turned footprints' points in the robot's frame now, those clear of its outline kept
     rel = angle * np.arange(1, n + 1) / n
-    rc, rs = np.cos(rel)[:, None], np.sin(rel)[:, None]
-    x = (rc * samples[:, 0] - rs * samples[:, 1]).ravel()
-    y = (rs * samples[:, 0] + rc * samples[:, 1]).ravel()
-    hl, _ = _half_extent(costmap)
-    grown = np.asarray(costmap.config.footprint, dtype=np.float64) * ((hl + _TOUCH_CELLS * costmap.resolution) / hl)
-    outside = ~points_in_polygon(np.column_stack((x, y)), grown)
-    if not outside.any():
-        return True
-    return not _any_lethal(costmap, pose, np.column_stack((x[outside], y[outside])))
+    info = costmap.info
+    return not _turn_hits_k(costmap.costs, costmap.footprint_samples, np.cos(rel), np.sin(rel),
+                            _grown_footprint(costmap), pose.x, pose.y, math.cos(pose.theta), math.sin(pose.theta),
+                            info.origin.x, info.origin.y, info.resolution, LETHAL_OBSTACLE)
+
+
+@numba.njit(cache=True)
+def _turn_hits_k(costs, samples, rc, rs, grown, px, py, c, s, ox, oy, res, lethal):
+    """:func:`turn_free`'s sweep, compiled: each footprint sample turned by each of the angles
+    (cosines ``rc``, sines ``rs``) in the robot's frame now; one inside the ``grown`` outline
+    (:func:`nav_core.geometry.points_in_polygon`'s even-odd rule and arithmetic) touches the
+    robot already and is left out; any other on a lethal cell or off the grid (as
+    :func:`_any_lethal_k` places it) is a hit."""
+    h, w = costs.shape
+    m = grown.shape[0]
+    for i in range(rc.shape[0]):
+        ci, si = rc[i], rs[i]
+        for j in range(samples.shape[0]):
+            x = ci * samples[j, 0] - si * samples[j, 1]
+            y = si * samples[j, 0] + ci * samples[j, 1]
+            inside = False
+            for k in range(m):
+                ax, ay = grown[k, 0], grown[k, 1]
+                bx, by = grown[(k + 1) % m, 0], grown[(k + 1) % m, 1]
+                if ay == by:
+                    continue
+                if (ay > y) != (by > y) and x < ax + (y - ay) * ((bx - ax) / (by - ay)):
+                    inside = not inside
+            if inside:
+                continue
+            mx = px + c * x - s * y
+            my = py + s * x + c * y
+            fx = math.floor((mx - ox) / res)
+            fy = math.floor((my - oy) / res)
+            if not (0 <= fx < w and 0 <= fy < h):
+                return True
+            if costs[int(fy), int(fx)] >= lethal:
+                return True
+    return False
 
 
 def touching(costmap: Costmap, pose: Pose2D) -> bool:

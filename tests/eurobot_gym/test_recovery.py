@@ -46,6 +46,41 @@ def test_straight_moves_turns_and_touching_against_the_border_by_hand():
     assert touching(costmap, Pose2D(2.80, 1.0, 0.0))  # 3 cm gap
 
 
+def _turn_free_numpy(costmap, pose, angle, step=0.1):
+    """turn_free written with numpy arrays, as it was before it was compiled: the reference."""
+    from eurobot_gym.navigator import _TOUCH_CELLS, _any_lethal
+    from nav_core.geometry import points_in_polygon
+
+    samples = costmap.footprint_samples
+    n = max(1, int(math.ceil(abs(angle) / step)))
+    rel = angle * np.arange(1, n + 1) / n
+    rc, rs = np.cos(rel)[:, None], np.sin(rel)[:, None]
+    x = (rc * samples[:, 0] - rs * samples[:, 1]).ravel()
+    y = (rs * samples[:, 0] + rc * samples[:, 1]).ravel()
+    fp = np.asarray(costmap.config.footprint, dtype=np.float64)
+    hl = float(np.max(np.abs(fp[:, 0])))
+    outside = ~points_in_polygon(np.column_stack((x, y)), fp * ((hl + _TOUCH_CELLS * costmap.resolution) / hl))
+    return not outside.any() or not _any_lethal(costmap, pose, np.column_stack((x[outside], y[outside])))
+
+
+def test_the_compiled_turn_check_answers_as_the_numpy_one():
+    """2,000 turns by the borders, by marked boxes and off the grid: the same answers as the numpy form,
+    and both answers occur."""
+    costmap = _table_costmap()
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        x, y = rng.uniform(0.3, 2.7), rng.uniform(0.3, 1.7)
+        costmap.mark_polygon(np.array([[x, y], [x + 0.05, y], [x + 0.05, y + 0.05], [x, y + 0.05]]))
+    answers = []
+    for _ in range(2000):
+        pose = Pose2D(rng.uniform(-0.05, 3.05), rng.uniform(-0.05, 2.05), rng.uniform(-math.pi, math.pi))
+        angle = rng.choice([rng.uniform(-math.pi, math.pi), rng.uniform(-0.2, 0.2), 0.0])
+        got = turn_free(costmap, pose, angle)
+        assert got == _turn_free_numpy(costmap, pose, angle), (pose, angle)
+        answers.append(got)
+    assert 200 < sum(answers) < 1800
+
+
 def _first_fetch(env) -> int:
     """The first valid fetch action."""
     lay = env.unwrapped.actions

@@ -14,7 +14,7 @@ def test_json_holds_the_figures_the_table_prints(tmp_path):
     out = tmp_path / "sub" / "faults.json"
     done = subprocess.run(
         [sys.executable, "-m", "benchmarks.bench_faults", "--episodes", "1", "--workers", "1",
-         "--policies", "greedy", "--sensors", "default", "--only", "none", "--json", str(out)],
+         "--policies", "greedy", "--sensors", "default", "--only", "none", "--seed", "2100", "--json", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
     figures = figures_from_json(json.loads(out.read_text(encoding="utf-8")))
     by_name = {f.name: f for f in figures}
@@ -24,6 +24,7 @@ def test_json_holds_the_figures_the_table_prints(tmp_path):
     # the printed table and the file agree
     assert f"| {score.name} | {score.value:.4g} points |" in done.stdout
     assert f"figures: {out}" in done.stdout
+    assert "1 seeds from 2100 per condition" in done.stdout  # --seed: the first seed
 
 
 def test_the_contact_watch_counts_the_periods_the_robots_touch():

@@ -58,8 +58,9 @@ def test_bench_env_times_an_id_with_config_overrides_and_names_a_bad_key(tmp_pat
 
     good = tmp_path / "coarse.yaml"
     good.write_text("executor:\n  control_rate: 10\n")
-    figures = bench_env.run(1, ("EurobotMissionFast-v0",), config=str(good))
+    figures = bench_env.run(1, ("EurobotMissionFast-v0",), config=str(good), first_seed=41_000)
     assert len(figures) == 6
+    assert figures[0].note.startswith("1 seeds from 41000;")
     assert all(f.name.startswith(f"EurobotMissionFast-v0 (config {good}), ") for f in figures)
     assert all(f.target is None for f in figures)  # the targets are the registered ids'
     assert "mean score" in figures[0].note
