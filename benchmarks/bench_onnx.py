@@ -12,7 +12,9 @@ PyTorch's ``policies.make("ppo:PATH")`` and through onnxruntime), each
 decision timed alone, the order of the four reversed on every other
 observation, after a warm-up of 100 decisions each; all on one thread
 (``torch.set_num_threads(1)`` as ``python -m evaluate`` sets it; the ONNX
-session's own setting). Prints the mean, median and 99th percentile of a
+session's own setting). A PyTorch policy's decision runs its actor as a
+TorchScript trace (:meth:`policies.learned.MaskablePPOPolicy.logits`: the
+same logits as the modules, bit for bit). Prints the mean, median and 99th percentile of a
 decision [us] for each, the speed-ups, and for each network the parity over
 those observations plus as many random ones in the observation space: the
 largest absolute difference of a logit on each (target 1e-5 on the matches'
@@ -167,11 +169,11 @@ def run(decisions: int = 2000) -> list[Figure]:
     slot_name = f"{SLOT_MODEL}, the shipped selector"
     return [
         *latency_figures("MLP onnxruntime", us["onnx"], f"{MODEL}; {where}; selector {size_kb:.0f} KiB"),
-        *latency_figures("MLP PyTorch (MaskablePPO predict)", us["torch"], f"{MODEL}, 1 thread"),
+        *latency_figures("MLP PyTorch (MaskablePPO predict)", us["torch"], f"{MODEL}, 1 thread, its actor traced"),
         Figure("MLP speed-up of onnxruntime (mean)", mean["torch"] / mean["onnx"], "x",
                note=f"p99: {p99['torch'] / p99['onnx']:.1f}x"),
         *latency_figures("slot onnxruntime", us["slot onnx"], f"{slot_name}; selector {slot_kb:.0f} KiB"),
-        *latency_figures("slot PyTorch (MaskablePPO predict)", us["slot torch"], f"{slot_name}, 1 thread"),
+        *latency_figures("slot PyTorch (MaskablePPO predict)", us["slot torch"], f"{slot_name}, 1 thread, its actor traced"),
         Figure("slot speed-up of onnxruntime (mean)", mean["slot torch"] / mean["slot onnx"], "x",
                note=f"p99: {p99['slot torch'] / p99['slot onnx']:.1f}x"),
         *parity_figures("MLP", mlp_parity, n, len(all_obs)),

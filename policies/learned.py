@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,12 @@ class MaskablePPOPolicy:
         self.metadata = dict(metadata or {})
         self.observation_space = network.observation_space
         self.action_space = network.action_space
+        self._actor: Any = None  # the traced actor of one observation (built at the first call)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_actor"] = None  # a traced module does not pickle; a copy traces its own
+        return state
 
     def predict(
         self,
@@ -52,7 +59,15 @@ class MaskablePPOPolicy:
         return self.network.predict(observation, state, episode_start, deterministic, action_masks=action_masks)
 
     def logits(self, observation: np.ndarray) -> np.ndarray:
-        """The actor's action logits for one flat observation, unmasked (float32)."""
+        """The actor's action logits for one flat observation, unmasked (float32).
+
+        The actor (features, extractor, action net) runs as a TorchScript
+        trace of itself, built at the first call: the same operations on the
+        same weights, so the same logits bit for bit, without the Python
+        overhead of each module and operation (the slot network's decision
+        in about half the time). A network the tracer cannot follow runs as
+        it is.
+        """
         import torch
 
         net = self.network
@@ -60,7 +75,10 @@ class MaskablePPOPolicy:
             x = torch.as_tensor(np.asarray(observation, dtype=np.float32)[None])
             if not net.share_features_extractor:  # SB3's own path (the actor's extractor apart)
                 return net.get_distribution(x).distribution.logits[0].numpy()
-            return net.action_net(net.mlp_extractor.forward_actor(net.extract_features(x)))[0].numpy()
+            actor = self._actor
+            if actor is None:
+                actor = self._actor = _trace_actor(net, x)
+            return actor(x)[0].numpy()
 
     def choose(self, observation: np.ndarray, action_masks: np.ndarray | None = None) -> int:
         """The deterministic choice for one observation: the valid action of the highest logit.
@@ -100,6 +118,38 @@ class MaskablePPOPolicy:
         if type(net.mlp_extractor) is SlotNetwork:
             return [net.mlp_extractor, net.action_net]
         return [*net.mlp_extractor.policy_net, net.action_net]
+
+
+def _actor_of(net: Any) -> Any:
+    """The module observation -> action logits of a MaskableActorCriticPolicy ``net`` that shares its extractor."""
+    import torch
+
+    class Actor(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.net.action_net(self.net.mlp_extractor.forward_actor(self.net.extract_features(x)))
+
+    return Actor().eval()
+
+
+def _trace_actor(net: Any, example: Any) -> Any:
+    """The actor of ``net`` traced on ``example`` (one observation), or the module itself if tracing fails."""
+    import torch
+
+    actor = _actor_of(net)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            # recent torch releases mark torch.jit deprecated (in favour of torch.compile, which needs a C++
+            # compiler at run time, or torch.export); the trace still runs the same kernels, and a
+            # torch without it falls back to the modules below
+            warnings.simplefilter("ignore", DeprecationWarning)
+            example = example.clone()  # a tensor made in inference mode cannot be traced with
+            return torch.jit.trace(actor, example, check_trace=False)
+    except Exception:  # noqa: BLE001 - any failure to trace leaves the eager module, which gives the same logits
+        return actor
 
 
 def check_spaces(policy: Any, observation_space: Any, action_space: Any, name: str) -> None:

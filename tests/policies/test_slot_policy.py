@@ -113,3 +113,34 @@ def test_the_shipped_selector_is_a_slot_policy_that_plays_valid_actions(env):
         action, _ = policy.predict(obs, action_masks=mask)
         assert mask[int(action)]
         obs, *_ = env.step(int(action))
+
+
+@pytest.mark.parametrize("spec", ["ppo:ppo_slot", "ppo:ppo_fast"])
+def test_the_traced_actor_gives_the_eager_logits_bit_for_bit(env, spec, monkeypatch):
+    """One observation's logits come from a TorchScript trace of the actor: the same floats as the
+    modules run one by one, also in a pickled copy, and when tracing fails (the modules then run)."""
+    import copy
+    import pickle
+
+    from policies.learned import _actor_of
+
+    policy = policies.make(spec, env)
+    eager = _actor_of(policy.network)
+    observations = [obs for obs, _ in _observations(env, n_matches=1)]
+    with torch.inference_mode():
+        expected = [eager(torch.as_tensor(obs[None]))[0].numpy() for obs in observations]
+    for _ in range(2):  # past TorchScript's profiling runs too
+        for obs, want in zip(observations, expected):
+            np.testing.assert_array_equal(policy.logits(obs), want)
+    assert isinstance(policy._actor, torch.jit.ScriptModule)
+    for twin in (pickle.loads(pickle.dumps(policy)), copy.deepcopy(policy)):
+        assert twin._actor is None
+        np.testing.assert_array_equal(twin.logits(observations[0]), expected[0])
+
+    def no_trace(*args, **kwargs):
+        raise RuntimeError("cannot trace")
+
+    monkeypatch.setattr(torch.jit, "trace", no_trace)
+    untraced = policies.make(spec, env)
+    np.testing.assert_array_equal(untraced.logits(observations[-1]), expected[-1])
+    assert not isinstance(untraced._actor, torch.jit.ScriptModule)
