@@ -15,7 +15,7 @@ own fault-free reference. Per condition and policy: mean score, the worst
 seed, the ratio to the fault-free mean of the same sensor and policy,
 contacts with the opponent robot per match against fault-free (contact
 starts; for the faulty opponents also the share of the match the two
-footprints are in contact, and how much of that our robot spends by a wall),
+footprints are in contact, and how much of that our robot spends by a wall and in a nest),
 localization error, options failed, crashes and NaN. Targets: each LiDAR fault alone and
 all four together keep at least 90 % of the fault-free mean score, a ramming
 opponent at least 50 %; under LiDAR faults and faulty opponents the robot
@@ -121,7 +121,7 @@ def episode(job: tuple[str, str, str, int]) -> dict:
         out.update(score=float(info["score"]), failed=failed, contacts=int(sim.world.contacts[ContactKind.ROBOT_ROBOT]),
                    errors=np.asarray(sim.stats.localization_errors), kidnaps=list(sim.faults.kidnapped_at))
         if touching is not None:
-            out["touching"] = touching  # control periods: all, in contact, in contact by a wall
+            out["touching"] = touching  # control periods: all, in contact, ... by a wall, ... in a nest
     except Exception:  # a crash is a result here
         out.update(crashed=True, error=traceback.format_exc(), score=math.nan, failed=0, contacts=0,
                    errors=np.zeros(0), kidnaps=[])
@@ -146,9 +146,13 @@ def robots_touch(world, team) -> bool:
 def _watch_contact(sim) -> list[int]:
     """Count, every control period from now on (a tick observer, which reads only), whether the two
     robots touch (:func:`robots_touch`) and, if so, whether our robot's centre is within
-    :data:`WALL_NEAR` of a wall: [periods, in contact, in contact by a wall]."""
-    counts = [0, 0, 0]
+    :data:`WALL_NEAR` of a wall and whether it lies in a nest (either team's: the pockets between a
+    side border and the granary): [periods, in contact, in contact by a wall, in contact in a nest]."""
+    from eurobot_gym import rules
+
+    counts = [0, 0, 0, 0]
     world, team, costmap = sim.world, sim.team, sim.navigator.costmap
+    nests = tuple(rules.NESTS.values())
 
     def observe(_messages) -> None:
         counts[0] += 1
@@ -156,6 +160,7 @@ def _watch_contact(sim) -> list[int]:
             counts[1] += 1
             p = world.robot_pose(team)
             counts[2] += int(costmap.static_clearance_at(p.x, p.y) < WALL_NEAR)
+            counts[3] += int(any(n.contains(p.x, p.y) for n in nests))
 
     sim.tick_observers.append(observe)
     return counts
@@ -268,10 +273,10 @@ def summarise(results: list[dict], sensor: str, name: str, policy: str, referenc
         note += f"; kidnap recovered within 5 s in {kidnap_ok}/{kidnap_n} (median {np.median(rec_times):.1f} s)"
     watched = [r["touching"] for r in rs if "touching" in r]
     if watched:
-        periods, touching, by_wall = (sum(w[i] for w in watched) for i in range(3))
+        periods, touching, by_wall, in_nest = (sum(w[i] for w in watched) for i in range(4))
         note += (f"; in contact {100 * touching / max(periods, 1):.0f} % of the match (footprints within "
                  f"{CONTACT_GAP * 1000:.0f} mm), {100 * by_wall / max(touching, 1):.0f} % of that with our robot "
-                 f"by a wall")
+                 f"by a wall, {100 * in_nest / max(touching, 1):.0f} % in a nest")
     crashed = [r for r in rs if r["crashed"]]
     if crashed:
         note += f"; first crash (seed {crashed[0]['seed']}): {crashed[0]['error'].strip().splitlines()[-1]}"

@@ -44,10 +44,10 @@ def test_the_contact_watch_counts_the_periods_the_robots_touch():
         while not done:  # scan in place: the rammer comes to the robot; without it, nothing does
             _, _, term, trunc, _ = env.step(lay.scan)
             done = term or trunc
-        periods, touching, by_wall = counts
+        periods, touching, by_wall, in_nest = counts
         assert periods == round(100.0 / env.unwrapped.sim.config.executor.control_period)
-        # the robot scans in its nest, its centre 0.15 m from the border: every touch is by a wall
-        assert (touching > 0) is touches and by_wall == touching
+        # the robot scans in its nest, its centre 0.15 m from the border: every touch is by a wall, in a nest
+        assert (touching > 0) is touches and by_wall == touching and in_nest == touching
 
 
 def test_the_contact_watch_counts_no_wall_nearer_than_the_robot_is(monkeypatch):
@@ -66,4 +66,4 @@ def test_the_contact_watch_counts_no_wall_nearer_than_the_robot_is(monkeypatch):
     while not done:
         _, _, term, trunc, _ = env.step(env.unwrapped.actions.scan)
         done = term or trunc
-    assert counts[1] > 0 and counts[2] == 0
+    assert counts[1] > 0 and counts[2] == 0 and counts[3] == counts[1]  # still in its nest
