@@ -144,13 +144,29 @@ def _opponent_points(points: np.ndarray) -> np.ndarray:
     are left out)."""
     if len(points) < 2:
         return points
-    d2 = (points[:, None, 0] - points[None, :, 0]) ** 2 + (points[:, None, 1] - points[None, :, 1]) ** 2
-    near = d2 <= _OPPONENT_SPAN * _OPPONENT_SPAN
-    counts = near.sum(axis=1)
-    k = int(np.argmax(counts))
-    if counts[k] == len(points):
+    k, count = _densest_point_k(points, _OPPONENT_SPAN * _OPPONENT_SPAN)
+    if count == len(points):
         return points
-    return points[near[k]]
+    dx, dy = points[:, 0] - points[k, 0], points[:, 1] - points[k, 1]
+    return points[dx * dx + dy * dy <= _OPPONENT_SPAN * _OPPONENT_SPAN]
+
+
+@numba.njit(cache=True)
+def _densest_point_k(points, r2):
+    """The index of the point (N, 2) with the most points (itself included) within squared
+    distance ``r2`` (the first of equals) and that count."""
+    n = points.shape[0]
+    best, best_count = 0, -1
+    for i in range(n):
+        count = 0
+        for j in range(n):
+            dx = points[i, 0] - points[j, 0]
+            dy = points[i, 1] - points[j, 1]
+            if dx * dx + dy * dy <= r2:
+                count += 1
+        if count > best_count:
+            best, best_count = i, count
+    return best, best_count
 
 
 @functools.cache

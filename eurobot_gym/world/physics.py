@@ -377,6 +377,7 @@ class _Robot:
         self.carried: list[int] = []
         self.pose: Pose2D | None = None  # true pose, cached until the next physics step
         self.footprint: np.ndarray | None = None  # corners, likewise
+        self.twist: Twist2D | None = None  # true body-frame velocity, likewise
 
 
 def _weakly(world: "TableWorld", method: str) -> Callable[[pymunk.Arbiter, pymunk.Space, Any], None]:
@@ -662,7 +663,7 @@ class TableWorld:
         if crates_moved:  # else every crate slept through the steps: the positions read before still hold
             self._crate_cache = None
         for r in self._robot_list:
-            r.pose = r.footprint = None
+            r.pose = r.footprint = r.twist = None
 
     # --- ground truth ---
     def _robot(self, team: Team) -> _Robot:
@@ -684,11 +685,16 @@ class TableWorld:
         return pose
 
     def robot_twist(self, team: Team) -> Twist2D:
-        """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s])."""
-        b = self._robot(team).body
-        angle = _ANGLE(b)
-        vx, vy = _VELOCITY(b)
-        return Twist2D(vx * math.cos(angle) + vy * math.sin(angle), _ANGULAR_VELOCITY(b))
+        """The robot's true body-frame velocity (forward [m/s], yaw rate [rad/s]; cached until the
+        next physics step)."""
+        r = self._robot(team)
+        twist = r.twist
+        if twist is None:
+            b = r.body
+            angle = _ANGLE(b)
+            vx, vy = _VELOCITY(b)
+            twist = r.twist = Twist2D(vx * math.cos(angle) + vy * math.sin(angle), _ANGULAR_VELOCITY(b))
+        return twist
 
     def robot_footprint(self, team: Team) -> np.ndarray:
         """The robot's footprint corners in the map frame, (4, 2) [m] (do not modify)."""
@@ -720,7 +726,7 @@ class TableWorld:
         self._base[r.row, 3:5] = 0.0
         self._space.reindex_shapes_for_body(r.body)
         for robot in self._robot_list:
-            robot.pose = robot.footprint = None
+            robot.pose = robot.footprint = robot.twist = None
 
     def is_busy(self, team: Team) -> bool:
         """Whether the robot's gripper is in the middle of a manipulation."""

@@ -340,3 +340,29 @@ def test_evade_mask_radius_is_checked():
     with pytest.raises(ConfigError, match=r"executor\.recovery\.evade_mask_radius"):
         make_config({"executor": {"recovery": {"evade_mask_radius": -0.1}}})
     assert make_config({"executor": {"recovery": {"evade_mask_radius": 0}}}).executor.recovery.evade_mask_radius == 0
+
+
+def test_the_opponents_points_are_those_near_the_densest_one_as_numpy_picks_them():
+    """The opponent in a scan's off-map points: those within 0.45 m of the point with the most such
+    neighbours (the first of equals), as the numpy form picks them, on clusters with strays."""
+    from eurobot_gym.mission import _OPPONENT_SPAN, _opponent_points
+
+    def numpy_form(points):
+        d2 = (points[:, None, 0] - points[None, :, 0]) ** 2 + (points[:, None, 1] - points[None, :, 1]) ** 2
+        near = d2 <= _OPPONENT_SPAN * _OPPONENT_SPAN
+        counts = near.sum(axis=1)
+        k = int(np.argmax(counts))
+        return points if counts[k] == len(points) else points[near[k]]
+
+    rng = np.random.default_rng(3)
+    whole = 0
+    for _ in range(300):
+        body = rng.uniform(0.3, 2.7, 2) + rng.uniform(-0.15, 0.15, (int(rng.integers(1, 40)), 2))
+        strays = rng.uniform(0.0, 3.0, (int(rng.integers(0, 6)), 2))
+        points = rng.permutation(np.vstack((body, strays)))
+        got, want = _opponent_points(points), numpy_form(points)
+        np.testing.assert_array_equal(got, want)
+        whole += got is points
+    assert 0 < whole < 300  # both cases occur: all points the opponent's, and strays left out
+    one = np.array([[1.0, 1.0]])
+    assert _opponent_points(one) is one

@@ -337,3 +337,25 @@ def test_crate_positions_read_from_chipmunk_memory_are_pymunks(monkeypatch):
     w = TableWorld()
     assert np.array_equal(w.crate_positions()[1], [tuple(w._crate_bodies[i].position) for i in sorted(w._crate_bodies)])
 
+
+
+def test_the_true_twist_is_read_afresh_after_every_step_and_a_teleport():
+    """robot_twist is kept between physics steps: it follows the body through a start, a
+    steady drive and a stop, and reads zero once the robot is teleported."""
+    from nav_core.geometry import Pose2D
+
+    w = TableWorld()
+    w.set_command(Team.BLUE, Twist2D(0.5, 0.0))
+    speeds = []
+    for _ in range(12):
+        w.step(0.05)
+        twist = w.robot_twist(Team.BLUE)
+        assert twist is w.robot_twist(Team.BLUE)  # the same reading until the next step
+        speeds.append(twist.v)
+    assert speeds[0] < speeds[3] and speeds[-1] == pytest.approx(0.5, abs=1e-6)
+    w.teleport(Team.BLUE, Pose2D(1.5, 1.0, 0.0))
+    assert w.robot_twist(Team.BLUE) == Twist2D(0.0, 0.0)
+    w.set_command(Team.BLUE, Twist2D(0.0, 0.0))
+    for _ in range(10):
+        w.step(0.05)
+    assert w.robot_twist(Team.BLUE).v == pytest.approx(0.0, abs=1e-9)
