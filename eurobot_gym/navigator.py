@@ -51,7 +51,7 @@ from nav_core.collision_monitor import CollisionMonitor
 from nav_core.control import ControlStatus, RegulatedPurePursuit
 from nav_core.costmap import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, Costmap
 from nav_core.geometry import Pose2D, Twist2D, outline_points, pad_convex_polygon, wrap_angle
-from nav_core.kernels import cell_values
+from nav_core.kernels import cell_values, inside_polygon_k
 from nav_core.laser import LaserScan
 from nav_core.obstacle_layer import ObstacleLayer
 from nav_core.params import NavConfig
@@ -138,17 +138,25 @@ def _any_lethal(costmap: Costmap, pose: Pose2D, points_robot: np.ndarray) -> boo
 def _any_lethal_k(costs, pts, px, py, c, s, ox, oy, res, lethal):
     """:func:`_any_lethal` on the costs (H, W): each point to the map frame as :func:`_to_map` moves it,
     to its cell as ``world_to_grid_array`` (floor of the offset over the resolution)."""
-    h, w = costs.shape
     for k in range(pts.shape[0]):
-        x = px + c * pts[k, 0] - s * pts[k, 1]
-        y = py + s * pts[k, 0] + c * pts[k, 1]
-        fx = math.floor((x - ox) / res)
-        fy = math.floor((y - oy) / res)
-        if not (0 <= fx < w and 0 <= fy < h):
-            return True
-        if costs[int(fy), int(fx)] >= lethal:
+        if _lethal_at_k(costs, pts[k, 0], pts[k, 1], px, py, c, s, ox, oy, res, lethal):
             return True
     return False
+
+
+@numba.njit(cache=True, inline="always")
+def _lethal_at_k(costs, x, y, px, py, c, s, ox, oy, res, lethal):
+    """Whether the robot-frame point (x, y) [m], the robot at (px, py) heading (c, s), lies on a
+    lethal (or unknown) cell of ``costs`` or off the grid: to the map frame as :func:`_to_map`
+    moves it, to its cell as ``world_to_grid_array`` (floor of the offset over the resolution)."""
+    h, w = costs.shape
+    mx = px + c * x - s * y
+    my = py + s * x + c * y
+    fx = math.floor((mx - ox) / res)
+    fy = math.floor((my - oy) / res)
+    if not (0 <= fx < w and 0 <= fy < h):
+        return True
+    return costs[int(fy), int(fx)] >= lethal
 
 
 def _to_map(pose: Pose2D, points_robot: np.ndarray) -> np.ndarray:
@@ -252,30 +260,12 @@ def _turn_hits_k(costs, samples, rc, rs, grown, px, py, c, s, ox, oy, res, letha
     (:func:`nav_core.geometry.points_in_polygon`'s even-odd rule and arithmetic) touches the
     robot already and is left out; any other on a lethal cell or off the grid (as
     :func:`_any_lethal_k` places it) is a hit."""
-    h, w = costs.shape
-    m = grown.shape[0]
     for i in range(rc.shape[0]):
         ci, si = rc[i], rs[i]
         for j in range(samples.shape[0]):
             x = ci * samples[j, 0] - si * samples[j, 1]
             y = si * samples[j, 0] + ci * samples[j, 1]
-            inside = False
-            for k in range(m):
-                ax, ay = grown[k, 0], grown[k, 1]
-                bx, by = grown[(k + 1) % m, 0], grown[(k + 1) % m, 1]
-                if ay == by:
-                    continue
-                if (ay > y) != (by > y) and x < ax + (y - ay) * ((bx - ax) / (by - ay)):
-                    inside = not inside
-            if inside:
-                continue
-            mx = px + c * x - s * y
-            my = py + s * x + c * y
-            fx = math.floor((mx - ox) / res)
-            fy = math.floor((my - oy) / res)
-            if not (0 <= fx < w and 0 <= fy < h):
-                return True
-            if costs[int(fy), int(fx)] >= lethal:
+            if not inside_polygon_k(grown, x, y) and _lethal_at_k(costs, x, y, px, py, c, s, ox, oy, res, lethal):
                 return True
     return False
 

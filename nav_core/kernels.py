@@ -7,7 +7,26 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["cell_values", "py_hypot", "wrap_angle_k"]
+__all__ = ["cell_values", "inside_polygon_k", "py_hypot", "wrap_angle_k"]
+
+
+@numba.njit(cache=True, inline="always")
+def inside_polygon_k(poly, x, y):
+    """Whether (x, y) lies inside the closed polygon ((M, 2) vertices), by the even-odd rule: the
+    arithmetic of :func:`nav_core.geometry.points_in_polygon` for one point (a horizontal edge
+    never crosses the horizontal ray)."""
+    m = poly.shape[0]
+    odd = False
+    for k in range(m):
+        ax = poly[k, 0]
+        ay = poly[k, 1]
+        bx = poly[(k + 1) % m, 0]
+        by = poly[(k + 1) % m, 1]
+        if ay == by:
+            continue
+        if (ay > y) != (by > y) and x < ax + (y - ay) * ((bx - ax) / (by - ay)):
+            odd = not odd
+    return odd
 
 
 @numba.njit(cache=True, inline="always")

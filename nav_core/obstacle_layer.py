@@ -64,6 +64,7 @@ from .config import ConfigError, require_non_negative, require_positive, require
 from .costmap import LETHAL_OBSTACLE, Costmap
 from .grid import _polygon_window
 from .geometry import Pose2D
+from .kernels import inside_polygon_k
 from .laser import LaserScan
 from .traversal import CLIP_MARGIN, clip_segment, ray_buffer_size, walk_ray, walk_ray_clipped
 
@@ -455,17 +456,7 @@ def _obstacle_returns(ranges, angles, valid, sx, sy, mark_lo, mark_hi, beyond, o
         elif nv > 0 and dx * dx + dy * dy <= footprint_reach * footprint_reach:
             qx = c * dx + s * dy
             qy = -s * dx + c * dy
-            odd = False
-            for v in range(nv):
-                ax = footprint[v, 0]
-                ay = footprint[v, 1]
-                bx = footprint[(v + 1) % nv, 0]
-                by = footprint[(v + 1) % nv, 1]
-                if ay == by:
-                    continue
-                if (ay > qy) != (by > qy) and qx < ax + (qy - ay) * ((bx - ax) / (by - ay)):
-                    odd = not odd
-            if odd:
+            if inside_polygon_k(footprint, qx, qy):
                 continue
         px[m] = x
         py[m] = y
