@@ -1,13 +1,20 @@
-"""Benchmark of the particle-filter localizer on the scripted 100 s table tour.
+"""Benchmark of the particle-filter localizer on scripted 100 s table tours.
 
 Run from the repository root::
 
     .venv/bin/python -m benchmarks.bench_localization
 
-Prints, with the seeds fixed: tracking RMSE over the tour, kidnapped-robot
-recovery times over 10 seeded trials, and the time of one filter update at
-500 particles and 60 beams next to a plain-numpy implementation of the same
-update. Prints figures; asserts nothing.
+Prints, with the seeds fixed: tracking RMSE over the main tour and over five
+more noise draws of it; the worst tracking RMSE of five different tours
+(those of ``bench_slam``: loop, reverse-fast, figure-eight, back-and-forth,
+random) under each of the three LiDAR models of
+:data:`~benchmarks.support.table_sim.LIDAR_MODELS` (the project's 1 cm
+sensor, 1.5 cm with a 1 % range scale error, an RPLIDAR A2-class unit
+reading 1 % long), the filter's configuration as the env uses it (no range
+calibration); kidnapped-robot recovery times over 10 seeded trials on each
+model; and the time of one filter update at 500 particles and 60 beams next
+to a plain-numpy implementation of the same update. Prints figures; asserts
+nothing.
 """
 
 from __future__ import annotations
@@ -25,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.support.report import Figure
-from benchmarks.support.table_sim import LidarModel, OdometryNoise, TourSample, scripted_tour
+from benchmarks.support.table_sim import (LIDAR_MODELS, LidarModel, OdometryNoise, TourSample, benchmark_tours,
+                                          scripted_tour, tour_samples)
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, angle_diff
 from nav_core.grid import OccupancyGrid
@@ -43,6 +51,8 @@ TOUR_SEED = 2026
 FILTER_SEED = 7
 KIDNAP_SEEDS = tuple(range(100, 110))
 EXTRA_TOUR_SEEDS = tuple(range(1, 6))  # tracking on other odometry/LiDAR noise draws
+MATRIX_TOUR_SEED = 7  # benchmark_tours' random tour (bench_slam's)
+MATRIX_SEED = 4000  # the odometry and LiDAR draws of tour k under model m: MATRIX_SEED + 100 k + m
 MAP_RESOLUTION = 0.01  # [m]: cell edges fall on the table's walls and the granary
 MAP_MARGIN = 0.05  # [m]: the borders are rasterised where they stand
 RECOVERY_ERROR = 0.05  # [m]
@@ -115,13 +125,14 @@ def kidnap_destination(pose: Pose2D, rng: np.random.Generator) -> Pose2D:
             return Pose2D(x, y, rng.uniform(-math.pi, math.pi))
 
 
-def run_kidnap(grid: OccupancyGrid, seed: int) -> KidnapResult:
-    """Track from the start, get carried away unseen, and time the recovery."""
+def run_kidnap(grid: OccupancyGrid, seed: int, lidar: LidarModel | None = None) -> KidnapResult:
+    """Track from the start, get carried away unseen, and time the recovery (``lidar``: the
+    scans' model, by default the project's 1 cm sensor)."""
     rng = np.random.default_rng(seed)
     t_kidnap = float(np.round(rng.uniform(15.0, 60.0), 1))
     before = scripted_tour(np.random.default_rng(0), duration=t_kidnap)[-1].true_pose
     target = kidnap_destination(before, rng)
-    samples = scripted_tour(rng, duration=t_kidnap + RECOVERY_WINDOW, kidnap=(t_kidnap, target))
+    samples = scripted_tour(rng, duration=t_kidnap + RECOVERY_WINDOW, kidnap=(t_kidnap, target), lidar=lidar)
     pf = ParticleFilter(grid, AmclConfig(), rng)
     pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
     below_since = None
@@ -286,6 +297,9 @@ class Measurements:
     track: TrackingResult  # the main tour
     others: list[TrackingResult]  # the tours of EXTRA_TOUR_SEEDS
     kidnaps: list[KidnapResult]
+    # per LiDAR model of LIDAR_MODELS: (tour name, tracking) for each of benchmark_tours, and the kidnaps
+    matrix: dict[str, list[tuple[str, TrackingResult]]]
+    model_kidnaps: dict[str, list[KidnapResult]]
 
 
 def measure(repeats: int = 300) -> Measurements:
@@ -300,7 +314,23 @@ def measure(repeats: int = 300) -> Measurements:
     others = [run_tracking(grid, scripted_tour(np.random.default_rng(seed)), FILTER_SEED + seed)
               for seed in EXTRA_TOUR_SEEDS]
     kidnaps = [run_kidnap(grid, seed) for seed in KIDNAP_SEEDS]
-    return Measurements(compile_s, timing, track, others, kidnaps)
+    matrix: dict[str, list[tuple[str, TrackingResult]]] = {}
+    model_kidnaps: dict[str, list[KidnapResult]] = {}
+    for m, (name, lidar) in enumerate(LIDAR_MODELS.items()):
+        matrix[name] = [(tour.name, run_tracking(grid, tour_samples(tour, lidar, MATRIX_SEED + 100 * k + m),
+                                                 FILTER_SEED + 100 * k + m))
+                        for k, tour in enumerate(benchmark_tours(MATRIX_TOUR_SEED))]
+        # the 1 cm model's scans are the default's, draw for draw: its trials are the main ones
+        model_kidnaps[name] = kidnaps if lidar == LidarModel() else [run_kidnap(grid, seed, lidar)
+                                                                     for seed in KIDNAP_SEEDS]
+    return Measurements(compile_s, timing, track, others, kidnaps, matrix, model_kidnaps)
+
+
+def worst_tracking(runs: list[tuple[str, TrackingResult]]) -> tuple[tuple[str, TrackingResult], float, float]:
+    """The run of the worst position RMSE (tour name, result), the worst yaw RMSE [rad] and the
+    largest position error [m] over ``runs``."""
+    worst = max(runs, key=lambda r: r[1].rmse_xy)
+    return worst, max(r.rmse_yaw for _, r in runs), max(r.max_xy for _, r in runs)
 
 
 def run() -> list[Figure]:
@@ -323,6 +353,19 @@ def run() -> list[Figure]:
     ]
     if rec:
         figures.append(Figure("PF kidnap recovery, max", max(rec), "s", 5.0, note=f"median {np.median(rec):.1f} s"))
+    for name, runs in m.matrix.items():
+        (tour, worst), yaw, largest = worst_tracking(runs)
+        figures += [
+            Figure(f"PF tracking RMSE position, worst of {len(runs)} tours, {name}", worst.rmse_xy * 100, "cm", 1.5,
+                   note=f"{tour}; mean of the tours {np.mean([r.rmse_xy for _, r in runs]) * 100:.2f} cm; "
+                        f"largest error {largest * 100:.2f} cm"),
+            Figure(f"PF tracking RMSE yaw, worst of {len(runs)} tours, {name}", math.degrees(yaw), "deg", 1.0),
+        ]
+        trials = m.model_kidnaps[name]
+        times = [k.recovery for k in trials]
+        figures.append(Figure(f"PF kidnap recovered within 5 s, {name}", float(sum(t <= 5.0 for t in times)),
+                              "trials", 9.0, higher_is_better=True,
+                              note=f"of {len(trials)}; median {np.median(times):.1f} s, max {max(times):.1f} s"))
     figures += [
         Figure("PF update, 500 particles, 60 beams", timing["median"] * 1e3, "ms", 1.0,
                note=f"p90 {timing['p90'] * 1e3:.3f} ms; {timing['reference'] / timing['median']:.1f}x "
@@ -348,30 +391,39 @@ def main() -> None:
     print(f"odometry alone over the tour: up to {track.odom_drift_xy * 100:.1f} cm and "
           f"{math.degrees(track.odom_drift_yaw):.1f} deg off")
     print()
-    print(f"{'metric':<44} {'value':>12} {'target':>10}")
-    print("-" * 68)
-    print(f"{'tracking RMSE position [cm]':<44} {track.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
-    print(f"{'tracking RMSE yaw [deg]':<44} {math.degrees(track.rmse_yaw):>12.2f} {'<= 1.0':>10}")
-    print(f"{'tracking max position error [cm]':<44} {track.max_xy * 100:>12.2f} {'':>10}")
+    print(f"{'metric':<56} {'value':>12} {'target':>10}")
+    print("-" * 80)
+    print(f"{'tracking RMSE position [cm]':<56} {track.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
+    print(f"{'tracking RMSE yaw [deg]':<56} {math.degrees(track.rmse_yaw):>12.2f} {'<= 1.0':>10}")
+    print(f"{'tracking max position error [cm]':<56} {track.max_xy * 100:>12.2f} {'':>10}")
     worst = max(others, key=lambda r: r.rmse_xy)
     seeds = f"{EXTRA_TOUR_SEEDS[0]}-{EXTRA_TOUR_SEEDS[-1]}"
-    print(f"{f'  worst of tour seeds {seeds}: position [cm]':<44} {worst.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
-    print(f"{f'  worst of tour seeds {seeds}: yaw [deg]':<44} "
+    print(f"{f'  worst of tour seeds {seeds}: position [cm]':<56} {worst.rmse_xy * 100:>12.2f} {'<= 1.5':>10}")
+    print(f"{f'  worst of tour seeds {seeds}: yaw [deg]':<56} "
           f"{math.degrees(max(r.rmse_yaw for r in others)):>12.2f} {'<= 1.0':>10}")
-    print(f"{'filter updates / scans':<44} {f'{track.updates} / {track.samples}':>12} {'':>10}")
-    print(f"{'kidnap recovered within 5 s [trials]':<44} {f'{len(ok)} / {len(kidnaps)}':>12} {'>= 9 / 10':>10}")
+    print(f"{'filter updates / scans':<56} {f'{track.updates} / {track.samples}':>12} {'':>10}")
+    for name, runs in m.matrix.items():
+        (tour, worst), yaw, largest = worst_tracking(runs)
+        print(f"{f'  {name}, worst of {len(runs)} tours: position [cm]':<56} {worst.rmse_xy * 100:>12.2f} "
+              f"{'<= 1.5':>10}  {tour}; largest error {largest * 100:.2f} cm")
+        print(f"{f'  {name}, worst of {len(runs)} tours: yaw [deg]':<56} {math.degrees(yaw):>12.2f} {'<= 1.0':>10}")
+    print(f"{'kidnap recovered within 5 s [trials]':<56} {f'{len(ok)} / {len(kidnaps)}':>12} {'>= 9 / 10':>10}")
+    for name, trials in m.model_kidnaps.items():
+        times = [k.recovery for k in trials]
+        print(f"{f'  {name}: recovered [trials], max [s]':<56} "
+              f"{f'{sum(t <= 5.0 for t in times)} / {len(trials)}':>12} {'>= 9 / 10':>10}  max {max(times):.1f} s")
     rec = [k.recovery for k in kidnaps if math.isfinite(k.recovery)]
     if rec:
-        print(f"{'kidnap recovery median / max [s]':<44} "
+        print(f"{'kidnap recovery median / max [s]':<56} "
               f"{f'{np.median(rec):.1f} / {max(rec):.1f}':>12} {'<= 5':>10}")
-    print(f"{'update time, 500 particles, 60 beams [ms]':<44} {timing['median'] * 1e3:>12.3f} {'<= 1.0':>10}")
-    print(f"{'  90th percentile [ms]':<44} {timing['p90'] * 1e3:>12.3f} {'':>10}")
-    print(f"{'  numpy reference, same update [ms]':<44} {timing['reference'] * 1e3:>12.3f} {'':>10}")
-    print(f"{'  speed-up over the reference [x]':<44} {timing['reference'] / timing['median']:>12.1f} {'':>10}")
-    print(f"{'  numba compile, empty cache (2 updates) [ms]':<44} {compile_s * 1e3:>12.0f} {'':>10}")
-    print(f"{'  first update, numba cache loaded [ms]':<44} {timing['first_call'] * 1e3:>12.1f} {'':>10}")
+    print(f"{'update time, 500 particles, 60 beams [ms]':<56} {timing['median'] * 1e3:>12.3f} {'<= 1.0':>10}")
+    print(f"{'  90th percentile [ms]':<56} {timing['p90'] * 1e3:>12.3f} {'':>10}")
+    print(f"{'  numpy reference, same update [ms]':<56} {timing['reference'] * 1e3:>12.3f} {'':>10}")
+    print(f"{'  speed-up over the reference [x]':<56} {timing['reference'] / timing['median']:>12.1f} {'':>10}")
+    print(f"{'  numba compile, empty cache (2 updates) [ms]':<56} {compile_s * 1e3:>12.0f} {'':>10}")
+    print(f"{'  first update, numba cache loaded [ms]':<56} {timing['first_call'] * 1e3:>12.1f} {'':>10}")
     counts = f"{timing['n']:.0f} / {timing['particles']:.0f}"
-    print(f"{'  timed updates / median particles':<44} {counts:>12} {'':>10}")
+    print(f"{'  timed updates / median particles':<56} {counts:>12} {'':>10}")
     print()
     print("kidnapped-robot trials (teleport unseen by odometry, new random yaw; "
           f"recovered = error < {RECOVERY_ERROR * 100:.0f} cm held {RECOVERY_HOLD:.0f} s)")

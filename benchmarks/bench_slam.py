@@ -51,8 +51,7 @@ import numpy as np
 from scipy import ndimage
 
 from benchmarks.support.report import Figure
-from benchmarks.support.table_sim import (LidarModel, OdometryNoise, Tour, benchmark_tours, random_waypoint_tour,
-                                          scripted_tour)
+from benchmarks.support.table_sim import LIDAR_MODELS, benchmark_tours, random_waypoint_tour, tour_samples
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, wrap_angle
 from nav_core.slam import OccupancyGridSlam, SlamConfig, occupancy_iou, visible_obstacle_mask
@@ -64,11 +63,7 @@ TOUR_SEED = 7  # the random-waypoint tour's draw
 HELD_OUT_SEEDS = (11, 12, 13, 14, 15)
 HELD_OUT_SEED = 5000  # their LiDAR and odometry draws
 NUMPY_SCANS = 150  # the numpy reference is timed on this many scans of the first tour
-NOISE_MODELS: dict[str, LidarModel] = {
-    "1 cm": LidarModel(),
-    "1.5 cm + 1% scale": LidarModel.biased(sigma=0.015, range_scale=1.01),
-    "RPLIDAR A2": LidarModel.realistic(range_scale=1.01),
-}
+NOISE_MODELS = LIDAR_MODELS
 # the defaults, with the LiDAR's range scale calibrated against the odometry (off by default)
 BENCH_CONFIG = SlamConfig(range_calibration=True)
 IOU_TARGET = 0.90
@@ -315,12 +310,6 @@ class Measurements:
     numpy_short: RunResult  # the plain-numpy reference on the same scans
     first_ms: float  # the very first update of the run (numba compile or cache load)
     wall_s: float
-
-
-def tour_samples(tour: Tour, lidar: LidarModel, seed: int, duration: float = 100.0):
-    """The tour's samples under ``lidar``, odometry noise and LiDAR draws from ``seed``."""
-    return scripted_tour(np.random.default_rng(seed), duration=duration, speed=tour.speed, lidar=lidar,
-                         odometry=OdometryNoise(), waypoints=tour.waypoints)
 
 
 def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: int | None = None,

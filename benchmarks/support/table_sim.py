@@ -367,3 +367,19 @@ def scripted_tour(
         oy += n_trans * math.sin(oth + 0.5 * n_rot)
         oth = wrap_angle(oth + n_rot)
     return samples
+
+
+LIDAR_MODELS: dict[str, LidarModel] = {
+    "1 cm": LidarModel(),
+    "1.5 cm + 1% scale": LidarModel.biased(sigma=0.015, range_scale=1.01),
+    "RPLIDAR A2": LidarModel.realistic(range_scale=1.01),
+}
+"""The LiDARs the table benchmarks (SLAM, localization) report each figure for: the project's own
+(1 cm noise), a noisier one with a 1 % range scale error, and a datasheet-grade RPLIDAR A2-class unit
+(range-proportional noise, grazing dropouts, spurious and mixed-pixel returns) reading 1 % long."""
+
+
+def tour_samples(tour: Tour, lidar: LidarModel, seed: int, duration: float = 100.0) -> list[TourSample]:
+    """The tour's samples under ``lidar``, odometry noise and LiDAR draws from ``seed``."""
+    return scripted_tour(np.random.default_rng(seed), duration=duration, speed=tour.speed, lidar=lidar,
+                         odometry=OdometryNoise(), waypoints=tour.waypoints)

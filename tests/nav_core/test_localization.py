@@ -976,3 +976,19 @@ def test_mixed_poses_equal_the_array_formulation():
         want[local] = near
         got = _mixed_poses(u, 0.5, far, z, 1.2, 0.7, 3.1, 0.1, 0.1)
         assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("model", ["1.5 cm + 1% scale", "RPLIDAR A2"])
+def test_the_filter_tracks_harsher_lidars_than_the_projects_own(grid, model):
+    # the benchmark's figure-eight (turns both ways, the table's whole width) under a LiDAR with a
+    # 1 % range scale error the filter does not know of: the map fit is biased, not lost
+    from benchmarks.bench_localization import run_tracking
+    from benchmarks.support.table_sim import LIDAR_MODELS, figure_eight_tour, tour_samples
+
+    samples = tour_samples(figure_eight_tour(), LIDAR_MODELS[model], seed=5, duration=25.0)
+    result = run_tracking(grid, samples, seed=3)
+    assert result.updates > 100
+    assert result.rmse_xy < 0.015 and result.max_xy < 0.05
+    assert result.rmse_yaw < math.radians(1.0)
+    # odometry alone drifts far more over the same stretch: the scans did the work
+    assert result.odom_drift_xy > 3 * result.rmse_xy
