@@ -5,7 +5,13 @@ Run from the project root:  .venv/bin/python -m benchmarks.bench_slam_log
 Logs (shipped under tests/nav_core/data/, sources in its README): the Intel
 Research Lab (910 scans, about 500 m of driving) and the ACES building of
 the University of Texas at Austin (440 scans, about 320 m), both 180-beam
-SICK scans in their "corrected" CARMEN versions.
+SICK scans in their "corrected" CARMEN versions, on which the replay's
+building configuration was chosen; and two held-out logs of buildings with
+published relations, nothing chosen on them, 360-beam scans: MIT's CSAIL
+building (406 scans, about 380 m) and Freiburg's building 079 (4 791 scans,
+about 420 m). For the held-out logs ``run()`` also prints the relation error
+with the reference's own increments as odometry (``--noise-scale 0``): the
+two scan matchers' disagreement alone, where the loops close as they should.
 
 What the figures are measured against, and what they are not. Kümmerle et
 al. (2009) published ground-truth *relations* for these buildings (relative
@@ -68,7 +74,11 @@ DATA = Path(__file__).resolve().parent.parent / "tests" / "nav_core" / "data"
 LOGS = {
     "intel": DATA / "intel-lab-corrected-flaser.log.gz",
     "aces": DATA / "aces-corrected-flaser.log.gz",
+    "csail": DATA / "csail-corrected-flaser.log.gz",
+    "fr079": DATA / "freiburg-079-corrected-flaser.log.gz",
 }
+TUNED_LOGS = ("intel", "aces")  # the replay's building configuration was chosen on these
+HELD_OUT_LOGS = ("csail", "fr079")  # nothing was chosen on these: 361 / 360 beams, other buildings
 RELATION_SEED = 2009
 PUBLISHED_GRAPH_MAPPING_M = 0.044  # Kümmerle et al. 2009, ACES, graph mapping, on their own relations
 RELATION_TARGET_M = PUBLISHED_GRAPH_MAPPING_M
@@ -236,23 +246,34 @@ def _ms(v: float) -> str:
 def run(seeds: int = 3) -> list[Figure]:
     """The benchmark as figures (``python -m evaluate.benchmark``): per log, the submap SLAM's relation
     error (mean over ``seeds`` noise seeds, with the worst seed, odometry's and nav_core.slam's in
-    the note) and its time per scan (median, against the 10 ms target; p95 in the note)."""
+    the note) and its time per scan (median, against the 10 ms target; p95 in the note); for the
+    held-out logs, the submap SLAM alone, with its error on the reference's own increments in the note."""
     noise = OdometryNoise()
     figures = []
-    for name in ("intel", "aces"):
-        rows, _ = measure(name, list(METHODS), list(range(seeds)), noise)
+    for name in TUNED_LOGS + HELD_OUT_LOGS:
+        held_out = name in HELD_OUT_LOGS
+        methods = ["odometry", "submap_slam"] if held_out else list(METHODS)
+        rows, _ = measure(name, methods, list(range(seeds)), noise)
         by = {r.method: np.array(r.errors)[:, 0] for r in rows}
         sub = next(r for r in rows if r.method == "submap_slam")
-        figures.append(Figure(f"{name}: submap SLAM relation error (corrected poses as reference)",
+        if held_out:
+            floor_rows, _ = measure(name, ["submap_slam"], [0], noise.scaled(0.0))
+            context = f"with the reference's increments as odometry {floor_rows[0].errors[0][0]:.3f} m"
+        else:
+            context = f"nav_core.slam {by['nav_core.slam'].mean():.3f} m"
+        label = f"{name} (held out)" if held_out else name
+        figures.append(Figure(f"{label}: submap SLAM relation error (corrected poses as reference)",
                               float(by["submap_slam"].mean()), "m", PUBLISHED_GRAPH_MAPPING_M,
                               note=f"worst seed {by['submap_slam'].max():.3f} m; odometry {by['odometry'].mean():.3f} m, "
-                                   f"nav_core.slam {by['nav_core.slam'].mean():.3f} m; {seeds} noise seeds"))
-        figures.append(Figure(f"{name}: submap SLAM time per scan, median", float(np.median(sub.median_ms)), "ms",
+                                   f"{context}; {seeds} noise seeds"))
+        figures.append(Figure(f"{label}: submap SLAM time per scan, median", float(np.median(sub.median_ms)), "ms",
                               TIME_TARGET_MS, note=f"p95 {max(sub.p95_ms):.1f} ms, mean {np.mean(sub.mean_ms):.1f} ms; "
                                                    f"CPU median {np.median(sub.cpu_median_ms):.1f} ms, "
                                                    f"p95 {max(sub.cpu_p95_ms):.1f} ms"))
-        figures.append(Figure(f"{name}: submap SLAM time per scan, p95 (worst seed)", float(max(sub.p95_ms)), "ms",
+        figures.append(Figure(f"{label}: submap SLAM time per scan, p95 (worst seed)", float(max(sub.p95_ms)), "ms",
                               TIME_TARGET_MS, note=f"CPU time p95 {max(sub.cpu_p95_ms):.1f} ms"))
+        if held_out:
+            continue
         harsh, _ = measure(name, ["odometry", "submap_slam"], list(range(seeds)), noise.scaled(HARSH_NOISE))
         hby = {r.method: np.array(r.errors)[:, 0] for r in harsh}
         figures.append(Figure(f"{name}: submap SLAM relation error, odometry noise x{HARSH_NOISE:g}",
@@ -264,7 +285,8 @@ def run(seeds: int = 3) -> list[Figure]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--logs", nargs="+", choices=sorted(LOGS), default=["intel", "aces"])
+    parser.add_argument("--logs", nargs="+", choices=list(LOGS), default=list(TUNED_LOGS),
+                        help=f"which logs (default: {' '.join(TUNED_LOGS)}; held out: {' '.join(HELD_OUT_LOGS)})")
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
     parser.add_argument("--seeds", type=int, default=3, help="how many noise seeds (default: 3)")
     parser.add_argument("--first-seed", type=int, default=0,

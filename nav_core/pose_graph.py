@@ -66,6 +66,9 @@ class PoseGraph:
         self._z: list[tuple[float, float, float]] = []
         self._info: list[np.ndarray] = []
         self._robust: list[bool] = []
+        # the edges as arrays with room to grow (rows [:n_edges] valid), appended to by add_edge and
+        # rebuilt after a removal or a scaling
+        self._arrays: tuple[np.ndarray, ...] | None = None
         self.fixed: set[int] = {0}
 
     # --- building ---
@@ -86,7 +89,7 @@ class PoseGraph:
         n = len(self._poses)
         if not (0 <= i < n and 0 <= j < n) or i == j:
             raise ValueError(f"an edge joins two different existing nodes (got {i}, {j} of {n})")
-        info = np.asarray(information, dtype=np.float64)
+        info = np.array(information, dtype=np.float64)  # a copy: the edge arrays are kept
         if info.shape != (3, 3) or not np.all(np.isfinite(info)) or not np.allclose(info, info.T):
             raise ValueError("information must be a finite symmetric 3 x 3 matrix")
         self._edges_i.append(i)
@@ -94,7 +97,14 @@ class PoseGraph:
         self._z.append((measurement.x, measurement.y, measurement.theta))
         self._info.append(info)
         self._robust.append(robust)
-        return len(self._z) - 1
+        arrays = self._arrays
+        k = len(self._z) - 1
+        if arrays is not None and k < len(arrays[0]):
+            ai, aj, az, ainfo, arobust = arrays
+            ai[k], aj[k], az[k], ainfo[k], arobust[k] = i, j, self._z[k], info, robust
+        else:
+            self._arrays = None
+        return k
 
     def remove_edge(self, k: int) -> None:
         """Drop edge ``k``; the edges after it move one index down."""
@@ -102,6 +112,7 @@ class PoseGraph:
             raise IndexError(f"no edge {k} (the graph has {len(self._z)})")
         for edges in (self._edges_i, self._edges_j, self._z, self._info, self._robust):
             del edges[k]
+        self._arrays = None
 
     def scale(self, factor: float, x0: float = 0.0, y0: float = 0.0) -> None:
         """Scale the graph's geometry: node positions about (x0, y0) [m] and every edge's measured
@@ -110,6 +121,7 @@ class PoseGraph:
             raise ValueError(f"the scale factor must be positive and finite (got {factor!r})")
         self._poses = [(x0 + factor * (x - x0), y0 + factor * (y - y0), t) for x, y, t in self._poses]
         self._z = [(factor * x, factor * y, t) for x, y, t in self._z]
+        self._arrays = None
 
     # --- reading ---
     @property
@@ -135,6 +147,25 @@ class PoseGraph:
         if poses.shape != (self.n_nodes, 3):
             raise ValueError(f"expected ({self.n_nodes}, 3) poses (got {poses.shape})")
         self._poses = [tuple(p) for p in poses.tolist()]
+
+    def _edge_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The edges as arrays (node i, node j, measurement (E, 3), information (E, 3, 3), robust): views of
+        buffers kept with room to grow, so that adding an edge writes one row (read-only)."""
+        m = len(self._z)
+        arrays = self._arrays
+        if arrays is None:
+            capacity = max(16, 2 * m)
+            ai, aj = np.zeros(capacity, dtype=np.int64), np.zeros(capacity, dtype=np.int64)
+            az, ainfo = np.zeros((capacity, 3)), np.zeros((capacity, 3, 3))
+            arobust = np.zeros(capacity, dtype=np.bool_)
+            if m:
+                ai[:m], aj[:m] = self._edges_i, self._edges_j
+                az[:m], ainfo[:m], arobust[:m] = self._z, self._info, self._robust
+            arrays = self._arrays = (ai, aj, az, ainfo, arobust)
+        views = tuple(a[:m] for a in arrays)
+        for v in views:
+            v.flags.writeable = False
+        return views
 
     def edge_errors(self) -> np.ndarray:
         """The (E, 3) edge errors at the current poses (see :func:`relative_pose_error`)."""
@@ -246,9 +277,10 @@ class PoseGraph:
 
     def step(self, damping: float = 1e-4, huber_delta: float = 3.0) -> tuple[bool, float, float]:
         """One Levenberg-Marquardt step over the free nodes, for optimising a little at a time: the
-        normal equations assembled in one compiled pass and solved by a sparse LU factorisation; the
-        step is taken if it lowers the (robust) cost. Returns (taken, the damping for the next step,
-        the largest change of a pose coordinate [m or rad]; 0 when not taken)."""
+        normal equations assembled in one compiled pass, straight into compressed sparse columns (the
+        block pattern the edges give), and solved by a sparse LU factorisation; the step is taken if it
+        lowers the (robust) cost. Returns (taken, the damping for the next step, the largest change of a
+        pose coordinate [m or rad]; 0 when not taken)."""
         n, m = self.n_nodes, self.n_edges
         if n == 0 or m == 0:
             return False, damping, 0.0
@@ -261,19 +293,15 @@ class PoseGraph:
         index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int64)
         n_free = int(free.sum())
         x = self.poses()
-        ei = np.array(self._edges_i, dtype=np.int64)
-        ej = np.array(self._edges_j, dtype=np.int64)
-        z = np.array(self._z, dtype=np.float64)
-        omega = np.array(self._info, dtype=np.float64)
-        robust = np.array(self._robust, dtype=np.bool_)
-        rows = np.empty(36 * m, dtype=np.int64)
-        cols = np.empty(36 * m, dtype=np.int64)
-        vals = np.empty(36 * m)
-        g = np.zeros(3 * n_free)
-        k = _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, rows, cols, vals, g)
-        h = sparse.csc_matrix((vals[:k], (rows[:k], cols[:k])), shape=(3 * n_free, 3 * n_free))
-        diag = h.diagonal()
-        damped = h + sparse.diags(damping * np.maximum(diag, 1e-9) + 1e-12, format="csc")
+        ei, ej, z, omega, robust = self._edge_arrays()
+        start, rows = _block_pattern(ei, ej, index, n_free)
+        indptr, indices = _csc_layout(start, rows)
+        data = np.empty(len(indices))
+        g = np.empty(3 * n_free)
+        _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, start, rows, indptr, data, g)
+        _damp_diagonal(start, rows, indptr, data, damping)
+        damped = sparse.csc_matrix((data, indices, indptr), shape=(3 * n_free, 3 * n_free))
+        damped.has_sorted_indices = True
         try:
             step = splu(damped, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                         options=dict(SymmetricMode=True)).solve(-g)
@@ -321,38 +349,48 @@ def information_matrix(sigma_linear: float, sigma_angular: float) -> np.ndarray:
     return np.diag([1.0 / sigma_linear**2, 1.0 / sigma_linear**2, 1.0 / sigma_angular**2])
 
 
-@numba.njit(cache=True)
-def _edge_terms(x, i, j, z):
-    """Error (3,) of an edge and its Jacobians (3, 3) with respect to x_i and x_j (as :func:`relative_pose_error`
-    and :meth:`PoseGraph._jacobians`, one edge)."""
+@numba.njit(cache=True, inline="always")
+def _edge_terms(x, i, j, z, k, e, a, b):
+    """Error of edge ``k`` (z[k] from node i to node j) into ``e`` (3,) and its Jacobians with respect to
+    x_i and x_j into ``a`` and ``b`` (3, 3) (as :func:`relative_pose_error` and :meth:`PoseGraph._jacobians`,
+    one edge); ``a`` and ``b`` must hold zeros where a Jacobian does (their third rows' first two columns
+    and the third columns' first two rows of ``b``), as every call leaves them."""
     ci, si = math.cos(x[i, 2]), math.sin(x[i, 2])
-    cz, sz = math.cos(z[2]), math.sin(z[2])
+    cz, sz = math.cos(z[k, 2]), math.sin(z[k, 2])
     dx, dy = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1]
-    lx = ci * dx + si * dy - z[0]
-    ly = -si * dx + ci * dy - z[1]
-    e = np.empty(3)
+    lx = ci * dx + si * dy - z[k, 0]
+    ly = -si * dx + ci * dy - z[k, 1]
     e[0] = cz * lx + sz * ly
     e[1] = -sz * lx + cz * ly
-    e[2] = ((x[j, 2] - x[i, 2] - z[2]) + math.pi) % (2.0 * math.pi) - math.pi
+    e[2] = ((x[j, 2] - x[i, 2] - z[k, 2]) + math.pi) % (2.0 * math.pi) - math.pi
     c, s = cz * ci - sz * si, cz * si + sz * ci
-    a = np.zeros((3, 3))
-    b = np.zeros((3, 3))
     a[0, 0], a[0, 1], a[1, 0], a[1, 1] = -c, -s, s, -c
     a[0, 2] = -s * dx + c * dy
     a[1, 2] = -c * dx - s * dy
     a[2, 2] = -1.0
     b[0, 0], b[0, 1], b[1, 0], b[1, 1] = c, s, -s, c
     b[2, 2] = 1.0
-    return e, a, b
+
+
+@numba.njit(cache=True, inline="always")
+def _mahalanobis2(e, omega, k):
+    """e^T omega[k] e, the quadratic form summed row by row."""
+    total = 0.0
+    for r in range(3):
+        total += e[r] * (omega[k, r, 0] * e[0] + omega[k, r, 1] * e[1] + omega[k, r, 2] * e[2])
+    return total
 
 
 @numba.njit(cache=True)
 def _robust_cost(x, ei, ej, z, omega, robust, huber_delta):
     """The (robust) sum of squared Mahalanobis errors of the edges at poses x."""
     total = 0.0
+    e = np.empty(3)
+    a = np.zeros((3, 3))
+    b = np.zeros((3, 3))
     for k in range(ei.shape[0]):
-        e, _, _ = _edge_terms(x, ei[k], ej[k], z[k])
-        d2 = e @ omega[k] @ e
+        _edge_terms(x, ei[k], ej[k], z, k, e, a, b)
+        d2 = _mahalanobis2(e, omega, k)
         if robust[k] and d2 > huber_delta * huber_delta:
             total += 2.0 * huber_delta * math.sqrt(d2) - huber_delta * huber_delta
         else:
@@ -361,38 +399,133 @@ def _robust_cost(x, ei, ej, z, omega, robust, huber_delta):
 
 
 @numba.njit(cache=True)
-def _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, rows, cols, vals, g):
-    """J^T W J as COO triplets (rows, cols, vals; returns how many) and J^T W e (into g) over the free nodes
-    (index: a node's block in the reduced system, -1 when fixed), robust edges weighted by the Huber kernel."""
-    m = 0
+def _block_pattern(ei, ej, index, n_free):
+    """The block sparsity of J^T W J over the free nodes (index: a node's block, -1 when fixed), in the
+    compressed sparse column form of its 3 x 3 blocks: every free node's own block and one per pair of
+    free nodes an edge joins. Returns (start, rows): block column c holds the row blocks
+    rows[start[c]:start[c + 1]], ascending."""
+    count = np.ones(n_free, dtype=np.int64)  # the diagonal block
+    for k in range(ei.shape[0]):
+        bi, bj = index[ei[k]], index[ej[k]]
+        if bi >= 0 and bj >= 0 and bi != bj:
+            count[bi] += 1
+            count[bj] += 1
+    start = np.zeros(n_free + 1, dtype=np.int64)
+    for c in range(n_free):
+        start[c + 1] = start[c] + count[c]
+    rows = np.empty(start[n_free], dtype=np.int64)
+    fill = start[:n_free].copy()
+    for c in range(n_free):
+        rows[fill[c]] = c
+        fill[c] += 1
+    for k in range(ei.shape[0]):
+        bi, bj = index[ei[k]], index[ej[k]]
+        if bi >= 0 and bj >= 0 and bi != bj:
+            rows[fill[bj]] = bi
+            fill[bj] += 1
+            rows[fill[bi]] = bj
+            fill[bi] += 1
+    # sort each column's row blocks and drop repeats (several edges between two nodes)
+    out = np.zeros(n_free + 1, dtype=np.int64)
+    w = 0
+    for c in range(n_free):
+        seg = np.sort(rows[start[c]:start[c + 1]])
+        out[c] = w
+        last = -1
+        for r in seg:
+            if r != last:
+                rows[w] = r
+                w += 1
+                last = r
+    out[n_free] = w
+    return out, rows[:w].copy()
+
+
+@numba.njit(cache=True, inline="always")
+def _block_slot(start, rows, r, c):
+    """Position of row block r within block column c of :func:`_block_pattern` (it is there)."""
+    lo, hi = start[c], start[c + 1]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if rows[mid] < r:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - start[c]
+
+
+@numba.njit(cache=True)
+def _csc_layout(start, rows):
+    """Scalar CSC (indptr, indices) of the block pattern: column 3c + b holds the rows 3r + a of every
+    row block r of block column c, ascending."""
+    n_free = start.shape[0] - 1
+    indptr = np.zeros(3 * n_free + 1, dtype=np.int64)
+    for c in range(n_free):
+        size = 3 * (start[c + 1] - start[c])
+        for b in range(3):
+            indptr[3 * c + b + 1] = indptr[3 * c + b] + size
+    indices = np.empty(indptr[3 * n_free], dtype=np.int64)
+    for c in range(n_free):
+        for b in range(3):
+            q = indptr[3 * c + b]
+            for t in range(start[c], start[c + 1]):
+                for a in range(3):
+                    indices[q] = 3 * rows[t] + a
+                    q += 1
+    return indptr, indices
+
+
+@numba.njit(cache=True)
+def _normal_equations(x, ei, ej, z, omega, robust, huber_delta, index, start, rows, indptr, data, g):
+    """J^T W J into ``data`` (the CSC values of :func:`_csc_layout`'s layout, zeroed first) and J^T W e into
+    ``g`` (zeroed first) over the free nodes (index: a node's block, -1 when fixed), robust edges weighted
+    by the Huber kernel; each entry summed over the edges in their order. Plain loops over preallocated
+    3 x 3 blocks: no array is allocated per edge."""
+    data[:] = 0.0
+    g[:] = 0.0
+    e = np.empty(3)
+    a = np.zeros((3, 3))
+    b = np.zeros((3, 3))
+    wj = np.empty((3, 3))
     for k in range(ei.shape[0]):
         i, j = ei[k], ej[k]
-        e, a, b = _edge_terms(x, i, j, z[k])
-        wo = omega[k].copy()
+        _edge_terms(x, i, j, z, k, e, a, b)
+        w = 1.0
         if robust[k]:
-            d2 = e @ omega[k] @ e
-            d = math.sqrt(max(d2, 0.0))
+            d = math.sqrt(max(_mahalanobis2(e, omega, k), 0.0))
             if d > huber_delta:
-                wo *= huber_delta / d
+                w = huber_delta / d
         for p in range(2):
             jp = a if p == 0 else b
             np_ = index[i] if p == 0 else index[j]
             if np_ < 0:
                 continue
-            wj = jp.T @ wo
-            gp = wj @ e
+            # wj = jp^T (w omega[k]); its product with e into g
             for r in range(3):
-                g[3 * np_ + r] += gp[r]
+                for c in range(3):
+                    wj[r, c] = jp[0, r] * (w * omega[k, 0, c]) + jp[1, r] * (w * omega[k, 1, c]) \
+                        + jp[2, r] * (w * omega[k, 2, c])
+                g[3 * np_ + r] += wj[r, 0] * e[0] + wj[r, 1] * e[1] + wj[r, 2] * e[2]
             for q in range(2):
                 jq = a if q == 0 else b
                 nq = index[i] if q == 0 else index[j]
                 if nq < 0:
                     continue
-                h = wj @ jq
-                for r in range(3):
-                    for c in range(3):
-                        rows[m] = 3 * np_ + r
-                        cols[m] = 3 * nq + c
-                        vals[m] = h[r, c]
-                        m += 1
-    return m
+                # block (np_, nq): rows 3 np_ + r of columns 3 nq + c
+                off = 3 * _block_slot(start, rows, np_, nq)
+                for c in range(3):
+                    base = indptr[3 * nq + c] + off
+                    for r in range(3):
+                        data[base + r] += wj[r, 0] * jq[0, c] + wj[r, 1] * jq[1, c] + wj[r, 2] * jq[2, c]
+
+
+@numba.njit(cache=True)
+def _damp_diagonal(start, rows, indptr, data, damping):
+    """Add damping * max(H_ii, 1e-9) + 1e-12 to every diagonal entry of the CSC values (Levenberg-Marquardt)."""
+    n_free = start.shape[0] - 1
+    for c in range(n_free):
+        off = 3 * _block_slot(start, rows, c, c)
+        for b in range(3):
+            q = indptr[3 * c + b] + off + b
+            d = data[q]
+            data[q] = d + (damping * max(d, 1e-9) + 1e-12)

@@ -132,3 +132,25 @@ def test_a_bag_topic_must_be_named_when_two_fit(tmp_path):
     assert len(read_log(bag, scan_topic="/front_scan")) == 1
     with pytest.raises(LogFormatError, match="no topic '/nope'"):
         read_log(bag, scan_topic="/front_scan", odom_topic="/nope")
+
+
+def test_the_shipped_logs_are_the_ones_their_readme_describes():
+    # every log under data/ is named in its README with the sha256 of the file as shipped, and reads
+    # as the scans it says: no log is changed or swapped without the README saying so
+    import hashlib
+    import re
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data"
+    readme = (data / "README.md").read_text()
+    logs = sorted(data.glob("*.log.gz"))
+    assert len(logs) >= 4
+    expected = {"intel-lab-corrected-flaser.log.gz": (910, 180), "aces-corrected-flaser.log.gz": (440, 180),
+                "csail-corrected-flaser.log.gz": (406, 361)}
+    for path in logs:
+        assert f"`{path.name}`" in readme, path.name
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        assert digest in re.findall(r"[0-9a-f]{64}", readme), f"{path.name}: sha256 {digest} not in the README"
+        if path.name in expected:
+            log = read_log(path)
+            assert (len(log), len(log.scans[0].scan.ranges)) == expected[path.name]

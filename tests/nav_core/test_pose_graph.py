@@ -186,3 +186,77 @@ def test_remove_edge_drops_one_edge():
     assert (graph._edges_i, graph._edges_j) == ([0, 0], [1, 2])
     with pytest.raises(IndexError):
         graph.remove_edge(2)
+
+
+def test_the_compiled_normal_equations_equal_a_dense_assembly():
+    # step()'s system, laid out straight in compressed sparse columns, against J^T W J and J^T W e built
+    # densely from PoseGraph._jacobians: repeated edges between two nodes, fixed nodes, robust edges in
+    # and beyond the Huber kernel
+    from nav_core import pose_graph as pg
+
+    rng = np.random.default_rng(5)
+    n = 30
+    graph = PoseGraph()
+    for p in rng.normal(0.0, 2.0, (n, 3)):
+        graph.add_node(Pose2D(*p))
+    pairs = [(k, k + 1) for k in range(n - 1)] + [tuple(rng.choice(n, 2, replace=False)) for _ in range(40)]
+    pairs += [(3, 4), (4, 3)]
+    for i, j in pairs:
+        a = rng.normal(size=(3, 3))
+        graph.add_edge(int(i), int(j), Pose2D(*rng.normal(0.0, 1.0, 3)), a @ a.T + 0.5 * np.eye(3),
+                       robust=bool(rng.random() < 0.5))
+    graph.fixed = {0, 17}
+    delta = 3.0
+    x = graph.poses()
+    ei, ej, z, omega, robust = graph._edge_arrays()
+    free = np.ones(n, dtype=bool)
+    free[list(graph.fixed)] = False
+    index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int64)
+    n_free = int(free.sum())
+    start, rows = pg._block_pattern(ei, ej, index, n_free)
+    indptr, indices = pg._csc_layout(start, rows)
+    data, g = np.empty(len(indices)), np.empty(3 * n_free)
+    pg._normal_equations(x, ei, ej, z, omega, robust, delta, index, start, rows, indptr, data, g)
+    from scipy import sparse
+    h = sparse.csc_matrix((data, indices, indptr), shape=(3 * n_free, 3 * n_free)).toarray()
+
+    e = relative_pose_error(x[ei], x[ej], z)
+    a_blk, b_blk = PoseGraph._jacobians(x, ei, ej, z)
+    d = np.sqrt(np.einsum("ka,kab,kb->k", e, omega, e))
+    w = np.where(robust & (d > delta), delta / np.maximum(d, 1e-300), 1.0)
+    assert (w < 1.0).any() and (robust & (w == 1.0)).any()  # the kernel both on and off
+    h_ref, g_ref = np.zeros((3 * n, 3 * n)), np.zeros(3 * n)
+    for k in range(len(ei)):
+        jac = np.zeros((3, 3 * n))
+        jac[:, 3 * ei[k]:3 * ei[k] + 3] += a_blk[k]
+        jac[:, 3 * ej[k]:3 * ej[k] + 3] += b_blk[k]
+        h_ref += w[k] * jac.T @ omega[k] @ jac
+        g_ref += w[k] * jac.T @ omega[k] @ e[k]
+    keep = np.repeat(free, 3)
+    assert np.allclose(h, h_ref[np.ix_(keep, keep)], rtol=1e-12, atol=1e-9)
+    assert np.allclose(g, g_ref[keep], rtol=1e-12, atol=1e-9)
+    # the cached edge arrays follow every change to the edges
+    graph.remove_edge(0)
+    assert len(graph._edge_arrays()[0]) == len(pairs) - 1
+    graph.add_edge(0, 1, Pose2D(1.0, 0.0, 0.0), np.eye(3))
+    assert graph._edge_arrays()[0][-1] == 0 and graph._edge_arrays()[2][-1, 0] == 1.0
+    graph.scale(2.0)
+    assert graph._edge_arrays()[2][-1, 0] == 2.0
+
+
+def test_the_edge_arrays_follow_every_added_edge():
+    # the arrays grow with the edges added after they were first read, past their first capacity
+    rng = np.random.default_rng(2)
+    graph = PoseGraph()
+    for _ in range(5):
+        graph.add_node(Pose2D(*rng.normal(size=3)))
+    for count in range(1, 60):
+        a = rng.normal(size=(3, 3))
+        i, j = rng.choice(5, 2, replace=False)
+        graph.add_edge(int(i), int(j), Pose2D(*rng.normal(size=3)), a @ a.T, robust=bool(count % 3 == 0))
+        ei, ej, z, omega, robust = graph._edge_arrays()
+        assert len(ei) == count
+        assert ei.tolist() == graph._edges_i and ej.tolist() == graph._edges_j
+        assert np.array_equal(z, np.array(graph._z)) and np.array_equal(omega, np.array(graph._info))
+        assert robust.tolist() == graph._robust
+        assert not z.flags.writeable
