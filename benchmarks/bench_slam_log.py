@@ -11,7 +11,7 @@ published relations, nothing chosen on them, 360-beam scans: MIT's CSAIL
 building (406 scans, about 380 m) and Freiburg's building 079 (4 791 scans,
 about 420 m). For the held-out logs ``run()`` also prints the relation error
 with the reference's own increments as odometry (``--noise-scale 0``): the
-two scan matchers' disagreement alone, where the loops close as they should.
+two scan matchers' disagreement alone, when the loops it closes are true ones.
 
 What the figures are measured against, and what they are not. Kümmerle et
 al. (2009) published ground-truth *relations* for these buildings (relative

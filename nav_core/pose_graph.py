@@ -170,8 +170,8 @@ class PoseGraph:
     def edge_errors(self) -> np.ndarray:
         """The (E, 3) edge errors at the current poses (see :func:`relative_pose_error`)."""
         x = self.poses()
-        i, j = np.array(self._edges_i, dtype=np.int64), np.array(self._edges_j, dtype=np.int64)
-        return relative_pose_error(x[i], x[j], np.array(self._z, dtype=np.float64).reshape(-1, 3))
+        i, j, z, _, _ = self._edge_arrays()
+        return relative_pose_error(x[i], x[j], z)
 
     # --- optimisation ---
     def optimize(
@@ -191,11 +191,7 @@ class PoseGraph:
         if n == 0 or m == 0:
             return PoseGraphResult(0, 0.0, 0.0, True)
         x = self.poses()
-        ei = np.array(self._edges_i, dtype=np.int64)
-        ej = np.array(self._edges_j, dtype=np.int64)
-        z = np.array(self._z, dtype=np.float64)
-        omega = np.array(self._info, dtype=np.float64)
-        robust = np.array(self._robust, dtype=bool)
+        ei, ej, z, omega, robust = self._edge_arrays()
         free = np.ones(n, dtype=bool)
         for k in self.fixed:
             if 0 <= k < n:
