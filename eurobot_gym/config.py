@@ -18,6 +18,7 @@ from typing import Any, Literal
 from nav_core.config import (
     ConfigError, override, read_yaml_mapping, require_non_negative, require_positive, require_range, to_mapping)
 from nav_core.control import ControllerConfig
+from nav_core.localization import AmclConfig
 from nav_core.params import NavConfig
 
 from .faults import FaultsConfig
@@ -226,8 +227,11 @@ class ExecutorConfig:
 # The navigation stack as the env runs it: nav_core's defaults (the seed's Nav2 parameters), but for
 # the approach to a goal, which brakes at 1 m/s^2 (well inside the controller's 2.5 m/s^2) instead
 # of Nav2's linear slow-down over the last 0.4 m, which stretches the last centimetres of every
-# option (a placing approach took 1.8 s for 0.36 m, 0.7 s at cruise speed).
-ENV_NAV = NavConfig(controller=ControllerConfig(approach_decel=1.0))
+# option (a placing approach took 1.8 s for 0.36 m, 0.7 s at cruise speed); and for the particle
+# filter's floor, 300 particles instead of Nav2's 500: a converged cloud on the known table tracks as
+# well with 300 (the same 0.4 cm in matches, the same kidnap recoveries) and a full-stack match costs
+# about 15 % less.
+ENV_NAV = NavConfig(controller=ControllerConfig(approach_decel=1.0), amcl=AmclConfig(min_particles=300))
 
 
 @dataclass(frozen=True)

@@ -248,6 +248,11 @@ class EurobotMissionEnv(gym.Env):
       leaves out the fetches and deliveries whose target lies within 1.2 m
       of its last sighting (``executor.recovery.evade_mask_radius``; 0 gives
       the previous mask again), so the work is chosen away from a rammer.
+    * v0, changed in place (EurobotMission-v0 episodes differ from earlier
+      v0 runs of the same seed; EurobotMissionFast-v0 and EurobotMissionSLAM-v0
+      unchanged): the particle filter keeps at least 300 particles, not 500
+      (``nav.amcl.min_particles``; 500 gives the previous filter again), so
+      a full-stack match costs about 15 % less.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}

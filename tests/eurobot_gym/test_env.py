@@ -373,3 +373,20 @@ def test_a_parked_robot_stops_sensing_and_nothing_else_changes():
 def test_sense_while_parked_must_be_a_boolean():
     with pytest.raises(ConfigError, match="executor.sense_while_parked"):
         gym.make("EurobotMissionFast-v0", config={"executor": {"sense_while_parked": "no"}})
+
+
+def test_the_full_stacks_particle_filter_settles_on_its_floor_of_300():
+    env = gym.make("EurobotMission-v0")
+    env.reset(seed=5)
+    filt = env.unwrapped.sim.localizer.filter
+    assert filt.config.min_particles == 300
+    for _ in range(3):  # a few options: the cloud converges and shrinks to the floor
+        env.step(int(np.flatnonzero(env.unwrapped.action_masks())[0]))
+    assert filt.particle_count == 300
+    truth = env.unwrapped.sim.world.robot_pose(env.unwrapped.team)
+    est = env.unwrapped.sim.localizer.estimate.pose
+    assert math.hypot(est.x - truth.x, est.y - truth.y) < 0.02
+    # the previous floor is one key away
+    env = gym.make("EurobotMission-v0", config={"nav": {"amcl": {"min_particles": 500}}})
+    env.reset(seed=5)
+    assert env.unwrapped.sim.localizer.filter.config.min_particles == 500
