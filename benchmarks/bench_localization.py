@@ -10,8 +10,8 @@ more noise draws of it; the worst tracking RMSE of five different tours
 random) under each of the three LiDAR models of
 :data:`~benchmarks.support.table_sim.LIDAR_MODELS` (the project's 1 cm
 sensor, 1.5 cm with a 1 % range scale error, an RPLIDAR A2-class unit
-reading 1 % long), the filter's configuration as the env uses it (no range
-calibration); kidnapped-robot recovery times over 10 seeded trials on each
+reading 1 % long), the filter's configuration as the env uses it (``ENV_NAV.amcl``:
+nav_core's defaults with a floor of 300 particles; no range calibration); kidnapped-robot recovery times over 10 seeded trials on each
 model; and the time of one filter update at 500 particles and 60 beams next
 to a plain-numpy implementation of the same update. Prints figures; asserts
 nothing.
@@ -34,6 +34,7 @@ import numpy as np
 from benchmarks.support.report import Figure
 from benchmarks.support.table_sim import (LIDAR_MODELS, LidarModel, OdometryNoise, TourSample, benchmark_tours,
                                           scripted_tour, tour_samples)
+from eurobot_gym.config import ENV_NAV
 from eurobot_gym.table_map import table_occupancy_grid
 from nav_core.geometry import Pose2D, angle_diff
 from nav_core.grid import OccupancyGrid
@@ -58,6 +59,7 @@ MAP_MARGIN = 0.05  # [m]: the borders are rasterised where they stand
 RECOVERY_ERROR = 0.05  # [m]
 RECOVERY_HOLD = 1.0  # [s] the error must stay below RECOVERY_ERROR this long
 RECOVERY_WINDOW = 10.0  # [s] simulated after each kidnapping
+ENV_AMCL = ENV_NAV.amcl  # the filter as EurobotMission-v0 runs it
 
 
 def table_grid() -> OccupancyGrid:
@@ -82,7 +84,7 @@ class TrackingResult:
 def run_tracking(grid: OccupancyGrid, samples: list[TourSample], seed: int) -> TrackingResult:
     """Track the tour from /initialpose drawn around the true start (2 cm, 2 degrees)."""
     rng = np.random.default_rng(seed)
-    pf = ParticleFilter(grid, AmclConfig(), rng)
+    pf = ParticleFilter(grid, ENV_AMCL, rng)
     cov = np.diag([0.02**2, 0.02**2, math.radians(2.0) ** 2])
     start = samples[0].true_pose
     guess = rng.multivariate_normal(start.as_array(), cov)
@@ -133,7 +135,7 @@ def run_kidnap(grid: OccupancyGrid, seed: int, lidar: LidarModel | None = None) 
     before = scripted_tour(np.random.default_rng(0), duration=t_kidnap)[-1].true_pose
     target = kidnap_destination(before, rng)
     samples = scripted_tour(rng, duration=t_kidnap + RECOVERY_WINDOW, kidnap=(t_kidnap, target), lidar=lidar)
-    pf = ParticleFilter(grid, AmclConfig(), rng)
+    pf = ParticleFilter(grid, ENV_AMCL, rng)
     pf.initialize(samples[0].true_pose, np.diag([1e-4, 1e-4, 1e-3]))
     below_since = None
     recovery = math.inf
