@@ -33,7 +33,9 @@ and, per noise model, the worst over the tours, which carries the targets
 defaults and the range scale calibration against the odometry on
 (BENCH_CONFIG; off by default). Five more random-waypoint tours
 (HELD_OUT_SEEDS, their own LiDAR and odometry draws), not tuned on, are run
-through SLAM and their worst reported apart. References computed in the same
+through SLAM and their worst reported apart; ``--held-out-seeds`` runs any
+others instead (``--held-out-only`` without the fixed tours), so that the
+worst case can be looked for on tours nothing was chosen on. References computed in the same
 run: odometry-only mapping (no scan matching) on every tour, and a
 plain-numpy implementation of the scan-to-map steps (vectorised numpy, dense
 ray sampling instead of the exact cell walk) for the update time, timed on
@@ -61,7 +63,7 @@ TOUR_SEED = 7  # the random-waypoint tour's draw
 # random-waypoint tours reported on their own: 11-13 were looked at once when the hit depth was chosen
 # (1.5 cm lost faces on 11), 14-15 only after every default was fixed
 HELD_OUT_SEEDS = (11, 12, 13, 14, 15)
-HELD_OUT_SEED = 5000  # their LiDAR and odometry draws
+HELD_OUT_SEED = 5000  # their LiDAR and odometry draws: HELD_OUT_SEED + 100 * (seed - 11) + noise model's index
 NUMPY_SCANS = 150  # the numpy reference is timed on this many scans of the first tour
 NOISE_MODELS = LIDAR_MODELS
 # the defaults, with the LiDAR's range scale calibrated against the odometry (off by default)
@@ -306,22 +308,32 @@ class Measurements:
 
     cases: list[Case]
     held_out: list[Case]  # random-waypoint tours of HELD_OUT_SEEDS, SLAM only (odometry_only is None)
-    numba_short: RunResult  # SLAM on the first NUMPY_SCANS scans of the first tour, 1 cm noise
-    numpy_short: RunResult  # the plain-numpy reference on the same scans
+    numba_short: RunResult | None  # SLAM on the first NUMPY_SCANS scans of the first tour, 1 cm noise
+    numpy_short: RunResult | None  # the plain-numpy reference on the same scans (None without the fixed tours)
     first_ms: float  # the very first update of the run (numba compile or cache load)
     wall_s: float
 
 
+def held_out_draw(seed: int, noise_index: int) -> int:
+    """The LiDAR and odometry draw of held-out random tour ``seed`` under the ``noise_index``-th model."""
+    return HELD_OUT_SEED + 100 * (seed - HELD_OUT_SEEDS[0]) + noise_index
+
+
 def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: int | None = None,
-            held_out: bool = True) -> Measurements:
-    """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed; then
-    (``held_out``) the held-out random tours under every noise model through SLAM."""
+            held_out: bool | tuple[int, ...] = True, fixed: bool = True) -> Measurements:
+    """Every tour under every noise model through SLAM and odometry-only mapping, seeds fixed (not
+    without ``fixed``); then the held-out random tours under every noise model through SLAM: those of
+    HELD_OUT_SEEDS (``held_out`` True), none (False) or those of the seeds given."""
+    seeds = HELD_OUT_SEEDS if held_out is True else tuple(held_out or ())
+    bad = [s for s in seeds if int(s) != s or s < 0]
+    if bad:
+        raise ValueError(f"held-out tour seeds must be whole numbers >= 0 (got {bad})")
     t_start = time.perf_counter()
     truth = table_occupancy_grid(0.02, 0.5)
     config = config or BENCH_CONFIG
     assert config.map_info() == truth.info  # the truth is on the SLAM map's own grid
     odometry_only = replace(config, use_scan_matching=False)
-    tours = benchmark_tours(TOUR_SEED)[:n_tours]
+    tours = benchmark_tours(TOUR_SEED)[:n_tours] if fixed else []
     cases = []
     first_ms = math.nan
     short = None
@@ -338,13 +350,17 @@ def measure(config: SlamConfig | None = None, duration: float = 100.0, n_tours: 
             drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
             cases.append(Case(tour.name, noise, drift, len(samples), slam, odo))
     held = []
-    for ti, seed in enumerate(HELD_OUT_SEEDS if held_out else ()):
-        tour = random_waypoint_tour(np.random.default_rng(seed))
+    for seed in seeds:
+        tour = random_waypoint_tour(np.random.default_rng(int(seed)))
         for ni, (noise, lidar) in enumerate(NOISE_MODELS.items()):
-            samples = tour_samples(tour, lidar, HELD_OUT_SEED + 100 * ti + ni, duration)
+            samples = tour_samples(tour, lidar, held_out_draw(int(seed), ni), duration)
             slam = run_slam("SLAM", OccupancyGridSlam(config, samples[0].true_pose), samples, truth)
+            if math.isnan(first_ms):
+                first_ms = slam.first_ms
             drift = max(s.odom_pose.distance_to(s.true_pose) for s in samples)
             held.append(Case(f"random-{seed}", noise, drift, len(samples), slam, None))
+    if short is None:
+        return Measurements(cases, held, None, None, first_ms, time.perf_counter() - t_start)
     start = short[0].true_pose
     # the reference covers the scan-to-map steps only: both run without the pose-graph back end
     front_end = replace(config, use_loop_closure=False)
@@ -425,42 +441,73 @@ def print_report(m: Measurements) -> None:
               f"{r.max_xy * 100:6.2f}cm {math.degrees(r.rmse_yaw):7.2f}deg {r.median_ms:6.2f}ms {r.p95_ms:6.2f}ms "
               f"{odo}")
     print()
-    print(f"worst over the tours (targets: IoU >= {IOU_TARGET}, RMSE <= {RMSE_TARGET} cm, max <= {MAX_TARGET} cm):")
-    for noise, w in worst_by_noise(m.cases).items():
-        iou, rmse, mx = w["iou"], w["rmse"], w["max"]
-        met = [iou[0] >= IOU_TARGET, rmse[0] <= RMSE_TARGET, mx[0] <= MAX_TARGET]
-        print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
-              f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3; "
-              f"odometry-only: IoU at best {w['odo_iou'][0]:.3f}, RMSE at best {w['odo_rmse'][0]:.2f} cm")
+    targets = f"targets: IoU >= {IOU_TARGET}, RMSE <= {RMSE_TARGET} cm, max <= {MAX_TARGET} cm"
+    if m.cases:
+        print(f"worst over the tours ({targets}):")
+        for noise, w in worst_by_noise(m.cases).items():
+            iou, rmse, mx = w["iou"], w["rmse"], w["max"]
+            met = [iou[0] >= IOU_TARGET, rmse[0] <= RMSE_TARGET, mx[0] <= MAX_TARGET]
+            print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
+                  f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3; "
+                  f"odometry-only: IoU at best {w['odo_iou'][0]:.3f}, RMSE at best {w['odo_rmse'][0]:.2f} cm")
     if m.held_out:
-        print(f"worst over the {len(HELD_OUT_SEEDS)} held-out random tours (seeds {HELD_OUT_SEEDS}):")
+        names = list(dict.fromkeys(c.tour for c in m.held_out))
+        shown = ", ".join(names) if len(names) <= 6 else f"{names[0]} ... {names[-1]}"
+        print(f"worst over the {len(names)} held-out random tours ({shown}; {targets}):")
         for noise, w in worst_by_noise(m.held_out).items():
             iou, rmse, mx = w["iou"], w["rmse"], w["max"]
             met = [iou[0] >= IOU_TARGET, rmse[0] <= RMSE_TARGET, mx[0] <= MAX_TARGET]
             print(f"  {noise:<18} IoU {iou[0]:.3f} ({iou[1]}), RMSE {rmse[0]:.2f} cm ({rmse[1]}), "
                   f"max {mx[0]:.2f} cm ({mx[1]}); targets met {sum(met)}/3")
-    median, p95 = update_times(m.cases)
+    median, p95 = update_times(m.cases or m.held_out)  # the fixed tours' (the held-out ones' without them)
     print(f"update: median of the runs' medians {median:.2f} ms (target <= {UPDATE_TARGET} ms), "
           f"worst run's p95 {p95:.2f} ms")
-    print(f"numba vs plain numpy (same {NUMPY_SCANS} scans): {m.numba_short.median_ms:.2f} vs "
-          f"{m.numpy_short.median_ms:.2f} ms median, {m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x faster")
+    if m.numba_short is not None and m.numpy_short is not None:
+        print(f"numba vs plain numpy (same {NUMPY_SCANS} scans): {m.numba_short.median_ms:.2f} vs "
+              f"{m.numpy_short.median_ms:.2f} ms median, {m.numpy_short.median_ms / m.numba_short.median_ms:.1f}x faster")
     print(f"first update (numba JIT compile or on-disk cache load): {m.first_ms:.0f} ms, excluded from the medians; "
           f"total run {m.wall_s:.0f} s")
+
+
+def _seed_list(text: str) -> list[int]:
+    """'100-119' or '11,12,40' (or both, comma-separated) as seeds."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-")
+                if int(b) < int(a):
+                    raise ValueError
+                seeds += range(int(a), int(b) + 1)
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seeds such as 100-119 or 11,12,40 (got {text!r})") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"expected seeds >= 0 such as 100-119 (got {text!r})")
+    return seeds
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="40 s tours instead of 100 s (the same 5 tours x 3 noise models)")
+    parser.add_argument("--held-out-seeds", type=_seed_list, default=list(HELD_OUT_SEEDS), metavar="SEEDS",
+                        help="the random-waypoint tours held out, as seeds: 100-119 or 11,12,40 (default: "
+                             f"{','.join(map(str, HELD_OUT_SEEDS))})")
+    parser.add_argument("--held-out-only", action="store_true",
+                        help="only the held-out tours (not the five fixed ones, nor the numpy reference)")
     args = parser.parse_args()
     duration = 40.0 if args.quick else 100.0
-    print(f"SLAM benchmark: seed {SEED}, {len(benchmark_tours(TOUR_SEED))} tours of {duration:.0f} s "
-          f"x {len(NOISE_MODELS)} LiDAR models ({', '.join(NOISE_MODELS)}), a scan every 0.1 s, "
-          f"+ {len(HELD_OUT_SEEDS)} held-out random tours; SlamConfig defaults with range_calibration=True")
+    fixed = "" if args.held_out_only else f"{len(benchmark_tours(TOUR_SEED))} tours + "
+    print(f"SLAM benchmark: seed {SEED}, {fixed}{len(args.held_out_seeds)} held-out random tours of {duration:.0f} s "
+          f"x {len(NOISE_MODELS)} LiDAR models ({', '.join(NOISE_MODELS)}), a scan every 0.1 s; "
+          "SlamConfig defaults with range_calibration=True")
     print("truth: table_occupancy_grid(0.02, margin=0.5), the SLAM map's grid (2 cm, origin (-0.5, -0.5), 200 x 150); "
           "IoU counts visible faces + observed deeper obstacle cells")
     print()
-    print_report(measure(duration=duration))
+    print_report(measure(duration=duration, held_out=tuple(args.held_out_seeds), fixed=not args.held_out_only))
 
 
 if __name__ == "__main__":
