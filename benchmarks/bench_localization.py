@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.support.cli import seed_list
 from benchmarks.support.report import Figure
 from benchmarks.support.table_sim import (LIDAR_MODELS, LidarModel, OdometryNoise, TourSample, benchmark_tours,
                                           scripted_tour, tour_samples)
@@ -304,8 +305,8 @@ class Measurements:
     model_kidnaps: dict[str, list[KidnapResult]]
 
 
-def measure(repeats: int = 300) -> Measurements:
-    """Run every measurement of the benchmark, seeds fixed."""
+def measure(repeats: int = 300, kidnap_seeds: tuple[int, ...] = KIDNAP_SEEDS) -> Measurements:
+    """Run every measurement of the benchmark, seeds fixed (the kidnapped-robot trials' ``kidnap_seeds``)."""
     grid = table_grid()
     compile_s = cold_compile_time()
     timing = time_updates(grid, repeats)
@@ -315,7 +316,7 @@ def measure(repeats: int = 300) -> Measurements:
     track = run_tracking(grid, samples, FILTER_SEED)
     others = [run_tracking(grid, scripted_tour(np.random.default_rng(seed)), FILTER_SEED + seed)
               for seed in EXTRA_TOUR_SEEDS]
-    kidnaps = [run_kidnap(grid, seed) for seed in KIDNAP_SEEDS]
+    kidnaps = [run_kidnap(grid, seed) for seed in kidnap_seeds]
     matrix: dict[str, list[tuple[str, TrackingResult]]] = {}
     model_kidnaps: dict[str, list[KidnapResult]] = {}
     for m, (name, lidar) in enumerate(LIDAR_MODELS.items()):
@@ -324,7 +325,7 @@ def measure(repeats: int = 300) -> Measurements:
                         for k, tour in enumerate(benchmark_tours(MATRIX_TOUR_SEED))]
         # the 1 cm model's scans are the default's, draw for draw: its trials are the main ones
         model_kidnaps[name] = kidnaps if lidar == LidarModel() else [run_kidnap(grid, seed, lidar)
-                                                                     for seed in KIDNAP_SEEDS]
+                                                                     for seed in kidnap_seeds]
     return Measurements(compile_s, timing, track, others, kidnaps, matrix, model_kidnaps)
 
 
@@ -381,9 +382,12 @@ def run() -> list[Figure]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=300, help="timed updates (default 300)")
+    parser.add_argument("--kidnap-seeds", type=seed_list, default=list(KIDNAP_SEEDS), metavar="SEEDS",
+                        help=f"the kidnapped-robot trials' seeds, as 200-229 or 100,105 (default: "
+                             f"{KIDNAP_SEEDS[0]}-{KIDNAP_SEEDS[-1]}); the target is 90 %% of them within 5 s")
     args = parser.parse_args()
     t_start = time.perf_counter()
-    m = measure(args.repeats)
+    m = measure(args.repeats, tuple(args.kidnap_seeds))
     compile_s, timing, track, others, kidnaps = m.compile_s, m.timing, m.track, m.others, m.kidnaps
     ok = [k for k in kidnaps if k.recovery <= 5.0]
 
@@ -409,11 +413,12 @@ def main() -> None:
         print(f"{f'  {name}, worst of {len(runs)} tours: position [cm]':<56} {worst.rmse_xy * 100:>12.2f} "
               f"{'<= 1.5':>10}  {tour}; largest error {largest * 100:.2f} cm")
         print(f"{f'  {name}, worst of {len(runs)} tours: yaw [deg]':<56} {math.degrees(yaw):>12.2f} {'<= 1.0':>10}")
-    print(f"{'kidnap recovered within 5 s [trials]':<56} {f'{len(ok)} / {len(kidnaps)}':>12} {'>= 9 / 10':>10}")
+    need = f">= {math.ceil(0.9 * len(kidnaps) - 1e-9)} / {len(kidnaps)}"
+    print(f"{'kidnap recovered within 5 s [trials]':<56} {f'{len(ok)} / {len(kidnaps)}':>12} {need:>10}")
     for name, trials in m.model_kidnaps.items():
         times = [k.recovery for k in trials]
         print(f"{f'  {name}: recovered [trials], max [s]':<56} "
-              f"{f'{sum(t <= 5.0 for t in times)} / {len(trials)}':>12} {'>= 9 / 10':>10}  max {max(times):.1f} s")
+              f"{f'{sum(t <= 5.0 for t in times)} / {len(trials)}':>12} {need:>10}  max {max(times):.1f} s")
     rec = [k.recovery for k in kidnaps if math.isfinite(k.recovery)]
     if rec:
         print(f"{'kidnap recovery median / max [s]':<56} "

@@ -52,6 +52,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
+from benchmarks.support.cli import seed_list
 from benchmarks.support.report import Figure
 from benchmarks.support.table_sim import LIDAR_MODELS, benchmark_tours, random_waypoint_tour, tour_samples
 from eurobot_gym.table_map import table_occupancy_grid
@@ -469,31 +470,11 @@ def print_report(m: Measurements) -> None:
           f"total run {m.wall_s:.0f} s")
 
 
-def _seed_list(text: str) -> list[int]:
-    """'100-119' or '11,12,40' (or both, comma-separated) as seeds."""
-    seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part:
-                a, b = part.split("-")
-                if int(b) < int(a):
-                    raise ValueError
-                seeds += range(int(a), int(b) + 1)
-            elif part:
-                seeds.append(int(part))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seeds such as 100-119 or 11,12,40 (got {text!r})") from None
-    if not seeds or min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"expected seeds >= 0 such as 100-119 (got {text!r})")
-    return seeds
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="40 s tours instead of 100 s (the same 5 tours x 3 noise models)")
-    parser.add_argument("--held-out-seeds", type=_seed_list, default=list(HELD_OUT_SEEDS), metavar="SEEDS",
+    parser.add_argument("--held-out-seeds", type=seed_list, default=list(HELD_OUT_SEEDS), metavar="SEEDS",
                         help="the random-waypoint tours held out, as seeds: 100-119 or 11,12,40 (default: "
                              f"{','.join(map(str, HELD_OUT_SEEDS))})")
     parser.add_argument("--held-out-only", action="store_true",

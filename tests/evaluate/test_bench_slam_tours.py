@@ -5,17 +5,18 @@ import argparse
 import pytest
 
 from benchmarks import bench_slam
+from benchmarks.support.cli import seed_list
 
 
 def test_seed_lists_parse_ranges_and_single_seeds():
-    assert bench_slam._seed_list("100-102,7") == [100, 101, 102, 7]
-    assert bench_slam._seed_list("11") == [11]
+    assert seed_list("100-102,7") == [100, 101, 102, 7]
+    assert seed_list("11") == [11]
 
 
 @pytest.mark.parametrize("text", ["5-3", "x", "", "3-", "-1"])
 def test_bad_seed_lists_are_refused_with_the_text_named(text):
     with pytest.raises(argparse.ArgumentTypeError, match="expected seeds"):
-        bench_slam._seed_list(text)
+        seed_list(text)
 
 
 def test_the_published_held_out_tours_keep_their_draws():
