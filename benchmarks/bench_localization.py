@@ -12,7 +12,7 @@ random) under each of the three LiDAR models of
 sensor, 1.5 cm with a 1 % range scale error, an RPLIDAR A2-class unit
 reading 1 % long), the filter's configuration as the env uses it (``ENV_NAV.amcl``:
 nav_core's defaults with a floor of 300 particles; no range calibration); kidnapped-robot recovery times over 10 seeded trials on each
-model; and the time of one filter update at 500 particles and 60 beams next
+model (``--kidnap-seeds`` plays others); and the time of one filter update at 500 particles and 60 beams next
 to a plain-numpy implementation of the same update. Prints figures; asserts
 nothing.
 """
