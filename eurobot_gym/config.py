@@ -81,6 +81,11 @@ class RecoveryConfig:
     spin_angle: the turn of "spin" [rad]; wait_time: the wait [s];
     escape_radius: centre distance to the opponent's last sighting under which
         "escape" applies [m]; escape_distance [m], escape_speed [m/s]: its move;
+    escape_release: off a wall (no opponent close, the footprint on a lethal cell), "escape"
+        first drives the arc, forward or back, that most frees the footprint (never onto more
+        lethal cells on the way; :func:`~eurobot_gym.navigator.release_arc`) before any turn,
+        which the wall would stop (False, the default: the env as published; it changes the
+        episodes in which a robot ends up on a wall);
     opponent_memory: how old a sighting of the opponent still counts [s];
     opponent_clearance: the gap [m] every move keeps from the opponent as the
         robot knows it (a disc of the footprint's circumscribed radius about
@@ -126,6 +131,7 @@ class RecoveryConfig:
     escape_radius: float = 0.55
     escape_distance: float = 0.15
     escape_speed: float = 0.25
+    escape_release: bool = False
     opponent_memory: float = 1.0
     opponent_clearance: float = 0.02
     opponent_horizon: float = 0.6

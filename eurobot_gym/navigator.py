@@ -78,8 +78,10 @@ __all__ = [
     "Wait",
     "Evasion",
     "OpponentGuard",
+    "Arc",
     "arc_poses",
     "move_poses",
+    "release_arc",
     "opponent_allows",
     "clear_around",
     "straight_move_free",
@@ -613,6 +615,72 @@ class FollowPath(_Move):
         return Twist2D(self.speed, max(-nav.turn_rate, min(nav.turn_rate, 2.5 * alpha)))
 
 
+class Arc(_Move):
+    """Along an arc: ``distance`` [m] of travel at ``speed`` [m/s] (negative: backwards) turning at
+    ``omega`` [rad/s]; ends after the distance, when it stalls (:class:`Stall`), or after
+    |distance| / |speed| + 1 s. The arc was checked when it was chosen (:func:`release_arc`)."""
+
+    def __init__(self, distance: float, speed: float, omega: float) -> None:
+        super().__init__(abs(distance), abs(speed))
+        self.v, self.omega = float(speed), float(omega)
+
+    def command(self, nav: "Navigator", pose: Pose2D, now: float) -> Twist2D | None:
+        moved = self._moved(pose, now)
+        if moved is None or self.distance - moved <= 0.005:
+            return None
+        return Twist2D(self.v, self.omega)
+
+
+def _footprint_state(costmap: Costmap, pose: Pose2D) -> tuple[int, float]:
+    """(footprint samples on a lethal cell or off the grid, least clearance of the others [m])."""
+    samples = costmap.footprint_samples
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    info = costmap.info
+    ix = np.floor((pose.x + c * samples[:, 0] - s * samples[:, 1] - info.origin.x) / info.resolution).astype(np.int64)
+    iy = np.floor((pose.y + s * samples[:, 0] + c * samples[:, 1] - info.origin.y) / info.resolution).astype(np.int64)
+    inside = (ix >= 0) & (iy >= 0) & (ix < info.width) & (iy < info.height)
+    clear = np.zeros(len(samples))
+    clear[inside] = costmap.clearance[iy[inside], ix[inside]]
+    on = int(np.count_nonzero(clear <= 0.0))
+    free = clear[clear > 0.0]
+    return on, float(free.min()) if len(free) else 0.0
+
+
+RELEASE_TURN_RATES = (0.0, 0.3, -0.3, 0.6, -0.6)
+"""The turn rates [rad/s] of the arcs :func:`release_arc` tries, forward and back."""
+
+
+def release_arc(costmap: Costmap, pose: Pose2D, distance: float, speed: float) -> tuple[float, float] | None:
+    """(signed speed [m/s], turn rate [rad/s]) of the arc of ``distance`` [m] that best frees a
+    footprint lying on lethal cells (a robot on a wall), or None when the footprint is on none or
+    no arc frees it: along the arc (every centimetre) the footprint is never on more lethal cells
+    than it is now; at its end on fewer, or on as many with its free samples at least a centimetre
+    farther out; the best end wins (fewest samples on lethal cells, then the most clearance), the
+    least turn and forward first among equals."""
+    on0, clear0 = _footprint_state(costmap, pose)
+    if on0 == 0:
+        return None
+    n = max(1, int(math.ceil(distance / 0.01)))
+    times = distance / speed * np.arange(1, n + 1) / n
+    best: tuple[tuple[int, float], float, float] | None = None
+    for sign in (1.0, -1.0):
+        v = sign * speed
+        for omega in RELEASE_TURN_RATES:
+            ok = True
+            end = (on0, clear0)
+            for x, y, th in arc_poses(pose, v, omega, times):
+                end = _footprint_state(costmap, Pose2D(float(x), float(y), float(th)))
+                if end[0] > on0:
+                    ok = False
+                    break
+            if not ok or not (end[0] < on0 or end[1] >= clear0 + 0.01):
+                continue
+            key = (-end[0], end[1])
+            if best is None or key > best[0]:
+                best = (key, v, omega)
+    return None if best is None else (best[1], best[2])
+
+
 class TurnAway:
     """Turn away from a point [m] that lies ahead (within 60 degrees of the heading), by up to
     ``angle`` [rad], the side that puts it farther off the heading, if the footprint can swing
@@ -658,6 +726,8 @@ class Escape:
     ``escape_radius`` [m], at most ``opponent_memory`` [s] old), pushing or pinning the robot, or
     the footprint touching an obstacle (:func:`touching`: a wall the corner would sweep into):
 
+    * with ``escape_release`` (off by default), no opponent close and the footprint on a lethal
+      cell (a robot on a wall, which stops any turn): the arc of :func:`release_arc` first;
     * go round: with a plan to the goal (the current one, a new one, or, the opponent close, one
       made once the LiDAR's marks around the robot are cleared but for the opponent's core,
       :func:`clear_around`), drive out along it (:class:`FollowPath`, checking only what the
@@ -690,6 +760,10 @@ class Escape:
         speed = nav.linear_speed(cfg.escape_speed)
         # out along a plan: the current one, a new one, or one made round the opponent's core
         # once the LiDAR's marks around the robot are cleared (the next scans mark them again)
+        if opp is None and cfg.escape_release:  # on a wall: first the arc that frees the footprint
+            arc = release_arc(nav.costmap, pose, cfg.escape_distance, speed)
+            if arc is not None:
+                return [Arc(cfg.escape_distance, arc[0], arc[1])]
         if nav.path is not None or nav.plan_exists(pose, now) or (
                 opp is not None and clear_around(nav, pose, now, cfg.clear_radius, cfg.opponent_memory)
                 and nav.plan_exists(pose, now)):

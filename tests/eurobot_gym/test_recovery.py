@@ -449,3 +449,45 @@ def test_the_monitor_takes_only_the_confirmed_returns_of_a_scan():
     assert nav.monitor_allows(here, Twist2D(-0.2, 0.0))
     nav.note_obstacle_points(None)  # not seen in the next scan
     assert nav.monitor.empty
+
+
+def test_a_robot_on_the_border_is_released_by_an_arc_that_frees_its_footprint():
+    """A 0.30 m square robot whose corner lies on the bottom border (lethal up to y = 0.02 m) at a
+    shallow angle, as a recovery left one in a match: no turn is free and the path's first move is
+    a turn, which the wall stops. release_arc finds an arc that never puts more of the footprint
+    on the border and ends with less of it there; the escape takes it only with escape_release."""
+    from eurobot_gym.navigator import Arc, Escape, _footprint_state, arc_poses, release_arc
+
+    costmap = _table_costmap()
+    on_wall = Pose2D(1.5, 0.172, 0.19)  # lowest corner at y = 0.172 - 0.15 (cos + sin 0.19) = -0.004 m
+    on0, _ = _footprint_state(costmap, on_wall)
+    assert on0 > 0 and touching(costmap, on_wall)
+    assert not turn_free(costmap, on_wall, 0.6) and not turn_free(costmap, on_wall, -0.6)
+    rec = RecoveryConfig()
+    v, omega = release_arc(costmap, on_wall, rec.escape_distance, rec.escape_speed)
+    assert abs(v) == rec.escape_speed
+    times = rec.escape_distance / rec.escape_speed * np.arange(1, 16) / 15
+    states = [_footprint_state(costmap, Pose2D(*map(float, p))) for p in arc_poses(on_wall, v, omega, times)]
+    assert all(on <= on0 for on, _ in states) and states[-1][0] < on0
+    # off the wall there is nothing to release
+    assert release_arc(costmap, Pose2D(1.5, 1.0, 0.0), rec.escape_distance, rec.escape_speed) is None
+
+    nav_cfg, executor = NavConfig(), ExecutorConfig()
+    goal = NavGoal(PoseStamped(Pose2D(1.4, 0.8, 0.0), 0.0), 0.05)
+    plans = {}
+    for release in (False, True):
+        cfg = RecoveryConfig(escape_release=release)
+        nav = Navigator(nav_cfg, executor, lidar_obstacles=False, recovery=cfg)
+        nav.start(goal, on_wall, 0.0)
+        plans[release] = Escape(cfg).plan(nav, on_wall, 0.0)
+    assert plans[False] is None or not any(isinstance(m, Arc) for m in plans[False])
+    assert len(plans[True]) == 1 and isinstance(plans[True][0], Arc)
+    arc = plans[True][0]
+    assert (arc.v, arc.omega) == (v, omega)
+    # the arc's commands, on an ideal unicycle, take the footprint off the border
+    pose, now, dt = on_wall, 0.0, executor.control_period
+    while (cmd := arc.command(nav, pose, now)) is not None and now < 5.0:
+        th = pose.theta + cmd.omega * dt
+        pose = Pose2D(pose.x + cmd.v * dt * math.cos(th), pose.y + cmd.v * dt * math.sin(th), th)
+        now += dt
+    assert _footprint_state(costmap, pose)[0] < on0 and now < 2.0
