@@ -666,15 +666,11 @@ def release_arc(costmap: Costmap, pose: Pose2D, distance: float, speed: float) -
     for sign in (1.0, -1.0):
         v = sign * speed
         for omega in RELEASE_TURN_RATES:
-            ok = True
-            end = (on0, clear0)
-            for x, y, th in arc_poses(pose, v, omega, times):
-                end = _footprint_state(costmap, Pose2D(float(x), float(y), float(th)))
-                if end[0] > on0:
-                    ok = False
-                    break
-            if not ok or not (end[0] < on0 or end[1] >= clear0 + 0.01):
-                continue
+            states = [_footprint_state(costmap, Pose2D(float(x), float(y), float(th)))
+                      for x, y, th in arc_poses(pose, v, omega, times)]
+            end = states[-1]
+            if any(on > on0 for on, _ in states) or not (end[0] < on0 or end[1] >= clear0 + 0.01):
+                continue  # onto more of the wall on the way, or no freer at its end
             key = (-end[0], end[1])
             if best is None or key > best[0]:
                 best = (key, v, omega)
@@ -758,12 +754,12 @@ class Escape:
         if opp is None and not touching(nav.costmap, pose):
             return None
         speed = nav.linear_speed(cfg.escape_speed)
-        # out along a plan: the current one, a new one, or one made round the opponent's core
-        # once the LiDAR's marks around the robot are cleared (the next scans mark them again)
         if opp is None and cfg.escape_release:  # on a wall: first the arc that frees the footprint
             arc = release_arc(nav.costmap, pose, cfg.escape_distance, speed)
             if arc is not None:
                 return [Arc(cfg.escape_distance, arc[0], arc[1])]
+        # out along a plan: the current one, a new one, or one made round the opponent's core
+        # once the LiDAR's marks around the robot are cleared (the next scans mark them again)
         if nav.path is not None or nav.plan_exists(pose, now) or (
                 opp is not None and clear_around(nav, pose, now, cfg.clear_radius, cfg.opponent_memory)
                 and nav.plan_exists(pose, now)):
