@@ -70,10 +70,12 @@ class RecoveryConfig:
         ``recovery_*`` and ``max_recoveries`` above, and a failed plan fails the
         option at once);
     behaviours: the sequence, tried in turn between replans, each only where it
-        applies: "escape" (pushed or pinned, by the opponent close or against
-        an obstacle: drive out along the plan, or back off and turn away from
-        the opponent), "clear" (clear the LiDAR obstacle layer around the
-        robot), "backup", "spin" (turn away from the nearest obstacle), "wait";
+        applies: "reapproach" (a faced goal whose last turn does not go: come
+        in again along the goal's heading), "escape" (pushed or pinned, by the
+        opponent close or against an obstacle: drive out along the plan, or
+        back off and turn away from the opponent), "clear" (clear the LiDAR
+        obstacle layer around the robot), "backup", "spin" (turn away from the
+        nearest obstacle), "wait";
     max_attempts: behaviours run per option before it fails [-];
     max_time: sim time spent in behaviours per option before it fails [s];
     clear_radius: the cleared disc around the robot [m];
@@ -84,8 +86,7 @@ class RecoveryConfig:
     escape_release: off a wall (no opponent close, the footprint on a lethal cell), "escape"
         first drives the arc, forward or back, that most frees the footprint (never onto more
         lethal cells on the way; :func:`~eurobot_gym.navigator.release_arc`) before any turn,
-        which the wall would stop (False, the default: the env as published; it changes the
-        episodes in which a robot ends up on a wall);
+        which the wall would stop (True, the default; False: the escape as it was before it);
     opponent_memory: how old a sighting of the opponent still counts [s];
     opponent_clearance: the gap [m] every move keeps from the opponent as the
         robot knows it (a disc of the footprint's circumscribed radius about
@@ -119,8 +120,8 @@ class RecoveryConfig:
     """
 
     enabled: bool = True
-    behaviours: tuple[Literal["escape", "clear", "backup", "spin", "wait"], ...] = (
-        "escape", "clear", "backup", "spin", "wait")
+    behaviours: tuple[Literal["reapproach", "escape", "clear", "backup", "spin", "wait"], ...] = (
+        "reapproach", "escape", "clear", "backup", "spin", "wait")
     max_attempts: int = 5
     max_time: float = 6.0
     clear_radius: float = 0.6
@@ -131,7 +132,7 @@ class RecoveryConfig:
     escape_radius: float = 0.55
     escape_distance: float = 0.15
     escape_speed: float = 0.25
-    escape_release: bool = False
+    escape_release: bool = True
     opponent_memory: float = 1.0
     opponent_clearance: float = 0.02
     opponent_horizon: float = 0.6
@@ -190,7 +191,11 @@ class ExecutorConfig:
     and no world model change; only its true pose and the error of its last
     estimate are still logged. Nothing else in the match changes; the final
     observation then shows the beliefs it had when it parked. The fast
-    variant's setting (True elsewhere).
+    variant's setting (True elsewhere); pick_when_stalled: a fetch whose
+    robot makes no progress (stuck, or blocked for ``blocked_patience``)
+    with the crate within the gripper's reach (less 1 cm for the estimate's
+    error) picks it there instead of recovering (a crate pushed against a
+    wall, which the robot cannot come nearer).
     """
 
     control_rate: float = 20.0
@@ -211,6 +216,7 @@ class ExecutorConfig:
     place_backoff_speed: float = 0.25
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     sense_while_parked: bool = True
+    pick_when_stalled: bool = True
 
     def __post_init__(self) -> None:
         require_range("control_rate", self.control_rate, 1.0, 200.0)

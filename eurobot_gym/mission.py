@@ -509,7 +509,9 @@ class MissionSimulation:
         # across its way at 0.175 m and one lying along it at 0.225 m, and pushes it on while it
         # brakes; 0.215 m (less the braking) touches few, and leaves the camera's position error room
         tolerance = min(tm.goal_threshold, 0.86 * reach)
-        goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance)
+        # pushing a crate that does not give way (against a wall), within reach: take it from there
+        stall = max(tolerance, reach - 0.01) if self.config.executor.pick_when_stalled else 0.0
+        goal = NavGoal(PoseStamped(Pose2D(crate.x, crate.y), self.world.time), tolerance, stall_tolerance=stall)
         failed = yield from self._drive(goal)
         if failed is not None:
             if failed.reason != "match over":  # unreachable or too slow: do not offer it again for a while

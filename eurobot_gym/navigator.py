@@ -11,7 +11,7 @@ as Nav2's behaviour tree runs its recoveries between replans:
 
 * :class:`RecoverySequence` (our robot): behaviours tried in turn, each
   followed by a replan, each only where it applies (:data:`RECOVERY_BEHAVIOURS`:
-  ``escape`` when pushed or pinned by the opponent or against an obstacle,
+  ``reapproach`` when the last turn onto a faced goal does not go, ``escape`` when pushed or pinned by the opponent or against an obstacle,
   ``clear`` the LiDAR obstacle layer around the robot, ``backup``, ``spin``
   away from the nearest obstacle, ``wait``), bounded per goal in behaviours
   run and in sim time;
@@ -104,12 +104,19 @@ class NavStatus(enum.Enum):
 
 @dataclass(frozen=True)
 class NavGoal:
-    """A goal: the PoseStamped, the arrival distance [m], and whether the goal's yaw matters."""
+    """A goal: the PoseStamped, the arrival distance [m], and whether the goal's yaw matters.
+
+    stall_tolerance: a robot that makes no progress (stuck, or blocked for the
+    blocked patience) within this distance of the goal [m] has arrived instead
+    of recovering (a crate to pick lying against a wall, which the robot pushes
+    and cannot come nearer, but which is within the gripper's reach); 0: never.
+    """
 
     target: PoseStamped
     tolerance: float
     face: bool = False
     yaw_tolerance: float = 0.15
+    stall_tolerance: float = 0.0
 
 
 # --- recovery: the robot's footprint against the costmap ---
@@ -722,7 +729,7 @@ class Escape:
     ``escape_radius`` [m], at most ``opponent_memory`` [s] old), pushing or pinning the robot, or
     the footprint touching an obstacle (:func:`touching`: a wall the corner would sweep into):
 
-    * with ``escape_release`` (off by default), no opponent close and the footprint on a lethal
+    * with ``escape_release`` (on by default), no opponent close and the footprint on a lethal
       cell (a robot on a wall, which stops any turn): the arc of :func:`release_arc` first;
     * go round: with a plan to the goal (the current one, a new one, or, the opponent close, one
       made once the LiDAR's marks around the robot are cleared but for the opponent's core,
@@ -933,7 +940,66 @@ class Wait:
         return [Hold(self.cfg.wait_time, poll=0.25)]
 
 
+class Reapproach:
+    """A faced goal whose last turn on the spot does not go (its corners would sweep, or do sweep,
+    into something beside the goal: a crate already in the pantry, which the costmap spares while
+    the robot delivers there): come in again along the goal's heading, so as to arrive facing it
+    with nothing left to turn. Back off straight (``backup_distance`` [m], or half or one and a
+    half times it, the first that does), turn towards the point ``backup_distance`` behind the
+    goal on its heading, drive there, turn to the goal's heading and drive in; every move free in
+    the costmap and allowed by the opponent guard where it is planned, or the behaviour does not
+    apply. Applies only to a faced goal, within its tolerance (and 2 cm) but off its heading: at
+    the turn that ends the approach."""
+
+    name = "reapproach"
+
+    def __init__(self, cfg: RecoveryConfig) -> None:
+        self.cfg = cfg
+
+    def plan(self, nav: "Navigator", pose: Pose2D, now: float) -> list[Motion] | None:
+        goal = nav.goal
+        if goal is None or not goal.face:
+            return None
+        g = goal.target.pose
+        if math.hypot(pose.x - g.x, pose.y - g.y) > goal.tolerance + 0.02 or \
+                abs(wrap_angle(g.theta - pose.theta)) <= goal.yaw_tolerance:
+            return None
+        d = self.cfg.backup_distance
+        cg, sg = math.cos(g.theta), math.sin(g.theta)
+        sx, sy = g.x - d * cg, g.y - d * sg  # where the straight way in starts
+        costmap = nav.costmap
+        back_speed, speed = nav.linear_speed(self.cfg.backup_speed), nav.linear_speed(self.cfg.escape_speed)
+        for k in (1.0, 0.5, 1.5):
+            back = -k * d
+            if not straight_move_free(costmap, pose, back) or not opponent_allows(nav, pose, now, distance=back):
+                continue
+            b = pose.compose(Pose2D(back, 0.0, 0.0))
+            run = math.hypot(sx - b.x, sy - b.y)
+            heading = math.atan2(sy - b.y, sx - b.x) if run > 0.01 else pose.theta
+            turn1 = wrap_angle(heading - pose.theta)
+            at_b = Pose2D(b.x, b.y, pose.theta)
+            if not turn_free(costmap, at_b, turn1) or not opponent_allows(nav, at_b, now, turn1):
+                continue
+            to_s = Pose2D(b.x, b.y, heading)
+            if run > 0.01 and (not straight_move_free(costmap, to_s, run)
+                               or not opponent_allows(nav, to_s, now, distance=run)):
+                continue
+            turn2 = wrap_angle(g.theta - heading)
+            at_s = Pose2D(sx, sy, heading)
+            if not turn_free(costmap, at_s, turn2) or not opponent_allows(nav, at_s, now, turn2):
+                continue
+            moves: list[Motion] = [Drive(back, back_speed)]
+            if abs(turn1) > 0.03:
+                moves.append(Turn(turn1, nav.turn_rate))
+            if run > 0.01:
+                moves.append(Drive(run, speed))
+            moves += [Turn(turn2, nav.turn_rate), Drive(d, speed)]
+            return moves
+        return None
+
+
 RECOVERY_BEHAVIOURS: dict[str, Callable[[RecoveryConfig], RecoveryBehaviour]] = {
+    "reapproach": Reapproach,
     "escape": Escape,
     "clear": ClearCostmapAroundRobot,
     "backup": BackUp,
@@ -1557,6 +1623,8 @@ class Navigator:
             return Twist2D(0.0, 0.0)
         dt = self.cfg.control_period
         if self.status is NavStatus.DRIVING and self._stuck(pose, now):
+            if self._close_enough(pose):
+                return self._arrive()
             return self._recover(pose, now, "stuck")
         if self.status is NavStatus.RECOVERING:
             cmd = self.recovery.command(self, pose, now)
@@ -1612,7 +1680,23 @@ class Navigator:
         if self._blocked_since is None:
             self._blocked_since = now
         if now - self._blocked_since >= self.cfg.blocked_patience:
+            if self._close_enough(pose):
+                return self._arrive()
             return self._recover(pose, now, "blocked")
+        return Twist2D(0.0, 0.0)
+
+    def _close_enough(self, pose: Pose2D) -> bool:
+        """Whether a robot that makes no progress here counts as arrived: within the goal's
+        ``stall_tolerance`` (a goal without one never does)."""
+        g = self.goal
+        if g is None or g.stall_tolerance <= 0.0:
+            return False
+        p = g.target.pose
+        return math.hypot(pose.x - p.x, pose.y - p.y) <= g.stall_tolerance
+
+    def _arrive(self) -> Twist2D:
+        self._blocked_since = None
+        self.status = NavStatus.ARRIVED
         return Twist2D(0.0, 0.0)
 
     def turn_allowed(self, pose: Pose2D, cmd: Twist2D, angle: float, now: float) -> bool:

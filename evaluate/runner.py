@@ -18,7 +18,8 @@ import numpy as np
 
 __all__ = ["EpisodeSpec", "RESULT_FIELDS", "RECOVERY_FIELDS", "run_episode", "play", "policy_label"]
 
-RECOVERY_FIELDS = tuple(f"recoveries_{name}" for name in ("escape", "clear", "backup", "spin", "wait", "evade"))
+RECOVERY_FIELDS = tuple(f"recoveries_{name}" for name in ("reapproach", "escape", "clear", "backup", "spin", "wait",
+                                                          "evade"))
 """Per-episode runs of each recovery behaviour of our robot's navigator (the names of
 ``eurobot_gym.navigator.RECOVERY_NAMES``, then "evade": flights from an opponent that touched the
 robot, ``executor.recovery.evade``); the ``recoveries`` column is their total (plus the previous

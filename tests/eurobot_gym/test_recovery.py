@@ -21,7 +21,7 @@ from eurobot_gym.messages import PoseStamped
 from eurobot_gym.navigator import (RECOVERY_NAMES, NavGoal, Navigator, NavStatus, straight_move_free, touching,
                                    turn_free)
 from nav_core.config import ConfigError
-from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap
+from nav_core.geometry import Pose2D, Twist2D, convex_polygons_overlap, wrap_angle
 from nav_core.params import NavConfig
 
 
@@ -491,3 +491,98 @@ def test_a_robot_on_the_border_is_released_by_an_arc_that_frees_its_footprint():
         pose = Pose2D(pose.x + cmd.v * dt * math.cos(th), pose.y + cmd.v * dt * math.sin(th), th)
         now += dt
     assert _footprint_state(costmap, pose)[0] < on0 and now < 2.0
+
+
+def _held_run(nav: Navigator, pose: Pose2D, goal: NavGoal, obstacle: np.ndarray, dt: float,
+              limit: float = 15.0) -> tuple[Pose2D, float, bool]:
+    """Drive ``nav`` on an ideal unicycle among an obstacle the costmap does not show: a period whose
+    motion would bring the footprint onto it does not happen (the robot is held, as by a crate
+    that does not give way). Returns the last pose, the time and whether the robot was held."""
+    now, held = 0.0, False
+    nav.start(goal, pose, now)
+    while nav.status in (NavStatus.DRIVING, NavStatus.RECOVERING) and now < limit:
+        cmd = nav.tick(pose, Twist2D(0.0, 0.0), now)
+        th = pose.theta + cmd.omega * dt
+        moved = Pose2D(pose.x + cmd.v * dt * math.cos(th), pose.y + cmd.v * dt * math.sin(th), th)
+        now += dt
+        if _overlap(_footprint_at(moved), obstacle):
+            held = True
+        else:
+            pose = moved
+    return pose, now, held
+
+
+def test_a_robot_held_within_a_goals_stall_tolerance_has_arrived():
+    """A crate to pick lies against something that holds it (a wall): the robot's front touches it
+    0.23 m from the crate's centre, outside the fetch's 0.215 m tolerance, and can come no nearer.
+    With a stall tolerance of 0.24 m the robot, stuck there for progress_timeout, has arrived (the
+    gripper reaches 0.25 m); without one it recovers, and one held farther off recovers too."""
+    exe = ExecutorConfig()
+    crate = (1.5 + 0.23, 1.0)
+    holder = _square(crate[0] - 0.075 + 0.005, crate[1], 0.005)  # the crate's near end, held fast
+    for stall, start_x, arrives in ((0.24, 1.5, True), (0.0, 1.5, False), (0.24, 1.45, False)):
+        wall = _square(holder[0, 0] - (1.5 - start_x) + 0.005, crate[1], 0.005) if start_x != 1.5 else holder
+        nav = Navigator(NavConfig(), exe, lidar_obstacles=False)
+        goal = NavGoal(PoseStamped(Pose2D(*crate), 0.0), 0.215, stall_tolerance=stall)
+        pose, now, held = _held_run(nav, Pose2D(start_x, 1.0, 0.0), goal, wall, exe.control_period, limit=4.0)
+        assert held  # the robot did push against it
+        if arrives:
+            assert nav.status is NavStatus.ARRIVED and not nav.recoveries
+            assert math.hypot(pose.x - crate[0], pose.y - crate[1]) <= 0.24
+            assert now <= exe.progress_timeout + 1.0
+        else:
+            assert nav.status is NavStatus.RECOVERING or nav.recoveries, (nav.status, nav.recoveries)
+
+
+def test_the_fetch_asks_for_the_stall_tolerance_only_with_pick_when_stalled(monkeypatch):
+    """executor.pick_when_stalled gives the fetch's goal a stall tolerance of the gripper's reach
+    less 1 cm (0.24 m); off, none."""
+    got = {}
+    start = Navigator.start
+
+    def spy(self, goal, pose, now):
+        got.setdefault("goal", goal)
+        return start(self, goal, pose, now)
+
+    monkeypatch.setattr(Navigator, "start", spy)
+    for on, expected in ((True, 0.24), (False, 0.0)):
+        got.clear()
+        env = gym.make("EurobotMissionFast-v0", config={"executor": {"pick_when_stalled": on}})
+        env.reset(seed=3)
+        env.step(_first_fetch(env))
+        reach = env.unwrapped.config.world.gripper.reach
+        assert got["goal"].stall_tolerance == pytest.approx(expected if not on else reach - 0.01)
+        assert not on or got["goal"].stall_tolerance > got["goal"].tolerance
+
+
+def test_a_faced_goal_whose_last_turn_is_held_is_come_at_again_along_its_heading():
+    """The approach pose of a delivery, reached facing 56 degrees off its heading, with a crate
+    already in the pantry 0.2 m ahead of it on that heading (the costmap spares it while the robot
+    delivers there): the turn onto the heading swings a corner into the crate and is held. The
+    reapproach backs off, goes to the point behind the goal on its heading, turns there and drives
+    in: the robot arrives facing the goal, its footprint never on the crate."""
+    from eurobot_gym.navigator import Drive, Reapproach, Turn
+
+    goal_pose = Pose2D(1.5, 1.0, math.pi / 4)
+    crate = _square(1.5 + 0.2 * math.cos(math.pi / 4), 1.0 + 0.2 * math.sin(math.pi / 4), 0.01)
+    start = Pose2D(1.5, 1.0, 1.77)
+    assert not _overlap(_footprint_at(start), crate) and not _overlap(_footprint_at(goal_pose), crate)
+    goal = NavGoal(PoseStamped(goal_pose, 0.0), 0.04, face=True, yaw_tolerance=0.12)
+    rec = RecoveryConfig(behaviours=("reapproach", "escape", "clear", "backup", "spin", "wait"))
+    exe = ExecutorConfig(recovery=rec)
+    nav = Navigator(NavConfig(), exe, lidar_obstacles=False, recovery=rec)
+    nav.start(goal, start, 0.0)
+    moves = Reapproach(rec).plan(nav, start, 0.0)
+    assert [type(m) for m in moves] == [Drive, Turn, Drive, Turn, Drive]
+    assert moves[0].distance == pytest.approx(-rec.backup_distance) and moves[-1].distance == rec.backup_distance
+    # where it does not apply: a goal not faced, the robot not yet there, or already facing it
+    for g, p in ((NavGoal(PoseStamped(goal_pose, 0.0), 0.04), start),
+                 (goal, Pose2D(1.4, 1.0, 1.77)), (goal, Pose2D(1.5, 1.0, math.pi / 4 + 0.05))):
+        nav.start(g, p, 0.0)
+        assert Reapproach(rec).plan(nav, p, 0.0) is None
+
+    nav = Navigator(NavConfig(), exe, lidar_obstacles=False, recovery=rec)
+    pose, now, held = _held_run(nav, start, goal, crate, exe.control_period)
+    assert held and nav.status is NavStatus.ARRIVED and nav.recoveries[0] == "reapproach"
+    assert abs(wrap_angle(pose.theta - goal_pose.theta)) <= 0.12
+    assert math.hypot(pose.x - goal_pose.x, pose.y - goal_pose.y) <= 0.04 and now < 8.0
