@@ -11,7 +11,8 @@ as Nav2's behaviour tree runs its recoveries between replans:
 
 * :class:`RecoverySequence` (our robot): behaviours tried in turn, each
   followed by a replan, each only where it applies (:data:`RECOVERY_BEHAVIOURS`:
-  ``reapproach`` when the last turn onto a faced goal does not go, ``escape`` when pushed or pinned by the opponent or against an obstacle,
+  ``reapproach`` when the last turn onto a faced goal does not go, ``escape``
+  when pushed or pinned by the opponent or against an obstacle,
   ``clear`` the LiDAR obstacle layer around the robot, ``backup``, ``spin``
   away from the nearest obstacle, ``wait``), bounded per goal in behaviours
   run and in sim time;
