@@ -170,7 +170,7 @@ class EurobotMissionEnv(gym.Env):
     localization_error_m (true vs estimated, for diagnostics), action_mask,
     is_success (our score above the opponent's), recoveries (the navigator's
     recovery behaviours that ran during this step's option, by name, in
-    order: escape, clear, backup, spin, wait, then evade for each flight
+    order: reapproach, escape, clear, backup, spin, wait, then evade for each flight
     from an opponent that touched the robot; see ``executor.recovery`` and
     :mod:`eurobot_gym.navigator`) and recoveries_total (runs of each
     configured behaviour over the match so far, every name present, zeros
@@ -253,6 +253,17 @@ class EurobotMissionEnv(gym.Env):
       unchanged): the particle filter keeps at least 300 particles, not 500
       (``nav.amcl.min_particles``; 500 gives the previous filter again), so
       a full-stack match costs about 15 % less.
+    * v0, changed in place (most episodes of every variant differ from
+      earlier v0 runs of the same seed: 28 of 40 fast ones): three recoveries
+      are on by default. A fetch held short of its crate but within the
+      gripper's reach picks it there (``executor.pick_when_stalled``); a
+      delivery whose last turn onto the pantry is held comes in again along
+      its heading (the ``reapproach`` behaviour, first in
+      ``executor.recovery.behaviours``); a robot on a wall first drives the
+      arc that frees its footprint (``executor.recovery.escape_release``).
+      ``pick_when_stalled: false``, ``escape_release: false`` and the
+      behaviours without ``reapproach`` give the previous episodes again;
+      info's ``recoveries_total`` and the evaluate CSV gained ``reapproach``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
