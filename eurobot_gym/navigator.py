@@ -641,13 +641,11 @@ class Arc(_Move):
 
 def _footprint_state(costmap: Costmap, pose: Pose2D) -> tuple[int, float]:
     """(footprint samples on a lethal cell or off the grid, least clearance of the others [m])."""
-    samples = costmap.footprint_samples
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
     info = costmap.info
-    ix = np.floor((pose.x + c * samples[:, 0] - s * samples[:, 1] - info.origin.x) / info.resolution).astype(np.int64)
-    iy = np.floor((pose.y + s * samples[:, 0] + c * samples[:, 1] - info.origin.y) / info.resolution).astype(np.int64)
+    cells = info.world_to_grid_array(_to_map(pose, costmap.footprint_samples))
+    ix, iy = cells[:, 0], cells[:, 1]
     inside = (ix >= 0) & (iy >= 0) & (ix < info.width) & (iy < info.height)
-    clear = np.zeros(len(samples))
+    clear = np.zeros(len(cells))
     clear[inside] = costmap.clearance[iy[inside], ix[inside]]
     on = int(np.count_nonzero(clear <= 0.0))
     free = clear[clear > 0.0]
