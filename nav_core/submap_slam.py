@@ -49,8 +49,16 @@ is organised the way Cartographer and slam_toolbox are:
   not at the window's edge, and with no pose farther than
   ``loop_ambiguity_radius`` scoring ``loop_ambiguity_ratio`` of it (a
   corridor) is refined and becomes an edge from the submap's anchor node,
-  under a Huber kernel. Submaps driven past within ``loop_min_travel`` are
-  left out (the sequential edges tie them already).
+  under a Huber kernel. The edge's positional uncertainty comes from the
+  match's response, as correlative matchers estimate it (Olson's, Karto's):
+  the positions about the best that score nearly as well
+  (``loop_response_delta``, within ``loop_response_radius``) give a
+  covariance, added to ``loop_sigma_linear``'s, so that a match along a
+  corridor, where every shift along it scores alike, constrains the pose
+  across the corridor and hardly along it; several such matches that agree
+  with each other and not with the sequential chain cannot outvote it,
+  and are dropped by the rejection below. Submaps driven past within
+  ``loop_min_travel`` are left out (the sequential edges tie them already).
 * **Bounded work per scan.** No scan pays for a whole loop search or a whole
   optimisation: the back end gets ``back_end_work_per_scan`` work units a
   scan (a unit: one lookup per point of the loop scan, about 0.2 us), and
@@ -115,7 +123,14 @@ __all__ = ["SubmapSlamConfig", "SubmapSlam", "SubmapScanResult", "loop_angular_s
 
 
 MAX_SUBMAP_CELLS = 16_000_000
-"""Most cells of one submap (or of the rendered map) [-]: about 40 bytes a cell while active."""
+"""Most cells of one submap's box [-]: about 40 bytes a cell while active."""
+
+MAX_MAP_CELLS = 200_000_000
+"""Most cells of the rendered map (:meth:`SubmapSlam.occupancy_grid`) [-]: one byte a cell (a campus of
+700 x 700 m at 5 cm), rendered in bands of rows."""
+
+MAP_BAND_ROWS = 256
+"""Rows of the rendered map computed at a time [-]."""
 
 MAX_REJECTIONS = 20
 """Loop edges dropped at most by one optimisation [-] (one at a time, the graph optimised again after each)."""
@@ -186,6 +201,11 @@ class SubmapSlamConfig:
     loop_unknown_value: what a point scores in the loop search where the submap saw nothing [-].
     loop_ambiguity_ratio, loop_ambiguity_radius: a loop match is dropped when a pose farther than the
         radius from it [m] scores at least this share of its score (1: no check).
+    loop_response_delta, loop_response_radius: a loop edge's positional uncertainty is taken from its
+        match's response: the positions within ``loop_response_radius`` [m] of the best whose coarse score
+        (mean blurred-hit value of the beams, 0 to 1) lies within ``loop_response_delta`` of the best
+        one's, weighted by their scores, give a covariance, added to ``loop_sigma_linear``'s (a match
+        along a corridor is uncertain along it); 0: ``loop_sigma_linear`` alone.
     sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
         the edges' uncertainties [m, rad]; loop edges are under a Huber kernel.
     optimize_every: nodes between graph optimisations (once new loop edges are in).
@@ -240,6 +260,8 @@ class SubmapSlamConfig:
     loop_unknown_value: float = 0.5
     loop_blur: float = 0.05
     loop_ambiguity_radius: float = 0.5
+    loop_response_delta: float = 0.1
+    loop_response_radius: float = 0.75
     sequential_sigma_linear: float = 0.02
     sequential_sigma_angular: float = math.radians(0.5)
     loop_sigma_linear: float = 0.1
@@ -310,6 +332,8 @@ class SubmapSlamConfig:
             raise ConfigError("loop_unknown_value", "must be below loop_min_score (a scan in unseen space "
                                                     "would close a loop)")
         require_non_negative("loop_ambiguity_radius", self.loop_ambiguity_radius, 50.0, "m")
+        require_range("loop_response_delta", self.loop_response_delta, 0.0, 1.0)
+        require_non_negative("loop_response_radius", self.loop_response_radius, 10.0, "m")
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
         require_range("optimize_every", self.optimize_every, 1, 100_000)
@@ -905,6 +929,28 @@ def _bnb_result(st: np.ndarray) -> tuple[int, int, int, int]:
     return int(st[4]), int(st[5]), int(st[6]), (int(st[3]) if st[4] >= 0 else -1)
 
 
+@numba.njit(cache=True)
+def _response_covariance(level, gx, gy, a, bx, by, r, min_total):
+    """The score-weighted covariance [cells^2] (xx, xy, yy) of the offsets within ``r`` cells (Chebyshev) of
+    (bx, by) whose level-0 score at angle ``a`` is at least ``min_total``, about (bx, by); (2r + 1)^2 block
+    scores."""
+    sw = 0.0
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for i in range(-r, r + 1):
+        for j in range(-r, r + 1):
+            s = _level_score(level, 1, gx, gy, a, bx + i, by + j)
+            if s >= min_total:
+                sw += s
+                sxx += s * i * i
+                sxy += s * i * j
+                syy += s * j * j
+    if sw <= 0.0:
+        return 0.0, 0.0, 0.0
+    return sxx / sw, sxy / sw, syy / sw
+
+
 def _branch_and_bound(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r):
     """Best (angle, ix, iy) over angles x offsets [-w, w]^2 [cells] of the level-0 score (sum of the
     points' uint8 lookups), depth-first from the coarsest level, best child first, pruning blocks whose
@@ -1024,8 +1070,11 @@ class _Grid:
     the box is cell (off_x, off_y) of the lattice (cell (i, j) spans [i res, (i + 1) res) x [j res, ...)).
     The hit sums (hx, hy) are kept in lattice cells, so growing the box leaves them as they are."""
 
-    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, pool: _TilePool | None = None) -> None:
+    def __init__(self, cfg: SubmapSlamConfig, lookups: bool, pool: _TilePool | None = None,
+                 max_cells: int | None = None, what: str = "a submap") -> None:
         self.cfg = cfg
+        self.max_cells = MAX_SUBMAP_CELLS if max_cells is None else max_cells
+        self.what = what
         self.res = cfg.resolution
         self.lookups = lookups
         self.kernel = _kernel(cfg.coarse_sigma, self.res)
@@ -1074,9 +1123,9 @@ class _Grid:
         else:
             n0x, n0y, n1x, n1y = t0x, t0y, t1x, t1y
         nw, nh = n1x - n0x + 1, n1y - n0y + 1
-        if nw * nh * TILE_CELLS > MAX_SUBMAP_CELLS:
-            raise ConfigError("resolution", f"a submap of {nw * TILE} x {nh * TILE} cells at {self.res} m exceeds "
-                                            f"{MAX_SUBMAP_CELLS} cells: lower max_range or coarsen the resolution")
+        if nw * nh * TILE_CELLS > self.max_cells:
+            raise ConfigError("resolution", f"{self.what} of {nw * TILE} x {nh * TILE} cells at {self.res} m exceeds "
+                                            f"{self.max_cells} cells: lower max_range or coarsen the resolution")
         table = np.full((nh, nw), -1, dtype=np.int32)
         if tw:
             dx, dy = self.tile_x - n0x, self.tile_y - n0y
@@ -1264,6 +1313,7 @@ class _LoopJob:
     w: int = 0
     state: tuple | None = None
     best: tuple[int, int, int, int] = (0, 0, 0, -1)
+    information: np.ndarray | None = None  # the edge's, once refined
 
 
 # --- the SLAM ------------------------------------------------------------------
@@ -1374,7 +1424,7 @@ class SubmapSlam:
         x_min, y_min = xy.min(axis=0)
         x_max, y_max = xy.max(axis=0)
         pool = _TilePool(False, 64)
-        grid = _Grid(cfg, lookups=False, pool=pool)
+        grid = _Grid(cfg, lookups=False, pool=pool, max_cells=MAX_MAP_CELLS, what="the map")
         grid.ensure(float(x_min), float(y_min), float(x_max), float(y_max))
         for k, (ends, has_hit, sensor) in enumerate(self._scans):
             p = Pose2D(*poses[k])
@@ -1384,12 +1434,16 @@ class SubmapSlam:
         i0, j0 = math.floor(x_min / cfg.resolution) - margin, math.floor(y_min / cfg.resolution) - margin
         i1, j1 = math.floor(x_max / cfg.resolution) + margin, math.floor(y_max / cfg.resolution) + margin
         shape = (j1 - j0 + 1, i1 - i0 + 1)
-        observed = grid.dense("seen", i0 - grid.off_x, j0 - grid.off_y, shape) > 0
-        lo = grid.dense("lo", i0 - grid.off_x, j0 - grid.off_y, shape)
-        with np.errstate(over="ignore"):
-            prob = 1.0 / (1.0 + np.exp(-lo))
-        data = np.round(100.0 * prob).astype(np.int8)
-        data[~observed] = UNKNOWN
+        data = np.empty(shape, dtype=np.int8)
+        for r0 in range(0, shape[0], MAP_BAND_ROWS):  # a band of rows at a time: the floats stay small
+            band = (min(MAP_BAND_ROWS, shape[0] - r0), shape[1])
+            observed = grid.dense("seen", i0 - grid.off_x, j0 + r0 - grid.off_y, band) > 0
+            lo = grid.dense("lo", i0 - grid.off_x, j0 + r0 - grid.off_y, band)
+            with np.errstate(over="ignore"):
+                prob = 1.0 / (1.0 + np.exp(-lo))
+            rows = np.round(100.0 * prob).astype(np.int8)
+            rows[~observed] = UNKNOWN
+            data[r0:r0 + band[0]] = rows
         info = MapMetaData(cfg.resolution, shape[1], shape[0], Pose2D(i0 * cfg.resolution, j0 * cfg.resolution, 0.0))
         return OccupancyGrid(info, data)
 
@@ -1591,13 +1645,15 @@ class SubmapSlam:
         info = np.linalg.inv(cov)
         return 0.5 * (info + info.T)
 
-    def _add_loop_edge(self, anchor: int, n: int, z: Pose2D) -> None:
-        """A loop edge: in the node graph as found, in the submap graph from the anchor's node to node n's
-        submap's anchor (the measurement carried by n's pose on its anchor, the information with it)."""
-        self.graph.add_edge(anchor, n, z, self._loop_info, robust=True)
+    def _add_loop_edge(self, anchor: int, n: int, z: Pose2D, information: np.ndarray | None = None) -> None:
+        """A loop edge (``information``: its own, else ``loop_sigma_*``'s): in the node graph as found, in
+        the submap graph from the anchor's node to node n's submap's anchor (the measurement carried by
+        n's pose on its anchor, the information with it)."""
+        information = self._loop_info if information is None else information
+        self.graph.add_edge(anchor, n, z, information, robust=True)
         r = Pose2D(*map(float, self._rel[n]))
         m = _adjoint(r)
-        info = m.T @ self._loop_info @ m
+        info = m.T @ information @ m
         self._submap_graph.add_edge(int(self._block[anchor]), int(self._block[n]), z.compose(r.inverse()),
                                     0.5 * (info + info.T), robust=True)
 
@@ -1721,7 +1777,7 @@ class SubmapSlam:
             if done:
                 self._loop_jobs.popleft()
                 if found is not None:
-                    self._add_loop_edge(job.submap.anchor, job.node, found)
+                    self._add_loop_edge(job.submap.anchor, job.node, found, job.information)
                     closed += 1
         self._loop_debt = max(0, charged + used_total - available)
         self.last_back_end_work = charged + used_total
@@ -1741,7 +1797,9 @@ class SubmapSlam:
         if may_wait and level_cost > budget and job.stage == 0 and job.level < self._n_levels \
                 and s.anchor not in self._pyramids:
             return 0, False, None
-        if may_wait and REFINE_UNITS > budget and job.stage == 3:
+        response_r = int(round(cfg.loop_response_radius / res)) if cfg.loop_response_delta > 0 else -1
+        refine_cost = REFINE_UNITS + (2 * response_r + 1) ** 2 if response_r >= 0 else REFINE_UNITS
+        if may_wait and refine_cost > budget and job.stage == 3:
             return 0, False, None
         if job.stage == 0:  # the submap's pyramid: cached, or built a level at a time
             if job.pyramid is None:
@@ -1809,7 +1867,7 @@ class SubmapSlam:
             job.stage = 3
             return used, False, None
         # the refinement on the likelihood field's tiles, whose cell (0, 0) is (fine_off_x, fine_off_y)
-        a, ix, iy, _ = job.best
+        a, ix, iy, total = job.best
         th = float(job.angles[a])
         fine_pts = _subsample(job.points, cfg.max_refine_beams) / res
         fx, fy = job.x0 + ix + (s.off_x - s.fine_off_x), job.y0 + iy + (s.off_y - s.fine_off_y)
@@ -1817,7 +1875,30 @@ class SubmapSlam:
                               np.ascontiguousarray(fine_pts[:, 1]), fx, fy, th, fx, fy, th, 1.0, job.dth,
                               cfg.fine_linear_resolution / res, cfg.fine_angular_resolution,
                               1.0, 1.0, 0.0, 8)
-        return REFINE_UNITS, True, Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
+        z = Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
+        job.information = self._loop_information(job, z, response_r)
+        return refine_cost, True, z
+
+    def _loop_information(self, job: _LoopJob, z: Pose2D, r: int) -> np.ndarray | None:
+        """The loop edge's information from its match's response (``loop_response_delta``): the covariance
+        of the positions scoring near the best, in the submap's frame, turned into z's and added to
+        ``loop_sigma_linear``'s; None (the fixed ``loop_sigma_*``) when the check is off."""
+        cfg = self.config
+        if r < 0:
+            return None
+        a, ix, iy, total = job.best
+        min_total = total - int(cfg.loop_response_delta * 255 * job.gx.shape[1])
+        cxx, cxy, cyy = _response_covariance(job.pyramid[0], job.gx, job.gy, a, ix, iy, r, min_total)
+        res2 = cfg.resolution**2
+        cov = np.array([[cxx, cxy], [cxy, cyy]]) * res2
+        c, s = math.cos(z.theta), math.sin(z.theta)
+        rot = np.array([[c, -s], [s, c]])  # z's axes in the submap's frame
+        cov = rot.T @ cov @ rot + np.eye(2) * cfg.loop_sigma_linear**2
+        info = np.zeros((3, 3))
+        info[:2, :2] = np.linalg.inv(cov)
+        info[:2, :2] = 0.5 * (info[:2, :2] + info[:2, :2].T)
+        info[2, 2] = 1.0 / cfg.loop_sigma_angular**2
+        return info
 
 
 # --- helpers ---------------------------------------------------------------------

@@ -19,8 +19,8 @@ from nav_core.replay import (SUBMAP_FINE_SIGMA, SUBMAP_ODOMETRY_PRIOR_WEIGHT, ma
                              submap_config_for)
 from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
                                   SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
-                                  _branch_and_bound, _Grid, _level_score, _pyramid, _TilePool, _transform,
-                                  loop_angular_step)
+                                  _branch_and_bound, _Grid, _level_score, _LoopJob, _pyramid,
+                                  _response_covariance, _TilePool, _transform, loop_angular_step)
 
 DATA = Path(__file__).parent / "data"
 INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
@@ -92,6 +92,24 @@ def test_the_map_grows_with_the_robot_and_holds_the_corridor():
     # 3-14 cm apart, and the likelihood field about each cell's mean hit is bumpy between them)
     truth = np.array([p.as_array() for p, _ in corridor_log()])
     assert np.max(np.abs(slam.node_poses()[:, :2] - truth[:, :2])) < 0.1
+
+
+def test_the_map_renders_in_bands_and_may_outgrow_a_submap(monkeypatch):
+    import nav_core.submap_slam as submap_slam
+
+    slam = SubmapSlam(SubmapSlamConfig(max_range=8.0, no_return_range=2.0))
+    for pose, scan in corridor_log(n=30):
+        slam.update(pose, scan)
+    whole = slam.occupancy_grid()
+    monkeypatch.setattr(submap_slam, "MAP_BAND_ROWS", 7)
+    banded = slam.occupancy_grid()
+    assert banded.info == whole.info and np.array_equal(banded.data, whole.data)
+    # the map is not bound by a submap's size, only by its own limit, which the error names
+    monkeypatch.setattr(submap_slam, "MAX_SUBMAP_CELLS", 1000)
+    assert np.array_equal(slam.occupancy_grid().data, whole.data)
+    monkeypatch.setattr(submap_slam, "MAX_MAP_CELLS", 1000)
+    with pytest.raises(ConfigError, match="the map of .* exceeds 1000 cells"):
+        slam.occupancy_grid()
 
 
 @pytest.mark.parametrize("fine_sigma, fine_reach", [(0.025, 3.0), (0.05, 3.0), (0.1, 2.0)])
@@ -272,6 +290,98 @@ def test_a_loop_edge_the_graph_cannot_agree_with_is_dropped():
     assert slam.graph.n_edges == 20
     assert np.allclose(slam.node_poses()[:, 0], 0.5 * np.arange(20), atol=1e-3)
     assert np.abs(slam.node_poses()[:, 1]).max() < 1e-3
+
+
+def _wall_level(corner: bool) -> np.ndarray:
+    """A loop lookup holding a wall along x at row 60 (and, with ``corner``, one along y at column 40),
+    blurred over a cell either side."""
+    level = np.zeros((120, 120), dtype=np.uint8)
+    for d, v in ((0, 255), (1, 128)):
+        level[60 - d, 10:110] = np.maximum(level[60 - d, 10:110], v)
+        level[60 + d, 10:110] = np.maximum(level[60 + d, 10:110], v)
+        if corner:
+            level[10:110, 40 - d] = np.maximum(level[10:110, 40 - d], v)
+            level[10:110, 40 + d] = np.maximum(level[10:110, 40 + d], v)
+    return level
+
+
+def test_a_corridor_match_is_uncertain_along_the_corridor_only():
+    # points on the wall along x: every shift along it scores the same, a shift across it loses the wall
+    wall_x = np.arange(30, 90)
+    gx = wall_x[None, :]
+    gy = np.full((1, len(wall_x)), 60)
+    level = _wall_level(corner=False)
+    total = _level_score(level, 1, gx, gy, 0, 0, 0)
+    assert total == 255 * len(wall_x)
+    min_total = total - int(0.1 * 255 * len(wall_x))
+    cxx, cxy, cyy = _response_covariance(level, gx, gy, 0, 0, 0, 15, min_total)
+    assert cxx == pytest.approx(np.mean(np.arange(-15, 16) ** 2.0))  # the whole patch along x counts
+    assert cyy == 0.0 and cxy == 0.0
+    # with a wall along y as well (a corner, points on both walls), no shift scores near the best
+    level = _wall_level(corner=True)
+    gx2 = np.concatenate((wall_x, np.full(40, 40)))[None, :]
+    gy2 = np.concatenate((np.full(len(wall_x), 60), np.arange(70, 110)))[None, :]
+    total2 = _level_score(level, 1, gx2, gy2, 0, 0, 0)
+    min_total2 = total2 - int(0.1 * 255 * gx2.shape[1])
+    cxx2, cxy2, cyy2 = _response_covariance(level, gx2, gy2, 0, 0, 0, 15, min_total2)
+    assert cxx2 == 0.0 and cyy2 == 0.0
+
+
+def test_a_loop_edge_along_a_corridor_is_weak_along_it():
+    cfg = SubmapSlamConfig()
+    slam = SubmapSlam(cfg)
+    wall_x = np.arange(30, 90)
+    job = _LoopJob(node=0, submap=None, predicted=Pose2D(), points=np.zeros((0, 2)))
+    job.pyramid = _wall_level(corner=False)[None]
+    job.gx = wall_x[None, :]
+    job.gy = np.full((1, len(wall_x)), 60)
+    job.best = (0, 0, 0, 255 * len(wall_x))
+    r = int(round(cfg.loop_response_radius / cfg.resolution))
+    fixed = 1.0 / cfg.loop_sigma_linear**2
+    # z along the corridor: the edge's x (z's frame) is the corridor's
+    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.0), r)
+    assert info[1, 1] == pytest.approx(fixed)
+    assert info[0, 0] < 0.1 * fixed
+    assert info[2, 2] == pytest.approx(1.0 / cfg.loop_sigma_angular**2)
+    # z turned a quarter: the corridor lies along z's y
+    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.5 * math.pi), r)
+    assert info[0, 0] == pytest.approx(fixed) and info[1, 1] < 0.1 * fixed
+    # off: the fixed information
+    assert SubmapSlam(SubmapSlamConfig(loop_response_delta=0.0))._loop_information(job, Pose2D(), -1) is None
+
+
+@pytest.mark.parametrize("from_response", [False, True])
+def test_false_loops_along_a_corridor_do_not_bend_the_chain(from_response):
+    # six loop edges that put the robot 1.3 m further along a corridor (x) than the chain says, as a
+    # corridor of doors alike can: with the fixed information they outvote the chain; weak along the
+    # corridor, as their response says, they cannot, and are dropped
+    from nav_core.pose_graph import information_matrix
+
+    cfg = SubmapSlamConfig()
+    slam = SubmapSlam(cfg)
+    g = slam.graph
+    seq = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
+    corridor = np.diag([1.0 / (0.43**2 + cfg.loop_sigma_linear**2), 1.0 / cfg.loop_sigma_linear**2,
+                        1.0 / cfg.loop_sigma_angular**2])
+    loop = corridor if from_response else information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
+    for k in range(130):  # 0.1 m steps along x, then back along x, offset 0.5 m across
+        if k < 65:
+            g.add_node(Pose2D(0.1 * k, 0.0, 0.0))
+        else:
+            g.add_node(Pose2D(0.1 * (129 - k), 0.5, math.pi))
+        if k:
+            g.add_edge(k - 1, k, g.pose(k).relative_to(g.pose(k - 1)), seq)
+    for i, j in ((5, 122), (6, 121), (7, 120), (8, 119), (9, 118), (10, 117)):
+        true = g.pose(j).relative_to(g.pose(i))
+        g.add_edge(i, j, Pose2D(true.x + 1.3, true.y, true.theta), loop, robust=True)
+    slam.n_loop_closures = 6
+    truth = slam.node_poses().copy()
+    slam._optimize(130)
+    moved = np.hypot(*(slam.node_poses()[:, :2] - truth[:, :2]).T).max()
+    if from_response:
+        assert slam.n_loop_rejected == 6 and moved < 1e-3
+    else:
+        assert slam.n_loop_rejected < 6 and moved > 0.1
 
 
 def test_branch_and_bound_spread_over_calls_ends_as_in_one_go():
