@@ -46,7 +46,9 @@ is organised the way Cartographer and slam_toolbox are:
   :func:`loop_angular_step` would. Cells the submap never saw score
   ``loop_unknown_value`` (a scan reaching past a submap's edge must not be
   drawn towards its middle). A match scoring at least ``loop_min_score``,
-  not at the window's edge, and with no pose farther than
+  not at the window's edge (a best at the edge, where the drift may have
+  carried the true pose past the window, is searched again about itself,
+  ``loop_window_recentres`` times), and with no pose farther than
   ``loop_ambiguity_radius`` scoring ``loop_ambiguity_ratio`` of it (a
   corridor) is refined and becomes an edge from the submap's anchor node,
   under a Huber kernel. The edge's positional uncertainty comes from the
@@ -206,6 +208,8 @@ class SubmapSlamConfig:
         (mean blurred-hit value of the beams, 0 to 1) lies within ``loop_response_delta`` of the best
         one's, weighted by their scores, give a covariance, added to ``loop_sigma_linear``'s (a match
         along a corridor is uncertain along it); 0: ``loop_sigma_linear`` alone.
+    loop_window_recentres: a loop search whose best pose lies at its window's edge (the drift may have
+        carried the true one past it) is searched again about that pose, up to this many times [-].
     sequential_sigma_linear, sequential_sigma_angular, loop_sigma_linear, loop_sigma_angular:
         the edges' uncertainties [m, rad]; loop edges are under a Huber kernel.
     optimize_every: nodes between graph optimisations (once new loop edges are in).
@@ -262,6 +266,7 @@ class SubmapSlamConfig:
     loop_ambiguity_radius: float = 0.5
     loop_response_delta: float = 0.1
     loop_response_radius: float = 0.75
+    loop_window_recentres: int = 1
     sequential_sigma_linear: float = 0.02
     sequential_sigma_angular: float = math.radians(0.5)
     loop_sigma_linear: float = 0.1
@@ -334,6 +339,7 @@ class SubmapSlamConfig:
         require_non_negative("loop_ambiguity_radius", self.loop_ambiguity_radius, 50.0, "m")
         require_range("loop_response_delta", self.loop_response_delta, 0.0, 1.0)
         require_non_negative("loop_response_radius", self.loop_response_radius, 10.0, "m")
+        require_range("loop_window_recentres", self.loop_window_recentres, 0, 10)
         for key in ("sequential_sigma_linear", "sequential_sigma_angular", "loop_sigma_linear", "loop_sigma_angular"):
             require_positive(key, getattr(self, key))
         require_range("optimize_every", self.optimize_every, 1, 100_000)
@@ -1314,6 +1320,7 @@ class _LoopJob:
     state: tuple | None = None
     best: tuple[int, int, int, int] = (0, 0, 0, -1)
     information: np.ndarray | None = None  # the edge's, once refined
+    recentres: int = 0  # searches again about a best at the window's edge
 
 
 # --- the SLAM ------------------------------------------------------------------
@@ -1853,7 +1860,14 @@ class SubmapSlam:
                 if total < 0:
                     return used, True, None
                 if max(abs(ix), abs(iy)) >= job.w - 1 or abs(a - job.n_ang) >= job.n_ang - 1 > 0:
-                    return used, True, None  # at the window's edge: the best pose may lie outside it
+                    # at the window's edge: the best pose may lie outside it; search again about it
+                    if job.recentres < cfg.loop_window_recentres:
+                        job.recentres += 1
+                        job.predicted = Pose2D(job.predicted.x + ix * res, job.predicted.y + iy * res,
+                                               float(job.angles[a]))
+                        job.stage = 0  # the pyramid is built: the next step sets the search up about it
+                        return used, False, None
+                    return used, True, None
                 if cfg.loop_ambiguity_ratio < 1.0:
                     job.state = _bnb_state(job.pyramid, job.gx, job.w)
                     job.stage = 2

@@ -65,6 +65,10 @@ def test_bad_config_names_the_key():
         SubmapSlamConfig(max_range=10.0, no_return_range=12.0)
     with pytest.raises(ConfigError, match="loop_min_score"):
         SubmapSlamConfig(loop_min_score=1.5)
+    with pytest.raises(ConfigError, match="loop_window_recentres"):
+        SubmapSlamConfig(loop_window_recentres=-1)
+    with pytest.raises(ConfigError, match="loop_response_delta"):
+        SubmapSlamConfig(loop_response_delta=2.0)
     with pytest.raises(ConfigError, match="fine_sigma"):
         SubmapSlamConfig(fine_sigma=1.0)
     with pytest.raises(ConfigError, match="fine_reach"):
@@ -348,6 +352,40 @@ def test_a_loop_edge_along_a_corridor_is_weak_along_it():
     assert info[0, 0] == pytest.approx(fixed) and info[1, 1] < 0.1 * fixed
     # off: the fixed information
     assert SubmapSlam(SubmapSlamConfig(loop_response_delta=0.0))._loop_information(job, Pose2D(), -1) is None
+
+
+@pytest.mark.parametrize("recentres", [0, 1])
+def test_a_loop_search_at_its_windows_edge_searches_again_about_it(recentres):
+    # a corner (a long wall along x, a short one along y) and a scan of it from 4 m off the prediction
+    # (along the long wall, past its end), beyond the 3 m window: the best pose in the window lies at
+    # its edge, the nearest to the corner, where the scan still lies on the long wall but for its end
+    import types
+
+    res = 0.05
+    level = np.zeros((300, 300), dtype=np.uint8)
+    for d, v in ((0, 255), (1, 128)):
+        for r in (100 - d, 100 + d):
+            level[r, 10:171] = np.maximum(level[r, 10:171], v)
+        for c in (30 - d, 30 + d):
+            level[100:130, c] = np.maximum(level[100:130, c], v)
+    true = Pose2D(6.0, 4.0, 0.0)
+    wall = [((c + 0.5) * res, 100.5 * res) for c in range(30, 171)] + [(30.5 * res, (r + 0.5) * res) for r in range(105, 125)]
+    points = np.array([(x - true.x, y - true.y) for x, y in wall])
+    slam = SubmapSlam(SubmapSlamConfig(loop_window_recentres=recentres))
+    sub = types.SimpleNamespace(coarse_u8=level, anchor=0, off_x=0, off_y=0)
+    job = _LoopJob(node=1, submap=sub, predicted=Pose2D(true.x + 4.0, true.y, 0.0), points=points)
+    done = False
+    while not done and job.stage < 3:
+        _, done, _ = slam._advance_loop_job(job, 10**9)
+    if not recentres:
+        assert done and job.stage == 1  # given up at the window's edge
+        return
+    assert not done and job.stage == 3 and job.recentres == 1
+    a, ix, iy, total = job.best
+    assert total == 255 * job.gx.shape[1]  # the whole corner matched (the points the search takes)
+    assert job.predicted.x + ix * res == pytest.approx(true.x, abs=1e-9)
+    assert job.predicted.y + iy * res == pytest.approx(true.y, abs=1e-9)
+    assert job.angles[a] == pytest.approx(0.0, abs=1e-9)
 
 
 @pytest.mark.parametrize("from_response", [False, True])
