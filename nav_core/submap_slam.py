@@ -1348,6 +1348,9 @@ class SubmapSlam:
         self._active: list[_Submap] = []
         self._seq_info = information_matrix(cfg.sequential_sigma_linear, cfg.sequential_sigma_angular)
         self._loop_info = information_matrix(cfg.loop_sigma_linear, cfg.loop_sigma_angular)
+        # the loop edges' response covariance: its patch's half-width [cells] (-1: off) and a refinement's charge
+        self._response_r = int(round(cfg.loop_response_radius / cfg.resolution)) if cfg.loop_response_delta > 0 else -1
+        self._refine_cost = REFINE_UNITS + (2 * self._response_r + 1) ** 2 if self._response_r >= 0 else REFINE_UNITS
         self._pyramids: OrderedDict[int, np.ndarray] = OrderedDict()
         self._pyramid_bytes = 0
         # the finished submaps, and for the loop search their anchors, newest nodes and centres (local frame)
@@ -1804,9 +1807,7 @@ class SubmapSlam:
         if may_wait and level_cost > budget and job.stage == 0 and job.level < self._n_levels \
                 and s.anchor not in self._pyramids:
             return 0, False, None
-        response_r = int(round(cfg.loop_response_radius / res)) if cfg.loop_response_delta > 0 else -1
-        refine_cost = REFINE_UNITS + (2 * response_r + 1) ** 2 if response_r >= 0 else REFINE_UNITS
-        if may_wait and refine_cost > budget and job.stage == 3:
+        if may_wait and self._refine_cost > budget and job.stage == 3:
             return 0, False, None
         if job.stage == 0:  # the submap's pyramid: cached, or built a level at a time
             if job.pyramid is None:
@@ -1881,7 +1882,7 @@ class SubmapSlam:
             job.stage = 3
             return used, False, None
         # the refinement on the likelihood field's tiles, whose cell (0, 0) is (fine_off_x, fine_off_y)
-        a, ix, iy, total = job.best
+        a, ix, iy, _ = job.best
         th = float(job.angles[a])
         fine_pts = _subsample(job.points, cfg.max_refine_beams) / res
         fx, fy = job.x0 + ix + (s.off_x - s.fine_off_x), job.y0 + iy + (s.off_y - s.fine_off_y)
@@ -1890,28 +1891,25 @@ class SubmapSlam:
                               cfg.fine_linear_resolution / res, cfg.fine_angular_resolution,
                               1.0, 1.0, 0.0, 8)
         z = Pose2D((x + s.fine_off_x) * res, (y + s.fine_off_y) * res, wrap_angle(th))
-        job.information = self._loop_information(job, z, response_r)
-        return refine_cost, True, z
+        job.information = self._loop_information(job, z)
+        return self._refine_cost, True, z
 
-    def _loop_information(self, job: _LoopJob, z: Pose2D, r: int) -> np.ndarray | None:
+    def _loop_information(self, job: _LoopJob, z: Pose2D) -> np.ndarray | None:
         """The loop edge's information from its match's response (``loop_response_delta``): the covariance
         of the positions scoring near the best, in the submap's frame, turned into z's and added to
         ``loop_sigma_linear``'s; None (the fixed ``loop_sigma_*``) when the check is off."""
         cfg = self.config
-        if r < 0:
+        if self._response_r < 0:
             return None
         a, ix, iy, total = job.best
         min_total = total - int(cfg.loop_response_delta * 255 * job.gx.shape[1])
-        cxx, cxy, cyy = _response_covariance(job.pyramid[0], job.gx, job.gy, a, ix, iy, r, min_total)
-        res2 = cfg.resolution**2
-        cov = np.array([[cxx, cxy], [cxy, cyy]]) * res2
+        cxx, cxy, cyy = _response_covariance(job.pyramid[0], job.gx, job.gy, a, ix, iy, self._response_r, min_total)
+        cov = np.array([[cxx, cxy], [cxy, cyy]]) * cfg.resolution**2
         c, s = math.cos(z.theta), math.sin(z.theta)
         rot = np.array([[c, -s], [s, c]])  # z's axes in the submap's frame
-        cov = rot.T @ cov @ rot + np.eye(2) * cfg.loop_sigma_linear**2
-        info = np.zeros((3, 3))
-        info[:2, :2] = np.linalg.inv(cov)
-        info[:2, :2] = 0.5 * (info[:2, :2] + info[:2, :2].T)
-        info[2, 2] = 1.0 / cfg.loop_sigma_angular**2
+        xy = np.linalg.inv(rot.T @ cov @ rot + np.eye(2) * cfg.loop_sigma_linear**2)
+        info = self._loop_info.copy()  # its angular term
+        info[:2, :2] = 0.5 * (xy + xy.T)
         return info
 
 

@@ -340,18 +340,17 @@ def test_a_loop_edge_along_a_corridor_is_weak_along_it():
     job.gx = wall_x[None, :]
     job.gy = np.full((1, len(wall_x)), 60)
     job.best = (0, 0, 0, 255 * len(wall_x))
-    r = int(round(cfg.loop_response_radius / cfg.resolution))
     fixed = 1.0 / cfg.loop_sigma_linear**2
     # z along the corridor: the edge's x (z's frame) is the corridor's
-    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.0), r)
+    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.0))
     assert info[1, 1] == pytest.approx(fixed)
     assert info[0, 0] < 0.1 * fixed
     assert info[2, 2] == pytest.approx(1.0 / cfg.loop_sigma_angular**2)
     # z turned a quarter: the corridor lies along z's y
-    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.5 * math.pi), r)
+    info = slam._loop_information(job, Pose2D(1.0, 0.0, 0.5 * math.pi))
     assert info[0, 0] == pytest.approx(fixed) and info[1, 1] < 0.1 * fixed
     # off: the fixed information
-    assert SubmapSlam(SubmapSlamConfig(loop_response_delta=0.0))._loop_information(job, Pose2D(), -1) is None
+    assert SubmapSlam(SubmapSlamConfig(loop_response_delta=0.0))._loop_information(job, Pose2D()) is None
 
 
 @pytest.mark.parametrize("recentres", [0, 1])
