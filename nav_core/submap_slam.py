@@ -63,7 +63,9 @@ is organised the way Cartographer and slam_toolbox are:
   ``loop_min_travel`` are left out (the sequential edges tie them already).
 * **Bounded work per scan.** No scan pays for a whole loop search or a whole
   optimisation: the back end gets ``back_end_work_per_scan`` work units a
-  scan (a unit: one lookup per point of the loop scan, about 0.2 us), and
+  scan (a unit: one lookup per point of the loop scan, about 0.15 us; each
+  step of a job also pays its own fixed cost in units: ``LOOP_STEP_UNITS``,
+  ``STEP_UNITS_FIXED``), and
   carries its jobs on over as many scans as they take. The queued searches
   run oldest first; the branch and bound stops mid-search and resumes where
   it was (ending exactly as it would in one go), a submap's pyramid is built
@@ -76,7 +78,7 @@ is organised the way Cartographer and slam_toolbox are:
   chain) and by the loop edges moved onto the anchors. Once loops have been
   added and ``optimize_every`` nodes have passed, it runs one
   Levenberg-Marquardt step a scan (:meth:`~nav_core.pose_graph.PoseGraph.step`,
-  charged to the same budget by the graph's edges): a few steps, then, while
+  charged to the same budget: a fixed cost and the graph's edges): a few steps, then, while
   a loop edge disagrees with the graph (``loop_reject_distance``,
   ``loop_reject_angle``), steps to convergence and the worst such edge
   dropped. Finishing a submap is charged to its scan's budget as well.
@@ -147,6 +149,16 @@ STEP_UNITS_PER_EDGE = 40
 """What an optimisation step is charged to the back end's budget per edge of the submap graph, in block
 scores [-] (its assembly, factorisation and two cost evaluations)."""
 
+STEP_UNITS_FIXED = 4000
+"""What an optimisation step is charged besides its edges' share, in block scores [-]: its fixed cost
+(the factorisation's set-up, the poses copied back), about 0.5-0.9 ms where a block score takes about
+0.15 us."""
+
+LOOP_STEP_UNITS = 400
+"""What each step of a loop search that does work is charged besides its block scores [-]: its own
+fixed cost (the call and its bookkeeping; a search's set-up, its points turned by every angle),
+about 0.06-0.09 ms."""
+
 FINISH_UNITS_PER_TILE = 25
 """What finishing a submap is charged to its scan's back-end budget per tile of its grid, in block
 scores [-] (its loop lookups cropped and packed)."""
@@ -187,9 +199,10 @@ class SubmapSlamConfig:
     min_map_cells: fewer occupied cells in the submap matched against and the scan is not matched.
     loop_every: nodes between loop-closure searches (1: every node).
     back_end_work_per_scan: the back end's work per scan (loop searches and optimisation steps), in
-        block scores (one lookup per point of the scan, ``loop_match_beams`` of them, about 0.2 us):
+        block scores (one lookup per point of the scan, ``loop_match_beams`` of them, about 0.15 us):
         searches are queued and carried on over as many scans as they take, so that no scan pays for a
-        whole search; an optimisation step is charged by the submap graph's edges [-].
+        whole search; each step of a search is also charged its fixed cost (``LOOP_STEP_UNITS``), an
+        optimisation step its fixed cost and the submap graph's edges [-].
     loop_queue_length: searches waiting at most; more are dropped [-].
     loop_search_distance: finished submaps whose centre lies within this of the node are searched [m].
     loop_submaps_per_search: at most this many of them (the nearest) per search.
@@ -251,7 +264,7 @@ class SubmapSlamConfig:
     max_refine_beams: int = 400
     min_map_cells: int = 20
     loop_every: int = 2
-    back_end_work_per_scan: int = 16_000
+    back_end_work_per_scan: int = 20_000
     loop_queue_length: int = 32
     loop_search_distance: float = 10.0
     loop_submaps_per_search: int = 2
@@ -955,6 +968,34 @@ def _response_covariance(level, gx, gy, a, bx, by, r, min_total):
     if sw <= 0.0:
         return 0.0, 0.0, 0.0
     return sxx / sw, sxy / sw, syy / sw
+
+
+@numba.njit(cache=True)
+def _range_quantile(points, q):
+    """The ``q`` quantile of the points' distances from the origin, as ``np.quantile`` computes it (linear
+    interpolation), bit for bit."""
+    n = points.shape[0]
+    d = np.empty(n)
+    for k in range(n):
+        d[k] = math.hypot(points[k, 0], points[k, 1])
+    d.sort()
+    v = (n - 1) * q
+    i = int(math.floor(v))
+    g = v - i
+    lo = d[i]
+    hi = d[min(i + 1, n - 1)]
+    diff = hi - lo
+    return hi - diff * (1.0 - g) if g >= 0.5 else lo + diff * g
+
+
+@numba.njit(cache=True)
+def _rotated_cells(px, py, c, s, x0, y0, res, gx, gy):
+    """The cells [of a submap's box] of points (px, py) [m, the scan's frame] turned by each angle (its
+    cosine ``c`` and sine ``s``) and put at (x0, y0) [cells]: gx[a, k], gy[a, k]."""
+    for a in range(c.shape[0]):
+        for k in range(px.shape[0]):
+            gx[a, k] = math.floor(x0 + (c[a] * px[k] - s[a] * py[k]) / res)
+            gy[a, k] = math.floor(y0 + (s[a] * px[k] + c[a] * py[k]) / res)
 
 
 def _branch_and_bound(pyramid, gx, gy, w, min_total, ex_x, ex_y, ex_r):
@@ -1720,7 +1761,7 @@ class SubmapSlam:
             self.n_optimizations += 1
         charged = 0
         for _ in range(cfg.optimize_iterations_per_scan):
-            charged += STEP_UNITS_PER_EDGE * self._submap_graph.n_edges
+            charged += STEP_UNITS_FIXED + STEP_UNITS_PER_EDGE * self._submap_graph.n_edges
             taken, job.damping, change = self._submap_graph.step(job.damping)
             self.n_optimizer_iterations += 1
             job.left -= 1
@@ -1783,7 +1824,7 @@ class SubmapSlam:
             used, done, found = self._advance_loop_job(job, budget - used_total, used_total > 0)
             if not used and not done:
                 break
-            used_total += used
+            used_total += used + LOOP_STEP_UNITS
             if done:
                 self._loop_jobs.popleft()
                 if found is not None:
@@ -1830,16 +1871,17 @@ class SubmapSlam:
                         self._pyramid_bytes -= self._pyramids.popitem(last=False)[1].nbytes
                 return level_cost, False, None
             pts = _subsample(job.points, cfg.loop_match_beams)
-            reach = float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
+            reach = _range_quantile(pts, 0.9)
             dth = loop_angular_step(res, reach)
             job.dth = dth
             job.n_ang = int(math.ceil(cfg.loop_angular_window / dth))
             job.angles = job.predicted.theta + dth * np.arange(-job.n_ang, job.n_ang + 1)
-            c, si = np.cos(job.angles)[:, None], np.sin(job.angles)[:, None]
             job.x0 = job.predicted.x / res - s.off_x
             job.y0 = job.predicted.y / res - s.off_y
-            job.gx = np.floor(job.x0 + (c * pts[None, :, 0] - si * pts[None, :, 1]) / res).astype(np.int64)
-            job.gy = np.floor(job.y0 + (si * pts[None, :, 0] + c * pts[None, :, 1]) / res).astype(np.int64)
+            job.gx = np.empty((len(job.angles), len(pts)), dtype=np.int64)
+            job.gy = np.empty_like(job.gx)
+            _rotated_cells(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), np.cos(job.angles),
+                           np.sin(job.angles), job.x0, job.y0, res, job.gx, job.gy)
             job.w = int(round(cfg.loop_linear_window / res))
             job.state = _bnb_state(job.pyramid, job.gx, job.w)
             job.stage = 1

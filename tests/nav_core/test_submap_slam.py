@@ -17,10 +17,11 @@ from nav_core.logs import LogScan, SensorLog, read_log
 from nav_core.relations import relation_errors, sample_relations
 from nav_core.replay import (SUBMAP_FINE_SIGMA, SUBMAP_ODOMETRY_PRIOR_WEIGHT, main, replay_submap_slam,
                              submap_config_for)
-from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS, STEP_UNITS_PER_EDGE,
-                                  SubmapSlam, SubmapSlamConfig, _beams, _bnb_advance, _bnb_result, _bnb_state,
-                                  _branch_and_bound, _Grid, _level_score, _LoopJob, _pyramid,
-                                  _response_covariance, _TilePool, _transform, loop_angular_step)
+from nav_core.submap_slam import (FINISH_UNITS_PER_TILE, LOOP_STEP_UNITS, PYRAMID_CELLS_PER_UNIT, REFINE_UNITS,
+                                  STEP_UNITS_FIXED, STEP_UNITS_PER_EDGE, SubmapSlam, SubmapSlamConfig, _beams,
+                                  _bnb_advance, _bnb_result, _bnb_state, _branch_and_bound, _Grid, _level_score,
+                                  _LoopJob, _pyramid, _range_quantile, _response_covariance, _rotated_cells,
+                                  _TilePool, _transform, loop_angular_step)
 
 DATA = Path(__file__).parent / "data"
 INTEL = DATA / "intel-lab-corrected-flaser.log.gz"
@@ -487,9 +488,9 @@ def test_the_back_end_stays_within_its_budget_per_scan(intel_drifted):
     work = np.array(work)
     # what one step may overshoot by: the refinement, a pyramid level, an optimisation step, a finish
     level = max(s.coarse_u8.size for s in slam._submaps if s.coarse_u8 is not None) // PYRAMID_CELLS_PER_UNIT + 1
-    step = STEP_UNITS_PER_EDGE * slam._submap_graph.n_edges
+    step = STEP_UNITS_FIXED + STEP_UNITS_PER_EDGE * slam._submap_graph.n_edges
     finish = FINISH_UNITS_PER_TILE * max(1, max(s.fine_u8.size // 1024 for s in slam._submaps if s.fine_u8 is not None))
-    assert work.max() <= budget + max(REFINE_UNITS, level, step) + finish
+    assert work.max() <= budget + max(REFINE_UNITS, level, step) + LOOP_STEP_UNITS + finish
     # overshoot is paid back by the next scans: on average the budget holds
     assert work.mean() <= budget * 1.02
     # and the searches were done, a little at a time, and closed loops
@@ -505,3 +506,25 @@ def test_the_back_end_stays_within_its_budget_per_scan(intel_drifted):
     # once the log is over, the searches still queued are run before the last optimisation
     slam.finish()
     assert not slam._loop_jobs
+    # an optimisation step is charged its fixed cost and its edges' share
+    slam._opt_job, slam._pending_loops, slam._since_optimize = None, 1, config.optimize_every
+    assert slam._run_optimization() == STEP_UNITS_FIXED + STEP_UNITS_PER_EDGE * slam._submap_graph.n_edges
+
+
+def test_the_loop_searchs_set_up_kernels_compute_what_numpy_does_bit_for_bit():
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        n = int(rng.integers(1, 150))
+        pts = rng.normal(size=(n, 2)) * rng.uniform(0.1, 30.0)
+        if trial % 5 == 0:
+            pts[: n // 2] = pts[0]  # ties
+        assert _range_quantile(pts, 0.9) == float(np.quantile(np.hypot(pts[:, 0], pts[:, 1]), 0.9))
+        angles = rng.uniform(-4.0, 4.0) + 0.004 * np.arange(int(rng.integers(1, 120)))
+        x0, y0, res = rng.uniform(-300.0, 300.0), rng.uniform(-300.0, 300.0), 0.05
+        c, si = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        gx = np.empty((len(angles), n), dtype=np.int64)
+        gy = np.empty_like(gx)
+        _rotated_cells(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), np.cos(angles),
+                       np.sin(angles), x0, y0, res, gx, gy)
+        assert np.array_equal(gx, np.floor(x0 + (c * pts[None, :, 0] - si * pts[None, :, 1]) / res))
+        assert np.array_equal(gy, np.floor(y0 + (si * pts[None, :, 0] + c * pts[None, :, 1]) / res))
