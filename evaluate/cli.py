@@ -131,7 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policies", nargs="+", default=["greedy", "heuristic"], metavar="POLICY",
                    help="the policies to compare, the first is the baseline of the paired comparisons: greedy, "
-                        "heuristic, planner, random, ppo:PATH (a model file, or a shipped model's name, e.g. ppo:ppo_fast), "
+                        "heuristic, planner, planner:KEY=VALUE,... (the planner with those PlannerConfig settings, e.g. "
+                        "planner:beam_width=96,max_generated=100000), random, ppo:PATH (a model file, or a shipped "
+                        "model's name, e.g. ppo:ppo_fast), "
                         "rllib:PATH (a model folder written by python -m train --backend rllib), "
                         "onnx:PATH (an ONNX selector written by python -m policies.export)")
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(env_ids)}")
@@ -140,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--opponent", default="greedy", metavar="OPPONENT",
                    help="the opponent (replaces the --config file's opponent): greedy (the scripted seed task "
                         "manager on ground truth), none (parked in its nest), or a policy choosing the options "
-                        "of a second full robot stack: heuristic, planner, random, policy:greedy, ppo:PATH, onnx:PATH, "
+                        "of a second full robot stack: heuristic, planner, planner:KEY=VALUE,..., random, policy:greedy, "
+                        "ppo:PATH, onnx:PATH, "
                         "rllib:PATH")
     p.add_argument("--config", default=None, metavar="YAML",
                    help="YAML file of env config overrides (default: none, the env's defaults)")

@@ -47,11 +47,13 @@ __all__ = [
     "NAMES",
 ]
 
-NAMES = ("greedy", "heuristic", "planner", "random", "ppo:PATH", "rllib:PATH", "onnx:PATH")
+NAMES = ("greedy", "heuristic", "planner", "planner:KEY=VALUE,...", "random", "ppo:PATH", "rllib:PATH", "onnx:PATH")
 
 
 def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
-    """A policy from its name: greedy, heuristic, planner, random, ppo:PATH, rllib:PATH or onnx:PATH (a trained model)."""
+    """A policy from its name: greedy, heuristic, planner, random, ppo:PATH, rllib:PATH or onnx:PATH (a trained model);
+    ``planner:KEY=VALUE,...`` is the planner with those :class:`PlannerConfig` settings (e.g.
+    ``planner:beam_width=96,max_generated=100000``, the recipe's teacher)."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy must be one of {', '.join(NAMES)} (got {spec!r})")
     if spec.startswith("ppo:"):
@@ -74,6 +76,8 @@ def make(spec: str, env: Any = None, seed: int | None = 0) -> Policy:
         return HeuristicPolicy(env)
     if spec == "planner":
         return PlannerPolicy(env)
+    if spec.startswith("planner:"):
+        return PlannerPolicy(env, config=PlannerConfig.from_spec(spec[8:]))
     if spec == "random":
         return RandomPolicy(env, seed=seed)
     raise ValueError(f"unknown policy {spec!r}: use one of {', '.join(NAMES)}")

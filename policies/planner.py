@@ -112,6 +112,46 @@ class PlannerConfig:
             raise ValueError(f"planner config: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
         return cls(**values)
 
+    @classmethod
+    def from_spec(cls, text: str) -> "PlannerConfig":
+        """A config from a policy spec's settings, ``KEY=VALUE[,KEY=VALUE ...]`` (the part after
+        ``planner:``, e.g. ``beam_width=96,max_generated=100000``): each value read as its field's
+        type (int, float, true/false; none where the field may be None). A malformed item, an unknown
+        key or a value of the wrong type is a ValueError naming it."""
+        types = {f.name: str(f.type) for f in fields(cls)}
+        values: dict[str, Any] = {}
+        for item in text.split(","):
+            key, sep, raw = (part.strip() for part in item.partition("="))
+            if not sep or not key or not raw:
+                raise ValueError(f"planner settings: {item!r} is not KEY=VALUE (e.g. planner:beam_width=96)")
+            if key not in types:
+                raise ValueError(f"planner config: unknown key {key!r} (known: {', '.join(sorted(types))})")
+            if key in values:
+                raise ValueError(f"planner settings: {key!r} given twice")
+            values[key] = _setting(key, raw, types[key])
+        return cls.from_mapping(values)
+
+
+def _setting(key: str, raw: str, kind: str) -> Any:
+    """``raw`` as a value of a field annotated ``kind`` ("int", "float | None", "bool", ...)."""
+    if raw.lower() == "none" and "None" in kind:
+        return None
+    try:
+        if kind.startswith("bool"):
+            if raw.lower() not in ("true", "false"):
+                raise ValueError
+            return raw.lower() == "true"
+        if kind.startswith("int"):
+            return int(raw)
+        if kind.startswith("float"):
+            return float(raw)
+    except ValueError:
+        pass
+    else:
+        raise ValueError(f"planner config: {key!r} has a type settings cannot give ({kind})")
+    expected = kind.split(" ")[0] + (" or none" if "None" in kind else "")
+    raise ValueError(f"planner config: {key}={raw!r} is not a valid {expected}")
+
 
 class PlannerPolicy(ScriptedPolicy):
     """Plays the first option of the best plan the option search finds on the decoded observation.

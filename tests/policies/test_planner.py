@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -42,6 +43,33 @@ def test_config_rejects_an_unknown_key():
     with pytest.raises(ValueError, match="budget"):
         PlannerConfig.from_mapping({"budget": 1.0})
     assert PlannerConfig.from_mapping({"budget_s": 0.5}).budget_s == 0.5
+
+
+def test_a_spec_with_settings_builds_the_planner_with_them():
+    pol = policies.make("planner:beam_width=96, max_generated=100000,unseen_pantries=false,budget_s=none")
+    assert isinstance(pol, PlannerPolicy)
+    assert (pol.config.beam_width, pol.config.max_generated) == (96, 100000)
+    assert pol.config.unseen_pantries is False and pol.config.budget_s is None
+    assert policies.make("planner:max_generated=none").config.max_generated is None
+    assert policies.make("planner:time_scale=1.5").config.time_scale == 1.5
+    # the rest keep their defaults
+    assert pol.config.fetch_branching == PlannerConfig().fetch_branching
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("planner:beam=3", "unknown key 'beam'"),
+    ("planner:beam_width=wide", "beam_width='wide' is not a valid int"),
+    ("planner:beam_width=none", "beam_width='none' is not a valid int"),
+    ("planner:budget_s=soon", "budget_s='soon' is not a valid float or none"),
+    ("planner:unseen_pantries=yes", "unseen_pantries='yes' is not a valid bool"),
+    ("planner:beam_width", "'beam_width' is not KEY=VALUE"),
+    ("planner:", "'' is not KEY=VALUE"),
+    ("planner:beam_width=4,beam_width=5", "'beam_width' given twice"),
+    ("planner:beam_width=0", "beam_width must be >= 1"),
+])
+def test_a_spec_with_bad_settings_is_refused_naming_them(spec, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        policies.make(spec)
 
 
 def test_a_held_crate_goes_to_the_empty_pantry_not_the_tied_one():
