@@ -131,11 +131,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policies", nargs="+", default=["greedy", "heuristic"], metavar="POLICY",
                    help="the policies to compare, the first is the baseline of the paired comparisons: greedy, "
-                        "heuristic, planner, planner:KEY=VALUE,... (the planner with those PlannerConfig settings, e.g. "
-                        "planner:beam_width=96,max_generated=100000), random, ppo:PATH (a model file, or a shipped "
-                        "model's name, e.g. ppo:ppo_fast), "
+                        "heuristic, planner, random, ppo:PATH (a model file, or a shipped model's name, e.g. ppo:ppo_fast), "
                         "rllib:PATH (a model folder written by python -m train --backend rllib), "
-                        "onnx:PATH (an ONNX selector written by python -m policies.export)")
+                        "onnx:PATH (an ONNX selector written by python -m policies.export), "
+                        "planner:KEY=VALUE,... (the planner with those PlannerConfig settings, e.g. "
+                        "planner:beam_width=96,max_generated=100000)")
     p.add_argument("--env", default="EurobotMission-v0", help=f"env id, one of: {', '.join(env_ids)}")
     p.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per policy")
     p.add_argument("--seed", type=int, default=1000, help="first seed")

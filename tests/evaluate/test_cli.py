@@ -396,7 +396,7 @@ def test_help_shows_every_default():
     text = " ".join(parser.format_help().split())
     for expected in ("(default: reports/evaluate)", "(default: EurobotMission-v0)", "(default: 20)",
                      "(default: greedy heuristic)", "(default: 1000)", "(default: off)",
-                     "greedy, heuristic, planner, random, ppo:PATH", "ppo:ppo_fast", "rllib:PATH",
+                     "greedy, heuristic, planner, random, ppo:PATH", "ppo:ppo_fast", "rllib:PATH", "planner:KEY=VALUE,...",
                      "EurobotMission-v0, EurobotMissionFast-v0, EurobotMissionSLAM-v0"):
         assert expected in text, expected
 
