@@ -41,6 +41,7 @@ def _observations(env, n_matches=2):
             out.append((obs, mask))
             obs, _, term, trunc, _ = env.step(int(rng.choice(np.flatnonzero(mask))))
             done = term or trunc
+    env.observation_space.seed(0)
     for _ in range(100):  # anywhere in the observation space, with random masks
         mask = rng.random(env.action_space.n) < 0.3
         mask[-1] = True
@@ -80,8 +81,13 @@ def test_the_fast_choice_is_the_masked_predict_of_the_network(env, slot_file):
         for obs, mask in _observations(env):
             fast, _ = policy.predict(obs, action_masks=mask, deterministic=True)
             slow, _ = policy.network.predict(obs, deterministic=True, action_masks=mask)
-            assert int(fast) == int(slow)
             assert mask[int(fast)]
+            if int(fast) != int(slow):
+                # only a near-tie may differ: the distribution's mode compares float32 probabilities,
+                # in which logits a few ulps apart round to the same value (the lower index wins)
+                logits = policy.logits(obs)
+                assert mask[int(slow)]
+                assert 0.0 <= logits[int(fast)] - logits[int(slow)] <= 1e-5 * max(1.0, abs(float(logits[int(fast)])))
 
 
 def test_a_slot_policy_file_round_trips_and_bad_kwargs_are_refused(env, slot_file):
