@@ -124,29 +124,25 @@ class PlannerConfig:
             key, sep, raw = (part.strip() for part in item.partition("="))
             if not sep or not key or not raw:
                 raise ValueError(f"planner settings: {item!r} is not KEY=VALUE (e.g. planner:beam_width=96)")
-            if key not in types:
-                raise ValueError(f"planner config: unknown key {key!r} (known: {', '.join(sorted(types))})")
             if key in values:
                 raise ValueError(f"planner settings: {key!r} given twice")
-            values[key] = _setting(key, raw, types[key])
+            values[key] = _setting(key, raw, types[key]) if key in types else raw  # from_mapping names it
         return cls.from_mapping(values)
 
 
 def _setting(key: str, raw: str, kind: str) -> Any:
     """``raw`` as a value of a field annotated ``kind`` ("int", "float | None", "bool", ...)."""
-    if raw.lower() == "none" and "None" in kind:
+    word = raw.lower()
+    if word == "none" and "None" in kind:
         return None
-    try:
-        if kind.startswith("bool"):
-            if raw.lower() not in ("true", "false"):
-                raise ValueError
-            return raw.lower() == "true"
-        if kind.startswith("int"):
-            return int(raw)
-        if kind.startswith("float"):
-            return float(raw)
-    except ValueError:
-        pass
+    if kind.startswith("bool"):
+        if word in ("true", "false"):
+            return word == "true"
+    elif kind.startswith(("int", "float")):
+        try:
+            return (int if kind.startswith("int") else float)(raw)
+        except ValueError:
+            pass
     else:
         raise ValueError(f"planner config: {key!r} has a type settings cannot give ({kind})")
     expected = kind.split(" ")[0] + (" or none" if "None" in kind else "")
